@@ -1,0 +1,39 @@
+# Set-up and everyday commands. `make demo` and `make test` each create the
+# environment first, so either works on a fresh clone.
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+# torch's CPU wheel is pinned here, not in pyproject (an unpinned resolve
+# downloads a multi-GB CUDA build).
+TORCH_PIN ?= torch==2.13.0
+DEMO_OUT ?= out/demo
+
+.PHONY: env demo test test-fast bench clean
+
+$(BIN)/.installed: pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q $(TORCH_PIN)
+	$(BIN)/pip install -q -e '.[dev]'
+	touch $@
+
+env: $(BIN)/.installed
+
+demo: env
+	mkdir -p $(DEMO_OUT)
+	$(BIN)/hmc-usd retarget sample_stages/walk_to_tall.usda --target /World/Tall \
+		-o $(DEMO_OUT)/walk_to_tall.hmc.usdc --shot $(DEMO_OUT)/walk_to_tall_shot.usda
+	$(BIN)/hmc-usd info $(DEMO_OUT)/walk_to_tall_shot.usda
+
+test: env
+	$(BIN)/python -m pytest -q
+
+test-fast: env
+	$(BIN)/python -m pytest -q -m "not slow and not blender"
+
+bench: env
+	$(BIN)/python benchmarks/bench_io.py
+	$(BIN)/python benchmarks/bench_coarsen.py
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

@@ -1,0 +1,49 @@
+"""hmc-usd: skeleton-free animation retargeting for USD stages.
+
+The flow is ``usd → geometry → model → usd``:
+
+* :mod:`hmc_usd.usd` reads a skinned / point-cached source and an unrigged
+  target from a ``Usd.Stage`` and writes the result as a new layer;
+* :mod:`hmc_usd.geometry` holds meshes, normalisation, QEM coarsening,
+  barycentric maps, graphs and skinning maths (numpy, no pxr, no torch);
+* :mod:`hmc_usd.model` is the HMC network (torch only, no pxr);
+* :mod:`hmc_usd.methods` puts every retargeting method behind one interface.
+
+Dimension names used in docstrings: V vertices, F triangles, T frames,
+J skeleton joints, P parts (handles), K influences kept per vertex, B batch.
+
+Importing the package registers the ``HmcPartSkinningAPI`` codeless schema
+with USD's plugin registry; it must happen before the first stage is opened
+in the process (``import hmc_usd`` first).
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+
+def _register_schemas() -> None:
+    from .usd.schema import register
+
+    register()
+
+
+_register_schemas()
+
+
+def retarget(*args, **kwargs):
+    """Retarget a stage's source animation onto an unrigged target; see :func:`hmc_usd.api.retarget`."""
+    from .api import retarget as _retarget
+
+    return _retarget(*args, **kwargs)
+
+
+def __getattr__(name):
+    if name == "Result":
+        from .api import Result
+
+        return Result
+    raise AttributeError(name)
+
+
+__all__ = ["retarget", "Result", "__version__"]

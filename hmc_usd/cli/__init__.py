@@ -1,0 +1,1 @@
+"""The ``hmc-usd`` command line (click): one module per command, loaded lazily."""

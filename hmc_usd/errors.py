@@ -1,0 +1,33 @@
+"""Exceptions shared by every layer of hmc-usd.
+
+The CLI maps them to exit codes: :class:`BadInputError` → 2 (the user's
+input is wrong), any other :class:`HmcError` → 1 (we failed).  Messages are
+one line and name the file, the prim and the problem, e.g.
+``shot.usda:/World/Char: target has no Mesh prims``.
+"""
+
+from __future__ import annotations
+
+
+class HmcError(Exception):
+    """A failure of hmc-usd itself (exit code 1)."""
+
+    exit_code = 1
+
+
+class BadInputError(HmcError):
+    """The input (file, prim, option, data) is unusable (exit code 2)."""
+
+    exit_code = 2
+
+
+def where(path: str | None = None, prim: str | None = None) -> str:
+    """Format the ``file:prim`` prefix used by every error message."""
+    parts = [p for p in (str(path) if path else None, str(prim) if prim else None) if p]
+    return ":".join(parts)
+
+
+def bad_input(problem: str, path: str | None = None, prim: str | None = None) -> BadInputError:
+    """Build a :class:`BadInputError` whose message starts with ``file:prim:``."""
+    loc = where(path, prim)
+    return BadInputError(f"{loc}: {problem}" if loc else problem)

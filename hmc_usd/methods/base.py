@@ -1,0 +1,55 @@
+"""The one interface every retargeting method implements."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Callable
+
+import numpy as np
+
+from ..structures import MethodOutput
+
+#: ``progress(done, total)`` — called by methods as frames complete.
+Progress = Callable[[int, int], None]
+
+
+class Method(ABC):
+    """Source rest mesh + source frames + target rest mesh → target frames and part skinning.
+
+    All inputs and outputs are in the canonical frame (Y-up, metres); a
+    method normalises to unit height internally and returns results in the
+    caller's units.
+    """
+
+    #: Name used by ``--method`` and recorded as provenance.
+    name: str = ""
+
+    @abstractmethod
+    def retarget(
+        self,
+        source_rest: np.ndarray,
+        source_faces: np.ndarray,
+        source_frames: np.ndarray,
+        target_rest: np.ndarray,
+        target_faces: np.ndarray,
+        progress: Progress | None = None,
+    ) -> MethodOutput:
+        """Retarget a motion.
+
+        Parameters
+        ----------
+        source_rest : (Vs, 3) float64
+        source_faces : (Fs, 3) int64
+        source_frames : (T, Vs, 3) float64
+        target_rest : (Vt, 3) float64
+        target_faces : (Ft, 3) int64
+        progress : callable(done, total), optional
+
+        Returns
+        -------
+        MethodOutput with points (T, Vt, 3), part_weights (Vt, P), part_transforms (T, P, 4, 4).
+        """
+
+    def describe(self) -> dict:
+        """Provenance for ``customLayerData`` (name plus method-specific keys)."""
+        return {"method": self.name}

@@ -1,0 +1,148 @@
+"""Plain numpy data passed between the stages of the flow ``usd → geometry → model → usd``.
+
+Nothing here imports pxr or torch.  All positions are in the *canonical
+frame*: world space of the stage, converted to Y-up and metres
+(``metersPerUnit`` and ``upAxis`` already applied by the reader).  Methods
+normalise to unit height themselves (:mod:`hmc_usd.geometry.normalize`).
+
+Transforms are 4×4 float64 in the column-vector convention,
+``p' = M[:3, :3] @ p + M[:3, 3]`` (USD's Gf matrices are row-vector: the
+USD layer converts at its boundary).
+
+Dimension names: V vertices, F triangles, T frames (time samples),
+J skeleton joints, P parts (the model's handles), K influences kept per
+vertex when writing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class MeshRange:
+    """Where one USD Mesh prim lives inside a merged character.
+
+    Attributes
+    ----------
+    prim_path : str
+        Path of the Mesh prim on the composed stage.
+    start, count : int
+        The mesh's vertices are ``vertices[start:start + count]`` of the merged mesh.
+    face_start, face_count : int
+        Its triangles are ``faces[face_start:face_start + face_count]``.
+    local_to_canonical : (4, 4) float64
+        Maps the mesh's authored (local) points to the canonical frame at the
+        rest time; the writer applies its inverse to put results back.
+    """
+
+    prim_path: str
+    start: int
+    count: int
+    face_start: int = 0
+    face_count: int = 0
+    local_to_canonical: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+
+@dataclass(frozen=True)
+class Skeleton:
+    """Optional side information about a skinned source.
+
+    Attributes
+    ----------
+    joint_names : list[str]
+        Full joint paths as authored (``"Hips/Spine"``), length J.
+    parents : (J,) int64
+        Parent index per joint, -1 for roots.
+    bind_world : (J, 4, 4) float64
+        Joint bind transforms in the canonical frame.
+    world : (T, J, 4, 4) float64 or None
+        Animated joint transforms in the canonical frame per frame.
+    """
+
+    joint_names: list
+    parents: np.ndarray
+    bind_world: np.ndarray
+    world: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class SourceAnimation:
+    """A skinned or point-cached source character read from a stage.
+
+    Attributes
+    ----------
+    prim_path : str
+        The SkelRoot (or point-cache Mesh / Xform) it was read from.
+    rest_vertices : (V, 3) float64
+        Bind-pose (rest) vertices, canonical frame, metres.
+    faces : (F, 3) int64
+        Triangles (n-gons fan-triangulated, winding made right-handed).
+    times : (T,) float64
+        USD time codes of the frames.
+    frames : (T, V, 3) float64
+        Posed vertices per frame, canonical frame, metres.
+    meshes : list[MeshRange]
+        Per-mesh vertex/face ranges inside the merged character.
+    skeleton : Skeleton or None
+    time_codes_per_second : float
+    """
+
+    prim_path: str
+    rest_vertices: np.ndarray
+    faces: np.ndarray
+    times: np.ndarray
+    frames: np.ndarray
+    meshes: list
+    skeleton: Skeleton | None = None
+    time_codes_per_second: float = 24.0
+
+
+@dataclass(frozen=True)
+class TargetCharacter:
+    """The unrigged target: every Mesh under the target prim merged.
+
+    Attributes
+    ----------
+    prim_path : str
+        The ``--target`` prim.
+    rest_vertices : (V, 3) float64
+        Rest vertices, canonical frame, metres.
+    faces : (F, 3) int64
+        Triangles (fan-triangulated, right-handed).
+    meshes : list[MeshRange]
+        Per-mesh ranges and local→canonical transforms for writing back.
+    instance_roots : list[str]
+        Instanceable prims above target meshes (the writer un-instances them).
+    """
+
+    prim_path: str
+    rest_vertices: np.ndarray
+    faces: np.ndarray
+    meshes: list
+    instance_roots: list = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class MethodOutput:
+    """What every retargeting method returns (canonical frame, metres).
+
+    Attributes
+    ----------
+    points : (T, V, 3) float64
+        Target vertices per frame.  For methods with a rig this equals
+        ``lbs(target_rest, part_weights, part_transforms)`` up to float error.
+    part_weights : (V, P) float32
+        Per-vertex part skinning, rows sum to 1.
+    part_transforms : (T, P, 4, 4) float64
+        Rest → posed rigid transform of each part per frame.
+    info : dict
+        Free-form method details recorded as provenance (checksum, config).
+    """
+
+    points: np.ndarray
+    part_weights: np.ndarray
+    part_transforms: np.ndarray
+    info: dict = field(default_factory=dict)

@@ -1,0 +1,1 @@
+"""USD boundary: reading sources and targets, writing result layers (pxr; never torch)."""
