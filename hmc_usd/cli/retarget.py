@@ -1,0 +1,100 @@
+"""``hmc-usd retarget``: the main job."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import click
+
+from .options import emit, json_opt, progress_bar, quiet_opt
+
+
+def _default_output(stage_path: Path) -> Path:
+    return stage_path.with_name(stage_path.name.split(".")[0] + ".hmc.usdc")
+
+
+def _check_writable(path: Path, overwrite: bool, what: str) -> None:
+    from ..errors import BadInputError
+
+    if path.suffix not in (".usdc", ".usda", ".usd"):
+        raise BadInputError(f"{path}: {what} must end in .usdc, .usda or .usd")
+    if path.exists() and not overwrite:
+        raise BadInputError(f"{path}: {what} exists; pass --overwrite to replace it")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise BadInputError(f"{path}: {what} directory {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise BadInputError(f"{path}: {what} directory {parent} is not writable")
+
+
+@click.command("retarget")
+@click.argument("stage_path", metavar="STAGE", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("--target", "-t", required=True, help="Prim path of the unrigged target (every Mesh under it).")
+@click.option("--source", "-s", default=None, help="SkelRoot or point-cache prim of the source (auto when only one).")
+@click.option("--frames", default=None, metavar="A:B[:STEP]", help="Time codes to retarget (default: the stage's range).")
+@click.option("--method", "-m", default=None, help="hmc (default once shipped), nn-transfer or rest-pose.")
+@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Result layer (default: <stem>.hmc.usdc next to STAGE; .usda allowed).")
+@click.option("--rig", is_flag=True, help="Also write a UsdSkel rig (variant set hmcOutput = {points, rig}).")
+@click.option("--shot", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Also write a shot layer sublayering [result, STAGE].")
+@click.option("--top-k", default=4, show_default=True, type=click.IntRange(1, 16), help="Part influences kept per vertex.")
+@click.option("--overwrite", is_flag=True, help="Replace existing output files.")
+@quiet_opt
+@json_opt
+def retarget_cmd(stage_path, target, source, frames, method, output, rig, shot, top_k, overwrite, quiet, as_json):
+    """Retarget the animation in STAGE onto the unrigged target prim; write a new layer.
+
+    \b
+    $ hmc-usd retarget shot.usda --target /World/Char
+    $ hmc-usd retarget shot.usda -t /World/Char --rig --shot shot_char.usda -o char.hmc.usdc
+    """
+    from ..api import retarget
+    from ..methods import DEFAULT_METHOD
+
+    t_start = time.perf_counter()
+    output = output or _default_output(stage_path)
+    _check_writable(output, overwrite, "output")
+    if shot:
+        _check_writable(shot, overwrite, "shot layer")
+        if shot.resolve() == output.resolve():
+            from ..errors import BadInputError
+
+            raise BadInputError(f"{shot}: the shot layer cannot be the result layer")
+    for p in filter(None, (output, shot)):
+        if stage_path.exists() and p.resolve() == stage_path.resolve():
+            from ..errors import BadInputError
+
+            raise BadInputError(f"{p}: refusing to overwrite the input stage")
+
+    with progress_bar(None, f"retarget {target}", quiet or as_json) as update:
+        result = retarget(str(stage_path), target=target, source=source, frames=frames,
+                          method=method or DEFAULT_METHOD, progress=update)
+    written = result.write(output, rig=rig, top_k=top_k, shot_path=shot)
+    total = time.perf_counter() - t_start
+
+    summary = {
+        "input": str(stage_path),
+        "output": str(output),
+        "shot": str(shot) if shot else None,
+        "rig": bool(rig),
+        "source": result.source.prim_path,
+        "target": result.target.prim_path,
+        "method": result.method,
+        "frames": [float(result.times[0]), float(result.times[-1])],
+        "frame_count": int(len(result.times)),
+        "target_vertices": int(result.points.shape[1]),
+        "target_meshes": len(result.target.meshes),
+        "parts": int(result.part_weights.shape[1]),
+        "seconds": {**{k: round(v, 4) for k, v in result.timings.items()}, "total": round(total, 4)},
+    }
+    if isinstance(written, dict):
+        summary["written"] = {k: v for k, v in written.items() if isinstance(v, (str, int, float, list))}
+    lines = [
+        f"{result.source.prim_path} -> {result.target.prim_path} [{result.method}]: "
+        f"{len(result.times)} frames x {result.points.shape[1]} vertices in {total:.2f} s",
+        f"wrote {output}" + (f" and {shot}" if shot else "") + (" (with rig variant)" if rig else ""),
+    ]
+    emit(summary, as_json, quiet, lines)
