@@ -1,0 +1,534 @@
+"""Reading the animated *source* character of a stage.
+
+Two kinds of source are understood:
+
+* **Skinned**: a ``SkelRoot`` whose skeleton has a bound ``SkelAnimation``.
+  Posed points come from UsdSkel itself (``UsdSkel.Cache`` →
+  ``ComputeSkelBindings`` → ``SkinningQuery.ComputeSkinnedPoints``), with
+  blend shapes applied first (``UsdSkel.BlendShapeQuery``), then moved from
+  skeleton space to world by the Skeleton prim's local-to-world at each time.
+  Meshes under the SkelRoot that are not skinned follow their own transform.
+* **Point cache**: a ``Mesh`` with time-sampled ``points`` (or an ``Xform``
+  holding several meshes): ``points(t)`` × mesh local-to-world(t).
+
+All meshes of the character are merged (one vertex array, one face array)
+with a :class:`~hmc_usd.structures.MeshRange` per mesh, and converted to the
+canonical frame (:func:`hmc_usd.usd.stage.canonical_matrix`).
+
+**Rest mesh of a skinned source** (our decision): the *bind pose*, i.e. the
+authored points (at the rest time code, see :func:`stage.rest_time`) mapped by
+``primvars:skel:geomBindTransform`` into skeleton space, then to world by the
+Skeleton prim's local-to-world at the rest time.  This is exactly what
+UsdSkel produces when the animation equals the bind transforms (and the
+skeleton has not moved), and it does not depend on the selected frames.
+Blend shapes are not applied to the rest mesh.  ``MeshRange.local_to_canonical``
+is the transform that maps the mesh's authored points to ``rest_vertices``
+(``C · L2W_skel · geomBind`` for skinned meshes, ``C · L2W_mesh`` otherwise).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import bad_input
+from ..structures import MeshRange, Skeleton, SourceAnimation
+from . import stage as stage_mod
+
+__all__ = ["triangulate", "find_sources", "read_source", "mesh_topology"]
+
+
+# --------------------------------------------------------------------------- topology
+
+
+def triangulate(face_vertex_counts, face_vertex_indices, left_handed: bool = False):
+    """Fan-triangulate polygons.
+
+    Polygon ``(v0, v1, …, vn-1)`` becomes ``(v0, vi, vi+1)`` for i = 1 … n−2.
+    Faces with fewer than 3 vertices produce no triangle.
+
+    Parameters
+    ----------
+    face_vertex_counts : (P,) int
+        Vertices per polygon.
+    face_vertex_indices : (sum(counts),) int
+        Concatenated polygon vertex indices.
+    left_handed : bool
+        ``orientation = "leftHanded"``: the winding is flipped so the result
+        is right-handed (counter-clockwise = outward normal).
+
+    Returns
+    -------
+    faces : (F, 3) int64
+    tri_to_face : (F,) int64
+        Index of the source polygon of each triangle.
+
+    Raises
+    ------
+    ValueError
+        Negative counts, or counts that do not add up to the index count.
+    """
+    counts = np.asarray(face_vertex_counts, dtype=np.int64).ravel()
+    indices = np.asarray(face_vertex_indices, dtype=np.int64).ravel()
+    if np.any(counts < 0):
+        raise ValueError("faceVertexCounts has negative entries")
+    if counts.sum() != indices.size:
+        raise ValueError(
+            f"faceVertexCounts sum to {int(counts.sum())} but there are {indices.size} faceVertexIndices"
+        )
+    offsets = np.cumsum(counts) - counts  # first index of each polygon
+    n_tri = np.maximum(counts - 2, 0)
+    tri_to_face = np.repeat(np.arange(counts.size, dtype=np.int64), n_tri)
+    # k = 0 … n−3 inside each polygon
+    k = np.arange(tri_to_face.size, dtype=np.int64) - np.repeat(np.cumsum(n_tri) - n_tri, n_tri)
+    base = offsets[tri_to_face]
+    second, third = (2, 1) if left_handed else (1, 2)
+    faces = np.stack(
+        [indices[base], indices[base + k + second], indices[base + k + third]], axis=1
+    )
+    return faces.reshape(-1, 3), tri_to_face
+
+
+def mesh_topology(mesh, n_points: int, time, label: str | None = None):
+    """Triangles of a UsdGeom.Mesh, validated against its point count.
+
+    Parameters
+    ----------
+    mesh : UsdGeom.Mesh
+    n_points : int
+    time : Usd.TimeCode
+    label : str, optional
+        File name for error messages.
+
+    Returns
+    -------
+    faces : (F, 3) int64  (local vertex indices, right-handed, holes dropped)
+    tri_to_face : (F,) int64
+    """
+    path = str(mesh.GetPath())
+    counts = mesh.GetFaceVertexCountsAttr().Get(time)
+    indices = mesh.GetFaceVertexIndicesAttr().Get(time)
+    counts = np.asarray(counts if counts is not None else [], dtype=np.int64)
+    indices = np.asarray(indices if indices is not None else [], dtype=np.int64)
+    left = mesh.GetOrientationAttr().Get(time) == "leftHanded"
+    try:
+        faces, tri_to_face = triangulate(counts, indices, left_handed=left)
+    except ValueError as exc:
+        raise bad_input(f"invalid mesh topology: {exc}", label, path) from None
+    holes = mesh.GetHoleIndicesAttr().Get(time)
+    if holes is not None and len(holes):
+        keep = ~np.isin(tri_to_face, np.asarray(holes, dtype=np.int64))
+        faces, tri_to_face = faces[keep], tri_to_face[keep]
+    if faces.size and (faces.min() < 0 or faces.max() >= n_points):
+        raise bad_input(
+            f"faceVertexIndices out of range [0, {n_points}) (max {int(faces.max())})", label, path
+        )
+    if len(faces) == 0:
+        raise bad_input("mesh has no faces (empty mesh)", label, path)
+    return faces, tri_to_face
+
+
+def points_at(attr, time):
+    """``points`` at ``time`` as (N, 3) float64; falls back to the earliest sample
+    when nothing is authored at the default time. ``None`` when unauthored."""
+    from pxr import Usd
+
+    value = attr.Get(time)
+    if value is None and time.IsDefault():
+        value = attr.Get(Usd.TimeCode.EarliestTime())
+    if value is None:
+        return None
+    return np.asarray(value, dtype=np.float64).reshape(-1, 3)
+
+
+def check_finite(points: np.ndarray, label, prim_path, what="points") -> None:
+    """Refuse NaN/inf positions with a message naming the prim."""
+    if not np.all(np.isfinite(points)):
+        raise bad_input(f"{what} contain NaN or inf", label, prim_path)
+
+
+def _apply(matrices: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Column-vector transforms: (4, 4) @ (N, 3) or (T, 4, 4) @ (T, N, 3)."""
+    if matrices.ndim == 2:
+        return points @ matrices[:3, :3].T + matrices[:3, 3]
+    return np.einsum("tij,tvj->tvi", matrices[:, :3, :3], points) + matrices[:, None, :3, 3]
+
+
+def _xform_time_samples(prim) -> list:
+    """Time samples of the transforms of ``prim`` and all its ancestors."""
+    from pxr import UsdGeom
+
+    times = []
+    p = prim
+    while p and not p.IsPseudoRoot():
+        xf = UsdGeom.Xformable(p)
+        if xf:
+            times.extend(xf.GetTimeSamples())
+        p = p.GetParent()
+    return times
+
+
+def _mesh_prims(prim):
+    """Every Mesh at or under ``prim`` (instance proxies included), in traversal order."""
+    from pxr import Usd, UsdGeom
+
+    return [
+        p for p in Usd.PrimRange(prim, Usd.TraverseInstanceProxies()) if p.IsA(UsdGeom.Mesh)
+    ]
+
+
+def _skel_root_ancestor(prim):
+    from pxr import UsdSkel
+
+    p = prim
+    while p and not p.IsPseudoRoot():
+        if p.IsA(UsdSkel.Root):
+            return p
+        p = p.GetParent()
+    return None
+
+
+# --------------------------------------------------------------------------- discovery
+
+
+def _animated_bindings(cache, root):
+    """Skel bindings of a SkelRoot whose skeleton has a SkelAnimation bound."""
+    from pxr import Usd
+
+    pred = Usd.TraverseInstanceProxies()
+    cache.Populate(root, pred)
+    out = []
+    for binding in cache.ComputeSkelBindings(root, pred):
+        skel_q = cache.GetSkelQuery(binding.GetSkeleton())
+        if skel_q and skel_q.GetAnimQuery():
+            out.append((binding, skel_q))
+    return out
+
+
+def find_sources(stage) -> list:
+    """Paths of the animated characters on the stage.
+
+    A source is a ``SkelRoot`` with a bound SkelAnimation, or a ``Mesh`` with
+    time-varying ``points`` that is not inside a SkelRoot.
+
+    Returns
+    -------
+    list[str]  (traversal order)
+    """
+    from pxr import Usd, UsdGeom, UsdSkel
+
+    cache = UsdSkel.Cache()
+    found = []
+    it = iter(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()))
+    for prim in it:
+        if prim.IsA(UsdSkel.Root):
+            if _animated_bindings(cache, UsdSkel.Root(prim)):
+                found.append(str(prim.GetPath()))
+            it.PruneChildren()  # meshes in a SkelRoot belong to it
+        elif prim.IsA(UsdGeom.Mesh) and UsdGeom.Mesh(prim).GetPointsAttr().ValueMightBeTimeVarying():
+            found.append(str(prim.GetPath()))
+    return found
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def read_source(stage, source: str | None = None, frames=None) -> SourceAnimation:
+    """Read the animated source character.
+
+    Parameters
+    ----------
+    stage : Usd.Stage
+    source : str, optional
+        Prim path of a SkelRoot, a point-cached Mesh or an Xform of meshes.
+        ``None`` → :func:`find_sources` must find exactly one.
+    frames : str or (start, end, step), optional
+        See :func:`hmc_usd.usd.stage.frame_times`.
+
+    Returns
+    -------
+    SourceAnimation
+        ``rest_vertices`` (V, 3), ``frames`` (T, V, 3), ``faces`` (F, 3), all
+        float64/int64 in the canonical frame.
+
+    Raises
+    ------
+    BadInputError
+        No or several sources (when ``source`` is None), missing prim, no
+        animation, empty mesh, NaN/inf points, frames out of range.
+    """
+    from pxr import UsdSkel
+
+    label = stage_mod.stage_label(stage)
+    if source is None:
+        found = find_sources(stage)
+        if not found:
+            raise bad_input(
+                "no animated source found (need a SkelRoot with a bound SkelAnimation "
+                "or a Mesh with time-sampled points)",
+                label,
+            )
+        if len(found) > 1:
+            raise bad_input(
+                f"several animated sources: {', '.join(found)}; choose one with --source", label
+            )
+        source = found[0]
+    prim = stage.GetPrimAtPath(str(source)) if str(source).startswith("/") else None
+    if prim is None or not prim.IsValid():
+        raise bad_input("source prim not found", label, str(source))
+    if prim.IsA(UsdSkel.Root):
+        return _read_skinned(stage, prim, frames, label)
+    root = _skel_root_ancestor(prim)
+    if root is not None:
+        raise bad_input(
+            f"is inside SkelRoot {root.GetPath()}; use --source {root.GetPath()}", label, str(source)
+        )
+    return _read_point_cache(stage, prim, frames, label)
+
+
+def _finish(meshes_data, stage, prim_path, times, rest_chunks, frame_chunks, skeleton):
+    """Merge per-mesh arrays into a SourceAnimation."""
+    ranges, faces, start, fstart = [], [], 0, 0
+    for (path, local_to_c, f), rest in zip(meshes_data, rest_chunks):
+        n = len(rest)
+        ranges.append(MeshRange(path, start, n, fstart, len(f), local_to_c))
+        faces.append(f + start)
+        start += n
+        fstart += len(f)
+    return SourceAnimation(
+        prim_path=prim_path,
+        rest_vertices=np.concatenate(rest_chunks, axis=0),
+        faces=np.concatenate(faces, axis=0).astype(np.int64),
+        times=np.asarray(times, dtype=np.float64),
+        frames=np.concatenate(frame_chunks, axis=1),
+        meshes=ranges,
+        skeleton=skeleton,
+        time_codes_per_second=float(stage.GetTimeCodesPerSecond()),
+    )
+
+
+def _world_matrices(prims, times) -> dict:
+    """Local-to-world (column-vector, (T, 4, 4)) of each prim at each time."""
+    from pxr import Usd, UsdGeom
+
+    cache = UsdGeom.XformCache()
+    out = {str(p.GetPath()): np.empty((len(times), 4, 4)) for p in prims}
+    for i, t in enumerate(times):
+        cache.SetTime(Usd.TimeCode(float(t)))
+        for p in prims:
+            out[str(p.GetPath())][i] = stage_mod.gf_to_np(cache.GetLocalToWorldTransform(p))
+    return out
+
+
+def _local_to_world(prim, time) -> np.ndarray:
+    from pxr import UsdGeom
+
+    return stage_mod.gf_to_np(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time))
+
+
+_SKIN_ATTRS = (
+    "primvars:skel:jointIndices",
+    "primvars:skel:jointWeights",
+    "primvars:skel:geomBindTransform",
+)
+
+
+def _read_skinned(stage, prim, frames, label):
+    from pxr import Usd, UsdGeom, UsdSkel, Vt
+
+    path = str(prim.GetPath())
+    cache = UsdSkel.Cache()
+    bindings = _animated_bindings(cache, UsdSkel.Root(prim))
+    if not bindings:
+        raise bad_input("SkelRoot has no SkelAnimation bound to its skeleton (no animation)", label, path)
+    canon = stage_mod.canonical_matrix(stage)
+    t_rest = stage_mod.rest_time(stage)
+
+    # Skinned meshes, keyed by path, in stage traversal order.
+    skinned = {}
+    for binding, skel_q in bindings:
+        for skin_q in binding.GetSkinningTargets():
+            mprim = skin_q.GetPrim()
+            if mprim.IsA(UsdGeom.Mesh) and skin_q.HasJointInfluences():
+                skinned[str(mprim.GetPath())] = (skin_q, skel_q)
+    mesh_prims = _mesh_prims(prim)
+    if not mesh_prims:
+        raise bad_input("SkelRoot has no Mesh prims", label, path)
+
+    # Frame times: joints, blend-shape weights, influences, points and xforms.
+    avail = []
+    skel_prims = {}
+    for _, skel_q in bindings:
+        anim_q = skel_q.GetAnimQuery()
+        avail += list(anim_q.GetJointTransformTimeSamples())
+        avail += list(anim_q.GetBlendShapeWeightTimeSamples())
+        sk = skel_q.GetSkeleton().GetPrim()
+        skel_prims[str(sk.GetPath())] = sk
+        avail += _xform_time_samples(sk)
+    for m in mesh_prims:
+        mp = str(m.GetPath())
+        avail += list(UsdGeom.Mesh(m).GetPointsAttr().GetTimeSamples())
+        if mp in skinned:
+            # not SkinningQuery.GetTimeSamples(): it throws when geomBindTransform is unauthored
+            for name in _SKIN_ATTRS:
+                if m.HasAttribute(name):
+                    avail += list(m.GetAttribute(name).GetTimeSamples())
+        else:
+            avail += _xform_time_samples(m)
+    times = stage_mod.frame_times(stage, avail, frames)
+    n_t = len(times)
+    tcs = [Usd.TimeCode(float(t)) for t in times]
+
+    rigid_prims = [m for m in mesh_prims if str(m.GetPath()) not in skinned]
+    world = _world_matrices(list(skel_prims.values()) + rigid_prims, times)
+    skel_rest_l2w = {k: _local_to_world(p, t_rest) for k, p in skel_prims.items()}
+
+    # Skinning transforms and blend-shape weights once per skeleton per frame.
+    per_skel = {}
+    for _, skel_q in bindings:
+        key = str(skel_q.GetSkeleton().GetPrim().GetPath())
+        if key not in per_skel:
+            anim_q = skel_q.GetAnimQuery()
+            per_skel[key] = (
+                [skel_q.ComputeSkinningTransforms(t) for t in tcs],
+                [anim_q.ComputeBlendShapeWeights(t) for t in tcs],
+            )
+
+    meshes_data, rest_chunks, frame_chunks = [], [], []
+    for m in mesh_prims:
+        mp = str(m.GetPath())
+        mesh = UsdGeom.Mesh(m)
+        pts_attr = mesh.GetPointsAttr()
+        rest_local = points_at(pts_attr, t_rest)
+        if rest_local is None or len(rest_local) == 0:
+            raise bad_input("mesh has no points (empty mesh)", label, mp)
+        check_finite(rest_local, label, mp)
+        faces, _ = mesh_topology(mesh, len(rest_local), t_rest, label)
+        n = len(rest_local)
+        posed = np.empty((n_t, n, 3))
+        if mp in skinned:
+            skin_q, skel_q = skinned[mp]
+            skel_key = str(skel_q.GetSkeleton().GetPrim().GetPath())
+            xforms, bs_weights = per_skel[skel_key]
+            geom_bind = stage_mod.gf_to_np(skin_q.GetGeomBindTransform(t_rest))
+            local_to_c = canon @ skel_rest_l2w[skel_key] @ geom_bind
+            blend = _blend_shape_setup(skin_q, m)
+            varying = pts_attr.ValueMightBeTimeVarying()
+            base = None if varying else pts_attr.Get(t_rest)
+            for i, t in enumerate(tcs):
+                pts = Vt.Vec3fArray(pts_attr.Get(t) if varying else base)  # copy: deformed in place
+                if len(pts) != n:
+                    raise bad_input(f"point count changes over time ({len(pts)} != {n})", label, mp)
+                if blend is not None:
+                    blend(pts, bs_weights[i])
+                if not skin_q.ComputeSkinnedPoints(xforms[i], pts, t):
+                    raise bad_input(f"UsdSkel could not skin the mesh at time {times[i]:g}", label, mp)
+                posed[i] = np.asarray(pts, dtype=np.float64)
+            # skeleton space → world → canonical, all frames at once
+            posed = _apply(canon @ world[skel_key], posed)
+        else:
+            local_to_c = canon @ _local_to_world(m, t_rest)
+            for i, t in enumerate(tcs):
+                p = points_at(pts_attr, t)
+                if p is None or len(p) != n:
+                    raise bad_input("point count changes over time", label, mp)
+                posed[i] = p
+            posed = _apply(canon @ world[mp], posed)
+        check_finite(posed, label, mp, "posed points")
+        meshes_data.append((mp, local_to_c, faces))
+        rest_chunks.append(_apply(local_to_c, rest_local))
+        frame_chunks.append(posed)
+
+    skeleton = _skeleton_info(bindings[0][1], canon, skel_rest_l2w, world, tcs)
+    return _finish(meshes_data, stage, path, times, rest_chunks, frame_chunks, skeleton)
+
+
+def _blend_shape_setup(skin_q, mesh_prim):
+    """A function ``apply(points: Vt.Vec3fArray, anim_weights)`` deforming points
+    in place by the mesh's blend shapes, or None when it has none."""
+    from pxr import UsdSkel
+
+    if not skin_q.HasBlendShapes():
+        return None
+    bs_query = UsdSkel.BlendShapeQuery(UsdSkel.BindingAPI(mesh_prim))
+    if not bs_query or bs_query.GetNumBlendShapes() == 0:
+        return None
+    mapper = skin_q.GetBlendShapeMapper()
+    point_indices = bs_query.ComputeBlendShapePointIndices()
+    offsets = bs_query.ComputeSubShapePointOffsets()
+
+    def apply(points, anim_weights):
+        if anim_weights is None or len(anim_weights) == 0:
+            return
+        weights = mapper.Remap(anim_weights) if mapper is not None else anim_weights
+        sub_w, bs_idx, sub_idx = bs_query.ComputeSubShapeWeights(weights)
+        bs_query.ComputeDeformedPoints(sub_w, bs_idx, sub_idx, point_indices, offsets, points)
+
+    return apply
+
+
+def _skeleton_info(skel_q, canon, skel_rest_l2w, world, tcs) -> Skeleton:
+    """Joint names, parents, bind and per-frame transforms (canonical frame)."""
+    key = str(skel_q.GetSkeleton().GetPrim().GetPath())
+    names = [str(j) for j in skel_q.GetJointOrder()]
+    parents = np.asarray(skel_q.GetTopology().GetParentIndices(), dtype=np.int64)
+    bind = skel_q.GetSkeleton().GetBindTransformsAttr().Get()
+    if bind is not None and len(bind) == len(names):
+        bind_world = canon @ skel_rest_l2w[key] @ stage_mod.gf_array_to_np(bind)
+    else:
+        bind_world = np.tile(canon @ skel_rest_l2w[key], (len(names), 1, 1))
+    per_frame = np.stack(
+        [stage_mod.gf_array_to_np(skel_q.ComputeJointSkelTransforms(t)) for t in tcs]
+    )  # (T, J, 4, 4), skeleton space
+    joint_world = (canon @ world[key])[:, None] @ per_frame
+    return Skeleton(joint_names=names, parents=parents, bind_world=bind_world, world=joint_world)
+
+
+def _read_point_cache(stage, prim, frames, label):
+    from pxr import Usd, UsdGeom
+
+    path = str(prim.GetPath())
+    mesh_prims = _mesh_prims(prim)
+    if not mesh_prims:
+        raise bad_input("source is not a Mesh and has no Mesh prims under it", label, path)
+    avail = []
+    for m in mesh_prims:
+        avail += list(UsdGeom.Mesh(m).GetPointsAttr().GetTimeSamples())
+        avail += _xform_time_samples(m)
+    if len(set(avail)) < 2:
+        raise bad_input(
+            "source has no animation (no time-sampled points or transforms)", label, path
+        )
+    times = stage_mod.frame_times(stage, avail, frames)
+    tcs = [Usd.TimeCode(float(t)) for t in times]
+    canon = stage_mod.canonical_matrix(stage)
+    t_rest = stage_mod.rest_time(stage)
+    world = _world_matrices(mesh_prims, times)
+    meshes_data, rest_chunks, frame_chunks = [], [], []
+    for m in mesh_prims:
+        mp = str(m.GetPath())
+        mesh = UsdGeom.Mesh(m)
+        attr = mesh.GetPointsAttr()
+        rest_local = points_at(attr, t_rest)
+        if rest_local is None or len(rest_local) == 0:
+            raise bad_input("mesh has no points (empty mesh)", label, mp)
+        check_finite(rest_local, label, mp)
+        n = len(rest_local)
+        faces, _ = mesh_topology(mesh, n, t_rest, label)
+        posed = np.empty((len(tcs), n, 3))
+        for i, t in enumerate(tcs):
+            p = points_at(attr, t)
+            if p is None or len(p) != n:
+                raise bad_input(
+                    f"point count changes over time (at {times[i]:g}: "
+                    f"{0 if p is None else len(p)} != {n})",
+                    label,
+                    mp,
+                )
+            posed[i] = p
+        posed = _apply(canon @ world[mp], posed)
+        check_finite(posed, label, mp, "posed points")
+        local_to_c = canon @ _local_to_world(m, t_rest)
+        meshes_data.append((mp, local_to_c, faces))
+        rest_chunks.append(_apply(local_to_c, rest_local))
+        frame_chunks.append(posed)
+    return _finish(meshes_data, stage, path, times, rest_chunks, frame_chunks, None)

@@ -1,0 +1,220 @@
+"""Opening stages, the canonical frame and frame selection.
+
+The *canonical frame* (see :mod:`hmc_usd.structures`) is the stage's world
+space converted to Y-up and metres.  Every reader multiplies USD world-space
+points by :func:`canonical_matrix` so later stages never look at
+``metersPerUnit`` or ``upAxis`` again.
+
+Gf matrices are row-vector (``p' = p @ M``); everything returned here is
+column-vector (``p' = M[:3, :3] @ p + M[:3, 3]``): :func:`gf_to_np` converts.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+
+import numpy as np
+
+from ..errors import bad_input
+
+#: UsdGeom's fallback when ``metersPerUnit`` is not authored (centimetres).
+DEFAULT_METERS_PER_UNIT = 0.01
+
+# Z-up → Y-up: rotate −90° about X, i.e. (x, y, z) → (x, z, −y).
+_Z_TO_Y = np.array(
+    [[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+)
+
+
+def open_stage(path):
+    """Open a USD stage for reading.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        ``.usd``, ``.usda``, ``.usdc`` or ``.usdz`` file.
+
+    Returns
+    -------
+    Usd.Stage
+
+    Raises
+    ------
+    BadInputError
+        One line naming the file when it is missing, unreadable or not USD.
+    """
+    from pxr import Sdf, Tf, Usd
+
+    from . import schema
+
+    schema.register()  # must precede the first stage opened in the process
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise bad_input("file not found", path)
+    if os.path.isdir(path):
+        raise bad_input("is a directory, not a USD file", path)
+    if not os.access(path, os.R_OK):
+        raise bad_input("file is not readable", path)
+    if not Sdf.FileFormat.FindByExtension(os.path.splitext(path)[1].lstrip(".") or "none"):
+        raise bad_input("not a USD file (unknown extension)", path)
+    try:
+        stage = Usd.Stage.Open(path)
+    except Tf.ErrorException as exc:
+        first = str(exc).strip().splitlines()
+        detail = first[-1].strip() if first else "parse error"
+        raise bad_input(f"cannot open as USD: {detail}", path) from None
+    if stage is None:
+        raise bad_input("cannot open as USD", path)
+    return stage
+
+
+def stage_label(stage) -> str:
+    """The root layer's file path (for error messages), or its identifier."""
+    layer = stage.GetRootLayer()
+    return layer.realPath or layer.identifier
+
+
+def gf_to_np(matrix) -> np.ndarray:
+    """Gf.Matrix4d (row-vector) → (4, 4) float64 column-vector matrix."""
+    return np.array(matrix, dtype=np.float64).reshape(4, 4).T
+
+
+def gf_array_to_np(matrices) -> np.ndarray:
+    """Vt.Matrix4dArray (row-vector) → (N, 4, 4) float64 column-vector matrices."""
+    m = np.array(matrices, dtype=np.float64).reshape(-1, 4, 4)
+    return np.ascontiguousarray(m.transpose(0, 2, 1))
+
+
+def meters_per_unit(stage) -> float:
+    """``metersPerUnit`` of the root layer (0.01 when unauthored, as UsdGeom defines)."""
+    from pxr import UsdGeom
+
+    if not stage.HasAuthoredMetadata(UsdGeom.Tokens.metersPerUnit):
+        return DEFAULT_METERS_PER_UNIT
+    return float(UsdGeom.GetStageMetersPerUnit(stage))
+
+
+def up_axis(stage) -> str:
+    """``"Y"`` or ``"Z"`` (UsdGeom's fallback when unauthored)."""
+    from pxr import UsdGeom
+
+    return str(UsdGeom.GetStageUpAxis(stage))
+
+
+def canonical_matrix(stage) -> np.ndarray:
+    """Stage world → canonical frame (Y-up, metres).
+
+    Returns
+    -------
+    (4, 4) float64
+        Column-vector transform ``R_up · s`` with ``s = metersPerUnit`` and
+        ``R_up`` the −90° rotation about X for Z-up stages (identity for Y-up).
+    """
+    m = np.eye(4)
+    m[:3, :3] *= meters_per_unit(stage)
+    if up_axis(stage) == "Z":
+        m = _Z_TO_Y @ m
+    return m
+
+
+def rest_time(stage):
+    """The time code rest poses are read at: the stage's start time code when a
+    range is authored, else ``Usd.TimeCode.Default()``."""
+    from pxr import Usd
+
+    if stage.HasAuthoredTimeCodeRange():
+        return Usd.TimeCode(stage.GetStartTimeCode())
+    return Usd.TimeCode.Default()
+
+
+_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_FRAMES_RE = re.compile(rf"^\s*({_NUM})\s*(?::\s*({_NUM})\s*(?::\s*({_NUM})\s*)?)?$")
+
+
+def parse_frames(spec: str) -> tuple[float, float, float]:
+    """Parse ``"A:B[:step]"`` (inclusive; a single ``"A"`` means ``A:A``).
+
+    Returns
+    -------
+    (start, end, step) : tuple of float
+
+    Raises
+    ------
+    BadInputError
+        Malformed text, ``B < A`` or ``step <= 0``.
+    """
+    m = _FRAMES_RE.match(str(spec))
+    if not m:
+        raise bad_input(f"--frames must be A:B or A:B:step (time codes), got {spec!r}")
+    start = float(m.group(1))
+    end = float(m.group(2)) if m.group(2) is not None else start
+    step = float(m.group(3)) if m.group(3) is not None else 1.0
+    if end < start:
+        raise bad_input(f"--frames end {end:g} is before start {start:g} in {spec!r}")
+    if step <= 0:
+        raise bad_input(f"--frames step must be > 0, got {step:g} in {spec!r}")
+    return start, end, step
+
+
+def _arange_inclusive(start: float, end: float, step: float) -> np.ndarray:
+    n = int(np.floor((end - start) / step + 1e-9)) + 1
+    return start + step * np.arange(max(n, 1), dtype=np.float64)
+
+
+def frame_times(stage, available_times, frames=None) -> np.ndarray:
+    """Choose the USD time codes to read.
+
+    Parameters
+    ----------
+    stage : Usd.Stage
+    available_times : (N,) float
+        Time samples of the animation (joint transforms, blend-shape weights,
+        points, xforms).  Empty means "static".
+    frames : str or (start, end, step) or None
+        User selection (``--frames``).  ``None`` → the stage's authored
+        ``startTimeCode..endTimeCode`` at step 1, clamped to the animation's
+        sample range (if they do not overlap, the animation's range); without an
+        authored stage range, the animation's range.
+
+    Returns
+    -------
+    times : (T,) float64, T >= 1, increasing.
+
+    Raises
+    ------
+    BadInputError
+        When the selection starts or ends outside both the stage range and
+        the animation's sample range (nothing there to read).
+    """
+    avail = np.unique(np.asarray(available_times, dtype=np.float64).ravel())
+    has_range = stage.HasAuthoredTimeCodeRange()
+    s_lo, s_hi = float(stage.GetStartTimeCode()), float(stage.GetEndTimeCode())
+    if frames is None:
+        if avail.size == 0:
+            return np.array([s_lo if has_range else 0.0])
+        a_lo, a_hi = float(avail[0]), float(avail[-1])
+        lo, hi = (max(s_lo, a_lo), min(s_hi, a_hi)) if has_range else (a_lo, a_hi)
+        if lo > hi:  # stage range and animation do not overlap: trust the animation
+            lo, hi = a_lo, a_hi
+        return _arange_inclusive(lo, hi, 1.0)
+
+    start, end, step = parse_frames(frames) if isinstance(frames, str) else map(float, frames)
+    if end < start or step <= 0:
+        raise bad_input(f"frames must satisfy start <= end and step > 0, got {start:g}:{end:g}:{step:g}")
+    lows, highs = [], []
+    if has_range:
+        lows.append(s_lo)
+        highs.append(s_hi)
+    if avail.size:
+        lows.append(float(avail[0]))
+        highs.append(float(avail[-1]))
+    if lows:
+        lo, hi = min(lows), max(highs)
+        eps = 1e-6 * max(1.0, abs(lo), abs(hi))
+        if start < lo - eps or end > hi + eps:
+            raise bad_input(
+                f"frames {start:g}:{end:g} outside the stage/animation range {lo:g}:{hi:g}",
+                stage_label(stage),
+            )
+    return _arange_inclusive(start, end, step)
