@@ -135,12 +135,13 @@ class NNTransfer(Method):
         w = (a @ membership).toarray()
         w = _keep_top(w, self.influences)
         w /= w.sum(axis=1, keepdims=True)
+        w32 = _round_rows_to_one(w)
         return {
             "source_norm": ns,
             "target_norm": nt,
             "labels": labels,
             "membership": membership,
-            "part_weights": w.astype(np.float32),
+            "part_weights": w32,
             "face_index": face,
             "barycentric": bary,
             "flipped": int(flipped),
@@ -357,6 +358,20 @@ def _soft_membership(graph, labels, count, blend) -> sp.csr_matrix:
     m = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, count))
     m.eliminate_zeros()
     return m
+
+
+def _round_rows_to_one(w):
+    """float32 copy of row-stochastic ``w`` whose rows sum to 1 as closely as float32 allows.
+
+    The rounding residual goes to each row's largest entry, so the translation
+    part of the blend (``Σ_j w_ij t_j``) is not shrunk by float32 rounding.
+    """
+    w32 = w.astype(np.float32)
+    rows = np.arange(len(w))
+    top = w32.argmax(axis=1)
+    residual = 1.0 - w32.astype(np.float64).sum(axis=1)
+    w32[rows, top] = (w32[rows, top].astype(np.float64) + residual).astype(np.float32)
+    return w32
 
 
 def _keep_top(w, k):
