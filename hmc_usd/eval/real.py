@@ -1,0 +1,126 @@
+"""The ``real`` test set: glTF characters converted to UsdSkel (``../shared/data/real``).
+
+Layout expected under ``DATA/real``: ``<Name>.usda`` (SkelRoot ``/World/<Name>``,
+animated) and ``<Name>_target.usda`` (the same meshes, unrigged, bind pose, at
+``/World/<Name>_Target``, same mesh names and vertex order).
+
+Tasks (every stage is composed in memory from those files, like the shot
+stages in ``DATA/stages``):
+
+* ``rec.`` on every character S: S → ``S_Target``; GT = S's frames skinned by UsdSkel.
+* ``cyc.`` on every character S: S → ``T_Target`` → ``S_Target`` with T = :data:`CYCLE_PARTNER`;
+  GT = S's frames.
+* ``ret.`` for the pairs in :data:`RET_PAIRS` (CesiumMan ↔ RiggedFigure):
+  GT = T's own skeleton posed by world-space rotation transfer from S
+  (:func:`hmc_usd.eval.skel_gt.world_rotation_transfer`, joints matched by
+  order — the two hierarchies are identical, the names differ) and skinned
+  with T's own weights; good to ~2 % of height (the data README).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from .tasks import Task, compose_stage, reorder_to_target
+
+#: Characters used when present.
+CHARACTERS = ("CesiumMan", "RiggedFigure", "RiggedSimple")
+#: S → T pairs with a rotation-transfer ground truth.
+RET_PAIRS = (("CesiumMan", "RiggedFigure"), ("RiggedFigure", "CesiumMan"))
+#: The intermediate character T of each S's cycle S → T → S.
+CYCLE_PARTNER = {"CesiumMan": "RiggedFigure", "RiggedFigure": "CesiumMan", "RiggedSimple": "CesiumMan"}
+
+
+def _files(real: Path, name: str):
+    return real / f"{name}.usda", real / f"{name}_target.usda"
+
+
+def available_characters(real) -> list:
+    """Characters of :data:`CHARACTERS` with both files present under ``real``."""
+    real = Path(real)
+    return [n for n in CHARACTERS if all(p.is_file() for p in _files(real, n))]
+
+
+@lru_cache(maxsize=16)
+def _skinned(path: str, prim: str, times: tuple):
+    from ..usd.stage import open_stage
+    from .skel_gt import load_skinned
+
+    stage = open_stage(path)
+    return load_skinned(stage, prim, np.array(times) if times else None)
+
+
+def _self_gt(real: Path, name: str):
+    """GT for rec./cyc.: S's own frames from UsdSkel, in the S_Target's vertex order."""
+
+    def gt(times, target):
+        char = _skinned(str(_files(real, name)[0]), f"/World/{name}", tuple(float(t) for t in times))
+        return reorder_to_target(char.frames, char.mesh_names, char.mesh_ranges, target)
+
+    return gt
+
+
+def _transfer_gt(real: Path, src: str, tgt: str):
+    """GT for ret.: T's skeleton posed by world-rotation transfer of S's motion, T's skin."""
+    from .skel_gt import skin, world_rotation_transfer
+
+    def gt(times, target):
+        key = tuple(float(t) for t in times)
+        s = _skinned(str(_files(real, src)[0]), f"/World/{src}", key)
+        t = _skinned(str(_files(real, tgt)[0]), f"/World/{tgt}", key[:1])
+        posed = skin(t, world_rotation_transfer(s, t))
+        return reorder_to_target(posed, t.mesh_names, t.mesh_ranges, target)
+
+    return gt
+
+
+def real_tasks(data_root, kinds=("ret", "rec", "cyc"), frames=None) -> list:
+    """The ``real`` set's tasks for the characters present under ``data_root/real``.
+
+    Parameters
+    ----------
+    data_root : str or Path
+        The shared data folder (holding ``real/``).
+    kinds : iterable of str
+        Which of ``ret``, ``rec``, ``cyc`` to build.
+    frames : optional ``--frames`` selection applied to every task.
+
+    Returns
+    -------
+    list[Task] (empty when the folder or characters are absent).
+    """
+    real = Path(data_root) / "real"
+    names = available_characters(real) if real.is_dir() else []
+    tasks = []
+    for s in names:
+        src_file, s_target = _files(real, s)
+        if "rec" in kinds:
+            tasks.append(Task(
+                set="real", kind="rec", name=f"{s}→{s}",
+                stage=lambda a=s_target, b=src_file: compose_stage([a, b]),
+                source=f"/World/{s}", target=f"/World/{s}_Target",
+                ground_truth=_self_gt(real, s), frames=frames,
+            ))
+        partner = CYCLE_PARTNER.get(s)
+        if "cyc" in kinds and partner in names:
+            t_target = _files(real, partner)[1]
+            tasks.append(Task(
+                set="real", kind="cyc", name=f"{s}→{partner}→{s}",
+                stage=lambda a=s_target, b=t_target, c=src_file: compose_stage([a, b, c]),
+                source=f"/World/{s}", via=f"/World/{partner}_Target", target=f"/World/{s}_Target",
+                ground_truth=_self_gt(real, s), frames=frames,
+            ))
+    if "ret" in kinds:
+        for s, t in RET_PAIRS:
+            if s in names and t in names:
+                tasks.append(Task(
+                    set="real", kind="ret", name=f"{s}→{t}",
+                    stage=lambda a=_files(real, t)[1], b=_files(real, s)[0]: compose_stage([a, b]),
+                    source=f"/World/{s}", target=f"/World/{t}_Target",
+                    ground_truth=_transfer_gt(real, s, t), frames=frames,
+                ))
+    order = {"ret": 0, "rec": 1, "cyc": 2}
+    return sorted(tasks, key=lambda k: order[k.kind])
