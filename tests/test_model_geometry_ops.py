@@ -1,0 +1,170 @@
+"""Kabsch, LBS, graph conv and sparse-op checks for hmc_usd.model (torch)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import torch
+from scipy.spatial.transform import Rotation
+
+from hmc_usd.model.graph_conv import EdgeConvMax, MeanGraphConv, edge_index, mean_graph_conv_naive
+from hmc_usd.model.graph_tensors import GraphLevel, LevelData, SparseOp, build_levels, mean_aggregation
+from hmc_usd.model.lbs import lbs, lbs_naive
+from hmc_usd.model.part_transforms import (
+    compose,
+    matrix_to_rotation_6d,
+    rotation_6d_to_matrix,
+    weighted_kabsch,
+)
+from hmc_usd.model.toy import face_graph, toy_character, tube
+
+
+def _level(n_around=8, n_height=6, copies=1, radius=0.15):
+    chars = []
+    for i in range(copies):
+        v, f = tube(n_around, n_height + i, radius * (1 + 0.3 * i))
+        chars.append(LevelData(v, f, face_graph(f, len(v))))
+    return GraphLevel(chars, dtype=torch.float64)
+
+
+def test_kabsch_recovers_known_rotations_and_translations():
+    lev = _level(copies=2)
+    rng = np.random.default_rng(0)
+    p = 3
+    # One-hot parts: random vertex → part assignment, each part rigidly moved.
+    labels = rng.integers(0, p, lev.n_vertices)
+    w = torch.nn.functional.one_hot(torch.from_numpy(labels), p).double()
+    rots = Rotation.random(2 * 2 * p, random_state=1).as_matrix().reshape(2, 2, p, 3, 3)
+    trans = rng.normal(size=(2, 2, p, 3))
+    rest = lev.rest
+    posed = torch.zeros(2, lev.n_vertices, 3, dtype=torch.float64)
+    for b in range(2):
+        for i in range(lev.n_vertices):
+            s, j = int(lev.seg_id[i]), labels[i]
+            posed[b, i] = torch.from_numpy(rots[b, s, j] @ rest[i].numpy() + trans[b, s, j])
+    r, c_rest, c_posed = weighted_kabsch(rest, posed, w, lev)
+    assert r.shape == (2, 2, p, 3, 3) and c_rest.shape == (2, p, 3) and c_posed.shape == (2, 2, p, 3)
+    np.testing.assert_allclose(r.numpy(), rots, atol=1e-9)
+    # centroid moves like a point under the part's rigid motion
+    expect = np.einsum("bsjxy,sjy->bsjx", rots, c_rest.numpy()) + trans
+    np.testing.assert_allclose(c_posed.numpy(), expect, atol=1e-9)
+
+
+def test_kabsch_never_returns_a_reflection():
+    lev = _level()
+    rest = lev.rest
+    w = torch.ones(lev.n_vertices, 1, dtype=torch.float64)
+    # A mirror image: the best orthogonal map is a reflection; Kabsch must give det = +1.
+    mirror = rest * torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64)
+    noisy = mirror[None] + 0.01 * torch.randn(4, *rest.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    r, _, _ = weighted_kabsch(rest, noisy, w, lev)
+    det = torch.linalg.det(r)
+    np.testing.assert_allclose(det.numpy(), 1.0, atol=1e-9)
+    np.testing.assert_allclose((r.transpose(-1, -2) @ r).numpy(), np.broadcast_to(np.eye(3), r.shape), atol=1e-9)
+
+
+def test_kabsch_soft_weights_match_rigid_motion_and_empty_parts_are_identity():
+    lev = _level()
+    rest = lev.rest
+    rng = np.random.default_rng(3)
+    w = torch.from_numpy(rng.random((lev.n_vertices, 3)))
+    w[:, 2] = 0.0  # an empty part
+    rot = Rotation.from_rotvec([0.3, -1.2, 0.5]).as_matrix()
+    posed = (rest @ torch.from_numpy(rot).T + torch.tensor([0.1, 0.2, -0.3], dtype=torch.float64))[None]
+    r, _, _ = weighted_kabsch(rest, posed, w, lev)
+    np.testing.assert_allclose(r[0, 0, 0].numpy(), rot, atol=1e-9)
+    np.testing.assert_allclose(r[0, 0, 1].numpy(), rot, atol=1e-9)
+    np.testing.assert_allclose(r[0, 0, 2].numpy(), np.eye(3), atol=1e-12)
+
+
+def test_rotation_6d_roundtrip_and_orthonormal():
+    rots = torch.from_numpy(Rotation.random(50, random_state=2).as_matrix())
+    np.testing.assert_allclose(rotation_6d_to_matrix(matrix_to_rotation_6d(rots)).numpy(), rots.numpy(), atol=1e-12)
+    r = rotation_6d_to_matrix(torch.randn(100, 6, dtype=torch.float64))
+    np.testing.assert_allclose(torch.linalg.det(r).numpy(), 1.0, atol=1e-9)
+
+
+def test_lbs_one_hot_weights_equal_the_rigid_motion():
+    lev = _level()
+    rest = lev.rest
+    p = 4
+    w = torch.zeros(lev.n_vertices, p, dtype=torch.float64)
+    w[:, 2] = 1.0
+    rot = torch.from_numpy(Rotation.random(3 * p, random_state=4).as_matrix()).reshape(3, 1, p, 3, 3)
+    c = torch.randn(1, p, 3, dtype=torch.float64)
+    t = torch.randn(3, 1, p, 3, dtype=torch.float64)
+    m = compose(rot, c.expand(3, 1, p, 3), t)
+    out = lbs(rest, w, m, lev)
+    for b in range(3):
+        expect = (rest - c[0, 2]) @ rot[b, 0, 2].T + c[0, 2] + t[b, 0, 2]
+        np.testing.assert_allclose(out[b].numpy(), expect.numpy(), atol=1e-12)
+
+
+@pytest.mark.parametrize("copies,batch,handles", [(1, 1, 1), (1, 3, 5), (2, 2, 4), (3, 1, 2)])
+def test_lbs_matches_naive_loop(copies, batch, handles):
+    lev = _level(n_around=5, n_height=4, copies=copies)
+    g = torch.Generator().manual_seed(copies * 10 + handles)
+    w = torch.rand(lev.n_vertices, handles, dtype=torch.float64, generator=g)
+    w = w / w.sum(1, keepdim=True)
+    m = torch.randn(batch, copies, handles, 4, 4, dtype=torch.float64, generator=g)
+    rest = lev.rest
+    np.testing.assert_allclose(lbs(rest, w, m, lev).numpy(), lbs_naive(rest, w, m, lev.seg_id).numpy(), atol=1e-10)
+    # batched rest positions too
+    rest_b = rest[None] + torch.randn(batch, *rest.shape, dtype=torch.float64, generator=g)
+    np.testing.assert_allclose(lbs(rest_b, w, m, lev).numpy(), lbs_naive(rest_b, w, m, lev.seg_id).numpy(), atol=1e-10)
+
+
+def test_mean_graph_conv_matches_naive_and_batches():
+    v, f = tube(6, 5)
+    g = face_graph(f, len(v))
+    g = g.tolil()
+    g[0, 0] = 1.0  # a self loop in the input graph must be ignored
+    g = g.tocsr()
+    adj = SparseOp(mean_aggregation(g), torch.float64)
+    torch.manual_seed(0)
+    for c_in, c_out in [(6, 16), (16, 4)]:
+        conv = MeanGraphConv(c_in, c_out).double()
+        x = torch.randn(3, len(v), c_in, dtype=torch.float64)
+        out = conv(x, adj)
+        nb = [sorted(set(g[i].indices) - {i}) for i in range(len(v))]
+        for b in range(3):
+            ref = mean_graph_conv_naive(x[b], nb, conv.self_lin.weight, conv.self_lin.bias, conv.nbr_lin.weight)
+            np.testing.assert_allclose(out[b].detach().numpy(), ref.detach().numpy(), atol=1e-10)
+
+
+def test_sparse_op_gradient_matches_dense():
+    m = sp.random(7, 5, density=0.4, random_state=0, format="csr")
+    op = SparseOp(m, torch.float64)
+    x = torch.randn(2, 5, 3, dtype=torch.float64, requires_grad=True)
+    torch.autograd.gradcheck(lambda t: op @ t, (x,))
+    np.testing.assert_allclose((op @ x).detach().numpy(), (op.dense() @ x).detach().numpy(), atol=1e-12)
+
+
+def test_edgeconv_max_matches_naive():
+    v, f = tube(5, 4)
+    g = face_graph(f, len(v))
+    conv = EdgeConvMax(3, 4).double()
+    x = torch.randn(2, len(v), 3, dtype=torch.float64)
+    out = conv(x, edge_index(g))
+    for b in range(2):
+        for i in range(len(v)):
+            nb = list(g[i].indices) + [i]
+            msg = torch.relu(conv.lin(torch.cat([x[b, i].expand(len(nb), 3), x[b, nb] - x[b, i]], -1)))
+            np.testing.assert_allclose(out[b, i].detach().numpy(), msg.max(0).values.detach().numpy(), atol=1e-12)
+
+
+def test_build_levels_packs_and_checks_shapes():
+    chars = [toy_character(((8, 6), (6, 4))), toy_character(((9, 7), (5, 4)), radius=0.2)]
+    levels = build_levels(chars)
+    assert levels[0].n_segments == 2 and levels[0].a_inv.shape == (levels[0].n_vertices, levels[1].n_vertices)
+    assert levels[1].a_inv is None
+    assert (levels[0].offsets.diff() == torch.tensor([8 * 6 + 2, 9 * 7 + 2])).all()
+    # block-diagonal: no aggregation crosses characters
+    adj = levels[0].adj.scipy.tocoo()
+    seg = levels[0].seg_id.numpy()
+    assert (seg[adj.row] == seg[adj.col]).all()
+    with pytest.raises(ValueError, match="A_inv"):
+        build_levels([[LevelData(chars[0][0].vertices, chars[0][0].faces, chars[0][0].graph, a_inv=sp.csr_matrix((50, 3)))] + chars[0][1:]])
+    with pytest.raises(ValueError, match="levels"):
+        build_levels([chars[0], chars[1][:1]])
