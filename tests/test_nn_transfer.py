@@ -62,7 +62,8 @@ def test_output_contract_and_rig_consistency():
     # A different target: the tube bent slightly and made thicker.
     target = v * [1.3, 1.0, 1.3] + [0.0, 0.0, 0.05 * np.sin(3 * v[:, 1]).mean()]
     calls = []
-    out = NNTransfer(parts=10, influences=4).retarget(v, f, frames, target, f, progress=lambda d, t: calls.append((d, t)))
+    method = NNTransfer(parts=10, influences=4)
+    out = method.retarget(v, f, frames, target, f, progress=lambda d, t: calls.append((d, t)))
     p = out.part_weights.shape[1]
     assert out.points.shape == (9, len(v), 3) and out.points.dtype == np.float64
     assert out.part_weights.shape == (len(v), p) and out.part_weights.dtype == np.float32

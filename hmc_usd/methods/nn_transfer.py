@@ -36,6 +36,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import BadInputError
 from ..geometry.kabsch import rigid_to_matrix, rotation_from_covariance
+from ..geometry.lbs import lbs
 from ..geometry.normalize import Normalization
 from ..geometry.proximity import closest_points, point_triangle
 from ..structures import MethodOutput
@@ -181,7 +182,7 @@ class NNTransfer(Method):
             sl = slice(start, min(start + chunk, t_count))
             m_norm = fitter.transforms(ns.apply(frames[sl]))  # (Tc, P, 4, 4), normalised space
             transforms[sl] = nt.invert_transforms(m_norm)
-            points[sl] = _skin(xt, w_sparse, transforms[sl])
+            points[sl] = lbs(xt, w_sparse, transforms[sl])
             if progress:
                 progress(sl.stop, t_count)
         if t_count == 0 and progress:
@@ -266,10 +267,10 @@ def _surface_graph(v, f) -> sp.csr_matrix:
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     # Weld coincident vertices (split normals/UVs): zero-length seam edges.
     key = np.round(v / _WELD).astype(np.int64)
-    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
-    rep = first[inverse.ravel()]
-    dup = np.flatnonzero(rep != np.arange(n))
-    e = np.concatenate([e, np.c_[dup, rep[dup]]])
+    order = np.lexsort(key.T[::-1])
+    same = np.all(key[order[1:]] == key[order[:-1]], axis=1)
+    # Link each vertex to the previous one of its run of equal positions.
+    e = np.concatenate([e, np.c_[order[1:][same], order[:-1][same]]])
     g = _edge_matrix(v, e, n)
     n_comp, comp = connected_components(g, directed=False)
     if n_comp > 1:
@@ -281,7 +282,7 @@ def _surface_graph(v, f) -> sp.csr_matrix:
         dist, idx = tree.query(v[others])
         # Shortest link per loose piece.
         order = np.lexsort((dist, comp[others]))
-        pieces, start = np.unique(comp[others][order], return_index=True)
+        _, start = np.unique(comp[others][order], return_index=True)
         pick = order[start]
         bridges = np.c_[others[pick], main_ids[idx[pick]]]
         g = _edge_matrix(v, np.concatenate([e, bridges]), n)
@@ -290,7 +291,10 @@ def _surface_graph(v, f) -> sp.csr_matrix:
 
 def _edge_matrix(v, e, n):
     e = np.sort(e, axis=1)
-    e = np.unique(e[e[:, 0] != e[:, 1]], axis=0)  # one entry per undirected edge
+    e = e[e[:, 0] != e[:, 1]]
+    # One entry per undirected edge (a 1-D key: np.unique(axis=0) is ~40x slower).
+    e = np.unique(e[:, 0] * np.int64(n) + e[:, 1])
+    e = np.c_[e // n, e % n]
     length = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
     # csgraph ignores zero entries: keep seam edges as tiny positive lengths.
     length = np.maximum(length, 1e-12)
@@ -417,16 +421,3 @@ class _PartFitter:
         r = rotation_from_covariance(h)
         t = c_posed - np.einsum("tpab,pb->tpa", r, self.c_rest)
         return rigid_to_matrix(r, t)
-
-
-def _skin(rest, weights, transforms):
-    """LBS like :func:`hmc_usd.geometry.lbs.lbs` for a chunk of frames in one sparse product.
-
-    rest (V, 3); weights (V, P) CSR; transforms (Tc, P, 4, 4) → (Tc, V, 3).
-    """
-    tc, p_count = transforms.shape[:2]
-    m = np.ascontiguousarray(transforms[:, :, :3, :].transpose(1, 0, 2, 3)).reshape(p_count, tc * 12)
-    blended = (weights @ m).reshape(len(rest), tc, 3, 4)
-    out = np.einsum("vtab,vb->tva", blended[..., :3], rest)
-    out += blended[..., 3].transpose(1, 0, 2)
-    return out
