@@ -147,10 +147,20 @@ def check_finite(points: np.ndarray, label, prim_path, what="points") -> None:
 
 
 def _apply(matrices: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Column-vector transforms: (4, 4) @ (N, 3) or (T, 4, 4) @ (T, N, 3)."""
-    if matrices.ndim == 2:
-        return points @ matrices[:3, :3].T + matrices[:3, 3]
-    return np.einsum("tij,tvj->tvi", matrices[:, :3, :3], points) + matrices[:, None, :3, 3]
+    """Column-vector transforms: (4, 4) @ (N, 3) or (T, 4, 4) @ (T, N, 3).
+
+    May return ``points`` itself when the transform is the identity.
+    """
+    m = np.asarray(matrices, dtype=np.float64)
+    if m.ndim == 3 and np.all(m == m[:1]):  # static transform: one big matmul
+        m = m[0]
+    if m.ndim == 2:
+        if np.array_equal(m, np.eye(4)):
+            return points
+        return points @ m[:3, :3].T + m[:3, 3]
+    out = np.matmul(points, m[:, :3, :3].transpose(0, 2, 1))
+    out += m[:, None, :3, 3]
+    return out
 
 
 def _xform_time_samples(prim) -> list:
@@ -296,10 +306,10 @@ def _finish(meshes_data, stage, prim_path, times, rest_chunks, frame_chunks, ske
         fstart += len(f)
     return SourceAnimation(
         prim_path=prim_path,
-        rest_vertices=np.concatenate(rest_chunks, axis=0),
+        rest_vertices=np.concatenate(rest_chunks, axis=0),  # (V, 3)
         faces=np.concatenate(faces, axis=0).astype(np.int64),
         times=np.asarray(times, dtype=np.float64),
-        frames=np.concatenate(frame_chunks, axis=1),
+        frames=frame_chunks[0] if len(frame_chunks) == 1 else np.concatenate(frame_chunks, axis=1),
         meshes=ranges,
         skeleton=skeleton,
         time_codes_per_second=float(stage.GetTimeCodesPerSecond()),
@@ -490,9 +500,20 @@ def _read_point_cache(stage, prim, frames, label):
     mesh_prims = _mesh_prims(prim)
     if not mesh_prims:
         raise bad_input("source is not a Mesh and has no Mesh prims under it", label, path)
-    avail = []
+    canon = stage_mod.canonical_matrix(stage)
+    t_rest = stage_mod.rest_time(stage)
+    # validate every mesh first: an empty or broken mesh is the clearer error
+    rests, avail = [], []
     for m in mesh_prims:
-        avail += list(UsdGeom.Mesh(m).GetPointsAttr().GetTimeSamples())
+        mp = str(m.GetPath())
+        mesh = UsdGeom.Mesh(m)
+        rest_local = points_at(mesh.GetPointsAttr(), t_rest)
+        if rest_local is None or len(rest_local) == 0:
+            raise bad_input("mesh has no points (empty mesh)", label, mp)
+        check_finite(rest_local, label, mp)
+        faces, _ = mesh_topology(mesh, len(rest_local), t_rest, label)
+        rests.append((rest_local, faces))
+        avail += list(mesh.GetPointsAttr().GetTimeSamples())
         avail += _xform_time_samples(m)
     if len(set(avail)) < 2:
         raise bad_input(
@@ -500,20 +521,12 @@ def _read_point_cache(stage, prim, frames, label):
         )
     times = stage_mod.frame_times(stage, avail, frames)
     tcs = [Usd.TimeCode(float(t)) for t in times]
-    canon = stage_mod.canonical_matrix(stage)
-    t_rest = stage_mod.rest_time(stage)
     world = _world_matrices(mesh_prims, times)
     meshes_data, rest_chunks, frame_chunks = [], [], []
-    for m in mesh_prims:
+    for m, (rest_local, faces) in zip(mesh_prims, rests):
         mp = str(m.GetPath())
-        mesh = UsdGeom.Mesh(m)
-        attr = mesh.GetPointsAttr()
-        rest_local = points_at(attr, t_rest)
-        if rest_local is None or len(rest_local) == 0:
-            raise bad_input("mesh has no points (empty mesh)", label, mp)
-        check_finite(rest_local, label, mp)
+        attr = UsdGeom.Mesh(m).GetPointsAttr()
         n = len(rest_local)
-        faces, _ = mesh_topology(mesh, n, t_rest, label)
         posed = np.empty((len(tcs), n, 3))
         for i, t in enumerate(tcs):
             p = points_at(attr, t)
