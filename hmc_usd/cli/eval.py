@@ -1,0 +1,116 @@
+"""``hmc-usd eval``: PMD tables for methods × test sets (the paper's Table 1 shape)."""
+
+from __future__ import annotations
+
+import shlex
+from pathlib import Path
+
+import click
+
+from .options import quiet_opt
+
+
+def _split(value):
+    return [v.strip() for v in value.split(",") if v.strip()]
+
+
+def _command(methods, sets, kinds, data_root, case_dirs, frames, json_out, figure, bench) -> str:
+    """The canonical command line that reproduces this run (recorded in reports)."""
+    args = ["hmc-usd", "eval", "--methods", ",".join(methods), "--sets", ",".join(sets)]
+    if list(kinds) != ["ret", "rec", "cyc"]:
+        args += ["--tasks", ",".join(kinds)]
+    if data_root:
+        args += ["--data", str(data_root)]
+    for d in case_dirs:
+        args += ["--cases", str(d)]
+    if frames:
+        args += ["--frames", frames]
+    if json_out:
+        args += ["--json", str(json_out)]
+    if figure:
+        args += ["--figure", str(figure)]
+    if bench:
+        args += ["--update-benchmarks"] if str(bench) == "BENCHMARKS.md" else [f"--update-benchmarks={bench}"]
+    return " ".join(shlex.quote(a) for a in args)
+
+
+@click.command("eval")
+@click.option("--methods", default="hmc,nn-transfer,rest-pose", show_default=True,
+              help="Comma-separated method names (unavailable ones are skipped with a note).")
+@click.option("--sets", default="real,human,stylized", show_default=True,
+              help="Comma-separated test sets; absent sets are skipped with a note.")
+@click.option("--tasks", "kinds", default="ret,rec,cyc", show_default=True, help="Which tasks to run.")
+@click.option("--data", "data_root", type=click.Path(path_type=Path, file_okay=False), default=None,
+              help="Shared data folder (default: $HMC_SHARED_DATA or ../shared/data).")
+@click.option("--cases", "case_dirs", multiple=True, type=click.Path(path_type=Path, file_okay=False),
+              help="Extra test-case directory with a cases.json manifest (repeatable).")
+@click.option("--frames", default=None, metavar="A:B[:STEP]", help="Frame selection for the real set.")
+@click.option("--json", "json_out", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Write the full JSON report here ('-' for stdout).")
+@click.option("--markdown", is_flag=True, help="Also print the per-task table.")
+@click.option("--figure", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Write a PNG: a few frames, GT vs each method, coloured by error.")
+@click.option("--update-benchmarks", "bench", is_flag=False, flag_value="BENCHMARKS.md", default=None,
+              type=click.Path(path_type=Path, dir_okay=False),
+              help="Rewrite the '## Quality' section of BENCHMARKS.md (or the given file).")
+@quiet_opt
+def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, json_out, markdown, figure, bench, quiet):
+    """Score methods by PMD (×10⁻²) on ret./rec./cyc. tasks of the test sets.
+
+    \b
+    $ hmc-usd eval --methods nn-transfer,rest-pose --sets real
+    $ hmc-usd eval --json eval.json --figure eval.png --update-benchmarks
+    """
+    from ..errors import BadInputError
+    from ..eval import suite
+    from ..eval.tasks import KINDS
+
+    kinds = _split(kinds)
+    bad = [k for k in kinds if k not in KINDS]
+    if bad:
+        raise BadInputError(f"--tasks: unknown task {bad[0]!r}; choose from {', '.join(KINDS)}")
+    method_list, set_list = _split(methods), _split(sets)
+    if not method_list:
+        raise BadInputError("--methods: give at least one method")
+    command = _command(method_list, set_list, kinds, data_root, case_dirs, frames, json_out, figure, bench)
+    tasks, notes = suite.collect_tasks(set_list, data_root, case_dirs, kinds=kinds, frames=frames)
+    if not tasks:
+        for n in notes:
+            click.echo(f"note: {n}", err=True)
+        raise BadInputError("no evaluation tasks found (see the notes above)")
+
+    log = None if quiet else (lambda msg: click.echo(msg, err=True))
+    records, run_notes = suite.run_suite(method_list, tasks, progress=log, keep_arrays=figure is not None)
+    notes += run_notes
+    if not records:
+        for n in notes:
+            click.echo(f"note: {n}", err=True)
+        from ..errors import HmcError
+
+        raise HmcError("every evaluation run failed (see the notes above)")
+
+    report = suite.to_json(records, notes, command)
+    if json_out is not None and str(json_out) == "-":
+        click.echo(__import__("json").dumps(report, indent=2, sort_keys=True))
+    else:
+        if json_out is not None:
+            suite.write_json(json_out, report)
+        if not quiet:
+            click.echo("PMD ×10⁻² (lower is better)")
+            click.echo(suite.markdown_table(records, method_list))
+            if markdown:
+                click.echo("")
+                click.echo(suite.detail_table(records))
+        if not quiet:
+            for n in notes:
+                click.echo(f"note: {n}", err=True)
+    if figure is not None:
+        from ..eval.figure import error_figure
+
+        error_figure(records, figure, methods=method_list)
+        if not quiet:
+            click.echo(f"wrote {figure}", err=True)
+    if bench is not None:
+        suite.update_benchmarks(bench, suite.quality_section(records, notes, command, method_list))
+        if not quiet:
+            click.echo(f"updated the Quality section of {bench}", err=True)

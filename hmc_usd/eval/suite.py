@@ -1,0 +1,280 @@
+"""Run methods × test sets, aggregate PMD tables (the paper's Table 1 shape), report.
+
+Sets:
+
+* ``real`` — :mod:`hmc_usd.eval.real` on ``DATA/real``.
+* ``human``, ``stylized`` (or any name) — a test-case directory
+  (:mod:`hmc_usd.eval.cases`) at ``DATA/eval/<set>/cases.json``.
+
+``DATA`` is ``$HMC_SHARED_DATA`` or the first ``shared/data`` found next to
+the working directory or the repository.  Sets that are absent are skipped
+with a note.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .tasks import KINDS
+
+DEFAULT_METHODS = ("hmc", "nn-transfer", "rest-pose")
+DEFAULT_SETS = ("real", "human", "stylized")
+KIND_LABEL = {"ret": "ret.", "rec": "rec.", "cyc": "cyc."}
+
+
+def default_data_root() -> Path | None:
+    """``$HMC_SHARED_DATA``, else ``../shared/data`` from the cwd or the repository."""
+    env = os.environ.get("HMC_SHARED_DATA")
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve()
+    for base in [Path.cwd(), *Path.cwd().parents, *here.parents]:
+        cand = base / "shared" / "data"
+        if cand.is_dir():
+            return cand
+    return None
+
+
+def collect_tasks(sets, data_root=None, case_dirs=(), kinds=KINDS, frames=None):
+    """Build the tasks of the named sets.
+
+    Parameters
+    ----------
+    sets : iterable of str
+    data_root : Path, optional
+        Default :func:`default_data_root`.
+    case_dirs : iterable of Path
+        Extra test-case directories (their manifest names the set).
+    kinds : which tasks to keep.
+    frames : optional ``--frames`` selection for the real set.
+
+    Returns
+    -------
+    (tasks, notes) : list[Task], list[str] (why a set was skipped)
+    """
+    from .cases import MANIFEST, case_tasks
+    from .real import real_tasks
+
+    data_root = Path(data_root) if data_root else default_data_root()
+    tasks, notes = [], []
+    for s in sets:
+        if s == "real":
+            found = real_tasks(data_root, kinds=kinds, frames=frames) if data_root else []
+            if not found:
+                notes.append(f"set 'real' skipped: no characters under {data_root and data_root / 'real'}")
+            tasks += found
+            continue
+        d = data_root / "eval" / s if data_root else None
+        if d is None or not (d / MANIFEST).is_file():
+            notes.append(f"set '{s}' skipped: no {MANIFEST} at {d}")
+            continue
+        tasks += [t for t in case_tasks(d, set_name=s) if t.kind in kinds]
+    for d in case_dirs:
+        tasks += [t for t in case_tasks(Path(d)) if t.kind in kinds]
+    return tasks, notes
+
+
+def _method_available(name: str) -> str | None:
+    """None when ``name`` can be built, else the reason."""
+    from ..methods import get_method
+
+    try:
+        get_method(name)
+    except Exception as exc:  # a missing module, missing weights, unknown name
+        return f"{type(exc).__name__}: {exc}".splitlines()[0]
+    return None
+
+
+def run_suite(methods, tasks, progress=None, keep_arrays=False):
+    """Evaluate every method on every task.
+
+    Parameters
+    ----------
+    methods : iterable of str
+    tasks : list[Task]
+    progress : callable(str), optional
+        Called with a one-line message per finished run.
+    keep_arrays : bool
+        Keep ``_pred``/``_gt``/``_rest`` arrays in the records (for figures).
+
+    Returns
+    -------
+    (records, notes) : list[dict], list[str]
+    """
+    records, notes, gt_cache = [], [], {}
+    for m in methods:
+        why = _method_available(m)
+        if why:
+            notes.append(f"method '{m}' skipped: {why}")
+            continue
+        for t in tasks:
+            try:
+                r = t.evaluate(m, gt_cache=gt_cache)
+            except Exception as exc:
+                notes.append(f"{m} on {t.set}/{t.kind} {t.name} failed: {type(exc).__name__}: {exc}")
+                continue
+            if not keep_arrays:
+                r = {k: v for k, v in r.items() if not k.startswith("_")}
+            records.append(r)
+            if progress:
+                progress(f"{m:>12} {t.set}/{KIND_LABEL[t.kind]} {t.name}: PMD {100 * r['pmd']:.3f}e-2 "
+                         f"({r['frames']} frames, {r['seconds']:.2f} s)")
+    return records, notes
+
+
+def aggregate(records) -> dict:
+    """Mean PMD (and jitter ratio) per method per (set, kind).
+
+    Returns
+    -------
+    dict: ``{method: {"<set>/<kind>": {"pmd": float, "n": int}, "jitter_ratio": float}}``
+    (PMD as a fraction of height; tables multiply by 100).
+    """
+    out = {}
+    for r in records:
+        cell = out.setdefault(r["method"], {}).setdefault(f"{r['set']}/{r['kind']}", {"pmds": []})
+        cell["pmds"].append(r["pmd"])
+    for m, cells in out.items():
+        for cell in cells.values():
+            cell["pmd"] = float(np.mean(cell["pmds"]))
+            cell["n"] = len(cell.pop("pmds"))
+        ratios = [r["jitter_ratio"] for r in records if r["method"] == m and r["kind"] == "ret"
+                  and np.isfinite(r["jitter_ratio"])]
+        if not ratios:
+            ratios = [r["jitter_ratio"] for r in records if r["method"] == m and np.isfinite(r["jitter_ratio"])]
+        # Geometric mean: ratios multiply, and one near-static ground truth should not dominate.
+        cells["jitter_ratio"] = float(np.exp(np.mean(np.log(np.maximum(ratios, 1e-12))))) if ratios else float("nan")
+    return out
+
+
+def _columns(records):
+    sets = []
+    for r in records:
+        if r["set"] not in sets:
+            sets.append(r["set"])
+    present = {(r["set"], r["kind"]) for r in records}
+    return [(s, k) for s in sets for k in KINDS if (s, k) in present]
+
+
+def _fmt(x, digits=2):
+    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
+
+
+def markdown_table(records, methods=None) -> str:
+    """PMD ×10⁻² table: rows methods, columns set × task, plus the jitter ratio (pred / GT)."""
+    agg = aggregate(records)
+    cols = _columns(records)
+    methods = [m for m in (methods or agg) if m in agg]
+    head = "| method | " + " | ".join(f"{s} {KIND_LABEL[k]}" for s, k in cols) + " | jitter ratio |"
+    sep = "|---|" + "---:|" * (len(cols) + 1)
+    lines = [head, sep]
+    for m in methods:
+        cells = [_fmt(100 * agg[m][f"{s}/{k}"]["pmd"]) if f"{s}/{k}" in agg[m] else "–" for s, k in cols]
+        lines.append(f"| {m} | " + " | ".join(cells) + f" | {_fmt(agg[m]['jitter_ratio'])} |")
+    return "\n".join(lines)
+
+
+def detail_table(records) -> str:
+    """Per-task rows: PMD ×10⁻², jitter ratio, frames × vertices, seconds."""
+    lines = ["| set | task | case | method | PMD ×10⁻² | jitter ratio | frames × vertices | s |",
+             "|---|---|---|---|---:|---:|---:|---:|"]
+    for r in sorted(records, key=lambda r: (r["set"], KINDS.index(r["kind"]), r["name"], r["method"])):
+        lines.append(f"| {r['set']} | {KIND_LABEL[r['kind']]} | {r['name']} | {r['method']} | "
+                     f"{100 * r['pmd']:.3f} | {_fmt(r['jitter_ratio'])} | {r['frames']} × {r['vertices']} | "
+                     f"{r['seconds']:.2f} |")
+    return "\n".join(lines)
+
+
+def machine() -> str:
+    """One line describing this machine (CPU model, cores, OS, Python)."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{cpu}, {cores} cores, {platform.system()} {platform.release()}, Python {platform.python_version()}"
+
+
+def to_json(records, notes, command: str | None = None) -> dict:
+    """The JSON report: per-task records, aggregated table, notes and provenance."""
+    clean = [{k: v for k, v in r.items() if not k.startswith("_")} for r in records]
+    for r in clean:
+        for k in ("pmd", "jitter_ratio", "height"):
+            if isinstance(r.get(k), float) and math.isnan(r[k]):
+                r[k] = None
+    agg = aggregate(records)
+    for cells in agg.values():
+        if isinstance(cells.get("jitter_ratio"), float) and math.isnan(cells["jitter_ratio"]):
+            cells["jitter_ratio"] = None
+    return {
+        "metric": "PMD: mean over frames and target vertices of |pred - gt|_2 / target height (fraction; x100 in tables)",
+        "records": clean,
+        "table": agg,
+        "notes": list(notes),
+        "command": command,
+        "machine": machine(),
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+    }
+
+
+def quality_section(records, notes, command: str, methods=None) -> str:
+    """The ``## Quality`` section of BENCHMARKS.md (ends with a newline)."""
+    parts = [
+        "## Quality",
+        "",
+        "PMD ×10⁻² (mean over frames and target vertices of ‖pred − GT‖₂, target height = 1; lower is better). "
+        "ret. = S → T against ground truth, rec. = S → S (own rest mesh as target), cyc. = S → T → S. "
+        "Jitter ratio = mean second time difference of the vertices relative to the ground truth's "
+        "(1 = as smooth as the truth; geometric mean over ret. tasks).",
+        "",
+        markdown_table(records, methods),
+        "",
+        "Per task:",
+        "",
+        detail_table(records),
+        "",
+        "Real-set ground truth for ret. (CesiumMan ↔ RiggedFigure) is the target's own skeleton posed by "
+        "world-space rotation transfer relative to the bind pose, skinned with its own weights: "
+        "good to about 2 % of height, so ret. PMDs below ~2 ×10⁻² there are within the ground truth's own error.",
+        "",
+    ]
+    if notes:
+        parts += ["Notes:", ""] + [f"- {n}" for n in notes] + [""]
+    parts += [
+        f"Reproduce: `{command}`",
+        "",
+        f"Machine: {machine()}; measured {time.strftime('%Y-%m-%d')}.",
+        "",
+    ]
+    return "\n".join(parts)
+
+
+def update_benchmarks(path, section: str) -> None:
+    """Replace (or append) the ``## Quality`` section of a markdown file, keeping the rest."""
+    path = Path(path)
+    text = path.read_text() if path.exists() else "# Benchmarks\n\n"
+    pattern = re.compile(r"^## Quality[^\n]*\n.*?(?=^## |\Z)", re.S | re.M)
+    section = section.rstrip("\n") + "\n\n"
+    if pattern.search(text):
+        text = pattern.sub(lambda _: section, text, count=1)
+    else:
+        text = text.rstrip("\n") + "\n\n" + section
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text.rstrip("\n") + "\n")
+    tmp.replace(path)
+
+
+def write_json(path, report: dict) -> None:
+    Path(path).write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
