@@ -153,6 +153,18 @@ def test_skinned_fixture_matches_bake_skinning(tmp_path, case):
     assert src.time_codes_per_second == st.GetTimeCodesPerSecond()
 
 
+def test_instanced_skinned_mesh(tmp_path):
+    """A skinned mesh reached through an instance proxy reads like the plain one
+    (BakeSkinning cannot write into instances, so the plain stage's bake is the reference)."""
+    inst = S.open_stage(make_skinned_stage(tmp_path / "inst.usda", instance_geom=True))
+    src = R.read_source(inst)
+    assert inst.GetPrimAtPath(src.meshes[0].prim_path).IsInstanceProxy()
+    plain = S.open_stage(make_skinned_stage(tmp_path / "plain.usda"))
+    ref = bake_reference(plain, "/World/Parent/Char", src.times)
+    np.testing.assert_allclose(src.frames, ref, atol=1e-6)
+    assert np.abs(src.frames[-1] - src.frames[0]).max() > 0.1
+
+
 def test_z_up_cm_is_y_up_metres(tmp_path):
     st = S.open_stage(make_skinned_stage(tmp_path / "z.usda", up_axis="Z", meters_per_unit=None, height=100.0))
     src = R.read_source(st)

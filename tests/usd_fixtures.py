@@ -146,6 +146,7 @@ def make_skinned_stage(
     animate_root=False,
     with_animation=True,
     height=1.0,
+    instance_geom=False,
 ):
     """A skinned prism ``/World/Parent/Char/Geom/Body`` bound to a joint chain.
 
@@ -175,6 +176,10 @@ def make_skinned_stage(
         Also time-sample a translation on the SkelRoot.
     with_animation : bool
         False → no SkelAnimation is bound (a "no animation" input).
+    instance_geom : bool
+        Move ``Body`` into a class prim ``/Proto`` and make ``Char/Geom`` an
+        instanceable prim referencing it (the mesh is then an instance proxy;
+        note ``UsdSkel.BakeSkinning`` cannot write to it).
     meters_per_unit : float or None
         None leaves it unauthored (centimetres by UsdGeom's fallback).
     up_axis : "Y" or "Z"
@@ -285,6 +290,15 @@ def make_skinned_stage(
         UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets(
             [anim.GetPath()]
         )
+    if instance_geom:
+        layer = stage.GetRootLayer()
+        proto = Sdf.CreatePrimInLayer(layer, "/Proto")
+        proto.specifier = Sdf.SpecifierClass
+        Sdf.CopySpec(layer, "/World/Parent/Char/Geom/Body", layer, "/Proto/Body")
+        stage.RemovePrim("/World/Parent/Char/Geom/Body")
+        geom = stage.GetPrimAtPath("/World/Parent/Char/Geom")
+        geom.GetReferences().AddInternalReference("/Proto")
+        geom.SetInstanceable(True)
     stage.GetRootLayer().Save()
     return str(path)
 
