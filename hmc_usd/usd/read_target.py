@@ -20,7 +20,7 @@ from . import stage as stage_mod
 from .read_source import _mesh_prims, check_finite, mesh_topology, points_at
 
 
-def _instance_roots(prim, stop) -> list:
+def _instance_roots(prim) -> list:
     """Instanceable prims on the path from ``prim`` up to the stage root
     (instances above the target prim count: the writer must break them too)."""
     roots = []
@@ -87,7 +87,7 @@ def read_target(stage, target: str) -> TargetCharacter:
         start += len(local)
         fstart += len(faces)
         if m.IsInstanceProxy():
-            for r in _instance_roots(m, prim):
+            for r in _instance_roots(m):
                 if r not in roots:
                     roots.append(r)
     return TargetCharacter(
