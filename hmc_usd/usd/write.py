@@ -1,0 +1,659 @@
+"""Write a retarget result as new USD layers of ``over``s (the input is never modified).
+
+Layers written by :func:`write_result`
+--------------------------------------
+``out_path`` (the *points* layer)
+    For every target Mesh (``TargetCharacter.meshes``) an ``over`` holding
+    time-sampled ``points`` and ``extent`` per time code (mesh-local space),
+    the top-k part skinning as ``primvars:hmc:partIndices`` /
+    ``primvars:hmc:partWeights`` (vertex interpolation, elementSize k) with the
+    ``HmcPartSkinningAPI`` applied, a value block on stale authored
+    ``normals`` / ``primvars:normals`` (renderers then derive normals from the
+    deformed topology; recomputing faceted/face-varying normals per frame
+    would guess at the artist's hard edges), and ``instanceable = false`` on
+    every instance root above a target mesh.
+``rig_path`` (``rig=True``; default ``<out stem>.rig<ext>``)
+    The same animation as a UsdSkel rig: the target root retyped
+    ``SkelRoot``; a ``Skeleton`` of P root joints (``part_000``…) whose
+    bind/rest transforms sit at the part centroids; a ``SkelAnimation`` with
+    per-frame translations/rotations/scales; per mesh ``skel:skeleton``,
+    top-k ``primvars:skel:jointIndices/jointWeights`` and
+    ``primvars:skel:geomBindTransform``, the rest points as the (untimed)
+    ``points`` value, no time-sampled points.
+``shot_path`` (optional)
+    ``subLayers = [points layer, input]``; with ``rig=True`` also
+    ``shot_rig_path`` (default ``<shot stem>.rig<ext>``) = ``[rig layer, input]``.
+
+Why two layers and not a variant set: the input is sublayered, so its
+opinions are *local*, and local opinions beat variant opinions (LIVRPS).  A
+``points`` variant could never override the input's authored rest ``points``,
+nor a ``rig`` variant its ``Xform`` type; and the time-sampled points cannot
+be local either, because skinning reads ``points(t)`` as its rest (double
+deformation).  One layer per output keeps points and skinning from ever
+deforming the same mesh; a shot picks one by sublayering it.
+
+The skeleton space is the canonical frame (Y-up, metres): the Skeleton prim
+carries the transform canonical → target-root space (omitted when identity),
+each ``geomBindTransform`` is the mesh's local → canonical transform, and the
+part transforms are used unchanged.  Target transforms are assumed static
+(``MeshRange.local_to_canonical`` is applied at every frame).
+
+Every write is atomic (temporary file in the destination directory, then
+``os.replace``) and deterministic: identical inputs give identical bytes, the
+only clock-dependent value being ``customLayerData["hmcUsd"]["date"]``, which
+honours ``SOURCE_DATE_EPOCH`` (or a ``"date"`` entry in ``provenance``).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import BadInputError, HmcError, bad_input
+from ..structures import MethodOutput, TargetCharacter
+from .schema import PART_SKINNING_API
+
+#: Name of the Skeleton prim created under the target root (rig layer).
+SKELETON_NAME = "HmcSkeleton"
+#: Name of the SkelAnimation prim, a child of the Skeleton.
+ANIMATION_NAME = "HmcAnimation"
+#: Key of our entry in the layers' ``customLayerData``.
+PROVENANCE_KEY = "hmcUsd"
+
+_EXTENSIONS = (".usda", ".usdc", ".usd")
+
+
+# --------------------------------------------------------------------------- numpy helpers
+
+
+def top_k_influences(weights: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Keep the ``k`` largest part weights of every vertex and renormalise them.
+
+    Parameters
+    ----------
+    weights : (V, P) float
+        Non-negative part weights, rows with a positive sum.
+    k : int
+        Influences kept per vertex; clipped to P.
+
+    Returns
+    -------
+    indices : (V, K) int32
+        Part indices sorted by decreasing weight (ties: lower index first);
+        slots whose weight is 0 hold index 0.
+    kept : (V, K) float32
+        Weights of those parts, each row summing to 1.
+    truncated : (V,) float64
+        Weight mass dropped per vertex, ``1 - sum(top-k) / sum(all)``.
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    if w.ndim != 2 or w.shape[1] == 0:
+        raise ValueError(f"weights must be (V, P) with P >= 1, got {w.shape}")
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    k = min(int(k), w.shape[1])
+    # Stable sort of -w: equal weights keep part order, so the result is deterministic.
+    order = np.argsort(-w, axis=1, kind="stable")[:, :k]
+    kept = np.take_along_axis(w, order, axis=1)
+    total = w.sum(axis=1)
+    kept_sum = kept.sum(axis=1)
+    if np.any(kept_sum <= 0.0):
+        bad = int(np.argmax(kept_sum <= 0.0))
+        raise ValueError(f"part weights of vertex {bad} sum to 0")
+    truncated = np.clip(1.0 - kept_sum / total, 0.0, 1.0)
+    kept = kept / kept_sum[:, None]
+    indices = np.where(kept > 0.0, order, 0).astype(np.int32)
+    return indices, kept.astype(np.float32), truncated
+
+
+def part_centroids(rest_vertices: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Weighted centroid of every part, ``c_j = W_j^T V / |W_j|_1``.
+
+    Parameters
+    ----------
+    rest_vertices : (V, 3) float
+    weights : (V, P) float
+
+    Returns
+    -------
+    centroids : (P, 3) float64; a part with no weight gets the mesh centroid.
+    """
+    v = np.asarray(rest_vertices, dtype=np.float64)
+    w = np.asarray(weights, dtype=np.float64)
+    mass = w.sum(axis=0)
+    c = (w.T @ v) / np.where(mass > 0.0, mass, 1.0)[:, None]
+    c[mass <= 0.0] = v.mean(axis=0)
+    return c
+
+
+def _apply(m: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """``m`` (4, 4) column-vector affine applied to points (..., 3)."""
+    return p @ m[:3, :3].T + m[:3, 3]
+
+
+def _timestamp(provenance: dict) -> str:
+    if "date" in provenance:
+        return str(provenance["date"])
+    epoch = os.environ.get("SOURCE_DATE_EPOCH")
+    when = (
+        _dt.datetime.fromtimestamp(int(epoch), _dt.timezone.utc)
+        if epoch
+        else _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0)
+    )
+    return when.strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def _plain(value):
+    """Provenance value → something a VtDictionary holds (lists become Vt arrays)."""
+    from pxr import Vt
+
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value)
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (list, tuple, np.ndarray)):
+        items = list(np.asarray(value).ravel()) if isinstance(value, np.ndarray) else list(value)
+        if items and all(isinstance(x, (bool, np.bool_)) for x in items):
+            return Vt.BoolArray([bool(x) for x in items])
+        if items and all(isinstance(x, (int, np.integer)) and not isinstance(x, bool) for x in items):
+            return Vt.Int64Array([int(x) for x in items])
+        if items and all(isinstance(x, (int, float, np.integer, np.floating)) for x in items):
+            return Vt.DoubleArray([float(x) for x in items])
+        return Vt.StringArray([str(x) for x in items])
+    return str(value)
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _check_inputs(target: TargetCharacter, output: MethodOutput, times: np.ndarray, top_k: int):
+    times = np.asarray(times, dtype=np.float64)
+    points = np.asarray(output.points, dtype=np.float64)
+    weights = np.asarray(output.part_weights, dtype=np.float64)
+    xforms = np.asarray(output.part_transforms, dtype=np.float64)
+    v_count = len(target.rest_vertices)
+    if times.ndim != 1 or len(times) == 0:
+        raise HmcError(f"times must be (T,) with T >= 1, got {times.shape}")
+    if points.shape != (len(times), v_count, 3):
+        raise HmcError(f"points must be (T, V, 3) = {(len(times), v_count, 3)}, got {points.shape}")
+    if weights.ndim != 2 or weights.shape[0] != v_count or weights.shape[1] == 0:
+        raise HmcError(f"part_weights must be (V, P) with V = {v_count}, got {weights.shape}")
+    if xforms.shape != (len(times), weights.shape[1], 4, 4):
+        raise HmcError(f"part_transforms must be (T, P, 4, 4) = {(len(times), weights.shape[1], 4, 4)}, got {xforms.shape}")
+    for name, arr in (("times", times), ("points", points), ("part_weights", weights), ("part_transforms", xforms)):
+        if not np.isfinite(arr).all():
+            raise HmcError(f"{name} holds non-finite values")
+    if np.any(weights < 0.0) or np.any(weights.sum(axis=1) <= 0.0):
+        raise HmcError("part_weights must be non-negative with positive row sums")
+    if np.any(np.diff(times) <= 0.0):
+        raise HmcError("times must be strictly increasing")
+    if int(top_k) < 1:
+        raise BadInputError(f"top_k must be >= 1, got {top_k}")
+    if not target.meshes:
+        raise HmcError(f"{target.prim_path}: target has no meshes to write")
+    for m in target.meshes:
+        if m.start < 0 or m.count <= 0 or m.start + m.count > v_count:
+            raise HmcError(f"{m.prim_path}: vertex range [{m.start}, {m.start + m.count}) outside 0..{v_count}")
+    return times, points, weights, xforms
+
+
+def _check_out_path(path: str, what: str) -> Path:
+    p = Path(path)
+    if p.suffix.lower() not in _EXTENSIONS:
+        raise bad_input(f"{what} must end in {', '.join(_EXTENSIONS)}", path)
+    return p
+
+
+class _AtomicFiles:
+    """Temporary files next to each destination, renamed over them only on success."""
+
+    def __init__(self, paths):
+        self.paths = [Path(p) for p in paths]
+        self.temps: list[str] = []
+
+    def __enter__(self):
+        try:
+            for p in self.paths:
+                parent = p.parent if str(p.parent) else Path(".")
+                if not parent.is_dir():
+                    raise bad_input("output directory does not exist", str(parent))
+                try:
+                    fd, tmp = tempfile.mkstemp(dir=parent, prefix=f".{p.name}.", suffix=p.suffix)
+                except OSError as exc:
+                    raise bad_input(f"output directory is not writable ({exc.strerror})", str(parent)) from None
+                os.close(fd)
+                self.temps.append(tmp)
+        except BaseException:
+            self._cleanup()
+            raise
+        return self
+
+    def commit(self):
+        umask = os.umask(0)
+        os.umask(umask)
+        for tmp, dst in zip(self.temps, self.paths):
+            # mkstemp creates 0600 files; give the result the usual permissions.
+            os.chmod(tmp, 0o666 & ~umask)
+            os.replace(tmp, dst)
+        self.temps = []
+
+    def _cleanup(self):
+        for tmp in self.temps:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+        self.temps = []
+
+    def __exit__(self, exc_type, exc, tb):
+        self._cleanup()
+        return False
+
+
+# --------------------------------------------------------------------------- stage helpers
+
+
+def _input_metadata(stage, times: np.ndarray) -> dict:
+    """Stage metadata copied into every written layer (read from the input's root layer)."""
+    from pxr import UsdGeom
+
+    root = stage.GetRootLayer()
+    meta = {
+        # Always authored: a sublayer whose timeCodesPerSecond differs from the root's is rescaled.
+        "timeCodesPerSecond": float(stage.GetTimeCodesPerSecond()),
+        "framesPerSecond": float(stage.GetFramesPerSecond()),
+        "upAxis": str(UsdGeom.GetStageUpAxis(stage)),
+        "metersPerUnit": float(UsdGeom.GetStageMetersPerUnit(stage)),
+    }
+    if root.HasStartTimeCode() or root.HasEndTimeCode():
+        meta["startTimeCode"] = float(root.startTimeCode)
+        meta["endTimeCode"] = float(root.endTimeCode)
+    else:
+        meta["startTimeCode"] = float(times[0])
+        meta["endTimeCode"] = float(times[-1])
+    meta["defaultPrim"] = root.defaultPrim or ""
+    return meta
+
+
+def _set_layer_metadata(layer, meta: dict, *, default_prim: bool) -> None:
+    layer.timeCodesPerSecond = meta["timeCodesPerSecond"]
+    layer.framesPerSecond = meta["framesPerSecond"]
+    layer.startTimeCode = meta["startTimeCode"]
+    layer.endTimeCode = meta["endTimeCode"]
+    layer.pseudoRoot.SetInfo("upAxis", meta["upAxis"])
+    layer.pseudoRoot.SetInfo("metersPerUnit", meta["metersPerUnit"])
+    if default_prim and meta["defaultPrim"]:
+        layer.defaultPrim = meta["defaultPrim"]
+
+
+def _gf_rows(m: np.ndarray) -> np.ndarray:
+    """Column-vector 4×4 (..., 4, 4) → Gf's row-vector layout."""
+    return np.ascontiguousarray(np.swapaxes(np.asarray(m, dtype=np.float64), -1, -2))
+
+
+def _world_col(stage, path: str, time: float) -> np.ndarray:
+    from pxr import Usd, UsdGeom
+
+    prim = stage.GetPrimAtPath(path)
+    if not prim or not prim.IsA(UsdGeom.Xformable):
+        return np.eye(4)
+    m = UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode(time))
+    return np.array(m, dtype=np.float64).T
+
+
+def _stale_normals(stage, mesh_path: str) -> list:
+    """(name, type) of authored normals on the input mesh that would no longer match."""
+    prim = stage.GetPrimAtPath(mesh_path)
+    out = []
+    if not prim:
+        return out
+    for name in ("normals", "primvars:normals"):
+        attr = prim.GetAttribute(name)
+        if attr and (attr.HasAuthoredValue() or attr.GetNumTimeSamples() > 0):
+            out.append((name, attr.GetTypeName()))
+    return out
+
+
+# --------------------------------------------------------------------------- layer authoring
+
+
+def _author_common(layer, stage, target, indices, kept, normals_by_mesh) -> None:
+    """Part-skinning primvars, the schema, normal blocks and un-instancing (both layers)."""
+    from pxr import Sdf, Vt
+
+    k = indices.shape[1]
+    for root in sorted(set(target.instance_roots)):
+        spec = Sdf.CreatePrimInLayer(layer, Sdf.Path(root))
+        spec.SetInfo("instanceable", False)
+    for m, stale in zip(target.meshes, normals_by_mesh):
+        spec = Sdf.CreatePrimInLayer(layer, Sdf.Path(m.prim_path))
+        spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=[PART_SKINNING_API]))
+        sl = slice(m.start, m.start + m.count)
+        for name, vtype, values in (
+            ("primvars:hmc:partIndices", Sdf.ValueTypeNames.IntArray, Vt.IntArray.FromNumpy(np.ascontiguousarray(indices[sl].ravel()))),
+            ("primvars:hmc:partWeights", Sdf.ValueTypeNames.FloatArray, Vt.FloatArray.FromNumpy(np.ascontiguousarray(kept[sl].ravel()))),
+        ):
+            attr = Sdf.AttributeSpec(spec, name, vtype)
+            attr.SetInfo("interpolation", "vertex")
+            attr.SetInfo("elementSize", k)
+            attr.default = values
+        for name, vtype in stale:
+            Sdf.AttributeSpec(spec, name, vtype).default = Sdf.ValueBlock()
+
+
+def _points_layer(layer, target, points, times) -> None:
+    """Time-sampled mesh-local points and extents."""
+    from pxr import Sdf, Vt
+
+    for m in target.meshes:
+        spec = Sdf.CreatePrimInLayer(layer, Sdf.Path(m.prim_path))
+        pts_attr = Sdf.AttributeSpec(spec, "points", Sdf.ValueTypeNames.Point3fArray)
+        ext_attr = Sdf.AttributeSpec(spec, "extent", Sdf.ValueTypeNames.Float3Array)
+        inv = np.linalg.inv(np.asarray(m.local_to_canonical, dtype=np.float64))
+        local = _apply(inv, points[:, m.start : m.start + m.count]).astype(np.float32)
+        for t, p in zip(times, local):
+            layer.SetTimeSample(pts_attr.path, float(t), Vt.Vec3fArray.FromNumpy(p))
+            ext = np.stack([p.min(axis=0), p.max(axis=0)])
+            layer.SetTimeSample(ext_attr.path, float(t), Vt.Vec3fArray.FromNumpy(ext))
+
+
+def _rig_layer(layer, stage, target, points, weights, xforms, times, indices, kept) -> None:
+    """UsdSkel rig: SkelRoot, Skeleton (+SkelAnimation) in the canonical frame, mesh bindings."""
+    from pxr import Sdf, UsdSkel, Vt
+
+    root_path = Sdf.Path(target.prim_path)
+    p_count = weights.shape[1]
+    k = indices.shape[1]
+    rest = np.asarray(target.rest_vertices, dtype=np.float64)
+
+    # Skeleton space := canonical frame.  Its transform in the root's space is
+    # (mesh → root) · (canonical → mesh), the same for every mesh of the target.
+    m0 = target.meshes[0]
+    t0 = float(times[0])
+    mesh_to_root = np.linalg.inv(_world_col(stage, target.prim_path, t0)) @ _world_col(stage, m0.prim_path, t0)
+    canon_to_root = mesh_to_root @ np.linalg.inv(np.asarray(m0.local_to_canonical, dtype=np.float64))
+
+    root_spec = Sdf.CreatePrimInLayer(layer, root_path)
+    root_spec.typeName = "SkelRoot"
+    ext_attr = Sdf.AttributeSpec(root_spec, "extent", Sdf.ValueTypeNames.Float3Array)
+    for t, p in zip(times, points):
+        q = _apply(canon_to_root, p)
+        ext = np.stack([q.min(axis=0), q.max(axis=0)]).astype(np.float32)
+        layer.SetTimeSample(ext_attr.path, float(t), Vt.Vec3fArray.FromNumpy(ext))
+
+    joints = Vt.TokenArray([f"part_{j:03d}" for j in range(p_count)])
+    centroids = part_centroids(rest, weights)
+    bind = np.tile(np.eye(4), (p_count, 1, 1))
+    bind[:, :3, 3] = centroids
+
+    skel_spec = Sdf.PrimSpec(root_spec, SKELETON_NAME, Sdf.SpecifierDef, "Skeleton")
+    skel_path = skel_spec.path
+    anim_spec = Sdf.PrimSpec(skel_spec, ANIMATION_NAME, Sdf.SpecifierDef, "SkelAnimation")
+    skel_spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=["SkelBindingAPI"]))
+    uniform = Sdf.VariabilityUniform
+    Sdf.AttributeSpec(skel_spec, "joints", Sdf.ValueTypeNames.TokenArray, uniform).default = joints
+    bind_vt = Vt.Matrix4dArray.FromNumpy(_gf_rows(bind))
+    Sdf.AttributeSpec(skel_spec, "bindTransforms", Sdf.ValueTypeNames.Matrix4dArray, uniform).default = bind_vt
+    Sdf.AttributeSpec(skel_spec, "restTransforms", Sdf.ValueTypeNames.Matrix4dArray, uniform).default = bind_vt
+    rel = Sdf.RelationshipSpec(skel_spec, "skel:animationSource", False)
+    rel.targetPathList.explicitItems = [anim_spec.path]
+    if not np.allclose(canon_to_root, np.eye(4), rtol=0.0, atol=1e-12):
+        Sdf.AttributeSpec(skel_spec, "xformOp:transform", Sdf.ValueTypeNames.Matrix4d).default = _gf_matrix(canon_to_root)
+        Sdf.AttributeSpec(skel_spec, "xformOpOrder", Sdf.ValueTypeNames.TokenArray, uniform).default = Vt.TokenArray(
+            ["xformOp:transform"]
+        )
+
+    # Joints are roots, so local = skeleton space: J_j(t) = M_j(t) · Bind_j, which
+    # makes the skinning transform J_j · Bind_j^-1 exactly the part transform M_j.
+    Sdf.AttributeSpec(anim_spec, "joints", Sdf.ValueTypeNames.TokenArray, uniform).default = joints
+    tr_attr = Sdf.AttributeSpec(anim_spec, "translations", Sdf.ValueTypeNames.Float3Array)
+    rot_attr = Sdf.AttributeSpec(anim_spec, "rotations", Sdf.ValueTypeNames.QuatfArray)
+    sc_attr = Sdf.AttributeSpec(anim_spec, "scales", Sdf.ValueTypeNames.Half3Array)
+    local = xforms @ bind[None]
+    for t, frame in zip(times, local):
+        decomposed = UsdSkel.DecomposeTransforms(Vt.Matrix4dArray.FromNumpy(_gf_rows(frame)))
+        if not decomposed:
+            raise HmcError(f"part transforms at time {t} cannot be decomposed into translate/rotate/scale")
+        translations, rotations, scales = decomposed
+        layer.SetTimeSample(tr_attr.path, float(t), translations)
+        layer.SetTimeSample(rot_attr.path, float(t), rotations)
+        layer.SetTimeSample(sc_attr.path, float(t), scales)
+
+    for m in target.meshes:
+        spec = Sdf.CreatePrimInLayer(layer, Sdf.Path(m.prim_path))
+        # Prepended after _author_common's list op is replaced: keep both schemas.
+        spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=["SkelBindingAPI", PART_SKINNING_API]))
+        sl = slice(m.start, m.start + m.count)
+        l2c = np.asarray(m.local_to_canonical, dtype=np.float64)
+        rest_local = _apply(np.linalg.inv(l2c), rest[sl]).astype(np.float32)
+        # The rest points as the untimed value: skinning reads points(t) as its rest,
+        # and this also overrides any time samples the input may carry.
+        Sdf.AttributeSpec(spec, "points", Sdf.ValueTypeNames.Point3fArray).default = Vt.Vec3fArray.FromNumpy(rest_local)
+        Sdf.AttributeSpec(spec, "extent", Sdf.ValueTypeNames.Float3Array).default = Vt.Vec3fArray.FromNumpy(
+            np.stack([rest_local.min(axis=0), rest_local.max(axis=0)])
+        )
+        srel = Sdf.RelationshipSpec(spec, "skel:skeleton", False)
+        srel.targetPathList.explicitItems = [skel_path]
+        for name, vtype, values in (
+            ("primvars:skel:jointIndices", Sdf.ValueTypeNames.IntArray, Vt.IntArray.FromNumpy(np.ascontiguousarray(indices[sl].ravel()))),
+            ("primvars:skel:jointWeights", Sdf.ValueTypeNames.FloatArray, Vt.FloatArray.FromNumpy(np.ascontiguousarray(kept[sl].ravel()))),
+        ):
+            attr = Sdf.AttributeSpec(spec, name, vtype)
+            attr.SetInfo("interpolation", "vertex")
+            attr.SetInfo("elementSize", k)
+            attr.default = values
+        Sdf.AttributeSpec(spec, "primvars:skel:geomBindTransform", Sdf.ValueTypeNames.Matrix4d).default = _gf_matrix(l2c)
+
+
+def _gf_matrix(m: np.ndarray):
+    from pxr import Gf
+
+    return Gf.Matrix4d(*_gf_rows(m).ravel().tolist())
+
+
+def _shot_layer(layer, shot_path: Path, sublayers: list, meta: dict) -> None:
+    paths = []
+    for p in sublayers:
+        p = Path(p).resolve()
+        try:
+            paths.append(Path(os.path.relpath(p, shot_path.resolve().parent)).as_posix())
+        except ValueError:  # different drive (Windows)
+            paths.append(p.as_posix())
+    layer.subLayerPaths = paths
+    _set_layer_metadata(layer, meta, default_prim=True)
+
+
+def _default_sibling(path: Path, tag: str) -> Path:
+    return path.with_name(f"{path.stem}.{tag}{path.suffix}")
+
+
+# --------------------------------------------------------------------------- public API
+
+
+def write_result(
+    out_path,
+    stage,
+    target: TargetCharacter,
+    output: MethodOutput,
+    times: np.ndarray,
+    *,
+    source_prim: str,
+    provenance: dict,
+    rig: bool = False,
+    top_k: int = 4,
+    shot_path=None,
+    input_path=None,
+    rig_path=None,
+    shot_rig_path=None,
+) -> dict:
+    """Write a retarget result next to (never into) the input stage.
+
+    Parameters
+    ----------
+    out_path : str or Path
+        The points layer (``.usdc`` recommended for point caches, or ``.usda``).
+    stage : Usd.Stage
+        The input stage the target was read from (metadata, transforms, normals).
+    target : TargetCharacter
+    output : MethodOutput
+        ``points`` (T, V, 3) float64 canonical frame; ``part_weights`` (V, P);
+        ``part_transforms`` (T, P, 4, 4) column-vector, canonical frame.
+    times : (T,) float64
+        Time codes of the frames (stage time of the input).
+    source_prim : str
+        Recorded as provenance.
+    provenance : dict
+        Extra ``customLayerData["hmcUsd"]`` entries (method, checksum, config…).
+    rig : bool
+        Also write the UsdSkel rig layer.
+    top_k : int
+        Part influences kept per vertex (primvars and rig); clipped to P.
+    shot_path : str or Path, optional
+        Also write a shot layer sublayering ``[out_path, input]`` (relative paths).
+    input_path : str or Path, optional
+        The input file for the shot layer; default the stage's root layer.
+    rig_path, shot_rig_path : str or Path, optional
+        Override the default ``<stem>.rig<ext>`` names of the rig layer and rig shot.
+
+    Returns
+    -------
+    dict with ``result``, ``rig``, ``shot``, ``shot_rig`` (absolute paths or None) and
+    the summary ``frames``, ``meshes``, ``vertices``, ``parts``, ``top_k`` (K used),
+    ``truncated_weight_max`` and, with ``rig``, ``rig_max_error`` (max distance, canonical
+    units, between the top-k LBS the rig evaluates to and ``output.points``).
+
+    Raises
+    ------
+    BadInputError
+        Unwritable or invalid output paths, an output that is one of the input's
+        layers, a shot without an input file, a rig for a target that is itself a Mesh.
+    HmcError
+        Malformed ``output`` (shapes, non-finite values).
+    """
+    from pxr import Sdf, UsdGeom
+
+    from .. import __version__
+
+    times, points, weights, xforms = _check_inputs(target, output, times, top_k)
+    out = _check_out_path(out_path, "output layer")
+    targets = {"result": out}
+    if rig:
+        prim = stage.GetPrimAtPath(target.prim_path)
+        if not prim or prim.IsA(UsdGeom.Mesh) or prim.IsPseudoRoot():
+            raise bad_input("a rig needs a target prim above its meshes (it becomes the SkelRoot)", None, target.prim_path)
+        targets["rig"] = _check_out_path(rig_path or _default_sibling(out, "rig"), "rig layer")
+    if shot_path:
+        shot = _check_out_path(shot_path, "shot layer")
+        targets["shot"] = shot
+        if rig:
+            targets["shot_rig"] = _check_out_path(shot_rig_path or _default_sibling(shot, "rig"), "rig shot layer")
+        input_file = input_path or stage.GetRootLayer().realPath
+        if not input_file:
+            raise bad_input("a shot layer needs the input stage saved to a file", None, target.prim_path)
+        input_file = Path(input_file)
+    resolved = [os.path.realpath(p) for p in targets.values()]
+    if len(set(resolved)) != len(resolved):
+        raise bad_input("output paths must differ from each other", str(out))
+    used = {os.path.realpath(lyr.realPath) for lyr in stage.GetUsedLayers() if lyr.realPath}
+    if input_path:
+        used.add(os.path.realpath(input_path))
+    for p, r in zip(targets.values(), resolved):
+        if r in used:
+            raise bad_input("refusing to overwrite a layer of the input stage", str(p))
+
+    meta = _input_metadata(stage, times)
+    k = min(int(top_k), weights.shape[1])
+    indices, kept, truncated = top_k_influences(weights, k)
+    normals = [_stale_normals(stage, m.prim_path) for m in target.meshes]
+    info = {
+        "version": __version__,
+        "sourcePrim": str(source_prim),
+        "targetPrim": str(target.prim_path),
+        "frameRange": [float(times[0]), float(times[-1])],
+        "frameCount": int(len(times)),
+        "topK": int(k),
+        "parts": int(weights.shape[1]),
+    }
+    info.update({str(key): val for key, val in (provenance or {}).items()})
+    info["version"] = __version__
+    info["date"] = _timestamp(provenance or {})
+    info.setdefault("method", "unknown")
+
+    layers = {}
+    with _AtomicFiles(targets.values()) as files:
+        result_layer = Sdf.Layer.CreateAnonymous(out.suffix)
+        with Sdf.ChangeBlock():
+            _set_layer_metadata(result_layer, meta, default_prim=False)
+            result_layer.customLayerData = {PROVENANCE_KEY: _plain(dict(info, output="points"))}
+            _author_common(result_layer, stage, target, indices, kept, normals)
+            _points_layer(result_layer, target, points, times)
+        layers["result"] = result_layer
+        if rig:
+            rig_layer = Sdf.Layer.CreateAnonymous(targets["rig"].suffix)
+            with Sdf.ChangeBlock():
+                _set_layer_metadata(rig_layer, meta, default_prim=False)
+                rig_layer.customLayerData = {PROVENANCE_KEY: _plain(dict(info, output="rig"))}
+                _author_common(rig_layer, stage, target, indices, kept, normals)
+                _rig_layer(rig_layer, stage, target, points, weights, xforms, times, indices, kept)
+            layers["rig"] = rig_layer
+        if shot_path:
+            for key, first in (("shot", "result"), ("shot_rig", "rig")):
+                if key in targets:
+                    lyr = Sdf.Layer.CreateAnonymous(targets[key].suffix)
+                    _shot_layer(lyr, targets[key], [targets[first], input_file], meta)
+                    layers[key] = lyr
+        # Keys of the root layers' default prim: only when the layer has a spec for it.
+        for key in ("result", "rig"):
+            lyr = layers.get(key)
+            if lyr is not None and meta["defaultPrim"] and lyr.GetPrimAtPath("/" + meta["defaultPrim"]):
+                lyr.defaultPrim = meta["defaultPrim"]
+        for (key, lyr), tmp in zip(layers.items(), files.temps):
+            if not lyr.Export(tmp):
+                raise HmcError(f"{targets[key]}: USD failed to export the layer")
+        files.commit()
+
+    # A layer already open in this process at one of these paths would be stale.
+    for p in targets.values():
+        lyr = Sdf.Layer.Find(str(p.resolve()))
+        if lyr is not None:
+            lyr.Reload(force=True)
+
+    summary = {
+        "result": str(out.resolve()),
+        "rig": str(targets["rig"].resolve()) if "rig" in targets else None,
+        "shot": str(targets["shot"].resolve()) if "shot" in targets else None,
+        "shot_rig": str(targets["shot_rig"].resolve()) if "shot_rig" in targets else None,
+        "frames": int(len(times)),
+        "meshes": len(target.meshes),
+        "vertices": int(len(target.rest_vertices)),
+        "parts": int(weights.shape[1]),
+        "top_k": int(k),
+        "truncated_weight_max": float(truncated.max()),
+    }
+    if rig:
+        summary["rig_max_error"] = float(_rig_error(target.rest_vertices, indices, kept, xforms, points))
+    return summary
+
+
+def _rig_error(rest, indices, kept, xforms, points) -> float:
+    """max_t,i ‖top-k LBS − points‖ in canonical units (what the rig reproduces)."""
+    import scipy.sparse as sp
+
+    from ..geometry.lbs import lbs
+
+    v_count, k = indices.shape
+    w = sp.csr_matrix(
+        (kept.ravel().astype(np.float64), (np.repeat(np.arange(v_count), k), indices.ravel())),
+        shape=(v_count, xforms.shape[1]),
+    )
+    return float(np.linalg.norm(lbs(rest, w, xforms) - points, axis=-1).max())
