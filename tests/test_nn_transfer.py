@@ -84,14 +84,16 @@ def test_self_retarget_piecewise_rigid_is_close():
     frames = _hinge_frames(v, 6)
     out = NNTransfer(parts=16).retarget(v, f, frames, v, f)
     err = np.linalg.norm(out.points - frames, axis=-1)  # tube height is 1
-    # Measured: mean 1.6e-3, max 4.8e-2 (at the crease, where the source itself tears).
+    # Measured: mean 1.7e-3, max 4.4e-2 (at the crease, where the source itself tears).
     assert err.mean() < 3e-3
     assert err.max() < 7e-2
-    # Far from the hinge every vertex is moved exactly, up to float32 rounding of the weights.
-    far = np.abs(v[:, 1] - 0.5) > 0.25
-    assert err[:, far].max() < 1e-7
     rest = RestPose().retarget(v, f, frames, v, f).points
     assert np.linalg.norm(rest - frames, axis=-1).mean() > 30 * err.mean()
+    # Without target-side diffusion, parts are compact: far from the hinge every vertex
+    # moves exactly, up to float32 rounding of the weights.
+    hard = NNTransfer(parts=16, smooth=0.0).retarget(v, f, frames, v, f)
+    far = np.abs(v[:, 1] - 0.5) > 0.25
+    assert np.linalg.norm(hard.points - frames, axis=-1)[:, far].max() < 1e-7
 
 
 def test_scaled_target_moves_scaled():
@@ -198,8 +200,41 @@ def test_cesium_self_retarget_beats_rest_pose(shared_data):
     out = NNTransfer().retarget(s, sf, frames, t, tf)
     rest = pmd(RestPose().retarget(s, sf, frames, t, tf).points)
     ours = pmd(out.points)
-    # Measured: rest-pose 0.0907, nn-transfer 0.0015 (60 frames, 48 parts).
+    # Measured: rest-pose 0.0907, nn-transfer 0.0018 (60 frames, 48 parts; 0.0015 with smooth=0).
     assert rest > 0.05
     assert ours < 0.003
     assert ours < rest / 20
     np.testing.assert_allclose(out.points, lbs(t, out.part_weights, out.part_transforms), atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "stage, source, target",
+    [
+        ("cesium_to_riggedfigure", "/World/CesiumMan", "/World/RiggedFigure_Target"),
+        ("riggedfigure_to_cesium", "/World/RiggedFigure", "/World/CesiumMan_Target"),
+    ],
+)
+def test_cross_character_moves_without_tearing(shared_data, stage, source, target):
+    from pxr import Usd
+
+    from hmc_usd.usd.read_source import read_source
+    from hmc_usd.usd.read_target import read_target
+
+    st = Usd.Stage.Open(str(shared_data / "stages" / f"{stage}.usda"))
+    src, tgt = read_source(st, source), read_target(st, target)
+    out = NNTransfer().retarget(src.rest_vertices, src.faces, src.frames, tgt.rest_vertices, tgt.faces)
+    assert np.isfinite(out.points).all()
+    np.testing.assert_allclose(out.points, lbs(tgt.rest_vertices, out.part_weights, out.part_transforms), atol=1e-9)
+
+    def moved(rest, frames):
+        return np.linalg.norm(frames - rest, axis=-1).mean() / np.ptp(rest[:, 1])
+
+    # The target moves about as much as the source (measured ratios 1.46 and 0.91).
+    ratio = moved(tgt.rest_vertices, out.points) / moved(src.rest_vertices, src.frames)
+    assert 0.5 < ratio < 2.5
+    # Mean relative edge-length change stays small (measured 0.043 and 0.056).
+    e = np.concatenate([tgt.faces[:, [0, 1]], tgt.faces[:, [1, 2]], tgt.faces[:, [2, 0]]])
+    l0 = np.linalg.norm(np.diff(tgt.rest_vertices[e], axis=1)[:, 0], axis=-1)
+    lt = np.linalg.norm(np.diff(out.points[:, e], axis=2)[:, :, 0], axis=-1)
+    keep = l0 > 1e-6 * np.ptp(tgt.rest_vertices[:, 1])
+    assert np.abs(lt[:, keep] / l0[keep] - 1).mean() < 0.1

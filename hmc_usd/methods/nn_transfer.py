@@ -14,8 +14,8 @@
 4. Per frame, each part's rigid transform (source rest → source posed, in
    normalised space) is the weighted Kabsch fit over its members.
 5. Target part weights are the barycentric interpolation of the source
-   memberships at the correspondences (rows normalised, top ``influences``
-   kept).  The normalised-space transforms are conjugated with the target's
+   memberships at the correspondences, diffused a little over the target's
+   own surface (``smooth``) and cut to the top ``influences`` per vertex.  The normalised-space transforms are conjugated with the target's
    normalisation, so translations transfer in proportion to height and
 
        points == lbs(target_rest, part_weights, part_transforms)
@@ -54,7 +54,7 @@ class NNTransfer(Method):
     Parameters
     ----------
     parts : int
-        Number of source parts P (capped at a quarter of the source vertices).
+        Number of source parts P (capped at one per 16 source vertices).
     blend : float
         Geodesic width, in unit-height units, over which a part's membership
         falls off outside its cell (0 gives hard parts).
@@ -64,6 +64,9 @@ class NNTransfer(Method):
         Re-pick correspondences whose source normal opposes the target's.
     lloyd_steps : int
         Re-centring iterations of the geodesic partition.
+    smooth : float
+        Approximate radius, in unit-height units, of the diffusion applied to
+        the target weights over the target's own surface (0: none).
     """
 
     name = "nn-transfer"
@@ -75,6 +78,7 @@ class NNTransfer(Method):
         influences: int = 8,
         normal_check: bool = True,
         lloyd_steps: int = 2,
+        smooth: float = 0.03,
     ):
         if int(parts) < 1:
             raise BadInputError(f"parts must be >= 1, got {parts}")
@@ -87,6 +91,9 @@ class NNTransfer(Method):
         self.influences = int(influences)
         self.normal_check = bool(normal_check)
         self.lloyd_steps = int(lloyd_steps)
+        if not smooth >= 0:
+            raise BadInputError(f"smooth must be >= 0, got {smooth}")
+        self.smooth = float(smooth)
 
     def describe(self) -> dict:
         return {
@@ -96,6 +103,7 @@ class NNTransfer(Method):
             "influences": self.influences,
             "normal_check": self.normal_check,
             "lloyd_steps": self.lloyd_steps,
+            "smooth": self.smooth,
         }
 
     # ------------------------------------------------------------------ setup
@@ -124,7 +132,8 @@ class NNTransfer(Method):
             face, bary, flipped = _normal_repick(xs_n, fs, xt_n, ft, face, bary)
 
         graph = _surface_graph(xs_n, fs)
-        p_count = max(1, min(self.parts, len(xs) // 4 or 1))
+        # At least ~16 source vertices per part keeps every fit well conditioned.
+        p_count = max(1, min(self.parts, len(xs) // 16))
         labels = _geodesic_parts(xs_n, graph, p_count, self.lloyd_steps)
         p_count = int(labels.max()) + 1
         membership = _soft_membership(graph, labels, p_count, self.blend)
@@ -134,6 +143,11 @@ class NNTransfer(Method):
             (bary.ravel(), (np.repeat(np.arange(len(xt)), 3), fs[face].ravel())), shape=(len(xt), len(xs))
         )
         w = (a @ membership).toarray()
+        w /= w.sum(axis=1, keepdims=True)
+        # Nearest-surface correspondences jump where the target's shape differs
+        # (one target patch split between two source limbs); smoothing on the
+        # target's own surface keeps those jumps from tearing it.
+        w = _smooth_weights(_surface_graph(xt_n, ft), w, self.smooth)
         w = _keep_top(w, self.influences)
         w /= w.sum(axis=1, keepdims=True)
         w32 = _round_rows_to_one(w)
@@ -376,6 +390,30 @@ def _round_rows_to_one(w):
     residual = 1.0 - w32.astype(np.float64).sum(axis=1)
     w32[rows, top] = (w32[rows, top].astype(np.float64) + residual).astype(np.float32)
     return w32
+
+
+def _smooth_weights(graph, w, radius, max_steps: int = 64):
+    """Diffuse dense (V, P) weights over ``graph``: ``w ← (w + mean of neighbours) / 2``, repeated.
+
+    About ``2 (radius / h)²`` steps (``h`` the median edge length) reach
+    ``radius``; capped at ``max_steps`` so dense meshes stay cheap (they then
+    get a smaller radius).  Rows keep summing to 1.
+    """
+    if radius <= 0 or graph.nnz == 0:
+        return w
+    real = graph.data[graph.data > 1e-9]
+    h = float(np.median(real)) if len(real) else radius
+    steps = int(np.clip(np.ceil(2.0 * (radius / h) ** 2), 1, max_steps))
+    a = graph.copy()
+    a.data[:] = 1.0
+    deg = np.asarray(a.sum(axis=1)).ravel()
+    a = sp.diags(1.0 / np.maximum(deg, 1.0)) @ a
+    isolated = deg == 0
+    for _ in range(steps):
+        nxt = 0.5 * (w + a @ w)
+        nxt[isolated] = w[isolated]
+        w = nxt
+    return w
 
 
 def _keep_top(w, k):
