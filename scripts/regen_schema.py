@@ -1,6 +1,8 @@
 """Regenerate schemas/generatedSchema.usda and schemas/plugInfo.json (development time only).
 
-Usage: ``python scripts/regen_schema.py`` (needs jinja2, from the ``dev`` extra).
+Usage: ``python scripts/regen_schema.py [OUT_DIR]`` (needs jinja2, from the ``dev``
+extra); OUT_DIR defaults to ``schemas/`` (tests regenerate into a temporary
+directory and compare with the committed files).
 
 Runs ``python -m pxr.Usd.usdGenSchema schemas/schema.usda schemas/`` and then
 replaces the ``@PLUG_INFO_*@`` placeholders that usdGenSchema leaves in a
@@ -25,12 +27,15 @@ _PLACEHOLDERS = {
 }
 
 
-def main() -> int:
+def main(argv=None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    out = Path(args[0]) if args else SCHEMAS
     subprocess.run(
-        [sys.executable, "-m", "pxr.Usd.usdGenSchema", str(SCHEMAS / "schema.usda"), str(SCHEMAS)],
+        [sys.executable, "-m", "pxr.Usd.usdGenSchema", str(SCHEMAS / "schema.usda"), str(out)],
         check=True,
+        stdout=subprocess.DEVNULL,
     )
-    plug_info = SCHEMAS / "plugInfo.json"
+    plug_info = out / "plugInfo.json"
     text = plug_info.read_text()
     for key, value in _PLACEHOLDERS.items():
         text = text.replace(key, value)
@@ -44,7 +49,7 @@ def main() -> int:
             if alias == type_name:
                 raise SystemExit(f"{plug_info}: Types key {type_name!r} equals its alias")
     plug_info.write_text(text)
-    print(f"wrote {plug_info} and {SCHEMAS / 'generatedSchema.usda'}")
+    print(f"wrote {plug_info} and {out / 'generatedSchema.usda'}")
     return 0
 
 
