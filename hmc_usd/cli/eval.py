@@ -111,6 +111,6 @@ def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, json_out, markd
         if not quiet:
             click.echo(f"wrote {figure}", err=True)
     if bench is not None:
-        suite.update_benchmarks(bench, suite.quality_section(records, notes, command, method_list))
+        suite.update_benchmarks(bench, suite.quality_section(records, notes, command, method_list, figure))
         if not quiet:
             click.echo(f"updated the Quality section of {bench}", err=True)

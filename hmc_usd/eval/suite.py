@@ -229,7 +229,7 @@ def to_json(records, notes, command: str | None = None) -> dict:
     }
 
 
-def quality_section(records, notes, command: str, methods=None) -> str:
+def quality_section(records, notes, command: str, methods=None, figure=None) -> str:
     """The ``## Quality`` section of BENCHMARKS.md (ends with a newline)."""
     parts = [
         "## Quality",
@@ -250,6 +250,9 @@ def quality_section(records, notes, command: str, methods=None) -> str:
         "good to about 2 % of height, so ret. PMDs below ~2 ×10⁻² there are within the ground truth's own error.",
         "",
     ]
+    if figure:
+        parts += [f"Figure: `{figure}` (a few frames of one task, ground truth vs each method, "
+                  "vertices coloured by error / height).", ""]
     if notes:
         parts += ["Notes:", ""] + [f"- {n}" for n in notes] + [""]
     parts += [
