@@ -1,0 +1,173 @@
+"""Coarsening: per-piece QEM, A / A_inv maps, working resolution, lift-back on real characters."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hmc_usd.errors import BadInputError
+from hmc_usd.geometry.coarsen import build_hierarchy, decimate, working_mesh
+from hmc_usd.geometry.mesh import TriMesh
+from hmc_usd.geometry.proximity import closest_points
+
+
+def _check_map(a, rows, cols):
+    assert a.format == "csr" and a.shape == (rows, cols)
+    assert np.all(np.diff(a.indptr) <= 3) and np.all(np.diff(a.indptr) >= 1)
+    assert np.all(a.data >= 0)
+    np.testing.assert_allclose(np.asarray(a.sum(axis=1)).ravel(), 1.0, atol=1e-12)
+
+
+def _multi_piece():
+    """A body, a small accessory, a single-triangle piece and an open disc."""
+    body = trimesh.creation.icosphere(4)
+    acc = trimesh.creation.icosphere(2)
+    tri_v = np.array([[2.0, 0, 0], [2.1, 0, 0], [2.0, 0.1, 0]])
+    grid = trimesh.creation.box().subdivide().subdivide()  # closed, then open it
+    gf = grid.faces[grid.face_normals[:, 2] < 0.5]  # drop the top: open boundary
+    parts = [
+        (body.vertices, body.faces),
+        (acc.vertices * 0.2 + [0, 0, 1.3], acc.faces),
+        (tri_v, np.array([[0, 1, 2]])),
+        (grid.vertices * 0.5 + [0, -2, 0], gf),
+    ]
+    vs, fs, off = [], [], 0
+    for v, f in parts:
+        vs.append(v)
+        fs.append(f + off)
+        off += len(v)
+    return TriMesh(np.vstack(vs), np.vstack(fs))
+
+
+def test_decimate_keeps_every_piece():
+    m = _multi_piece().clean().mesh
+    c = decimate(m, 0.6)
+    assert c.n_pieces == m.n_pieces == 4
+    assert c.n_faces < m.n_faces
+    # The single triangle survives as is.
+    assert np.any(np.all(np.isclose(c.vertices, [2.1, 0, 0]), axis=1))
+    # Body is close to 60 % of its faces.
+    sizes = np.bincount(c.face_pieces)
+    assert abs(sizes[0] / np.bincount(m.face_pieces)[0] - 0.6) < 0.02
+
+
+def test_hierarchy_maps():
+    m = _multi_piece()
+    h = build_hierarchy(m, levels=3, ratio=0.6)
+    assert h.levels == 3 and len(h.meshes) == 4 and len(h.graphs) == 4
+    assert h.meshes[0] is m
+    for k in range(3):
+        vk, vk1 = h.meshes[k].n_vertices, h.meshes[k + 1].n_vertices
+        assert vk1 < vk
+        _check_map(h.A[k], vk1, vk)
+        _check_map(h.A_inv[k], vk, vk1)
+        assert h.graphs[k].shape == (vk, vk)
+        assert h.meshes[k + 1].n_pieces == 4
+        # A[k] points lie on the fine surface, A_inv[k] points on the coarse one (exact maps).
+        fine, coarse = h.meshes[k], h.meshes[k + 1]
+        p = h.A[k] @ fine.vertices
+        d = closest_points(fine.vertices, fine.faces, p)[3]
+        assert d.max() < 1e-9
+        q = h.A_inv[k] @ coarse.vertices
+        _, _, ref, _ = closest_points(coarse.vertices, coarse.faces, fine.vertices)
+        np.testing.assert_allclose(q, ref, atol=1e-12)
+        # Coarse vertices are near the fine surface.
+        assert np.linalg.norm(p - coarse.vertices, axis=1).max() < 0.05 * m.height
+    lifted = h.lift(h.meshes[-1].vertices)
+    assert lifted.shape == m.vertices.shape
+    pooled = h.pool(m.vertices)
+    assert pooled.shape == h.meshes[-1].vertices.shape
+
+
+def test_snap_makes_pooling_consistent():
+    m = TriMesh(trimesh.creation.icosphere(3).vertices, trimesh.creation.icosphere(3).faces)
+    h = build_hierarchy(m, levels=2, ratio=0.5, snap=True)
+    for k in range(2):
+        np.testing.assert_allclose(h.A[k] @ h.meshes[k].vertices, h.meshes[k + 1].vertices, atol=1e-12)
+
+
+def test_levels_zero_and_bad_args():
+    m = _multi_piece()
+    h = build_hierarchy(m, levels=0)
+    assert h.levels == 0 and len(h.graphs) == 1 and np.array_equal(h.lift(m.vertices), m.vertices)
+    with pytest.raises(BadInputError):
+        build_hierarchy(m, ratio=0.0)
+    with pytest.raises(BadInputError):
+        build_hierarchy(m, levels=-1)
+    with pytest.raises(BadInputError):
+        build_hierarchy(TriMesh(np.zeros((3, 3)), np.zeros((0, 3), int)))
+    with pytest.raises(BadInputError, match="degenerate"):
+        working_mesh(TriMesh(np.zeros((3, 3)), [[0, 1, 2]]))
+
+
+def test_working_mesh_recovers_full_resolution():
+    full = trimesh.creation.icosphere(5)  # 10k vertices
+    # Seam-like duplicates and an unreferenced vertex must map too.
+    v = np.vstack([full.vertices, full.vertices[:5], [[0.0, 0.0, 1.0]]])
+    m = TriMesh(v, full.faces)
+    w = working_mesh(m, target_vertices=1000)
+    assert 800 <= w.mesh.n_vertices <= 1200
+    _check_map(w.lift, m.n_vertices, w.mesh.n_vertices)
+    rec = w.lift @ w.mesh.vertices
+    err = np.linalg.norm(rec - v, axis=1)
+    assert err.max() < 0.02 * m.height
+    np.testing.assert_allclose(rec + w.residual, v, atol=1e-12)
+    # Small meshes are only cleaned.
+    small = working_mesh(m, target_vertices=10**6)
+    assert small.mesh.n_vertices == full.vertices.shape[0]
+    assert small.distance.max() < 1e-12
+
+
+@st.composite
+def messy_meshes(draw):
+    """Several icosphere pieces with flipped faces, duplicates, degenerate faces, junk vertices."""
+    seed = draw(st.integers(0, 2**31 - 1))
+    rng = np.random.default_rng(seed)
+    n_pieces = draw(st.integers(1, 4))
+    vs, fs, off = [], [], 0
+    for _ in range(n_pieces):
+        kind = draw(st.sampled_from(["sphere", "triangle", "open"]))
+        if kind == "sphere":
+            s = trimesh.creation.icosphere(draw(st.integers(0, 2)))
+            v, f = s.vertices * rng.uniform(0.1, 1), s.faces.copy()
+        elif kind == "triangle":
+            v, f = rng.normal(size=(3, 3)), np.array([[0, 1, 2]])
+        else:
+            s = trimesh.creation.icosphere(1)
+            keep = s.triangles_center[:, 2] < 0.3
+            v, f = s.vertices, s.faces[keep]
+        v = v + rng.normal(size=3) * 2
+        flip = rng.random(len(f)) < 0.2
+        f[flip] = f[flip][:, ::-1]
+        vs.append(v)
+        fs.append(f + off)
+        off += len(v)
+    v, f = np.vstack(vs), np.vstack(fs)
+    dup = rng.integers(0, len(v), size=3)
+    v = np.vstack([v, v[dup], rng.normal(size=(2, 3))])
+    f = np.vstack([f, [[f[0, 0], f[0, 0], f[0, 1]]], [[len(v) - 5, len(v) - 4, len(v) - 3]]])
+    return TriMesh(v, f)
+
+
+@settings(max_examples=15, deadline=None)
+@given(messy_meshes(), st.sampled_from([0.3, 0.6, 0.9]))
+def test_messy_meshes_keep_valid_maps(m, ratio):
+    clean = m.clean().mesh
+    h = build_hierarchy(m, levels=2, ratio=ratio)
+    for k in range(2):
+        _check_map(h.A[k], h.meshes[k + 1].n_vertices, h.meshes[k].n_vertices)
+        _check_map(h.A_inv[k], h.meshes[k].n_vertices, h.meshes[k + 1].n_vertices)
+        # Every piece of the (cleaned) finer level has coarse faces: nothing dropped.
+        fine = clean if k == 0 else h.meshes[k].clean(merge_duplicates=False).mesh
+        src = h.info["source_pieces"][k]
+        assert len(src) == h.meshes[k + 1].n_faces
+        assert set(src.tolist()) == set(fine.face_pieces.tolist())
+        assert h.meshes[k + 1].n_pieces >= fine.n_pieces
+        np.testing.assert_allclose(np.asarray(h.graphs[k].sum(axis=1)).ravel(), 1.0)
+    assert np.all(np.isfinite(h.lift(h.meshes[-1].vertices)))
+    w = working_mesh(m, target_vertices=20)
+    _check_map(w.lift, m.n_vertices, w.mesh.n_vertices)
+    assert w.mesh.n_pieces >= clean.n_pieces
