@@ -48,10 +48,11 @@ ANNY_TO_CANONICAL = np.array(
 
 # Named phenotypes used by the sample stages and tests.
 PHENOTYPES = {
-    "average_man": dict(gender=0.0, age=0.65, muscle=0.5, weight=0.5, height=0.5, proportions=0.5),
-    "tall_thin": dict(gender=0.3, age=0.7, muscle=0.3, weight=0.05, height=1.0, proportions=0.3),
+    # Heights (rest, soles to crown): ~1.78 m, ~2.15 m, ~1.47 m, ~1.22 m.
+    "average_man": dict(gender=0.0, age=0.65, muscle=0.5, weight=0.5, height=0.4, proportions=0.5),
+    "tall_thin": dict(gender=0.3, age=0.7, muscle=0.3, weight=0.05, height=0.75, proportions=0.3),
     "stocky": dict(gender=0.0, age=0.85, muscle=0.8, weight=1.0, height=0.0, proportions=0.8),
-    "child": dict(gender=0.6, age=0.38, muscle=0.5, weight=0.5, height=0.5, proportions=0.5),
+    "child": dict(gender=0.6, age=0.25, muscle=0.4, weight=0.5, height=0.5, proportions=0.5),
 }
 
 
