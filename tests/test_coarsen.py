@@ -171,3 +171,54 @@ def test_messy_meshes_keep_valid_maps(m, ratio):
     w = working_mesh(m, target_vertices=20)
     _check_map(w.lift, m.n_vertices, w.mesh.n_vertices)
     assert w.mesh.n_pieces >= clean.n_pieces
+
+
+# --------------------------------------------------------------------------- real characters
+#: Lift-back error bounds per character, in % of height, set from measurements
+#: (K=3, r=0.6, measured Chamfer / Hausdorff: CesiumMan 0.029 / 0.209,
+#: RiggedSimple 0.006 / 0.128, RiggedFigure 1.67 / 20.7 — that figure has only
+#: 130 distinct vertices, so level 3 keeps 30 and its hands/feet collapse).
+REAL_BOUNDS = {
+    "CesiumMan": (0.1, 0.6),
+    "RiggedSimple": (0.03, 0.4),
+    "RiggedFigure": (2.5, 25.0),
+}
+
+
+def _chamfer_hausdorff(a: TriMesh, b: TriMesh):
+    """Symmetric vertex-to-surface distances: (mean of the two means, max of the two maxima)."""
+    d_ab = closest_points(b.vertices, b.faces, a.vertices)[3]
+    d_ba = closest_points(a.vertices, a.faces, b.vertices)[3]
+    return 0.5 * (d_ab.mean() + d_ba.mean()), max(d_ab.max(), d_ba.max())
+
+
+@pytest.mark.real
+@pytest.mark.parametrize("name", sorted(REAL_BOUNDS))
+def test_real_characters_lift_back(shared_data, name):
+    pytest.importorskip("pxr")
+    from pxr import Usd
+
+    from hmc_usd.usd.read_target import read_target
+
+    stage = Usd.Stage.Open(str(shared_data / "real" / f"{name}_target.usda"))
+    tc = read_target(stage, f"/World/{name}_Target")
+    m = TriMesh(tc.rest_vertices, tc.faces)
+    h = build_hierarchy(m, levels=3, ratio=0.6)
+    clean = m.clean().mesh
+    # ≈ 0.6 of the (distinct) vertices per level; every piece kept.
+    assert 0.45 < h.meshes[1].n_vertices / clean.n_vertices < 0.75
+    for k in range(3):
+        _check_map(h.A[k], h.meshes[k + 1].n_vertices, h.meshes[k].n_vertices)
+        _check_map(h.A_inv[k], h.meshes[k].n_vertices, h.meshes[k + 1].n_vertices)
+    lifted = TriMesh(h.lift(h.meshes[-1].vertices), m.faces)
+    chamfer, hausdorff = _chamfer_hausdorff(m, lifted)
+    height = m.height
+    c_pct, h_pct = 100 * chamfer / height, 100 * hausdorff / height
+    print(f"{name}: V={m.n_vertices} levels={[x.n_vertices for x in h.meshes]} "
+          f"chamfer={c_pct:.3f}% hausdorff={h_pct:.3f}% of height")
+    c_max, h_max = REAL_BOUNDS[name]
+    assert c_pct <= c_max and h_pct <= h_max
+    # The working mesh of a real character recovers every original vertex.
+    w = working_mesh(m, target_vertices=500)
+    _check_map(w.lift, m.n_vertices, w.mesh.n_vertices)
+    assert np.all(w.distance / height < 0.05)
