@@ -1,0 +1,218 @@
+"""End-to-end speed and memory of ``hmc-usd retarget`` as a whole process.
+
+For each (target vertices V, frames T) in the grid, writes a synthetic stage
+(a skinned, bending cylinder as the source with ``--source-vertices``
+vertices and 8 joints; an unrigged cylinder of about V vertices as the
+target), runs ``hmc-usd retarget STAGE --target /World/Target --json`` in a
+fresh process and records:
+
+* wall time of the process (including Python start and imports),
+* the command's own breakdown (``seconds``: read, method, write, total; the
+  method's sub-steps when it reports them in ``info``),
+* peak RSS of the child process (``os.wait4``), and the output file size.
+
+Then fits the marginal cost per extra frame (slope of wall time against T
+per V) and draws log-log plots of time against vertices and against frames.
+
+    python benchmarks/bench_e2e.py                       # 5k/20k × 30/120, nn-transfer
+    python benchmarks/bench_e2e.py --full                # 5k/20k/200k × 30/120/1000
+    python benchmarks/bench_e2e.py --method rest-pose --json out.json --plot out.png
+
+Goals (issue 6, 2-core machine): 120 frames onto 20k vertices ≤ 5 s including
+process start; ≤ 10 ms per extra frame; 200k × 1000 with peak RSS ≤ output
+size + 1.5 GB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def cylinder(rings: int, segments: int, height: float, radius: float):
+    """Closed-side cylinder along Y from 0 to ``height``: (rings·segments, 3) vertices, triangles."""
+    y = np.linspace(0.0, height, rings)
+    a = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    v = np.stack(np.broadcast_arrays(radius * np.cos(a)[None], y[:, None], radius * np.sin(a)[None]), -1)
+    v = v.reshape(-1, 3)
+    r, s = np.meshgrid(np.arange(rings - 1), np.arange(segments), indexing="ij")
+    i0 = r * segments + s
+    i1 = r * segments + (s + 1) % segments
+    faces = np.concatenate([np.stack([i0, i1, i1 + segments], -1), np.stack([i0, i1 + segments, i0 + segments], -1)])
+    return v, faces.reshape(-1, 3)
+
+
+def _ring_shape(n_vertices: int):
+    segments = max(8, int(round(np.sqrt(n_vertices / 2.0))))
+    rings = max(2, int(round(n_vertices / segments)))
+    return rings, segments
+
+
+def write_stage(path: Path, target_vertices: int, frames: int, source_vertices: int = 2000, joints: int = 8) -> dict:
+    """A shot stage with a skinned bending source at ``/World/Source`` and a target at ``/World/Target``."""
+    import hmc_usd  # noqa: F401  (schema registration before the first stage)
+    from pxr import Usd, UsdGeom
+    from scipy.spatial.transform import Rotation
+
+    from hmc_usd.usd.export_skel import export_skinned_character, export_static_mesh, set_stage_metadata
+
+    height = 1.8
+    sv, sf = cylinder(*_ring_shape(source_vertices), height, 0.15)
+    jy = np.linspace(0.0, height, joints, endpoint=False)
+    names = ["J0"]
+    for j in range(1, joints):
+        names.append(names[-1] + f"/J{j}")
+    bind = np.tile(np.eye(4), (joints, 1, 1))
+    bind[:, 1, 3] = jy
+    rest_local = np.tile(np.eye(4), (joints, 1, 1))
+    rest_local[0, 1, 3] = jy[0]
+    rest_local[1:, 1, 3] = np.diff(jy)
+    # Smooth weights along Y (hat functions around the joints).
+    d = np.abs(sv[:, 1:2] - jy[None]) / (jy[1] - jy[0])
+    w = np.clip(1.0 - d, 0.0, None) + 1e-6
+    w /= w.sum(1, keepdims=True)
+    t = np.arange(frames, dtype=np.float64)
+    local = np.tile(rest_local, (frames, 1, 1, 1))
+    angles = 0.15 * np.sin(2 * np.pi * t / 40.0)[:, None] * np.ones(joints)[None]
+    local[:, :, :3, :3] = Rotation.from_euler("z", angles.reshape(-1, 1)).as_matrix().reshape(frames, joints, 3, 3)
+    local[:, 0, 0, 3] = 0.01 * t  # walk along X
+
+    stage = Usd.Stage.CreateNew(str(path))
+    set_stage_metadata(stage, 24, 1, frames)
+    UsdGeom.Xform.Define(stage, "/World")
+    export_skinned_character(stage, "/World/Source", sv, sf, w, names, bind, rest_local, local,
+                             np.arange(1, frames + 1, dtype=float))
+    tv, tf = cylinder(*_ring_shape(target_vertices), 1.6, 0.25)
+    export_static_mesh(stage, "/World/Target", tv, tf)
+    stage.GetRootLayer().Save()
+    return {"target_vertices": int(len(tv)), "source_vertices": int(len(sv)), "frames": frames}
+
+
+def run_once(stage: Path, out: Path, method: str) -> dict:
+    """Run ``hmc-usd retarget`` in a fresh process; wall time, peak RSS, the JSON summary."""
+    exe = shutil.which("hmc-usd")
+    cmd = ([exe] if exe else [sys.executable, "-m", "hmc_usd.cli.main"]) + [
+        "retarget", str(stage), "--target", "/World/Target", "--source", "/World/Source",
+        "--method", method, "-o", str(out), "--overwrite", "--json", "-q"]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    stdout = proc.stdout.read()
+    stderr = proc.stderr.read()
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {stderr.decode()[-2000:]}")
+    summary = json.loads(stdout)
+    return {
+        "wall_s": wall,
+        "peak_rss_mb": usage.ru_maxrss / 1024.0,  # Linux: kilobytes
+        "output_mb": out.stat().st_size / 2**20,
+        "seconds": summary.get("seconds", {}),
+    }
+
+
+def marginal_per_frame(rows) -> dict:
+    """Least-squares slope of wall time against frames, per target size (seconds per frame)."""
+    out = {}
+    for v in sorted({r["target_vertices"] for r in rows}):
+        pts = sorted((r["frames"], r["wall_s"]) for r in rows if r["target_vertices"] == v)
+        if len(pts) >= 2:
+            f, s = np.array(pts).T
+            out[str(v)] = float(np.polyfit(f, s, 1)[0])
+    return out
+
+
+def plot(rows, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.8), layout="constrained")
+    for t in sorted({r["frames"] for r in rows}):
+        sel = sorted((r["target_vertices"], r["wall_s"]) for r in rows if r["frames"] == t)
+        a.loglog(*np.array(sel).T, "o-", label=f"{t} frames")
+    for v in sorted({r["target_vertices"] for r in rows}):
+        sel = sorted((r["frames"], r["wall_s"]) for r in rows if r["target_vertices"] == v)
+        b.loglog(*np.array(sel).T, "o-", label=f"{v} vertices")
+    a.set_xlabel("target vertices")
+    b.set_xlabel("frames")
+    for ax in (a, b):
+        ax.set_ylabel("wall time of hmc-usd retarget (s)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"hmc-usd retarget end to end ({rows[0]['method']})", fontsize=9)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def markdown(rows, marginal) -> str:
+    lines = ["| target V | frames | wall s | read | method | write | peak RSS MB | output MB |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        s = r["seconds"]
+        lines.append(f"| {r['target_vertices']} | {r['frames']} | {r['wall_s']:.2f} | {s.get('read', 0):.2f} | "
+                     f"{s.get('method', 0):.2f} | {s.get('write', 0):.2f} | {r['peak_rss_mb']:.0f} | "
+                     f"{r['output_mb']:.1f} |")
+    lines.append("")
+    lines.append("Marginal cost per extra frame: " + ", ".join(
+        f"{v} vertices: {1000 * s:.1f} ms" for v, s in marginal.items()))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--method", default="nn-transfer")
+    ap.add_argument("--vertices", default=None, help="comma-separated target sizes (default 5000,20000)")
+    ap.add_argument("--frames", default=None, help="comma-separated frame counts (default 30,120)")
+    ap.add_argument("--full", action="store_true", help="the issue's grid: 5k/20k/200k × 30/120/1000")
+    ap.add_argument("--source-vertices", type=int, default=2000)
+    ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--plot", type=Path, default=None)
+    ap.add_argument("--keep", type=Path, default=None, help="keep the stages in this folder")
+    args = ap.parse_args(argv)
+    vs = [int(x) for x in (args.vertices or ("5000,20000,200000" if args.full else "5000,20000")).split(",")]
+    ts = [int(x) for x in (args.frames or ("30,120,1000" if args.full else "30,120")).split(",")]
+
+    work = args.keep or Path(tempfile.mkdtemp(prefix="hmc_bench_"))
+    work.mkdir(parents=True, exist_ok=True)
+    rows = []
+    try:
+        for v in vs:
+            for t in ts:
+                stage = work / f"bench_{v}_{t}.usdc"
+                meta = write_stage(stage, v, t, args.source_vertices)
+                res = run_once(stage, work / f"out_{v}_{t}.usdc", args.method)
+                rows.append({**meta, **res, "method": args.method})
+                print(f"V={meta['target_vertices']:>7} T={t:>5}: {res['wall_s']:.2f} s wall, "
+                      f"peak RSS {res['peak_rss_mb']:.0f} MB, output {res['output_mb']:.1f} MB, "
+                      f"{res['seconds']}", file=sys.stderr)
+                (work / f"out_{v}_{t}.usdc").unlink(missing_ok=True)
+    finally:
+        if args.keep is None:
+            shutil.rmtree(work, ignore_errors=True)
+    marginal = marginal_per_frame(rows)
+    print(markdown(rows, marginal))
+    if args.json:
+        from hmc_usd.eval.suite import machine
+
+        args.json.write_text(json.dumps({"rows": rows, "marginal_s_per_frame": marginal, "machine": machine(),
+                                         "command": "python benchmarks/bench_e2e.py " + " ".join(argv or sys.argv[1:])},
+                                        indent=2) + "\n")
+    if args.plot and rows:
+        plot(rows, args.plot)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
