@@ -208,3 +208,18 @@ def test_cli_eval_without_any_task_is_bad_input(tmp_path, capsys):
     rc = main(["eval", "--methods", "rest-pose", "--sets", "human", "--data", str(tmp_path)])
     assert rc == 2
     assert "no evaluation tasks" in capsys.readouterr().err
+
+
+def test_method_specs_with_options():
+    assert suite.parse_method_spec("hmc") == ("hmc", {})
+    assert suite.parse_method_spec("hmc:levels=0:refine=false:weights=a.pt") == (
+        "hmc", {"levels": 0, "refine": False, "weights": "a.pt"})
+    with pytest.raises(ValueError, match="key=value"):
+        suite.parse_method_spec("hmc:levels")
+
+
+def test_method_options_reach_the_method(case_dir):
+    # rest-pose takes no options: a spec with one is skipped with a note naming it.
+    records, notes = suite.run_suite(["rest-pose:bogus=1", "rest-pose"], case_tasks(case_dir["dir"])[:1])
+    assert [r["method"] for r in records] == ["rest-pose"]
+    assert len(notes) == 1 and notes[0].startswith("method 'rest-pose:bogus=1' skipped")

@@ -36,7 +36,8 @@ def _command(methods, sets, kinds, data_root, case_dirs, frames, json_out, figur
 
 @click.command("eval")
 @click.option("--methods", default="hmc,nn-transfer,rest-pose", show_default=True,
-              help="Comma-separated method names (unavailable ones are skipped with a note).")
+              help="Comma-separated methods, each NAME or NAME:key=value:... (constructor options, "
+                   "e.g. hmc:levels=0); unavailable ones are skipped with a note.")
 @click.option("--sets", default="real,human,stylized", show_default=True,
               help="Comma-separated test sets; absent sets are skipped with a note.")
 @click.option("--tasks", "kinds", default="ret,rec,cyc", show_default=True, help="Which tasks to run.")

@@ -82,12 +82,33 @@ def collect_tasks(sets, data_root=None, case_dirs=(), kinds=KINDS, frames=None):
     return tasks, notes
 
 
-def _method_available(name: str) -> str | None:
-    """None when ``name`` can be built, else the reason."""
+def parse_method_spec(spec: str) -> tuple[str, dict]:
+    """``"NAME"`` or ``"NAME:key=value:key=value"`` → (name, constructor options).
+
+    Values are parsed as JSON when they can be (``levels=0``, ``refine=false``,
+    ``weights="a.pt"``), else kept as strings; e.g. ``hmc:levels=0`` for the
+    single-level model.  The whole spec is the row label in tables.
+    """
+    name, *pairs = str(spec).split(":")
+    options = {}
+    for pair in pairs:
+        if "=" not in pair:
+            raise ValueError(f"method spec {spec!r}: expected key=value, got {pair!r}")
+        key, value = pair.split("=", 1)
+        try:
+            options[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            options[key.strip()] = value
+    return name.strip(), options
+
+
+def _method_available(spec: str) -> str | None:
+    """None when the method ``spec`` can be built, else the reason."""
     from ..methods import get_method
 
     try:
-        get_method(name)
+        name, options = parse_method_spec(spec)
+        get_method(name, **options)
     except Exception as exc:  # a missing module, missing weights, unknown name
         return f"{type(exc).__name__}: {exc}".splitlines()[0]
     return None
@@ -99,6 +120,7 @@ def run_suite(methods, tasks, progress=None, keep_arrays=False):
     Parameters
     ----------
     methods : iterable of str
+        Method specs (:func:`parse_method_spec`), e.g. ``"nn-transfer"``, ``"hmc:levels=0"``.
     tasks : list[Task]
     progress : callable(str), optional
         Called with a one-line message per finished run.
@@ -115,9 +137,11 @@ def run_suite(methods, tasks, progress=None, keep_arrays=False):
         if why:
             notes.append(f"method '{m}' skipped: {why}")
             continue
+        name, options = parse_method_spec(m)
         for t in tasks:
             try:
-                r = t.evaluate(m, gt_cache=gt_cache)
+                r = t.evaluate(name, options, gt_cache=gt_cache)
+                r["method"] = m
             except Exception as exc:
                 notes.append(f"{m} on {t.set}/{t.kind} {t.name} failed: {type(exc).__name__}: {exc}")
                 continue
