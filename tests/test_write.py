@@ -78,10 +78,10 @@ class Case:
     u: np.ndarray
 
 
-def build_input(path: Path) -> Path:
+def build_input(path: Path, root_scale=None, up_axis: str = "Z") -> Path:
     """Write the input stage (Z-up, cm, 30 tcps) with a two-mesh target, one mesh instanced."""
     stage = Usd.Stage.CreateNew(str(path))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageUpAxis(stage, up_axis)
     UsdGeom.SetStageMetersPerUnit(stage, 0.01)
     stage.SetTimeCodesPerSecond(30)
     stage.SetFramesPerSecond(30)
@@ -93,6 +93,8 @@ def build_input(path: Path) -> Path:
     char = UsdGeom.Xform.Define(stage, TARGET)
     char.AddTranslateOp().Set(Gf.Vec3d(5, 2, 0))
     char.AddRotateZOp().Set(30.0)
+    if root_scale is not None:  # non-uniform: the rig then skins in the canonical frame
+        char.AddScaleOp().Set(Gf.Vec3f(*root_scale))
     body = _mesh(stage, BODY, *_cylinder(8, 10, 20.0, 170.0), normals=True)
     body.AddTranslateOp().Set(Gf.Vec3d(0, 0, 10))
     body.AddRotateXOp().Set(10.0)
@@ -124,11 +126,11 @@ def random_rigid(rng, centroids: np.ndarray, t_count: int, angle: float, shift: 
     return out
 
 
-def build_case(tmp: Path, p_count: int = 6, seed: int = 0) -> Case:
+def build_case(tmp: Path, p_count: int = 6, seed: int = 0, root_scale=None, up_axis: str = "Z") -> Case:
     """The input stage on disk plus a hand-made TargetCharacter and MethodOutput."""
-    input_path = build_input(tmp / "input.usda")
+    input_path = build_input(tmp / "input.usda", root_scale, up_axis)
     stage = Usd.Stage.Open(str(input_path))
-    u = _canonical_from_world("Z", 0.01)
+    u = _canonical_from_world(up_axis, 0.01)
     meshes, rest, start = [], [], 0
     for path in (BODY, PROP):
         prim = stage.GetPrimAtPath(path)
@@ -148,7 +150,7 @@ def build_case(tmp: Path, p_count: int = 6, seed: int = 0) -> Case:
     xforms = random_rigid(rng, centres, len(TIMES), angle=25.0, shift=0.05)
     points = lbs(rest, w, xforms)
     output = MethodOutput(points, w, xforms, info={"method": "test"})
-    height = float(np.ptp(rest[:, 1]))
+    height = float(np.ptp(rest, axis=0).max())  # the character's size (tolerances scale with it)
     return Case(input_path, stage, target, output, TIMES.copy(), height, u)
 
 
@@ -344,17 +346,20 @@ def test_rig_layer_structure(case, tmp_path):
     assert not points_shot.GetPrimAtPath(TARGET).IsA(UsdSkel.Root)
 
 
-@pytest.mark.parametrize("p_count", [3, 6])
-def test_rig_reproduces_points(tmp_path, p_count):
+@pytest.mark.parametrize("p_count, root_scale", [(3, None), (6, None), (3, (1.0, 1.5, 0.8)), (6, (1.0, 1.5, 0.8))])
+def test_rig_reproduces_points(tmp_path, p_count, root_scale):
     """UsdSkel's evaluation of the rig vs the points output.
 
     Bound: with w̃ the renormalised top-k weights and τ_i the truncated mass of
     vertex i, p_i − p̃_i = τ_i (mean_rest M_j v_i − mean_top M_j v_i), hence
     ‖p_i − p̃_i‖ ≤ τ_i · max_{j,l} ‖M_j v_i − M_l v_i‖; exact (float error) when P ≤ k.
     """
-    case = build_case(tmp_path, p_count=p_count, seed=p_count)
+    case = build_case(tmp_path, p_count=p_count, seed=p_count, root_scale=root_scale)
     info = write_case(case, tmp_path / "out.usdc", rig=True, shot_path=str(tmp_path / "shot.usda"), top_k=4)
     stage = Usd.Stage.Open(info["shot_rig"])
+    skel = UsdGeom.Xformable(stage.GetPrimAtPath(TARGET + "/HmcSkeleton"))
+    # Similar root: skeleton in root space (no transform); sheared root: canonical-frame skeleton.
+    assert bool(skel.GetOrderedXformOps()) == (root_scale is not None)
     rest = case.target.rest_vertices
     w = case.output.part_weights.astype(np.float64)
     _, _, trunc = top_k_influences(w, 4)

@@ -32,11 +32,16 @@ be local either, because skinning reads ``points(t)`` as its rest (double
 deformation).  One layer per output keeps points and skinning from ever
 deforming the same mesh; a shot picks one by sublayering it.
 
-The skeleton space is the canonical frame (Y-up, metres): the Skeleton prim
-carries the transform canonical → target-root space (omitted when identity),
-each ``geomBindTransform`` is the mesh's local → canonical transform, and the
-part transforms are used unchanged.  Target transforms are assumed static
-(``MeshRange.local_to_canonical`` is applied at every frame).
+The skeleton lives in the target root's space (no transform on the Skeleton
+prim, which is how DCCs such as Blender expect it): with K the canonical →
+root transform, joint j binds at ``K c_j`` (c_j the part centroid), its
+skinning transform is ``K M_j K^-1`` and each ``geomBindTransform`` is
+``K · local_to_canonical``.  K is a similarity whenever the root's world
+transform is (rotation, uniform scale, translation), so the conjugated part
+transforms stay rigid; otherwise the skeleton space falls back to the
+canonical frame itself (K carried as the Skeleton prim's transform).  Target
+transforms are assumed static (``MeshRange.local_to_canonical`` is applied
+at every frame).
 
 Every write is atomic (temporary file in the destination directory, then
 ``os.replace``) and deterministic: identical inputs give identical bytes, the
@@ -376,12 +381,16 @@ def _rig_layer(layer, stage, target, points, weights, xforms, times, indices, ke
     k = indices.shape[1]
     rest = np.asarray(target.rest_vertices, dtype=np.float64)
 
-    # Skeleton space := canonical frame.  Its transform in the root's space is
-    # (mesh → root) · (canonical → mesh), the same for every mesh of the target.
+    # K: canonical → root space, (mesh → root) · (canonical → mesh); the same for every mesh.
     m0 = target.meshes[0]
     t0 = float(times[0])
     mesh_to_root = np.linalg.inv(_world_col(stage, target.prim_path, t0)) @ _world_col(stage, m0.prim_path, t0)
     canon_to_root = mesh_to_root @ np.linalg.inv(np.asarray(m0.local_to_canonical, dtype=np.float64))
+    if _is_similarity(canon_to_root):
+        skel_from_canon, skel_xform = canon_to_root, None
+    else:  # conjugating by K would shear the parts: skin in the canonical frame instead
+        skel_from_canon, skel_xform = np.eye(4), canon_to_root
+    canon_from_skel = np.linalg.inv(skel_from_canon)
 
     root_spec = Sdf.CreatePrimInLayer(layer, root_path)
     root_spec.typeName = "SkelRoot"
@@ -394,7 +403,7 @@ def _rig_layer(layer, stage, target, points, weights, xforms, times, indices, ke
     joints = Vt.TokenArray([f"part_{j:03d}" for j in range(p_count)])
     centroids = part_centroids(rest, weights)
     bind = np.tile(np.eye(4), (p_count, 1, 1))
-    bind[:, :3, 3] = centroids
+    bind[:, :3, 3] = _apply(skel_from_canon, centroids)
 
     skel_spec = Sdf.PrimSpec(root_spec, SKELETON_NAME, Sdf.SpecifierDef, "Skeleton")
     skel_path = skel_spec.path
@@ -407,19 +416,19 @@ def _rig_layer(layer, stage, target, points, weights, xforms, times, indices, ke
     Sdf.AttributeSpec(skel_spec, "restTransforms", Sdf.ValueTypeNames.Matrix4dArray, uniform).default = bind_vt
     rel = Sdf.RelationshipSpec(skel_spec, "skel:animationSource", False)
     rel.targetPathList.explicitItems = [anim_spec.path]
-    if not np.allclose(canon_to_root, np.eye(4), rtol=0.0, atol=1e-12):
-        Sdf.AttributeSpec(skel_spec, "xformOp:transform", Sdf.ValueTypeNames.Matrix4d).default = _gf_matrix(canon_to_root)
+    if skel_xform is not None:
+        Sdf.AttributeSpec(skel_spec, "xformOp:transform", Sdf.ValueTypeNames.Matrix4d).default = _gf_matrix(skel_xform)
         Sdf.AttributeSpec(skel_spec, "xformOpOrder", Sdf.ValueTypeNames.TokenArray, uniform).default = Vt.TokenArray(
             ["xformOp:transform"]
         )
 
-    # Joints are roots, so local = skeleton space: J_j(t) = M_j(t) · Bind_j, which
-    # makes the skinning transform J_j · Bind_j^-1 exactly the part transform M_j.
+    # Joints are roots, so local = skeleton space: J_j(t) = K M_j(t) K^-1 · Bind_j, which
+    # makes the skinning transform J_j · Bind_j^-1 the part transform in skeleton space.
     Sdf.AttributeSpec(anim_spec, "joints", Sdf.ValueTypeNames.TokenArray, uniform).default = joints
     tr_attr = Sdf.AttributeSpec(anim_spec, "translations", Sdf.ValueTypeNames.Float3Array)
     rot_attr = Sdf.AttributeSpec(anim_spec, "rotations", Sdf.ValueTypeNames.QuatfArray)
     sc_attr = Sdf.AttributeSpec(anim_spec, "scales", Sdf.ValueTypeNames.Half3Array)
-    local = xforms @ bind[None]
+    local = skel_from_canon @ xforms @ canon_from_skel @ bind[None]
     for t, frame in zip(times, local):
         decomposed = UsdSkel.DecomposeTransforms(Vt.Matrix4dArray.FromNumpy(_gf_rows(frame)))
         if not decomposed:
@@ -452,7 +461,17 @@ def _rig_layer(layer, stage, target, points, weights, xforms, times, indices, ke
             attr.SetInfo("interpolation", "vertex")
             attr.SetInfo("elementSize", k)
             attr.default = values
-        Sdf.AttributeSpec(spec, "primvars:skel:geomBindTransform", Sdf.ValueTypeNames.Matrix4d).default = _gf_matrix(l2c)
+        Sdf.AttributeSpec(spec, "primvars:skel:geomBindTransform", Sdf.ValueTypeNames.Matrix4d).default = _gf_matrix(
+            skel_from_canon @ l2c
+        )
+
+
+def _is_similarity(m: np.ndarray, tol: float = 1e-9) -> bool:
+    """Whether the affine (4, 4) ``m`` is rotation × uniform scale (+ translation)."""
+    a = m[:3, :3]
+    gram = a.T @ a
+    s2 = np.trace(gram) / 3.0
+    return bool(s2 > 0.0 and np.abs(gram - s2 * np.eye(3)).max() <= tol * s2 and np.linalg.det(a) > 0.0)
 
 
 def _gf_matrix(m: np.ndarray):
