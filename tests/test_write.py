@@ -302,13 +302,18 @@ def test_top_k_matches_usdskel():
 
 
 def skinned_canonical(stage, t: float, u: np.ndarray) -> dict:
+    return skinned_canonical_at(stage, TARGET, t, u)
+
+
+def skinned_canonical_at(stage, root_path: str, t: float, u: np.ndarray) -> dict:
     """UsdSkel's own skinning of every bound mesh at t → {mesh path: (n, 3) canonical points}.
 
     (``UsdSkel.BakeSkinning`` into the session layer is not usable as the
     reference here: it re-reads ``points`` after writing earlier frames, so
     from the second frame on it skins already-skinned points.)
     """
-    root = UsdSkel.Root(stage.GetPrimAtPath(TARGET))
+    root = UsdSkel.Root(stage.GetPrimAtPath(root_path))
+    assert root, root_path
     cache = UsdSkel.Cache()
     cache.Populate(root, Usd.PrimDefaultPredicate)
     out = {}
@@ -460,3 +465,40 @@ def test_rewrite_same_path_reloads(case, tmp_path):
 def test_bad_output_extension(case, tmp_path):
     with pytest.raises(BadInputError, match="must end in"):
         write_case(case, tmp_path / "out.abc")
+
+
+# --------------------------------------------------------------------------- real data
+
+
+@pytest.mark.real
+def test_real_stage_rest_pose(shared_data, tmp_path):
+    """The readers' output on a real shot, the rest-pose baseline, points + rig + shots."""
+    from hmc_usd.methods.rest_pose import RestPose
+    from hmc_usd.usd.read_source import read_source
+    from hmc_usd.usd.read_target import read_target
+    from hmc_usd.usd.stage import canonical_matrix
+
+    path = shared_data / "stages" / "cesium_to_riggedfigure.usda"
+    before = {p: sha(p) for p in [path, *sorted((shared_data / "real").glob("*.usda"))]}
+    stage = Usd.Stage.Open(str(path))
+    src = read_source(stage)
+    tgt = read_target(stage, "/World/RiggedFigure_Target")
+    out = RestPose().retarget(src.rest_vertices, src.faces, src.frames, tgt.rest_vertices, tgt.faces)
+    info = write_result(
+        str(tmp_path / "out.usdc"), stage, tgt, out, src.times, source_prim=src.prim_path,
+        provenance={"method": "rest-pose"}, rig=True, shot_path=str(tmp_path / "shot.usda"),
+    )
+    assert {p: sha(p) for p in before} == before
+    u = canonical_matrix(stage)
+    size = float(np.ptp(tgt.rest_vertices, axis=0).max())
+    for key in ("shot", "shot_rig"):
+        shot = Usd.Stage.Open(info[key])
+        assert validation_errors(shot) == [], key
+        assert shot.GetTimeCodesPerSecond() == stage.GetTimeCodesPerSecond()
+        for t in src.times[[0, len(src.times) // 2, -1]]:
+            skinned = skinned_canonical_at(shot, tgt.prim_path, t, u) if key == "shot_rig" else None
+            for m in tgt.meshes:
+                got = skinned[m.prim_path] if skinned else canonical_points(shot, m.prim_path, t, u)
+                assert np.abs(got - tgt.rest_vertices[m.start : m.start + m.count]).max() < 1e-5 * size, (key, t)
+                assert shot.GetPrimAtPath(m.prim_path).HasAPI("HmcPartSkinningAPI")
+    assert info["rig_max_error"] < 1e-5 * size  # one part: the rig is exact
