@@ -61,7 +61,7 @@ NAME_MAPS = {
     "cmu19": {
         "Hips": "Hips", "LeftUpLeg": "LeftHip", "LeftLeg": "LeftKnee", "LeftFoot": "LeftAnkle",
         "RightUpLeg": "RightHip", "RightLeg": "RightKnee", "RightFoot": "RightAnkle",
-        "LowerBack": "Chest", "LeftShoulder": "LeftCollar", "LeftArm": "LeftShoulder",
+        "LowerBack": "Chest", "Spine1": "CS_BVH", "LeftShoulder": "LeftCollar", "LeftArm": "LeftShoulder",
         "LeftForeArm": "LeftElbow", "LeftHand": "LeftWrist", "RightShoulder": "RightCollar",
         "RightArm": "RightShoulder", "RightForeArm": "RightElbow", "RightHand": "RightWrist",
         "Neck": "Neck", "Head": "Head",
