@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 TORCH_PIN ?= torch==2.13.0
 DEMO_OUT ?= out/demo
 
-.PHONY: env demo test test-fast bench clean
+.PHONY: env demo test test-fast bench eval clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -34,6 +34,12 @@ test-fast: env
 bench: env
 	$(BIN)/python benchmarks/bench_io.py
 	$(BIN)/python benchmarks/bench_coarsen.py
+	$(BIN)/python benchmarks/bench_e2e.py --json benchmarks/e2e.json --plot benchmarks/e2e.png
+
+# Reproduces the Quality section of BENCHMARKS.md (PMD tables, JSON, figure).
+eval: env
+	$(BIN)/hmc-usd eval --methods hmc,nn-transfer,rest-pose --sets real,human,stylized \
+		--json benchmarks/quality.json --figure benchmarks/quality.png --update-benchmarks
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
