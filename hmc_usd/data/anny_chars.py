@@ -135,7 +135,9 @@ def load_model(rig: str = RIG):
         import anny.paths
     except ImportError as exc:  # optional dependency
         raise ImportError("Anny bodies need the 'anny' package: pip install 'hmc-usd[train]'") from exc
-    anny.paths.set_anny_cache_path(os.environ["ANNY_CACHE_DIR"]) if "ANNY_CACHE_DIR" in os.environ else None
+    if "ANNY_CACHE_DIR" in os.environ:
+        # anny reads the variable at import: set it again in case it was imported earlier.
+        anny.paths.set_anny_cache_path(os.environ["ANNY_CACHE_DIR"])
     # Plain LBS: skips the optional NVIDIA Warp kernels (and their import warnings).
     return anny.Anny(rig=rig, skinning_method="lbs")
 
