@@ -148,7 +148,7 @@ def _groups(centroid: np.ndarray, radius: np.ndarray):
     return out
 
 
-def closest_points(vertices, faces, query, candidates: int = 8):
+def closest_points(vertices, faces, query, candidates: int = 4):
     """Exact nearest surface point of a triangle mesh for every query point.
 
     Parameters
@@ -201,22 +201,12 @@ def _closest_block(v, f, fd, q, groups, candidates):
     best_f = np.zeros(n, dtype=np.int64)
     best_b = np.zeros((n, 3))
 
-    def exact(rows, face_ids):
-        # Flat pairs (m,), (m,): exact point-triangle; update the per-row best.
-        tri = v[f[face_ids]]
-        b, d2 = point_triangle(q[rows], tri[:, 0], tri[:, 1], tri[:, 2])
-        # Keep the minimum per row: sort by (row, d2) and take each row's first pair.
-        order = np.lexsort((d2, rows))
-        r = rows[order]
-        first = np.ones(len(r), dtype=bool)
-        first[1:] = r[1:] != r[:-1]
-        pick = order[first]
-        rr = rows[pick]
-        better = d2[pick] < best_d2[rr]
-        sel = rr[better]
-        best_d2[sel] = d2[pick][better]
-        best_f[sel] = face_ids[pick][better]
-        best_b[sel] = b[pick][better]
+    def update(rows, d2, b, face_ids):
+        better = d2 < best_d2[rows]
+        sel = rows[better]
+        best_d2[sel] = d2[better]
+        best_f[sel] = face_ids[better]
+        best_b[sel] = b[better]
 
     def examine(rows, dist, face_ids):
         # rows (m,), dist/face_ids (m, k) sorted by centroid distance.  The nearest
@@ -224,15 +214,31 @@ def _closest_block(v, f, fd, q, groups, candidates):
         # (centroid distance - radius, or distance to the face's plane) beats it
         # need the exact test.
         if not np.all(np.isfinite(best_d2[rows])):
-            exact(rows, face_ids[:, 0])
+            f0 = face_ids[:, 0]
+            t0 = v[f[f0]]
+            b0, d0 = point_triangle(q[rows], t0[:, 0], t0[:, 1], t0[:, 2])
+            update(rows, d0, b0, f0)
         lb = np.maximum(
             dist - radius[face_ids],
             np.abs(np.einsum("mki,mi->mk", normal[face_ids], q[rows]) - offset[face_ids]),
         )
-        ub = np.sqrt(best_d2[rows])
-        mi, mk = np.nonzero(lb < ub[:, None])
-        if len(mi):
-            exact(rows[mi], face_ids[mi, mk])
+        mask = lb * lb < best_d2[rows][:, None]
+        mi, mk = np.nonzero(mask)
+        if len(mi) == 0:
+            return
+        fid = face_ids[mi, mk]
+        t = v[f[fid]]
+        b, d2 = point_triangle(q[rows[mi]], t[:, 0], t[:, 1], t[:, 2])
+        # Per-row minimum through a dense (m, k) table (pairs are row-major from nonzero).
+        table = np.full(mask.shape, np.inf)
+        table[mi, mk] = d2
+        slot = np.full(mask.shape, -1, dtype=np.int64)
+        slot[mi, mk] = np.arange(len(mi))
+        j = np.argmin(table, axis=1)
+        r = np.arange(len(rows))
+        has = np.isfinite(table[r, j])
+        pick = slot[r, j][has]
+        update(rows[has], d2[pick], b[pick], fid[pick])
 
     # First pass over every class gives each query a good upper bound.
     pending = []
