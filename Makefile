@@ -22,7 +22,7 @@ env: $(BIN)/.installed
 demo: env
 	mkdir -p $(DEMO_OUT)
 	$(BIN)/hmc-usd retarget sample_stages/walk_to_tall.usda --target /World/Tall \
-		-o $(DEMO_OUT)/walk_to_tall.hmc.usdc --shot $(DEMO_OUT)/walk_to_tall_shot.usda
+		-o $(DEMO_OUT)/walk_to_tall.hmc.usdc --shot $(DEMO_OUT)/walk_to_tall_shot.usda --rig --overwrite
 	$(BIN)/hmc-usd info $(DEMO_OUT)/walk_to_tall_shot.usda
 
 test: env
@@ -43,3 +43,8 @@ eval: env
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
+
+# Regenerates sample_stages/ from Anny bodies and a CMU clip (needs the train extra).
+sample-stages: env
+	$(BIN)/pip install -q -e '.[train]'
+	$(BIN)/python scripts/make_sample_stages.py
