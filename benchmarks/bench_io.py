@@ -67,6 +67,7 @@ def build_stage(path: Path, v_count: int) -> str:
         mesh.CreateFaceVertexIndicesAttr(np.asarray(quads, dtype=np.int32).ravel().tolist())
         mesh.AddRotateYOp().Set(15.0)
     stage.GetRootLayer().Save()
+    del stage  # close it: the read benchmark must parse the file
     return "/World/Target"
 
 
@@ -96,7 +97,7 @@ def median_time(fn, repeat: int) -> float:
 
 
 def run(v_count: int, t_count: int, p_count: int, repeat: int) -> tuple[list, dict]:
-    from pxr import Usd
+    from pxr import Sdf, Usd
 
     try:
         from hmc_usd.usd.read_target import read_target
@@ -107,15 +108,18 @@ def run(v_count: int, t_count: int, p_count: int, repeat: int) -> tuple[list, di
         tmp = Path(tmp)
         stage_path = tmp / "input.usda"
         target_path = build_stage(stage_path, v_count)
-        stage = Usd.Stage.Open(str(stage_path))
         if read_target is None:
             raise SystemExit("hmc_usd.usd.read_target is missing; this benchmark needs the reader")
 
         def read():
+            # No stage is kept open between runs, so every run parses the file again.
             s = Usd.Stage.Open(str(stage_path))
-            return read_target(s, target_path)
+            assert not Sdf.Layer.Find(str(stage_path)).dirty
+            read_target(s, target_path)
 
-        rows.append(("read (open + read_target)", median_time(read, repeat), None))
+        assert Sdf.Layer.Find(str(stage_path)) is None
+        rows.append(("read (open .usda + read_target)", median_time(read, repeat), None))
+        stage = Usd.Stage.Open(str(stage_path))
         target = read_target(stage, target_path)
         out = fake_output(target.rest_vertices, t_count, p_count)
         times = np.arange(1.0, t_count + 1.0)
