@@ -1,0 +1,270 @@
+"""The HMC network: K+1 retargeting layers, coarsest first, hierarchical refinement (paper §3.3).
+
+Levels are indexed as in the paper: k = 0 is the finest (working) mesh, k = K
+the coarsest.  Each level has its own :class:`RetargetLayer` (separate
+skinning predictor / encoder / decoder, as the released configuration).
+
+Refinement (``refine=True``, the paper's approximate objective, eqs. 8–9):
+level k is deformed from its *own* rest vertices by one LBS with the
+concatenated handles ``J^(k..K) = [J^(k), J^(k+1..K)]`` and weights
+``W^(k..K) = [(1 − r) W^(k), r · A_inv^(k) W^(k+1..K)]`` (r = 0.6), so rows
+still sum to 1 and level 0 ends with P·(K+1) handles — exactly an LBS rig.
+
+Ablations, one code path:
+
+* ``levels=0`` — single level, the SfPT setting.
+* ``hr=False`` (w/o HR) — only the coarsest layer exists; each finer level's
+  output is the coarse result lifted by ``A_inv`` (``Ṽ^(k) = A_inv^(k) Ṽ^(k+1)``).
+* ``refine=False`` (w/o ref) — each level predicts on its own
+  (``LBS(V̄^(k), J^(k), W^(k))``) and the outputs are mixed in vertex space,
+  ``Ṽ^(k) = (1 − r) LBS_k + r · A_inv^(k) Ṽ^(k+1)``.
+* w/o var (fixed level weights) is a loss setting (losses.level_weights).
+
+Usage (target-side work once, per-frame work batched)::
+
+    model = HMC(HMCConfig())
+    tgt = model.encode(target_levels)            # skinning, rest codes, handle weights
+    src = model.encode(source_levels)            # same networks on the source rest mesh
+    out = model.retarget(src, poses, tgt)        # poses (T, N0_src, 3) or one per level
+    w, m = out.final_handles()                   # (N0, P(K+1)), (T, P(K+1), 4, 4)
+
+Training batches several pairs by packing characters (graph_tensors.build_levels):
+source and target packs must list the pairs in the same order (segment s of
+the source drives segment s of the target).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Sequence
+
+import torch
+from torch import nn
+
+from .graph_tensors import GraphLevel
+from .lbs import lbs
+from .part_transforms import compose
+from .retarget_layer import RetargetLayer
+
+
+@dataclass
+class HMCConfig:
+    """Model hyper-parameters (stored in checkpoints as a dict).
+
+    levels : K, the number of extra coarse levels (0 = single level).
+    parts : P handles per level.  code_dim : part code size D.
+    widths : graph-conv widths of every GCN stack.  hidden : per-vertex MLP width.
+    r : refinement blend (weight of the coarser handles).
+    hr, refine : ablation switches (see module docstring).
+    source_residual : feed and compose on the measured source part motion.
+    """
+
+    levels: int = 1
+    parts: int = 40
+    code_dim: int = 128
+    widths: tuple = (64, 128, 128)
+    hidden: int = 256
+    decoder_hidden: int = 256
+    part_embed: int = 16
+    r: float = 0.6
+    hr: bool = True
+    refine: bool = True
+    source_residual: bool = True
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["widths"] = list(self.widths)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "HMCConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown HMC config keys: {sorted(unknown)}")
+        d = dict(d)
+        if "widths" in d:
+            d["widths"] = tuple(d["widths"])
+        return cls(**d)
+
+
+@dataclass
+class CharacterEncoding:
+    """Rest-pose work for one (packed) character, reusable across frames and roles.
+
+    levels : list[GraphLevel], finest first.
+    weights : per active level, W^(k) (N_k, P) (None for levels without a layer, hr=False).
+    rest_codes : per active level, (1, S, P, D).
+    centroids : per active level, rest part centroids (S, P, 3).
+    handle_weights : per level, the weights of the LBS that produces the level's
+        output handles (N_k, H_k) — see HMC.encode.
+    """
+
+    levels: list
+    weights: list
+    rest_codes: list
+    centroids: list
+    handle_weights: list
+
+
+@dataclass
+class LevelOutput:
+    """Prediction at one level k.
+
+    vertices : (B, N_k, 3) predicted target pose.
+    weights : (N_k, P) target skinning W_T^(k), or None (no layer at this level).
+    source_weights : (N_k^S, P) source skinning W_S^(k), or None.
+    rotations : (B, S, P, 3, 3), centroids : rest (S, P, 3), posed_centroids : (B, S, P, 3)
+        the level's own part transforms J^(k) (None without a layer).
+    transforms : (B, S, P, 4, 4) J^(k) as matrices, or None.
+    handle_weights : (N_k, H_k), handle_transforms : (B, S, H_k, 4, 4)
+        the handles whose LBS of the level's rest mesh gives ``vertices``
+        (exactly for refine/K=0; an approximation for the hr=False / refine=False ablations).
+    """
+
+    vertices: torch.Tensor
+    weights: torch.Tensor | None
+    source_weights: torch.Tensor | None
+    rotations: torch.Tensor | None
+    centroids: torch.Tensor | None
+    posed_centroids: torch.Tensor | None
+    transforms: torch.Tensor | None
+    handle_weights: torch.Tensor
+    handle_transforms: torch.Tensor
+
+
+@dataclass
+class HMCOutput:
+    levels: list = field(default_factory=list)  # LevelOutput per k, finest first
+
+    def final_handles(self):
+        """Level-0 rig: weights (N0, P(K+1)) and transforms (B, P(K+1), 4, 4) — (B, S, H, 4, 4) when packed."""
+        out = self.levels[0]
+        m = out.handle_transforms
+        return out.handle_weights, (m[:, 0] if m.shape[1] == 1 else m)
+
+
+class HMC(nn.Module):
+    """Hierarchical mesh coarsening retargeter; see the module docstring."""
+
+    def __init__(self, config: HMCConfig | None = None):
+        super().__init__()
+        self.config = config = config or HMCConfig()
+        if config.levels < 0:
+            raise ValueError(f"levels must be >= 0, got {config.levels}")
+        n_layers = config.levels + 1 if config.hr else 1
+        self.layers = nn.ModuleList(
+            RetargetLayer(config.parts, config.code_dim, tuple(config.widths), config.hidden, config.decoder_hidden,
+                          config.part_embed, config.source_residual)
+            for _ in range(n_layers)
+        )
+
+    @property
+    def n_levels(self) -> int:
+        return self.config.levels + 1
+
+    def layer(self, k: int) -> RetargetLayer | None:
+        """The layer of level k, or None (hr=False has a layer at the coarsest level only)."""
+        if self.config.hr:
+            return self.layers[k]
+        return self.layers[0] if k == self.config.levels else None
+
+    def _check_levels(self, levels: Sequence[GraphLevel]):
+        if len(levels) != self.n_levels:
+            raise ValueError(f"model has {self.n_levels} levels (K={self.config.levels}), hierarchy has {len(levels)}")
+
+    def encode(self, levels: Sequence[GraphLevel]) -> CharacterEncoding:
+        """Rest-pose work for a character: skinning, rest codes, centroids and the per-level handle weights."""
+        self._check_levels(levels)
+        cfg = self.config
+        K = cfg.levels
+        weights, codes, cents = [None] * (K + 1), [None] * (K + 1), [None] * (K + 1)
+        for k in range(K, -1, -1):
+            lay = self.layer(k)
+            if lay is None:
+                continue
+            w = lay.skinning(levels[k])
+            weights[k] = w
+            codes[k] = lay.encode(levels[k], levels[k].rest[None], w)
+            cents[k] = lay.centroids(levels[k], w)
+        hw = [None] * (K + 1)
+        hw[K] = weights[K]
+        for k in range(K - 1, -1, -1):
+            lifted = levels[k].a_inv @ hw[k + 1]
+            if not cfg.hr:
+                hw[k] = lifted
+            else:
+                # w/o ref uses the same concatenation for its (approximate) rig.
+                hw[k] = torch.cat([(1 - cfg.r) * weights[k], cfg.r * lifted], dim=1)
+        return CharacterEncoding(list(levels), weights, codes, cents, hw)
+
+    def pose_pyramid(self, levels: Sequence[GraphLevel], pose) -> list:
+        """A pose at every level: pose (B, N0, 3) carried down with ``A`` (displacements), or a list as is."""
+        if isinstance(pose, (list, tuple)):
+            if len(pose) != len(levels):
+                raise ValueError(f"need one pose per level ({len(levels)}), got {len(pose)}")
+            return list(pose)
+        if pose.dim() != 3 or pose.shape[1:] != levels[0].rest.shape:
+            raise ValueError(f"pose must be (B, {levels[0].n_vertices}, 3), got {tuple(pose.shape)}")
+        out = [pose]
+        for k in range(len(levels) - 1):
+            out.append(levels[k].restrict(out[-1], levels[k + 1].rest))
+        return out
+
+    def retarget(self, source: CharacterEncoding, pose, target: CharacterEncoding) -> HMCOutput:
+        """Retarget B source poses onto the target.
+
+        source, target : from :meth:`encode` (same number of packed segments S).
+        pose : (B, N0_src, 3) source poses at the finest level, or a list of (B, N_k_src, 3) per level.
+        """
+        cfg = self.config
+        K = cfg.levels
+        if source.levels[0].n_segments != target.levels[0].n_segments:
+            raise ValueError(
+                f"source has {source.levels[0].n_segments} packed characters, target {target.levels[0].n_segments}"
+            )
+        poses = self.pose_pyramid(source.levels, pose)
+        own = [None] * (K + 1)  # (R, t, M) of J^(k)
+        for k in range(K, -1, -1):
+            lay = self.layer(k)
+            if lay is None:
+                continue
+            ws = source.weights[k]
+            code_pose = lay.encode(source.levels[k], poses[k], ws)
+            r_s, t_s, feat_s = lay.source_motion(source.levels[k], poses[k], ws)
+            r, t = lay.decode(code_pose - source.rest_codes[k], target.rest_codes[k], r_s, t_s, feat_s)
+            c = target.centroids[k]
+            own[k] = (r, t, compose(r, c.expand_as(t), t))
+        outs = [None] * (K + 1)
+        for k in range(K, -1, -1):
+            lev = target.levels[k]
+            if own[k] is not None:
+                r, t, m = own[k]
+                cen, posed_c = target.centroids[k], target.centroids[k] + t
+            else:
+                r = t = m = cen = posed_c = None
+            if k == K:
+                handles = m
+                verts = lbs(lev.rest, target.handle_weights[k], handles, lev)
+            elif not cfg.hr:
+                handles = outs[k + 1].handle_transforms
+                verts = lev.a_inv @ outs[k + 1].vertices
+            else:
+                handles = torch.cat([m, outs[k + 1].handle_transforms], dim=2)
+                if cfg.refine:
+                    verts = lbs(lev.rest, target.handle_weights[k], handles, lev)
+                else:
+                    verts = (1 - cfg.r) * lbs(lev.rest, target.weights[k], m, lev) + cfg.r * (lev.a_inv @ outs[k + 1].vertices)
+            outs[k] = LevelOutput(
+                vertices=verts, weights=target.weights[k], source_weights=source.weights[k], rotations=r,
+                centroids=cen, posed_centroids=posed_c, transforms=m,
+                handle_weights=target.handle_weights[k], handle_transforms=handles,
+            )
+        return HMCOutput(outs)
+
+    def forward(self, source_levels, pose, target_levels) -> HMCOutput:
+        """Encode both characters and retarget (training path)."""
+        return self.retarget(self.encode(source_levels), pose, self.encode(target_levels))
+
+    def n_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())

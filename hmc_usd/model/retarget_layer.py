@@ -1,0 +1,150 @@
+"""One retargeting layer of HMC (paper §3.3, fig. 4): skinning predictor, pose encoder, pose decoder.
+
+Per-vertex input features: position (already in the normalised frame: bbox
+centre at the origin, unit height) and the unit vertex normal — 6 values.
+
+* :class:`GCNStack` — three :class:`~hmc_usd.model.graph_conv.MeanGraphConv`
+  layers (LayerNorm, ReLU), their outputs concatenated with a per-character
+  global max-pool of the last one, then a per-vertex MLP.
+* Skinning predictor: GCNStack → softmax over P parts → ``W (N, P)``.
+* Pose encoder: GCNStack → per-vertex code ``E (B, N, D)``, pooled per part
+  with the skinning, ``code_j = W_j^T E / |W_j|_1`` → ``(B, S, P, D)``.
+* Pose decoder: one MLP shared by all parts (plus a learned part embedding)
+  from ``[code(S pose) − code(S rest), code(T rest), source part motion]`` to a
+  rigid transform: 6D rotation (Gram–Schmidt) + translation of the part centroid.
+
+Decoder choice (documented deviation): like SfPT's decoder we also feed the
+*source* part motion measured on the source mesh (weighted Kabsch of the
+source rest → pose with the source skinning: 6D rotation + centroid
+displacement), and, with ``source_residual=True``, the output is composed on
+top of it (``R = R_Δ R_S``, ``t = t_Δ + t_S``).  The last layer is zero-
+initialised so an untrained layer already copies each source part's motion
+onto the corresponding target part.  The Kabsch input is computed without
+gradient (SVD gradients are unstable for degenerate parts).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .graph_conv import MeanGraphConv
+from .graph_tensors import GraphLevel
+from .part_transforms import matrix_to_rotation_6d, part_centroids, rotation_6d_to_matrix, weighted_kabsch
+
+
+def vertex_normals(vertices: torch.Tensor, faces: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
+    """Area-weighted unit vertex normals: vertices (B, N, 3), faces (F, 3) int64 → (B, N, 3)."""
+    tri = vertices[:, faces]  # (B, F, 3, 3)
+    fn = torch.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0], dim=-1)  # (B, F, 3), |.| = 2·area
+    vn = torch.zeros_like(vertices)
+    for corner in range(3):
+        vn = vn.index_add(1, faces[:, corner], fn)
+    return vn / (vn.norm(dim=-1, keepdim=True) + eps)
+
+
+def vertex_features(vertices: torch.Tensor, level: GraphLevel) -> torch.Tensor:
+    """(B, N, 3) normalised positions → (B, N, 6) ``[xyz, normal]``."""
+    return torch.cat([vertices, vertex_normals(vertices, level.faces)], dim=-1)
+
+
+class GCNStack(nn.Module):
+    """Graph convs (widths) → concat(all conv outputs, global max of the last) → MLP → c_out per vertex."""
+
+    def __init__(self, c_in: int, widths, c_out: int, hidden: int):
+        super().__init__()
+        self.convs = nn.ModuleList()
+        self.norms = nn.ModuleList()
+        prev = c_in
+        for w in widths:
+            self.convs.append(MeanGraphConv(prev, w))
+            self.norms.append(nn.LayerNorm(w))
+            prev = w
+        self.mlp = nn.Sequential(nn.Linear(sum(widths) + widths[-1], hidden), nn.ReLU(), nn.Linear(hidden, c_out))
+
+    def forward(self, x: torch.Tensor, level: GraphLevel) -> torch.Tensor:
+        """x : (B, N, c_in) → (B, N, c_out)."""
+        feats = []
+        h = x
+        for conv, norm in zip(self.convs, self.norms):
+            h = torch.relu(norm(conv(h, level.adj)))
+            feats.append(h)
+        feats.append(level.broadcast(level.segment_max(h)))
+        return self.mlp(torch.cat(feats, dim=-1))
+
+
+def pool_parts(codes: torch.Tensor, weights: torch.Tensor, level: GraphLevel, eps: float = 1e-8) -> torch.Tensor:
+    """Part codes ``W_j^T E / |W_j|_1`` per segment: codes (B, N, D), weights (N, P) → (B, S, P, D)."""
+    ws = level.segment_weights(weights)  # (N, S*P)
+    pooled = torch.einsum("nq,bnd->bqd", ws, codes) / (ws.sum(0)[:, None] + eps)
+    return pooled.reshape(codes.shape[0], level.n_segments, weights.shape[1], codes.shape[-1])
+
+
+class PoseDecoder(nn.Module):
+    """Shared per-part MLP → (R (…, 3, 3), t (…, 3)); starts at the identity (or at the source motion)."""
+
+    def __init__(self, code_dim: int, parts: int, hidden: int, part_embed: int, source_features: bool):
+        super().__init__()
+        self.source_features = source_features
+        self.embed = nn.Parameter(torch.randn(parts, part_embed) * 0.1) if part_embed else None
+        c_in = 2 * code_dim + (9 if source_features else 0) + part_embed
+        self.mlp = nn.Sequential(
+            nn.Linear(c_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 9)
+        )
+        last = self.mlp[-1]
+        nn.init.zeros_(last.weight)
+        with torch.no_grad():
+            last.bias.copy_(torch.tensor([1.0, 0, 0, 0, 1.0, 0, 0, 0, 0]))
+
+    def forward(self, delta_code: torch.Tensor, target_code: torch.Tensor, source_motion: torch.Tensor | None):
+        """delta_code (B, S, P, D), target_code (1|B, S, P, D), source_motion (B, S, P, 9) or None."""
+        b, s, p, _ = delta_code.shape
+        parts = [delta_code, target_code.expand(b, -1, -1, -1)]
+        if self.source_features:
+            parts.append(source_motion)
+        if self.embed is not None:
+            parts.append(self.embed.expand(b, s, p, -1))
+        out = self.mlp(torch.cat(parts, dim=-1))
+        return rotation_6d_to_matrix(out[..., :6]), out[..., 6:]
+
+
+class RetargetLayer(nn.Module):
+    """Skinning predictor + pose encoder + pose decoder of one resolution."""
+
+    def __init__(self, parts=40, code_dim=128, widths=(64, 128, 128), hidden=256, decoder_hidden=256,
+                 part_embed=16, source_residual=True):
+        super().__init__()
+        self.parts = parts
+        self.source_residual = source_residual
+        self.skin = GCNStack(6, widths, parts, hidden)
+        self.enc = GCNStack(6, widths, code_dim, hidden)
+        self.dec = PoseDecoder(code_dim, parts, decoder_hidden, part_embed, source_features=source_residual)
+
+    def skinning(self, level: GraphLevel, rest: torch.Tensor | None = None) -> torch.Tensor:
+        """Predicted skinning ``W (N, P)`` (rows sum to 1) of the rest mesh."""
+        rest = level.rest if rest is None else rest
+        return torch.softmax(self.skin(vertex_features(rest[None], level), level)[0], dim=-1)
+
+    def encode(self, level: GraphLevel, vertices: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+        """Part codes of poses ``vertices (B, N, 3)`` pooled with ``weights (N, P)`` → (B, S, P, D)."""
+        return pool_parts(self.enc(vertex_features(vertices, level), level), weights, level)
+
+    def source_motion(self, level: GraphLevel, pose: torch.Tensor, weights: torch.Tensor):
+        """Measured source part motion (no grad): R_S (B, S, P, 3, 3), t_S (B, S, P, 3), features (B, S, P, 9)."""
+        with torch.no_grad():
+            r, c_rest, c_posed = weighted_kabsch(level.rest, pose, weights.detach(), level)
+            t = c_posed - c_rest
+        return r, t, torch.cat([matrix_to_rotation_6d(r), t], dim=-1)
+
+    def decode(self, delta_code, target_code, source_r=None, source_t=None, source_features=None):
+        """→ rotation (B, S, P, 3, 3) and centroid translation (B, S, P, 3) of the target parts."""
+        r, t = self.dec(delta_code, target_code, source_features)
+        if self.source_residual:
+            r = r @ source_r
+            t = t + source_t
+        return r, t
+
+    @staticmethod
+    def centroids(level: GraphLevel, weights: torch.Tensor) -> torch.Tensor:
+        """Rest centroids of the parts (S, P, 3)."""
+        return part_centroids(level.rest[None], weights, level)[0][0]

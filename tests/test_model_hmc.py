@@ -1,0 +1,210 @@
+"""HMC hierarchy: shapes, gradients to every level, ablations, losses, a tiny overfit."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from hmc_usd.model.graph_tensors import build_levels
+from hmc_usd.model.hmc import HMC, HMCConfig
+from hmc_usd.model.lbs import lbs
+from hmc_usd.model.losses import (
+    LossWeights,
+    cycle_loss,
+    edge_length_loss,
+    hmc_loss,
+    level_weights,
+    skinning_gt_kl,
+    skinning_level_kl,
+    skinning_pair_kl,
+)
+from hmc_usd.model.toy import bend, toy_character
+
+RES = [(10, 9), (8, 7), (6, 5)]
+TINY = dict(widths=(8, 16, 16), hidden=16, code_dim=16, decoder_hidden=16, parts=6, part_embed=4)
+
+
+def _pair(levels, packed=1):
+    res = RES[: levels + 1]
+    src = build_levels([toy_character(res, radius=0.15 + 0.02 * i) for i in range(packed)])
+    tgt = build_levels([toy_character(res, radius=0.22 + 0.02 * i, height=0.8) for i in range(packed)])
+    return src, tgt
+
+
+def _bent(levels, angle):
+    return torch.from_numpy(bend(levels[0].rest.double().numpy(), angle)).float()
+
+
+def _joints(levels):
+    out = []
+    for lev in levels:
+        w = torch.sigmoid(20 * lev.rest[:, 1:2])
+        out.append(torch.cat([1 - w, w], 1))
+    return out
+
+
+@pytest.mark.parametrize("K", [0, 1, 2])
+@pytest.mark.parametrize("packed", [1, 2])
+def test_hierarchy_shapes_and_gradients_reach_every_level(K, packed):
+    torch.manual_seed(K)
+    src, tgt = _pair(K, packed)
+    model = HMC(HMCConfig(levels=K, **TINY))
+    assert len(model.layers) == K + 1
+    poses = torch.stack([_bent(src, 0.4), _bent(src, -0.7), _bent(src, 0.1)])
+    out = model(src, poses, tgt)
+    P = TINY["parts"]
+    assert len(out.levels) == K + 1
+    for k, o in enumerate(out.levels):
+        n = tgt[k].n_vertices
+        assert o.vertices.shape == (3, n, 3)
+        assert o.weights.shape == (n, P)
+        assert o.transforms.shape == (3, packed, P, 4, 4)
+        assert o.handle_weights.shape == (n, P * (K + 1 - k))
+        assert o.handle_transforms.shape == (3, packed, P * (K + 1 - k), 4, 4)
+        torch.testing.assert_close(o.handle_weights.sum(1), torch.ones(n), atol=1e-5, rtol=0)
+    # the level-0 output is exactly one flat LBS with P(K+1) handles (the UsdSkel rig)
+    w, m = out.final_handles()
+    assert w.shape == (tgt[0].n_vertices, P * (K + 1))
+    assert m.shape == ((3, P * (K + 1), 4, 4) if packed == 1 else (3, packed, P * (K + 1), 4, 4))
+    torch.testing.assert_close(lbs(tgt[0].rest, w, m, tgt[0]), out.levels[0].vertices, atol=1e-5, rtol=0)
+    gt = torch.stack([_bent(tgt, 0.4), _bent(tgt, -0.7), _bent(tgt, 0.1)])
+    # The decoders' last layers start at zero (identity motion), which blocks gradients to the
+    # encoders on the very first step only; perturb them as after one optimiser step.
+    with torch.no_grad():
+        for layer in model.layers:
+            layer.dec.mlp[-1].weight.normal_(0.0, 0.01)
+    se, te = model.encode(src), model.encode(tgt)
+    loss, terms = hmc_loss(model, model.retarget(se, poses, te), se, te, gt, 0.3)
+    loss.backward()
+    for k, layer in enumerate(model.layers):
+        for name, p in layer.named_parameters():
+            assert p.grad is not None and torch.isfinite(p.grad).all(), f"level {k} {name}"
+            assert p.grad.abs().sum() > 0, f"no gradient reaches level {k} {name}"
+
+
+@pytest.mark.parametrize("cfg", [dict(hr=False), dict(refine=False), dict(source_residual=False), dict(levels=0)])
+def test_ablation_configs_run(cfg):
+    torch.manual_seed(0)
+    K = cfg.get("levels", 2)
+    c = HMCConfig(**{"levels": K, **TINY, **cfg})
+    model = HMC(c)
+    src, tgt = _pair(K)
+    poses = _bent(src, 0.5)[None]
+    out = model(src, poses, tgt)
+    assert [o.vertices.shape for o in out.levels] == [(1, lev.n_vertices, 3) for lev in tgt]
+    if cfg.get("hr") is False:
+        assert len(model.layers) == 1
+        # w/o HR: finer outputs are the coarse result lifted by A_inv
+        for k in range(K):
+            torch.testing.assert_close(out.levels[k].vertices, tgt[k].a_inv @ out.levels[k + 1].vertices)
+        assert out.levels[0].weights is None and out.levels[0].handle_weights.shape[1] == c.parts
+    if cfg.get("refine") is False:
+        k = 0
+        own = lbs(tgt[k].rest, out.levels[k].weights, out.levels[k].transforms, tgt[k])
+        expect = (1 - c.r) * own + c.r * (tgt[k].a_inv @ out.levels[k + 1].vertices)
+        torch.testing.assert_close(out.levels[k].vertices, expect)
+    se, te = model.encode(src), model.encode(tgt)
+    loss, _ = hmc_loss(model, model.retarget(se, poses, te), se, te, _bent(tgt, 0.5)[None], 0.5)
+    loss.backward()
+    assert all(p.grad is not None for p in model.parameters())
+    assert all(torch.isfinite(p.grad).all() for p in model.parameters())
+
+
+def test_target_encoding_reused_and_frames_batched():
+    """Per-frame results do not depend on how frames are batched (target encoded once)."""
+    torch.manual_seed(1)
+    src, tgt = _pair(1)
+    model = HMC(HMCConfig(levels=1, **TINY)).eval()
+    poses = torch.stack([_bent(src, a) for a in np.linspace(-1, 1, 6)])
+    with torch.no_grad():
+        se, te = model.encode(src), model.encode(tgt)
+        whole = model.retarget(se, poses, te).levels[0].vertices
+        parts = torch.cat([model.retarget(se, poses[i : i + 2], te).levels[0].vertices for i in range(0, 6, 2)])
+    torch.testing.assert_close(whole, parts, atol=1e-5, rtol=0)
+
+
+def test_untrained_model_copies_source_part_motion():
+    """Zero-initialised decoder + source residual: a rigid source motion transfers exactly."""
+    torch.manual_seed(2)
+    src, tgt = _pair(1)
+    model = HMC(HMCConfig(levels=1, **TINY))
+    shift = torch.tensor([0.1, -0.2, 0.05])
+    with torch.no_grad():
+        out = model(src, (src[0].rest + shift)[None], tgt)
+    torch.testing.assert_close(out.levels[0].vertices[0], tgt[0].rest + shift, atol=1e-4, rtol=0)
+
+
+def test_level_weights_schedule():
+    assert level_weights(0.0, 0) == [1.0]
+    np.testing.assert_allclose(level_weights(0.0, 1), [0.4, 0.6])
+    np.testing.assert_allclose(level_weights(1.0, 1), [0.6, 0.4])
+    np.testing.assert_allclose(level_weights(0.5, 2), [0.5, 0.25, 0.25])
+    np.testing.assert_allclose(level_weights(0.9, 1, varied=False), [0.5, 0.5])
+    assert abs(sum(level_weights(0.37, 3)) - 1) < 1e-12
+
+
+def test_skinning_losses_are_zero_for_consistent_weights_and_positive_otherwise():
+    src, tgt = _pair(1)
+    # hard two-joint skinning (lower / upper half)
+    js = [torch.nn.functional.one_hot((lev.rest[:, 1] > 0).long(), 2).float() for lev in src]
+    jt = [torch.nn.functional.one_hot((lev.rest[:, 1] > 0).long(), 2).float() for lev in tgt]
+    # weights equal to the joint skinning are consistent across characters
+    assert skinning_pair_kl(js[0], src[0], jt[0], tgt[0], js[0], jt[0]) < 1e-6
+    assert skinning_gt_kl(jt[0], tgt[0], jt[0]) < 1e-6
+    flipped = jt[0].flip(1)
+    assert skinning_pair_kl(js[0], src[0], flipped, tgt[0], js[0], jt[0]) > 0.5
+    lifted = tgt[0].a_inv @ jt[1]
+    assert skinning_level_kl(lifted, tgt[0], jt[1]) < 1e-6
+    assert skinning_pair_kl(js[0], src[0], jt[0], tgt[0]) < 0.05  # part-mass fallback: similar halves
+    assert skinning_level_kl(flipped, tgt[0], jt[1]) > 0.5
+
+
+def test_edge_length_loss_zero_for_rigid_motion():
+    _, tgt = _pair(0)
+    r = torch.linalg.qr(torch.randn(3, 3, generator=torch.Generator().manual_seed(0)))[0]
+    moved = (tgt[0].rest @ r.T + 1.0)[None]
+    assert edge_length_loss(moved, tgt[0]) < 1e-5
+    assert edge_length_loss(tgt[0].rest[None] * 1.1, tgt[0]) > 1e-3
+
+
+def test_cycle_loss_runs_and_backpropagates():
+    torch.manual_seed(3)
+    src, tgt = _pair(1)
+    model = HMC(HMCConfig(levels=1, **TINY))
+    se, te = model.encode(src), model.encode(tgt)
+    loss = cycle_loss(model, se, model.pose_pyramid(src, _bent(src, 0.6)[None]), te)
+    loss.backward()
+    assert torch.isfinite(loss) and model.layers[0].dec.mlp[-1].weight.grad.abs().sum() > 0
+
+
+def test_tiny_model_overfits_one_pair():
+    torch.manual_seed(0)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny ops: one thread is faster on a shared 2-core machine
+    try:
+        src, tgt = _pair(1)
+        pose, gt = _bent(src, 1.0)[None], _bent(tgt, 1.0)[None]
+        js, jt = _joints(src), _joints(tgt)
+        model = HMC(HMCConfig(levels=1, widths=(16, 32, 32), hidden=32, code_dim=32, decoder_hidden=64, parts=8,
+                              part_embed=8, source_residual=False))
+        opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+        weights = LossWeights(rigidity=0.0, skinning=0.1)
+        t0 = time.perf_counter()
+        history = []
+        for it in range(200):
+            se, te = model.encode(src), model.encode(tgt)
+            loss, terms = hmc_loss(model, model.retarget(se, pose, te), se, te, gt, it / 200, weights, js, jt)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            history.append((loss.item(), terms["vert0"].item()))
+        elapsed = time.perf_counter() - t0
+    finally:
+        torch.set_num_threads(threads)
+    first, last = history[0], min(history[-10:])
+    assert first[0] / last[0] > 10, (first, last)
+    assert first[1] / last[1] > 3, (first, last)
+    assert elapsed < 60, elapsed
