@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 TORCH_PIN ?= torch==2.13.0
 DEMO_OUT ?= out/demo
 
-.PHONY: env demo test test-fast bench eval clean
+.PHONY: env blender-env demo test test-fast bench eval clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -19,13 +19,23 @@ $(BIN)/.installed: pyproject.toml
 
 env: $(BIN)/.installed
 
+# Blender as a Python module, the real-client test's own environment (bpy
+# brings numpy 1.26 and needs Python 3.11, so it cannot share .venv).
+BLENDER_VENV ?= .venv-blender
+$(BLENDER_VENV)/bin/.installed:
+	$(PY) -m venv $(BLENDER_VENV)
+	$(BLENDER_VENV)/bin/pip install -q bpy==4.5.15
+	touch $@
+
+blender-env: $(BLENDER_VENV)/bin/.installed
+
 demo: env
 	mkdir -p $(DEMO_OUT)
 	$(BIN)/hmc-usd retarget sample_stages/walk_to_tall.usda --target /World/Tall \
 		-o $(DEMO_OUT)/walk_to_tall.hmc.usdc --shot $(DEMO_OUT)/walk_to_tall_shot.usda --rig --overwrite
 	$(BIN)/hmc-usd info $(DEMO_OUT)/walk_to_tall_shot.usda
 
-test: env
+test: env blender-env
 	$(BIN)/python -m pytest -q
 
 test-fast: env

@@ -57,7 +57,8 @@ class Result:
     stage: object = None
     input_path: str | None = None
 
-    def write(self, path, *, rig: bool = False, top_k: int = 4, shot_path=None) -> dict:
+    def write(self, path, *, rig: bool = False, top_k: int = 4, shot_path=None, rig_path=None,
+              shot_rig_path=None) -> dict:
         """Write the result as a new layer of ``over``s (``.usdc`` or ``.usda``).
 
         Parameters
@@ -65,11 +66,15 @@ class Result:
         path : str or Path
             The result layer; written atomically.
         rig : bool
-            Also write a UsdSkel rig in the ``hmcOutput`` variant set.
+            Also write the result as a UsdSkel rig in its own layer (``rig_path``,
+            default ``<stem>.rig<ext>``).  A separate layer, not a variant set: the
+            input is sublayered, so its local opinions (rest ``points``, the root's
+            ``Xform`` type) would beat any variant's.
         top_k : int
             Part influences kept per vertex in the primvars and the rig.
         shot_path : str or Path, optional
-            Also write a shot layer sublayering ``[result, input]``.
+            Also write a shot layer sublayering ``[result, input]`` (and, with ``rig``,
+            ``shot_rig_path``, default ``<shot stem>.rig<ext>``, sublayering ``[rig, input]``).
 
         Returns
         -------
@@ -90,6 +95,8 @@ class Result:
             top_k=top_k,
             shot_path=str(shot_path) if shot_path else None,
             input_path=self.input_path,
+            rig_path=str(rig_path) if rig_path else None,
+            shot_rig_path=str(shot_rig_path) if shot_rig_path else None,
         )
         self.timings["write"] = time.perf_counter() - t0
         return out

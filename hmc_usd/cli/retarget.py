@@ -37,7 +37,9 @@ def _check_writable(path: Path, overwrite: bool, what: str) -> None:
 @click.option("--method", "-m", default=None, help="hmc (default once shipped), nn-transfer or rest-pose.")
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Result layer (default: <stem>.hmc.usdc next to STAGE; .usda allowed).")
-@click.option("--rig", is_flag=True, help="Also write a UsdSkel rig (variant set hmcOutput = {points, rig}).")
+@click.option("--rig", is_flag=True,
+              help="Also write the result as a UsdSkel rig in its own layer <out stem>.rig<ext> "
+                   "(and <shot stem>.rig<ext> with --shot); pick one layer per shot.")
 @click.option("--shot", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Also write a shot layer sublayering [result, STAGE].")
 @click.option("--top-k", default=4, show_default=True, type=click.IntRange(1, 16), help="Part influences kept per vertex.")
@@ -63,6 +65,12 @@ def retarget_cmd(stage_path, target, source, frames, method, output, rig, shot, 
             from ..errors import BadInputError
 
             raise BadInputError(f"{shot}: the shot layer cannot be the result layer")
+    if rig:
+        from ..usd.write import _default_sibling
+
+        _check_writable(_default_sibling(output, "rig"), overwrite, "rig layer")
+        if shot:
+            _check_writable(_default_sibling(shot, "rig"), overwrite, "rig shot layer")
     for p in filter(None, (output, shot)):
         if stage_path.exists() and p.resolve() == stage_path.resolve():
             from ..errors import BadInputError
@@ -95,6 +103,6 @@ def retarget_cmd(stage_path, target, source, frames, method, output, rig, shot, 
     lines = [
         f"{result.source.prim_path} -> {result.target.prim_path} [{result.method}]: "
         f"{len(result.times)} frames x {result.points.shape[1]} vertices in {total:.2f} s",
-        f"wrote {output}" + (f" and {shot}" if shot else "") + (" (with rig variant)" if rig else ""),
+        "wrote " + ", ".join(str(written[k]) for k in ("result", "rig", "shot", "shot_rig") if written.get(k)),
     ]
     emit(summary, as_json, quiet, lines)
