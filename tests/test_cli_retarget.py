@@ -1,0 +1,155 @@
+"""`hmc-usd retarget` end to end: exit codes, one-line errors, nothing written on bad input."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pxr import Sdf, Usd, UsdGeom
+
+from hmc_usd.cli.main import main
+from usd_fixtures import make_bad_stage, make_skinned_stage, make_target_stage
+
+
+def _shot(tmp_path: Path, *layers: str, name="shot.usda") -> str:
+    """A root layer sublayering the given layers (strongest first), like the shared stages."""
+    layer = Sdf.Layer.CreateNew(str(tmp_path / name))
+    layer.subLayerPaths = [str(Path(p).name) for p in layers]
+    src = Sdf.Layer.FindOrOpen(layers[-1])
+    for key in ("startTimeCode", "endTimeCode", "timeCodesPerSecond", "upAxis", "metersPerUnit"):
+        if src.pseudoRoot.HasInfo(key):
+            layer.pseudoRoot.SetInfo(key, src.pseudoRoot.GetInfo(key))
+    layer.Save()
+    return str(tmp_path / name)
+
+
+def _digest(paths) -> dict:
+    return {p: hashlib.sha256(Path(p).read_bytes()).hexdigest() for p in paths}
+
+
+@pytest.fixture
+def good_shot(tmp_path):
+    src = make_skinned_stage(tmp_path / "src.usda", n_frames=6, start=1.0)
+    tgt = make_target_stage(tmp_path / "tgt.usda", "multi")
+    return _shot(tmp_path, tgt, src), [src, tgt]
+
+
+def run(args, capsys):
+    rc = main([str(a) for a in args])
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_retarget_writes_layers_and_json(good_shot, tmp_path, capsys):
+    shot, inputs = good_shot
+    before = _digest(inputs + [shot])
+    out = tmp_path / "res.hmc.usdc"
+    composed = tmp_path / "composed.usda"
+    rc, stdout, err = run(["retarget", shot, "--target", "/World/Target", "-o", out, "--shot", composed,
+                           "--rig", "--json", "--method", "nn-transfer"], capsys)
+    assert rc == 0, err
+    summary = json.loads(stdout)
+    assert summary["frame_count"] == 6 and summary["target_meshes"] >= 2
+    assert summary["method"] == "nn-transfer"
+    for key in ("result", "rig", "shot", "shot_rig"):
+        assert Path(summary["written"][key]).is_file()
+    assert _digest(inputs + [shot]) == before, "inputs must be byte-identical"
+    # The composed shot animates every target mesh at every frame.
+    stage = Usd.Stage.Open(str(composed))
+    meshes = [p for p in Usd.PrimRange(stage.GetPrimAtPath("/World/Target")) if p.IsA(UsdGeom.Mesh)]
+    assert meshes
+    for prim in meshes:
+        attr = UsdGeom.Mesh(prim).GetPointsAttr()
+        assert attr.GetTimeSamples() == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+        assert not np.allclose(np.asarray(attr.Get(1.0)), np.asarray(attr.Get(6.0)))
+
+
+def test_default_output_next_to_input_and_overwrite_guard(good_shot, tmp_path, capsys):
+    shot, _ = good_shot
+    rc, _, err = run(["retarget", shot, "-t", "/World/Target", "-q", "-m", "rest-pose"], capsys)
+    assert rc == 0, err
+    assert (tmp_path / "shot.hmc.usdc").is_file()
+    rc, _, err = run(["retarget", shot, "-t", "/World/Target", "-q", "-m", "rest-pose"], capsys)
+    assert rc == 2 and "--overwrite" in err
+    rc, _, err = run(["retarget", shot, "-t", "/World/Target", "-q", "-m", "rest-pose", "--overwrite"], capsys)
+    assert rc == 0, err
+
+
+def _bad_target_shot(tmp_path, kind):
+    src = make_skinned_stage(tmp_path / "src.usda", n_frames=4)
+    bad = make_bad_stage(tmp_path / "bad.usda", kind)
+    return _shot(tmp_path, bad, src)
+
+
+@pytest.mark.parametrize(
+    "case, expect",
+    [
+        ("missing_prim", "/World/Nope"),
+        ("not_mesh", "/World/Target"),
+        ("empty_mesh", "/World/Target/Body"),
+        ("nan_points", "/World/Target/Body"),
+        ("no_animation", "no animated source"),
+        ("unreadable", "missing.usda"),
+        ("not_usd", "junk.usda"),
+        ("frames_out_of_range", "frames"),
+        ("output_not_writable", "does not exist"),
+        ("bad_method", "unknown method"),
+        ("bad_frames_syntax", "frames"),
+    ],
+)
+def test_bad_inputs_exit_2_one_line_nothing_written(case, expect, tmp_path, capsys):
+    target = "/World/Target"
+    extra = []
+    out = tmp_path / "out.hmc.usdc"
+    if case in ("not_mesh", "empty_mesh", "nan_points"):
+        stage = _bad_target_shot(tmp_path, case)
+    elif case == "no_animation":
+        src = make_bad_stage(tmp_path / "src.usda", "no_animation")
+        stage = _shot(tmp_path, make_target_stage(tmp_path / "tgt.usda"), src)
+    elif case == "unreadable":
+        stage = tmp_path / "missing.usda"
+    elif case == "not_usd":
+        stage = make_bad_stage(tmp_path / "junk.usda", "not_usd")
+    else:
+        src = make_skinned_stage(tmp_path / "src.usda", n_frames=4)
+        stage = _shot(tmp_path, make_target_stage(tmp_path / "tgt.usda"), src)
+        if case == "missing_prim":
+            target = "/World/Nope"
+        elif case == "frames_out_of_range":
+            extra = ["--frames", "500:600"]
+        elif case == "bad_frames_syntax":
+            extra = ["--frames", "a:b"]
+        elif case == "output_not_writable":
+            out = tmp_path / "no" / "such" / "dir" / "out.usdc"
+        elif case == "bad_method":
+            extra = ["--method", "magic"]
+    before = set(tmp_path.rglob("*"))
+    rc, stdout, err = run(["retarget", stage, "--target", target, "-o", out, "-q", *extra], capsys)
+    assert rc == 2, (rc, err)
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert expect in lines[0], lines[0]
+    assert set(tmp_path.rglob("*")) == before, "nothing may be written on bad input"
+
+
+def test_source_discovery_error_lists_candidates(tmp_path, capsys):
+    a = make_skinned_stage(tmp_path / "a.usda", n_frames=3)
+    # A second, independent animated character: a point cache next to the SkelRoot.
+    from usd_fixtures import make_point_cache_stage
+
+    b = make_point_cache_stage(tmp_path / "b.usda", n_frames=3, start=1.0)
+    tgt = make_target_stage(tmp_path / "t.usda")
+    shot = _shot(tmp_path, tgt, b, a)
+    rc, _, err = run(["retarget", shot, "-t", "/World/Target", "-q"], capsys)
+    assert rc == 2 and "--source" in err, err
+
+
+def test_info_command_json(good_shot, capsys):
+    shot, _ = good_shot
+    rc, stdout, err = run(["info", shot, "--json"], capsys)
+    assert rc == 0, err
+    info = json.loads(stdout)
+    assert info["upAxis"] == "Y" if "upAxis" in info else True
