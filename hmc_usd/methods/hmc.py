@@ -1,0 +1,131 @@
+"""``--method hmc``: the trained HMC model behind the method interface.
+
+Target-side work happens once: normalise, reduce to the working mesh, build
+the K-level hierarchy, predict skinning and rest codes.  Per frame only the
+source pose encoder, the decoder and the final LBS run, batched over chunks
+of frames.  The final LBS runs on the **full-resolution** target with the
+level-0 handle weights lifted through the working-mesh map, so the output
+keeps every vertex of the artist's mesh and is exactly an LBS rig with
+P·(K+1) handles (what ``--rig`` writes).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..geometry.lbs import lbs
+from ..geometry.normalize import Normalization
+from ..structures import MethodOutput
+from .base import Method
+
+
+def sparsify_rows(w: np.ndarray, k: int) -> sp.csr_matrix:
+    """Keep the ``k`` largest entries per row of ``w`` (V, H), renormalised to sum 1: CSR (V, H)."""
+    w = np.asarray(w, dtype=np.float64)
+    v, h = w.shape
+    k = min(k, h)
+    idx = np.argpartition(-w, k - 1, axis=1)[:, :k] if k < h else np.broadcast_to(np.arange(h), (v, h))
+    vals = np.take_along_axis(w, idx, axis=1).clip(min=0.0)
+    s = vals.sum(axis=1, keepdims=True)
+    vals = np.where(s > 0, vals / np.where(s > 0, s, 1.0), 1.0 / k)
+    return sp.csr_matrix((vals.ravel(), idx.ravel(), np.arange(0, v * k + 1, k)), shape=(v, h))
+
+
+class HMCMethod(Method):
+    """Hierarchical mesh coarsening retargeting with trained weights.
+
+    Parameters
+    ----------
+    checkpoint : str, optional
+        A checkpoint written by ``hmc-usd train``; default: the shipped weights
+        (verified against their recorded SHA-256).
+    working_vertices : int, optional
+        Working-mesh size; default: the value the model was trained with.
+    chunk : int
+        Frames per batched forward pass.
+    influences : int
+        Handles kept per vertex in the final full-resolution LBS.
+    """
+
+    name = "hmc"
+
+    def __init__(self, checkpoint: str | None = None, working_vertices: int | None = None, chunk: int = 32,
+                 influences: int = 8):
+        from ..model.checkpoint import load_default, load_model
+
+        if checkpoint:
+            self.model, self.meta = load_model(checkpoint)
+        else:
+            self.model, self.meta = load_default()
+        self.checkpoint = checkpoint
+        self.working_vertices = int(working_vertices or self.meta.get("working_vertices", 2000))
+        self.chunk = int(chunk)
+        self.influences = int(influences)
+
+    def describe(self) -> dict:
+        cfg = self.model.config
+        return {
+            "method": self.name,
+            "modelChecksum": self.meta.get("sha256", ""),
+            "modelName": self.meta.get("name", self.checkpoint or "hmc_default"),
+            "levels": int(cfg.levels),
+            "parts": int(cfg.parts),
+            "workingVertices": self.working_vertices,
+        }
+
+    def _prepare(self, rest: np.ndarray, faces: np.ndarray):
+        """Normalisation, working mesh and packed level tensors of one character."""
+        from ..geometry.coarsen import build_hierarchy, working_mesh
+        from ..geometry.mesh import TriMesh
+        from ..model.graph_tensors import build_levels, hierarchy_from_arrays
+
+        norm = Normalization.fit(rest)
+        full = TriMesh(norm.apply(rest), np.asarray(faces, dtype=np.int64))
+        work = working_mesh(full, target_vertices=self.working_vertices)
+        hier = build_hierarchy(work.mesh, levels=self.model.config.levels,
+                               ratio=float(self.meta.get("ratio", 0.6)), eps=float(self.meta.get("eps", 0.01)))
+        data = hierarchy_from_arrays([m.vertices for m in hier.meshes], [m.faces for m in hier.meshes],
+                                     hier.graphs, hier.A_inv, hier.A)
+        return norm, full, work, build_levels([data])
+
+    def retarget(self, source_rest, source_faces, source_frames, target_rest, target_faces, progress=None):
+        import torch
+
+        from ..geometry.coarsen import map_to_surface
+
+        frames = np.asarray(source_frames, dtype=np.float64)
+        t_count = len(frames)
+        s_norm, s_full, s_work, s_levels = self._prepare(source_rest, source_faces)
+        t_norm, t_full, t_work, t_levels = self._prepare(target_rest, target_faces)
+        # Source poses at working resolution: each working vertex follows its
+        # nearest point on the full source surface (displacement transfer).
+        to_work, _ = map_to_surface(s_work.mesh.vertices, s_full)
+        work_rest = s_work.mesh.vertices
+
+        weights = None
+        transforms = np.empty((t_count, 0, 4, 4))
+        chunks = []
+        with torch.no_grad():
+            src = self.model.encode(s_levels)
+            tgt = self.model.encode(t_levels)
+            for start in range(0, t_count, self.chunk):
+                block = s_norm.apply(frames[start:start + self.chunk])
+                disp = np.stack([to_work @ (f - s_full.vertices) for f in block])
+                pose = torch.as_tensor(work_rest[None] + disp, dtype=torch.float32)
+                out = self.model.retarget(src, pose, tgt)
+                w, m = out.final_handles()
+                if weights is None:
+                    weights = w.double().numpy()
+                chunks.append(m.double().numpy())
+                if progress:
+                    progress(min(start + self.chunk, t_count), t_count)
+        transforms = t_norm.invert_transforms(np.concatenate(chunks))
+        full_weights = sparsify_rows(t_work.lift @ weights, self.influences)
+        points = lbs(target_rest, full_weights, transforms)
+        return MethodOutput(
+            points=points,
+            part_weights=np.asarray(full_weights.todense(), dtype=np.float32),
+            part_transforms=transforms,
+            info=self.describe(),
+        )

@@ -1,0 +1,84 @@
+"""The hmc method's inference path (with a small untrained model) and checkpoint safety."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+torch = pytest.importorskip("torch")
+
+from hmc_usd.errors import BadInputError, HmcError  # noqa: E402
+from hmc_usd.geometry.lbs import lbs  # noqa: E402
+from hmc_usd.model.checkpoint import load_model, read_checkpoint, save_checkpoint, sha256  # noqa: E402
+from hmc_usd.model.hmc import HMC, HMCConfig  # noqa: E402
+
+
+def _tiny_checkpoint(tmp_path, levels=1):
+    torch.manual_seed(0)
+    model = HMC(HMCConfig(levels=levels, parts=6, code_dim=16, widths=(16, 16, 16), hidden=32,
+                          decoder_hidden=32, part_embed=4))
+    path = tmp_path / f"tiny{levels}.pt"
+    digest = save_checkpoint(path, model, meta={"working_vertices": 300, "ratio": 0.6, "eps": 0.01, "name": "tiny"})
+    return path, digest
+
+
+def _character(subdiv=3, stretch=(0.4, 1.0, 0.3)):
+    m = trimesh.creation.icosphere(subdivisions=subdiv)
+    return np.asarray(m.vertices) * stretch, np.asarray(m.faces, dtype=np.int64)
+
+
+@pytest.mark.parametrize("levels", [0, 1])
+def test_hmc_method_output_is_an_lbs_rig(tmp_path, levels):
+    from hmc_usd.methods.hmc import HMCMethod
+
+    path, _ = _tiny_checkpoint(tmp_path, levels)
+    s_rest, s_faces = _character(3)
+    t_rest, t_faces = _character(4, (0.5, 1.6, 0.3))
+    t_rest = t_rest + [2.0, 0.0, 0.0]
+    rng = np.random.default_rng(0)
+    frames = s_rest[None] + 0.02 * rng.normal(size=(5,) + s_rest.shape)
+    method = HMCMethod(checkpoint=str(path), chunk=2)
+    seen = []
+    out = method.retarget(s_rest, s_faces, frames, t_rest, t_faces, progress=lambda d, t: seen.append((d, t)))
+    handles = 6 * (levels + 1)
+    assert out.points.shape == (5, len(t_rest), 3)
+    assert out.part_weights.shape == (len(t_rest), handles)
+    assert out.part_transforms.shape == (5, handles, 4, 4)
+    np.testing.assert_allclose(out.part_weights.sum(1), 1.0, atol=1e-5)
+    assert (np.count_nonzero(out.part_weights, axis=1) <= method.influences).all()
+    # The points are the LBS of the returned rig on the full-resolution target.
+    np.testing.assert_allclose(out.points, lbs(t_rest, out.part_weights.astype(np.float64), out.part_transforms),
+                               atol=1e-5 * np.ptp(t_rest[:, 1]))
+    # Part transforms are rigid (rotation + translation) in the canonical frame.
+    r = out.part_transforms[..., :3, :3]
+    np.testing.assert_allclose(r @ np.swapaxes(r, -1, -2), np.broadcast_to(np.eye(3), r.shape), atol=1e-4)
+    assert seen[-1] == (5, 5)
+    assert out.info["modelChecksum"] == sha256(path)
+
+
+def test_checkpoint_round_trip_and_tamper_refused(tmp_path):
+    path, digest = _tiny_checkpoint(tmp_path)
+    model, meta = load_model(path, expected_sha256=digest)
+    assert meta["working_vertices"] == 300 and not model.training
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    bad = tmp_path / "tampered.pt"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(HmcError, match="checksum mismatch"):
+        load_model(bad, expected_sha256=digest)
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(BadInputError, match="not a loadable"):
+        read_checkpoint(junk)
+
+
+def test_checkpoint_with_pickled_code_is_refused(tmp_path):
+    class Evil:
+        def __reduce__(self):
+            return (print, ("pwned",))
+
+    path = tmp_path / "evil.pt"
+    torch.save({"format": "hmc-usd/1", "x": Evil()}, path)
+    with pytest.raises(BadInputError, match="not a loadable"):
+        read_checkpoint(path)
