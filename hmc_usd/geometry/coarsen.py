@@ -211,14 +211,20 @@ def working_mesh(mesh: TriMesh, target_vertices: int = 5000, snap: bool = False)
         raise BadInputError(f"working_mesh expects a TriMesh, got {type(mesh).__name__}")
     if target_vertices < 3:
         raise BadInputError(f"target_vertices must be >= 3, got {target_vertices}")
-    clean = mesh.clean().mesh
+    cleaned = mesh.clean()
+    clean = cleaned.mesh
     if clean.n_faces == 0:
         raise BadInputError("mesh has no non-degenerate faces; cannot build a working mesh")
     ratio = min(1.0, target_vertices / clean.n_vertices)
     work = decimate(clean, ratio) if ratio < 1.0 else clean
     if snap and work is not clean:
         work = TriMesh(_snap(work.vertices, clean), work.faces)
-    lift, dist = map_to_surface(mesh.vertices, work)
+    # Query each distinct position once (seam duplicates share a cleaned vertex), then expand.
+    vmap = cleaned.vertex_map
+    loose = np.flatnonzero(vmap < 0)
+    rows = np.where(vmap >= 0, vmap, clean.n_vertices + np.searchsorted(loose, np.arange(len(vmap))))
+    lift_u, _ = map_to_surface(np.concatenate([clean.vertices, mesh.vertices[loose]]), work)
+    lift = lift_u[rows]
     residual = mesh.vertices - lift @ work.vertices
     return WorkingMesh(mesh=work, lift=lift, residual=residual, distance=np.linalg.norm(residual, axis=1))
 

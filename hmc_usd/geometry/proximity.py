@@ -245,7 +245,7 @@ def _closest_block(v, f, fd, q, groups, candidates):
     all_rows = np.arange(n)
     for ids, tree, rad in groups:
         k = min(candidates, len(ids))
-        dist, idx = tree.query(q, k=k)
+        dist, idx = tree.query(q, k=k, workers=-1)
         dist = dist.reshape(n, k)
         idx = idx.reshape(n, k)
         examine(all_rows, dist, ids[idx])
@@ -256,7 +256,7 @@ def _closest_block(v, f, fd, q, groups, candidates):
         rows = np.flatnonzero((k < len(ids)) & (dk - rad < np.sqrt(best_d2)))
         while len(rows):
             k = min(4 * k, len(ids))
-            dist, idx = tree.query(q[rows], k=k)
+            dist, idx = tree.query(q[rows], k=k, workers=-1)
             dist = dist.reshape(len(rows), k)
             idx = idx.reshape(len(rows), k)
             # Examine in slabs so (m, k) temporaries stay small even when k grows large.
