@@ -102,6 +102,67 @@ def bench(n_vertices=2000, batch=16, width=128, repeats=5):
     return g.shape[0], g.nnz, rows
 
 
+def bench_model(batch=4, repeats=5, threads=None):
+    """HMC (default config, K=1) training step on toy pairs: V0 ≈ 2000, V1 ≈ 1200, packed batch of `batch` pairs."""
+    from hmc_usd.model.graph_tensors import build_levels
+    from hmc_usd.model.hmc import HMC, HMCConfig
+    from hmc_usd.model.losses import hmc_loss
+    from hmc_usd.model.toy import bend, toy_character
+
+    if threads:
+        torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    res = [(40, 50), (30, 40)]
+    model = HMC(HMCConfig(levels=1))
+    wide = HMC(HMCConfig(levels=1, widths=(64, 128, 128), hidden=256))
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    results = {"params": model.n_parameters(), "mb": model.n_parameters() * 4 / 2**20, "cfg": model.config}
+    for b in (1, batch):
+        src = build_levels([toy_character(res, radius=0.12 + 0.01 * i) for i in range(b)])
+        tgt = build_levels([toy_character(res, radius=0.18 + 0.01 * i, height=0.9) for i in range(b)])
+        pose = torch.from_numpy(bend(src[0].rest.double().numpy(), 0.8)).float()[None]
+        gt = torch.from_numpy(bend(tgt[0].rest.double().numpy(), 0.8)).float()[None]
+
+        def fwd():
+            with torch.no_grad():
+                model(src, pose, tgt)
+
+        def step():
+            se, te = model.encode(src), model.encode(tgt)
+            loss, _ = hmc_loss(model, model.retarget(se, pose, te), se, te, gt, 0.5)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+
+        results[b] = (timeit(fwd, repeats), timeit(step, repeats), src[0].n_vertices // b, src[1].n_vertices // b)
+    # inference: target + source encoded once, 120 frames batched in chunks of 30
+    src = build_levels([toy_character(res)])
+    tgt = build_levels([toy_character(res, radius=0.18, height=0.9)])
+    frames = torch.stack([torch.from_numpy(bend(src[0].rest.double().numpy(), a)).float() for a in np.linspace(-1, 1, 120)])
+
+    def infer():
+        with torch.no_grad():
+            se, te = model.encode(src), model.encode(tgt)
+            for i in range(0, 120, 30):
+                model.retarget(se, frames[i : i + 30], te)
+
+    results["infer120"] = timeit(infer, max(1, repeats // 2))
+    # the SfPT-width alternative, training step at batch 4 only
+    src = build_levels([toy_character(res, radius=0.12 + 0.01 * i) for i in range(batch)])
+    tgt = build_levels([toy_character(res, radius=0.18 + 0.01 * i, height=0.9) for i in range(batch)])
+    opt_w = torch.optim.AdamW(wide.parameters(), lr=1e-4)
+
+    def step_wide():
+        se, te = wide.encode(src), wide.encode(tgt)
+        loss, _ = hmc_loss(wide, wide.retarget(se, pose, te), se, te, gt, 0.5)
+        opt_w.zero_grad(set_to_none=True)
+        loss.backward()
+        opt_w.step()
+
+    results["wide"] = (wide.n_parameters(), timeit(step_wide, repeats))
+    return results
+
+
 def write_section(text: str, path: Path = REPO / "BENCHMARKS.md") -> None:
     """Replace (or append) the '## Graph convolution' section of BENCHMARKS.md."""
     old = path.read_text() if path.exists() else "# Benchmarks\n"
@@ -120,14 +181,19 @@ def main():
     ap.add_argument("--width", type=int, default=128)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--write", action="store_true")
+    ap.add_argument("--model", action="store_true", help="also time the HMC model (training step, inference)")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     n, nnz, rows = bench(args.vertices, args.batch, args.width, args.repeats)
     lines = [
         "## Graph convolution",
         "",
         f"`python benchmarks/bench_graphconv.py --write` — 3 layers, width {args.width}, batch {args.batch} poses "
         f"sharing one graph, {n} vertices ({nnz} directed edges, triangulated grid), median of {args.repeats}; "
-        f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}.",
+        f"torch {torch.__version__}, torch threads: {torch.get_num_threads()}, {platform.processor() or platform.machine()}; "
+        "the machine was shared with other jobs (load ≈ 4 on 2 cores), so absolute times are pessimistic.",
         "",
         "| layer | forward ms | forward+backward ms |",
         "|---|---|---|",
@@ -139,13 +205,43 @@ def main():
         "Choice: `MeanGraphConv` (`x W_self + mean_j x_j W_nbr`, one CSR sparse-dense product per layer, "
         "the batch folded into channels). "
         f"EdgeConv-like max costs {rows[2][1] / base[1]:.1f}× forward and {rows[2][2] / base[2]:.1f}× "
-        "forward+backward, because it materialises a message per edge (E ≈ 7N) and reduces with a scatter; "
-        f"Storing the CSR transpose for the backward pass gives {base[2]:.0f} vs {rows[1][2]:.0f} ms fwd+bwd "
-        "against torch's own CSR autograd (about equal; kept because it avoids a per-step transpose). "
+        "forward+backward, because it materialises a message per edge (E ≈ 7N with self loops) and reduces with a scatter. "
+        f"Storing the CSR transpose for the backward pass: {base[2]:.0f} vs {rows[1][2]:.0f} ms fwd+bwd against "
+        "torch's own CSR autograd in this run (an earlier 2-thread run gave 206 vs 212 ms): no consistent "
+        "difference on this shared machine; `SparseOp` is kept because the same class lifts weights through "
+        "A_inv with gradients. "
         "Mean aggregation loses the max's sharpness; the model compensates with a per-segment global max-pool "
         "feature after the conv stack (SfPT's encoder does the same).",
         "",
     ]
+    if args.model:
+        r = bench_model(repeats=args.repeats)
+        f1, s1, v0, v1 = r[1]
+        f4, s4, _, _ = r[4]
+        lines += [
+            "### HMC model step (default config, K = 1)",
+            "",
+            f"`HMCConfig()` (P = 40, D = 128, widths {'/'.join(map(str, r['cfg'].widths))}, hidden {r['cfg'].hidden}, "
+            f"two levels): {r['params']:,} parameters "
+            f"({r['mb']:.1f} MB float32). Toy tube pairs, V0 = {v0}, V1 = {v1} vertices per character, "
+            f"torch threads: {torch.get_num_threads()}, median of {args.repeats}.",
+            "",
+            "| what | ms | samples/s |",
+            "|---|---|---|",
+            f"| forward, 1 pair (no grad) | {f1:.0f} | {1000 / f1:.1f} |",
+            f"| training step (fwd+loss+bwd+AdamW), 1 pair | {s1:.0f} | {1000 / s1:.2f} |",
+            f"| forward, 4 pairs packed | {f4:.0f} | {4000 / f4:.1f} |",
+            f"| training step, batch 4 packed | {s4:.0f} | {4000 / s4:.2f} |",
+            f"| inference, 120 frames (encode both once, 4 chunks of 30) | {r['infer120']:.0f} | "
+            f"{120000 / r['infer120']:.0f} frames/s |",
+            f"| training step, batch 4, SfPT widths 64/128/128 + hidden 256 ({r['wide'][0]:,} params) | "
+            f"{r['wide'][1]:.0f} | {4000 / r['wide'][1]:.2f} |",
+            "",
+            "Thread count matters on the shared machine: with other jobs running, 2 torch threads were up to "
+            "~7× slower than 1 for the same step (oversubscription); train with `torch.set_num_threads(1)` "
+            "unless the cores are free, and measure.",
+            "",
+        ]
     text = "\n".join(lines)
     print(text)
     if args.write:

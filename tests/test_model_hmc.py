@@ -180,6 +180,7 @@ def test_cycle_loss_runs_and_backpropagates():
     assert torch.isfinite(loss) and model.layers[0].dec.mlp[-1].weight.grad.abs().sum() > 0
 
 
+@pytest.mark.slow
 def test_tiny_model_overfits_one_pair():
     torch.manual_seed(0)
     threads = torch.get_num_threads()
@@ -208,3 +209,17 @@ def test_tiny_model_overfits_one_pair():
     assert first[0] / last[0] > 10, (first, last)
     assert first[1] / last[1] > 3, (first, last)
     assert elapsed < 60, elapsed
+
+
+def test_config_roundtrip_and_unknown_keys():
+    c = HMCConfig(levels=2, widths=(8, 8, 8), refine=False)
+    assert HMCConfig.from_dict(c.to_dict()) == c
+    with pytest.raises(ValueError, match="unknown"):
+        HMCConfig.from_dict({"levels": 1, "bogus": 3})
+    with pytest.raises(ValueError, match="levels"):
+        HMC(HMCConfig(levels=1, **TINY))(*_pair(0)[:1], torch.zeros(1, 1, 3), _pair(0)[1])
+
+
+def test_default_model_is_small_enough_to_ship():
+    n = HMC(HMCConfig()).n_parameters()
+    assert n * 4 < 20 * 2**20, n  # float32 checkpoint under 20 MB

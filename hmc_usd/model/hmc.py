@@ -62,8 +62,10 @@ class HMCConfig:
     levels: int = 1
     parts: int = 40
     code_dim: int = 128
-    widths: tuple = (64, 128, 128)
-    hidden: int = 256
+    # Narrower than SfPT's 64/128/256 stack: ~2× faster training steps on a 2-core CPU
+    # (BENCHMARKS.md "HMC model step"); P, D and r are the paper's.
+    widths: tuple = (32, 64, 64)
+    hidden: int = 128
     decoder_hidden: int = 256
     part_embed: int = 16
     r: float = 0.6

@@ -111,7 +111,7 @@ class PoseDecoder(nn.Module):
 class RetargetLayer(nn.Module):
     """Skinning predictor + pose encoder + pose decoder of one resolution."""
 
-    def __init__(self, parts=40, code_dim=128, widths=(64, 128, 128), hidden=256, decoder_hidden=256,
+    def __init__(self, parts=40, code_dim=128, widths=(32, 64, 64), hidden=128, decoder_hidden=256,
                  part_embed=16, source_residual=True):
         super().__init__()
         self.parts = parts
