@@ -1,0 +1,99 @@
+"""``hmc-usd data``: build the training-data cache, look at it, export the test sets.
+
+Needs the ``train`` extra (``anny``) for ``build``; ``preview`` and
+``export-testset`` read the cache only (they build what is missing when anny is there).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import click
+
+
+def _echo(msg: str, quiet: bool = False) -> None:
+    if not quiet:
+        click.echo(msg, err=True)
+
+
+@click.group("data")
+def data_cmd():
+    """Training data: Anny humans, stylized characters, CMU poses, splits, test sets."""
+
+
+@data_cmd.command("build")
+@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None,
+              help="Cache directory (default $HMC_DATA_DIR or <repo>/.cache/hmc_data).")
+@click.option("--vertices", "target_vertices", type=int, default=2500, show_default=True,
+              help="Working-mesh size per character.")
+@click.option("--split", "splits_", multiple=True, type=click.Choice(["train", "val", "test"]),
+              help="Only these splits (repeatable; default all).")
+@click.option("--kind", "kinds", multiple=True, type=click.Choice(["human", "stylized"]),
+              help="Only these character kinds (repeatable; default both).")
+@click.option("--limit", type=int, default=None, help="At most this many characters per split and kind.")
+@click.option("--no-poses", is_flag=True, help="Skip the pose bank.")
+@click.option("-q", "--quiet", is_flag=True)
+def build_cmd(cache_dir, target_vertices, splits_, kinds, limit, no_poses, quiet):
+    """Build the character cache and the pose bank (only what is missing)."""
+    from ..data import splits
+    from ..data.characters import build_cache, character_dir
+    from ..data.poses import build_pose_bank, pose_bank_path, save_pose_bank
+
+    names = []
+    for split in splits_ or splits.SPLITS:
+        for kind in kinds or ("human", "stylized"):
+            names += splits.characters(split, kind)[:limit]
+    t0 = time.time()
+    build_cache(names, cache_dir, target_vertices,
+                progress=lambda d, n, name: _echo(f"[{d}/{n}] {name} ({time.time() - t0:.0f} s)", quiet))
+    _echo(f"characters: {len(names)} in {character_dir(cache_dir, target_vertices)}", quiet)
+    if not no_poses:
+        path = pose_bank_path(cache_dir)
+        if not path.is_file():
+            bank = build_pose_bank(progress=lambda c, n: _echo(f"clip {c}: {n} frames", quiet))
+            save_pose_bank(bank, path)
+        _echo(f"pose bank: {path}", quiet)
+
+
+@data_cmd.command("preview")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="PNG contact sheet.")
+@click.option("--split", default="train", type=click.Choice(["train", "val", "test"]), show_default=True)
+@click.option("-n", "--samples", type=int, default=8, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None)
+def preview_cmd(output, split, samples, seed, cache_dir):
+    """Contact sheet of random paired samples: source pose, target rest, target ground truth."""
+    from ..data.preview import contact_sheet
+
+    contact_sheet(output, split=split, count=samples, seed=seed, cache_dir=cache_dir)
+    click.echo(output)
+
+
+@data_cmd.command("export-testset")
+@click.option("-o", "--output", type=click.Path(file_okay=False), default=None,
+              help="Directory (default <repo>/.cache/testsets); gets human/ and stylized/ case sets.")
+@click.option("--cases", "n_cases", type=int, default=4, show_default=True, help="Cases per set.")
+@click.option("--frames", "n_frames", type=int, default=40, show_default=True, help="Frames per case.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None)
+def export_cmd(output, n_cases, n_frames, seed, cache_dir):
+    """Write the test split as USD case sets (manifest format of hmc_usd.eval.cases)."""
+    from ..data.testset import default_testset_dir, export_testsets
+
+    out = Path(output) if output else default_testset_dir()
+    for d in export_testsets(out, n_cases=n_cases, n_frames=n_frames, seed=seed, cache_dir=cache_dir):
+        click.echo(str(d))
+
+
+@data_cmd.command("info")
+@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None)
+def info_cmd(cache_dir):
+    """Counts per split (characters present in the cache, clips, frames)."""
+    from ..data.splits import split_summary
+
+    import json
+
+    json.dump(split_summary(cache_dir), sys.stdout, indent=2)
+    click.echo()

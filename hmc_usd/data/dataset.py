@@ -1,0 +1,327 @@
+"""Training samples: paired (S → T with ground truth), self (S → S) and unpaired (S → T, no ground truth).
+
+All characters share the ``cmu_mb`` rig, so one pose (:mod:`hmc_usd.data.poses`:
+world-rotation changes + root displacement) drives any of them; posing is
+LBS in torch on the fly.  Everything a sample holds is in each character's
+*normalised* space (:class:`hmc_usd.geometry.normalize.Normalization` fitted
+to its rest vertices: bounding-box centre at 0, height 1): source frames in
+the source's, target frames in the target's.
+
+Usage::
+
+    from hmc_usd.data.dataset import CharacterBank, RetargetSamples
+
+    ds = RetargetSamples("train", seed=0)            # loads the cached characters + pose bank
+    for batch in ds.batches(8):                        # list of 8 sample dicts, endless
+        for s in batch:
+            src = ds.bank.graph_levels(s["source"])    # list[GraphLevel] (k = 0, 1), cached
+            tgt = ds.bank.graph_levels(s["target"])
+            ...  s["source_posed"] (P, Vs, 3), s["target_posed"] (P, Vt, 3) ...
+
+See hmc_usd/data/README.md for the sample dict.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hmc_usd.geometry.normalize import Normalization
+
+from . import splits as _splits
+from .characters import DEFAULT_TARGET_VERTICES, Character, character_dir, load_character
+from .poses import JointLimits, PoseBank, hip_height, load_pose_bank, mirror_permutation, mirror_poses, random_poses
+
+KINDS = ("paired", "self", "unpaired")
+
+
+def forward_world(delta: np.ndarray, root: np.ndarray, bind_world: np.ndarray, parents, hips: int,
+                  hip_h: float) -> np.ndarray:
+    """Posed world joint transforms (P, J, 4, 4) float64 for poses delta (P, J, 3, 3), root (P, 3).
+
+    Same as :func:`hmc_usd.data.poses.pose_to_world` (heads follow parents).
+    """
+    rot = np.asarray(delta, np.float64) @ bind_world[None, :, :3, :3]
+    p_count, j_count = rot.shape[:2]
+    w = np.zeros((p_count, j_count, 4, 4))
+    w[..., :3, :3] = rot
+    w[..., 3, 3] = 1.0
+    heads = bind_world[:, :3, 3]
+    for j, p in enumerate(parents):
+        if p < 0:
+            w[:, j, :3, 3] = heads[j] + (np.asarray(root, np.float64) * hip_h if j == hips else 0.0)
+        else:
+            # head_c = W_p B_p⁻¹ h_c  =  R_p B_pᵀ (h_c − h_p) + t_p
+            off = bind_world[p, :3, :3].T @ (heads[j] - heads[p])
+            w[:, j, :3, 3] = rot[:, p] @ off + w[:, p, :3, 3]
+    return w
+
+
+class CharacterBank:
+    """Cached characters in memory, as torch tensors in normalised space.
+
+    Parameters
+    ----------
+    names : list[str], character names (``human_0003``); all must be in the cache
+        unless ``build`` (then missing ones are built, ~1.5 s each).
+    cache_dir, target_vertices : where the npz live (see :mod:`hmc_usd.data.characters`).
+
+    Per character ``name`` (all float32 unless said):
+    ``rest[name]`` (V, 3) normalised rest vertices; ``weights[name]`` (V, J) skin
+    weights; ``faces[name]`` (F, 3) int64; ``norm[name]`` Normalization;
+    ``characters[name]`` the :class:`~hmc_usd.data.characters.Character` (world metres).
+    """
+
+    def __init__(self, names, cache_dir=None, target_vertices: int = DEFAULT_TARGET_VERTICES, build: bool = False,
+                 skip_missing: bool = False):
+        self.names = list(names)
+        self.dir = character_dir(cache_dir, target_vertices)
+        missing = [n for n in self.names if not (self.dir / f"{n}.npz").is_file()]
+        if missing and skip_missing and not build:
+            self.names = [n for n in self.names if n not in set(missing)]
+            missing = []
+        if missing and build:
+            from .characters import build_cache
+
+            build_cache(missing, cache_dir, target_vertices)
+        elif missing:
+            raise FileNotFoundError(
+                f"{len(missing)} characters missing from {self.dir} (e.g. {missing[:3]}); run `hmc-usd data build`"
+            )
+        self.characters: dict = {}
+        self.rest: dict = {}
+        self.weights: dict = {}
+        self.faces: dict = {}
+        self.norm: dict = {}
+        self._levels: dict = {}
+        self._graph_levels: dict = {}
+        for n in self.names:
+            self.add(load_character(self.dir / f"{n}.npz"))
+
+    def add(self, ch: Character) -> None:
+        """Add (or replace) a character."""
+        if ch.name not in self.names:
+            self.names.append(ch.name)
+        norm = Normalization.fit(ch.vertices)
+        self.characters[ch.name] = ch
+        self.norm[ch.name] = norm
+        self.rest[ch.name] = torch.from_numpy(norm.apply(ch.vertices).astype(np.float32))
+        self.weights[ch.name] = torch.from_numpy(np.ascontiguousarray(ch.weights, np.float32))
+        self.faces[ch.name] = torch.from_numpy(ch.faces.astype(np.int64))
+        self._levels.pop(ch.name, None)
+        self._graph_levels.pop(ch.name, None)
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __getitem__(self, name: str) -> Character:
+        return self.characters[name]
+
+    def level_data(self, name: str) -> list:
+        """``list[LevelData]`` (k = 0 working mesh, k = 1 coarse), normalised vertices, for
+        :func:`hmc_usd.model.graph_tensors.build_levels` (packing several characters)."""
+        if name not in self._levels:
+            from hmc_usd.model.graph_tensors import LevelData
+
+            ch, norm = self.characters[name], self.norm[name]
+            verts = [norm.apply(ch.vertices), norm.apply(ch.coarse_vertices)]
+            faces = [ch.faces.astype(np.int64), ch.coarse_faces.astype(np.int64)]
+            k_count = len(ch.graphs)
+            self._levels[name] = [
+                LevelData(verts[k], faces[k], ch.graphs[k], ch.A_inv[k] if k < k_count - 1 else None,
+                          ch.A[k] if k < k_count - 1 else None)
+                for k in range(k_count)
+            ]
+        return self._levels[name]
+
+    def graph_levels(self, name: str) -> list:
+        """``list[GraphLevel]`` of one character (torch, built once and cached)."""
+        if name not in self._graph_levels:
+            from hmc_usd.model.graph_tensors import build_levels
+
+            self._graph_levels[name] = build_levels([self.level_data(name)])
+        return self._graph_levels[name]
+
+    def joint_transforms(self, name: str, delta, root) -> torch.Tensor:
+        """(P, J, 4, 4) float32 rest → posed joint transforms in the character's normalised space."""
+        ch = self.characters[name]
+        hips = ch.joint_names.index("Hips")
+        w = forward_world(delta, root, ch.bind_world, ch.parents, hips, hip_height(ch.bind_world, ch.joint_names))
+        g = w @ np.linalg.inv(ch.bind_world)[None]
+        return torch.from_numpy(self.norm[name].apply_transforms(g).astype(np.float32))
+
+    def pose(self, name: str, delta, root) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pose character ``name``: returns posed normalised vertices (P, V, 3) and the
+        joint transforms (P, J, 4, 4) (float32, torch LBS)."""
+        g = self.joint_transforms(name, delta, root)
+        return lbs_torch(self.rest[name], self.weights[name], g), g
+
+
+def lbs_torch(rest: torch.Tensor, weights: torch.Tensor, transforms: torch.Tensor) -> torch.Tensor:
+    """LBS: rest (V, 3), weights (V, J), transforms (P, J, 4, 4) → (P, V, 3)."""
+    p, j = transforms.shape[:2]
+    blended = (weights @ transforms[:, :, :3, :].permute(1, 0, 2, 3).reshape(j, p * 12)).reshape(-1, p, 3, 4)
+    out = torch.einsum("vpab,vb->pva", blended[..., :3], rest) + blended[..., 3].permute(1, 0, 2)
+    return out
+
+
+class PoseSampler:
+    """Draws poses: clip frames of a split (optionally mirrored) or random poses within joint limits.
+
+    Parameters
+    ----------
+    bank : PoseBank restricted to the split's clips.
+    limits : JointLimits (from the *train* clips) for random poses.
+    bind_world, parents : the rig the limits are expressed on (any character of the shared rig).
+    random_fraction : probability of a random pose; mirror_prob : probability of mirroring.
+    root_motion : "full" (clip root path), "vertical" (drop x/z travel), "none" (root at bind).
+    """
+
+    def __init__(self, bank: PoseBank, limits: JointLimits | None, bind_world, parents, random_fraction=0.2,
+                 mirror_prob=0.5, root_motion="full"):
+        if len(bank) == 0:
+            raise ValueError("the pose bank has no frames for this split")
+        if root_motion not in ("full", "vertical", "none"):
+            raise ValueError(f"root_motion must be full, vertical or none, got {root_motion!r}")
+        self.bank, self.limits = bank, limits
+        self.bind_world, self.parents = np.asarray(bind_world), np.asarray(parents)
+        self.random_fraction = float(random_fraction) if limits is not None else 0.0
+        self.mirror_prob, self.root_motion = float(mirror_prob), root_motion
+        self.perm = mirror_permutation(bank.joint_names)
+
+    def draw(self, rng: np.random.Generator, count: int = 1, contiguous: bool = False):
+        """``count`` poses → (delta (P, J, 3, 3) float64, root (P, 3), info dict).
+
+        ``contiguous``: consecutive frames of one clip (for temporal losses)."""
+        if rng.random() < self.random_fraction:
+            d, r = random_poses(rng, count, self.limits, self.bind_world, self.parents, self.bank.joint_names)
+            info = {"clip": "random", "frames": [], "mirrored": False}
+        else:
+            if contiguous:
+                i0 = int(rng.integers(len(self.bank)))
+                rows = self.bank.clip_frames(self.bank.clips[self.bank.clip[i0]])
+                start = int(rng.integers(max(1, len(rows) - count + 1)))
+                idx = rows[np.minimum(np.arange(start, start + count), len(rows) - 1)]
+            else:
+                idx = rng.integers(len(self.bank), size=count)
+            d = self.bank.delta[idx].astype(np.float64)
+            r = self.bank.root[idx].astype(np.float64)
+            mirrored = bool(rng.random() < self.mirror_prob)
+            if mirrored:
+                d, r = mirror_poses(d, r, self.perm)
+            info = {"clip": [self.bank.clips[c] for c in self.bank.clip[idx]][0] if contiguous else
+                    [self.bank.clips[c] for c in self.bank.clip[idx]],
+                    "frames": self.bank.frame[idx].tolist(), "mirrored": mirrored}
+        if self.root_motion == "vertical":
+            r = r * np.array([0.0, 1.0, 0.0])
+        elif self.root_motion == "none":
+            r = np.zeros_like(r)
+        return d, r, info
+
+
+class RetargetSamples(torch.utils.data.IterableDataset):
+    """Endless stream of training samples (paired / self / unpaired) for one split.
+
+    Parameters
+    ----------
+    split : "train", "val" or "test" (characters and clips from :mod:`hmc_usd.data.splits`).
+    kinds, kind_weights : which sample kinds, with what probability.
+    character_kinds : ("human", "stylized") or a subset.
+    poses_per_sample : P, poses per sample (sharing the pair).
+    contiguous : those P poses are consecutive clip frames.
+    random_fraction, mirror_prob, root_motion : see :class:`PoseSampler`.
+    seed : the stream is a deterministic function of (seed, worker id).
+    bank, pose_bank : reuse already loaded ones (e.g. train and val sharing a bank).
+    build : build missing characters / the pose bank; skip_missing : use only the cached
+        characters of the split (e.g. while the cache is still being built).
+    """
+
+    def __init__(self, split: str = "train", kinds=KINDS, kind_weights=(0.7, 0.15, 0.15),
+                 character_kinds=("human", "stylized"), poses_per_sample: int = 1, contiguous: bool = False,
+                 random_fraction: float = 0.2, mirror_prob: float = 0.5, root_motion: str = "full", seed: int = 0,
+                 cache_dir=None, target_vertices: int = DEFAULT_TARGET_VERTICES, bank: CharacterBank | None = None,
+                 pose_bank: PoseBank | None = None, build: bool = False, skip_missing: bool = False):
+        super().__init__()
+        self.split = split
+        self.kinds = tuple(kinds)
+        unknown = set(self.kinds) - set(KINDS)
+        if unknown:
+            raise ValueError(f"unknown sample kinds {sorted(unknown)}; known: {KINDS}")
+        p = np.asarray(kind_weights[: len(self.kinds)], np.float64)
+        self.kind_p = p / p.sum()
+        names = _splits.characters(split, character_kinds)
+        self.bank = bank if bank is not None else CharacterBank(names, cache_dir, target_vertices, build=build,
+                                                                skip_missing=skip_missing)
+        self.names = [n for n in names if n in self.bank.characters]
+        if len(self.names) < 2:
+            raise ValueError(f"split {split!r} has {len(self.names)} characters; need at least 2")
+        full_bank = pose_bank if pose_bank is not None else load_pose_bank(
+            Path(cache_dir) / "poses" / "v1_30fps.npz" if cache_dir else None, build=build)
+        ref = self.bank[self.names[0]]
+        train_bank = full_bank.select(_splits.clips("train", full_bank.clips))
+        limits = JointLimits.from_bank(train_bank, ref.bind_world, ref.parents) if random_fraction > 0 else None
+        self.poses = PoseSampler(full_bank.select(_splits.clips(split, full_bank.clips)), limits, ref.bind_world,
+                                 ref.parents, random_fraction, mirror_prob, root_motion)
+        self.poses_per_sample = int(poses_per_sample)
+        self.contiguous = bool(contiguous)
+        self.seed = int(seed)
+
+    def sample(self, rng: np.random.Generator) -> dict:
+        """One sample dict (see hmc_usd/data/README.md)."""
+        kind = self.kinds[int(rng.choice(len(self.kinds), p=self.kind_p))]
+        i = int(rng.integers(len(self.names)))
+        src = self.names[i]
+        if kind == "self":
+            tgt = src
+        else:
+            j = int(rng.integers(len(self.names) - 1))
+            tgt = self.names[j + (j >= i)]
+        delta, root, info = self.poses.draw(rng, self.poses_per_sample, self.contiguous)
+        b = self.bank
+        s_posed, s_g = b.pose(src, delta, root)
+        out = {
+            "kind": kind,
+            "source": src,
+            "target": tgt,
+            "source_rest": b.rest[src],
+            "source_posed": s_posed,
+            "source_faces": b.faces[src],
+            "source_weights": b.weights[src],
+            "source_transforms": s_g,
+            "target_rest": b.rest[tgt],
+            "target_faces": b.faces[tgt],
+            "target_weights": b.weights[tgt],
+            "target_posed": None,
+            "target_transforms": None,
+            "pose": info,
+        }
+        if kind == "self":
+            out["target_posed"], out["target_transforms"] = s_posed, s_g
+        elif kind == "paired":
+            out["target_posed"], out["target_transforms"] = b.pose(tgt, delta, root)
+        return out
+
+    def __iter__(self):
+        info = torch.utils.data.get_worker_info()
+        worker = info.id if info is not None else 0
+        rng = np.random.default_rng([self.seed, worker])
+        while True:
+            yield self.sample(rng)
+
+    def batches(self, batch_size: int, seed: int | None = None):
+        """Endless iterator of ``list[dict]`` batches (samples have different vertex counts)."""
+        rng = np.random.default_rng([self.seed if seed is None else int(seed), 0])
+        while True:
+            yield [self.sample(rng) for _ in range(batch_size)]
+
+    def fixed(self, count: int, seed: int = 1234) -> list:
+        """A fixed list of ``count`` samples (for validation): same samples every call."""
+        rng = np.random.default_rng([int(seed), 99])
+        return [self.sample(rng) for _ in range(count)]
+
+
+def collate_list(samples: list) -> list:
+    """``collate_fn`` for torch DataLoader: keep the samples as a list."""
+    return list(samples)
