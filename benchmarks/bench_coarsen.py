@@ -23,6 +23,9 @@ from hmc_usd.geometry.mesh import TriMesh
 
 REPO = Path(__file__).resolve().parents[1]
 
+#: Analysis written under the table (update it when the figures change).
+NOTE = ("Goals **not met** on this shared 2-core machine (loaded by other jobs while measuring; the same 100k run took 2.3–4.2 s across runs): 100k ≈ 2.3–4 s, 1M ≈ 23–29 s. Where the 1M time goes (one run): `clean` (merge duplicates, drop degenerate faces) 3.2 s, per-piece QEM to 5k 4.7 s, exact closest-face lift map for 1M vertices 19.9 s; the 2-level hierarchy on the 5k working mesh is ≈ 0.4 s at every input size. Next step for the lift map: seed candidates from QEM's collapse map (`return_collapses`) instead of a k-d tree query per radius class, or a compiled point–triangle kernel. Lift error = distance from each original vertex to the working surface (max on multi-piece = small accessories decimated to 5 % too).")
+
 
 def torus(n_vertices: int, seed: int = 0, noise: float = 0.002):
     """(V, 3), (F, 3): a torus (R=1, r=0.35) grid with ≈ n_vertices vertices and radial noise."""
@@ -122,7 +125,7 @@ def main():
             f"{' → '.join(map(str, r['levels']))} | {r['pieces']} → {r['wpieces']} | "
             f"{100 * r['err']:.3f} / {100 * r['maxerr']:.3f} |"
         )
-    lines.append("")
+    lines += ["", NOTE, ""]
     text = "\n".join(lines)
     print(text)
     if args.write:
