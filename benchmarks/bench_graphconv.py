@@ -207,9 +207,9 @@ def main():
         f"EdgeConv-like max costs {rows[2][1] / base[1]:.1f}× forward and {rows[2][2] / base[2]:.1f}× "
         "forward+backward, because it materialises a message per edge (E ≈ 7N with self loops) and reduces with a scatter. "
         f"Storing the CSR transpose for the backward pass: {base[2]:.0f} vs {rows[1][2]:.0f} ms fwd+bwd against "
-        "torch's own CSR autograd in this run (an earlier 2-thread run gave 206 vs 212 ms): no consistent "
-        "difference on this shared machine; `SparseOp` is kept because the same class lifts weights through "
-        "A_inv with gradients. "
+        "torch's own CSR autograd in this run (an earlier 2-thread run gave 206 vs 212 ms): across runs torch's own "
+        "CSR backward was as fast or faster (2 of 3 runs on this shared machine); `SparseOp`'s stored transpose "
+        "is not a measured win — re-measure on free cores and switch if it holds. "
         "Mean aggregation loses the max's sharpness; the model compensates with a per-segment global max-pool "
         "feature after the conv stack (SfPT's encoder does the same).",
         "",
