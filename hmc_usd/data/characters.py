@@ -232,7 +232,9 @@ def reduce_rig(rig, name: str, target_vertices: int = DEFAULT_TARGET_VERTICES, m
         remap = np.full(len(piece_ids), -1, np.int64)
         remap[sel] = np.arange(len(sel))
         fmask = np.all(remap[rig.faces] >= 0, axis=1)
-        full = TriMesh(rig.vertices[sel], remap[rig.faces[fmask]])
+        # Rounded to 1 µm: BLAS / anny results differ by ulps with threads and batch
+        # sizes, and QEM would amplify that into different working meshes.
+        full = TriMesh(np.round(rig.vertices[sel], 6), remap[rig.faces[fmask]])
         work = working_mesh(full, budgets[p]).mesh
         # Each working vertex as barycentric coordinates on its nearest full face → weights.
         bary, _ = map_to_surface(work.vertices, full)

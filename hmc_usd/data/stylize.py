@@ -78,14 +78,22 @@ class Rig:
 
     @classmethod
     def from_body(cls, body) -> "Rig":
+        """From an :class:`~hmc_usd.data.anny_chars.AnnyBody`, positions rounded to 1 µm.
+
+        Anny's forward pass differs by ~1e-14 m with the batch size and thread
+        count; QEM decimation would amplify that into different working meshes.
+        Rounding makes the cache reproducible whatever the build batching.
+        """
+        bind = np.array(body.bind_world, np.float64)
+        bind[:, :3, 3] = np.round(bind[:, :3, 3], 6)
         return cls(
-            vertices=np.array(body.rest_vertices, np.float64),
+            vertices=np.round(np.array(body.rest_vertices, np.float64), 6),
             faces=np.array(body.faces, np.int64),
             weights=np.array(body.skin_weights, np.float64),
             joint_names=list(body.joint_names),
             parents=np.array(body.parents, np.int64),
-            bind_world=np.array(body.bind_world, np.float64),
-            tails=np.array(body.bone_tails, np.float64),
+            bind_world=bind,
+            tails=np.round(np.array(body.bone_tails, np.float64), 6),
         )
 
     def index(self, name: str) -> int:
@@ -349,8 +357,19 @@ def _part(rig: Rig, name: str, min_w: float = 0.5) -> np.ndarray:
     return rig.vertices[sel]
 
 
-def _slab(rig: Rig, y: float, half: float = 0.03) -> np.ndarray:
-    body = rig.vertices[rig.piece_of_vertex == 0]
+_ARM_PREFIXES = ("LeftShoulder", "RightShoulder", "LeftArm", "RightArm", "LeftForeArm", "RightForeArm", "LeftHand",
+                 "RightHand", "LeftFinger", "RightFinger", "LThumb", "RThumb")
+
+
+def _trunk_mask(rig: Rig) -> np.ndarray:
+    """(V,) bool: body vertices not on the arms (so skirts and capes never fit or follow the hands)."""
+    arms = [j for j, n in enumerate(rig.joint_names) if n.startswith(_ARM_PREFIXES)]
+    return (rig.piece_of_vertex == 0) & (rig.weights[:, arms].sum(1) < 0.01)
+
+
+def _slab(rig: Rig, y: float, half: float = 0.03, trunk: bool = False) -> np.ndarray:
+    mask = _trunk_mask(rig) if trunk else rig.piece_of_vertex == 0
+    body = rig.vertices[mask]
     return body[np.abs(body[:, 1] - y) < half]
 
 
@@ -358,7 +377,6 @@ def _accessory(rig: Rig, kind: str, rng: np.random.Generator):
     """(vertices, faces, weights) of one accessory fitted to ``rig``."""
     j_count = len(rig.joint_names)
     heads = rig.bind_world[:, :3, 3]
-    body = rig.vertices[rig.piece_of_vertex == 0]
     if kind == "hat":
         hv = _part(rig, "Head")
         top = hv[:, 1].max()
@@ -374,12 +392,12 @@ def _accessory(rig: Rig, kind: str, rng: np.random.Generator):
         return v, f, _one_hot(len(v), rig.index("Head"), j_count)
     if kind == "skirt":
         yw = heads[rig.index("Hips"), 1] + rng.uniform(0.0, 0.08) * heads[rig.index("Hips"), 1]
-        ring = _slab(rig, yw)
+        ring = _slab(rig, yw, trunk=True)
         cx, cz = np.median(ring[:, 0]), np.median(ring[:, 2])
         r0 = np.percentile(np.hypot(ring[:, 0] - cx, ring[:, 2] - cz), 98) * 1.06
         knee = heads[rig.index("LeftLeg"), 1]
         y1 = knee + (yw - knee) * rng.uniform(-0.3, 0.5)
-        low = _slab(rig, y1, 0.05)
+        low = _slab(rig, y1, 0.05, trunk=True)
         r_need = np.hypot(low[:, 0] - cx, low[:, 2] - cz).max() * 1.05 if len(low) else r0
         r1 = max(r_need, r0 * rng.uniform(1.1, 1.6))
         th = 0.01
@@ -387,18 +405,20 @@ def _accessory(rig: Rig, kind: str, rng: np.random.Generator):
         rs = np.linspace(r0, r1, 6)
         prof = [(r, y) for r, y in zip(rs, ys)] + [(r - th, y) for r, y in zip(rs[::-1], ys[::-1])]
         v, f = lathe(prof, 32, (cx, cz))
-        return v, f, proximity_weights(v, body, rig.weights[rig.piece_of_vertex == 0], k=16)
+        trunk = _trunk_mask(rig)
+        return v, f, proximity_weights(v, rig.vertices[trunk], rig.weights[trunk], k=16)
     if kind == "cape":
         ys, yn = heads[rig.index("Spine1"), 1], heads[rig.index("Neck"), 1]
         top = yn - 0.02
         bottom = heads[rig.index("LeftLeg"), 1] * rng.uniform(0.6, 1.4)
-        back = _slab(rig, ys, 0.05)
+        back = _slab(rig, ys, 0.05, trunk=True)
         zb = back[:, 2].min() - 0.03
         half_w = 0.5 * np.ptp(_slab(rig, top - 0.05, 0.03)[:, 0]) * rng.uniform(0.6, 0.9)
         ks = np.linspace(0, 1, 8)
         path = np.stack([np.zeros_like(ks), top + (bottom - top) * ks, zb - 0.12 * ks ** 1.5], 1)
         v, f = tube(path, half_w * (1 + 0.4 * ks), 14, flat=0.06, side=(1.0, 0.0, 0.0))
-        return v, f, proximity_weights(v, body, rig.weights[rig.piece_of_vertex == 0], k=16)
+        trunk = _trunk_mask(rig)
+        return v, f, proximity_weights(v, rig.vertices[trunk], rig.weights[trunk], k=16)
     if kind == "ponytail":
         hv = _part(rig, "Head")
         start = np.array([np.median(hv[:, 0]), hv[:, 1].max() - 0.35 * np.ptp(hv[:, 1]), hv[:, 2].min() + 0.01])
@@ -410,7 +430,7 @@ def _accessory(rig: Rig, kind: str, rng: np.random.Generator):
         return v, f, _one_hot(len(v), rig.index("Head"), j_count)
     if kind == "tail":
         hips = heads[rig.index("Hips")]
-        ring = _slab(rig, hips[1] - 0.02)
+        ring = _slab(rig, hips[1] - 0.02, trunk=True)
         start = np.array([hips[0], hips[1] - 0.02, ring[:, 2].min() + 0.02])
         length = hips[1] * rng.uniform(0.5, 1.2)
         ks = np.linspace(0, 1, 10)
@@ -421,7 +441,7 @@ def _accessory(rig: Rig, kind: str, rng: np.random.Generator):
         return v, f, _one_hot(len(v), rig.index("Hips"), j_count)
     if kind == "backpack":
         sp1 = heads[rig.index("Spine1")]
-        back = _slab(rig, sp1[1], 0.05)
+        back = _slab(rig, sp1[1], 0.05, trunk=True)
         w = 0.5 * np.ptp(back[:, 0]) * rng.uniform(0.5, 0.8)
         h = (heads[rig.index("Neck"), 1] - heads[rig.index("LowerBack"), 1]) * rng.uniform(0.4, 0.6)
         d = w * rng.uniform(0.4, 0.8)
