@@ -1,0 +1,43 @@
+"""``hmc-usd train``: train or fine-tune the HMC model."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+
+@click.command("train")
+@click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+              help="Training config JSON (TrainConfig fields); default: the shipped default config.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Run directory: checkpoints, logs, plots.")
+@click.option("--resume", is_flag=True, help="Continue from OUT/last.pt.")
+@click.option("--steps", type=int, default=None, help="Override the number of steps.")
+@click.option("--max-minutes", type=float, default=None, help="Stop (checkpointed) after this much wall time.")
+@click.option("--threads", type=int, default=None, help="torch CPU threads.")
+@click.option("--init", "init_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+              help="Start from these weights (fine-tuning), e.g. the shipped default.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_path, quiet):
+    """Train HMC on the cached Anny/CMU data (build it first with `hmc-usd data build`).
+
+    \b
+    $ hmc-usd train --config configs/default.json --out runs/default
+    $ hmc-usd train --config configs/default.json --out runs/default --resume
+    """
+    from ..model.train import TrainConfig, train
+
+    if config_path:
+        cfg = TrainConfig.from_dict(json.loads(config_path.read_text()))
+    else:
+        cfg = TrainConfig()
+    if steps is not None:
+        cfg.steps = steps
+    if max_minutes is not None:
+        cfg.max_minutes = max_minutes
+    if threads is not None:
+        cfg.threads = threads
+    summary = train(cfg, out_dir, resume=resume, progress=not quiet, init=init_path)
+    click.echo(json.dumps(summary))

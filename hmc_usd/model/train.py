@@ -1,0 +1,289 @@
+"""Training loop of HMC (paper §3.4): seeded, resumable, logged, validated.
+
+``hmc-usd train --config CONFIG.json --out DIR`` runs :func:`train`.  DIR gets
+
+* ``last.pt`` — model + optimizer + step, written every ``checkpoint_every`` steps
+  (atomically; ``--resume`` continues from it),
+* ``best.pt`` — the checkpoint with the lowest validation PMD so far,
+* ``log.csv`` — one row per step (loss terms, learning rate, seconds),
+  ``val.csv`` — one row per validation, ``loss.png`` — both plotted,
+* ``config.json`` — the full configuration used.
+
+A training step draws ``batch`` samples (each a character pair sharing
+``poses_per_sample`` poses) and accumulates their gradients; characters have
+different vertex counts, so each sample is its own graph (the pair's rest
+encodings are computed once for all its poses).  Paired and self samples use
+:func:`hmc_usd.model.losses.hmc_loss`; unpaired samples use the cycle loss.
+The validation PMD is the mean over target vertices of ‖pred − GT‖₂ at the
+working level, in unit-height units, on a fixed set of validation samples.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .checkpoint import read_checkpoint, save_checkpoint
+from .hmc import HMC, HMCConfig
+from .losses import LossWeights, cycle_loss, edge_length_loss, hmc_loss
+
+
+@dataclass
+class TrainConfig:
+    """Everything that defines a training run (stored in ``config.json`` and checkpoints)."""
+
+    model: dict = field(default_factory=dict)  # HMCConfig fields
+    loss: dict = field(default_factory=dict)  # LossWeights fields
+    steps: int = 6000
+    batch: int = 2
+    poses_per_sample: int = 4
+    lr: float = 5e-4
+    lr_min: float = 2e-5
+    warmup: int = 100
+    weight_decay: float = 1e-4
+    grad_clip: float = 1.0
+    cycle_weight: float = 0.5
+    kinds: tuple = ("paired", "self", "unpaired")
+    kind_weights: tuple = (0.7, 0.15, 0.15)
+    character_kinds: tuple = ("human", "stylized")
+    val_every: int = 250
+    val_samples: int = 24
+    checkpoint_every: int = 50
+    seed: int = 0
+    threads: int = 1  # measured: 2 threads on the shared 2-core machine ran a step 7-10x slower
+    max_minutes: float | None = None
+    working_vertices: int = 2500
+    ratio: float = 0.6
+    eps: float = 0.01
+    skip_missing: bool = True
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown training config keys: {sorted(unknown)}")
+        d = dict(d)
+        for key in ("kinds", "kind_weights", "character_kinds"):
+            if key in d:
+                d[key] = tuple(d[key])
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        for key in ("kinds", "kind_weights", "character_kinds"):
+            d[key] = list(d[key])
+        return d
+
+
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    """Linear warm-up then cosine decay from ``lr`` to ``lr_min``."""
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    x = min(1.0, (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup))
+    return cfg.lr_min + 0.5 * (cfg.lr - cfg.lr_min) * (1 + math.cos(math.pi * x))
+
+
+def _joints_per_level(levels, weights: torch.Tensor) -> list:
+    """Ground-truth joint skinning (N_k, J) at every level: pooled down with A."""
+    out = [weights]
+    for k in range(len(levels) - 1):
+        out.append(levels[k].a @ out[-1])
+    return out
+
+
+def sample_loss(model: HMC, bank, sample: dict, progress: float, cfg: TrainConfig, lw: LossWeights):
+    """Loss of one sample; returns (scalar, dict of floats)."""
+    s_levels = bank.graph_levels(sample["source"])
+    t_levels = bank.graph_levels(sample["target"])
+    src = model.encode(s_levels)
+    tgt = src if sample["target"] == sample["source"] else model.encode(t_levels)
+    pose = sample["source_posed"]
+    if sample["target_posed"] is not None:
+        out = model.retarget(src, pose, tgt)
+        loss, terms = hmc_loss(model, out, src, tgt, sample["target_posed"], progress, lw,
+                               joints_source=_joints_per_level(s_levels, sample["source_weights"]),
+                               joints_target=_joints_per_level(t_levels, sample["target_weights"]))
+        return loss, {k: float(v) for k, v in terms.items()}
+    # Unpaired: S -> T -> S must give the source poses back (paper eq. 10, one direction).
+    poses = model.pose_pyramid(s_levels, pose)
+    cyc = cycle_loss(model, src, poses, tgt)
+    there = model.retarget(src, poses, tgt)
+    rig = sum(edge_length_loss(o.vertices, t_levels[k]) for k, o in enumerate(there.levels))
+    loss = cfg.cycle_weight * cyc + lw.rigidity * rig
+    return loss, {"cycle": float(cyc.detach()), "rig_unpaired": float(rig.detach()), "total": float(loss.detach())}
+
+
+@torch.no_grad()
+def validate(model: HMC, bank, samples: list) -> float:
+    """Mean level-0 PMD (unit-height units) over fixed paired/self samples."""
+    model.eval()
+    errs = []
+    for s in samples:
+        if s["target_posed"] is None:
+            continue
+        out = model(bank.graph_levels(s["source"]), s["source_posed"], bank.graph_levels(s["target"]))
+        errs.append(float((out.levels[0].vertices - s["target_posed"]).norm(dim=-1).mean()))
+    model.train()
+    return float(np.mean(errs)) if errs else float("nan")
+
+
+def _plot(out_dir: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    log = np.genfromtxt(out_dir / "log.csv", delimiter=",", names=True)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
+    if log.size > 1:
+        total = log["total"]
+        k = max(1, len(total) // 50)
+        smooth = np.convolve(total, np.ones(k) / k, mode="valid")
+        axes[0].semilogy(log["step"], total, alpha=0.3, lw=0.5)
+        axes[0].semilogy(log["step"][k - 1:], smooth)
+    axes[0].set_title("training loss")
+    axes[0].set_xlabel("step")
+    if (out_dir / "val.csv").is_file():
+        val = np.genfromtxt(out_dir / "val.csv", delimiter=",", names=True)
+        if val.size:
+            val = np.atleast_1d(val)
+            axes[1].plot(val["step"], 100 * val["val_pmd"], marker="o")
+    axes[1].set_title("validation PMD (x1e-2)")
+    axes[1].set_xlabel("step")
+    fig.tight_layout()
+    fig.savefig(out_dir / "loss.png", dpi=90)
+    plt.close(fig)
+
+
+LOG_FIELDS = ["step", "seconds", "lr", "total", "vert0", "vert1", "trans0", "trans1", "rig0", "rig1", "skin",
+              "cycle", "rig_unpaired"]
+
+
+def train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_set=None, progress=True,
+          init=None) -> dict:
+    """Run (or continue) a training run; returns a summary dict.
+
+    dataset : an object with ``.bank`` and ``.batches(batch_size, seed)`` (default:
+        :class:`hmc_usd.data.dataset.RetargetSamples` on the train split).
+    val_set : list of validation samples (default: a fixed set from the val split).
+    init : checkpoint path whose weights start a new run (fine-tuning).
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(max(1, int(cfg.threads)))
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    if dataset is None:
+        from ..data.dataset import RetargetSamples
+
+        common = dict(kinds=cfg.kinds, kind_weights=cfg.kind_weights, character_kinds=cfg.character_kinds,
+                      poses_per_sample=cfg.poses_per_sample, target_vertices=cfg.working_vertices,
+                      skip_missing=cfg.skip_missing)
+        dataset = RetargetSamples("train", seed=cfg.seed, **common)
+        if val_set is None:
+            val_ds = RetargetSamples("val", seed=cfg.seed, **{**common, "kinds": ("paired",), "kind_weights": (1.0,)})
+            val_set = val_ds.fixed(cfg.val_samples)
+            val_bank = val_ds.bank
+        else:
+            val_bank = dataset.bank
+    else:
+        val_bank = getattr(dataset, "val_bank", dataset.bank)
+        val_set = val_set or []
+
+    model = HMC(HMCConfig.from_dict(cfg.model))
+    if init is not None and not (resume and (out_dir / "last.pt").is_file()):
+        payload = read_checkpoint(init)
+        if payload["config"] != model.config.to_dict():
+            raise ValueError(f"{init}: its model config differs from the training config's")
+        model.load_state_dict(payload["state_dict"])
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    lw = LossWeights(**cfg.loss)
+    step, best, elapsed = 0, float("inf"), 0.0
+    last = out_dir / "last.pt"
+    if resume and last.is_file():
+        payload = read_checkpoint(last)
+        model.load_state_dict(payload["state_dict"])
+        opt.load_state_dict(payload["optimizer"])
+        step = int(payload["meta"]["step"])
+        best = float(payload["meta"].get("best_val_pmd", float("inf")))
+        elapsed = float(payload["meta"].get("seconds", 0.0))
+    elif not resume:
+        for name in ("log.csv", "val.csv"):
+            (out_dir / name).unlink(missing_ok=True)
+    (out_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+
+    def meta(extra=None):
+        d = {"step": step, "seconds": elapsed, "best_val_pmd": best, "working_vertices": cfg.working_vertices,
+             "ratio": cfg.ratio, "eps": cfg.eps, "train_config": cfg.to_dict(), "torch": torch.__version__}
+        d.update(extra or {})
+        return d
+
+    new_log = not (out_dir / "log.csv").is_file()
+    log_fh = open(out_dir / "log.csv", "a", newline="")
+    log = csv.DictWriter(log_fh, fieldnames=LOG_FIELDS, extrasaction="ignore", restval="")
+    if new_log:
+        log.writeheader()
+    new_val = not (out_dir / "val.csv").is_file()
+    val_fh = open(out_dir / "val.csv", "a", newline="")
+    val_log = csv.writer(val_fh)
+    if new_val:
+        val_log.writerow(["step", "seconds", "val_pmd"])
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.steps, initial=step, unit="step", dynamic_ncols=True)
+    batches = dataset.batches(cfg.batch, seed=cfg.seed * 1_000_003 + step)  # a fresh, seeded stream on resume
+    deadline = time.monotonic() + 60 * cfg.max_minutes if cfg.max_minutes else None
+    model.train()
+    try:
+        while step < cfg.steps:
+            t0 = time.perf_counter()
+            lr = learning_rate(cfg, step)
+            for g in opt.param_groups:
+                g["lr"] = lr
+            opt.zero_grad(set_to_none=True)
+            terms_sum: dict = {}
+            for sample in next(batches):
+                loss, terms = sample_loss(model, dataset.bank, sample, step / cfg.steps, cfg, lw)
+                (loss / cfg.batch).backward()
+                for k, v in terms.items():
+                    terms_sum[k] = terms_sum.get(k, 0.0) + v / cfg.batch
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            opt.step()
+            step += 1
+            elapsed += time.perf_counter() - t0
+            log.writerow({"step": step, "seconds": round(elapsed, 2), "lr": lr, **terms_sum})
+            if bar:
+                bar.update(1)
+                bar.set_postfix(loss=f"{terms_sum.get('total', 0):.4f}", best=f"{100 * best:.2f}")
+            stop = deadline is not None and time.monotonic() > deadline
+            if step % cfg.val_every == 0 or step == cfg.steps or stop:
+                pmd = validate(model, val_bank, val_set)
+                val_log.writerow([step, round(elapsed, 1), pmd])
+                val_fh.flush()
+                if pmd < best:
+                    best = pmd
+                    save_checkpoint(out_dir / "best.pt", model, meta({"val_pmd": pmd}))
+                log_fh.flush()
+                _plot(out_dir)
+            if step % cfg.checkpoint_every == 0 or step == cfg.steps or stop:
+                save_checkpoint(last, model, meta(), extra={"optimizer": opt.state_dict()})
+                log_fh.flush()
+            if stop:
+                break
+    finally:
+        log_fh.close()
+        val_fh.close()
+        if bar:
+            bar.close()
+    return {"step": step, "seconds": elapsed, "best_val_pmd": best, "out": str(out_dir)}
