@@ -32,7 +32,7 @@ from hmc_usd.geometry.normalize import Normalization
 
 from . import splits as _splits
 from .characters import DEFAULT_TARGET_VERTICES, Character, character_dir, load_character
-from .poses import JointLimits, PoseBank, hip_height, load_pose_bank, mirror_permutation, mirror_poses, random_poses
+from .poses import JointLimits, PoseBank, hip_height, root_index, load_pose_bank, mirror_permutation, mirror_poses, random_poses
 
 KINDS = ("paired", "self", "unpaired")
 
@@ -147,7 +147,7 @@ class CharacterBank:
     def joint_transforms(self, name: str, delta, root) -> torch.Tensor:
         """(P, J, 4, 4) float32 rest → posed joint transforms in the character's normalised space."""
         ch = self.characters[name]
-        hips = ch.joint_names.index("Hips")
+        hips = root_index(ch.joint_names)
         w = forward_world(delta, root, ch.bind_world, ch.parents, hips, hip_height(ch.bind_world, ch.joint_names))
         g = w @ np.linalg.inv(ch.bind_world)[None]
         return torch.from_numpy(self.norm[name].apply_transforms(g).astype(np.float32))

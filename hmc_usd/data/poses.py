@@ -114,16 +114,22 @@ def name_map_for(clip) -> dict | None:
     return None
 
 
+def root_index(joint_names) -> int:
+    """Index of ``Hips`` (the shared rig's root), else 0 (the first joint is a root in UsdSkel order)."""
+    names = list(joint_names)
+    return names.index("Hips") if "Hips" in names else 0
+
+
 def hip_height(bind_world: np.ndarray, joint_names) -> float:
-    """Bind Hips head height above y = 0 (the soles), metres."""
-    return float(np.asarray(bind_world)[list(joint_names).index("Hips"), 1, 3])
+    """Bind root (Hips) head height above y = 0 (the soles), metres (≥ 1 cm)."""
+    return max(float(np.asarray(bind_world)[root_index(joint_names), 1, 3]), 0.01)
 
 
 def motion_to_pose(world: np.ndarray, bind_world: np.ndarray, joint_names) -> tuple[np.ndarray, np.ndarray]:
     """(T, J, 4, 4) posed world joints of a character → (delta (T, J, 3, 3), root (T, 3))."""
     world = np.asarray(world, np.float64)
     delta = world[..., :3, :3] @ np.swapaxes(bind_world[:, :3, :3], -1, -2)
-    h = list(joint_names).index("Hips")
+    h = root_index(joint_names)
     root = (world[:, h, :3, 3] - bind_world[h, :3, 3]) / hip_height(bind_world, joint_names)
     return delta, root
 
@@ -138,7 +144,7 @@ def pose_to_world(delta: np.ndarray, root: np.ndarray, bind_world: np.ndarray, p
     w = np.zeros((t_count, j_count, 4, 4))
     w[..., :3, :3] = rot
     w[..., 3, 3] = 1.0
-    h = list(joint_names).index("Hips")
+    h = root_index(joint_names)
     for j, p in enumerate(parents):
         if p < 0:
             w[:, j, :3, 3] = bind_world[j, :3, 3] + (np.asarray(root) * hip_height(bind_world, joint_names) if j == h else 0)

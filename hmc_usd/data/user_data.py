@@ -1,0 +1,159 @@
+"""A studio's own library for fine-tuning: UsdSkel characters with animations, paired by joint names.
+
+:func:`load_user_characters` reads every animated SkelRoot in a directory of
+USD files (``*.usd``, ``*.usda``, ``*.usdc``; ``*_target.*`` files are
+skipped) through :func:`hmc_usd.eval.skel_gt.load_skinned` (UsdSkel's own
+weights, bind and animated joints, canonical frame), reduces each to working
+resolution (weights carried by the barycentric map, hierarchy and graphs
+built once) and turns its animation into poses (world-rotation changes
+relative to the bind, root displacement in units of the root's bind height:
+:mod:`hmc_usd.data.poses`).
+
+:class:`UserSamples` pairs characters whose joint *leaf names* are the same
+set (order may differ): a sample poses the source with one of its own frames
+and the target with the same per-joint world-rotation changes — the
+world-rotation transfer the evaluation uses for UsdSkel ground truth.
+Sample dicts have the same keys as :class:`hmc_usd.data.dataset.RetargetSamples`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .characters import DEFAULT_TARGET_VERTICES, reduce_rig
+from .dataset import CharacterBank
+from .poses import motion_to_pose
+
+USD_SUFFIXES = (".usd", ".usda", ".usdc")
+
+
+def _leaf(name: str) -> str:
+    return str(name).rsplit("/", 1)[-1]
+
+
+def load_user_characters(directory, target_vertices: int = DEFAULT_TARGET_VERTICES) -> list:
+    """Read a directory of UsdSkel characters.
+
+    Returns
+    -------
+    list of (Character, delta (T, J, 3, 3) float64, root (T, 3) float64), one per animated SkelRoot;
+    Character names are ``"<file stem>:<SkelRoot path>"`` and joint names are leaf names.
+    """
+    from pxr import UsdSkel
+
+    from hmc_usd.eval.skel_gt import load_skinned
+    from hmc_usd.usd.read_source import find_sources, read_source
+    from hmc_usd.usd.stage import open_stage
+
+    from .stylize import Rig
+
+    out = []
+    files = sorted(p for p in Path(directory).iterdir() if p.suffix in USD_SUFFIXES and not p.stem.endswith("_target"))
+    for path in files:
+        stage = open_stage(str(path))
+        for prim_path in find_sources(stage):
+            if not stage.GetPrimAtPath(prim_path).IsA(UsdSkel.Root):
+                continue
+            sk = load_skinned(stage, prim_path)
+            src = read_source(stage, source=prim_path, frames=None)
+            # read_source's merged mesh order may differ from load_skinned's: match rest vertices.
+            from scipy.spatial import cKDTree
+
+            d, idx = cKDTree(sk.rest_vertices).query(src.rest_vertices)
+            if d.max() > 1e-4 * max(1.0, sk.height()):
+                raise ValueError(f"{path}:{prim_path}: rest meshes of the two readers do not match ({d.max():.3g})")
+            weights = np.asarray(sk.weights[idx].todense())
+            weights /= weights.sum(1, keepdims=True)
+            names = [_leaf(n) for n in sk.joint_names]
+            rig = Rig(src.rest_vertices.copy(), src.faces.copy(), weights, names, np.asarray(sk.parents, np.int64),
+                      sk.bind.copy(), sk.bind[:, :3, 3].copy())
+            ch = reduce_rig(rig, f"{path.stem}:{prim_path}", target_vertices, meta={"file": str(path),
+                                                                                    "prim": prim_path})
+            # Rotation changes must be rotations (UsdSkel allows scale): polar factor.
+            u, _, vt = np.linalg.svd(sk.world[..., :3, :3])
+            world = sk.world.copy()
+            world[..., :3, :3] = u @ vt
+            delta, root = motion_to_pose(world, sk.bind, names)
+            out.append((ch, delta, root))
+    return out
+
+
+def group_by_joints(characters) -> dict:
+    """``{frozenset(leaf joint names): [Character name, ...]}``."""
+    groups: dict = {}
+    for ch in characters:
+        groups.setdefault(frozenset(ch.joint_names), []).append(ch.name)
+    return groups
+
+
+class UserSamples:
+    """Paired / self samples from a user library (see module docstring).
+
+    Parameters
+    ----------
+    directory : folder of USD files; target_vertices : working resolution.
+    kinds, kind_weights : as RetargetSamples ("unpaired" pairs characters of *different* rigs too).
+    """
+
+    def __init__(self, directory, target_vertices: int = DEFAULT_TARGET_VERTICES, kinds=("paired", "self"),
+                 kind_weights=(0.8, 0.2), seed: int = 0, poses_per_sample: int = 1):
+        loaded = load_user_characters(directory, target_vertices)
+        if not loaded:
+            raise ValueError(f"no animated UsdSkel characters in {directory}")
+        self.bank = CharacterBank([])
+        self.motions = {}
+        for ch, delta, root in loaded:
+            self.bank.add(ch)
+            self.motions[ch.name] = (delta, root)
+        self.groups = group_by_joints([self.bank[n] for n in self.bank.names])
+        self.pairable = [g for g in self.groups.values() if len(g) >= 2]
+        kinds = tuple(kinds)
+        if "paired" in kinds and not self.pairable:
+            keep = [i for i, k in enumerate(kinds) if k != "paired"]
+            kinds, kind_weights = tuple(kinds[i] for i in keep), tuple(kind_weights[i] for i in keep)
+        if not kinds:
+            raise ValueError("no two characters share joint names; nothing to pair")
+        p = np.asarray(kind_weights, np.float64)
+        self.kinds, self.kind_p = kinds, p / p.sum()
+        self.seed, self.poses_per_sample = int(seed), int(poses_per_sample)
+
+    def _reorder(self, delta, src: str, tgt: str):
+        """Source joint order → target joint order (by leaf name)."""
+        s_names = self.bank[src].joint_names
+        idx = [s_names.index(n) for n in self.bank[tgt].joint_names]
+        return delta[:, idx]
+
+    def sample(self, rng: np.random.Generator) -> dict:
+        kind = self.kinds[int(rng.choice(len(self.kinds), p=self.kind_p))]
+        names = self.bank.names
+        if kind == "paired":
+            group = self.pairable[int(rng.integers(len(self.pairable)))]
+            src, tgt = (str(x) for x in rng.choice(group, 2, replace=False))
+        elif kind == "self":
+            src = tgt = names[int(rng.integers(len(names)))]
+        else:
+            src, tgt = (str(x) for x in rng.choice(names, 2, replace=False))
+        delta, root = self.motions[src]
+        rows = rng.integers(len(delta), size=self.poses_per_sample)
+        b = self.bank
+        s_posed, s_g = b.pose(src, delta[rows], root[rows])
+        out = {
+            "kind": kind, "source": src, "target": tgt,
+            "source_rest": b.rest[src], "source_posed": s_posed, "source_faces": b.faces[src],
+            "source_weights": b.weights[src], "source_transforms": s_g,
+            "target_rest": b.rest[tgt], "target_faces": b.faces[tgt], "target_weights": b.weights[tgt],
+            "target_posed": None, "target_transforms": None,
+            "pose": {"clip": [src] * len(rows), "frames": rows.tolist(), "mirrored": False},
+        }  # fmt: skip
+        if kind == "self":
+            out["target_posed"], out["target_transforms"] = s_posed, s_g
+        elif kind == "paired":
+            out["target_posed"], out["target_transforms"] = b.pose(tgt, self._reorder(delta[rows], src, tgt), root[rows])
+        return out
+
+    def batches(self, batch_size: int):
+        rng = np.random.default_rng([self.seed, 0])
+        while True:
+            yield [self.sample(rng) for _ in range(batch_size)]
