@@ -99,10 +99,18 @@ def _joints_per_level(levels, weights: torch.Tensor) -> list:
     return out
 
 
+def _levels(model: HMC, bank, name: str) -> list:
+    """The character's cached level tensors, cut to the model's K + 1 levels (K = 0 uses level 0 only)."""
+    levels = bank.graph_levels(name)
+    if len(levels) < model.n_levels:
+        raise ValueError(f"{name}: cached hierarchy has {len(levels)} levels, the model needs {model.n_levels}")
+    return levels[: model.n_levels]
+
+
 def sample_loss(model: HMC, bank, sample: dict, progress: float, cfg: TrainConfig, lw: LossWeights):
     """Loss of one sample; returns (scalar, dict of floats)."""
-    s_levels = bank.graph_levels(sample["source"])
-    t_levels = bank.graph_levels(sample["target"])
+    s_levels = _levels(model, bank, sample["source"])
+    t_levels = _levels(model, bank, sample["target"])
     src = model.encode(s_levels)
     tgt = src if sample["target"] == sample["source"] else model.encode(t_levels)
     pose = sample["source_posed"]
@@ -129,7 +137,7 @@ def validate(model: HMC, bank, samples: list) -> float:
     for s in samples:
         if s["target_posed"] is None:
             continue
-        out = model(bank.graph_levels(s["source"]), s["source_posed"], bank.graph_levels(s["target"]))
+        out = model(_levels(model, bank, s["source"]), s["source_posed"], _levels(model, bank, s["target"]))
         errs.append(float((out.levels[0].vertices - s["target_posed"]).norm(dim=-1).mean()))
     model.train()
     return float(np.mean(errs)) if errs else float("nan")
