@@ -4,7 +4,8 @@
 >>> from pxr import Usd
 >>> stage = Usd.Stage.Open("shot.usda")
 >>> result = hmc_usd.retarget(stage, target="/World/Char")
->>> result.points.shape            # (T, V, 3), canonical frame (Y-up, metres)
+>>> result.frame_points(0, 10).shape   # (10, V, 3), canonical frame (Y-up, metres)
+>>> result.points.shape               # (T, V, 3): materialises every frame
 >>> result.write("shot.hmc.usdc", rig=True, shot_path="shot_retargeted.usda")
 
 Import :mod:`hmc_usd` before opening the first stage so its USD schema is
@@ -29,8 +30,15 @@ class Result:
 
     Attributes
     ----------
+    output : MethodOutput
+        What the method returned.  Rig methods (nn-transfer, hmc) return it
+        *streamed*: the points are not held but skinned from the rig a chunk
+        of frames at a time, which is how :meth:`write` authors them.
     points : (T, V, 3) float64
         Target vertices per frame, canonical frame (stage world, Y-up, metres).
+        For a streamed output this property **materialises** the whole array
+        (8·T·V·3 bytes, 4.8 GB for 200k vertices × 1000 frames) and keeps it;
+        use :meth:`frame_points` to read a few frames.
     part_weights : (V, P) float32
         Predicted part skinning of the target, rows sum to 1.
     part_transforms : (T, P, 4, 4) float64
@@ -42,12 +50,15 @@ class Result:
     provenance : dict
         Recorded into the layer's ``customLayerData``.
     timings : dict
-        Seconds spent per stage of the flow (read, method, write).
+        Seconds per step of the flow: ``read`` (open the stage, read source and
+        target), ``method`` (the whole method call), of which ``setup`` (the
+        frame-independent work: correspondences / coarsening, target-side
+        encoding) and ``frames`` (per-frame work) when the method reports them,
+        and after :meth:`write`: ``write`` (authoring and saving all layers), of
+        which ``skin`` (LBS of streamed points) and ``export`` (serialising to disk).
     """
 
-    points: np.ndarray
-    part_weights: np.ndarray
-    part_transforms: np.ndarray
+    output: MethodOutput
     times: np.ndarray
     target: TargetCharacter
     source: SourceAnimation
@@ -56,6 +67,27 @@ class Result:
     timings: dict = field(default_factory=dict)
     stage: object = None
     input_path: str | None = None
+
+    @property
+    def points(self) -> np.ndarray:
+        return self.output.points
+
+    @property
+    def part_weights(self) -> np.ndarray:
+        return self.output.part_weights
+
+    @property
+    def part_transforms(self) -> np.ndarray:
+        return self.output.part_transforms
+
+    @property
+    def vertex_count(self) -> int:
+        """V, without materialising anything."""
+        return len(self.target.rest_vertices)
+
+    def frame_points(self, start: int, stop: int) -> np.ndarray:
+        """Points of frames ``start:stop`` only: (stop − start, V, 3) float64, canonical frame."""
+        return self.output.frame_points(start, stop)
 
     def write(self, path, *, rig: bool = False, top_k: int = 4, shot_path=None, rig_path=None,
               shot_rig_path=None) -> dict:
@@ -87,7 +119,7 @@ class Result:
             str(path),
             self.stage,
             self.target,
-            MethodOutput(self.points, self.part_weights, self.part_transforms),
+            self.output,
             self.times,
             source_prim=self.source.prim_path,
             provenance=self.provenance,
@@ -99,6 +131,8 @@ class Result:
             shot_rig_path=str(shot_rig_path) if shot_rig_path else None,
         )
         self.timings["write"] = time.perf_counter() - t0
+        for key, seconds in (out.get("timings") or {}).items():
+            self.timings[key] = seconds
         return out
 
 
@@ -161,9 +195,13 @@ def retarget(
     out = m.retarget(src.rest_vertices, src.faces, src.frames, tgt.rest_vertices, tgt.faces, progress=progress)
     timings["method"] = time.perf_counter() - t0
     _check_output(out, len(src.times), len(tgt.rest_vertices), m.name)
+    info = dict(out.info or {})
+    # Timings vary run to run: reported, never recorded (the layers stay byte-deterministic).
+    for key, seconds in (info.pop("timings", None) or {}).items():
+        timings[str(key)] = float(seconds)
 
     provenance = dict(m.describe())
-    provenance.update(out.info or {})
+    provenance.update(info)
     provenance.update(
         {
             "method": m.name,
@@ -176,9 +214,7 @@ def retarget(
     if input_path:
         provenance["input"] = Path(input_path).name
     return Result(
-        points=out.points,
-        part_weights=out.part_weights,
-        part_transforms=out.part_transforms,
+        output=out,
         times=src.times,
         target=tgt,
         source=src,
@@ -191,13 +227,23 @@ def retarget(
 
 
 def _check_output(out: MethodOutput, t_count: int, v_count: int, name: str) -> None:
-    """Methods are code too: refuse malformed output instead of writing it."""
-    if out.points.shape != (t_count, v_count, 3):
-        raise HmcError(f"method {name} returned points {out.points.shape}, expected {(t_count, v_count, 3)}")
-    if out.part_weights.ndim != 2 or out.part_weights.shape[0] != v_count:
-        raise HmcError(f"method {name} returned part weights {out.part_weights.shape} for {v_count} vertices")
-    p = out.part_weights.shape[1]
-    if out.part_transforms.shape != (t_count, p, 4, 4):
-        raise HmcError(f"method {name} returned part transforms {out.part_transforms.shape}, expected {(t_count, p, 4, 4)}")
-    if not np.isfinite(out.points).all():
+    """Methods are code too: refuse malformed output instead of writing it.
+
+    Streamed outputs are checked through their rig (rest vertices, weights and
+    transforms finite); the writer checks each chunk of skinned points again.
+    """
+    if not out.streamed and np.shape(out.points) != (t_count, v_count, 3):
+        raise HmcError(f"method {name} returned points {np.shape(out.points)}, expected {(t_count, v_count, 3)}")
+    if out.streamed and np.shape(out.rest_vertices) != (v_count, 3):
+        raise HmcError(f"method {name} returned rest vertices {np.shape(out.rest_vertices)}, expected {(v_count, 3)}")
+    w = np.asarray(out.part_weights)
+    if w.ndim != 2 or w.shape[0] != v_count:
+        raise HmcError(f"method {name} returned part weights {w.shape} for {v_count} vertices")
+    p = w.shape[1]
+    if np.shape(out.part_transforms) != (t_count, p, 4, 4):
+        raise HmcError(f"method {name} returned part transforms {np.shape(out.part_transforms)}, expected {(t_count, p, 4, 4)}")
+    if out.streamed:
+        if not (np.isfinite(out.rest_vertices).all() and np.isfinite(w).all() and np.isfinite(out.part_transforms).all()):
+            raise HmcError(f"method {name} produced a non-finite rig")
+    elif not np.isfinite(out.points).all():
         raise HmcError(f"method {name} produced non-finite points")

@@ -125,24 +125,88 @@ class TargetCharacter:
     instance_roots: list = field(default_factory=list)
 
 
-@dataclass(frozen=True)
 class MethodOutput:
     """What every retargeting method returns (canonical frame, metres).
+
+    A method whose output is exactly an LBS rig may leave ``points`` out
+    (``points=None``) and give ``rest_vertices`` instead: the points are then
+    ``lbs(rest_vertices, part_weights, part_transforms)``, computed a chunk
+    of frames at a time by :meth:`frame_points` (what the USD writer does, so
+    a long shot on a dense target never holds all T × V × 3 values at once).
 
     Attributes
     ----------
     points : (T, V, 3) float64
         Target vertices per frame.  For methods with a rig this equals
         ``lbs(target_rest, part_weights, part_transforms)`` up to float error.
+        For a streamed output (see :attr:`streamed`) reading this attribute
+        **materialises** the whole array (8·T·V·3 bytes) and keeps it.
     part_weights : (V, P) float32
         Per-vertex part skinning, rows sum to 1.
     part_transforms : (T, P, 4, 4) float64
         Rest → posed rigid transform of each part per frame.
     info : dict
         Free-form method details recorded as provenance (checksum, config).
+        ``info["timings"]`` (seconds per step, e.g. ``setup``, ``frames``), when
+        present, is reported by the pipeline and not recorded as provenance.
+    rest_vertices : (V, 3) float64 or None
+        Full-resolution target rest vertices the rig skins; required when
+        ``points`` is None.
     """
 
-    points: np.ndarray
-    part_weights: np.ndarray
-    part_transforms: np.ndarray
-    info: dict = field(default_factory=dict)
+    __slots__ = ("_points", "part_weights", "part_transforms", "info", "rest_vertices", "_csr")
+
+    def __init__(self, points=None, part_weights=None, part_transforms=None, info=None, *, rest_vertices=None):
+        if part_weights is None or part_transforms is None:
+            raise ValueError("MethodOutput needs part_weights and part_transforms")
+        if points is None and rest_vertices is None:
+            raise ValueError("MethodOutput needs points, or rest_vertices to skin them from the rig")
+        self._points = points
+        self.part_weights = part_weights
+        self.part_transforms = part_transforms
+        self.info = {} if info is None else info
+        self.rest_vertices = None if rest_vertices is None else np.asarray(rest_vertices, dtype=np.float64)
+        self._csr = None
+
+    def __repr__(self) -> str:
+        return (f"MethodOutput(frames={self.frame_count}, vertices={self.vertex_count}, "
+                f"parts={np.shape(self.part_weights)[-1]}, streamed={self.streamed})")
+
+    @property
+    def streamed(self) -> bool:
+        """True while the points are not held in memory (computed from the rig on demand)."""
+        return self._points is None
+
+    @property
+    def frame_count(self) -> int:
+        return int(len(self._points) if self._points is not None else len(self.part_transforms))
+
+    @property
+    def vertex_count(self) -> int:
+        return int(np.shape(self._points)[1] if self._points is not None else len(self.rest_vertices))
+
+    @property
+    def points(self) -> np.ndarray:
+        if self._points is None:
+            self._points = self.frame_points(0, self.frame_count)
+        return self._points
+
+    def skin_weights(self):
+        """``part_weights`` as a (V, P) float64 CSR matrix (cached): what :meth:`frame_points` skins with."""
+        import scipy.sparse as sp
+
+        if self._csr is None:
+            self._csr = sp.csr_matrix(np.asarray(self.part_weights, dtype=np.float64))
+        return self._csr
+
+    def frame_points(self, start: int, stop: int) -> np.ndarray:
+        """Points of frames ``start:stop``: (stop − start, V, 3) float64, canonical frame.
+
+        A slice of ``points`` when they are held, else the LBS of the rig for
+        just those frames (the full array is never built).
+        """
+        if self._points is not None:
+            return np.asarray(self._points[start:stop], dtype=np.float64)
+        from .geometry.lbs import lbs
+
+        return lbs(self.rest_vertices, self.skin_weights(), np.asarray(self.part_transforms[start:stop]))

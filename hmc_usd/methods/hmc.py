@@ -6,15 +6,18 @@ source pose encoder, the decoder and the final LBS run, batched over chunks
 of frames.  The final LBS runs on the **full-resolution** target with the
 level-0 handle weights lifted through the working-mesh map, so the output
 keeps every vertex of the artist's mesh and is exactly an LBS rig with
-P·(K+1) handles (what ``--rig`` writes).
+P·(K+1) handles (what ``--rig`` writes).  That LBS is left to
+:class:`~hmc_usd.structures.MethodOutput` (``points=None``): the writer skins
+and writes a chunk of frames at a time.
 """
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import scipy.sparse as sp
 
-from ..geometry.lbs import lbs
 from ..geometry.normalize import Normalization
 from ..structures import MethodOutput
 from .base import Method
@@ -96,6 +99,7 @@ class HMCMethod(Method):
 
         frames = np.asarray(source_frames, dtype=np.float64)
         t_count = len(frames)
+        t0 = time.perf_counter()
         s_norm, s_full, s_work, s_levels = self._prepare(source_rest, source_faces)
         t_norm, t_full, t_work, t_levels = self._prepare(target_rest, target_faces)
         # Source poses at working resolution: each working vertex follows its
@@ -109,6 +113,7 @@ class HMCMethod(Method):
         with torch.no_grad():
             src = self.model.encode(s_levels)
             tgt = self.model.encode(t_levels)
+            t1 = time.perf_counter()
             for start in range(0, t_count, self.chunk):
                 block = s_norm.apply(frames[start:start + self.chunk])
                 disp = np.stack([to_work @ (f - s_full.vertices) for f in block])
@@ -122,10 +127,10 @@ class HMCMethod(Method):
                     progress(min(start + self.chunk, t_count), t_count)
         transforms = t_norm.invert_transforms(np.concatenate(chunks))
         full_weights = sparsify_rows(t_work.lift @ weights, self.influences)
-        points = lbs(target_rest, full_weights, transforms)
-        return MethodOutput(
-            points=points,
-            part_weights=np.asarray(full_weights.todense(), dtype=np.float32),
-            part_transforms=transforms,
-            info=self.describe(),
-        )
+        part_weights = np.asarray(full_weights.todense(), dtype=np.float32)
+        info = self.describe()
+        info["timings"] = {"setup": t1 - t0, "frames": time.perf_counter() - t1}
+        # An exact rig on the full-resolution target: the points are
+        # lbs(target_rest, part_weights, transforms), skinned on demand (streamed).
+        return MethodOutput(None, part_weights, transforms, info,
+                            rest_vertices=np.asarray(target_rest, dtype=np.float64))

@@ -29,6 +29,8 @@ plus the rotated offset — nearest-surface displacement transfer.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, dijkstra
@@ -36,7 +38,6 @@ from scipy.spatial import cKDTree
 
 from ..errors import BadInputError
 from ..geometry.kabsch import rigid_to_matrix, rotation_from_covariance
-from ..geometry.lbs import lbs
 from ..geometry.normalize import Normalization
 from ..geometry.proximity import closest_points, point_triangle
 from ..structures import MethodOutput
@@ -44,7 +45,7 @@ from .base import Method, Progress
 
 #: Positions closer than this (normalised units) are the same point (UV / normal seams).
 _WELD = 1e-6
-#: Skinned values per chunk of frames (vertices × frames) — bounds peak memory to ~100 MB.
+#: Source values per chunk of frames (source vertices × frames) — bounds the fits' memory.
 _CHUNK_VALUES = 1 << 21
 
 
@@ -173,37 +174,45 @@ class NNTransfer(Method):
         target_faces,
         progress: Progress | None = None,
     ) -> MethodOutput:
-        """See :meth:`Method.retarget`; part_weights are (Vt, P) float32 with P = ``parts`` (or fewer)."""
+        """See :meth:`Method.retarget`; part_weights are (Vt, P) float32 with P = ``parts`` (or fewer).
+
+        The output is streamed (``points=None``, ``rest_vertices`` = the target rest):
+        ``out.points`` materialises ``lbs(target_rest, part_weights, part_transforms)``.
+        ``info["timings"]`` holds ``setup`` (correspondences, parts, weights) and
+        ``frames`` (per-frame part fits) in seconds.
+        """
         frames = np.asarray(source_frames, dtype=np.float64)
         xs = np.asarray(source_rest, dtype=np.float64)
         if frames.ndim != 3 or frames.shape[1:] != xs.shape:
             raise BadInputError(f"source_frames must have shape (T, {len(xs)}, 3), got {frames.shape}")
         if not np.all(np.isfinite(frames)):
             raise BadInputError("source frames contain NaN or inf")
+        t0 = time.perf_counter()
         setup = self.fit(xs, source_faces, target_rest, target_faces)
         ns, nt = setup["source_norm"], setup["target_norm"]
         xt = np.asarray(target_rest, dtype=np.float64)
         w32 = setup["part_weights"]
-        # Skin with exactly the weights that are returned so points == lbs(part_weights, ...).
-        w_sparse = sp.csr_matrix(w32.astype(np.float64))
         fitter = _PartFitter(ns.apply(xs), setup["membership"])
+        t1 = time.perf_counter()
 
-        t_count, p_count, vt = len(frames), w32.shape[1], len(xt)
-        points = np.empty((t_count, vt, 3))
+        # Only the part transforms are computed per frame: the points are exactly
+        # lbs(xt, w32, transforms), which MethodOutput skins a chunk of frames at a
+        # time when asked (the writer streams them), so (T, Vt, 3) is never held.
+        t_count, p_count = len(frames), w32.shape[1]
         transforms = np.empty((t_count, p_count, 4, 4))
-        chunk = max(1, min(t_count, _CHUNK_VALUES // max(vt, len(xs))))
+        chunk = max(1, min(t_count, _CHUNK_VALUES // len(xs)))
         for start in range(0, t_count, chunk):
             sl = slice(start, min(start + chunk, t_count))
             m_norm = fitter.transforms(ns.apply(frames[sl]))  # (Tc, P, 4, 4), normalised space
             transforms[sl] = nt.invert_transforms(m_norm)
-            points[sl] = lbs(xt, w_sparse, transforms[sl])
             if progress:
                 progress(sl.stop, t_count)
         if t_count == 0 and progress:
             progress(0, 0)
         info = self.describe()
         info.update(parts=p_count, flipped_correspondences=setup["flipped"])
-        return MethodOutput(points=points, part_weights=w32, part_transforms=transforms, info=info)
+        info["timings"] = {"setup": t1 - t0, "frames": time.perf_counter() - t1}
+        return MethodOutput(None, w32, transforms, info, rest_vertices=xt)
 
 
 # ====================================================================== helpers

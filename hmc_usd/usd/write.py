@@ -54,6 +54,7 @@ from __future__ import annotations
 import datetime as _dt
 import os
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -182,20 +183,29 @@ def _plain(value):
 
 
 def _check_inputs(target: TargetCharacter, output: MethodOutput, times: np.ndarray, top_k: int):
+    """Shapes and finiteness of everything but streamed points (checked per chunk as skinned)."""
     times = np.asarray(times, dtype=np.float64)
-    points = np.asarray(output.points, dtype=np.float64)
     weights = np.asarray(output.part_weights, dtype=np.float64)
     xforms = np.asarray(output.part_transforms, dtype=np.float64)
     v_count = len(target.rest_vertices)
     if times.ndim != 1 or len(times) == 0:
         raise HmcError(f"times must be (T,) with T >= 1, got {times.shape}")
-    if points.shape != (len(times), v_count, 3):
-        raise HmcError(f"points must be (T, V, 3) = {(len(times), v_count, 3)}, got {points.shape}")
+    checked = [("times", times), ("part_weights", weights), ("part_transforms", xforms)]
+    if output.streamed:
+        rest = np.asarray(output.rest_vertices)
+        if rest.shape != (v_count, 3):
+            raise HmcError(f"rest_vertices of a streamed output must be (V, 3) = {(v_count, 3)}, got {rest.shape}")
+        checked.append(("rest_vertices", rest))
+    else:
+        points = np.asarray(output.points)
+        if points.shape != (len(times), v_count, 3):
+            raise HmcError(f"points must be (T, V, 3) = {(len(times), v_count, 3)}, got {points.shape}")
+        checked.append(("points", points))
     if weights.ndim != 2 or weights.shape[0] != v_count or weights.shape[1] == 0:
         raise HmcError(f"part_weights must be (V, P) with V = {v_count}, got {weights.shape}")
     if xforms.shape != (len(times), weights.shape[1], 4, 4):
         raise HmcError(f"part_transforms must be (T, P, 4, 4) = {(len(times), weights.shape[1], 4, 4)}, got {xforms.shape}")
-    for name, arr in (("times", times), ("points", points), ("part_weights", weights), ("part_transforms", xforms)):
+    for name, arr in checked:
         if not np.isfinite(arr).all():
             raise HmcError(f"{name} holds non-finite values")
     if np.any(weights < 0.0) or np.any(weights.sum(axis=1) <= 0.0):
@@ -209,7 +219,7 @@ def _check_inputs(target: TargetCharacter, output: MethodOutput, times: np.ndarr
     for m in target.meshes:
         if m.start < 0 or m.count <= 0 or m.start + m.count > v_count:
             raise HmcError(f"{m.prim_path}: vertex range [{m.start}, {m.start + m.count}) outside 0..{v_count}")
-    return times, points, weights, xforms
+    return times, weights, xforms
 
 
 def _check_out_path(path: str, what: str) -> Path:
@@ -356,24 +366,57 @@ def _author_common(layer, stage, target, indices, kept, normals_by_mesh) -> None
             Sdf.AttributeSpec(spec, name, vtype).default = Sdf.ValueBlock()
 
 
-def _points_layer(layer, target, points, times) -> None:
-    """Time-sampled mesh-local points and extents."""
-    from pxr import Sdf, Vt
+def _points_specs(layer, target) -> list:
+    """Create the time-sampled ``points`` / ``extent`` specs of every mesh (samples come later).
 
+    Returns
+    -------
+    list of (points path, extent path, canonical → mesh-local (4, 4) float64), one per mesh.
+    """
+    from pxr import Sdf
+
+    out = []
     for m in target.meshes:
         spec = Sdf.CreatePrimInLayer(layer, Sdf.Path(m.prim_path))
         pts_attr = Sdf.AttributeSpec(spec, "points", Sdf.ValueTypeNames.Point3fArray)
         ext_attr = Sdf.AttributeSpec(spec, "extent", Sdf.ValueTypeNames.Float3Array)
-        inv = np.linalg.inv(np.asarray(m.local_to_canonical, dtype=np.float64))
-        local = _apply(inv, points[:, m.start : m.start + m.count]).astype(np.float32)
-        for t, p in zip(times, local):
-            layer.SetTimeSample(pts_attr.path, float(t), Vt.Vec3fArray.FromNumpy(p))
+        out.append((pts_attr.path, ext_attr.path, np.linalg.inv(np.asarray(m.local_to_canonical, dtype=np.float64))))
+    return out
+
+
+def _author_points(layer, specs, target, times: np.ndarray, points: np.ndarray) -> None:
+    """Time samples of mesh-local float32 points and extents for a chunk of frames.
+
+    ``times`` (Tc,) and ``points`` (Tc, V, 3) float64 canonical frame; one frame
+    is converted at a time so the chunk's float32 copies stay small.
+    """
+    from pxr import Vt
+
+    for (pts_path, ext_path, inv), m in zip(specs, target.meshes):
+        sl = slice(m.start, m.start + m.count)
+        for t, frame in zip(times, points):
+            p = _apply(inv, frame[sl]).astype(np.float32)
+            layer.SetTimeSample(pts_path, float(t), Vt.Vec3fArray.FromNumpy(p))
             ext = np.stack([p.min(axis=0), p.max(axis=0)])
-            layer.SetTimeSample(ext_attr.path, float(t), Vt.Vec3fArray.FromNumpy(ext))
+            layer.SetTimeSample(ext_path, float(t), Vt.Vec3fArray.FromNumpy(ext))
 
 
-def _rig_layer(layer, stage, target, points, weights, xforms, times, indices, kept) -> None:
-    """UsdSkel rig: SkelRoot, Skeleton (+SkelAnimation) in the canonical frame, mesh bindings."""
+#: Skinned values held per chunk of frames when streaming (T_chunk × V × 3 float64 ≈ 32 MB).
+_CHUNK_VALUES = 1 << 22
+
+
+def _frame_chunks(t_count: int, v_count: int):
+    """(start, stop) ranges of frames covering 0..T, each ≲ ``_CHUNK_VALUES`` skinned values."""
+    step = max(1, _CHUNK_VALUES // max(1, 3 * v_count))
+    return [(s, min(s + step, t_count)) for s in range(0, t_count, step)]
+
+
+def _rig_layer(layer, stage, target, weights, xforms, times, indices, kept):
+    """UsdSkel rig: SkelRoot, Skeleton (+SkelAnimation) in the canonical frame, mesh bindings.
+
+    Returns ``(root extent path, canonical → root (4, 4))``: the root's per-frame
+    extent needs the points, which :func:`write_result` authors chunk by chunk.
+    """
     from pxr import Sdf, UsdSkel, Vt
 
     root_path = Sdf.Path(target.prim_path)
@@ -395,10 +438,6 @@ def _rig_layer(layer, stage, target, points, weights, xforms, times, indices, ke
     root_spec = Sdf.CreatePrimInLayer(layer, root_path)
     root_spec.typeName = "SkelRoot"
     ext_attr = Sdf.AttributeSpec(root_spec, "extent", Sdf.ValueTypeNames.Float3Array)
-    for t, p in zip(times, points):
-        q = _apply(canon_to_root, p)
-        ext = np.stack([q.min(axis=0), q.max(axis=0)]).astype(np.float32)
-        layer.SetTimeSample(ext_attr.path, float(t), Vt.Vec3fArray.FromNumpy(ext))
 
     joints = Vt.TokenArray([f"part_{j:03d}" for j in range(p_count)])
     centroids = part_centroids(rest, weights)
@@ -464,6 +503,17 @@ def _rig_layer(layer, stage, target, points, weights, xforms, times, indices, ke
         Sdf.AttributeSpec(spec, "primvars:skel:geomBindTransform", Sdf.ValueTypeNames.Matrix4d).default = _gf_matrix(
             skel_from_canon @ l2c
         )
+    return ext_attr.path, canon_to_root
+
+
+def _author_root_extents(layer, ext_path, canon_to_root, times, points) -> None:
+    """The SkelRoot's per-frame extent (root space) for a chunk (Tc,) times, (Tc, V, 3) points."""
+    from pxr import Vt
+
+    for t, p in zip(times, points):
+        q = _apply(canon_to_root, p)
+        ext = np.stack([q.min(axis=0), q.max(axis=0)]).astype(np.float32)
+        layer.SetTimeSample(ext_path, float(t), Vt.Vec3fArray.FromNumpy(ext))
 
 
 def _is_similarity(m: np.ndarray, tol: float = 1e-9) -> bool:
@@ -526,7 +576,10 @@ def write_result(
     target : TargetCharacter
     output : MethodOutput
         ``points`` (T, V, 3) float64 canonical frame; ``part_weights`` (V, P);
-        ``part_transforms`` (T, P, 4, 4) column-vector, canonical frame.
+        ``part_transforms`` (T, P, 4, 4) column-vector, canonical frame.  A streamed
+        output (``points=None``) is skinned here a chunk of frames at a time
+        (:meth:`MethodOutput.frame_points`), so peak memory is the layers' own
+        float32 samples plus one chunk, never (T, V, 3) float64.
     times : (T,) float64
         Time codes of the frames (stage time of the input).
     source_prim : str
@@ -548,8 +601,9 @@ def write_result(
     -------
     dict with ``result``, ``rig``, ``shot``, ``shot_rig`` (absolute paths or None) and
     the summary ``frames``, ``meshes``, ``vertices``, ``parts``, ``top_k`` (K used),
-    ``truncated_weight_max`` and, with ``rig``, ``rig_max_error`` (max distance, canonical
-    units, between the top-k LBS the rig evaluates to and ``output.points``).
+    ``truncated_weight_max``, with ``rig``, ``rig_max_error`` (max distance, canonical
+    units, between the top-k LBS the rig evaluates to and ``output.points``), and
+    ``timings``: seconds spent in ``skin`` (LBS of streamed points) and ``export``.
 
     Raises
     ------
@@ -563,7 +617,7 @@ def write_result(
 
     from .. import __version__
 
-    times, points, weights, xforms = _check_inputs(target, output, times, top_k)
+    times, weights, xforms = _check_inputs(target, output, times, top_k)
     out = _check_out_path(out_path, "output layer")
     targets = {"result": out}
     if rig:
@@ -609,21 +663,36 @@ def write_result(
     info.setdefault("method", "unknown")
 
     layers = {}
+    timings = {"skin": 0.0}
+    rig_err = 0.0
     with _AtomicFiles(targets.values()) as files:
         result_layer = Sdf.Layer.CreateAnonymous(out.suffix)
+        rig_layer = Sdf.Layer.CreateAnonymous(targets["rig"].suffix) if rig else None
         with Sdf.ChangeBlock():
             _set_layer_metadata(result_layer, meta, default_prim=False)
             result_layer.customLayerData = {PROVENANCE_KEY: _plain(dict(info, output="points"))}
             _author_common(result_layer, stage, target, indices, kept, normals)
-            _points_layer(result_layer, target, points, times)
-        layers["result"] = result_layer
-        if rig:
-            rig_layer = Sdf.Layer.CreateAnonymous(targets["rig"].suffix)
-            with Sdf.ChangeBlock():
+            specs = _points_specs(result_layer, target)
+            if rig:
                 _set_layer_metadata(rig_layer, meta, default_prim=False)
                 rig_layer.customLayerData = {PROVENANCE_KEY: _plain(dict(info, output="rig"))}
                 _author_common(rig_layer, stage, target, indices, kept, normals)
-                _rig_layer(rig_layer, stage, target, points, weights, xforms, times, indices, kept)
+                root_ext, canon_to_root = _rig_layer(rig_layer, stage, target, weights, xforms, times, indices, kept)
+                topk = _top_k_csr(indices, kept, weights.shape[1])
+            # Stream the points a chunk of frames at a time: only the layers' own
+            # float32 samples accumulate (a streamed output is skinned here).
+            for start, stop in _frame_chunks(len(times), len(target.rest_vertices)):
+                t0 = time.perf_counter()
+                pts = output.frame_points(start, stop)
+                timings["skin"] += time.perf_counter() - t0
+                if pts.shape != (stop - start, len(target.rest_vertices), 3) or not np.isfinite(pts).all():
+                    raise HmcError(f"points of frames {start}..{stop - 1} are malformed or non-finite")
+                _author_points(result_layer, specs, target, times[start:stop], pts)
+                if rig:
+                    _author_root_extents(rig_layer, root_ext, canon_to_root, times[start:stop], pts)
+                    rig_err = max(rig_err, _rig_error(target.rest_vertices, topk, xforms[start:stop], pts))
+        layers["result"] = result_layer
+        if rig:
             layers["rig"] = rig_layer
         if shot_path:
             for key, first in (("shot", "result"), ("shot_rig", "rig")):
@@ -636,10 +705,12 @@ def write_result(
             lyr = layers.get(key)
             if lyr is not None and meta["defaultPrim"] and lyr.GetPrimAtPath("/" + meta["defaultPrim"]):
                 lyr.defaultPrim = meta["defaultPrim"]
+        t0 = time.perf_counter()
         for (key, lyr), tmp in zip(layers.items(), files.temps):
             if not lyr.Export(tmp):
                 raise HmcError(f"{targets[key]}: USD failed to export the layer")
         files.commit()
+        timings["export"] = time.perf_counter() - t0
 
     # A layer already open in this process at one of these paths would be stale.
     for p in targets.values():
@@ -660,19 +731,24 @@ def write_result(
         "truncated_weight_max": float(truncated.max()),
     }
     if rig:
-        summary["rig_max_error"] = float(_rig_error(target.rest_vertices, indices, kept, xforms, points))
+        summary["rig_max_error"] = float(rig_err)
+    summary["timings"] = timings
     return summary
 
 
-def _rig_error(rest, indices, kept, xforms, points) -> float:
-    """max_t,i ‖top-k LBS − points‖ in canonical units (what the rig reproduces)."""
+def _top_k_csr(indices: np.ndarray, kept: np.ndarray, p_count: int):
+    """The top-k influences (V, K) as the (V, P) float64 CSR weights the rig evaluates to."""
     import scipy.sparse as sp
 
+    v_count, k = indices.shape
+    return sp.csr_matrix(
+        (kept.ravel().astype(np.float64), (np.repeat(np.arange(v_count), k), indices.ravel())),
+        shape=(v_count, p_count),
+    )
+
+
+def _rig_error(rest, topk, xforms, points) -> float:
+    """max_t,i ‖top-k LBS − points‖ in canonical units (what the rig reproduces), for a chunk of frames."""
     from ..geometry.lbs import lbs
 
-    v_count, k = indices.shape
-    w = sp.csr_matrix(
-        (kept.ravel().astype(np.float64), (np.repeat(np.arange(v_count), k), indices.ravel())),
-        shape=(v_count, xforms.shape[1]),
-    )
-    return float(np.linalg.norm(lbs(rest, w, xforms) - points, axis=-1).max())
+    return float(np.linalg.norm(lbs(rest, topk, xforms) - points, axis=-1).max())
