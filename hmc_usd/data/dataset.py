@@ -23,6 +23,7 @@ See hmc_usd/data/README.md for the sample dict.
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import numpy as np
@@ -156,7 +157,27 @@ class CharacterBank:
         """Pose character ``name``: returns posed normalised vertices (P, V, 3) and the
         joint transforms (P, J, 4, 4) (float32, torch LBS)."""
         g = self.joint_transforms(name, delta, root)
-        return lbs_torch(self.rest[name], self.weights[name], g), g
+        with single_thread():
+            return lbs_torch(self.rest[name], self.weights[name], g), g
+
+
+@contextlib.contextmanager
+def single_thread():
+    """Run tiny torch ops on one intra-op thread (restored after).
+
+    On a shared 2-core machine, 2 intra-op threads make each small LBS ~40×
+    slower (0.25 → 11 ms: the second thread waits for a busy core); measured in
+    benchmarks/bench_loader.py.
+    """
+    n = torch.get_num_threads()
+    if n == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
 
 
 def lbs_torch(rest: torch.Tensor, weights: torch.Tensor, transforms: torch.Tensor) -> torch.Tensor:

@@ -64,7 +64,7 @@ def _world(ch, delta, root) -> np.ndarray:
 
 def write_case(directory: Path, name: str, source, target, delta, root) -> dict:
     """Write one case stage + GT layer; returns ``{"stage", "gt"}`` relative paths."""
-    from pxr import Gf, Usd, UsdGeom, Vt
+    from pxr import Usd, UsdGeom, Vt
 
     from hmc_usd.geometry.lbs import lbs
     from hmc_usd.usd.export_skel import (
@@ -114,7 +114,6 @@ def write_case(directory: Path, name: str, source, target, delta, root) -> dict:
         pts = Vt.Vec3fArray.FromNumpy(gt[t].astype(np.float32))
         attr.Set(pts, float(code))
         extent.Set(UsdGeom.PointBased.ComputeExtent(pts), float(code))
-    _ = Gf  # (Gf imported for clarity of the Vt/Gf boundary; nothing else needed)
     gstage.GetRootLayer().Save()
     return {"stage": stage_rel, "gt": gt_rel, "times": times}
 
