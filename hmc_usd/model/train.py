@@ -251,7 +251,6 @@ def train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_set
 
         bar = tqdm(total=cfg.steps, initial=step, unit="step", dynamic_ncols=True)
     batches = dataset.batches(cfg.batch, seed=cfg.seed * 1_000_003 + step)  # a fresh, seeded stream on resume
-    deadline = time.monotonic() + 60 * cfg.max_minutes if cfg.max_minutes else None
     model.train()
     try:
         while step < cfg.steps:
@@ -274,7 +273,8 @@ def train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_set
             if bar:
                 bar.update(1)
                 bar.set_postfix(loss=f"{terms_sum.get('total', 0):.4f}", best=f"{100 * best:.2f}")
-            stop = deadline is not None and time.monotonic() > deadline
+            # The budget counts training time across resumes (checkpointed as meta["seconds"]).
+            stop = bool(cfg.max_minutes) and elapsed > 60 * cfg.max_minutes
             if step % cfg.val_every == 0 or step == cfg.steps or stop:
                 pmd = validate(model, val_bank, val_set)
                 val_log.writerow([step, round(elapsed, 1), pmd])
