@@ -171,6 +171,17 @@ def _plot(out_dir: Path) -> None:
     plt.close(fig)
 
 
+def _truncate_logs(out_dir: Path, step: int) -> None:
+    """Drop log rows written after the checkpoint we resume from (they are redone)."""
+    for name in ("log.csv", "val.csv"):
+        path = out_dir / name
+        if not path.is_file():
+            continue
+        lines = path.read_text().splitlines(keepends=True)
+        keep = lines[:1] + [ln for ln in lines[1:] if ln.strip() and float(ln.split(",")[0]) <= step]
+        path.write_text("".join(keep))
+
+
 LOG_FIELDS = ["step", "seconds", "lr", "total", "vert0", "vert1", "trans0", "trans1", "rig0", "rig1", "skin",
               "cycle", "rig_unpaired"]
 
@@ -223,6 +234,7 @@ def train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_set
         step = int(payload["meta"]["step"])
         best = float(payload["meta"].get("best_val_pmd", float("inf")))
         elapsed = float(payload["meta"].get("seconds", 0.0))
+        _truncate_logs(out_dir, step)
     elif not resume:
         for name in ("log.csv", "val.csv"):
             (out_dir / name).unlink(missing_ok=True)
