@@ -242,7 +242,7 @@ def train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_set
 
     def meta(extra=None):
         d = {"step": step, "seconds": elapsed, "best_val_pmd": best, "working_vertices": cfg.working_vertices,
-             "ratio": cfg.ratio, "eps": cfg.eps, "train_config": cfg.to_dict(), "torch": torch.__version__}
+             "ratio": cfg.ratio, "eps": cfg.eps, "train_config": cfg.to_dict(), "torch": str(torch.__version__)}
         d.update(extra or {})
         return d
 

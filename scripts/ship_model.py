@@ -1,0 +1,101 @@
+"""Package a training run's best checkpoint as the shipped default model.
+
+    python scripts/ship_model.py runs/hmc_default [--eval benchmarks/quality.json]
+
+Writes ``hmc_usd/model/weights/hmc_default.pt`` (weights only, no optimizer
+state), ``hmc_default.json`` (its SHA-256 and how it was trained) and
+``MODEL_CARD.md``.  Loading verifies the checksum
+(:func:`hmc_usd.model.checkpoint.load_default`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import platform
+from pathlib import Path
+
+from hmc_usd.model.checkpoint import read_checkpoint, save_checkpoint
+from hmc_usd.model.hmc import HMC, HMCConfig
+
+WEIGHTS = Path(__file__).resolve().parents[1] / "hmc_usd" / "model" / "weights"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--checkpoint", default="best.pt")
+    ap.add_argument("--eval", type=Path, default=None, help="hmc-usd eval JSON to quote test PMD from")
+    ap.add_argument("--command", default=None, help="how the run was started (recorded)")
+    args = ap.parse_args()
+
+    payload = read_checkpoint(args.run / args.checkpoint)
+    last = read_checkpoint(args.run / "last.pt")
+    model = HMC(HMCConfig.from_dict(payload["config"]))
+    model.load_state_dict(payload["state_dict"])
+    meta = dict(payload["meta"])
+    meta["name"] = "hmc_default"
+    WEIGHTS.mkdir(parents=True, exist_ok=True)
+    digest = save_checkpoint(WEIGHTS / "hmc_default.pt", model, meta)
+    size_mb = (WEIGHTS / "hmc_default.pt").stat().st_size / 1e6
+
+    val_rows = list(csv.DictReader(open(args.run / "val.csv")))
+    train_cfg = json.loads((args.run / "config.json").read_text())
+    record = {
+        "sha256": digest,
+        "file": "hmc_default.pt",
+        "size_mb": round(size_mb, 2),
+        "config": payload["config"],
+        "parameters": model.n_parameters(),
+        "best_step": meta.get("step"),
+        "best_val_pmd": meta.get("val_pmd"),
+        "final_step": last["meta"].get("step"),
+        "train_seconds": last["meta"].get("seconds"),
+        "train_config": train_cfg,
+        "command": args.command or f"hmc-usd train --config <config> --out {args.run}",
+        "torch": meta.get("torch"),
+        "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+    }
+    (WEIGHTS / "hmc_default.json").write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+
+    quality = ""
+    if args.eval and args.eval.is_file():
+        report = json.loads(args.eval.read_text())
+        quality = "\n## Test PMD (×10⁻², from `" + str(args.eval) + "`)\n\n" + report.get("markdown", "").strip() + "\n"
+    val_lines = "\n".join(f"| {r['step']} | {float(r['seconds']) / 60:.0f} | {100 * float(r['val_pmd']):.3f} |"
+                          for r in val_rows)
+    card = f"""# Model card: hmc_default
+
+The default weights of `hmc-usd retarget --method hmc` (the CLI's and API's default method).
+
+- **Model**: HMC (hierarchical mesh coarsening), `HMCConfig` = `{json.dumps(payload['config'])}`;
+  {model.n_parameters():,} parameters, {size_mb:.1f} MB (float32).
+- **File**: `hmc_default.pt`, SHA-256 `{digest}` (checked at load).
+- **Data**: `hmc_usd.data` v1 splits — Anny humans and stylized characters (part scaling,
+  accessories) at ~2,500 working vertices, posed with CMU motion clips (train clips only),
+  random poses within joint limits, mirroring; paired / self / unpaired (cycle) samples.
+  See `hmc_usd/data/README.md`.
+- **Training**: `{record['command']}`; config `{json.dumps(train_cfg)}`.
+  {record['final_step']} steps, {float(record['train_seconds'] or 0) / 60:.0f} min of training on a
+  2-core CPU ({record['machine']}, torch {record['torch']}, 1 thread). Best validation
+  checkpoint at step {record['best_step']}.
+- **Validation PMD** (level 0, unit height, fixed 24 paired val samples):
+
+| step | minutes | val PMD ×10⁻² |
+|---|---|---|
+{val_lines}
+{quality}
+## Limits
+
+Trained only on humanoids (Anny bodies and their stylized variants) in CMU motions, on a
+CPU budget of about two hours — far less than the paper's 125k GPU iterations. Expect it to
+be weaker on non-humanoid characters; compare with `--method nn-transfer` on your own shots.
+"""
+    (WEIGHTS / "MODEL_CARD.md").write_text(card)
+    print(json.dumps({"sha256": digest, "size_mb": size_mb, "best_val_pmd": meta.get("val_pmd")}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
