@@ -246,16 +246,18 @@ def train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_set
         d.update(extra or {})
         return d
 
-    new_log = not (out_dir / "log.csv").is_file()
+    new_log = not (out_dir / "log.csv").is_file() or (out_dir / "log.csv").stat().st_size == 0
     log_fh = open(out_dir / "log.csv", "a", newline="")
     log = csv.DictWriter(log_fh, fieldnames=LOG_FIELDS, extrasaction="ignore", restval="")
     if new_log:
         log.writeheader()
-    new_val = not (out_dir / "val.csv").is_file()
+        log_fh.flush()
+    new_val = not (out_dir / "val.csv").is_file() or (out_dir / "val.csv").stat().st_size == 0
     val_fh = open(out_dir / "val.csv", "a", newline="")
     val_log = csv.writer(val_fh)
     if new_val:
         val_log.writerow(["step", "seconds", "val_pmd"])
+        val_fh.flush()
 
     bar = None
     if progress:
