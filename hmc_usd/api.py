@@ -51,7 +51,8 @@ class Result:
         Recorded into the layer's ``customLayerData``.
     timings : dict
         Seconds per step of the flow: ``read`` (open the stage, read source and
-        target), ``method`` (the whole method call), of which ``setup`` (the
+        target), ``method`` (building and running the method), of which ``load``
+        (its imports, checkpoint), ``setup`` (the
         frame-independent work: correspondences / coarsening, target-side
         encoding) and ``frames`` (per-frame work) when the method reports them,
         and after :meth:`write`: ``write`` (authoring and saving all layers), of
@@ -192,6 +193,7 @@ def retarget(
 
     t0 = time.perf_counter()
     m = get_method(method, **(method_options or {}))
+    timings["load"] = time.perf_counter() - t0  # the method's imports and weights
     out = m.retarget(src.rest_vertices, src.faces, src.frames, tgt.rest_vertices, tgt.faces, progress=progress)
     timings["method"] = time.perf_counter() - t0
     _check_output(out, len(src.times), len(tgt.rest_vertices), m.name)

@@ -154,7 +154,7 @@ class MethodOutput:
         ``points`` is None.
     """
 
-    __slots__ = ("_points", "part_weights", "part_transforms", "info", "rest_vertices", "_csr")
+    __slots__ = ("_points", "part_weights", "part_transforms", "info", "rest_vertices", "_csr", "_skin")
 
     def __init__(self, points=None, part_weights=None, part_transforms=None, info=None, *, rest_vertices=None):
         if part_weights is None or part_transforms is None:
@@ -167,6 +167,7 @@ class MethodOutput:
         self.info = {} if info is None else info
         self.rest_vertices = None if rest_vertices is None else np.asarray(rest_vertices, dtype=np.float64)
         self._csr = None
+        self._skin = None
 
     def __repr__(self) -> str:
         return (f"MethodOutput(frames={self.frame_count}, vertices={self.vertex_count}, "
@@ -199,14 +200,40 @@ class MethodOutput:
             self._csr = sp.csr_matrix(np.asarray(self.part_weights, dtype=np.float64))
         return self._csr
 
+    def _skin_matrix(self):
+        """(V, 4P) float64 CSR ``S[i, 4j + b] = w_ij · [v_i, 1]_b`` (cached).
+
+        LBS is linear in the transforms: ``v'_ia = Σ_jb S[i, 4j+b] M_jab``, so a
+        chunk of Tc frames is one sparse × dense product ``S @ (4P, 3·Tc)`` —
+        a few times faster than blending the matrices frame by frame.
+        """
+        import scipy.sparse as sp
+
+        if self._skin is None:
+            w = self.skin_weights()
+            v_count, p_count = w.shape
+            rows = np.repeat(np.arange(v_count), np.diff(w.indptr))
+            vh = np.concatenate([self.rest_vertices, np.ones((v_count, 1))], axis=1)
+            data = (w.data[:, None] * vh[rows]).ravel()
+            cols = (w.indices[:, None].astype(np.int64) * 4 + np.arange(4)).ravel()
+            self._skin = sp.csr_matrix((data, cols, w.indptr.astype(np.int64) * 4), shape=(v_count, 4 * p_count))
+        return self._skin
+
     def frame_points(self, start: int, stop: int) -> np.ndarray:
         """Points of frames ``start:stop``: (stop − start, V, 3) float64, canonical frame.
 
         A slice of ``points`` when they are held, else the LBS of the rig for
-        just those frames (the full array is never built).
+        just those frames (the full array is never built); equal to
+        :func:`hmc_usd.geometry.lbs.lbs` up to float rounding (~1e-15 relative).
+        Skinned frames come as a strided view (frame-minor memory, no copy):
+        use ``np.ascontiguousarray`` where a C-ordered array matters.
         """
         if self._points is not None:
             return np.asarray(self._points[start:stop], dtype=np.float64)
-        from .geometry.lbs import lbs
-
-        return lbs(self.rest_vertices, self.skin_weights(), np.asarray(self.part_transforms[start:stop]))
+        m = np.asarray(self.part_transforms[start:stop], dtype=np.float64)
+        t_count, p_count = m.shape[:2]
+        # (Tc, P, 3, 4) → (P, 4, Tc, 3) → (4P, 3Tc): column t·3 + a holds M_t[:, a, :]ᵀ.
+        rhs = np.ascontiguousarray(m[:, :, :3, :].transpose(1, 3, 0, 2)).reshape(4 * p_count, 3 * t_count)
+        out = self._skin_matrix() @ rhs  # (V, 3Tc)
+        # A transposed view: copying to frame-major order would cost as much as the product.
+        return out.reshape(-1, t_count, 3).transpose(1, 0, 2)

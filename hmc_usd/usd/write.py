@@ -387,22 +387,40 @@ def _points_specs(layer, target) -> list:
 def _author_points(layer, specs, target, times: np.ndarray, points: np.ndarray) -> None:
     """Time samples of mesh-local float32 points and extents for a chunk of frames.
 
-    ``times`` (Tc,) and ``points`` (Tc, V, 3) float64 canonical frame; one frame
-    is converted at a time so the chunk's float32 copies stay small.
+    ``times`` (Tc,) and ``points`` (Tc, V, 3) float64 canonical frame (may be a
+    strided view); one frame is converted at a time so the float32 copies stay small.
     """
     from pxr import Vt
 
     for (pts_path, ext_path, inv), m in zip(specs, target.meshes):
         sl = slice(m.start, m.start + m.count)
+        identity = np.array_equal(inv, np.eye(4))
         for t, frame in zip(times, points):
-            p = _apply(inv, frame[sl]).astype(np.float32)
+            q = frame[sl] if identity else _apply(inv, frame[sl])
+            p = np.ascontiguousarray(q, dtype=np.float32)
             layer.SetTimeSample(pts_path, float(t), Vt.Vec3fArray.FromNumpy(p))
-            ext = np.stack([p.min(axis=0), p.max(axis=0)])
-            layer.SetTimeSample(ext_path, float(t), Vt.Vec3fArray.FromNumpy(ext))
+            layer.SetTimeSample(ext_path, float(t), Vt.Vec3fArray.FromNumpy(_extent(p)))
 
 
-#: Skinned values held per chunk of frames when streaming (T_chunk × V × 3 float64 ≈ 32 MB).
-_CHUNK_VALUES = 1 << 22
+def _extent(p: np.ndarray) -> np.ndarray:
+    """(2, 3) [min, max] of points (N, 3), same dtype.
+
+    ``p.min(axis=0)`` on (N, 3) runs a 3-wide inner loop (~0.5 ms per 20k points);
+    reducing (N/16, 48) blocks first is ~7× faster and exact (min/max do not round).
+    """
+    n = len(p) - len(p) % 16
+    lo = p[:n].reshape(-1, 48).min(axis=0).reshape(16, 3).min(axis=0) if n else None
+    hi = p[:n].reshape(-1, 48).max(axis=0).reshape(16, 3).max(axis=0) if n else None
+    if n < len(p):
+        rest_lo, rest_hi = p[n:].min(axis=0), p[n:].max(axis=0)
+        lo = rest_lo if lo is None else np.minimum(lo, rest_lo)
+        hi = rest_hi if hi is None else np.maximum(hi, rest_hi)
+    return np.stack([lo, hi])
+
+
+#: Skinned values held per chunk of frames when streaming (T_chunk × V × 3 float64 ≈ 64 MB):
+#: wide chunks make the sparse LBS product efficient (see MethodOutput.frame_points).
+_CHUNK_VALUES = 1 << 23
 
 
 def _frame_chunks(t_count: int, v_count: int):
@@ -511,8 +529,7 @@ def _author_root_extents(layer, ext_path, canon_to_root, times, points) -> None:
     from pxr import Vt
 
     for t, p in zip(times, points):
-        q = _apply(canon_to_root, p)
-        ext = np.stack([q.min(axis=0), q.max(axis=0)]).astype(np.float32)
+        ext = _extent(_apply(canon_to_root, p)).astype(np.float32)
         layer.SetTimeSample(ext_path, float(t), Vt.Vec3fArray.FromNumpy(ext))
 
 
