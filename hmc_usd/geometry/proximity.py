@@ -33,6 +33,11 @@ __all__ = ["closest_points", "closest_points_brute", "point_triangle", "barycent
 _CHUNK = 1 << 15
 
 
+def _workers(n: int) -> int:
+    """k-d tree threads: all cores for big queries only (thread start-up dominates small ones)."""
+    return -1 if n >= _CHUNK else 1
+
+
 def _check_inputs(vertices, faces, query):
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)
@@ -148,7 +153,7 @@ def _groups(centroid: np.ndarray, radius: np.ndarray):
     return out
 
 
-def closest_points(vertices, faces, query, candidates: int = 4):
+def closest_points(vertices, faces, query, candidates: int = 4, seeded: bool | None = None):
     """Exact nearest surface point of a triangle mesh for every query point.
 
     Parameters
@@ -162,6 +167,13 @@ def closest_points(vertices, faces, query, candidates: int = 4):
     candidates : int
         Candidate faces tried first per query and radius class (grown 4× for
         queries the bound cannot settle).  Affects speed only, never the answer.
+    seeded : bool or None
+        Try a short precomputed face list of each query's nearest mesh vertex
+        first and accept it where a bound proves no other face is nearer (see
+        :func:`_seeded`); the rest go through the k-d tree search.  It pays
+        off when there are many more queries than mesh vertices (lifting a
+        1M-vertex mesh onto a 5k working mesh); ``None`` (default) uses it
+        when ``Q >= 4 V``.  Affects speed only, never the answer.
 
     Returns
     -------
@@ -184,14 +196,209 @@ def closest_points(vertices, faces, query, candidates: int = 4):
         return face_index, bary, np.zeros((0, 3)), np.zeros(0)
     fd = _face_data(v, f)
     groups = _groups(fd[0], fd[1])
-    for start in range(0, nq, _CHUNK):
-        sl = slice(start, min(start + _CHUNK, nq))
+    # Fast path: the faces around each query's nearest vertex, proven by a clearance bound.
+    rest = np.arange(nq)
+    if seeded is None:
+        seeded = nq >= 4 * len(v)
+    if seeded:
+        done, fi, b = _seeded(v, f, fd, groups, q)
+        face_index[done] = fi[done]
+        bary[done] = b[done]
+        rest = np.flatnonzero(~done)
+    for start in range(0, len(rest), _CHUNK):
+        sl = rest[start:start + _CHUNK]
         fi, b = _closest_block(v, f, fd, q[sl], groups, candidates)
         face_index[sl] = fi
         bary[sl] = b
     points = np.einsum("qj,qjk->qk", bary, v[f[face_index]])
     distance = np.linalg.norm(q - points, axis=1)
     return face_index, bary, points, distance
+
+
+#: Faces whose corner angle is this close to 0 or π (sin² below it) are left to the robust kernel.
+_SLIVER = 1e-8
+
+
+def _fast_table(v: np.ndarray, f: np.ndarray):
+    """(17, F) float64 per-face constants for :func:`_fast_d2` and (F,) bool "too thin for it".
+
+    Rows: a (3), ab (3), ac (3), unit normal (3), G00 = ab·ab, G01 = ab·ac,
+    G11 = ac·ac, 1 / det G, Gbc = |c - b|².  Stored row-wise so a gather
+    ``tab[:, faces]`` gives contiguous 1-D operands.
+    """
+    a = v[f[:, 0]]
+    ab = v[f[:, 1]] - a
+    ac = v[f[:, 2]] - a
+    g00 = np.einsum("fi,fi->f", ab, ab)
+    g01 = np.einsum("fi,fi->f", ab, ac)
+    g11 = np.einsum("fi,fi->f", ac, ac)
+    det = g00 * g11 - g01 * g01
+    thin = ~(det > _SLIVER * g00 * g11)
+    n = np.cross(ab, ac)
+    n /= np.where(thin, 1.0, np.sqrt(np.maximum(det, 1e-300)))[:, None]  # |ab × ac|² = det G
+    inv = np.where(thin, 0.0, 1.0 / np.where(thin, 1.0, det))
+    gbc = g00 - 2 * g01 + g11
+    # Thin faces get harmless placeholders (their results are never used) so nothing divides by 0.
+    g00, g11, gbc = (np.where(thin, 1.0, x) for x in (g00, g11, gbc))
+    tab = np.concatenate([a.T, ab.T, ac.T, n.T, np.stack([g00, g01, g11, inv, gbc])], axis=0)
+    return np.ascontiguousarray(tab), thin
+
+
+def _fast_d2(t: np.ndarray, q: np.ndarray, want_bary: bool = False):
+    """Squared distance from points ``q`` (3, m) to the triangles of table columns ``t`` (17, m).
+
+    Pythagoras: height over the plane² + in-plane distance² from the
+    projection to the triangle (0 inside, else the nearest of the three
+    clamped edge projections), all from dot products with the precomputed
+    edge Gram matrix — a fraction of :func:`point_triangle`'s work.  Valid
+    for faces :func:`_fast_table` does not flag thin.  With ``want_bary``
+    also returns the (m, 3) barycentric weights of the closest point.
+    """
+    ux, uy, uz = q[0] - t[0], q[1] - t[1], q[2] - t[2]
+    d1 = ux * t[3] + uy * t[4] + uz * t[5]
+    d2 = ux * t[6] + uy * t[7] + uz * t[8]
+    h = ux * t[9] + uy * t[10] + uz * t[11]
+    g00, g01, g11, inv, gbc = t[12], t[13], t[14], t[15], t[16]
+    s = (g11 * d1 - g01 * d2) * inv
+    w = (g00 * d2 - g01 * d1) * inv
+    inside = (s >= 0) & (w >= 0) & (s + w <= 1)
+    pp = s * d1 + w * d2  # |projection - a|²
+    lab = np.clip(d1 / g00, 0.0, 1.0)
+    eab = pp - lab * (2 * d1 - lab * g00)
+    lac = np.clip(d2 / g11, 0.0, 1.0)
+    eac = pp - lac * (2 * d2 - lac * g11)
+    pb = (d2 - d1) - (g01 - g00)  # (projection - b) · (c - b)
+    lbc = np.clip(pb / gbc, 0.0, 1.0)
+    ebc = pp - 2 * d1 + g00 - lbc * (2 * pb - lbc * gbc)
+    edge = np.minimum(np.minimum(eab, eac), ebc)
+    out = h * h + np.where(inside, 0.0, np.maximum(edge, 0.0))
+    if not want_bary:
+        return out
+    z = np.zeros_like(s)
+    bary = np.where(inside[:, None], np.stack([1 - s - w, s, w], 1), np.stack([1 - lab, lab, z], 1))
+    use_ac = ~inside & (eac < eab) & (eac <= ebc)
+    use_bc = ~inside & (ebc < eab) & (ebc < eac)
+    bary = np.where(use_ac[:, None], np.stack([1 - lac, z, lac], 1), bary)
+    bary = np.where(use_bc[:, None], np.stack([z, 1 - lbc, lbc], 1), bary)
+    bary = np.clip(bary, 0.0, None)
+    bary /= bary.sum(axis=1, keepdims=True)
+    return out, bary
+
+
+def _unique_inverse(a: np.ndarray):
+    """``np.unique(a, return_inverse=True)`` for int arrays via one sort (np.unique is slow in numpy 2.4)."""
+    order = np.argsort(a, kind="stable")
+    s = a[order]
+    new = np.r_[True, s[1:] != s[:-1]]
+    inv = np.empty(len(a), dtype=np.int64)
+    inv[order] = np.cumsum(new) - 1
+    return s[new], inv
+
+
+#: Nearest face centroids listed per radius class for each seed vertex.
+_SEED_K = 32
+#: Faces of a seed's list tried first for every query (its 1-ring, typically).
+_SEED_FIRST = 6
+
+
+def _seed_lists(v, fd, groups, tab, thin, seeds):
+    """Per seed vertex: its nearest faces sorted by distance, and a bound for all the others.
+
+    Returns ``faces (S, K)`` int64, ``dist (S, K)`` float64 — lower bounds on
+    the distance from ``v[seeds]`` to those faces (exact, up to rounding;
+    the centroid bound for thin faces), ascending — and ``beyond (S,)``, a
+    lower bound on the distance to every face not listed (``d_k - R`` per
+    radius class, ``inf`` where a class is listed entirely).
+    """
+    radius = fd[1]
+    p = v[seeds]
+    ns = len(seeds)
+    beyond = np.full(ns, np.inf)
+    all_f, all_d = [], []
+    for ids, tree, rad in groups:
+        k = min(_SEED_K, len(ids))
+        dist, idx = tree.query(p, k=k, workers=_workers(len(p)))
+        dist = dist.reshape(ns, k)
+        fid = ids[idx.reshape(ns, k)]
+        if k < len(ids):
+            beyond = np.minimum(beyond, dist[:, -1] - rad)
+        fl = fid.reshape(-1)
+        rows = np.repeat(np.arange(ns), k)
+        d2 = _fast_d2(tab[:, fl], p[rows].T)
+        lb = np.where(thin[fl], dist.reshape(-1) - radius[fl], np.sqrt(np.maximum(d2, 0.0)))
+        all_f.append(fid)
+        all_d.append(lb.reshape(ns, k))
+    faces = np.concatenate(all_f, axis=1)
+    dist = np.concatenate(all_d, axis=1)
+    order = np.argsort(dist, axis=1, kind="stable")
+    return np.take_along_axis(faces, order, 1), np.take_along_axis(dist, order, 1), beyond
+
+
+def _seeded(v, f, fd, groups, q):
+    """Closest faces proven from a short, precomputed face list of each query's nearest vertex.
+
+    For query ``q`` with nearest vertex ``w`` at distance ``r``: every face
+    ``g`` has ``|q - g| >= |p_w - g| - r`` (triangle inequality).  So after
+    testing the first faces of ``w``'s list (its 1-ring, best distance
+    ``b``), only listed faces with ``|p_w - g| <= b + r`` can be nearer;
+    they are tested too, and the answer is proven if the bound on the
+    unlisted faces also exceeds ``b + r`` (margin: 1e-9 of the mesh size,
+    for rounding).  Queries whose proof fails, or that would need a thin
+    face, are returned unsettled for the k-d tree search.
+
+    Returns ``(done (Q,) bool, face_index (Q,), barycentric (Q, 3))``.
+    """
+    nq, nv = len(q), len(v)
+    tab, thin = _fast_table(v, f)
+    used = np.zeros(nv, dtype=bool)
+    used[f.reshape(-1)] = True
+    used = np.flatnonzero(used)
+    scale = float(np.ptp(v[used], axis=0).max())
+    margin = 1e-9 * scale + 1e-300
+    dist_w, wi = cKDTree(v[used]).query(q, k=1, workers=_workers(len(q)))
+    useeds, inv_seed = _unique_inverse(used[wi])
+    lf, ld, beyond = _seed_lists(v, fd, groups, tab, thin, useeds)
+    m0 = min(_SEED_FIRST, lf.shape[1])
+    done = np.zeros(nq, dtype=bool)
+    best_f = np.zeros(nq, dtype=np.int64)
+    best_b = np.zeros((nq, 3))
+    qt = q.T
+    for start in range(0, nq, _CHUNK):
+        sl = slice(start, min(start + _CHUNK, nq))
+        n = sl.stop - sl.start
+        us = inv_seed[sl]
+        r = dist_w[sl]
+        qs = qt[:, sl]
+        f0 = lf[us, :m0]  # (n, m0)
+        d2 = _fast_d2(tab[:, f0.reshape(-1)], np.repeat(qs, m0, axis=1)).reshape(n, m0)
+        j = np.argmin(d2, axis=1)
+        ar = np.arange(n)
+        bd2 = d2[ar, j]
+        bf = f0[ar, j]
+        bad = thin[f0].any(axis=1)
+        # Listed faces that the triangle inequality cannot rule out.
+        reach = np.sqrt(bd2) + r + margin
+        extra = ld[us, m0:] <= reach[:, None]
+        ei, ek = np.nonzero(extra)
+        if len(ei):
+            ef = lf[us[ei], m0 + ek]
+            e2 = _fast_d2(tab[:, ef], qs[:, ei])
+            bad[ei[thin[ef]]] = True
+            # Per-row minimum of the extras (rows sorted from nonzero) and its face.
+            order = np.lexsort((e2, ei))
+            first = order[np.r_[True, ei[order][1:] != ei[order][:-1]]]
+            rr = ei[first]
+            better = e2[first] < bd2[rr]
+            bd2[rr[better]] = e2[first][better]
+            bf[rr[better]] = ef[first][better]
+            # A row needing every listed face cannot be settled by the list.
+            bad[ei[ek == lf.shape[1] - m0 - 1]] = True
+        ok = ~bad & (beyond[us] - r - np.sqrt(bd2) > margin)
+        _, b = _fast_d2(tab[:, bf], qs, want_bary=True)
+        done[sl] = ok
+        best_f[sl] = bf
+        best_b[sl] = b
+    return done, best_f, best_b
 
 
 def _closest_block(v, f, fd, q, groups, candidates):
@@ -245,7 +452,7 @@ def _closest_block(v, f, fd, q, groups, candidates):
     all_rows = np.arange(n)
     for ids, tree, rad in groups:
         k = min(candidates, len(ids))
-        dist, idx = tree.query(q, k=k, workers=-1)
+        dist, idx = tree.query(q, k=k, workers=_workers(len(q)))
         dist = dist.reshape(n, k)
         idx = idx.reshape(n, k)
         examine(all_rows, dist, ids[idx])
@@ -256,7 +463,7 @@ def _closest_block(v, f, fd, q, groups, candidates):
         rows = np.flatnonzero((k < len(ids)) & (dk - rad < np.sqrt(best_d2)))
         while len(rows):
             k = min(4 * k, len(ids))
-            dist, idx = tree.query(q[rows], k=k, workers=-1)
+            dist, idx = tree.query(q[rows], k=k, workers=_workers(len(rows)))
             dist = dist.reshape(len(rows), k)
             idx = idx.reshape(len(rows), k)
             # Examine in slabs so (m, k) temporaries stay small even when k grows large.
