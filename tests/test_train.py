@@ -1,0 +1,100 @@
+"""The training loop on toy tubes: checkpoints, logs, validation, resume, init."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from hmc_usd.model.checkpoint import load_model  # noqa: E402
+from hmc_usd.model.graph_tensors import build_levels  # noqa: E402
+from hmc_usd.model.toy import bend, toy_character  # noqa: E402
+from hmc_usd.model.train import TrainConfig, train  # noqa: E402
+
+TINY = {"levels": 1, "parts": 4, "code_dim": 8, "widths": [8, 8, 8], "hidden": 16, "decoder_hidden": 16,
+        "part_embed": 2}
+
+
+class ToyBank:
+    def __init__(self):
+        self.levels = {
+            "thin": build_levels([toy_character(((12, 14), (8, 10)), radius=0.10)]),
+            "wide": build_levels([toy_character(((14, 12), (9, 8)), radius=0.22)]),
+        }
+
+    def graph_levels(self, name):
+        return self.levels[name]
+
+
+class ToySamples:
+    """Paired / unpaired tube samples sharing a bend angle (the same pose)."""
+
+    def __init__(self, kinds=("paired", "unpaired")):
+        self.bank = ToyBank()
+        self.kinds = kinds
+
+    def sample(self, rng, kind=None):
+        kind = kind or self.kinds[int(rng.integers(len(self.kinds)))]
+        src, tgt = ("thin", "wide") if rng.random() < 0.5 else ("wide", "thin")
+        angles = rng.uniform(-1.0, 1.0, size=2)
+
+        def posed(name):
+            rest = self.bank.levels[name][0].rest.double().numpy()
+            return torch.tensor(np.stack([bend(rest, a) for a in angles]), dtype=torch.float32)
+
+        def joints(name):
+            y = self.bank.levels[name][0].rest[:, 1:2]
+            w = torch.sigmoid(20 * y)
+            return torch.cat([1 - w, w], dim=1)
+
+        return {"kind": kind, "source": src, "target": tgt, "source_posed": posed(src),
+                "target_posed": posed(tgt) if kind == "paired" else None,
+                "source_weights": joints(src), "target_weights": joints(tgt)}
+
+    def batches(self, batch_size, seed=0):
+        rng = np.random.default_rng(seed)
+        while True:
+            yield [self.sample(rng) for _ in range(batch_size)]
+
+
+def _rows(path):
+    return list(csv.DictReader(open(path)))
+
+
+def test_train_checkpoints_logs_and_resumes(tmp_path):
+    data = ToySamples()
+    val = [data.sample(np.random.default_rng(7), "paired") for _ in range(2)]
+    cfg = TrainConfig(model=TINY, steps=4, batch=2, val_every=2, checkpoint_every=2, warmup=1)
+    out = train(cfg, tmp_path, dataset=data, val_set=val, progress=False)
+    assert out["step"] == 4
+    for name in ("last.pt", "best.pt", "log.csv", "val.csv", "loss.png", "config.json"):
+        assert (tmp_path / name).is_file(), name
+    assert [int(r["step"]) for r in _rows(tmp_path / "log.csv")] == [1, 2, 3, 4]
+    assert len(_rows(tmp_path / "val.csv")) == 2
+    assert all(np.isfinite(float(r["val_pmd"])) for r in _rows(tmp_path / "val.csv"))
+    model, meta = load_model(tmp_path / "best.pt")
+    assert meta["working_vertices"] == cfg.working_vertices and model.config.parts == 4
+
+    cfg.steps = 6
+    out = train(cfg, tmp_path, resume=True, dataset=data, val_set=val, progress=False)
+    assert out["step"] == 6
+    assert [int(r["step"]) for r in _rows(tmp_path / "log.csv")] == [1, 2, 3, 4, 5, 6]
+
+
+def test_train_budget_stops_and_init_loads_weights(tmp_path):
+    data = ToySamples(kinds=("paired",))
+    val = [data.sample(np.random.default_rng(3), "paired")]
+    first = TrainConfig(model=TINY, steps=2, batch=1, val_every=1, checkpoint_every=1, warmup=1)
+    train(first, tmp_path / "a", dataset=data, val_set=val, progress=False)
+    budget = TrainConfig(model=TINY, steps=1000, batch=1, val_every=500, checkpoint_every=500, warmup=1,
+                         max_minutes=1e-6)
+    out = train(budget, tmp_path / "b", dataset=data, val_set=val, progress=False, init=tmp_path / "a" / "last.pt")
+    assert out["step"] == 1, "the time budget must stop the run (checkpointed)"
+    assert (tmp_path / "b" / "last.pt").is_file()
+    other = dict(TINY, parts=5)
+    with pytest.raises(ValueError, match="model config differs"):
+        train(TrainConfig(model=other, steps=1), tmp_path / "c", dataset=data, val_set=val, progress=False,
+              init=tmp_path / "a" / "last.pt")
