@@ -167,3 +167,15 @@ def test_clean_properties(mesh):
         np.testing.assert_array_equal(c.faces, res.vertex_map[m.faces[res.face_map]])
     o = m.oriented()
     np.testing.assert_allclose(o.face_areas, m.face_areas)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.int64])
+def test_duplicate_representative_matches_dict_reference(dtype):
+    from hmc_usd.geometry.mesh import _duplicate_representative
+
+    rng = np.random.default_rng(7)
+    base = rng.integers(-3, 4, size=(200, 3)).astype(dtype)
+    rows = base[rng.integers(0, len(base), size=2000)]
+    first = {}
+    ref = np.array([first.setdefault(tuple(r), i) for i, r in enumerate(rows.tolist())])
+    np.testing.assert_array_equal(_duplicate_representative(rows), ref)

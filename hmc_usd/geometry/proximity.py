@@ -384,12 +384,14 @@ def _seeded(v, f, fd, groups, q):
             ef = lf[us[ei], m0 + ek]
             e2 = _fast_d2(tab[:, ef], qs[:, ei])
             bad[ei[thin[ef]]] = True
-            # Per-row minimum of the extras (rows sorted from nonzero) and its face.
-            order = np.lexsort((e2, ei))
-            first = order[np.r_[True, ei[order][1:] != ei[order][:-1]]]
-            rr = ei[first]
-            better = e2[first] < bd2[rr]
-            bd2[rr[better]] = e2[first][better]
+            # Per-row minimum of the extras (nonzero lists them row by row) and its first face.
+            starts = np.flatnonzero(np.r_[True, ei[1:] != ei[:-1]])
+            rr = ei[starts]
+            mn = np.minimum.reduceat(e2, starts)
+            hit = np.flatnonzero(e2 <= mn[np.cumsum(np.r_[True, ei[1:] != ei[:-1]]) - 1])
+            first = hit[np.r_[True, ei[hit][1:] != ei[hit][:-1]]]
+            better = mn < bd2[rr]
+            bd2[rr[better]] = mn[better]
             bf[rr[better]] = ef[first][better]
             # A row needing every listed face cannot be settled by the list.
             bad[ei[ek == lf.shape[1] - m0 - 1]] = True
