@@ -1,22 +1,27 @@
 """End-to-end speed and memory of ``hmc-usd retarget`` as a whole process.
 
 For each (target vertices V, frames T) in the grid, writes a synthetic stage
-(a skinned, bending cylinder as the source with ``--source-vertices``
-vertices and 8 joints; an unrigged cylinder of about V vertices as the
-target), runs ``hmc-usd retarget STAGE --target /World/Target --json`` in a
-fresh process and records:
+(a skinned, bending and walking cylinder as the source with
+``--source-vertices`` vertices and 8 joints; an unrigged cylinder of about V
+vertices as the target), runs ``hmc-usd retarget STAGE --target /World/Target
+--json`` in a fresh process (``--repeats`` times, median; cells with
+V·T > ``--once-above`` run once) and records:
 
-* wall time of the process (including Python start and imports),
-* the command's own breakdown (``seconds``: read, method, write, total; the
-  method's sub-steps when it reports them in ``info``),
-* peak RSS of the child process (``os.wait4``), and the output file size.
+* wall time of the process (including Python start and imports); ``start`` is
+  wall − the command's own total (interpreter start, CLI imports, exit),
+* the command's own breakdown (``seconds``): ``read`` (stage, source, target),
+  ``load`` (method imports), ``setup`` (frame-independent method work:
+  correspondences, parts, target weights), ``frames`` (per-frame part fits),
+  ``write`` (all layers) of which ``skin`` (streamed LBS) and ``export``,
+* peak RSS of the child process (``os.wait4``) and the output file size.
 
-Then fits the marginal cost per extra frame (slope of wall time against T
-per V) and draws log-log plots of time against vertices and against frames.
+Then fits the marginal cost per extra frame (least-squares slope of wall time
+against T, per V), and draws log-log plots of time against vertices and
+against frames.
 
     python benchmarks/bench_e2e.py                       # 5k/20k × 30/120, nn-transfer
-    python benchmarks/bench_e2e.py --full                # 5k/20k/200k × 30/120/1000
-    python benchmarks/bench_e2e.py --method rest-pose --json out.json --plot out.png
+    python benchmarks/bench_e2e.py --full --json benchmarks/e2e.json --plot benchmarks/e2e.png
+    python benchmarks/bench_e2e.py --method rest-pose --vertices 20000 --frames 30,120
 
 Goals (issue 6, 2-core machine): 120 frames onto 20k vertices ≤ 5 s including
 process start; ≤ 10 ms per extra frame; 200k × 1000 with peak RSS ≤ output
@@ -113,19 +118,36 @@ def run_once(stage: Path, out: Path, method: str) -> dict:
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {stderr.decode()[-2000:]}")
     summary = json.loads(stdout)
+    seconds = dict(summary.get("seconds", {}))
+    seconds["start"] = wall - seconds.get("total", wall)
     return {
         "wall_s": wall,
         "peak_rss_mb": usage.ru_maxrss / 1024.0,  # Linux: kilobytes
         "output_mb": out.stat().st_size / 2**20,
-        "seconds": summary.get("seconds", {}),
+        "seconds": seconds,
     }
 
 
-def marginal_per_frame(rows) -> dict:
-    """Least-squares slope of wall time against frames, per target size (seconds per frame)."""
+def median_run(stage: Path, out: Path, method: str, repeats: int) -> dict:
+    """Median over ``repeats`` runs of every figure (wall, RSS, each breakdown entry)."""
+    runs = [run_once(stage, out, method) for _ in range(repeats)]
+    keys = sorted({k for r in runs for k in r["seconds"]})
+    return {
+        "wall_s": float(np.median([r["wall_s"] for r in runs])),
+        "wall_all_s": [round(r["wall_s"], 3) for r in runs],
+        "peak_rss_mb": float(np.median([r["peak_rss_mb"] for r in runs])),
+        "output_mb": runs[-1]["output_mb"],
+        "seconds": {k: float(np.median([r["seconds"].get(k, 0.0) for r in runs])) for k in keys},
+        "repeats": repeats,
+    }
+
+
+def marginal_per_frame(rows, key=None) -> dict:
+    """Least-squares slope of wall time (or ``seconds[key]``) against frames, per target size (s / frame)."""
     out = {}
     for v in sorted({r["target_vertices"] for r in rows}):
-        pts = sorted((r["frames"], r["wall_s"]) for r in rows if r["target_vertices"] == v)
+        pts = sorted((r["frames"], r["wall_s"] if key is None else r["seconds"].get(key, 0.0))
+                     for r in rows if r["target_vertices"] == v)
         if len(pts) >= 2:
             f, s = np.array(pts).T
             out[str(v)] = float(np.polyfit(f, s, 1)[0])
@@ -156,18 +178,39 @@ def plot(rows, path: Path) -> None:
     plt.close(fig)
 
 
-def markdown(rows, marginal) -> str:
-    lines = ["| target V | frames | wall s | read | method | write | peak RSS MB | output MB |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+#: Breakdown columns of the table (keys of the command's ``seconds``).
+STEPS = ("start", "read", "load", "setup", "frames", "skin", "export", "write")
+
+
+def markdown(rows, marginal, marginal_steps) -> str:
+    head = "| target V | frames | wall s | " + " | ".join(STEPS) + " | peak RSS MB | output MB | RSS − output MB |"
+    lines = [head, "|" + "---:|" * (head.count("|") - 1)]
     for r in rows:
         s = r["seconds"]
-        lines.append(f"| {r['target_vertices']} | {r['frames']} | {r['wall_s']:.2f} | {s.get('read', 0):.2f} | "
-                     f"{s.get('method', 0):.2f} | {s.get('write', 0):.2f} | {r['peak_rss_mb']:.0f} | "
-                     f"{r['output_mb']:.1f} |")
+        lines.append(f"| {r['target_vertices']} | {r['frames']} | {r['wall_s']:.2f} | "
+                     + " | ".join(f"{s.get(k, 0.0):.2f}" for k in STEPS)
+                     + f" | {r['peak_rss_mb']:.0f} | {r['output_mb']:.1f} | {r['peak_rss_mb'] - r['output_mb']:.0f} |")
     lines.append("")
-    lines.append("Marginal cost per extra frame: " + ", ".join(
-        f"{v} vertices: {1000 * s:.1f} ms" for v, s in marginal.items()))
+    lines.append("Marginal cost per extra frame (slope of wall time over T = "
+                 + "/".join(str(t) for t in sorted({r["frames"] for r in rows})) + "): "
+                 + ", ".join(f"{int(v) // 1000}k vertices {1000 * s:.1f} ms" for v, s in marginal.items()) + ".")
+    for v, steps in marginal_steps.items():
+        lines.append(f"Of which at {int(v) // 1000}k: " + ", ".join(f"{k} {1000 * s:.2f} ms" for k, s in steps.items()) + ".")
     return "\n".join(lines)
+
+
+def replace_section(path: Path, title: str, body: str) -> None:
+    """Replace the ``## title`` section of a markdown file (append it when absent)."""
+    text = path.read_text() if path.exists() else ""
+    lines = text.splitlines()
+    start = next((i for i, line in enumerate(lines) if line.strip() == f"## {title}"), None)
+    new = [f"## {title}", ""] + body.strip("\n").splitlines() + [""]
+    if start is None:
+        lines = lines + ([""] if lines and lines[-1].strip() else []) + new
+    else:
+        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
+        lines = lines[:start] + new + lines[end:]
+    path.write_text("\n".join(lines).rstrip("\n") + "\n")
 
 
 def main(argv=None) -> int:
@@ -176,10 +219,12 @@ def main(argv=None) -> int:
     ap.add_argument("--vertices", default=None, help="comma-separated target sizes (default 5000,20000)")
     ap.add_argument("--frames", default=None, help="comma-separated frame counts (default 30,120)")
     ap.add_argument("--full", action="store_true", help="the issue's grid: 5k/20k/200k × 30/120/1000")
+    ap.add_argument("--repeats", type=int, default=3, help="runs per cell (median)")
+    ap.add_argument("--once-above", type=float, default=1e8, help="cells with V·T above this run once")
     ap.add_argument("--source-vertices", type=int, default=2000)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--plot", type=Path, default=None)
-    ap.add_argument("--keep", type=Path, default=None, help="keep the stages in this folder")
+    ap.add_argument("--keep", type=Path, default=None, help="keep (and reuse) the stages in this folder")
     args = ap.parse_args(argv)
     vs = [int(x) for x in (args.vertices or ("5000,20000,200000" if args.full else "5000,20000")).split(",")]
     ts = [int(x) for x in (args.frames or ("30,120,1000" if args.full else "30,120")).split(",")]
@@ -191,24 +236,36 @@ def main(argv=None) -> int:
         for v in vs:
             for t in ts:
                 stage = work / f"bench_{v}_{t}.usdc"
-                meta = write_stage(stage, v, t, args.source_vertices)
-                res = run_once(stage, work / f"out_{v}_{t}.usdc", args.method)
+                meta_path = stage.with_suffix(".json")
+                if args.keep and stage.exists() and meta_path.exists():
+                    meta = json.loads(meta_path.read_text())
+                else:
+                    meta = write_stage(stage, v, t, args.source_vertices)
+                    meta_path.write_text(json.dumps(meta))
+                repeats = 1 if v * t > args.once_above else args.repeats
+                out = work / f"out_{v}_{t}.usdc"
+                res = median_run(stage, out, args.method, repeats)
                 rows.append({**meta, **res, "method": args.method})
-                print(f"V={meta['target_vertices']:>7} T={t:>5}: {res['wall_s']:.2f} s wall, "
+                print(f"V={meta['target_vertices']:>7} T={t:>5}: {res['wall_s']:.2f} s wall {res['wall_all_s']}, "
                       f"peak RSS {res['peak_rss_mb']:.0f} MB, output {res['output_mb']:.1f} MB, "
-                      f"{res['seconds']}", file=sys.stderr)
-                (work / f"out_{v}_{t}.usdc").unlink(missing_ok=True)
+                      f"{ {k: round(x, 3) for k, x in res['seconds'].items()} }", file=sys.stderr, flush=True)
+                out.unlink(missing_ok=True)
     finally:
         if args.keep is None:
             shutil.rmtree(work, ignore_errors=True)
     marginal = marginal_per_frame(rows)
-    print(markdown(rows, marginal))
+    steps = ("read", "frames", "skin", "write")
+    marginal_steps = {v: {k: marginal_per_frame([r for r in rows if str(r["target_vertices"]) == v], k)[v]
+                          for k in steps} for v in marginal}
+    print(markdown(rows, marginal, marginal_steps))
     if args.json:
         from hmc_usd.eval.suite import machine
 
-        args.json.write_text(json.dumps({"rows": rows, "marginal_s_per_frame": marginal, "machine": machine(),
-                                         "command": "python benchmarks/bench_e2e.py " + " ".join(argv or sys.argv[1:])},
-                                        indent=2) + "\n")
+        args.json.write_text(json.dumps({
+            "rows": rows, "marginal_s_per_frame": marginal, "marginal_steps_s_per_frame": marginal_steps,
+            "machine": machine(), "load_average": os.getloadavg(),
+            "command": "python benchmarks/bench_e2e.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        }, indent=2) + "\n")
     if args.plot and rows:
         plot(rows, args.plot)
     return 0
