@@ -102,12 +102,32 @@ def write_stage(path: Path, target_vertices: int, frames: int, source_vertices: 
     return {"target_vertices": int(len(tv)), "source_vertices": int(len(sv)), "frames": frames}
 
 
-def run_once(stage: Path, out: Path, method: str) -> dict:
-    """Run ``hmc-usd retarget`` in a fresh process; wall time, peak RSS, the JSON summary."""
-    exe = shutil.which("hmc-usd")
-    cmd = ([exe] if exe else [sys.executable, "-m", "hmc_usd.cli.main"]) + [
-        "retarget", str(stage), "--target", "/World/Target", "--source", "/World/Source",
-        "--method", method, "-o", str(out), "--overwrite", "--json", "-q"]
+def api_child(stage: str, out: str, method: str) -> int:
+    """``--runner api``: what ``hmc-usd retarget`` does, through :func:`hmc_usd.api.retarget` only.
+
+    Prints the same ``{"seconds": ...}`` JSON; never reads ``Result.points`` (which
+    would materialise (T, V, 3)), so it shows the pipeline's own streaming memory.
+    """
+    t_start = time.perf_counter()
+    from hmc_usd.api import retarget
+
+    result = retarget(stage, target="/World/Target", source="/World/Source", method=method)
+    result.write(out)
+    seconds = {k: round(v, 4) for k, v in result.timings.items()}
+    seconds["total"] = round(time.perf_counter() - t_start, 4)
+    print(json.dumps({"seconds": seconds, "target_vertices": result.vertex_count}))
+    return 0
+
+
+def run_once(stage: Path, out: Path, method: str, runner: str = "cli") -> dict:
+    """Run ``hmc-usd retarget`` (or the ``api`` child) in a fresh process; wall time, peak RSS, the JSON summary."""
+    if runner == "api":
+        cmd = [sys.executable, __file__, "--child", str(stage), str(out), method]
+    else:
+        exe = shutil.which("hmc-usd")
+        cmd = ([exe] if exe else [sys.executable, "-m", "hmc_usd.cli.main"]) + [
+            "retarget", str(stage), "--target", "/World/Target", "--source", "/World/Source",
+            "--method", method, "-o", str(out), "--overwrite", "--json", "-q"]
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     stdout = proc.stdout.read()
@@ -128,9 +148,9 @@ def run_once(stage: Path, out: Path, method: str) -> dict:
     }
 
 
-def median_run(stage: Path, out: Path, method: str, repeats: int) -> dict:
+def median_run(stage: Path, out: Path, method: str, repeats: int, runner: str = "cli") -> dict:
     """Median over ``repeats`` runs of every figure (wall, RSS, each breakdown entry)."""
-    runs = [run_once(stage, out, method) for _ in range(repeats)]
+    runs = [run_once(stage, out, method, runner) for _ in range(repeats)]
     keys = sorted({k for r in runs for k in r["seconds"]})
     return {
         "wall_s": float(np.median([r["wall_s"] for r in runs])),
@@ -214,6 +234,9 @@ def replace_section(path: Path, title: str, body: str) -> None:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["--child"]:
+        return api_child(*argv[1:4])
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--method", default="nn-transfer")
     ap.add_argument("--vertices", default=None, help="comma-separated target sizes (default 5000,20000)")
@@ -221,6 +244,8 @@ def main(argv=None) -> int:
     ap.add_argument("--full", action="store_true", help="the issue's grid: 5k/20k/200k × 30/120/1000")
     ap.add_argument("--repeats", type=int, default=3, help="runs per cell (median)")
     ap.add_argument("--once-above", type=float, default=1e8, help="cells with V·T above this run once")
+    ap.add_argument("--runner", choices=("cli", "api"), default="cli",
+                    help="cli: the hmc-usd command; api: hmc_usd.api.retarget + Result.write in a child process")
     ap.add_argument("--source-vertices", type=int, default=2000)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--plot", type=Path, default=None)
@@ -244,8 +269,8 @@ def main(argv=None) -> int:
                     meta_path.write_text(json.dumps(meta))
                 repeats = 1 if v * t > args.once_above else args.repeats
                 out = work / f"out_{v}_{t}.usdc"
-                res = median_run(stage, out, args.method, repeats)
-                rows.append({**meta, **res, "method": args.method})
+                res = median_run(stage, out, args.method, repeats, args.runner)
+                rows.append({**meta, **res, "method": args.method, "runner": args.runner})
                 print(f"V={meta['target_vertices']:>7} T={t:>5}: {res['wall_s']:.2f} s wall {res['wall_all_s']}, "
                       f"peak RSS {res['peak_rss_mb']:.0f} MB, output {res['output_mb']:.1f} MB, "
                       f"{ {k: round(x, 3) for k, x in res['seconds'].items()} }", file=sys.stderr, flush=True)
@@ -264,7 +289,7 @@ def main(argv=None) -> int:
         args.json.write_text(json.dumps({
             "rows": rows, "marginal_s_per_frame": marginal, "marginal_steps_s_per_frame": marginal_steps,
             "machine": machine(), "load_average": os.getloadavg(),
-            "command": "python benchmarks/bench_e2e.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+            "command": "python benchmarks/bench_e2e.py " + " ".join(argv),
         }, indent=2) + "\n")
     if args.plot and rows:
         plot(rows, args.plot)

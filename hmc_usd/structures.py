@@ -125,6 +125,10 @@ class TargetCharacter:
     instance_roots: list = field(default_factory=list)
 
 
+#: Vertex rows per block of the streamed LBS product (see MethodOutput.frame_points).
+_SKIN_BLOCK_ROWS = 2048
+
+
 class MethodOutput:
     """What every retargeting method returns (canonical frame, metres).
 
@@ -225,15 +229,24 @@ class MethodOutput:
         A slice of ``points`` when they are held, else the LBS of the rig for
         just those frames (the full array is never built); equal to
         :func:`hmc_usd.geometry.lbs.lbs` up to float rounding (~1e-15 relative).
-        Skinned frames come as a strided view (frame-minor memory, no copy):
-        use ``np.ascontiguousarray`` where a C-ordered array matters.
         """
         if self._points is not None:
             return np.asarray(self._points[start:stop], dtype=np.float64)
+        import scipy.sparse as sp
+
         m = np.asarray(self.part_transforms[start:stop], dtype=np.float64)
         t_count, p_count = m.shape[:2]
         # (Tc, P, 3, 4) → (P, 4, Tc, 3) → (4P, 3Tc): column t·3 + a holds M_t[:, a, :]ᵀ.
         rhs = np.ascontiguousarray(m[:, :, :3, :].transpose(1, 3, 0, 2)).reshape(4 * p_count, 3 * t_count)
-        out = self._skin_matrix() @ rhs  # (V, 3Tc)
-        # A transposed view: copying to frame-major order would cost as much as the product.
-        return out.reshape(-1, t_count, 3).transpose(1, 0, 2)
+        s = self._skin_matrix()
+        v_count = s.shape[0]
+        out = np.empty((t_count, v_count, 3))
+        # Row blocks (views of the CSR arrays): each block's (rows, 3Tc) product stays
+        # in cache while it is scattered into frame-major order.
+        for r0 in range(0, v_count, _SKIN_BLOCK_ROWS):
+            r1 = min(r0 + _SKIN_BLOCK_ROWS, v_count)
+            p0, p1 = s.indptr[r0], s.indptr[r1]
+            block = sp.csr_matrix((s.data[p0:p1], s.indices[p0:p1], s.indptr[r0:r1 + 1] - p0),
+                                  shape=(r1 - r0, s.shape[1]), copy=False)
+            out[:, r0:r1] = (block @ rhs).reshape(r1 - r0, t_count, 3).transpose(1, 0, 2)
+        return out

@@ -16,6 +16,7 @@ from pxr import Sdf, Usd, UsdGeom
 
 import hmc_usd.usd.write as write_mod
 from hmc_usd.api import retarget
+from hmc_usd.errors import HmcError
 from hmc_usd.geometry.lbs import lbs, lbs_naive
 from hmc_usd.structures import MeshRange, MethodOutput, TargetCharacter
 from hmc_usd.usd.write import write_result
@@ -34,7 +35,11 @@ def _rig(rng, v_count=40, p_count=5, t_count=7):
     return rest, w, xf
 
 
-def test_frame_points_are_the_rigs_lbs():
+@pytest.mark.parametrize("block_rows", [2048, 7])
+def test_frame_points_are_the_rigs_lbs(monkeypatch, block_rows):
+    import hmc_usd.structures as structures
+
+    monkeypatch.setattr(structures, "_SKIN_BLOCK_ROWS", block_rows)  # 7: ragged row blocks
     rng = np.random.default_rng(1)
     rest, w, xf = _rig(rng)
     out = MethodOutput(None, w, xf, rest_vertices=rest)
@@ -86,6 +91,17 @@ def test_streamed_write_equals_materialised(tmp_path, monkeypatch, rig, ext):
     got = np.array(UsdGeom.Mesh(stage.GetPrimAtPath(m.prim_path)).GetPointsAttr().Get(float(case.times[-1])))
     l2c = m.local_to_canonical
     np.testing.assert_allclose(got @ l2c[:3, :3].T + l2c[:3, 3], ref, atol=1e-5 * case.height)
+
+
+def test_streamed_overflow_is_refused_and_nothing_written(tmp_path):
+    case = build_case(tmp_path)
+    xf = case.output.part_transforms.copy()
+    xf[3, :, :3, 3] = 1e39  # finite in float64, inf as float32 points
+    bad = MethodOutput(None, case.output.part_weights, xf, rest_vertices=case.target.rest_vertices)
+    with pytest.raises(HmcError, match="non-finite"):
+        write_result(str(tmp_path / "bad.usdc"), case.stage, case.target, bad, case.times,
+                     source_prim="/S", provenance=DATE)
+    assert not list(tmp_path.glob("*bad*"))
 
 
 def test_streamed_write_holds_one_chunk(tmp_path, monkeypatch):

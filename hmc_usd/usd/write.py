@@ -387,8 +387,9 @@ def _points_specs(layer, target) -> list:
 def _author_points(layer, specs, target, times: np.ndarray, points: np.ndarray) -> None:
     """Time samples of mesh-local float32 points and extents for a chunk of frames.
 
-    ``times`` (Tc,) and ``points`` (Tc, V, 3) float64 canonical frame (may be a
-    strided view); one frame is converted at a time so the float32 copies stay small.
+    ``times`` (Tc,) and ``points`` (Tc, V, 3) float64 canonical frame; one frame is
+    converted at a time so the float32 copies stay small.  Raises HmcError on
+    non-finite points.
     """
     from pxr import Vt
 
@@ -397,9 +398,14 @@ def _author_points(layer, specs, target, times: np.ndarray, points: np.ndarray) 
         identity = np.array_equal(inv, np.eye(4))
         for t, frame in zip(times, points):
             q = frame[sl] if identity else _apply(inv, frame[sl])
-            p = np.ascontiguousarray(q, dtype=np.float32)
+            with np.errstate(over="ignore"):  # overflow becomes inf, refused just below
+                p = np.ascontiguousarray(q, dtype=np.float32)
+            ext = _extent(p)
+            # min/max propagate NaN and ±inf (also float32 overflow): a free finiteness check.
+            if not np.isfinite(ext).all():
+                raise HmcError(f"{m.prim_path}: points at time {float(t)} are non-finite")
             layer.SetTimeSample(pts_path, float(t), Vt.Vec3fArray.FromNumpy(p))
-            layer.SetTimeSample(ext_path, float(t), Vt.Vec3fArray.FromNumpy(_extent(p)))
+            layer.SetTimeSample(ext_path, float(t), Vt.Vec3fArray.FromNumpy(ext))
 
 
 def _extent(p: np.ndarray) -> np.ndarray:
@@ -702,8 +708,8 @@ def write_result(
                 t0 = time.perf_counter()
                 pts = output.frame_points(start, stop)
                 timings["skin"] += time.perf_counter() - t0
-                if pts.shape != (stop - start, len(target.rest_vertices), 3) or not np.isfinite(pts).all():
-                    raise HmcError(f"points of frames {start}..{stop - 1} are malformed or non-finite")
+                if pts.shape != (stop - start, len(target.rest_vertices), 3):
+                    raise HmcError(f"points of frames {start}..{stop - 1} have shape {pts.shape}")
                 _author_points(result_layer, specs, target, times[start:stop], pts)
                 if rig:
                     _author_root_extents(rig_layer, root_ext, canon_to_root, times[start:stop], pts)
