@@ -201,7 +201,10 @@ class MethodOutput:
         import scipy.sparse as sp
 
         if self._csr is None:
-            self._csr = sp.csr_matrix(np.asarray(self.part_weights, dtype=np.float64))
+            w = self.part_weights
+            # A sparse matrix is accepted too (the writer skins its top-k weights this way).
+            self._csr = sp.csr_matrix(w, dtype=np.float64) if sp.issparse(w) else sp.csr_matrix(
+                np.asarray(w, dtype=np.float64))
         return self._csr
 
     def _skin_matrix(self):

@@ -701,7 +701,9 @@ def write_result(
                 rig_layer.customLayerData = {PROVENANCE_KEY: _plain(dict(info, output="rig"))}
                 _author_common(rig_layer, stage, target, indices, kept, normals)
                 root_ext, canon_to_root = _rig_layer(rig_layer, stage, target, weights, xforms, times, indices, kept)
-                topk = _top_k_csr(indices, kept, weights.shape[1])
+                # The rig's own LBS (top-k weights), streamed like the points.
+                topk = MethodOutput(None, _top_k_csr(indices, kept, weights.shape[1]), xforms,
+                                    rest_vertices=target.rest_vertices)
             # Stream the points a chunk of frames at a time: only the layers' own
             # float32 samples accumulate (a streamed output is skinned here).
             for start, stop in _frame_chunks(len(times), len(target.rest_vertices)):
@@ -713,7 +715,8 @@ def write_result(
                 _author_points(result_layer, specs, target, times[start:stop], pts)
                 if rig:
                     _author_root_extents(rig_layer, root_ext, canon_to_root, times[start:stop], pts)
-                    rig_err = max(rig_err, _rig_error(target.rest_vertices, topk, xforms[start:stop], pts))
+                    err = np.linalg.norm(topk.frame_points(start, stop) - pts, axis=-1).max()
+                    rig_err = max(rig_err, float(err))
         layers["result"] = result_layer
         if rig:
             layers["rig"] = rig_layer
@@ -768,10 +771,3 @@ def _top_k_csr(indices: np.ndarray, kept: np.ndarray, p_count: int):
         (kept.ravel().astype(np.float64), (np.repeat(np.arange(v_count), k), indices.ravel())),
         shape=(v_count, p_count),
     )
-
-
-def _rig_error(rest, topk, xforms, points) -> float:
-    """max_t,i ‖top-k LBS − points‖ in canonical units (what the rig reproduces), for a chunk of frames."""
-    from ..geometry.lbs import lbs
-
-    return float(np.linalg.norm(lbs(rest, topk, xforms) - points, axis=-1).max())
