@@ -175,25 +175,48 @@ def marginal_per_frame(rows, key=None) -> dict:
 
 
 def plot(rows, path: Path) -> None:
+    """Log-log wall time against vertices and against frames, and the breakdown of each cell."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.8), layout="constrained")
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(14, 4.2), layout="constrained",
+                                  gridspec_kw={"width_ratios": [1, 1, 1.4]})
     for t in sorted({r["frames"] for r in rows}):
         sel = sorted((r["target_vertices"], r["wall_s"]) for r in rows if r["frames"] == t)
         a.loglog(*np.array(sel).T, "o-", label=f"{t} frames")
     for v in sorted({r["target_vertices"] for r in rows}):
         sel = sorted((r["frames"], r["wall_s"]) for r in rows if r["target_vertices"] == v)
         b.loglog(*np.array(sel).T, "o-", label=f"{v} vertices")
+    a.plot([20000], [5.0], "r*", ms=10, label="goal: 20k × 120 ≤ 5 s")
     a.set_xlabel("target vertices")
     b.set_xlabel("frames")
     for ax in (a, b):
-        ax.set_ylabel("wall time of hmc-usd retarget (s)")
+        ax.set_ylabel("wall time of the whole process (s)")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(f"hmc-usd retarget end to end ({rows[0]['method']})", fontsize=9)
+    # Breakdown: share of each cell's wall time per step (100 % stacked), wall time on top.
+    labels = [f"{r['target_vertices'] // 1000}k×{r['frames']}" for r in rows]
+    wall = np.array([r["wall_s"] for r in rows])
+    bottom = np.zeros(len(rows))
+    author = [max(0.0, r["seconds"].get("write", 0.0) - r["seconds"].get("skin", 0.0) - r["seconds"].get("export", 0.0))
+              for r in rows]
+    parts = [("start", "start (+ CLI summary)"), ("read", "read"), ("load", "load"), ("setup", "setup"),
+             ("frames", "frames"), ("skin", "skin (write)"), ("export", "export (write)")]
+    for key, label in parts + [(None, "author (write)")]:
+        vals = np.array(author if key is None else [r["seconds"].get(key, 0.0) for r in rows]) / wall
+        c.bar(labels, 100 * vals, bottom=100 * bottom, label=label)
+        bottom += vals
+    for x, (w, top) in enumerate(zip(wall, bottom)):
+        c.text(x, 100 * top + 1, f"{w:.1f}s", ha="center", fontsize=7)
+    c.set_ylim(0, 112)
+    c.set_ylabel("share of wall time (%)")
+    c.tick_params(axis="x", rotation=60, labelsize=7)
+    c.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    method = rows[0]["method"]
+    runner = rows[0].get("runner", "cli")
+    fig.suptitle(f"hmc-usd retarget end to end ({method}, runner {runner}; medians)", fontsize=9)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
