@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 TORCH_PIN ?= torch==2.13.0
 DEMO_OUT ?= out/demo
 
-.PHONY: env blender-env demo test test-fast bench eval clean
+.PHONY: env blender-env demo test test-fast bench eval data testsets train clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -46,9 +46,24 @@ bench: env
 	$(BIN)/python benchmarks/bench_coarsen.py
 	$(BIN)/python benchmarks/bench_e2e.py --json benchmarks/e2e.json --plot benchmarks/e2e.png
 
+# Training data: Anny characters + CMU pose bank into .cache/hmc_data (needs the train extra).
+data: env
+	$(BIN)/pip install -q -e '.[train]'
+	$(BIN)/hmc-usd data build
+
+# The fixed human / stylized test sets as USD stages (for `make eval`).
+testsets: data
+	$(BIN)/hmc-usd data export-testset -o .cache/testsets
+
+# Trains the default model (about 100 min on 2 CPU cores; resumable with the same command).
+train: data
+	$(BIN)/hmc-usd train --config configs/hmc_default.json --out runs/hmc_default --resume
+
 # Reproduces the Quality section of BENCHMARKS.md (PMD tables, JSON, figure).
+EVAL_METHODS ?= hmc,hmc:checkpoint=runs/single_level/best.pt,nn-transfer,rest-pose
 eval: env
-	$(BIN)/hmc-usd eval --methods hmc,nn-transfer,rest-pose --sets real,human,stylized \
+	$(BIN)/hmc-usd eval --methods "$(EVAL_METHODS)" --sets real,human,stylized \
+		--cases .cache/testsets/human --cases .cache/testsets/stylized \
 		--json benchmarks/quality.json --figure benchmarks/quality.png --update-benchmarks
 
 clean:

@@ -211,3 +211,18 @@ def hmc_loss(model, out, source_enc, target_enc, gt_pose, progress: float, weigh
         terms["skin"] = sk.detach()
     terms["total"] = total.detach()
     return total, terms
+
+
+def skinning_joint_ce(weights: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of the predicted parts against ground-truth joints, part j ↔ joint j.
+
+    weights : (N, P) predicted skinning (rows sum to 1); joints : (N, J) ground-truth
+    joint skinning with J ≤ P.  Our addition (training data share one rig): it pins
+    part j to joint j, so source and target parts correspond from the first steps
+    instead of only after the permutation-free KL terms agree.  Parts J..P-1 stay free.
+    """
+    n, p = weights.shape
+    if joints.shape[0] != n or joints.shape[1] > p:
+        raise ValueError(f"joints must be (N={n}, J<={p}), got {tuple(joints.shape)}")
+    w = weights[:, : joints.shape[1]].clamp_min(_EPS)
+    return -(joints * w.log()).sum(-1).mean()

@@ -32,7 +32,7 @@ import torch
 
 from .checkpoint import read_checkpoint, save_checkpoint
 from .hmc import HMC, HMCConfig
-from .losses import LossWeights, cycle_loss, edge_length_loss, hmc_loss
+from .losses import LossWeights, cycle_loss, edge_length_loss, hmc_loss, skinning_joint_ce
 
 
 @dataclass
@@ -50,6 +50,7 @@ class TrainConfig:
     weight_decay: float = 1e-4
     grad_clip: float = 1.0
     cycle_weight: float = 0.5
+    joint_ce: float = 0.0  # weight of losses.skinning_joint_ce (part j <-> rig joint j); 0 = paper losses only
     kinds: tuple = ("paired", "self", "unpaired")
     kind_weights: tuple = (0.7, 0.15, 0.15)
     character_kinds: tuple = ("human", "stylized")
@@ -116,10 +117,18 @@ def sample_loss(model: HMC, bank, sample: dict, progress: float, cfg: TrainConfi
     pose = sample["source_posed"]
     if sample["target_posed"] is not None:
         out = model.retarget(src, pose, tgt)
+        js = _joints_per_level(s_levels, sample["source_weights"])
+        jt = _joints_per_level(t_levels, sample["target_weights"])
         loss, terms = hmc_loss(model, out, src, tgt, sample["target_posed"], progress, lw,
-                               joints_source=_joints_per_level(s_levels, sample["source_weights"]),
-                               joints_target=_joints_per_level(t_levels, sample["target_weights"]))
-        return loss, {k: float(v) for k, v in terms.items()}
+                               joints_source=js, joints_target=jt)
+        terms = {k: float(v) for k, v in terms.items()}
+        if cfg.joint_ce > 0:
+            ce = sum(skinning_joint_ce(w, j) for enc, joints in ((src, js), (tgt, jt))
+                     for w, j in zip(enc.weights, joints) if w is not None)
+            loss = loss + cfg.joint_ce * ce
+            terms["joint_ce"] = float(ce.detach())
+            terms["total"] = float(loss.detach())
+        return loss, terms
     # Unpaired: S -> T -> S must give the source poses back (paper eq. 10, one direction).
     poses = model.pose_pyramid(s_levels, pose)
     cyc = cycle_loss(model, src, poses, tgt)
@@ -183,7 +192,7 @@ def _truncate_logs(out_dir: Path, step: int) -> None:
 
 
 LOG_FIELDS = ["step", "seconds", "lr", "total", "vert0", "vert1", "trans0", "trans1", "rig0", "rig1", "skin",
-              "cycle", "rig_unpaired"]
+              "joint_ce", "cycle", "rig_unpaired"]
 
 
 def train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_set=None, progress=True,
