@@ -233,6 +233,8 @@ def markdown(rows, marginal, marginal_steps) -> str:
         lines.append(f"| {r['target_vertices']} | {r['frames']} | {r['wall_s']:.2f} | "
                      + " | ".join(f"{s.get(k, 0.0):.2f}" for k in STEPS)
                      + f" | {r['peak_rss_mb']:.0f} | {r['output_mb']:.1f} | {r['peak_rss_mb'] - r['output_mb']:.0f} |")
+    if not marginal:
+        return "\n".join(lines)
     lines.append("")
     lines.append("Marginal cost per extra frame (slope of wall time over T = "
                  + "/".join(str(t) for t in sorted({r["frames"] for r in rows})) + "): "
