@@ -93,7 +93,7 @@ def retarget_cmd(stage_path, target, source, frames, method, output, rig, shot, 
         "method": result.method,
         "frames": [float(result.times[0]), float(result.times[-1])],
         "frame_count": int(len(result.times)),
-        "target_vertices": int(result.points.shape[1]),
+        "target_vertices": int(result.vertex_count),
         "target_meshes": len(result.target.meshes),
         "parts": int(result.part_weights.shape[1]),
         "seconds": {**{k: round(v, 4) for k, v in result.timings.items()}, "total": round(total, 4)},
@@ -102,7 +102,7 @@ def retarget_cmd(stage_path, target, source, frames, method, output, rig, shot, 
         summary["written"] = {k: v for k, v in written.items() if isinstance(v, (str, int, float, list))}
     lines = [
         f"{result.source.prim_path} -> {result.target.prim_path} [{result.method}]: "
-        f"{len(result.times)} frames x {result.points.shape[1]} vertices in {total:.2f} s",
+        f"{len(result.times)} frames x {result.vertex_count} vertices in {total:.2f} s",
         "wrote " + ", ".join(str(written[k]) for k in ("result", "rig", "shot", "shot_rig") if written.get(k)),
     ]
     emit(summary, as_json, quiet, lines)
