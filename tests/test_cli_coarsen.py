@@ -74,3 +74,18 @@ def test_coarsen_real_character(shared_data, tmp_path, capsys):
     assert rc == 0
     s = json.loads(capsys.readouterr().out)
     assert len(s["vertices"]) == 4 and s["chamfer_pct_height"] < 0.1 and s["hausdorff_pct_height"] < 0.6
+
+
+def test_coarsen_refuses_to_overwrite_the_input(tmp_path, capsys):
+    """-o naming the input stage (or one of its sublayers) must fail with exit 2 and leave it untouched."""
+    src = make_target_stage(tmp_path / "t.usda")
+    shot = tmp_path / "shot.usda"
+    shot.write_text('#usda 1.0\n(\n    subLayers = [@t.usda@]\n)\n')
+    before = {p: p.read_bytes() for p in (tmp_path / "t.usda", shot)}
+    for stage, out in ((src, src), (shot, shot), (shot, tmp_path / "t.usda")):
+        assert main(["coarsen", str(stage), "--prim", "/World/Target", "-o", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "input" in err and str(out) in err
+    assert {p: p.read_bytes() for p in before} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["shot.usda", "t.usda"]
+

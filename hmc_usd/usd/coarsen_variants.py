@@ -12,11 +12,14 @@ between them.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import BadInputError, bad_input
+from ..errors import BadInputError, HmcError, bad_input
+from .stage import stage_label
+from .write import _AtomicFiles
 
 VARIANT_SET = "hmcCoarsen"
 
@@ -68,7 +71,8 @@ def write_coarsen_variants(stage, prim_path: str, out_path, levels: int = 3, rat
     prim_path : str
         Target prim; every Mesh under it is merged (:func:`~hmc_usd.usd.read_target.read_target`).
     out_path : str or Path
-        ``.usda`` / ``.usdc`` / ``.usd`` file to create (overwritten).
+        ``.usda`` / ``.usdc`` / ``.usd`` file to create (replaced atomically if it
+        exists; never one of the input stage's layers).
     levels, ratio, eps
         See :func:`~hmc_usd.geometry.coarsen.build_hierarchy`.
 
@@ -87,20 +91,23 @@ def write_coarsen_variants(stage, prim_path: str, out_path, levels: int = 3, rat
     out_path = Path(out_path)
     if out_path.suffix not in (".usda", ".usdc", ".usd"):
         raise BadInputError(f"{out_path}: output must end in .usda, .usdc or .usd")
+    # The output is replaced wholesale: never one of the layers the input is made of.
+    used = {os.path.realpath(lyr.realPath) for lyr in stage.GetUsedLayers() if lyr.realPath}
+    if os.path.realpath(out_path) in used:
+        raise bad_input("refusing to overwrite a layer of the input stage", str(out_path))
     target = read_target(stage, prim_path)
     mesh = TriMesh(target.rest_vertices, target.faces)
     if mesh.clean().mesh.n_faces == 0:
-        raise bad_input("target has only degenerate faces; nothing to coarsen", None, prim_path)
+        raise bad_input("target has only degenerate faces; nothing to coarsen", stage_label(stage), prim_path)
     h = build_hierarchy(mesh, levels=levels, ratio=ratio, eps=eps)
     lifted_pts = h.lift(h.meshes[-1].vertices)
     lifted = TriMesh(lifted_pts, mesh.faces)
     errors = lift_errors(mesh, lifted)
 
-    out = Usd.Stage.CreateNew(str(out_path)) if not out_path.exists() else None
-    if out is None:
-        layer = Sdf.Layer.FindOrOpen(str(out_path))
-        layer.Clear()
-        out = Usd.Stage.Open(layer)
+    # Built in memory and exported to a temporary file renamed over the output: a
+    # failure leaves any previous output as it was, and no layer open in this
+    # process is cleared behind its owner's back.
+    out = Usd.Stage.CreateInMemory(out_path.suffix)
     UsdGeom.SetStageUpAxis(out, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(out, 1.0)
     path = Sdf.Path(prim_path)
@@ -127,7 +134,13 @@ def write_coarsen_variants(stage, prim_path: str, out_path, levels: int = 3, rat
         err = np.linalg.norm(lifted_pts - mesh.vertices, axis=1)
         _define_mesh(out, str(path.AppendChild("Mesh")), lifted_pts, mesh.faces, {"hmc:liftError": err})
     vset.SetVariantSelection(f"level{len(h.meshes) - 1}")
-    out.GetRootLayer().Save()
+    with _AtomicFiles([out_path]) as files:
+        if not out.GetRootLayer().Export(files.temps[0]):
+            raise HmcError(f"{out_path}: USD failed to export the layer")
+        files.commit()
+    lyr = Sdf.Layer.Find(str(out_path.resolve()))
+    if lyr is not None:  # a copy already open in this process would be stale
+        lyr.Reload(force=True)
     return {
         "prim": str(prim_path),
         "output": str(out_path),
