@@ -94,6 +94,16 @@ def test_frame_times(tmp_path):
         S.frame_times(st, np.arange(1, 11), "5:40")
 
 
+def test_frame_times_tuples(tmp_path):
+    """The API documents frames as (start, end[, step]): both tuple forms work, others are bad input."""
+    st = S.open_stage(make_skinned_stage(tmp_path / "s.usda", n_frames=10, start=1.0))
+    np.testing.assert_array_equal(S.frame_times(st, np.arange(1, 11), (2, 5)), [2, 3, 4, 5])
+    np.testing.assert_array_equal(S.frame_times(st, np.arange(1, 11), (2, 8, 3)), [2, 5, 8])
+    for bad in [(1,), (1, 2, 3, 4), ("a", "b")]:
+        with pytest.raises(BadInputError, match="frames"):
+            S.frame_times(st, np.arange(1, 11), bad)
+
+
 def test_open_stage_errors(tmp_path):
     with pytest.raises(BadInputError, match="missing.usda: file not found"):
         S.open_stage(tmp_path / "missing.usda")

@@ -171,8 +171,8 @@ def frame_times(stage, available_times, frames=None) -> np.ndarray:
     available_times : (N,) float
         Time samples of the animation (joint transforms, blend-shape weights,
         points, xforms).  Empty means "static".
-    frames : str or (start, end, step) or None
-        User selection (``--frames``).  ``None`` → the stage's authored
+    frames : str or (start, end[, step]) or None
+        User selection (``--frames``; step 1 when omitted).  ``None`` → the stage's authored
         ``startTimeCode..endTimeCode`` at step 1, clamped to the animation's
         sample range (if they do not overlap, the animation's range); without an
         authored stage range, the animation's range.
@@ -199,7 +199,16 @@ def frame_times(stage, available_times, frames=None) -> np.ndarray:
             lo, hi = a_lo, a_hi
         return _arange_inclusive(lo, hi, 1.0)
 
-    start, end, step = parse_frames(frames) if isinstance(frames, str) else map(float, frames)
+    if isinstance(frames, str):
+        start, end, step = parse_frames(frames)
+    else:
+        try:
+            values = [float(x) for x in frames]
+        except (TypeError, ValueError):
+            values = []
+        if len(values) not in (2, 3):
+            raise bad_input(f"frames must be (start, end) or (start, end, step), got {frames!r}")
+        start, end, step = values if len(values) == 3 else (*values, 1.0)
     if end < start or step <= 0:
         raise bad_input(f"frames must satisfy start <= end and step > 0, got {start:g}:{end:g}:{step:g}")
     lows, highs = [], []
