@@ -98,6 +98,7 @@ def _bad_target_shot(tmp_path, kind):
         ("output_not_writable", "does not exist"),
         ("bad_method", "unknown method"),
         ("bad_frames_syntax", "frames"),
+        ("rig_on_mesh_target", "shot.usda:/World/Target/Body: a rig needs"),
     ],
 )
 def test_bad_inputs_exit_2_one_line_nothing_written(case, expect, tmp_path, capsys):
@@ -126,6 +127,8 @@ def test_bad_inputs_exit_2_one_line_nothing_written(case, expect, tmp_path, caps
             out = tmp_path / "no" / "such" / "dir" / "out.usdc"
         elif case == "bad_method":
             extra = ["--method", "magic"]
+        elif case == "rig_on_mesh_target":
+            target, extra = "/World/Target/Body", ["--rig", "-m", "rest-pose"]
     before = set(tmp_path.rglob("*"))
     rc, stdout, err = run(["retarget", stage, "--target", target, "-o", out, "-q", *extra], capsys)
     assert rc == 2, (rc, err)
@@ -152,4 +155,6 @@ def test_info_command_json(good_shot, capsys):
     rc, stdout, err = run(["info", shot, "--json"], capsys)
     assert rc == 0, err
     info = json.loads(stdout)
-    assert info["upAxis"] == "Y" if "upAxis" in info else True
+    assert info["up_axis"] == "Y"
+    assert [c["path"] for c in info["skinned_characters"]] == ["/World/Parent/Char"]
+    assert {"/World/Target/A", "/World/Target/Sub/B"} <= {m["path"] for m in info["meshes"]}

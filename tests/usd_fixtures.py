@@ -12,7 +12,7 @@ project's convention) and are authored as a single ``xformOp:transform``.
 Builders
 --------
 prism_mesh(...)              -> (points (N, 3), counts (P,), indices (sum counts,))
-make_skinned_stage(path, ...)  a SkelRoot /World/Char with a joint chain, animation,
+make_skinned_stage(path, ...)  a SkelRoot /World/Parent/Char with a joint chain, animation,
                              optional transforms, geomBindTransform, mesh-local joint
                              order, rigid binding, blend shapes, Z-up / centimetres
 make_point_cache_stage(path, ...)  /World/Cache mesh(es) with time-sampled points

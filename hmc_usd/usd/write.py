@@ -565,6 +565,12 @@ def _shot_layer(layer, shot_path: Path, sublayers: list, meta: dict) -> None:
     _set_layer_metadata(layer, meta, default_prim=True)
 
 
+def _stage_label(stage, input_path=None) -> str:
+    """The input's file (or layer identifier) for error messages."""
+    root = stage.GetRootLayer()
+    return str(input_path or root.realPath or root.identifier)
+
+
 def _default_sibling(path: Path, tag: str) -> Path:
     return path.with_name(f"{path.stem}.{tag}{path.suffix}")
 
@@ -646,7 +652,8 @@ def write_result(
     if rig:
         prim = stage.GetPrimAtPath(target.prim_path)
         if not prim or prim.IsA(UsdGeom.Mesh) or prim.IsPseudoRoot():
-            raise bad_input("a rig needs a target prim above its meshes (it becomes the SkelRoot)", None, target.prim_path)
+            raise bad_input("a rig needs a target prim above its meshes (it becomes the SkelRoot)",
+                            _stage_label(stage, input_path), target.prim_path)
         targets["rig"] = _check_out_path(rig_path or _default_sibling(out, "rig"), "rig layer")
     if shot_path:
         shot = _check_out_path(shot_path, "shot layer")
@@ -655,7 +662,8 @@ def write_result(
             targets["shot_rig"] = _check_out_path(shot_rig_path or _default_sibling(shot, "rig"), "rig shot layer")
         input_file = input_path or stage.GetRootLayer().realPath
         if not input_file:
-            raise bad_input("a shot layer needs the input stage saved to a file", None, target.prim_path)
+            raise bad_input("a shot layer needs the input stage saved to a file",
+                            _stage_label(stage, input_path), target.prim_path)
         input_file = Path(input_file)
     resolved = [os.path.realpath(p) for p in targets.values()]
     if len(set(resolved)) != len(resolved):
