@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import BadInputError, HmcError
+from .errors import HmcError, bad_input
 from .structures import MethodOutput, SourceAnimation, TargetCharacter
 
 
@@ -188,7 +188,17 @@ def retarget(
     src = read_source(stage, source=source, frames=frames)
     tgt = read_target(stage, target)
     if src.prim_path == tgt.prim_path or tgt.prim_path.startswith(src.prim_path.rstrip("/") + "/"):
-        raise BadInputError(f"{input_path}:{target}: target is (inside) the source character {src.prim_path}")
+        raise bad_input(f"target is (inside) the source character {src.prim_path}", input_path, target)
+    # A target above the source would get points authored over the source's own (skinned) meshes.
+    src_meshes = {m.prim_path for m in src.meshes}
+    shared = [m.prim_path for m in tgt.meshes if m.prim_path in src_meshes]
+    if shared:
+        raise bad_input(
+            f"target holds meshes of the source character {src.prim_path} "
+            f"({shared[0]}{', …' if len(shared) > 1 else ''}); name a prim holding only the target",
+            input_path,
+            target,
+        )
     timings["read"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

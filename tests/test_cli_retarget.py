@@ -99,6 +99,8 @@ def _bad_target_shot(tmp_path, kind):
         ("bad_method", "unknown method"),
         ("bad_frames_syntax", "frames"),
         ("rig_on_mesh_target", "shot.usda:/World/Target/Body: a rig needs"),
+        ("target_is_source", "shot.usda:/World/Parent/Char: target is (inside) the source"),
+        ("target_holds_source", "shot.usda:/World: target holds meshes of the source character"),
     ],
 )
 def test_bad_inputs_exit_2_one_line_nothing_written(case, expect, tmp_path, capsys):
@@ -127,6 +129,10 @@ def test_bad_inputs_exit_2_one_line_nothing_written(case, expect, tmp_path, caps
             out = tmp_path / "no" / "such" / "dir" / "out.usdc"
         elif case == "bad_method":
             extra = ["--method", "magic"]
+        elif case == "target_is_source":
+            target = "/World/Parent/Char"
+        elif case == "target_holds_source":
+            target = "/World"
         elif case == "rig_on_mesh_target":
             target, extra = "/World/Target/Body", ["--rig", "-m", "rest-pose"]
     before = set(tmp_path.rglob("*"))
