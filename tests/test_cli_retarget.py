@@ -78,6 +78,16 @@ def test_default_output_next_to_input_and_overwrite_guard(good_shot, tmp_path, c
     assert rc == 0, err
 
 
+def test_default_output_keeps_a_versioned_stem(good_shot, tmp_path, capsys):
+    """shot.v002.usda -> shot.v002.hmc.usdc (the help's <stem>): two versions never share a result."""
+    shot, _ = good_shot
+    versioned = tmp_path / "shot.v002.usda"
+    versioned.write_bytes(Path(shot).read_bytes())
+    rc, _, err = run(["retarget", versioned, "-t", "/World/Target", "-q", "-m", "rest-pose"], capsys)
+    assert rc == 0, err
+    assert (tmp_path / "shot.v002.hmc.usdc").is_file() and not (tmp_path / "shot.hmc.usdc").exists()
+
+
 def _bad_target_shot(tmp_path, kind):
     src = make_skinned_stage(tmp_path / "src.usda", n_frames=4)
     bad = make_bad_stage(tmp_path / "bad.usda", kind)

@@ -12,7 +12,8 @@ from .options import emit, json_opt, progress_bar, quiet_opt
 
 
 def _default_output(stage_path: Path) -> Path:
-    return stage_path.with_name(stage_path.name.split(".")[0] + ".hmc.usdc")
+    # Path.stem drops only the extension: shot.v002.usda -> shot.v002.hmc.usdc.
+    return stage_path.with_name(stage_path.stem + ".hmc.usdc")
 
 
 def _check_writable(path: Path, overwrite: bool, what: str) -> None:
