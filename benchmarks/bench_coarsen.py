@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import platform
-import re
 import time
 from pathlib import Path
 
@@ -92,13 +91,9 @@ def bench(sizes, repeats):
 
 def write_section(text: str, path: Path = REPO / "BENCHMARKS.md") -> None:
     """Replace (or append) the '## Coarsening' section of BENCHMARKS.md."""
-    old = path.read_text() if path.exists() else "# Benchmarks\n"
-    pattern = re.compile(r"^## Coarsening\n.*?(?=^## |\Z)", re.S | re.M)
-    if pattern.search(old):
-        new = pattern.sub(lambda _m: text, old)
-    else:
-        new = old.rstrip("\n") + "\n\n" + text
-    path.write_text(new)
+    from hmc_usd.eval.report import replace_section
+
+    replace_section(path, "Coarsening", text)
 
 
 def main():

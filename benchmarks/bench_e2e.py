@@ -246,16 +246,9 @@ def markdown(rows, marginal, marginal_steps) -> str:
 
 def replace_section(path: Path, title: str, body: str) -> None:
     """Replace the ``## title`` section of a markdown file (append it when absent)."""
-    text = path.read_text() if path.exists() else ""
-    lines = text.splitlines()
-    start = next((i for i, line in enumerate(lines) if line.strip() == f"## {title}"), None)
-    new = [f"## {title}", ""] + body.strip("\n").splitlines() + [""]
-    if start is None:
-        lines = lines + ([""] if lines and lines[-1].strip() else []) + new
-    else:
-        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
-        lines = lines[:start] + new + lines[end:]
-    path.write_text("\n".join(lines).rstrip("\n") + "\n")
+    from hmc_usd.eval.report import replace_section as _replace
+
+    _replace(path, title, body)
 
 
 def main(argv=None) -> int:

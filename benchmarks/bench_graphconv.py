@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import platform
-import re
 import statistics
 import time
 from pathlib import Path
@@ -165,13 +164,9 @@ def bench_model(batch=4, repeats=5, threads=None):
 
 def write_section(text: str, path: Path = REPO / "BENCHMARKS.md") -> None:
     """Replace (or append) the '## Graph convolution' section of BENCHMARKS.md."""
-    old = path.read_text() if path.exists() else "# Benchmarks\n"
-    pattern = re.compile(r"^## Graph convolution\n.*?(?=^## |\Z)", re.S | re.M)
-    if pattern.search(old):
-        new = pattern.sub(lambda _m: text, old)
-    else:
-        new = old.rstrip("\n") + "\n\n" + text
-    path.write_text(new)
+    from hmc_usd.eval.report import replace_section
+
+    replace_section(path, "Graph convolution", text)
 
 
 def main():

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import re
 import statistics
 import sys
 import tempfile
@@ -169,13 +168,9 @@ def section(rows, meta) -> str:
 
 def write_section(text: str, path: Path = REPO / "BENCHMARKS.md") -> None:
     """Replace (or append) the '## I/O' section of BENCHMARKS.md."""
-    old = path.read_text() if path.exists() else "# Benchmarks\n"
-    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-    if pattern.search(old):
-        new = pattern.sub(lambda _: text, old, count=1)
-    else:
-        new = old.rstrip("\n") + "\n\n" + text
-    path.write_text(new)
+    from hmc_usd.eval.report import replace_section
+
+    replace_section(path, "I/O", text)
 
 
 def main(argv=None) -> int:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import re
 import time
 from pathlib import Path
 
@@ -78,11 +77,9 @@ def main():
     text = "\n".join(lines)
     print(text)
     if args.update_benchmarks:
-        path = REPO / "BENCHMARKS.md"
-        old = path.read_text() if path.is_file() else "# Benchmarks\n\n"
-        pat = re.compile(r"^## Data loader\n.*?(?=^## |\Z)", re.S | re.M)
-        new = pat.sub(text + "\n", old) if pat.search(old) else old.rstrip("\n") + "\n\n" + text + "\n"
-        path.write_text(new)
+        from hmc_usd.eval.report import replace_section
+
+        replace_section(REPO / "BENCHMARKS.md", "Data loader", text)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,6 @@ import json
 import math
 import os
 import platform
-import re
 import time
 from pathlib import Path
 
@@ -290,17 +289,9 @@ def quality_section(records, notes, command: str, methods=None, figure=None) -> 
 
 def update_benchmarks(path, section: str) -> None:
     """Replace (or append) the ``## Quality`` section of a markdown file, keeping the rest."""
-    path = Path(path)
-    text = path.read_text() if path.exists() else "# Benchmarks\n\n"
-    pattern = re.compile(r"^## Quality[^\n]*\n.*?(?=^## |\Z)", re.S | re.M)
-    section = section.rstrip("\n") + "\n\n"
-    if pattern.search(text):
-        text = pattern.sub(lambda _: section, text, count=1)
-    else:
-        text = text.rstrip("\n") + "\n\n" + section
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text.rstrip("\n") + "\n")
-    tmp.replace(path)
+    from .report import replace_section
+
+    replace_section(path, "Quality", section)
 
 
 def write_json(path, report: dict) -> None:
