@@ -462,6 +462,22 @@ def test_rewrite_same_path_reloads(case, tmp_path):
     np.testing.assert_allclose(local, want, atol=1e-3)
 
 
+def test_shot_sublayers_resolve_through_a_symlinked_directory(case, tmp_path):
+    """Studios reach shot folders through symlinks: the shot's relative sublayer paths must
+    resolve from the path the shot is opened by (USD anchors them lexically)."""
+    (tmp_path / "elsewhere" / "deeper" / "shots").mkdir(parents=True)
+    (tmp_path / "show").mkdir()
+    (tmp_path / "show" / "shots").symlink_to(tmp_path / "elsewhere" / "deeper" / "shots")
+    (tmp_path / "show" / "cache").mkdir()
+    shot = tmp_path / "show" / "shots" / "shot.usda"
+    write_case(case, tmp_path / "show" / "cache" / "out.usdc", shot_path=str(shot))
+    stage = Usd.Stage.Open(str(shot))
+    stack = [os.path.realpath(lyr.realPath) for lyr in stage.GetLayerStack(includeSessionLayers=False)]
+    assert os.path.realpath(tmp_path / "show" / "cache" / "out.usdc") in stack
+    assert os.path.realpath(case.input_path) in stack
+    assert stage.GetPrimAtPath(BODY).GetAttribute("points").GetNumTimeSamples() == len(case.times)
+
+
 def test_bad_output_extension(case, tmp_path):
     with pytest.raises(BadInputError, match="must end in"):
         write_case(case, tmp_path / "out.abc")

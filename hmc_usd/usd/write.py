@@ -554,13 +554,16 @@ def _gf_matrix(m: np.ndarray):
 
 
 def _shot_layer(layer, shot_path: Path, sublayers: list, meta: dict) -> None:
+    # Lexical absolute paths, not resolve(): USD anchors a relative sublayer to the path
+    # the shot is opened by, so symlinked directories must not be resolved away.
     paths = []
+    base = os.path.dirname(os.path.abspath(shot_path))
     for p in sublayers:
-        p = Path(p).resolve()
+        p = os.path.abspath(p)
         try:
-            paths.append(Path(os.path.relpath(p, shot_path.resolve().parent)).as_posix())
+            paths.append(Path(os.path.relpath(p, base)).as_posix())
         except ValueError:  # different drive (Windows)
-            paths.append(p.as_posix())
+            paths.append(Path(p).as_posix())
     layer.subLayerPaths = paths
     _set_layer_metadata(layer, meta, default_prim=True)
 
