@@ -90,7 +90,7 @@ class Result:
         """Points of frames ``start:stop`` only: (stop − start, V, 3) float64, canonical frame."""
         return self.output.frame_points(start, stop)
 
-    def write(self, path, *, rig: bool = False, top_k: int = 4, shot_path=None, rig_path=None,
+    def write(self, path, *, rig: bool = False, top_k: int = 8, shot_path=None, rig_path=None,
               shot_rig_path=None) -> dict:
         """Write the result as a new layer of ``over``s (``.usdc`` or ``.usda``).
 

@@ -84,6 +84,9 @@ def test_coarsen_refuses_to_overwrite_the_input(tmp_path, capsys):
     before = {p: p.read_bytes() for p in (tmp_path / "t.usda", shot)}
     for stage, out in ((src, src), (shot, shot), (shot, tmp_path / "t.usda")):
         assert main(["coarsen", str(stage), "--prim", "/World/Target", "-o", str(out)]) == 2
+        assert "--overwrite" in capsys.readouterr().err
+        # Even with --overwrite, the input (or one of its layers) is never the output.
+        assert main(["coarsen", str(stage), "--prim", "/World/Target", "-o", str(out), "--overwrite"]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and "input" in err and str(out) in err
     assert {p: p.read_bytes() for p in before} == before

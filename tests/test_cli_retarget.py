@@ -174,3 +174,33 @@ def test_info_command_json(good_shot, capsys):
     assert info["up_axis"] == "Y"
     assert [c["path"] for c in info["skinned_characters"]] == ["/World/Parent/Char"]
     assert {"/World/Target/A", "/World/Target/Sub/B"} <= {m["path"] for m in info["meshes"]}
+
+
+def test_read_only_directory_refused_even_for_root(good_shot, tmp_path, capsys):
+    import os
+
+    shot, _ = good_shot
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    os.chmod(ro, 0o555)
+    try:
+        rc, _, err = run(["retarget", shot, "-t", "/World/Target", "-o", ro / "x.usdc", "-q", "-m", "rest-pose"],
+                         capsys)
+    finally:
+        os.chmod(ro, 0o755)
+    assert rc == 2 and "not writable" in err
+    assert list(ro.iterdir()) == []
+
+
+def test_unexpected_errors_are_one_line(monkeypatch, good_shot, capsys):
+    import hmc_usd.api
+
+    def boom(*a, **k):
+        raise RuntimeError("kaboom\nsecond line")
+
+    monkeypatch.setattr(hmc_usd.api, "retarget", boom)
+    monkeypatch.delenv("HMC_USD_DEBUG", raising=False)
+    shot, _ = good_shot
+    rc, _, err = run(["retarget", shot, "-t", "/World/Target", "-q", "--overwrite"], capsys)
+    assert rc == 1
+    assert err.strip().splitlines() == ["hmc-usd: internal error: RuntimeError: kaboom (HMC_USD_DEBUG=1 shows the traceback)"]

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import click
 
+from .options import check_output_path, overwrite_opt
+
 
 @click.command("coarsen")
 @click.argument("stage_path", metavar="STAGE", type=click.Path(path_type=Path, dir_okay=False))
@@ -19,9 +21,10 @@ import click
 @click.option("--ratio", "-r", type=click.FloatRange(0.0, 1.0, min_open=True), default=0.6, show_default=True,
               help="Fraction of faces kept per level.")
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
-              help="Output layer (.usda / .usdc / .usd), overwritten.")
+              help="Output layer (.usda / .usdc / .usd).")
+@overwrite_opt
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout.")
-def coarsen_cmd(stage_path, prim, levels, ratio, output, as_json):
+def coarsen_cmd(stage_path, prim, levels, ratio, output, overwrite, as_json):
     """Coarsen PRIM of STAGE K times and write level0..levelK and the lifted-back mesh as variants.
 
     The output holds a copy of PRIM (canonical frame: Y-up, metres) with the
@@ -35,6 +38,8 @@ def coarsen_cmd(stage_path, prim, levels, ratio, output, as_json):
     """
     from ..usd.coarsen_variants import write_coarsen_variants
     from ..usd.stage import open_stage
+
+    check_output_path(output, overwrite)
 
     summary = write_coarsen_variants(open_stage(stage_path), prim, output, levels=levels, ratio=ratio)
     if as_json:

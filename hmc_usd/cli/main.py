@@ -55,14 +55,23 @@ def main(argv=None) -> int:
     except HmcError as exc:
         click.echo(f"hmc-usd: error: {exc}", err=True)
         return exc.exit_code
-    except click.exceptions.Abort:
-        click.echo("hmc-usd: aborted", err=True)
-        return 1
+    except (click.exceptions.Abort, KeyboardInterrupt):
+        click.echo("hmc-usd: interrupted", err=True)
+        return 130
     except click.ClickException as exc:
         exc.show()
         return exc.exit_code
     except click.exceptions.Exit as exc:
         return exc.exit_code
+    except Exception as exc:  # a bug of ours: one line, the traceback with HMC_USD_DEBUG=1
+        import os
+
+        if os.environ.get("HMC_USD_DEBUG"):
+            raise
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        click.echo(f"hmc-usd: internal error: {type(exc).__name__}: {first} (HMC_USD_DEBUG=1 shows the traceback)",
+                   err=True)
+        return 1
     return 0
 
 

@@ -2,32 +2,17 @@
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
 import click
 
-from .options import emit, json_opt, progress_bar, quiet_opt
+from .options import check_output_path, emit, json_opt, overwrite_opt, progress_bar, quiet_opt
 
 
 def _default_output(stage_path: Path) -> Path:
     # Path.stem drops only the extension: shot.v002.usda -> shot.v002.hmc.usdc.
     return stage_path.with_name(stage_path.stem + ".hmc.usdc")
-
-
-def _check_writable(path: Path, overwrite: bool, what: str) -> None:
-    from ..errors import BadInputError
-
-    if path.suffix not in (".usdc", ".usda", ".usd"):
-        raise BadInputError(f"{path}: {what} must end in .usdc, .usda or .usd")
-    if path.exists() and not overwrite:
-        raise BadInputError(f"{path}: {what} exists; pass --overwrite to replace it")
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise BadInputError(f"{path}: {what} directory {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise BadInputError(f"{path}: {what} directory {parent} is not writable")
 
 
 @click.command("retarget")
@@ -43,8 +28,10 @@ def _check_writable(path: Path, overwrite: bool, what: str) -> None:
                    "(and <shot stem>.rig<ext> with --shot); pick one layer per shot.")
 @click.option("--shot", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Also write a shot layer sublayering [result, STAGE].")
-@click.option("--top-k", default=4, show_default=True, type=click.IntRange(1, 16), help="Part influences kept per vertex.")
-@click.option("--overwrite", is_flag=True, help="Replace existing output files.")
+@click.option("--top-k", default=8, show_default=True, type=click.IntRange(1, 16),
+              help="Part influences kept per vertex in the primvars and the rig (the methods keep 8, so the "
+                   "default rig reproduces the point cache).")
+@overwrite_opt
 @quiet_opt
 @json_opt
 def retarget_cmd(stage_path, target, source, frames, method, output, rig, shot, top_k, overwrite, quiet, as_json):
@@ -59,9 +46,9 @@ def retarget_cmd(stage_path, target, source, frames, method, output, rig, shot, 
 
     t_start = time.perf_counter()
     output = output or _default_output(stage_path)
-    _check_writable(output, overwrite, "output")
+    check_output_path(output, overwrite, "output")
     if shot:
-        _check_writable(shot, overwrite, "shot layer")
+        check_output_path(shot, overwrite, "shot layer")
         if shot.resolve() == output.resolve():
             from ..errors import BadInputError
 
@@ -69,9 +56,9 @@ def retarget_cmd(stage_path, target, source, frames, method, output, rig, shot, 
     if rig:
         from ..usd.write import _default_sibling
 
-        _check_writable(_default_sibling(output, "rig"), overwrite, "rig layer")
+        check_output_path(_default_sibling(output, "rig"), overwrite, "rig layer")
         if shot:
-            _check_writable(_default_sibling(shot, "rig"), overwrite, "rig shot layer")
+            check_output_path(_default_sibling(shot, "rig"), overwrite, "rig shot layer")
     for p in filter(None, (output, shot)):
         if stage_path.exists() and p.resolve() == stage_path.resolve():
             from ..errors import BadInputError

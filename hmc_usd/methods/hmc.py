@@ -108,7 +108,6 @@ class HMCMethod(Method):
         work_rest = s_work.mesh.vertices
 
         weights = None
-        transforms = np.empty((t_count, 0, 4, 4))
         chunks = []
         with torch.no_grad():
             src = self.model.encode(s_levels)
