@@ -1,0 +1,85 @@
+"""Validation PMD of training runs at equal steps: the "## Training" section of BENCHMARKS.md.
+
+    python benchmarks/training_curves.py runs/hmc_default runs/single_level ... [--write]
+
+Every run's ``val.csv`` (written by ``hmc-usd train``) gives the level-0 PMD on
+the same fixed validation samples; runs sharing a step count share their
+learning-rate schedule step for step, so equal steps mean equal budgets.
+Also writes ``benchmarks/training_curves.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def read_run(run: Path) -> dict:
+    rows = list(csv.DictReader(open(run / "val.csv")))
+    cfg = json.loads((run / "config.json").read_text())
+    return {"name": run.name, "config": cfg,
+            "val": {int(r["step"]): float(r["val_pmd"]) for r in rows},
+            "minutes": {int(r["step"]): float(r["seconds"]) / 60 for r in rows}}
+
+
+def section(runs: list, command: str) -> str:
+    steps = sorted({s for r in runs for s in r["val"]})
+    head = "| run | " + " | ".join(f"step {s}" for s in steps) + " |"
+    lines = ["## Training", "",
+             f"`{command}` — validation PMD ×10⁻² (level 0, unit height, 24 fixed paired samples of the val",
+             "split) at equal steps; same seed, data and learning-rate schedule. Minutes are training time on",
+             "this shared 2-core CPU (1 torch thread per run, two runs at a time).", "",
+             head, "|---|" + "---:|" * len(steps)]
+    for r in runs:
+        cells = [f"{100 * r['val'][s]:.2f}" if s in r["val"] else "" for s in steps]
+        lines.append(f"| {r['name']} | " + " | ".join(cells) + " |")
+    lines += ["", "Run configs: " + ", ".join(f"`{r['name']}`: `{json.dumps(r['config'].get('model', {}))}`"
+                                              + (f" loss `{json.dumps(r['config']['loss'])}`" if r['config'].get('loss') else "")
+                                              + (f" joint_ce {r['config'].get('joint_ce', 0.0)}")
+                                              for r in runs), ""]
+    return "\n".join(lines)
+
+
+def plot(runs: list, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for r in runs:
+        s = sorted(r["val"])
+        ax.plot(s, [100 * r["val"][k] for k in s], marker="o", label=r["name"])
+    ax.set_xlabel("step")
+    ax.set_ylabel("val PMD (x1e-2)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", type=Path)
+    ap.add_argument("--write", action="store_true", help="replace the Training section of BENCHMARKS.md")
+    ap.add_argument("--note", action="append", default=[], help="a line added under the table (repeatable)")
+    args = ap.parse_args()
+    runs = [read_run(r) for r in args.runs if (r / "val.csv").is_file()]
+    command = "python benchmarks/training_curves.py " + " ".join(str(r) for r in args.runs)
+    text = section(runs, command) + "".join(f"\n{n}\n" for n in args.note)
+    print(text)
+    plot(runs, REPO / "benchmarks" / "training_curves.png")
+    if args.write:
+        from hmc_usd.eval.report import replace_section
+
+        replace_section(REPO / "BENCHMARKS.md", "Training", text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
