@@ -64,7 +64,12 @@ def collect_tasks(sets, data_root=None, case_dirs=(), kinds=KINDS, frames=None):
 
     data_root = Path(data_root) if data_root else default_data_root()
     tasks, notes = [], []
+    for d in case_dirs:
+        tasks += [t for t in case_tasks(Path(d)) if t.kind in kinds]
+    from_dirs = {t.set for t in tasks}
     for s in sets:
+        if s in from_dirs:
+            continue  # given explicitly with --cases
         if s == "real":
             found = real_tasks(data_root, kinds=kinds, frames=frames) if data_root else []
             if not found:
@@ -76,8 +81,6 @@ def collect_tasks(sets, data_root=None, case_dirs=(), kinds=KINDS, frames=None):
             notes.append(f"set '{s}' skipped: no {MANIFEST} at {d}")
             continue
         tasks += [t for t in case_tasks(d, set_name=s) if t.kind in kinds]
-    for d in case_dirs:
-        tasks += [t for t in case_tasks(Path(d)) if t.kind in kinds]
     return tasks, notes
 
 
