@@ -82,3 +82,22 @@ def test_checkpoint_with_pickled_code_is_refused(tmp_path):
     torch.save({"format": "hmc-usd/1", "x": Evil()}, path)
     with pytest.raises(BadInputError, match="not a loadable"):
         read_checkpoint(path)
+
+
+def test_shipped_default_model_loads_offline_and_is_the_default_method():
+    """The installed package carries its weights, checked against the recorded checksum."""
+    import json
+
+    from hmc_usd.methods import DEFAULT_METHOD, get_method
+    from hmc_usd.model.checkpoint import default_paths, load_default
+
+    weights, record = default_paths()
+    assert weights.is_file() and record.is_file(), "hmc_usd/model/weights/hmc_default.{pt,json} must ship"
+    info = json.loads(record.read_text())
+    assert sha256(weights) == info["sha256"]
+    assert weights.stat().st_size <= 20e6
+    model, meta = load_default()
+    assert meta["sha256"] == info["sha256"] and not model.training
+    assert DEFAULT_METHOD == "hmc"
+    method = get_method()
+    assert method.name == "hmc" and method.describe()["modelChecksum"] == info["sha256"]

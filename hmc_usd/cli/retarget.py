@@ -20,7 +20,7 @@ def _default_output(stage_path: Path) -> Path:
 @click.option("--target", "-t", required=True, help="Prim path of the unrigged target (every Mesh under it).")
 @click.option("--source", "-s", default=None, help="SkelRoot or point-cache prim of the source (auto when only one).")
 @click.option("--frames", default=None, metavar="A:B[:STEP]", help="Time codes to retarget (default: the stage's range).")
-@click.option("--method", "-m", default=None, help="hmc (default once shipped), nn-transfer or rest-pose.")
+@click.option("--method", "-m", default=None, help="hmc (default: the shipped weights), nn-transfer or rest-pose.")
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Result layer (default: <stem>.hmc.usdc next to STAGE; .usda allowed).")
 @click.option("--rig", is_flag=True,

@@ -16,8 +16,8 @@ METHODS = {
     "rest-pose": "hmc_usd.methods.rest_pose:RestPose",
 }
 
-#: The method used when none is named.  Becomes "hmc" once shipped weights exist.
-DEFAULT_METHOD = "nn-transfer"
+#: The method used when none is named (the shipped weights, hmc_usd/model/weights).
+DEFAULT_METHOD = "hmc"
 
 
 def get_method(name: str | None = None, **options) -> Method:
