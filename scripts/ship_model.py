@@ -61,8 +61,14 @@ def main() -> int:
 
     quality = ""
     if args.eval and args.eval.is_file():
-        report = json.loads(args.eval.read_text())
-        quality = "\n## Test PMD (×10⁻², from `" + str(args.eval) + "`)\n\n" + report.get("markdown", "").strip() + "\n"
+        table = json.loads(args.eval.read_text())["table"]
+        cols = ["human/ret", "human/rec", "human/cyc", "stylized/ret", "stylized/rec", "stylized/cyc",
+                "real/ret", "real/rec", "real/cyc"]
+        rows = [f"| {m} | " + " | ".join(f"{100 * table[m][c]['pmd']:.2f}" if c in table[m] else "" for c in cols) + " |"
+                for m in ("hmc", "nn-transfer", "rest-pose") if m in table]
+        quality = ("\n## Test PMD (×10⁻², lower is better; from `" + str(args.eval) + "`, see BENCHMARKS.md)\n\n"
+                   "| method | " + " | ".join(c.replace("/", " ") + "." for c in cols) + " |\n"
+                   "|---|" + "---:|" * len(cols) + "\n" + "\n".join(rows) + "\n")
     val_lines = "\n".join(f"| {r['step']} | {float(r['seconds']) / 60:.0f} | {100 * float(r['val_pmd']):.3f} |"
                           for r in val_rows)
     card = f"""# Model card: hmc_default

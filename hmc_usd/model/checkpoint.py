@@ -14,6 +14,7 @@ a file whose checksum differs (tampered or truncated).
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import tempfile
@@ -52,7 +53,12 @@ def save_checkpoint(path, model: HMC, meta: dict | None = None, extra: dict | No
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        torch.save(payload, tmp)
+        # Through a buffer: torch names the archive records after the file, so saving
+        # to the random temporary name would make the bytes (and checksum) differ per save.
+        buf = io.BytesIO()
+        torch.save(payload, buf)
+        with open(tmp, "wb") as fh:
+            fh.write(buf.getvalue())
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a checkpoint is an ordinary file
