@@ -146,6 +146,21 @@ def check_finite(points: np.ndarray, label, prim_path, what="points") -> None:
         raise bad_input(f"{what} contain NaN or inf", label, prim_path)
 
 
+
+def rest_mesh(mesh, time, label):
+    """A Mesh's authored points at ``time`` and its triangles, validated.
+
+    Returns ``(points (N, 3) float64, faces (F, 3) int64)``; an empty mesh or
+    non-finite points raise :class:`BadInputError` naming the prim.
+    """
+    mp = str(mesh.GetPath())
+    points = points_at(mesh.GetPointsAttr(), time)
+    if points is None or len(points) == 0:
+        raise bad_input("mesh has no points (empty mesh)", label, mp)
+    check_finite(points, label, mp)
+    faces, _ = mesh_topology(mesh, len(points), time, label)
+    return points, faces
+
 def _apply(matrices: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Column-vector transforms: (4, 4) @ (N, 3) or (T, 4, 4) @ (T, N, 3).
 
@@ -505,14 +520,8 @@ def _read_point_cache(stage, prim, frames, label):
     # validate every mesh first: an empty or broken mesh is the clearer error
     rests, avail = [], []
     for m in mesh_prims:
-        mp = str(m.GetPath())
         mesh = UsdGeom.Mesh(m)
-        rest_local = points_at(mesh.GetPointsAttr(), t_rest)
-        if rest_local is None or len(rest_local) == 0:
-            raise bad_input("mesh has no points (empty mesh)", label, mp)
-        check_finite(rest_local, label, mp)
-        faces, _ = mesh_topology(mesh, len(rest_local), t_rest, label)
-        rests.append((rest_local, faces))
+        rests.append(rest_mesh(mesh, t_rest, label))
         avail += list(mesh.GetPointsAttr().GetTimeSamples())
         avail += _xform_time_samples(m)
     if len(set(avail)) < 2:

@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import bad_input
 from ..structures import MeshRange, TargetCharacter
 from . import stage as stage_mod
-from .read_source import _mesh_prims, check_finite, mesh_topology, points_at
+from .read_source import _mesh_prims, check_finite, rest_mesh
 
 
 def _instance_roots(prim) -> list:
@@ -73,11 +73,7 @@ def read_target(stage, target: str) -> TargetCharacter:
     for m in meshes:
         mp = str(m.GetPath())
         mesh = UsdGeom.Mesh(m)
-        local = points_at(mesh.GetPointsAttr(), t_rest)
-        if local is None or len(local) == 0:
-            raise bad_input("mesh has no points (empty mesh)", label, mp)
-        check_finite(local, label, mp)
-        faces, _ = mesh_topology(mesh, len(local), t_rest, label)
+        local, faces = rest_mesh(mesh, t_rest, label)
         local_to_c = canon @ stage_mod.gf_to_np(xf_cache.GetLocalToWorldTransform(m))
         world = local @ local_to_c[:3, :3].T + local_to_c[:3, 3]
         check_finite(world, label, mp, "world-space points")
