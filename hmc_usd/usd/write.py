@@ -354,14 +354,7 @@ def _author_common(layer, stage, target, indices, kept, normals_by_mesh) -> None
         spec = Sdf.CreatePrimInLayer(layer, Sdf.Path(m.prim_path))
         spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=[PART_SKINNING_API]))
         sl = slice(m.start, m.start + m.count)
-        for name, vtype, values in (
-            ("primvars:hmc:partIndices", Sdf.ValueTypeNames.IntArray, Vt.IntArray.FromNumpy(np.ascontiguousarray(indices[sl].ravel()))),
-            ("primvars:hmc:partWeights", Sdf.ValueTypeNames.FloatArray, Vt.FloatArray.FromNumpy(np.ascontiguousarray(kept[sl].ravel()))),
-        ):
-            attr = Sdf.AttributeSpec(spec, name, vtype)
-            attr.SetInfo("interpolation", "vertex")
-            attr.SetInfo("elementSize", k)
-            attr.default = values
+        _author_influences(spec, "primvars:hmc:partIndices", "primvars:hmc:partWeights", indices[sl], kept[sl], k)
         for name, vtype in stale:
             Sdf.AttributeSpec(spec, name, vtype).default = Sdf.ValueBlock()
 
@@ -516,14 +509,7 @@ def _rig_layer(layer, stage, target, weights, xforms, times, indices, kept):
         )
         srel = Sdf.RelationshipSpec(spec, "skel:skeleton", False)
         srel.targetPathList.explicitItems = [skel_path]
-        for name, vtype, values in (
-            ("primvars:skel:jointIndices", Sdf.ValueTypeNames.IntArray, Vt.IntArray.FromNumpy(np.ascontiguousarray(indices[sl].ravel()))),
-            ("primvars:skel:jointWeights", Sdf.ValueTypeNames.FloatArray, Vt.FloatArray.FromNumpy(np.ascontiguousarray(kept[sl].ravel()))),
-        ):
-            attr = Sdf.AttributeSpec(spec, name, vtype)
-            attr.SetInfo("interpolation", "vertex")
-            attr.SetInfo("elementSize", k)
-            attr.default = values
+        _author_influences(spec, "primvars:skel:jointIndices", "primvars:skel:jointWeights", indices[sl], kept[sl], k)
         Sdf.AttributeSpec(spec, "primvars:skel:geomBindTransform", Sdf.ValueTypeNames.Matrix4d).default = _gf_matrix(
             skel_from_canon @ l2c
         )
@@ -576,6 +562,19 @@ def _stage_label(stage, input_path=None) -> str:
 
 def _default_sibling(path: Path, tag: str) -> Path:
     return path.with_name(f"{path.stem}.{tag}{path.suffix}")
+
+
+def _author_influences(spec, indices_name: str, weights_name: str, indices: np.ndarray, weights: np.ndarray,
+                       k: int) -> None:
+    """Author a top-k influence pair (int indices, float weights; vertex interpolation, elementSize k)."""
+    for name, vtype, values in (
+        (indices_name, Sdf.ValueTypeNames.IntArray, Vt.IntArray.FromNumpy(np.ascontiguousarray(indices.ravel()))),
+        (weights_name, Sdf.ValueTypeNames.FloatArray, Vt.FloatArray.FromNumpy(np.ascontiguousarray(weights.ravel()))),
+    ):
+        attr = Sdf.AttributeSpec(spec, name, vtype)
+        attr.SetInfo("interpolation", "vertex")
+        attr.SetInfo("elementSize", k)
+        attr.default = values
 
 
 # --------------------------------------------------------------------------- public API
