@@ -567,6 +567,8 @@ def _default_sibling(path: Path, tag: str) -> Path:
 def _author_influences(spec, indices_name: str, weights_name: str, indices: np.ndarray, weights: np.ndarray,
                        k: int) -> None:
     """Author a top-k influence pair (int indices, float weights; vertex interpolation, elementSize k)."""
+    from pxr import Sdf, Vt
+
     for name, vtype, values in (
         (indices_name, Sdf.ValueTypeNames.IntArray, Vt.IntArray.FromNumpy(np.ascontiguousarray(indices.ravel()))),
         (weights_name, Sdf.ValueTypeNames.FloatArray, Vt.FloatArray.FromNumpy(np.ascontiguousarray(weights.ravel()))),
