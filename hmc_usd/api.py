@@ -145,6 +145,7 @@ def retarget(
     method: str | None = None,
     method_options: dict | None = None,
     progress=None,
+    rig: bool = False,
 ) -> Result:
     """Retarget the source character's animation onto the unrigged ``target``.
 
@@ -164,6 +165,8 @@ def retarget(
         Keyword arguments of the method's constructor.
     progress : callable(done, total), optional
         Called as frames complete.
+    rig : bool
+        The caller will write a rig: refuse a target that cannot hold one before computing.
 
     Returns
     -------
@@ -187,6 +190,10 @@ def retarget(
         frames = parse_frames(frames)
     src = read_source(stage, source=source, frames=frames)
     tgt = read_target(stage, target)
+    if rig:
+        from .usd.write import check_rig_target
+
+        check_rig_target(stage, tgt.prim_path, input_path)
     if src.prim_path == tgt.prim_path or tgt.prim_path.startswith(src.prim_path.rstrip("/") + "/"):
         raise bad_input(f"target is (inside) the source character {src.prim_path}", input_path, target)
     # A target above the source would get points authored over the source's own (skinned) meshes.

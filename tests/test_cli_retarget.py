@@ -204,3 +204,16 @@ def test_unexpected_errors_are_one_line(monkeypatch, good_shot, capsys):
     rc, _, err = run(["retarget", shot, "-t", "/World/Target", "-q", "--overwrite"], capsys)
     assert rc == 1
     assert err.strip().splitlines() == ["hmc-usd: internal error: RuntimeError: kaboom (HMC_USD_DEBUG=1 shows the traceback)"]
+
+
+def test_rig_on_a_mesh_target_is_refused_before_computing(good_shot, tmp_path, capsys, monkeypatch):
+    import hmc_usd.methods.rest_pose as rp
+
+    called = []
+    monkeypatch.setattr(rp.RestPose, "retarget", lambda *a, **k: called.append(1))
+    shot, _ = good_shot
+    stage = Usd.Stage.Open(shot)
+    mesh = next(str(p.GetPath()) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh) and p.GetPath().HasPrefix("/World/Target"))
+    rc, _, err = run(["retarget", shot, "-t", mesh, "--rig", "-q", "-m", "rest-pose", "-o", tmp_path / "r.usdc"], capsys)
+    assert rc == 2 and "rig needs a target prim above its meshes" in err
+    assert not called and not (tmp_path / "r.usdc").exists()

@@ -67,7 +67,7 @@ def retarget_cmd(stage_path, target, source, frames, method, output, rig, shot, 
 
     with progress_bar(None, f"retarget {target}", quiet or as_json) as update:
         result = retarget(str(stage_path), target=target, source=source, frames=frames,
-                          method=method or DEFAULT_METHOD, progress=update)
+                          method=method or DEFAULT_METHOD, progress=update, rig=rig)
     written = result.write(output, rig=rig, top_k=top_k, shot_path=shot)
     total = time.perf_counter() - t_start
 

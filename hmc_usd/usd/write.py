@@ -582,6 +582,16 @@ def _author_influences(spec, indices_name: str, weights_name: str, indices: np.n
 # --------------------------------------------------------------------------- public API
 
 
+def check_rig_target(stage, prim_path: str, input_path=None) -> None:
+    """Refuse a rig for a target that cannot become a SkelRoot (a Mesh itself, or the pseudo-root)."""
+    from pxr import UsdGeom
+
+    prim = stage.GetPrimAtPath(prim_path)
+    if not prim or prim.IsA(UsdGeom.Mesh) or prim.IsPseudoRoot():
+        raise bad_input("a rig needs a target prim above its meshes (it becomes the SkelRoot)",
+                        _stage_label(stage, input_path), prim_path)
+
+
 def write_result(
     out_path,
     stage,
@@ -654,10 +664,7 @@ def write_result(
     out = _check_out_path(out_path, "output layer")
     targets = {"result": out}
     if rig:
-        prim = stage.GetPrimAtPath(target.prim_path)
-        if not prim or prim.IsA(UsdGeom.Mesh) or prim.IsPseudoRoot():
-            raise bad_input("a rig needs a target prim above its meshes (it becomes the SkelRoot)",
-                            _stage_label(stage, input_path), target.prim_path)
+        check_rig_target(stage, target.prim_path, input_path)
         targets["rig"] = _check_out_path(rig_path or _default_sibling(out, "rig"), "rig layer")
     if shot_path:
         shot = _check_out_path(shot_path, "shot layer")
