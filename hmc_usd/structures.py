@@ -125,10 +125,6 @@ class TargetCharacter:
     instance_roots: list = field(default_factory=list)
 
 
-#: Vertex rows per block of the streamed LBS product (see MethodOutput.frame_points).
-_SKIN_BLOCK_ROWS = 2048
-
-
 class MethodOutput:
     """What every retargeting method returns (canonical frame, metres).
 
@@ -158,7 +154,7 @@ class MethodOutput:
         ``points`` is None.
     """
 
-    __slots__ = ("_points", "part_weights", "part_transforms", "info", "rest_vertices", "_csr", "_skin")
+    __slots__ = ("_points", "part_weights", "part_transforms", "info", "rest_vertices", "_skinning")
 
     def __init__(self, points=None, part_weights=None, part_transforms=None, info=None, *, rest_vertices=None):
         if part_weights is None or part_transforms is None:
@@ -170,8 +166,7 @@ class MethodOutput:
         self.part_transforms = part_transforms
         self.info = {} if info is None else info
         self.rest_vertices = None if rest_vertices is None else np.asarray(rest_vertices, dtype=np.float64)
-        self._csr = None
-        self._skin = None
+        self._skinning = None
 
     def __repr__(self) -> str:
         return (f"MethodOutput(frames={self.frame_count}, vertices={self.vertex_count}, "
@@ -196,35 +191,14 @@ class MethodOutput:
             self._points = self.frame_points(0, self.frame_count)
         return self._points
 
-    def skin_weights(self):
-        """``part_weights`` as a (V, P) float64 CSR matrix (cached): what :meth:`frame_points` skins with."""
-        import scipy.sparse as sp
+    def _skinner(self):
+        """The rig's :class:`~hmc_usd.geometry.lbs.Skinning` (built once, reused for every chunk)."""
+        if self._skinning is None:
+            from .geometry.lbs import Skinning
 
-        if self._csr is None:
-            w = self.part_weights
-            # A sparse matrix is accepted too (the writer skins its top-k weights this way).
-            self._csr = sp.csr_matrix(w, dtype=np.float64) if sp.issparse(w) else sp.csr_matrix(
-                np.asarray(w, dtype=np.float64))
-        return self._csr
-
-    def _skin_matrix(self):
-        """(V, 4P) float64 CSR ``S[i, 4j + b] = w_ij · [v_i, 1]_b`` (cached).
-
-        LBS is linear in the transforms: ``v'_ia = Σ_jb S[i, 4j+b] M_jab``, so a
-        chunk of Tc frames is one sparse × dense product ``S @ (4P, 3·Tc)`` —
-        a few times faster than blending the matrices frame by frame.
-        """
-        import scipy.sparse as sp
-
-        if self._skin is None:
-            w = self.skin_weights()
-            v_count, p_count = w.shape
-            rows = np.repeat(np.arange(v_count), np.diff(w.indptr))
-            vh = np.concatenate([self.rest_vertices, np.ones((v_count, 1))], axis=1)
-            data = (w.data[:, None] * vh[rows]).ravel()
-            cols = (w.indices[:, None].astype(np.int64) * 4 + np.arange(4)).ravel()
-            self._skin = sp.csr_matrix((data, cols, w.indptr.astype(np.int64) * 4), shape=(v_count, 4 * p_count))
-        return self._skin
+            # A sparse part_weights is accepted too (the writer skins its top-k weights this way).
+            self._skinning = Skinning(self.rest_vertices, self.part_weights)
+        return self._skinning
 
     def frame_points(self, start: int, stop: int) -> np.ndarray:
         """Points of frames ``start:stop``: (stop − start, V, 3) float64, canonical frame.
@@ -235,21 +209,4 @@ class MethodOutput:
         """
         if self._points is not None:
             return np.asarray(self._points[start:stop], dtype=np.float64)
-        import scipy.sparse as sp
-
-        m = np.asarray(self.part_transforms[start:stop], dtype=np.float64)
-        t_count, p_count = m.shape[:2]
-        # (Tc, P, 3, 4) → (P, 4, Tc, 3) → (4P, 3Tc): column t·3 + a holds M_t[:, a, :]ᵀ.
-        rhs = np.ascontiguousarray(m[:, :, :3, :].transpose(1, 3, 0, 2)).reshape(4 * p_count, 3 * t_count)
-        s = self._skin_matrix()
-        v_count = s.shape[0]
-        out = np.empty((t_count, v_count, 3))
-        # Row blocks (views of the CSR arrays): each block's (rows, 3Tc) product stays
-        # in cache while it is scattered into frame-major order.
-        for r0 in range(0, v_count, _SKIN_BLOCK_ROWS):
-            r1 = min(r0 + _SKIN_BLOCK_ROWS, v_count)
-            p0, p1 = s.indptr[r0], s.indptr[r1]
-            block = sp.csr_matrix((s.data[p0:p1], s.indices[p0:p1], s.indptr[r0:r1 + 1] - p0),
-                                  shape=(r1 - r0, s.shape[1]), copy=False)
-            out[:, r0:r1] = (block @ rhs).reshape(r1 - r0, t_count, 3).transpose(1, 0, 2)
-        return out
+        return self._skinner()(self.part_transforms[start:stop])

@@ -37,9 +37,9 @@ def _rig(rng, v_count=40, p_count=5, t_count=7):
 
 @pytest.mark.parametrize("block_rows", [2048, 7])
 def test_frame_points_are_the_rigs_lbs(monkeypatch, block_rows):
-    import hmc_usd.structures as structures
+    import hmc_usd.geometry.lbs as lbs_mod
 
-    monkeypatch.setattr(structures, "_SKIN_BLOCK_ROWS", block_rows)  # 7: ragged row blocks
+    monkeypatch.setattr(lbs_mod, "BLOCK_ROWS", block_rows)  # 7: ragged row blocks
     rng = np.random.default_rng(1)
     rest, w, xf = _rig(rng)
     out = MethodOutput(None, w, xf, rest_vertices=rest)

@@ -10,6 +10,64 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+#: Vertex rows per block of the skinning product (keeps each block's result in cache).
+BLOCK_ROWS = 2048
+
+
+class Skinning:
+    """LBS of fixed rest vertices and weights, applied to any number of frames.
+
+    LBS is linear in the transforms: ``v'_ia = Σ_jb S[i, 4j+b] M_jab`` with the
+    sparse ``S[i, 4j + b] = w_ij · [v_i, 1]_b`` (V, 4P), built once; a chunk of
+    Tc frames is then one sparse × dense product ``S @ (4P, 3·Tc)`` — a few
+    times faster than blending the matrices frame by frame.
+
+    Parameters
+    ----------
+    rest_vertices : (V, 3) float
+    weights : (V, P) float array or scipy sparse matrix
+        Rows should sum to 1 (not enforced).
+    """
+
+    def __init__(self, rest_vertices, weights):
+        v = np.asarray(rest_vertices, dtype=np.float64)
+        w = sp.csr_matrix(weights, dtype=np.float64)
+        if w.shape[0] != len(v):
+            raise ValueError(f"weights must be (V, P) with V = {len(v)}, got {w.shape}")
+        self.weights = w
+        v_count, p_count = w.shape
+        rows = np.repeat(np.arange(v_count), np.diff(w.indptr))
+        vh = np.concatenate([v, np.ones((v_count, 1))], axis=1)
+        data = (w.data[:, None] * vh[rows]).ravel()
+        cols = (w.indices[:, None].astype(np.int64) * 4 + np.arange(4)).ravel()
+        self.matrix = sp.csr_matrix((data, cols, w.indptr.astype(np.int64) * 4), shape=(v_count, 4 * p_count))
+
+    @property
+    def shape(self) -> tuple:
+        """(V, P)."""
+        return self.weights.shape
+
+    def __call__(self, transforms: np.ndarray) -> np.ndarray:
+        """Skin with ``transforms`` (T, P, 4, 4): returns (T, V, 3) float64."""
+        m = np.asarray(transforms, dtype=np.float64)
+        if m.ndim != 4 or m.shape[2:] != (4, 4):
+            raise ValueError(f"transforms must be (T, P, 4, 4), got {m.shape}")
+        t_count, p_count = m.shape[:2]
+        v_count = self.shape[0]
+        if self.shape[1] != p_count:
+            raise ValueError(f"weights must be (V, P) = ({v_count}, {p_count}), got {self.shape}")
+        # (Tc, P, 3, 4) → (P, 4, Tc, 3) → (4P, 3Tc): column t·3 + a holds M_t[:, a, :]ᵀ.
+        rhs = np.ascontiguousarray(m[:, :, :3, :].transpose(1, 3, 0, 2)).reshape(4 * p_count, 3 * t_count)
+        s = self.matrix
+        out = np.empty((t_count, v_count, 3))
+        for r0 in range(0, v_count, BLOCK_ROWS):
+            r1 = min(r0 + BLOCK_ROWS, v_count)
+            p0, p1 = s.indptr[r0], s.indptr[r1]
+            block = sp.csr_matrix((s.data[p0:p1], s.indices[p0:p1], s.indptr[r0:r1 + 1] - p0),
+                                  shape=(r1 - r0, s.shape[1]), copy=False)
+            out[:, r0:r1] = (block @ rhs).reshape(r1 - r0, t_count, 3).transpose(1, 0, 2)
+        return out
+
 
 def lbs(rest_vertices: np.ndarray, weights, transforms: np.ndarray) -> np.ndarray:
     """Skin rest vertices with per-part transforms.
@@ -26,22 +84,14 @@ def lbs(rest_vertices: np.ndarray, weights, transforms: np.ndarray) -> np.ndarra
     -------
     posed : (T, V, 3) float64, or (V, 3) when ``transforms`` is (P, 4, 4).
     """
-    v = np.asarray(rest_vertices, dtype=np.float64)
     m = np.asarray(transforms, dtype=np.float64)
     single = m.ndim == 3
-    if single:
-        m = m[None]
-    if m.ndim != 4 or m.shape[2:] != (4, 4):
+    if m.ndim not in (3, 4) or m.shape[-2:] != (4, 4):
         raise ValueError(f"transforms must be (T, P, 4, 4), got {m.shape}")
-    t_count, p_count = m.shape[:2]
-    if weights.shape != (len(v), p_count):
-        raise ValueError(f"weights must be (V, P) = ({len(v)}, {p_count}), got {weights.shape}")
-    w = weights.tocsr() if sp.issparse(weights) else np.asarray(weights, dtype=np.float64)
-    # Blend the 3×4 matrices per vertex, then apply: (V, P) @ (P, 12) per frame.
-    out = np.empty((t_count, len(v), 3))
-    for t in range(t_count):
-        blended = (w @ m[t, :, :3, :].reshape(p_count, 12)).reshape(len(v), 3, 4)
-        out[t] = np.einsum("vab,vb->va", blended[:, :, :3], v) + blended[:, :, 3]
+    v = np.asarray(rest_vertices, dtype=np.float64)
+    if weights.shape != (len(v), m.shape[-3]):
+        raise ValueError(f"weights must be (V, P) = ({len(v)}, {m.shape[-3]}), got {weights.shape}")
+    out = Skinning(v, weights)(m[None] if single else m)
     return out[0] if single else out
 
 
