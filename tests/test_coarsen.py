@@ -121,6 +121,25 @@ def test_working_mesh_recovers_full_resolution():
     assert small.distance.max() < 1e-12
 
 
+def test_working_mesh_densifies_low_poly_meshes_without_moving_the_surface():
+    m = _multi_piece()  # pieces of 12 to ~2.6k vertices, an open boundary, seams after cleaning
+    clean = m.clean().mesh
+    w = working_mesh(m, target_vertices=12 * clean.n_vertices, densify=True)
+    # midpoint rounds until one more would pass the target (~4× each)
+    assert 3 * clean.n_vertices <= w.mesh.n_vertices <= 12 * clean.n_vertices
+    # flat subdivision: every working vertex lies on the original surface, nothing is lost
+    _, _, _, d = closest_points(clean.vertices, clean.faces, w.mesh.vertices)
+    assert d.max() < 1e-9
+    used = np.unique(m.faces)  # the open disc's dropped top leaves unreferenced vertices (kept by residual)
+    np.testing.assert_allclose((w.lift @ w.mesh.vertices)[used], m.vertices[used], atol=1e-9)
+    np.testing.assert_allclose(w.lift @ w.mesh.vertices + w.residual, m.vertices, atol=1e-12)
+    # shared midpoints: no cracks, the pieces stay the pieces
+    assert w.mesh.pieces.max() == clean.pieces.max()
+    # without densify (the default), or when the mesh is near the target size, only cleaning happens
+    assert working_mesh(m, target_vertices=12 * clean.n_vertices).mesh.n_vertices == clean.n_vertices
+    assert working_mesh(m, target_vertices=2 * clean.n_vertices, densify=True).mesh.n_vertices == clean.n_vertices
+
+
 @st.composite
 def messy_meshes(draw):
     """Several icosphere pieces with flipped faces, duplicates, degenerate faces, junk vertices."""

@@ -7,7 +7,14 @@ import pytest
 import scipy.sparse as sp
 from scipy.spatial.transform import Rotation
 
-from hmc_usd.eval.skel_gt import SkinnedCharacter, match_joints, own_skinning, skin, world_rotation_transfer
+from hmc_usd.eval.skel_gt import (
+    SkinnedCharacter,
+    hip_height_ratio,
+    match_joints,
+    own_skinning,
+    skin,
+    world_rotation_transfer,
+)
 
 
 def _chain(bind_rot, world_rot_delta, t_count=4, root_shift=None):
@@ -80,6 +87,23 @@ def test_root_displacement_scales_with_height():
     # No rotation anywhere: every joint translates by 2 × the source root's shift.
     np.testing.assert_allclose(m[:, :, :3, 3], np.arange(4)[:, None, None] * [0.2, 0.0, 0.0] * np.ones((1, 3, 1)),
                                atol=1e-12)
+
+
+def test_default_root_scale_is_the_hip_height_ratio():
+    shift = np.arange(4)[:, None] * [0.1, 0.0, 0.0]
+    src = _chain(np.tile(np.eye(3), (3, 1, 1)), np.tile(np.eye(3), (4, 3, 1, 1)), root_shift=shift)
+    tgt = _chain(np.tile(np.eye(3), (3, 1, 1)), np.tile(np.eye(3), (4, 3, 1, 1)))
+    # "soles" 0.5 below the source's root joint (y = 1) and 0.75 below the target's
+    src.rest_vertices[np.argmin(src.rest_vertices[:, 1]), 1] = floor_s = 0.5
+    tgt.rest_vertices[np.argmin(tgt.rest_vertices[:, 1]), 1] = 0.25
+    assert hip_height_ratio(src, tgt) == pytest.approx(1.5)
+    m = world_rotation_transfer(src, tgt)
+    np.testing.assert_allclose(m[:, 0, :3, 3], 1.5 * shift, atol=1e-12)
+    by_height = world_rotation_transfer(src, tgt, root_scale="height")
+    np.testing.assert_allclose(by_height[:, 0, :3, 3], tgt.height() / src.height() * shift, atol=1e-12)
+    # a root at the soles cannot give a hip height: fall back to the height ratio
+    src.bind[0, 1, 3] = floor_s
+    assert hip_height_ratio(src, tgt) == pytest.approx(tgt.height() / src.height())
 
 
 def test_match_joints_by_name_then_order():

@@ -137,6 +137,86 @@ def test_untrained_model_copies_source_part_motion():
     torch.testing.assert_close(out.levels[0].vertices[0], tgt[0].rest + shift, atol=1e-4, rtol=0)
 
 
+TREE = (-1, 0, 1, 0, 3)  # 5 of TINY's 6 parts form a tree, part 5 stays free
+
+
+def _with(model, **changes):
+    """Same weights, other weightless settings."""
+    other = HMC(HMCConfig.from_dict({**model.config.to_dict(), **changes}))
+    other.load_state_dict(model.state_dict())
+    return other.eval()
+
+
+@pytest.mark.parametrize("K", [0, 1])
+def test_fk_and_hip_travel_keep_reconstruction_exact(K):
+    """S = T: the FK shift and the travel correction vanish, so rec. equals the plain decoder's."""
+    torch.manual_seed(5)
+    src, _ = _pair(K, packed=2)
+    base = HMC(HMCConfig(levels=K, **TINY)).eval()
+    with torch.no_grad():
+        for layer in base.layers:
+            layer.dec.mlp[-1].weight.normal_(0.0, 0.02)
+    poses = torch.stack([_bent(src, 0.7), _bent(src, -0.4)])
+    with torch.no_grad():
+        ref = base(src, poses, src).levels[0].vertices
+        for cfg in (dict(root_travel="hip"), dict(translation="fk", part_parents=TREE),
+                    dict(translation="fk", part_parents=TREE, root_travel="hip", source_fit="kabsch")):
+            got = _with(base, **cfg)(src, poses, src).levels[0].vertices
+            torch.testing.assert_close(got, ref, atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("cfg", [dict(root_travel="hip"), dict(root_travel="hip", translation="fk", part_parents=TREE)])
+def test_hip_travel_scales_root_motion_by_the_root_heights(cfg):
+    """An untrained model copies a rigid shift s; with hip travel the target moves by ρ s."""
+    torch.manual_seed(6)
+    src, tgt = _pair(1)
+    model = HMC(HMCConfig(levels=1, **TINY, **cfg)).eval()
+    shift = torch.tensor([0.1, -0.05, 0.2])
+    with torch.no_grad():
+        se, te = model.encode(src), model.encode(tgt)
+        out = model.retarget(se, (src[0].rest + shift)[None], te)
+    rho = float(te.root_height[0] / se.root_height[0])
+    assert abs(rho - 1.0) > 0.05  # the toy pair differs in proportions
+    torch.testing.assert_close(out.levels[0].vertices[0], tgt[0].rest + rho * shift, atol=1e-4, rtol=0)
+
+
+def test_fk_moves_children_through_the_targets_own_joints():
+    """Same bend on a source and a longer target: FK carries the upper part further than copying does."""
+    torch.manual_seed(7)
+    res = RES[:1]
+    src = build_levels([toy_character(res, radius=0.15, height=1.0)])
+    tgt = build_levels([toy_character(res, radius=0.15, height=1.6)])
+    # two hard parts split at mid-height (a hinge), so the tree (-1, 0) is exact
+    def hard(levels):
+        y = levels[0].rest[:, 1]
+        return torch.nn.functional.one_hot((y > 0).long(), 2).float()
+    cfg = dict(TINY, parts=2)
+    plain = HMC(HMCConfig(levels=0, **cfg)).eval()
+    fk = _with(plain, translation="fk", part_parents=(-1, 0))
+    gt = _bent(tgt, 0.8)[None]
+    errs = {}
+    for name, m in (("copy", plain), ("fk", fk)):
+        for layer in m.layers:
+            layer.skinning = lambda level, rest=None, _h=hard: _h([level])  # ground-truth parts
+        with torch.no_grad():
+            out = m(src, _bent(src, 0.8)[None], tgt)
+        errs[name] = float((out.levels[0].vertices - gt).norm(dim=-1).mean())
+    assert errs["fk"] < 0.5 * errs["copy"], errs
+
+
+def test_translation_settings_are_validated():
+    with pytest.raises(ValueError, match="needs part_parents"):
+        HMC(HMCConfig(translation="fk", **TINY))
+    with pytest.raises(ValueError, match="translation must be"):
+        HMC(HMCConfig(translation="kinematic", **TINY))
+    with pytest.raises(ValueError, match="root_travel must be"):
+        HMC(HMCConfig(root_travel="feet", **TINY))
+    with pytest.raises(ValueError, match="parents must come first"):
+        HMC(HMCConfig(translation="fk", part_parents=(0, -1), **TINY))
+    cfg = HMCConfig(translation="fk", part_parents=TREE, **TINY)
+    assert HMCConfig.from_dict(cfg.to_dict()) == HMC(cfg).config
+
+
 def test_level_weights_schedule():
     assert level_weights(0.0, 0) == [1.0]
     np.testing.assert_allclose(level_weights(0.0, 1), [0.4, 0.6])

@@ -98,3 +98,4 @@ def test_train_budget_stops_and_init_loads_weights(tmp_path):
     with pytest.raises(ValueError, match="model config differs"):
         train(TrainConfig(model=other, steps=1), tmp_path / "c", dataset=data, val_set=val, progress=False,
               init=tmp_path / "a" / "last.pt")
+

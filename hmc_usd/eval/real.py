@@ -14,7 +14,10 @@ stages in ``DATA/stages``):
   GT = T's own skeleton posed by world-space rotation transfer from S
   (:func:`hmc_usd.eval.skel_gt.world_rotation_transfer`, joints matched by
   order — the two hierarchies are identical, the names differ) and skinned
-  with T's own weights; good to ~2 % of height (the data README).
+  with T's own weights; good to ~2 % of height (the data README).  Root
+  travel is scaled by the hip-height ratio, as in the training data and the
+  ``human``/``stylized`` sets (until 2026-12-13 it was the total-height ratio;
+  the figures under both conventions are in BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -63,7 +66,7 @@ def _self_gt(real: Path, name: str):
     return gt
 
 
-def _transfer_gt(real: Path, src: str, tgt: str):
+def _transfer_gt(real: Path, src: str, tgt: str, root_scale="hip"):
     """GT for ret.: T's skeleton posed by world-rotation transfer of S's motion, T's skin."""
     from .skel_gt import skin, world_rotation_transfer
 
@@ -71,13 +74,13 @@ def _transfer_gt(real: Path, src: str, tgt: str):
         key = tuple(float(t) for t in times)
         s = _skinned(str(_files(real, src)[0]), f"/World/{src}", key)
         t = _skinned(str(_files(real, tgt)[0]), f"/World/{tgt}", key[:1])
-        posed = skin(t, world_rotation_transfer(s, t))
+        posed = skin(t, world_rotation_transfer(s, t, root_scale=root_scale))
         return reorder_to_target(posed, t.mesh_names, t.mesh_ranges, target)
 
     return gt
 
 
-def real_tasks(data_root, kinds=("ret", "rec", "cyc"), frames=None) -> list:
+def real_tasks(data_root, kinds=("ret", "rec", "cyc"), frames=None, root_scale="hip", set_name="real") -> list:
     """The ``real`` set's tasks for the characters present under ``data_root/real``.
 
     Parameters
@@ -87,6 +90,9 @@ def real_tasks(data_root, kinds=("ret", "rec", "cyc"), frames=None) -> list:
     kinds : iterable of str
         Which of ``ret``, ``rec``, ``cyc`` to build.
     frames : optional ``--frames`` selection applied to every task.
+    root_scale : the ret. ground truth's root-travel scale (see
+        :func:`~hmc_usd.eval.skel_gt.world_rotation_transfer`).
+    set_name : the tasks' set label.
 
     Returns
     -------
@@ -99,7 +105,7 @@ def real_tasks(data_root, kinds=("ret", "rec", "cyc"), frames=None) -> list:
         src_file, s_target = _files(real, s)
         if "rec" in kinds:
             tasks.append(Task(
-                set="real", kind="rec", name=f"{s}→{s}",
+                set=set_name, kind="rec", name=f"{s}→{s}",
                 stage=lambda a=s_target, b=src_file: compose_stage([a, b]),
                 source=f"/World/{s}", target=f"/World/{s}_Target",
                 ground_truth=_self_gt(real, s), frames=frames,
@@ -108,7 +114,7 @@ def real_tasks(data_root, kinds=("ret", "rec", "cyc"), frames=None) -> list:
         if "cyc" in kinds and partner in names:
             t_target = _files(real, partner)[1]
             tasks.append(Task(
-                set="real", kind="cyc", name=f"{s}→{partner}→{s}",
+                set=set_name, kind="cyc", name=f"{s}→{partner}→{s}",
                 stage=lambda a=s_target, b=t_target, c=src_file: compose_stage([a, b, c]),
                 source=f"/World/{s}", via=f"/World/{partner}_Target", target=f"/World/{s}_Target",
                 ground_truth=_self_gt(real, s), frames=frames,
@@ -117,10 +123,10 @@ def real_tasks(data_root, kinds=("ret", "rec", "cyc"), frames=None) -> list:
         for s, t in RET_PAIRS:
             if s in names and t in names:
                 tasks.append(Task(
-                    set="real", kind="ret", name=f"{s}→{t}",
+                    set=set_name, kind="ret", name=f"{s}→{t}",
                     stage=lambda a=_files(real, t)[1], b=_files(real, s)[0]: compose_stage([a, b]),
                     source=f"/World/{s}", target=f"/World/{t}_Target",
-                    ground_truth=_transfer_gt(real, s, t), frames=frames,
+                    ground_truth=_transfer_gt(real, s, t, root_scale), frames=frames,
                 ))
     order = {"ret": 0, "rec": 1, "cyc": 2}
     return sorted(tasks, key=lambda k: order[k.kind])

@@ -10,8 +10,8 @@ of the retargeting pipeline's readers:
   motion by world-space rotation changes relative to the bind pose:
   joint ``j`` of the target turns by ``ΔR_j(t) = R_world(t) · R_bind⁻¹`` of
   its matched source joint; bone vectors rotate with their parent's change;
-  the root moves by the source root's displacement scaled by the height
-  ratio.  (Copying *local* rotations is wrong when joint axes differ, as they
+  the root moves by the source root's displacement scaled by the ratio of
+  the root joints' heights (hip heights: strides scale with leg length).  (Copying *local* rotations is wrong when joint axes differ, as they
   do between CesiumMan and RiggedFigure; see ../shared/data/README.md.)
 * :func:`skin` applies skinning transforms with :func:`hmc_usd.geometry.lbs.lbs`.
 
@@ -259,11 +259,32 @@ def _nearest_rotation(a: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
+def hip_height_ratio(source: SkinnedCharacter, target: SkinnedCharacter, joint_map=None) -> float:
+    """Target / source height of the root joint above the rest mesh's lowest point.
+
+    The root is the target's first root joint and its matched source joint;
+    falls back to the mesh-height ratio when either root is not above the
+    mesh's lowest point (e.g. a root joint at the feet).
+    """
+    if joint_map is None:
+        joint_map = match_joints(source.joint_names, source.parents, target.joint_names, target.parents)
+    roots = [j for j, p in enumerate(target.parents) if p < 0 and joint_map[j] >= 0]
+    fallback = target.height() / source.height()
+    if not roots:
+        return fallback
+    jt, js = roots[0], int(joint_map[roots[0]])
+    ht = target.bind[jt, 1, 3] - target.rest_vertices[:, 1].min()
+    hs = source.bind[js, 1, 3] - source.rest_vertices[:, 1].min()
+    if ht <= 0.05 * target.height() or hs <= 0.05 * source.height():
+        return fallback
+    return float(ht / hs)
+
+
 def world_rotation_transfer(
     source: SkinnedCharacter,
     target: SkinnedCharacter,
     joint_map: np.ndarray | None = None,
-    root_scale: float | None = None,
+    root_scale: float | str = "hip",
 ) -> np.ndarray:
     """Skinning transforms that pose ``target``'s skeleton with ``source``'s motion.
 
@@ -273,8 +294,11 @@ def world_rotation_transfer(
     joint_map : (J_t,) int, optional
         Source joint per target joint (-1: inherit the parent's rotation
         change); default :func:`match_joints`.
-    root_scale : float, optional
-        Factor on the source root's displacement; default target height / source height.
+    root_scale : float or "hip" or "height"
+        Factor on the source root's displacement.  ``"hip"`` (default): the
+        ratio of the root joints' bind heights above each rest mesh's lowest
+        point (strides scale with leg length, as in the training data, see
+        :func:`hip_height_ratio`); ``"height"``: the ratio of mesh heights.
 
     Returns
     -------
@@ -284,8 +308,11 @@ def world_rotation_transfer(
     if joint_map is None:
         joint_map = match_joints(source.joint_names, source.parents, target.joint_names, target.parents)
     joint_map = np.asarray(joint_map, dtype=np.int64)
-    if root_scale is None:
+    if root_scale == "hip":
+        root_scale = hip_height_ratio(source, target, joint_map)
+    elif root_scale == "height":
         root_scale = target.height() / source.height()
+    root_scale = float(root_scale)
     t_count = len(source.times)
     # World rotation change of every source joint relative to its bind pose.
     d_src = _nearest_rotation(source.world[:, :, :3, :3] @ np.linalg.inv(source.bind[:, :3, :3])[None])

@@ -3,6 +3,8 @@
 Sets:
 
 * ``real`` — :mod:`hmc_usd.eval.real` on ``DATA/real``.
+* ``real-height`` — its ret. tasks with the older ground truth whose root
+  travel scales by total height instead of hip height (for comparison).
 * ``human``, ``stylized`` (or any name) — a test-case directory
   (:mod:`hmc_usd.eval.cases`) at ``DATA/eval/<set>/cases.json``.
 
@@ -70,10 +72,12 @@ def collect_tasks(sets, data_root=None, case_dirs=(), kinds=KINDS, frames=None):
     for s in sets:
         if s in from_dirs:
             continue  # given explicitly with --cases
-        if s == "real":
-            found = real_tasks(data_root, kinds=kinds, frames=frames) if data_root else []
+        if s in ("real", "real-height"):
+            opts = dict(kinds=kinds, frames=frames) if s == "real" else dict(
+                kinds=("ret",), frames=frames, root_scale="height", set_name=s)
+            found = real_tasks(data_root, **opts) if data_root else []
             if not found:
-                notes.append(f"set 'real' skipped: no characters under {data_root and data_root / 'real'}")
+                notes.append(f"set '{s}' skipped: no characters under {data_root and data_root / 'real'}")
             tasks += found
             continue
         d = data_root / "eval" / s if data_root else None

@@ -190,7 +190,7 @@ class WorkingMesh:
     distance: np.ndarray
 
 
-def working_mesh(mesh: TriMesh, target_vertices: int = 5000, snap: bool = False) -> WorkingMesh:
+def working_mesh(mesh: TriMesh, target_vertices: int = 5000, snap: bool = False, densify: bool = False) -> WorkingMesh:
     """Reduce ``mesh`` to about ``target_vertices`` vertices by per-piece QEM.
 
     Parameters
@@ -202,6 +202,11 @@ def working_mesh(mesh: TriMesh, target_vertices: int = 5000, snap: bool = False)
         Wanted working size.  A mesh already this small is only cleaned.
     snap : bool
         Move working vertices onto the full surface (their nearest point).
+    densify : bool
+        A mesh with fewer than half ``target_vertices`` is midpoint-subdivided
+        (flat, so the surface is unchanged and every original vertex stays a
+        working vertex) until one more round would pass ``target_vertices``.
+        A low-poly mesh then has about the vertex density the model was trained on.
 
     Returns
     -------
@@ -217,6 +222,8 @@ def working_mesh(mesh: TriMesh, target_vertices: int = 5000, snap: bool = False)
         raise BadInputError("mesh has no non-degenerate faces; cannot build a working mesh")
     ratio = min(1.0, target_vertices / clean.n_vertices)
     work = decimate(clean, ratio) if ratio < 1.0 else clean
+    if densify and ratio == 1.0:
+        work = _densify(clean, target_vertices)
     if snap and work is not clean:
         work = TriMesh(_snap(work.vertices, clean), work.faces)
     # Query each distinct position once (seam duplicates share a cleaned vertex), then expand.
@@ -227,6 +234,16 @@ def working_mesh(mesh: TriMesh, target_vertices: int = 5000, snap: bool = False)
     lift = lift_u[rows]
     residual = mesh.vertices - lift @ work.vertices
     return WorkingMesh(mesh=work, lift=lift, residual=residual, distance=np.linalg.norm(residual, axis=1))
+
+
+def _densify(mesh: TriMesh, target_vertices: int) -> TriMesh:
+    import trimesh.remesh
+
+    v, f = mesh.vertices, mesh.faces
+    # Midpoint subdivision: V' = V + E ≈ 4V on a closed surface.
+    while 4 * len(v) <= target_vertices:
+        v, f = trimesh.remesh.subdivide(v, f)
+    return TriMesh(np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)) if len(v) != mesh.n_vertices else mesh
 
 
 def _snap(points: np.ndarray, surface: TriMesh) -> np.ndarray:

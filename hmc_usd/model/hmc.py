@@ -20,6 +20,25 @@ Ablations, one code path:
   ``Ṽ^(k) = (1 − r) LBS_k + r · A_inv^(k) Ṽ^(k+1)``.
 * w/o var (fixed level weights) is a loss setting (losses.level_weights).
 
+Part translations (our additions; the paper is silent), measured on the
+validation pairs with the shipped weights (``benchmarks/error_decomposition.py``):
+the decoders' rotations are near-perfect (PMD 0.47 ×10⁻² with ground-truth
+translations) but the translations they copy from the source carry nearly
+all of the error (5.68).  Two settings fix most of it without retraining:
+
+* ``root_travel="hip"`` — the decoders copy displacements in the normalised
+  frame (unit height), i.e. root travel scales with total height.  Strides
+  scale with leg length (as in production retargeters and in our training
+  and test ground truth), so the root's travel is scaled by
+  ``ρ = h_T / h_S``, the ratio of the root's joint-point (or, without a part
+  tree, centroid) heights above each mesh's lowest point, clamped to [0.5, 2].
+* ``translation="fk"`` with ``part_parents`` (the training rig's joint tree,
+  which the joint cross-entropy pins the parts to): the root's joint point
+  moves as on the source (× ρ) and every other tree part's translation comes
+  from forward kinematics through the target's own joint points
+  (:mod:`hmc_usd.model.kinematics`); parts outside the tree keep the
+  decoder's.  With both: 3.71 instead of 5.68.
+
 Usage (target-side work once, per-frame work batched)::
 
     model = HMC(HMCConfig())
@@ -42,6 +61,7 @@ import torch
 from torch import nn
 
 from .graph_tensors import GraphLevel
+from .kinematics import check_parents, forward_kinematics, joint_points, pivot_displacement
 from .lbs import lbs
 from .part_transforms import compose
 from .retarget_layer import RetargetLayer
@@ -57,6 +77,11 @@ class HMCConfig:
     r : refinement blend (weight of the coarser handles).
     hr, refine : ablation switches (see module docstring).
     source_residual : feed and compose on the measured source part motion.
+    root_travel : "copy" (source displacements as they are) or "hip" (root travel scaled by the
+        roots' heights; see the module docstring).
+    translation : "decoder" (the decoders' translations) or "fk" (forward kinematics over part_parents).
+    source_fit : how the source part motion is measured: "kabsch" (per part) or "lbs" (joint LBS fit).
+    part_parents : parent part of each of the first J parts (-1 for a root), for "fk" and "hip".
     """
 
     levels: int = 1
@@ -72,10 +97,15 @@ class HMCConfig:
     hr: bool = True
     refine: bool = True
     source_residual: bool = True
+    root_travel: str = "copy"
+    translation: str = "decoder"
+    source_fit: str = "kabsch"
+    part_parents: tuple = ()
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["widths"] = list(self.widths)
+        d["part_parents"] = [int(p) for p in self.part_parents]
         return d
 
     @classmethod
@@ -87,6 +117,8 @@ class HMCConfig:
         d = dict(d)
         if "widths" in d:
             d["widths"] = tuple(d["widths"])
+        if "part_parents" in d:
+            d["part_parents"] = tuple(int(p) for p in d["part_parents"])
         return cls(**d)
 
 
@@ -100,6 +132,9 @@ class CharacterEncoding:
     centroids : per active level, rest part centroids (S, P, 3).
     handle_weights : per level, the weights of the LBS that produces the level's
         output handles (N_k, H_k) — see HMC.encode.
+    root_height : (S,) rest height of the root (its joint point with a part tree, else part 0's
+        centroid; coarsest level) above the segment's lowest vertex, detached.
+    joints : per active level, rest joint points (S, J, 3) of the part tree, or None.
     """
 
     levels: list
@@ -107,6 +142,8 @@ class CharacterEncoding:
     rest_codes: list
     centroids: list
     handle_weights: list
+    root_height: torch.Tensor | None = None
+    joints: list | None = None
 
 
 @dataclass
@@ -154,10 +191,19 @@ class HMC(nn.Module):
         self.config = config = config or HMCConfig()
         if config.levels < 0:
             raise ValueError(f"levels must be >= 0, got {config.levels}")
+        if config.root_travel not in ("copy", "hip"):
+            raise ValueError(f"root_travel must be 'copy' or 'hip', got {config.root_travel!r}")
+        if config.translation not in ("decoder", "fk"):
+            raise ValueError(f"translation must be 'decoder' or 'fk', got {config.translation!r}")
+        if config.part_parents:
+            config.part_parents = check_parents(config.part_parents, config.parts)
+        elif config.translation == "fk":
+            raise ValueError("translation='fk' needs part_parents (the part tree)")
         n_layers = config.levels + 1 if config.hr else 1
         self.layers = nn.ModuleList(
             RetargetLayer(config.parts, config.code_dim, tuple(config.widths), config.hidden, config.decoder_hidden,
-                          config.part_embed, config.source_residual)
+                          config.part_embed, config.source_residual,
+                          config.source_fit)
             for _ in range(n_layers)
         )
 
@@ -198,7 +244,22 @@ class HMC(nn.Module):
             else:
                 # w/o ref uses the same concatenation for its (approximate) rig.
                 hw[k] = torch.cat([(1 - cfg.r) * weights[k], cfg.r * lifted], dim=1)
-        return CharacterEncoding(list(levels), weights, codes, cents, hw)
+        joints = [None] * (K + 1)
+        if cfg.part_parents:
+            for k in range(K + 1):
+                if weights[k] is not None:
+                    joints[k] = joint_points(levels[k].rest, weights[k], levels[k], cfg.part_parents)
+        lev = levels[K]
+        floor = -lev.segment_max(-lev.rest[None, :, 1:2])[0, :, 0]  # (S,)
+        root = self._root()
+        top = joints[K][:, root] if joints[K] is not None else cents[K][:, root]
+        root_height = (top[:, 1] - floor).detach().clamp_min(1e-3)
+        return CharacterEncoding(list(levels), weights, codes, cents, hw, root_height, joints)
+
+    def _root(self) -> int:
+        """The part whose motion is the root's: the first root of the part tree, else part 0."""
+        parents = self.config.part_parents
+        return next((j for j, p in enumerate(parents) if p < 0), 0)
 
     def pose_pyramid(self, levels: Sequence[GraphLevel], pose) -> list:
         """A pose at every level: pose (B, N0, 3) carried down with ``A`` (displacements), or a list as is."""
@@ -227,6 +288,10 @@ class HMC(nn.Module):
             )
         poses = self.pose_pyramid(source.levels, pose)
         own = [None] * (K + 1)  # (R, t, M) of J^(k)
+        rho = None  # (S,) root-travel scale
+        if cfg.root_travel == "hip":
+            rho = (target.root_height / source.root_height).clamp(0.5, 2.0)
+        root, J = self._root(), len(cfg.part_parents)
         for k in range(K, -1, -1):
             lay = self.layer(k)
             if lay is None:
@@ -235,6 +300,18 @@ class HMC(nn.Module):
             code_pose = lay.encode(source.levels[k], poses[k], ws)
             r_s, t_s, feat_s = lay.source_motion(source.levels[k], poses[k], ws)
             r, t = lay.decode(code_pose - source.rest_codes[k], target.rest_codes[k], r_s, t_s, feat_s)
+            if cfg.translation == "fk":
+                d = pivot_displacement(r_s, source.centroids[k], source.centroids[k] + t_s, source.joints[k], root)
+                scaled = d if rho is None else d * rho[None, :, None]
+                # Forward kinematics of the same rotations through each character's own joints; the
+                # difference is what the proportions change (zero when S = T, so rec. stays exact).
+                fk_t = forward_kinematics(r, target.centroids[k], target.joints[k], cfg.part_parents, scaled)
+                fk_s = forward_kinematics(r, source.centroids[k], source.joints[k], cfg.part_parents, d)
+                shift = (fk_t - target.centroids[k][:, :J]) - (fk_s - source.centroids[k][:, :J])
+                # parts outside the tree get the root's travel correction only
+                t = t + torch.cat([shift, (scaled - d)[:, :, None].expand(-1, -1, t.shape[2] - J, -1)], dim=2)
+            elif rho is not None:
+                t = t + ((rho - 1.0)[None, :, None] * t_s[:, :, root])[:, :, None]
             c = target.centroids[k]
             own[k] = (r, t, compose(r, c.expand_as(t), t))
         outs = [None] * (K + 1)

@@ -103,3 +103,64 @@ def weighted_kabsch(rest: torch.Tensor, posed: torch.Tensor, weights: torch.Tens
         c_rest.reshape(s, p, 3).to(dtype),
         c_posed.reshape(b, s, p, 3).to(dtype),
     )
+
+
+def _nearest_rotation(a: torch.Tensor) -> torch.Tensor:
+    """Closest proper rotation (polar factor, det +1) of ``(..., 3, 3)`` matrices."""
+    u, _, vh = torch.linalg.svd(a)
+    d = torch.sign(torch.linalg.det(u @ vh))
+    d = torch.where(d == 0, torch.ones_like(d), d)
+    diag = torch.ones(*d.shape, 3, dtype=a.dtype)
+    diag[..., 2] = d
+    return u @ (diag[..., :, None] * vh)
+
+
+def lbs_fit(rest: torch.Tensor, posed: torch.Tensor, weights: torch.Tensor, level: GraphLevel,
+            ridge: float = 1e-3, eps: float = 1e-8):
+    """Rigid part motions that best reproduce ``posed`` by LBS with ``weights``, fitted jointly.
+
+    Weighted Kabsch fits every part on its own, as if it were a rigid piece;
+    where soft weights blend parts, its LBS reconstruction is off by up to a
+    few ×10⁻³ of the height.  Here all parts are fitted together:
+
+    1. affine least squares ``min Σ_i |Σ_j w_ij (A_j v̄_i + b_j) − v_i|²``,
+       ridge-regularised towards the Kabsch solution (weight ``ridge`` × part mass,
+       so parts with little weight stay near Kabsch);
+    2. each ``A_j`` → its nearest proper rotation ``R_j``;
+    3. translations re-fitted jointly for those rotations (same ridge).
+
+    Same arguments and returns as :func:`weighted_kabsch` (``t = c_posed − c_rest``;
+    ``c_posed`` is the fitted motion's image of the rest centroid).  float64 inside;
+    use under ``torch.no_grad()``.
+    """
+    dtype = rest.dtype
+    r_k, c_rest, c_posed = weighted_kabsch(rest, posed, weights, level, eps)
+    b, n = posed.shape[:2]
+    s, p = level.n_segments, weights.shape[1]
+    q = s * p
+    rest64, posed64 = rest.double(), posed.double()
+    ws = level.segment_weights(weights.double())  # (N, Q)
+    mass = ws.sum(0)
+    r0 = r_k.reshape(b, q, 3, 3).double()
+    c0 = c_rest.reshape(q, 3).double()
+    t0 = c_posed.reshape(b, q, 3).double() - (r0 @ c0[:, :, None])[..., 0]  # v ↦ R v + T form
+    rel = mass / mass.mean().clamp_min(eps)
+    # 1. affine fit: unknowns X (4Q, 3) with rows [A_jᵀ; b_jᵀ] per part
+    hom = torch.cat([rest64, torch.ones(n, 1, dtype=rest64.dtype)], dim=1)  # (N, 4)
+    phi = (ws[:, :, None] * hom[:, None, :]).reshape(n, 4 * q)
+    gram = phi.T @ phi
+    reg = (ridge * rel + 1e-9) * gram.diagonal().mean()
+    reg = reg.repeat_interleave(4)
+    x0 = torch.cat([r0, t0[..., None]], dim=-1).transpose(-1, -2).reshape(b, 4 * q, 3)
+    x = torch.linalg.solve(gram + torch.diag(reg), phi.T @ posed64 + reg[None, :, None] * x0)
+    affine = x.reshape(b, q, 4, 3).transpose(-1, -2)  # (B, Q, 3, 4)
+    # 2. rotations; parts without weight keep Kabsch's (identity)
+    r = _nearest_rotation(affine[..., :3])
+    r = torch.where((mass <= eps).view(1, q, 1, 1), r0, r)
+    # 3. translations for those rotations
+    resid = posed64 - torch.einsum("nq,bqij,nj->bni", ws, r, rest64)
+    gram_t = ws.T @ ws
+    reg_t = (ridge * rel + 1e-9) * gram_t.diagonal().mean()
+    t = torch.linalg.solve(gram_t + torch.diag(reg_t), ws.T @ resid + reg_t[None, :, None] * t0)
+    c_fit = (r @ c0[:, :, None])[..., 0] + t
+    return (r.reshape(b, s, p, 3, 3).to(dtype), c_rest, c_fit.reshape(b, s, p, 3).to(dtype))

@@ -195,6 +195,19 @@ LOG_FIELDS = ["step", "seconds", "lr", "total", "vert0", "vert1", "trans0", "tra
               "joint_ce", "cycle", "rig_unpaired"]
 
 
+#: Model settings that carry no weights: a checkpoint trained with other values still fits.
+WEIGHTLESS = ("root_travel", "translation", "part_parents", "source_fit")
+
+
+def _load_init(model: HMC, payload: dict, path) -> None:
+    """Start from a checkpoint's weights: same config up to the :data:`WEIGHTLESS` settings."""
+    mine = model.config.to_dict()
+    theirs = {**HMCConfig().to_dict(), **payload["config"]}  # fields added since it was written
+    if {k: v for k, v in theirs.items() if k not in WEIGHTLESS} != {k: v for k, v in mine.items() if k not in WEIGHTLESS}:
+        raise ValueError(f"{path}: its model config differs from the training config's")
+    model.load_state_dict(payload["state_dict"])
+
+
 def train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_set=None, progress=True,
           init=None) -> dict:
     """Run (or continue) a training run; returns a summary dict.
@@ -229,9 +242,7 @@ def train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_set
     model = HMC(HMCConfig.from_dict(cfg.model))
     if init is not None and not (resume and (out_dir / "last.pt").is_file()):
         payload = read_checkpoint(init)
-        if payload["config"] != model.config.to_dict():
-            raise ValueError(f"{init}: its model config differs from the training config's")
-        model.load_state_dict(payload["state_dict"])
+        _load_init(model, payload, init)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     lw = LossWeights(**cfg.loss)
     step, best, elapsed = 0, float("inf"), 0.0

@@ -1,0 +1,118 @@
+"""Where a model's error comes from: skinning, part rotations or part translations.
+
+    python benchmarks/error_decomposition.py [CHECKPOINT ...] [--samples 24] [--write]
+
+On the fixed validation pairs that ``hmc-usd train`` reports (the val split,
+paired samples, seed 1234), each checkpoint's level-0 output is compared with
+variants that swap in ground truth for one factor at a time.  Every variant
+uses the model's own level-0 rig (its handle weights ``W`` and rest part
+centroids ``c̄``); a handle's motion is ``v ↦ R (v − c̄) + c̄ + t``:
+
+* ``model`` — the network as shipped (what validation PMD measures);
+* ``fitted`` — R and t fitted to the ground truth by weighted Kabsch per
+  handle: the floor set by the predicted skinning alone;
+* ``model R, GT t`` — the network's rotations, ground-truth translations
+  (``t`` = the handle's weighted-centroid displacement in the ground truth);
+* ``GT R, model t`` — fitted rotations, the network's translations;
+* ``model R, copied t`` — the network's rotations with every handle's
+  translation copied from the source part (the decoder's translation residual
+  switched off).
+
+PMD ×10⁻² (unit height).  ``--write`` replaces BENCHMARKS.md's
+"## Error decomposition" section.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from hmc_usd.eval.report import replace_section  # noqa: E402
+from hmc_usd.model.checkpoint import load_default, load_model  # noqa: E402
+from hmc_usd.model.lbs import lbs  # noqa: E402
+from hmc_usd.model.part_transforms import compose, weighted_kabsch  # noqa: E402
+from hmc_usd.model.train import TrainConfig, _levels  # noqa: E402
+
+VARIANTS = ("model", "fitted", "model R, GT t", "GT R, model t", "model R, copied t")
+
+
+def decompose(model, bank, samples) -> dict:
+    """Mean PMD (fraction of height) of every variant over ``samples``."""
+    errs = {v: [] for v in VARIANTS}
+    K = model.config.levels
+    with torch.no_grad():
+        for s in samples:
+            sl, tl = _levels(model, bank, s["source"]), _levels(model, bank, s["target"])
+            src, tgt = model.encode(sl), model.encode(tl)
+            out = model.retarget(src, s["source_posed"], tgt)
+            gt, lev, w = s["target_posed"], tl[0], tgt.handle_weights[0]
+            r_gt, c_rest, c_gt = weighted_kabsch(lev.rest, gt, w, lev)
+            m = out.levels[0].handle_transforms  # (B, 1, H, 4, 4)
+            r_m = m[..., :3, :3]
+            c = c_rest.expand_as(c_gt)
+            t_m = (r_m @ c[..., None])[..., 0] + m[..., :3, 3] - c  # the model's handle-centroid displacement
+            # Copied translations: each level's source part displacement, handles in the model's order.
+            poses = model.pose_pyramid(sl, s["source_posed"])
+            copied = []
+            for k in range(K + 1):
+                lay = model.layer(k)
+                if lay is not None:
+                    copied.append(lay.source_motion(sl[k], poses[k], src.weights[k])[1])
+            t_copy = torch.cat(copied, dim=2)
+            rigs = {
+                "model": m,
+                "fitted": compose(r_gt, c, c_gt - c_rest),
+                "model R, GT t": compose(r_m, c, c_gt - c_rest),
+                "GT R, model t": compose(r_gt, c, t_m),
+                "model R, copied t": compose(r_m, c, t_copy),
+            }
+            for name, rig in rigs.items():
+                v = lbs(lev.rest, w, rig, lev)
+                errs[name].append(float((v - gt).norm(dim=-1).mean()))
+    return {k: float(np.mean(v)) for k, v in errs.items()}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("checkpoints", nargs="*", help="checkpoints (default: the shipped model)")
+    ap.add_argument("--samples", type=int, default=24)
+    ap.add_argument("--write", action="store_true", help="update BENCHMARKS.md")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    from hmc_usd.data.dataset import RetargetSamples
+
+    rows, val = [], None
+    for path in args.checkpoints or [None]:
+        model, meta = load_model(path) if path else load_default()
+        model.eval()
+        if val is None:
+            cfg = TrainConfig.from_dict(meta["train_config"])
+            ds = RetargetSamples("val", seed=cfg.seed, kinds=("paired",), kind_weights=(1.0,),
+                                 character_kinds=cfg.character_kinds, poses_per_sample=cfg.poses_per_sample,
+                                 target_vertices=cfg.working_vertices)
+            val = (ds.bank, ds.fixed(args.samples))
+        res = decompose(model, *val)
+        name = path or "shipped (hmc_default)"
+        rows.append((name, res))
+        print(name, " ".join(f"{k}: {100 * v:.2f}" for k, v in res.items()))
+    lines = ["## Error decomposition", "",
+             f"`{' '.join(['python benchmarks/error_decomposition.py', *args.checkpoints])}`"
+             f"— PMD ×10⁻² on the {args.samples} fixed validation pairs, level 0, each model's own rig; one",
+             "factor at a time is replaced by the ground truth (see the script's docstring).", "",
+             "| model | " + " | ".join(VARIANTS) + " |", "|---|" + "---:|" * len(VARIANTS)]
+    lines += [f"| {n} | " + " | ".join(f"{100 * r[v]:.2f}" for v in VARIANTS) + " |" for n, r in rows]
+    text = "\n".join(lines) + "\n"
+    if args.write:
+        replace_section(REPO / "BENCHMARKS.md", "Error decomposition", text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,140 @@
+"""Part kinematics and the joint LBS fit, against naive loops and exact articulated motions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from hmc_usd.model.graph_tensors import build_levels
+from hmc_usd.model.kinematics import check_parents, forward_kinematics, joint_points, pivot_displacement
+from hmc_usd.model.part_transforms import lbs_fit, weighted_kabsch
+from hmc_usd.model.toy import toy_character
+
+PARENTS = (-1, 0, 1, 0, 3)  # a root with two chains of two
+
+
+def _packed(n=2):
+    return build_levels([toy_character(((10, 9),), radius=0.15 + 0.05 * i) for i in range(n)])[0]
+
+
+def _soft_weights(rest, parts, rng):
+    logits = torch.as_tensor(rng.normal(size=(len(rest), parts)) * 2.0, dtype=torch.float64)
+    return torch.softmax(logits, dim=1)
+
+
+def test_joint_points_match_a_loop():
+    rng = np.random.default_rng(0)
+    lev = _packed(2)
+    rest = lev.rest.double()
+    w = _soft_weights(rest, 6, rng)
+    q = joint_points(rest, w, lev, PARENTS, eps=0.0)
+    seg = lev.seg_id.numpy()
+    for s in range(2):
+        v, ws = rest.numpy()[seg == s], w.numpy()[seg == s]
+        for j, p in enumerate(PARENTS):
+            if p >= 0:
+                ov = ws[:, j] * ws[:, p]
+                np.testing.assert_allclose(q[s, j].numpy(), (ov[:, None] * v).sum(0) / ov.sum(), atol=1e-9)
+        kids = [j for j, p in enumerate(PARENTS) if p == 0]
+        np.testing.assert_allclose(q[s, 0].numpy(), q[s, kids].mean(0).numpy(), atol=1e-12)
+
+
+def _fk_loop(rot, cent, joints, parents, travel):
+    """Reference: one character, one frame, numpy."""
+    posed = {}
+    for j, p in enumerate(parents):
+        qp = joints[j] + travel if p < 0 else posed[p] + rot[p] @ (joints[j] - cent[p])
+        posed[j] = qp + rot[j] @ (cent[j] - joints[j])
+    return np.stack([posed[j] for j in range(len(parents))])
+
+
+def test_forward_kinematics_matches_a_loop():
+    rng = np.random.default_rng(1)
+    B, S, P = 3, 2, 6
+    rot = Rotation.random(B * S * P, random_state=rng).as_matrix().reshape(B, S, P, 3, 3)
+    cent = rng.normal(size=(S, P, 3))
+    joints = rng.normal(size=(S, len(PARENTS), 3))
+    travel = rng.normal(size=(B, S, 3))
+    got = forward_kinematics(*(torch.as_tensor(x) for x in (rot, cent, joints)), PARENTS, torch.as_tensor(travel))
+    assert got.shape == (B, S, len(PARENTS), 3)
+    for b in range(B):
+        for s in range(S):
+            np.testing.assert_allclose(got[b, s].numpy(), _fk_loop(rot[b, s], cent[s], joints[s], PARENTS, travel[b, s]),
+                                       atol=1e-12)
+
+
+def test_forward_kinematics_reproduces_an_articulated_motion():
+    """Rigid pieces hinged at known joints: FK from the rotations alone gives every posed centroid."""
+    rng = np.random.default_rng(2)
+    joints = np.array([[0, 0, 0], [0, 1.0, 0], [0, 2.0, 0], [1.0, 0, 0], [2.0, 0.5, 0]])
+    cent = joints + rng.normal(scale=0.3, size=joints.shape)  # centroids anywhere in each piece
+    world = Rotation.random(5, random_state=rng).as_matrix()  # world rotation of each piece
+    travel = rng.normal(size=3)
+    # ground truth: each joint follows its parent's rigid motion; each piece rotates about its joint
+    pos = {}
+    for j, p in enumerate(PARENTS):
+        pos[j] = joints[j] + travel if p < 0 else pos[p] + world[p] @ (joints[j] - joints[p])
+    truth = np.stack([pos[j] + world[j] @ (cent[j] - joints[j]) for j in range(5)])
+    got = forward_kinematics(torch.as_tensor(world)[None, None], torch.as_tensor(cent)[None],
+                             torch.as_tensor(joints)[None], PARENTS, torch.as_tensor(travel)[None, None])
+    np.testing.assert_allclose(got[0, 0].numpy(), truth, atol=1e-12)
+    # and the root's pivot moves by the travel under the root's own motion
+    posed_c = torch.as_tensor(truth)[None, None]
+    d = pivot_displacement(torch.as_tensor(world)[None, None], torch.as_tensor(cent)[None], posed_c,
+                           torch.as_tensor(joints)[None], 0)
+    np.testing.assert_allclose(d[0, 0].numpy(), travel, atol=1e-12)
+
+
+def test_check_parents():
+    assert check_parents([-1, 0, 0], 4) == (-1, 0, 0)
+    with pytest.raises(ValueError, match="parents must come first"):
+        check_parents([-1, 2, 0], 4)
+    with pytest.raises(ValueError, match="model has 2 parts"):
+        check_parents([-1, 0, 0], 2)
+    with pytest.raises(ValueError, match="empty"):
+        check_parents([], 2)
+
+
+def _lbs(rest, w, rot, trans):
+    """rest (N,3), w (N,Q), rot (B,Q,3,3), trans (B,Q,3) in v ↦ R v + T form → (B,N,3)."""
+    return torch.einsum("nq,bqij,nj->bni", w, rot, rest) + torch.einsum("nq,bqi->bni", w, trans)
+
+
+@pytest.mark.parametrize("segments", [1, 2])
+def test_lbs_fit_beats_kabsch_on_soft_weights_and_equals_it_on_hard_ones(segments):
+    rng = np.random.default_rng(3)
+    lev = _packed(segments)
+    rest = lev.rest.double()
+    P = 4
+    # smooth soft weights along the tube's height (like skinning), per segment the same
+    y = rest[:, 1:2]
+    centres = torch.linspace(-0.4, 0.4, P, dtype=torch.float64)[None]
+    w = torch.softmax(-((y - centres) ** 2) / 0.02, dim=1)
+    Q = segments * P
+    rot = torch.as_tensor(Rotation.random(2 * Q, random_state=rng).as_matrix().reshape(2, Q, 3, 3) * 1.0)
+    # moderate rotations: blend the random ones towards identity
+    rot = torch.as_tensor(np.stack([Rotation.from_rotvec(0.5 * Rotation.from_matrix(r).as_rotvec()).as_matrix()
+                                    for r in rot.reshape(-1, 3, 3).numpy()]).reshape(2, Q, 3, 3))
+    trans = torch.as_tensor(rng.normal(scale=0.1, size=(2, Q, 3)))
+    ws = lev.segment_weights(w)
+    posed = _lbs(rest, ws, rot, trans)
+
+    def recon(r, c_rest, c_posed):
+        r = r.reshape(2, Q, 3, 3)
+        t = c_posed.reshape(2, Q, 3) - (r @ c_rest.reshape(Q, 3, 1))[..., 0]
+        return _lbs(rest, ws, r, t)
+
+    k_err = (recon(*weighted_kabsch(rest, posed, w, lev)) - posed).norm(dim=-1).mean()
+    fit = lbs_fit(rest, posed, w, lev, ridge=1e-6)
+    f_err = (recon(*fit) - posed).norm(dim=-1).mean()
+    assert f_err < 0.2 * k_err, (float(f_err), float(k_err))
+    dets = torch.linalg.det(fit[0])
+    torch.testing.assert_close(dets, torch.ones_like(dets), atol=1e-9, rtol=0)
+    # hard (one-hot) weights: every part is a rigid piece, both fits are exact
+    hard = torch.nn.functional.one_hot(w.argmax(1), P).double()
+    posed_h = _lbs(rest, lev.segment_weights(hard), rot, trans)
+    for fitter in (weighted_kabsch, lambda *a: lbs_fit(*a, ridge=1e-6)):
+        r, c0, c1 = fitter(rest, posed_h, hard, lev)
+        torch.testing.assert_close(r.reshape(2, Q, 3, 3), rot, atol=1e-6, rtol=0)
