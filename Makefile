@@ -55,12 +55,15 @@ data: env
 testsets: data
 	$(BIN)/hmc-usd data export-testset -o .cache/testsets
 
-# Trains the default model (about 100 min on 2 CPU cores; resumable with the same command).
+# Trains the default model in two stages (about 60 + 35 min on 2 CPU cores; resumable with the
+# same command): stage 1 with the decoders' own translations, stage 2 fine-tunes it with the
+# FK translations / hip root travel / joint LBS fit of the source motion (configs/README.md).
 train: data
 	$(BIN)/hmc-usd train --config configs/hmc_default.json --out runs/hmc_default --resume
+	$(BIN)/hmc-usd train --config configs/hmc_fk.json --out runs/hmc_fk --init runs/hmc_default/best.pt --resume
 
 # Reproduces the Quality section of BENCHMARKS.md (PMD tables, JSON, figure).
-EVAL_METHODS ?= hmc,hmc:checkpoint=runs/single_level/best.pt,nn-transfer,rest-pose
+EVAL_METHODS ?= hmc,hmc:checkpoint=runs/single_level_fk/best.pt,hmc:checkpoint=runs/hmc_default/best.pt,nn-transfer,rest-pose
 eval: env
 	$(BIN)/hmc-usd eval --methods "$(EVAL_METHODS)" --sets real,human,stylized \
 		--cases .cache/testsets/human --cases .cache/testsets/stylized \

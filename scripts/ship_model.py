@@ -1,6 +1,10 @@
 """Package a training run's best checkpoint as the shipped default model.
 
     python scripts/ship_model.py runs/hmc_default [--eval benchmarks/quality.json]
+    python scripts/ship_model.py runs/hmc_fk --base runs/hmc_default --base-command "..." --command "..."
+
+``--base``: the run was fine-tuned (``hmc-usd train --init``) from that run's
+best checkpoint; the card then records both stages.
 
 Writes ``hmc_usd/model/weights/hmc_default.pt`` (weights only, no optimizer
 state), ``hmc_default.json`` (its SHA-256 and how it was trained) and
@@ -28,6 +32,8 @@ def main() -> int:
     ap.add_argument("--checkpoint", default="best.pt")
     ap.add_argument("--eval", type=Path, default=None, help="hmc-usd eval JSON to quote test PMD from")
     ap.add_argument("--command", default=None, help="how the run was started (recorded)")
+    ap.add_argument("--base", type=Path, default=None, help="the run this one was fine-tuned from")
+    ap.add_argument("--base-command", default=None, help="how the base run was started (recorded)")
     args = ap.parse_args()
 
     payload = read_checkpoint(args.run / args.checkpoint)
@@ -57,6 +63,27 @@ def main() -> int:
         "torch": meta.get("torch"),
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
     }
+    base_lines = ""
+    if args.base:
+        base_last = read_checkpoint(args.base / "last.pt")
+        base_best = read_checkpoint(args.base / "best.pt")
+        base_cfg = json.loads((args.base / "config.json").read_text())
+        record["base"] = {
+            "run": str(args.base), "command": args.base_command or f"hmc-usd train --out {args.base}",
+            "train_config": base_cfg, "best_step": base_best["meta"].get("step"),
+            "best_val_pmd": base_best["meta"].get("val_pmd"), "final_step": base_last["meta"].get("step"),
+            "train_seconds": base_last["meta"].get("seconds"),
+        }
+        b = record["base"]
+        base_rows = list(csv.DictReader(open(args.base / "val.csv")))
+        base_lines = (
+            f"- **Base training** (stage 1): `{b['command']}`; config `{json.dumps(base_cfg)}`.\n"
+            f"  {b['final_step']} steps, {float(b['train_seconds'] or 0) / 60:.0f} min; best validation checkpoint at "
+            f"step {b['best_step']} ({100 * float(b['best_val_pmd']):.2f} ×10⁻² with that run's settings), "
+            "which stage 2 starts from.\n"
+            "  Stage-1 validation PMD by step: "
+            + ", ".join(f"{r['step']}: {100 * float(r['val_pmd']):.2f}" for r in base_rows[::2]) + ".\n"
+        )
     (WEIGHTS / "hmc_default.json").write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
 
     quality = ""
@@ -82,7 +109,7 @@ The default weights of `hmc-usd retarget --method hmc` (the CLI's and API's defa
   accessories) at ~2,500 working vertices, posed with CMU motion clips (train clips only),
   random poses within joint limits, mirroring; paired / self / unpaired (cycle) samples.
   See `hmc_usd/data/README.md`.
-- **Training**: `{record['command']}`; config `{json.dumps(train_cfg)}`.
+{base_lines}- **{"Fine-tuning (stage 2)" if args.base else "Training"}**: `{record['command']}`; config `{json.dumps(train_cfg)}`.
   {record['final_step']} steps, {float(record['train_seconds'] or 0) / 60:.0f} min of training on a
   2-core CPU ({record['machine']}, torch {record['torch']}, 1 thread). Best validation
   checkpoint at step {record['best_step']}.

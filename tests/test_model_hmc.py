@@ -160,9 +160,20 @@ def test_fk_and_hip_travel_keep_reconstruction_exact(K):
     with torch.no_grad():
         ref = base(src, poses, src).levels[0].vertices
         for cfg in (dict(root_travel="hip"), dict(translation="fk", part_parents=TREE),
-                    dict(translation="fk", part_parents=TREE, root_travel="hip", source_fit="kabsch")):
+                    dict(translation="fk", part_parents=TREE, root_travel="hip")):
             got = _with(base, **cfg)(src, poses, src).levels[0].vertices
             torch.testing.assert_close(got, ref, atol=1e-5, rtol=0)
+        # the same with the joint LBS fit of the source motion, which reconstructs better than Kabsch
+        ref_lbs = _with(base, source_fit="lbs")(src, poses, src).levels[0].vertices
+        got = _with(base, source_fit="lbs", translation="fk", part_parents=TREE, root_travel="hip")(src, poses, src)
+        torch.testing.assert_close(got.levels[0].vertices, ref_lbs, atol=1e-5, rtol=0)
+    # zero-init decoder: the output is the source fit's own LBS, never worse than Kabsch's (an untrained
+    # predictor's blended parts fall back to it; peaked ones fit better, see test_model_kinematics)
+    untrained = HMC(HMCConfig(levels=K, **TINY)).eval()
+    with torch.no_grad():
+        errs = {f: float((_with(untrained, source_fit=f)(src, poses, src).levels[0].vertices - poses).norm(dim=-1).mean())
+                for f in ("kabsch", "lbs")}
+    assert errs["lbs"] <= errs["kabsch"] + 1e-6, errs
 
 
 @pytest.mark.parametrize("cfg", [dict(root_travel="hip"), dict(root_travel="hip", translation="fk", part_parents=TREE)])
@@ -175,8 +186,19 @@ def test_hip_travel_scales_root_motion_by_the_root_heights(cfg):
     with torch.no_grad():
         se, te = model.encode(src), model.encode(tgt)
         out = model.retarget(se, (src[0].rest + shift)[None], te)
-    rho = float(te.root_height[0] / se.root_height[0])
+    # ρ from scratch: the root's height above the lowest vertex, on each rest mesh at the coarsest level
+    def root_height(levels, enc):
+        lev, w = levels[-1], enc.weights[-1]
+        if cfg.get("translation") == "fk":
+            kids = [j for j, p in enumerate(TREE) if p == 0]
+            pts = [(w[:, j] * w[:, 0]) @ lev.rest / (w[:, j] * w[:, 0]).sum() for j in kids]
+            top = torch.stack(pts).mean(0)
+        else:
+            top = w[:, 0] @ lev.rest / w[:, 0].sum()
+        return float(top[1] - lev.rest[:, 1].min())
+    rho = root_height(tgt, te) / root_height(src, se)
     assert abs(rho - 1.0) > 0.05  # the toy pair differs in proportions
+    assert float(te.root_height[0] / se.root_height[0]) == pytest.approx(rho, rel=1e-4)
     torch.testing.assert_close(out.levels[0].vertices[0], tgt[0].rest + rho * shift, atol=1e-4, rtol=0)
 
 
@@ -211,6 +233,8 @@ def test_translation_settings_are_validated():
         HMC(HMCConfig(translation="kinematic", **TINY))
     with pytest.raises(ValueError, match="root_travel must be"):
         HMC(HMCConfig(root_travel="feet", **TINY))
+    with pytest.raises(ValueError, match="source_fit must be"):
+        HMC(HMCConfig(source_fit="svd", **TINY))
     with pytest.raises(ValueError, match="parents must come first"):
         HMC(HMCConfig(translation="fk", part_parents=(0, -1), **TINY))
     cfg = HMCConfig(translation="fk", part_parents=TREE, **TINY)

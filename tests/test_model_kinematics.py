@@ -39,6 +39,11 @@ def test_joint_points_match_a_loop():
                 np.testing.assert_allclose(q[s, j].numpy(), (ov[:, None] * v).sum(0) / ov.sum(), atol=1e-9)
         kids = [j for j, p in enumerate(PARENTS) if p == 0]
         np.testing.assert_allclose(q[s, 0].numpy(), q[s, kids].mean(0).numpy(), atol=1e-12)
+    # parts that never overlap their parent: the joint falls back to the mean of the two centroids
+    hard = torch.nn.functional.one_hot(torch.arange(len(rest)) % 6, 6).double()
+    q = joint_points(rest, hard, lev, PARENTS)
+    cent = (lev.segment_weights(hard).T @ rest / lev.segment_weights(hard).sum(0)[:, None]).reshape(2, 6, 3)
+    torch.testing.assert_close(q[:, 1], 0.5 * (cent[:, 1] + cent[:, 0]), atol=1e-6, rtol=0)
 
 
 def _fk_loop(rot, cent, joints, parents, travel):
@@ -135,6 +140,66 @@ def test_lbs_fit_beats_kabsch_on_soft_weights_and_equals_it_on_hard_ones(segment
     # hard (one-hot) weights: every part is a rigid piece, both fits are exact
     hard = torch.nn.functional.one_hot(w.argmax(1), P).double()
     posed_h = _lbs(rest, lev.segment_weights(hard), rot, trans)
-    for fitter in (weighted_kabsch, lambda *a: lbs_fit(*a, ridge=1e-6)):
+    hard_c = (lev.segment_weights(hard).T @ rest) / lev.segment_weights(hard).sum(0)[:, None]
+    true_c = (rot @ hard_c[..., None])[..., 0] + trans  # image of each rest centroid
+    for fitter in (weighted_kabsch, lbs_fit):
         r, c0, c1 = fitter(rest, posed_h, hard, lev)
         torch.testing.assert_close(r.reshape(2, Q, 3, 3), rot, atol=1e-6, rtol=0)
+        torch.testing.assert_close(c1.reshape(2, Q, 3), true_c, atol=1e-6, rtol=0)
+
+
+def _soft_case(segments=1, seed=4):
+    rng = np.random.default_rng(seed)
+    lev = _packed(segments)
+    rest = lev.rest.double()
+    centres = torch.linspace(-0.4, 0.4, 4, dtype=torch.float64)[None]
+    w = torch.softmax(-((rest[:, 1:2] - centres) ** 2) / 0.02, dim=1)
+    q = 4 * segments
+    rot = torch.as_tensor(np.stack([Rotation.from_rotvec(v).as_matrix() for v in rng.normal(scale=0.4, size=(q, 3))]))
+    posed = _lbs(rest, lev.segment_weights(w), rot[None], torch.as_tensor(rng.normal(scale=0.1, size=(1, q, 3))))
+    return lev, rest, w, posed
+
+
+def test_lbs_fit_is_origin_free_and_near_exact_at_the_default_ridge():
+    lev, rest, w, posed = _soft_case()
+    r, c0, c1 = lbs_fit(rest, posed, w, lev)
+    shift = torch.tensor([5.0, -3.0, 2.0], dtype=torch.float64)
+    r2, c02, c12 = lbs_fit(rest + shift, posed + shift, w, lev)
+    torch.testing.assert_close(r2, r, atol=1e-8, rtol=0)
+    torch.testing.assert_close(c12 - shift, c1, atol=1e-8, rtol=0)
+    ws = lev.segment_weights(w)
+    t = c1.reshape(1, 4, 3) - (r.reshape(1, 4, 3, 3) @ c0.reshape(4, 3, 1))[..., 0]
+    err = (_lbs(rest, ws, r.reshape(1, 4, 3, 3), t) - posed).norm(dim=-1).mean()
+    assert err < 1e-3 * float(np.ptp(rest[:, 1].numpy()))
+
+
+def test_lbs_fit_of_a_character_does_not_depend_on_its_pack_mates():
+    lev2, rest2, w2, posed2 = _soft_case(segments=2)
+    seg = lev2.seg_id
+    alone = build_levels([toy_character(((10, 9),), radius=0.15)])[0]
+    assert torch.equal(alone.rest.double(), rest2[seg == 0])
+    r_pack, _, c_pack = lbs_fit(rest2, posed2, w2, lev2)
+    r_one, _, c_one = lbs_fit(rest2[seg == 0], posed2[:, seg == 0], w2[seg == 0], alone)
+    torch.testing.assert_close(r_pack[:, :1], r_one, atol=1e-8, rtol=0)
+    torch.testing.assert_close(c_pack[:, :1], c_one, atol=1e-8, rtol=0)
+
+
+def test_lbs_fit_falls_back_to_kabsch_where_parts_blend_too_much():
+    lev, rest, w, posed = _soft_case()
+    flat = torch.full_like(w, 0.25) + 0.01 * w  # every vertex in every part about equally
+    r, c0, c1 = lbs_fit(rest, posed, flat / flat.sum(1, keepdim=True), lev)
+    rk, _, ck = weighted_kabsch(rest, posed, flat / flat.sum(1, keepdim=True), lev)
+    ws = lev.segment_weights(flat / flat.sum(1, keepdim=True))
+
+    def err(rot, cen):
+        t = cen.reshape(1, 4, 3) - (rot.reshape(1, 4, 3, 3) @ c0.reshape(4, 3, 1))[..., 0]
+        return float((_lbs(rest, ws, rot.reshape(1, 4, 3, 3), t) - posed).norm(dim=-1).mean())
+    assert err(r, c1) <= err(rk, ck) + 1e-12
+
+
+def test_lbs_fit_leaves_empty_parts_at_kabsch():
+    lev, rest, w, posed = _soft_case()
+    w = torch.cat([w, torch.zeros(len(w), 1, dtype=w.dtype)], dim=1)  # a fifth part nobody uses
+    r, c0, c1 = lbs_fit(rest, posed, w, lev)
+    assert torch.isfinite(r).all() and torch.isfinite(c1).all()
+    torch.testing.assert_close(r[0, 0, 4], torch.eye(3, dtype=r.dtype), atol=0, rtol=0)

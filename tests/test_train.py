@@ -99,3 +99,21 @@ def test_train_budget_stops_and_init_loads_weights(tmp_path):
         train(TrainConfig(model=other, steps=1), tmp_path / "c", dataset=data, val_set=val, progress=False,
               init=tmp_path / "a" / "last.pt")
 
+
+def test_init_accepts_other_weightless_settings_only(tmp_path):
+    """Fine-tuning may switch translation / root travel / source fit (no weights), nothing else."""
+    data = ToySamples(kinds=("paired",))
+    val = [data.sample(np.random.default_rng(5), "paired")]
+    train(TrainConfig(model=TINY, steps=1, batch=1, val_every=1, checkpoint_every=1, warmup=1), tmp_path / "a",
+          dataset=data, val_set=val, progress=False)
+    old, _ = load_model(tmp_path / "a" / "last.pt")
+    new = dict(TINY, translation="fk", part_parents=[-1, 0, 1, 0], root_travel="hip", source_fit="lbs")
+    train(TrainConfig(model=new, steps=1, batch=1, val_every=1, checkpoint_every=1, warmup=1, lr=0.0),
+          tmp_path / "b", dataset=data, val_set=val, progress=False, init=tmp_path / "a" / "last.pt")
+    tuned, _ = load_model(tmp_path / "b" / "last.pt")
+    assert tuned.config.translation == "fk" and tuned.config.part_parents == (-1, 0, 1, 0)
+    for (name, a), (_, b) in zip(old.state_dict().items(), tuned.state_dict().items()):
+        torch.testing.assert_close(a, b, atol=0, rtol=0, msg=name)  # lr 0: the weights came through unchanged
+    with pytest.raises(ValueError, match="model config differs"):
+        train(TrainConfig(model=dict(new, hidden=8), steps=1), tmp_path / "c", dataset=data, val_set=val,
+              progress=False, init=tmp_path / "a" / "last.pt")

@@ -74,7 +74,7 @@ def collect_tasks(sets, data_root=None, case_dirs=(), kinds=KINDS, frames=None):
             continue  # given explicitly with --cases
         if s in ("real", "real-height"):
             opts = dict(kinds=kinds, frames=frames) if s == "real" else dict(
-                kinds=("ret",), frames=frames, root_scale="height", set_name=s)
+                kinds=[k for k in kinds if k == "ret"], frames=frames, root_scale="height", set_name=s)
             found = real_tasks(data_root, **opts) if data_root else []
             if not found:
                 notes.append(f"set '{s}' skipped: no characters under {data_root and data_root / 'real'}")

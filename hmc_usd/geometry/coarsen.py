@@ -203,7 +203,7 @@ def working_mesh(mesh: TriMesh, target_vertices: int = 5000, snap: bool = False,
     snap : bool
         Move working vertices onto the full surface (their nearest point).
     densify : bool
-        A mesh with fewer than half ``target_vertices`` is midpoint-subdivided
+        A mesh with at most a quarter of ``target_vertices`` is midpoint-subdivided
         (flat, so the surface is unchanged and every original vertex stays a
         working vertex) until one more round would pass ``target_vertices``.
         A low-poly mesh then has about the vertex density the model was trained on.

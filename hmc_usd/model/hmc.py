@@ -301,7 +301,9 @@ class HMC(nn.Module):
             r_s, t_s, feat_s = lay.source_motion(source.levels[k], poses[k], ws)
             r, t = lay.decode(code_pose - source.rest_codes[k], target.rest_codes[k], r_s, t_s, feat_s)
             if cfg.translation == "fk":
-                d = pivot_displacement(r_s, source.centroids[k], source.centroids[k] + t_s, source.joints[k], root)
+                # a measurement of the source, like t_s: no gradient into the source skinning
+                c_s, q_s = source.centroids[k].detach(), source.joints[k].detach()
+                d = pivot_displacement(r_s, c_s, c_s + t_s, q_s, root)
                 scaled = d if rho is None else d * rho[None, :, None]
                 # Forward kinematics of the same rotations through each character's own joints; the
                 # difference is what the proportions change (zero when S = T, so rec. stays exact).

@@ -116,22 +116,27 @@ def _nearest_rotation(a: torch.Tensor) -> torch.Tensor:
 
 
 def lbs_fit(rest: torch.Tensor, posed: torch.Tensor, weights: torch.Tensor, level: GraphLevel,
-            ridge: float = 1e-3, eps: float = 1e-8):
+            ridge: float = 1e-4, eps: float = 1e-8):
     """Rigid part motions that best reproduce ``posed`` by LBS with ``weights``, fitted jointly.
 
     Weighted Kabsch fits every part on its own, as if it were a rigid piece;
     where soft weights blend parts, its LBS reconstruction is off by up to a
-    few ×10⁻³ of the height.  Here all parts are fitted together:
+    few ×10⁻³ of the height.  Here all parts are fitted together, each part's
+    map written about its own rest centroid, ``v ↦ A_j (v − c̄_j) + b_j``:
 
-    1. affine least squares ``min Σ_i |Σ_j w_ij (A_j v̄_i + b_j) − v_i|²``,
-       ridge-regularised towards the Kabsch solution (weight ``ridge`` × part mass,
-       so parts with little weight stay near Kabsch);
+    1. affine least squares ``min Σ_i |Σ_j w_ij (A_j (v̄_i − c̄_j) + b_j) − v_i|²``,
+       ridge-regularised towards the Kabsch solution ``(R_j, c_j)``; every
+       unknown's ridge is ``ridge`` × its own normal-equation diagonal, so the
+       fit does not depend on where the origin is or on which characters are
+       packed together;
     2. each ``A_j`` → its nearest proper rotation ``R_j``;
-    3. translations re-fitted jointly for those rotations (same ridge).
+    3. the ``b_j`` re-fitted jointly for those rotations (same ridge, towards step 1's);
+    4. a character whose result reconstructs the batch worse than Kabsch's (parts so
+       blended that step 2 breaks the fit) gets Kabsch's.
 
-    Same arguments and returns as :func:`weighted_kabsch` (``t = c_posed − c_rest``;
-    ``c_posed`` is the fitted motion's image of the rest centroid).  float64 inside;
-    use under ``torch.no_grad()``.
+    Same arguments and returns as :func:`weighted_kabsch` (``t = c_posed − c_rest``,
+    ``c_posed = b_j``).  Parts without weight keep Kabsch's answer (identity).
+    float64 inside; use under ``torch.no_grad()``.
     """
     dtype = rest.dtype
     r_k, c_rest, c_posed = weighted_kabsch(rest, posed, weights, level, eps)
@@ -140,27 +145,38 @@ def lbs_fit(rest: torch.Tensor, posed: torch.Tensor, weights: torch.Tensor, leve
     q = s * p
     rest64, posed64 = rest.double(), posed.double()
     ws = level.segment_weights(weights.double())  # (N, Q)
-    mass = ws.sum(0)
+    empty = ws.sum(0) <= eps  # (Q,)
     r0 = r_k.reshape(b, q, 3, 3).double()
     c0 = c_rest.reshape(q, 3).double()
-    t0 = c_posed.reshape(b, q, 3).double() - (r0 @ c0[:, :, None])[..., 0]  # v ↦ R v + T form
-    rel = mass / mass.mean().clamp_min(eps)
-    # 1. affine fit: unknowns X (4Q, 3) with rows [A_jᵀ; b_jᵀ] per part
-    hom = torch.cat([rest64, torch.ones(n, 1, dtype=rest64.dtype)], dim=1)  # (N, 4)
-    phi = (ws[:, :, None] * hom[:, None, :]).reshape(n, 4 * q)
+    b0 = c_posed.reshape(b, q, 3).double()
+    # 1. affine fit; unknowns X (4Q, 3): rows [A_jᵀ; b_jᵀ] per part
+    rel = rest64[:, None, :] - c0[None]  # (N, Q, 3) v̄_i − c̄_j
+    phi = torch.cat([ws[:, :, None] * rel, ws[:, :, None]], dim=2).reshape(n, 4 * q)
     gram = phi.T @ phi
-    reg = (ridge * rel + 1e-9) * gram.diagonal().mean()
-    reg = reg.repeat_interleave(4)
-    x0 = torch.cat([r0, t0[..., None]], dim=-1).transpose(-1, -2).reshape(b, 4 * q, 3)
+    diag = gram.diagonal()
+    reg = ridge * diag + 1e-12 * diag.mean()
+    x0 = torch.cat([r0, b0[..., None]], dim=-1).transpose(-1, -2).reshape(b, 4 * q, 3)
     x = torch.linalg.solve(gram + torch.diag(reg), phi.T @ posed64 + reg[None, :, None] * x0)
-    affine = x.reshape(b, q, 4, 3).transpose(-1, -2)  # (B, Q, 3, 4)
-    # 2. rotations; parts without weight keep Kabsch's (identity)
-    r = _nearest_rotation(affine[..., :3])
-    r = torch.where((mass <= eps).view(1, q, 1, 1), r0, r)
-    # 3. translations for those rotations
-    resid = posed64 - torch.einsum("nq,bqij,nj->bni", ws, r, rest64)
+    affine = x.reshape(b, q, 4, 3).transpose(-1, -2)  # (B, Q, 3, 4) = [A_j | b_j]
+    # 2. rotations
+    r = torch.where(empty.view(1, q, 1, 1), r0, _nearest_rotation(affine[..., :3]))
+    # 3. centroid images for those rotations
+    resid = posed64 - torch.einsum("nq,bqij,nqj->bni", ws, r, rel)
     gram_t = ws.T @ ws
-    reg_t = (ridge * rel + 1e-9) * gram_t.diagonal().mean()
-    t = torch.linalg.solve(gram_t + torch.diag(reg_t), ws.T @ resid + reg_t[None, :, None] * t0)
-    c_fit = (r @ c0[:, :, None])[..., 0] + t
-    return (r.reshape(b, s, p, 3, 3).to(dtype), c_rest, c_fit.reshape(b, s, p, 3).to(dtype))
+    reg_t = ridge * gram_t.diagonal() + 1e-12 * gram_t.diagonal().mean()
+    b1 = affine[..., 3]
+    bj = torch.linalg.solve(gram_t + torch.diag(reg_t), ws.T @ resid + reg_t[None, :, None] * b1)
+    bj = torch.where(empty.view(1, q, 1), b0, bj)
+    # Where parts blend so much that the affine maps are far from rigid (e.g. an untrained
+    # skinning predictor), their nearest rotations can fit worse than Kabsch: keep whichever
+    # reconstructs a character better over the whole batch of frames.
+    def recon_error(rot, cen):
+        v = torch.einsum("nq,bqij,nqj->bni", ws, rot, rel) + torch.einsum("nq,bqi->bni", ws, cen)
+        e = (v - posed64).norm(dim=-1)  # (B, N)
+        return torch.einsum("bn,ns->s", e, ws.reshape(n, s, p).sum(2))  # per segment
+    worse = recon_error(r, bj) > recon_error(r0, b0)  # (S,)
+    if bool(worse.any()):
+        seg = worse.repeat_interleave(p)  # (Q,)
+        r = torch.where(seg.view(1, q, 1, 1), r0, r)
+        bj = torch.where(seg.view(1, q, 1), b0, bj)
+    return (r.reshape(b, s, p, 3, 3).to(dtype), c_rest, bj.reshape(b, s, p, 3).to(dtype))
