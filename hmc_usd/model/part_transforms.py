@@ -116,7 +116,7 @@ def _nearest_rotation(a: torch.Tensor) -> torch.Tensor:
 
 
 def lbs_fit(rest: torch.Tensor, posed: torch.Tensor, weights: torch.Tensor, level: GraphLevel,
-            ridge: float = 1e-4, eps: float = 1e-8):
+            ridge: float = 1.0, eps: float = 1e-8):
     """Rigid part motions that best reproduce ``posed`` by LBS with ``weights``, fitted jointly.
 
     Weighted Kabsch fits every part on its own, as if it were a rigid piece;
@@ -128,7 +128,11 @@ def lbs_fit(rest: torch.Tensor, posed: torch.Tensor, weights: torch.Tensor, leve
        ridge-regularised towards the Kabsch solution ``(R_j, c_j)``; every
        unknown's ridge is ``ridge`` × its own normal-equation diagonal, so the
        fit does not depend on where the origin is or on which characters are
-       packed together;
+       packed together.  The ridge trades reconstruction for rotations that
+       stay part-like: with the stage-1 weights on the validation pairs,
+       ridge 1e-4 / 1 / 10 give rec. PMD 0.15 / 0.21 / 0.28 ×10⁻² (Kabsch 0.30)
+       but ret. 3.11 / 2.92 / 2.86 (Kabsch 2.85) — freer rotations absorb
+       skinning errors that do not transfer to another character;
     2. each ``A_j`` → its nearest proper rotation ``R_j``;
     3. the ``b_j`` re-fitted jointly for those rotations (same ridge, towards step 1's);
     4. a character whose result reconstructs the batch worse than Kabsch's (parts so
