@@ -65,7 +65,7 @@ train: data
 # Reproduces the Quality section of BENCHMARKS.md (PMD tables, JSON, figure).
 EVAL_METHODS ?= hmc,hmc:checkpoint=runs/single_level_fk/best.pt,hmc:checkpoint=runs/hmc_default/best.pt,nn-transfer,rest-pose
 eval: env
-	$(BIN)/hmc-usd eval --methods "$(EVAL_METHODS)" --sets real,human,stylized \
+	$(BIN)/hmc-usd eval --methods "$(EVAL_METHODS)" --sets real,human,stylized,real-height \
 		--cases .cache/testsets/human --cases .cache/testsets/stylized \
 		--json benchmarks/quality.json --figure benchmarks/quality.png --update-benchmarks
 

@@ -1,6 +1,6 @@
 """Where a model's error comes from: skinning, part rotations or part translations.
 
-    python benchmarks/error_decomposition.py [CHECKPOINT ...] [--samples 24] [--write]
+    python benchmarks/error_decomposition.py [CHECKPOINT | default ...] [--samples 24] [--write]
 
 On the fixed validation pairs that ``hmc-usd train`` reports (the val split,
 paired samples, seed 1234), each checkpoint's level-0 output is compared with
@@ -81,16 +81,18 @@ def decompose(model, bank, samples) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("checkpoints", nargs="*", help="checkpoints (default: the shipped model)")
+    ap.add_argument("checkpoints", nargs="*", help="checkpoints; 'default' = the shipped model (the default)")
     ap.add_argument("--samples", type=int, default=24)
     ap.add_argument("--write", action="store_true", help="update BENCHMARKS.md")
+    ap.add_argument("--note", action="append", default=[], help="a line under the table (repeatable)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     from hmc_usd.data.dataset import RetargetSamples
 
     rows, val = [], None
     for path in args.checkpoints or [None]:
-        model, meta = load_model(path) if path else load_default()
+        shipped = path in (None, "default")
+        model, meta = load_default() if shipped else load_model(path)
         model.eval()
         if val is None:
             cfg = TrainConfig.from_dict(meta["train_config"])
@@ -99,16 +101,16 @@ def main(argv=None) -> int:
                                  target_vertices=cfg.working_vertices)
             val = (ds.bank, ds.fixed(args.samples))
         res = decompose(model, *val)
-        name = path or "shipped (hmc_default)"
+        name = "shipped (hmc_default)" if shipped else path
         rows.append((name, res))
         print(name, " ".join(f"{k}: {100 * v:.2f}" for k, v in res.items()))
     lines = ["## Error decomposition", "",
-             f"`{' '.join(['python benchmarks/error_decomposition.py', *args.checkpoints])}`"
+             f"`{' '.join(['python benchmarks/error_decomposition.py', *args.checkpoints])}` "
              f"— PMD ×10⁻² on the {args.samples} fixed validation pairs, level 0, each model's own rig; one",
              "factor at a time is replaced by the ground truth (see the script's docstring).", "",
-             "| model | " + " | ".join(VARIANTS) + " |", "|---|" + "---:|" * len(VARIANTS)]
+             "| checkpoint | " + " | ".join(VARIANTS) + " |", "|---|" + "---:|" * len(VARIANTS)]
     lines += [f"| {n} | " + " | ".join(f"{100 * r[v]:.2f}" for v in VARIANTS) + " |" for n, r in rows]
-    text = "\n".join(lines) + "\n"
+    text = "\n".join(lines) + "\n" + "".join(f"\n{n}\n" for n in args.note)
     if args.write:
         replace_section(REPO / "BENCHMARKS.md", "Error decomposition", text)
     return 0

@@ -124,6 +124,10 @@ The default weights of `hmc-usd retarget --method hmc` (the CLI's and API's defa
 Trained only on humanoids (Anny bodies and their stylized variants) in CMU motions, on a
 CPU budget of about two hours — far less than the paper's 125k GPU iterations. Expect it to
 be weaker on non-humanoid characters; compare with `--method nn-transfer` on your own shots.
+Part translations come from forward kinematics over the training rig's humanoid joint tree
+(`part_parents`); for a character whose parts cannot follow that tree, the method option
+`translation="decoder"` (Python: `HMCMethod(translation="decoder")`, eval: `hmc:translation=decoder`)
+falls back to the stage-1 behaviour.
 """
     (WEIGHTS / "MODEL_CARD.md").write_text(card)
     print(json.dumps({"sha256": digest, "size_mb": size_mb, "best_val_pmd": meta.get("val_pmd")}))

@@ -101,3 +101,26 @@ def test_shipped_default_model_loads_offline_and_is_the_default_method():
     assert DEFAULT_METHOD == "hmc"
     method = get_method()
     assert method.name == "hmc" and method.describe()["modelChecksum"] == info["sha256"]
+
+
+def test_weightless_settings_can_be_overridden_per_call(tmp_path):
+    from hmc_usd.methods.hmc import HMCMethod
+
+    torch.manual_seed(1)
+    model = HMC(HMCConfig(levels=0, parts=6, code_dim=16, widths=(16, 16, 16), hidden=32, decoder_hidden=32,
+                          part_embed=4, translation="fk", part_parents=(-1, 0, 1, 0, 3), root_travel="hip"))
+    path = tmp_path / "fk.pt"
+    save_checkpoint(path, model, meta={"working_vertices": 300, "ratio": 0.6, "eps": 0.01, "name": "fk"})
+    s_rest, s_faces = _character(3)
+    t_rest, t_faces = _character(3, (0.5, 1.6, 0.3))
+    rng = np.random.default_rng(0)
+    frames = s_rest[None] + [0.3, 0.0, 0.0] + 0.02 * rng.normal(size=(3,) + s_rest.shape)
+    fk = HMCMethod(checkpoint=str(path))
+    plain = HMCMethod(checkpoint=str(path), translation="decoder", root_travel="copy")
+    assert (fk.describe()["translation"], plain.describe()["translation"]) == ("fk", "decoder")
+    assert plain.describe()["rootTravel"] == "copy"
+    a = fk.retarget(s_rest, s_faces, frames, t_rest, t_faces).points
+    b = plain.retarget(s_rest, s_faces, frames, t_rest, t_faces).points
+    assert np.abs(a - b).max() > 1e-4  # the settings reach the model
+    with pytest.raises(BadInputError, match="translation must be"):
+        HMCMethod(checkpoint=str(path), translation="ik")

@@ -277,7 +277,13 @@ def quality_section(records, notes, command: str, methods=None, figure=None) -> 
         "",
         "Real-set ground truth for ret. (CesiumMan ↔ RiggedFigure) is the target's own skeleton posed by "
         "world-space rotation transfer relative to the bind pose, skinned with its own weights: "
-        "good to about 2 % of height, so ret. PMDs below ~2 ×10⁻² there are within the ground truth's own error.",
+        "good to about 2 % of height, so ret. PMDs below ~2 ×10⁻² there are within the ground truth's own error. "
+        "Its root travel is scaled by the hip-height ratio, as in the training data and the human / stylized "
+        "ground truth; `real-height` is the same ret. tasks with the older total-height scaling.",
+        "",
+        "Methods: `hmc` is the shipped model; `hmc:checkpoint=PATH` is the same method with other weights "
+        "(`runs/single_level_fk`: the single-level model trained the same way; `runs/hmc_default`: the shipped "
+        "network's stage-1 weights with their stage-1 settings: decoder translations, copied root travel).",
         "",
     ]
     if figure:

@@ -18,6 +18,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
+from ..errors import BadInputError
 from ..geometry.normalize import Normalization
 from ..structures import MethodOutput
 from .base import Method
@@ -49,6 +50,10 @@ class HMCMethod(Method):
         Frames per batched forward pass.
     influences : int
         Handles kept per vertex in the final full-resolution LBS.
+    translation, root_travel : str, optional
+        Override the checkpoint's weightless settings (see :class:`~hmc_usd.model.hmc.HMCConfig`),
+        e.g. ``translation="decoder"`` for a character whose parts do not follow the training
+        rig's joint tree (the shipped model uses ``"fk"`` and ``"hip"``).
     densify : bool
         Subdivide meshes with under a quarter of ``working_vertices`` (flat
         midpoint rounds, surface unchanged) so a low-poly character reaches
@@ -59,7 +64,7 @@ class HMCMethod(Method):
     name = "hmc"
 
     def __init__(self, checkpoint: str | None = None, working_vertices: int | None = None, chunk: int = 32,
-                 influences: int = 8, densify=True):
+                 influences: int = 8, densify=True, translation: str | None = None, root_travel: str | None = None):
         from ..model.checkpoint import load_default, load_model
 
         if checkpoint:
@@ -71,6 +76,17 @@ class HMCMethod(Method):
         self.chunk = int(chunk)
         self.influences = int(influences)
         self.densify = str(densify).lower() in ("1", "true", "yes") if isinstance(densify, str) else bool(densify)
+        if translation is not None or root_travel is not None:
+            from ..model.hmc import HMC, HMCConfig
+
+            cfg = self.model.config.to_dict()
+            cfg.update({k: v for k, v in (("translation", translation), ("root_travel", root_travel)) if v is not None})
+            try:
+                model = HMC(HMCConfig.from_dict(cfg))
+            except ValueError as exc:
+                raise BadInputError(f"hmc: {exc}") from None
+            model.load_state_dict(self.model.state_dict())
+            self.model = model.eval()
 
     def describe(self) -> dict:
         cfg = self.model.config
@@ -80,6 +96,8 @@ class HMCMethod(Method):
             "modelName": self.meta.get("name", self.checkpoint or "hmc_default"),
             "levels": int(cfg.levels),
             "parts": int(cfg.parts),
+            "translation": str(cfg.translation),
+            "rootTravel": str(cfg.root_travel),
             "workingVertices": self.working_vertices,
             "densify": self.densify,
         }

@@ -1,0 +1,87 @@
+"""Validation PMD of checkpoints under other weightless model settings (no training).
+
+    python benchmarks/val_settings.py runs/hmc_default/best.pt runs/ablation_wo_hr/best.pt \
+        --set translation=fk --set root_travel=hip --set part_parents=rig
+
+The weightless settings (``hmc_usd.model.train.WEIGHTLESS``: translation,
+root_travel, part_parents, source_fit) change what the network's outputs are
+turned into, not the network, so a checkpoint trained under one setting can
+be scored under another.  ``part_parents=rig`` is the training rig's joint
+tree (the one the joint cross-entropy pins the parts to).  Prints the same
+number ``hmc-usd train`` logs: level-0 PMD ×10⁻² on the fixed validation pairs,
+plus the reconstruction (S → S) PMD on the sources of the first 12 of them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from hmc_usd.model.checkpoint import read_checkpoint  # noqa: E402
+from hmc_usd.model.hmc import HMC, HMCConfig  # noqa: E402
+from hmc_usd.model.train import WEIGHTLESS, TrainConfig, _levels, validate  # noqa: E402
+
+
+def rig_parents() -> list:
+    from hmc_usd.data.dataset import CharacterBank
+    from hmc_usd.data.splits import characters
+
+    bank = CharacterBank(characters("val", ("human",))[:1], skip_missing=True)
+    return [int(p) for p in bank[bank.names[0]].parents]
+
+
+def load(path, overrides: dict):
+    payload = read_checkpoint(path)
+    config = {**HMCConfig().to_dict(), **payload["config"], **overrides}
+    model = HMC(HMCConfig.from_dict(config))
+    model.load_state_dict(payload["state_dict"])
+    return model.eval(), payload["meta"]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("checkpoints", nargs="+")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help=f"a weightless setting ({', '.join(WEIGHTLESS)})")
+    ap.add_argument("--samples", type=int, default=24)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    overrides = {}
+    for item in args.set:
+        key, value = item.split("=", 1)
+        if key not in WEIGHTLESS:
+            ap.error(f"{key} is not a weightless setting ({', '.join(WEIGHTLESS)})")
+        overrides[key] = rig_parents() if (key, value) == ("part_parents", "rig") else (
+            json.loads(value) if value.startswith("[") else value)
+    from hmc_usd.data.dataset import RetargetSamples
+
+    val = None
+    for path in args.checkpoints:
+        model, meta = load(path, overrides)
+        if val is None:
+            cfg = TrainConfig.from_dict(meta["train_config"])
+            ds = RetargetSamples("val", seed=cfg.seed, kinds=("paired",), kind_weights=(1.0,),
+                                 character_kinds=cfg.character_kinds, poses_per_sample=cfg.poses_per_sample,
+                                 target_vertices=cfg.working_vertices)
+            val = ds.fixed(args.samples)
+        with torch.no_grad():
+            ret = validate(model, ds.bank, val)
+            rec = []
+            for s in val[:12]:
+                lev = _levels(model, ds.bank, s["source"])
+                out = model(lev, s["source_posed"], lev)
+                rec.append(float((out.levels[0].vertices - s["source_posed"]).norm(dim=-1).mean()))
+        print(f"{path} step {meta.get('step')}: val ret. {100 * ret:.2f}  rec. {100 * np.mean(rec):.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
