@@ -119,6 +119,10 @@ def api_child(stage: str, out: str, method: str) -> int:
     return 0
 
 
+#: Extra ``hmc-usd retarget`` arguments (``--weights``), set by main().
+EXTRA_ARGS: list = []
+
+
 def run_once(stage: Path, out: Path, method: str, runner: str = "cli") -> dict:
     """Run ``hmc-usd retarget`` (or the ``api`` child) in a fresh process; wall time, peak RSS, the JSON summary."""
     if runner == "api":
@@ -127,7 +131,7 @@ def run_once(stage: Path, out: Path, method: str, runner: str = "cli") -> dict:
         exe = shutil.which("hmc-usd")
         cmd = ([exe] if exe else [sys.executable, "-m", "hmc_usd.cli.main"]) + [
             "retarget", str(stage), "--target", "/World/Target", "--source", "/World/Source",
-            "--method", method, "-o", str(out), "--overwrite", "--json", "-q"]
+            "--method", method, "-o", str(out), "--overwrite", "--json", "-q", *EXTRA_ARGS]
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     stdout = proc.stdout.read()
@@ -257,6 +261,7 @@ def main(argv=None) -> int:
         return api_child(*argv[1:4])
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--method", default="nn-transfer")
+    ap.add_argument("--weights", type=Path, default=None, help="hmc: this checkpoint instead of the shipped one")
     ap.add_argument("--vertices", default=None, help="comma-separated target sizes (default 5000,20000)")
     ap.add_argument("--frames", default=None, help="comma-separated frame counts (default 30,120)")
     ap.add_argument("--full", action="store_true", help="the issue's grid: 5k/20k/200k × 30/120/1000")
@@ -269,6 +274,8 @@ def main(argv=None) -> int:
     ap.add_argument("--plot", type=Path, default=None)
     ap.add_argument("--keep", type=Path, default=None, help="keep (and reuse) the stages in this folder")
     args = ap.parse_args(argv)
+    if args.weights:
+        EXTRA_ARGS[:] = ["--weights", str(args.weights)]
     vs = [int(x) for x in (args.vertices or ("5000,20000,200000" if args.full else "5000,20000")).split(",")]
     ts = [int(x) for x in (args.frames or ("30,120,1000" if args.full else "30,120")).split(",")]
 

@@ -217,3 +217,28 @@ def test_rig_on_a_mesh_target_is_refused_before_computing(good_shot, tmp_path, c
     rc, _, err = run(["retarget", shot, "-t", mesh, "--rig", "-q", "-m", "rest-pose", "-o", tmp_path / "r.usdc"], capsys)
     assert rc == 2 and "rig needs a target prim above its meshes" in err
     assert not called and not (tmp_path / "r.usdc").exists()
+
+
+def test_weights_option_uses_the_given_checkpoint(good_shot, tmp_path, capsys):
+    torch = pytest.importorskip("torch")
+    from hmc_usd.model.checkpoint import save_checkpoint, sha256
+    from hmc_usd.model.hmc import HMC, HMCConfig
+
+    torch.manual_seed(0)
+    ckpt = tmp_path / "mine.pt"
+    save_checkpoint(ckpt, HMC(HMCConfig(levels=0, parts=6, code_dim=16, widths=(16, 16, 16), hidden=32,
+                                        decoder_hidden=32, part_embed=4)),
+                    meta={"working_vertices": 300, "ratio": 0.6, "eps": 0.01, "name": "mine"})
+    shot, _ = good_shot
+    out = tmp_path / "mine.hmc.usdc"
+    rc, stdout, err = run(["retarget", shot, "-t", "/World/Target", "-o", out, "--weights", ckpt, "--json"], capsys)
+    assert rc == 0, err
+    assert json.loads(stdout)["parts"] == 6  # the tiny model's handles, not the shipped 80
+    layer = Sdf.Layer.FindOrOpen(str(out))
+    assert sha256(ckpt) in json.dumps(dict(layer.customLayerData), default=str)
+    # errors: another method, a missing file (one line, exit 2, nothing written)
+    for args, msg in ((["--method", "nn-transfer", "--weights", ckpt], "--weights is for --method hmc"),
+                      (["--weights", tmp_path / "nope.pt"], "no such checkpoint file")):
+        o = tmp_path / "x.usdc"
+        rc, _, err = run(["retarget", shot, "-t", "/World/Target", "-o", o, *args], capsys)
+        assert rc == 2 and msg in err and len(err.strip().splitlines()) == 1 and not o.exists()

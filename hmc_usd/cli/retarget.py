@@ -21,6 +21,9 @@ def _default_output(stage_path: Path) -> Path:
 @click.option("--source", "-s", default=None, help="SkelRoot or point-cache prim of the source (auto when only one).")
 @click.option("--frames", default=None, metavar="A:B[:STEP]", help="Time codes to retarget (default: the stage's range).")
 @click.option("--method", "-m", default=None, help="hmc (default: the shipped weights), nn-transfer or rest-pose.")
+@click.option("--weights", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="hmc only: a checkpoint from `hmc-usd train` (e.g. fine-tuned with --data) instead of the "
+                   "shipped weights.")
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Result layer (default: <stem>.hmc.usdc next to STAGE; .usda allowed).")
 @click.option("--rig", is_flag=True,
@@ -34,7 +37,8 @@ def _default_output(stage_path: Path) -> Path:
 @overwrite_opt
 @quiet_opt
 @json_opt
-def retarget_cmd(stage_path, target, source, frames, method, output, rig, shot, top_k, overwrite, quiet, as_json):
+def retarget_cmd(stage_path, target, source, frames, method, weights, output, rig, shot, top_k, overwrite, quiet,
+                 as_json):
     """Retarget the animation in STAGE onto the unrigged target prim; write a new layer.
 
     \b
@@ -45,6 +49,16 @@ def retarget_cmd(stage_path, target, source, frames, method, output, rig, shot, 
     from ..methods import DEFAULT_METHOD
 
     t_start = time.perf_counter()
+    method = method or DEFAULT_METHOD
+    options = {}
+    if weights is not None:
+        from ..errors import BadInputError
+
+        if method != "hmc":
+            raise BadInputError(f"--weights is for --method hmc, not {method}")
+        if not weights.is_file():
+            raise BadInputError(f"{weights}: no such checkpoint file")
+        options["checkpoint"] = str(weights)
     output = output or _default_output(stage_path)
     check_output_path(output, overwrite, "output")
     if shot:
@@ -67,7 +81,7 @@ def retarget_cmd(stage_path, target, source, frames, method, output, rig, shot, 
 
     with progress_bar(None, f"retarget {target}", quiet or as_json) as update:
         result = retarget(str(stage_path), target=target, source=source, frames=frames,
-                          method=method or DEFAULT_METHOD, progress=update, rig=rig)
+                          method=method, method_options=options or None, progress=update, rig=rig)
     written = result.write(output, rig=rig, top_k=top_k, shot_path=shot)
     total = time.perf_counter() - t_start
 
