@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import textwrap
+
 from pathlib import Path
 
 import numpy as np
@@ -89,7 +91,8 @@ def error_figure(records, path, task=None, n_frames: int = 3, methods=None, max_
                 r = rows[j - 1]
                 sc = ax.scatter(p[idx, 0], p[idx, 1], s=size, c=errs[r["method"]][f, idx], cmap="inferno_r",
                                 vmin=0.0, vmax=vmax, linewidths=0)
-                title = f"{r['method']}\nPMD {100 * errs[r['method']][f].mean():.2f}e-2"
+                label = "\n".join(textwrap.wrap(r["method"], 24, break_on_hyphens=False)) or r["method"]
+                title = f"{label}\nPMD {100 * errs[r['method']][f].mean():.2f}e-2"
             ax.set_xlim(lo[0] - pad, hi[0] + pad)
             ax.set_ylim(lo[1] - pad, hi[1] + pad)
             ax.set_aspect("equal")
