@@ -55,19 +55,24 @@ data: env
 testsets: data
 	$(BIN)/hmc-usd data export-testset -o .cache/testsets
 
-# Trains the default model in two stages (about 60 + 35 min on 2 CPU cores; resumable with the
-# same command): stage 1 with the decoders' own translations, stage 2 fine-tunes it with the
-# FK translations / hip root travel / joint LBS fit of the source motion (configs/README.md).
+# Trains the default model in two stages (about 60 + 35 min on 2 CPU cores): stage 1 with the
+# decoders' own translations, stage 2 fine-tunes its best checkpoint with FK translations and
+# hip-height root travel (configs/README.md).  Stage 2 assumes stage 1 ran its full 4500 steps
+# (check runs/hmc_default/val.csv); once runs/hmc_fk/last.pt exists, --resume continues it and
+# --init is ignored.  Ship with scripts/ship_model.py runs/hmc_fk --base runs/hmc_default.
 train: data
 	$(BIN)/hmc-usd train --config configs/hmc_default.json --out runs/hmc_default --resume
 	$(BIN)/hmc-usd train --config configs/hmc_fk.json --out runs/hmc_fk --init runs/hmc_default/best.pt --resume
 
-# Reproduces the Quality section of BENCHMARKS.md (PMD tables, JSON, figure).
-EVAL_METHODS ?= hmc,hmc:checkpoint=runs/single_level_fk/best.pt,hmc:checkpoint=runs/hmc_default/best.pt,nn-transfer,rest-pose
+# Reproduces the Quality section of BENCHMARKS.md (PMD tables, JSON, figure).  Besides the shipped
+# model it scores runs/single_level_fk (the single-level model, configs/single_level*.json) and
+# runs/hmc_default (stage 1); absent checkpoints are skipped with a note.
+EVAL_METHODS ?= hmc,hmc:densify=false,hmc:checkpoint=runs/single_level_fk/best.pt,hmc:checkpoint=runs/hmc_default/best.pt,nn-transfer,rest-pose
+EVAL_LEGEND = --legend "Methods: \`hmc\` is the shipped model (stage 2); \`hmc:densify=false\` the same without subdividing low-poly targets; \`runs/single_level_fk\` the single-level model trained the same way (both stages); \`runs/hmc_default\` the shipped network's stage-1 weights with their stage-1 settings (decoder translations, copied root travel)."
 eval: env
 	$(BIN)/hmc-usd eval --methods "$(EVAL_METHODS)" --sets real,human,stylized,real-height \
 		--cases .cache/testsets/human --cases .cache/testsets/stylized \
-		--json benchmarks/quality.json --figure benchmarks/quality.png --update-benchmarks
+		--json benchmarks/quality.json --figure benchmarks/quality.png --update-benchmarks $(EVAL_LEGEND)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -101,7 +101,7 @@ def main(argv=None) -> int:
                                  target_vertices=cfg.working_vertices)
             val = (ds.bank, ds.fixed(args.samples))
         res = decompose(model, *val)
-        name = "shipped (hmc_default)" if shipped else path
+        name = f"shipped ({meta.get('name', 'hmc_default')}, step {meta.get('step')})" if shipped else path
         rows.append((name, res))
         print(name, " ".join(f"{k}: {100 * v:.2f}" for k, v in res.items()))
     lines = ["## Error decomposition", "",

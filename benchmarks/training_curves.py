@@ -95,6 +95,7 @@ def main() -> int:
     command = "python benchmarks/training_curves.py " + " ".join(str(r) for r in args.runs)
     if args.stage2:
         command += " --stage2 " + " ".join(str(r) for r in args.stage2)
+        command += "".join(f" --start {a}" for a in args.start)
     text = section(runs, command) + "".join(f"\n{n}\n" for n in args.note)
     stage2 = [read_run(r) for r in args.stage2 if (r / "val.csv").is_file()]
     if stage2:

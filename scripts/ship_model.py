@@ -98,6 +98,14 @@ def main() -> int:
                    "|---|" + "---:|" * len(cols) + "\n" + "\n".join(rows) + "\n")
     val_lines = "\n".join(f"| {r['step']} | {float(r['seconds']) / 60:.0f} | {100 * float(r['val_pmd']):.3f} |"
                           for r in val_rows)
+    fk_limit = ""
+    if payload["config"].get("translation") == "fk":
+        fk_limit = ("Part translations come from forward kinematics over the training rig's humanoid joint tree\n"
+                    "(`part_parents`). For a character whose parts cannot follow that tree, pass\n"
+                    "`translation=\"decoder\", root_travel=\"copy\"` (Python `HMCMethod(...)`, eval\n"
+                    "`hmc:translation=decoder:root_travel=copy`) for the stage-1 behaviour; on the validation pairs\n"
+                    "these weights then score 5.67, against 2.52 with FK.\n"
+                    "The real set's ret. ground truth scales root travel by hip height (BENCHMARKS.md, Quality).\n")
     card = f"""# Model card: hmc_default
 
 The default weights of `hmc-usd retarget --method hmc` (the CLI's and API's default method).
@@ -124,10 +132,7 @@ The default weights of `hmc-usd retarget --method hmc` (the CLI's and API's defa
 Trained only on humanoids (Anny bodies and their stylized variants) in CMU motions, on a
 CPU budget of about two hours — far less than the paper's 125k GPU iterations. Expect it to
 be weaker on non-humanoid characters; compare with `--method nn-transfer` on your own shots.
-Part translations come from forward kinematics over the training rig's humanoid joint tree
-(`part_parents`); for a character whose parts cannot follow that tree, the method option
-`translation="decoder"` (Python: `HMCMethod(translation="decoder")`, eval: `hmc:translation=decoder`)
-falls back to the stage-1 behaviour.
+{fk_limit}
 """
     (WEIGHTS / "MODEL_CARD.md").write_text(card)
     print(json.dumps({"sha256": digest, "size_mb": size_mb, "best_val_pmd": meta.get("val_pmd")}))

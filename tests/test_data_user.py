@@ -68,3 +68,36 @@ def test_user_library_pairs_and_ground_truth(tmp_path):
         np.testing.assert_allclose(got[:, ub], ref[:, ob][:, ub], atol=1e-4)
         assert isinstance(s["target_posed"], torch.Tensor)
     assert seen > 0
+
+
+def test_train_cli_fine_tunes_on_a_user_library(tmp_path, capsys):
+    import json
+
+    from hmc_usd.cli.main import main
+
+    rng = np.random.default_rng(2)
+    a = toy_rig()
+    scales = np.ones((len(NAMES), 3))
+    scales[NAMES.index("Head")] = 1.5
+    b = part_scale(a, scales)
+    b.ground()
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    _write(lib / "a.usda", a, random_delta(rng, 4, len(NAMES), 40))
+    _write(lib / "b.usda", b, random_delta(rng, 4, len(NAMES), 40))
+    tiny = {"model": {"levels": 1, "parts": 30, "code_dim": 8, "widths": [8, 8, 8], "hidden": 16,
+                      "decoder_hidden": 16, "part_embed": 2},
+            "steps": 2, "batch": 1, "val_every": 1, "checkpoint_every": 1, "warmup": 1, "joint_ce": 1.0,
+            "working_vertices": 400}
+    cfg = tmp_path / "tiny.json"
+    cfg.write_text(json.dumps(tiny))
+    out = tmp_path / "run"
+    assert main(["train", "--config", str(cfg), "--out", str(out), "--data", str(lib), "-q"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["step"] == 2 and np.isfinite(summary["best_val_pmd"])
+    assert json.loads((out / "config.json").read_text())["joint_ce"] == 0.0  # user rigs: no part j <-> joint j
+    # an empty folder is a one-line error naming it
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "r2"), "--data", str(empty), "-q"]) == 2
+    assert "empty" in capsys.readouterr().err

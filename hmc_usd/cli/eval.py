@@ -37,9 +37,10 @@ def _command(methods, sets, kinds, data_root, case_dirs, frames, json_out, figur
 @click.command("eval")
 @click.option("--methods", default="hmc,nn-transfer,rest-pose", show_default=True,
               help="Comma-separated methods, each NAME or NAME:key=value:... (constructor options, "
-                   "e.g. hmc:levels=0); unavailable ones are skipped with a note.")
+                   "e.g. hmc:checkpoint=runs/x/best.pt:densify=false); unavailable ones are skipped with a note.")
 @click.option("--sets", default="real,human,stylized", show_default=True,
-              help="Comma-separated test sets; absent sets are skipped with a note.")
+              help="Comma-separated test sets (real, human, stylized, real-height = real's ret. tasks with "
+                   "total-height root travel, or a --cases set); absent sets are skipped with a note.")
 @click.option("--tasks", "kinds", default="ret,rec,cyc", show_default=True, help="Which tasks to run.")
 @click.option("--data", "data_root", type=click.Path(path_type=Path, file_okay=False), default=None,
               help="Shared data folder (default: $HMC_SHARED_DATA or ../shared/data).")
@@ -54,8 +55,9 @@ def _command(methods, sets, kinds, data_root, case_dirs, frames, json_out, figur
 @click.option("--update-benchmarks", "bench", is_flag=False, flag_value="BENCHMARKS.md", default=None,
               type=click.Path(path_type=Path, dir_okay=False),
               help="Rewrite the '## Quality' section of BENCHMARKS.md (or the given file).")
+@click.option("--legend", multiple=True, help="A line about the table's rows for --update-benchmarks (repeatable).")
 @quiet_opt
-def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, json_out, markdown, figure, bench, quiet):
+def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, json_out, markdown, figure, bench, legend, quiet):
     """Score methods by PMD (×10⁻²) on ret./rec./cyc. tasks of the test sets.
 
     \b
@@ -112,6 +114,6 @@ def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, json_out, markd
         if not quiet:
             click.echo(f"wrote {figure}", err=True)
     if bench is not None:
-        suite.update_benchmarks(bench, suite.quality_section(records, notes, command, method_list, figure))
+        suite.update_benchmarks(bench, suite.quality_section(records, notes, command, method_list, figure, legend))
         if not quiet:
             click.echo(f"updated the Quality section of {bench}", err=True)

@@ -19,13 +19,18 @@ import click
 @click.option("--threads", type=int, default=None, help="torch CPU threads.")
 @click.option("--init", "init_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
               help="Start from these weights (fine-tuning), e.g. the shipped default.")
+@click.option("--data", "data_dir", type=click.Path(exists=True, file_okay=False, path_type=Path), default=None,
+              help="Fine-tune on your own animated UsdSkel characters in this folder (paired by joint names; "
+                   "see hmc_usd/data/user_data.py) instead of the Anny/CMU cache; use with --init.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
-def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_path, quiet):
+def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_path, data_dir, quiet):
     """Train HMC on the cached Anny/CMU data (build it first with `hmc-usd data build`).
 
     \b
     $ hmc-usd train --config configs/default.json --out runs/default
     $ hmc-usd train --config configs/default.json --out runs/default --resume
+    $ hmc-usd train --config configs/hmc_fk.json --out runs/mine --init hmc_usd/model/weights/hmc_default.pt \\
+        --data studio_chars/ --steps 500
     """
     from ..model.train import TrainConfig, train
 
@@ -39,5 +44,19 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
         cfg.max_minutes = max_minutes
     if threads is not None:
         cfg.threads = threads
-    summary = train(cfg, out_dir, resume=resume, progress=not quiet, init=init_path)
+    dataset = val = None
+    if data_dir is not None:
+        from ..data.user_data import UserSamples
+        from ..errors import BadInputError
+
+        try:
+            dataset = UserSamples(data_dir, target_vertices=cfg.working_vertices, seed=cfg.seed,
+                                  poses_per_sample=cfg.poses_per_sample)
+        except ValueError as exc:
+            raise BadInputError(f"{data_dir}: {exc}") from None
+        val = dataset.fixed(min(cfg.val_samples, 8))
+        # Part j <-> joint j only holds for the training rig; a studio rig's joint order would scramble
+        # the parts (and the part tree the FK translations use).
+        cfg.joint_ce = 0.0
+    summary = train(cfg, out_dir, resume=resume, progress=not quiet, init=init_path, dataset=dataset, val_set=val)
     click.echo(json.dumps(summary))

@@ -153,7 +153,17 @@ class UserSamples:
             out["target_posed"], out["target_transforms"] = b.pose(tgt, self._reorder(delta[rows], src, tgt), root[rows])
         return out
 
-    def batches(self, batch_size: int):
-        rng = np.random.default_rng([self.seed, 0])
+    def batches(self, batch_size: int, seed: int | None = None):
+        rng = np.random.default_rng([self.seed if seed is None else int(seed), 0])
         while True:
             yield [self.sample(rng) for _ in range(batch_size)]
+
+    def fixed(self, count: int, seed: int = 1234) -> list:
+        """A fixed list of ``count`` paired (or, without pairs, self) samples, for validation."""
+        rng = np.random.default_rng([int(seed), 99])
+        out = []
+        while len(out) < count:
+            s = self.sample(rng)
+            if s["target_posed"] is not None:
+                out.append(s)
+        return out

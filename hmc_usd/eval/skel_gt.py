@@ -11,8 +11,9 @@ of the retargeting pipeline's readers:
   joint ``j`` of the target turns by ``ΔR_j(t) = R_world(t) · R_bind⁻¹`` of
   its matched source joint; bone vectors rotate with their parent's change;
   the root moves by the source root's displacement scaled by the ratio of
-  the root joints' heights (hip heights: strides scale with leg length).  (Copying *local* rotations is wrong when joint axes differ, as they
-  do between CesiumMan and RiggedFigure; see ../shared/data/README.md.)
+  the root joints' heights (hip heights: strides scale with leg length).
+  (Copying *local* rotations is wrong when joint axes differ, as they do
+  between CesiumMan and RiggedFigure; see ../shared/data/README.md.)
 * :func:`skin` applies skinning transforms with :func:`hmc_usd.geometry.lbs.lbs`.
 
 Everything is in the canonical frame (Y-up, metres), 4×4 column-vector.

@@ -28,6 +28,8 @@ from .tasks import KINDS
 
 DEFAULT_METHODS = ("hmc", "nn-transfer", "rest-pose")
 DEFAULT_SETS = ("real", "human", "stylized")
+#: Sets that re-score another set's tasks under a different ground-truth convention.
+COMPARISON_SETS = ("real-height",)
 KIND_LABEL = {"ret": "ret.", "rec": "rec.", "cyc": "cyc."}
 
 
@@ -76,7 +78,9 @@ def collect_tasks(sets, data_root=None, case_dirs=(), kinds=KINDS, frames=None):
             opts = dict(kinds=kinds, frames=frames) if s == "real" else dict(
                 kinds=[k for k in kinds if k == "ret"], frames=frames, root_scale="height", set_name=s)
             found = real_tasks(data_root, **opts) if data_root else []
-            if not found:
+            if not found and not opts["kinds"]:
+                notes.append(f"set '{s}' skipped: it has only ret. tasks")
+            elif not found:
                 notes.append(f"set '{s}' skipped: no characters under {data_root and data_root / 'real'}")
             tasks += found
             continue
@@ -176,8 +180,9 @@ def aggregate(records) -> dict:
         for cell in cells.values():
             cell["pmd"] = float(np.mean(cell["pmds"]))
             cell["n"] = len(cell.pop("pmds"))
+        # Comparison sets re-score the same predictions against another ground truth: count them once.
         ratios = [r["jitter_ratio"] for r in records if r["method"] == m and r["kind"] == "ret"
-                  and np.isfinite(r["jitter_ratio"])]
+                  and r["set"] not in COMPARISON_SETS and np.isfinite(r["jitter_ratio"])]
         if not ratios:
             ratios = [r["jitter_ratio"] for r in records if r["method"] == m and np.isfinite(r["jitter_ratio"])]
         # Geometric mean: ratios multiply, and one near-static ground truth should not dominate.
@@ -259,8 +264,8 @@ def to_json(records, notes, command: str | None = None) -> dict:
     }
 
 
-def quality_section(records, notes, command: str, methods=None, figure=None) -> str:
-    """The ``## Quality`` section of BENCHMARKS.md (ends with a newline)."""
+def quality_section(records, notes, command: str, methods=None, figure=None, legend=()) -> str:
+    """The ``## Quality`` section of BENCHMARKS.md (ends with a newline); ``legend``: lines about the rows."""
     parts = [
         "## Quality",
         "",
@@ -281,11 +286,9 @@ def quality_section(records, notes, command: str, methods=None, figure=None) -> 
         "Its root travel is scaled by the hip-height ratio, as in the training data and the human / stylized "
         "ground truth; `real-height` is the same ret. tasks with the older total-height scaling.",
         "",
-        "Methods: `hmc` is the shipped model; `hmc:checkpoint=PATH` is the same method with other weights "
-        "(`runs/single_level_fk`: the single-level model trained the same way; `runs/hmc_default`: the shipped "
-        "network's stage-1 weights with their stage-1 settings: decoder translations, copied root travel).",
-        "",
+
     ]
+    parts += [*(line for item in legend for line in (item, ""))]
     if figure:
         parts += [f"Figure: `{figure}` (a few frames of one task, ground truth vs each method, "
                   "vertices coloured by error / height).", ""]

@@ -55,10 +55,13 @@ class HMCMethod(Method):
         e.g. ``translation="decoder"`` for a character whose parts do not follow the training
         rig's joint tree (the shipped model uses ``"fk"`` and ``"hip"``).
     densify : bool
-        Subdivide meshes with under a quarter of ``working_vertices`` (flat
-        midpoint rounds, surface unchanged) so a low-poly character reaches
-        about the vertex density the model was trained on.  On the real set's
-        370-vertex RiggedFigure this halves rec. PMD (0.33 → 0.15 ×10⁻²).
+        Default True.  Subdivide meshes with at most a quarter of ``working_vertices``
+        (after welding seams; flat midpoint rounds, surface unchanged) so a low-poly
+        character reaches about the vertex density the model was trained on.  On the
+        real set (RiggedFigure: 370 vertices, 130 after welding) the shipped model's
+        ret. PMD is 1.37 with it and 2.54 without; rec. of RiggedFigure 0.16 vs 0.36,
+        while RiggedSimple's rec. is slightly worse with it (0.44 vs 0.40).  Meshes of
+        700–2,500 vertices are used as they are.
     """
 
     name = "hmc"
@@ -75,7 +78,11 @@ class HMCMethod(Method):
         self.working_vertices = int(working_vertices or self.meta.get("working_vertices", 2000))
         self.chunk = int(chunk)
         self.influences = int(influences)
-        self.densify = str(densify).lower() in ("1", "true", "yes") if isinstance(densify, str) else bool(densify)
+        if isinstance(densify, str):
+            if densify.lower() not in ("1", "true", "yes", "0", "false", "no"):
+                raise BadInputError(f"hmc: densify must be true or false, got {densify!r}")
+            densify = densify.lower() in ("1", "true", "yes")
+        self.densify = bool(densify)
         if translation is not None or root_travel is not None:
             from ..model.hmc import HMC, HMCConfig
 

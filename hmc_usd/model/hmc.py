@@ -20,11 +20,11 @@ Ablations, one code path:
   ``Ṽ^(k) = (1 − r) LBS_k + r · A_inv^(k) Ṽ^(k+1)``.
 * w/o var (fixed level weights) is a loss setting (losses.level_weights).
 
-Part translations (our additions; the paper is silent), measured on the
-validation pairs with the shipped weights (``benchmarks/error_decomposition.py``):
-the decoders' rotations are near-perfect (PMD 0.47 ×10⁻² with ground-truth
-translations) but the translations they copy from the source carry nearly
-all of the error (5.68).  Two settings fix most of it without retraining:
+Part translations (our additions; the paper is silent).  Measured on the
+validation pairs with the stage-1 weights (``benchmarks/error_decomposition.py``,
+BENCHMARKS.md): the decoders' rotations are near-perfect (PMD 0.47 ×10⁻² with
+ground-truth translations) but the translations they copy from the source
+carry nearly all of the error (5.68).  Two weightless settings fix most of it:
 
 * ``root_travel="hip"`` — the decoders copy displacements in the normalised
   frame (unit height), i.e. root travel scales with total height.  Strides
@@ -32,12 +32,15 @@ all of the error (5.68).  Two settings fix most of it without retraining:
   and test ground truth), so the root's travel is scaled by
   ``ρ = h_T / h_S``, the ratio of the root's joint-point (or, without a part
   tree, centroid) heights above each mesh's lowest point, clamped to [0.5, 2].
+  Parts outside the tree get the same travel correction.
 * ``translation="fk"`` with ``part_parents`` (the training rig's joint tree,
-  which the joint cross-entropy pins the parts to): the root's joint point
-  moves as on the source (× ρ) and every other tree part's translation comes
-  from forward kinematics through the target's own joint points
-  (:mod:`hmc_usd.model.kinematics`); parts outside the tree keep the
-  decoder's.  With both: 3.71 instead of 5.68.
+  which the joint cross-entropy pins the parts to): the translation of every
+  tree part is the decoder's plus FK(target joints) − FK(source joints) with
+  the same rotations (:mod:`hmc_usd.model.kinematics`), so the target's own
+  proportions place its parts and S = T is unchanged.
+
+On the stage-1 weights: 5.68 → 4.39 (hip travel alone) → 2.85 (both); the
+shipped weights were then fine-tuned with both (stage 2) to 2.52.
 
 Usage (target-side work once, per-frame work batched)::
 

@@ -203,12 +203,26 @@ def _load_init(model: HMC, payload: dict, path) -> None:
     """Start from a checkpoint's weights: same config up to the :data:`WEIGHTLESS` settings."""
     mine = model.config.to_dict()
     theirs = {**HMCConfig().to_dict(), **payload["config"]}  # fields added since it was written
-    if {k: v for k, v in theirs.items() if k not in WEIGHTLESS} != {k: v for k, v in mine.items() if k not in WEIGHTLESS}:
-        raise ValueError(f"{path}: its model config differs from the training config's")
+    differ = sorted(k for k in set(theirs) | set(mine) if k not in WEIGHTLESS and theirs.get(k) != mine.get(k))
+    if differ:
+        raise ValueError(f"{path}: its model config differs from the training config's in {', '.join(differ)}")
     model.load_state_dict(payload["state_dict"])
 
 
 def train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_set=None, progress=True,
+          init=None) -> dict:
+    """Run (or continue) a training run; returns a summary dict (see :func:`_train`).
+
+    torch's thread count is set to ``cfg.threads`` for the run and restored afterwards.
+    """
+    threads = torch.get_num_threads()
+    try:
+        return _train(cfg, out_dir, resume, dataset, val_set, progress, init)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_set=None, progress=True,
           init=None) -> dict:
     """Run (or continue) a training run; returns a summary dict.
 
