@@ -25,8 +25,7 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from hmc_usd.model.checkpoint import read_checkpoint  # noqa: E402
-from hmc_usd.model.hmc import HMC, HMCConfig  # noqa: E402
+from hmc_usd.model.checkpoint import load_model  # noqa: E402
 from hmc_usd.model.train import WEIGHTLESS, TrainConfig, _levels, validate  # noqa: E402
 
 
@@ -39,11 +38,8 @@ def rig_parents() -> list:
 
 
 def load(path, overrides: dict):
-    payload = read_checkpoint(path)
-    config = {**HMCConfig().to_dict(), **payload["config"], **overrides}
-    model = HMC(HMCConfig.from_dict(config))
-    model.load_state_dict(payload["state_dict"])
-    return model.eval(), payload["meta"]
+    model, meta = load_model(path, overrides=overrides)
+    return model, meta
 
 
 def main(argv=None) -> int:

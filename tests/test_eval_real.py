@@ -36,3 +36,36 @@ def test_real_set_rest_pose_and_nn_transfer(shared_data):
             assert rec["pmd"] < by[("rest-pose", kind, name)]["pmd"], (kind, name)
     # The rotation-transfer truth is ~2 % of height; a sane transfer lands near it.
     assert by[("nn-transfer", "ret", "CesiumMan→RiggedFigure")]["pmd"] < 0.03
+
+
+def test_jitter_aggregate_counts_comparison_sets_once():
+    rec = lambda s, k, j: {"method": "m", "set": s, "kind": k, "pmd": 0.01, "jitter_ratio": j}  # noqa: E731
+    records = [rec("real", "ret", 2.0), rec("human", "ret", 8.0), rec("real-height", "ret", 1000.0),
+               rec("real", "rec", 1000.0)]
+    agg = suite.aggregate(records)
+    assert agg["m"]["jitter_ratio"] == pytest.approx(4.0)  # geometric mean of the two ret. sets only
+    assert agg["m"]["real-height/ret"]["pmd"] == pytest.approx(0.01)  # the set still has its column
+
+
+@pytest.mark.slow
+def test_real_height_set_rescores_the_ret_tasks_with_height_root_travel(shared_data):
+    tasks, notes = suite.collect_tasks(["real", "real-height"], data_root=shared_data)
+    assert notes == []
+    hr = [t for t in tasks if t.set == "real-height"]
+    assert sorted(t.kind for t in hr) == ["ret", "ret"]
+    only_rec, notes = suite.collect_tasks(["real-height"], data_root=shared_data, kinds=("rec",))
+    assert only_rec == [] and notes == ["set 'real-height' skipped: it has only ret. tasks"]
+    # same task, two ground truths: root travel scaled by hip height vs by total height
+    from hmc_usd.eval.real import _files, _skinned
+    from hmc_usd.eval.skel_gt import hip_height_ratio
+
+    real = shared_data / "real"
+    s = _skinned(str(_files(real, "CesiumMan")[0]), "/World/CesiumMan", ())
+    t = _skinned(str(_files(real, "RiggedFigure")[0]), "/World/RiggedFigure", ())
+    assert hip_height_ratio(s, t) != pytest.approx(t.height() / s.height(), rel=1e-3)
+    by = {(t.set, t.name): t for t in tasks if t.kind == "ret"}
+    a, b = by[("real", "CesiumMan→RiggedFigure")], by[("real-height", "CesiumMan→RiggedFigure")]
+    times = np.array([1.0, 20.0, 40.0])
+    target = a.target_character()
+    ga, gb = a.ground_truth(times, target), b.ground_truth(times, target)
+    assert ga.shape == gb.shape and np.abs(ga - gb).max() > 1e-4

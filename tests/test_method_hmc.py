@@ -124,3 +124,14 @@ def test_weightless_settings_can_be_overridden_per_call(tmp_path):
     assert np.abs(a - b).max() > 1e-4  # the settings reach the model
     with pytest.raises(BadInputError, match="translation must be"):
         HMCMethod(checkpoint=str(path), translation="ik")
+
+
+def test_densify_option_is_parsed_strictly(tmp_path):
+    from hmc_usd.methods.hmc import HMCMethod
+
+    path, _ = _tiny_checkpoint(tmp_path)
+    assert HMCMethod(checkpoint=str(path)).densify is True  # the default
+    assert HMCMethod(checkpoint=str(path), densify="false").densify is False
+    assert HMCMethod(checkpoint=str(path), densify="1").densify is True
+    with pytest.raises(BadInputError, match="densify must be true or false"):
+        HMCMethod(checkpoint=str(path), densify="on")

@@ -98,6 +98,7 @@ def retarget_cmd(stage_path, target, source, frames, method, weights, output, ri
         "target_vertices": int(result.vertex_count),
         "target_meshes": len(result.target.meshes),
         "parts": int(result.part_weights.shape[1]),
+        "weights": str(weights) if weights is not None else None,
         "seconds": {**{k: round(v, 4) for k, v in result.timings.items()}, "total": round(total, 4)},
     }
     if isinstance(written, dict):

@@ -70,10 +70,14 @@ class HMCMethod(Method):
                  influences: int = 8, densify=True, translation: str | None = None, root_travel: str | None = None):
         from ..model.checkpoint import load_default, load_model
 
-        if checkpoint:
-            self.model, self.meta = load_model(checkpoint)
-        else:
-            self.model, self.meta = load_default()
+        overrides = {k: v for k, v in (("translation", translation), ("root_travel", root_travel)) if v is not None}
+        try:
+            if checkpoint:
+                self.model, self.meta = load_model(checkpoint, overrides=overrides)
+            else:
+                self.model, self.meta = load_default(overrides)
+        except ValueError as exc:  # a bad override value
+            raise BadInputError(f"hmc: {exc}") from None
         self.checkpoint = checkpoint
         self.working_vertices = int(working_vertices or self.meta.get("working_vertices", 2000))
         self.chunk = int(chunk)
@@ -83,17 +87,6 @@ class HMCMethod(Method):
                 raise BadInputError(f"hmc: densify must be true or false, got {densify!r}")
             densify = densify.lower() in ("1", "true", "yes")
         self.densify = bool(densify)
-        if translation is not None or root_travel is not None:
-            from ..model.hmc import HMC, HMCConfig
-
-            cfg = self.model.config.to_dict()
-            cfg.update({k: v for k, v in (("translation", translation), ("root_travel", root_travel)) if v is not None})
-            try:
-                model = HMC(HMCConfig.from_dict(cfg))
-            except ValueError as exc:
-                raise BadInputError(f"hmc: {exc}") from None
-            model.load_state_dict(self.model.state_dict())
-            self.model = model.eval()
 
     def describe(self) -> dict:
         cfg = self.model.config

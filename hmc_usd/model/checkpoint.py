@@ -88,10 +88,14 @@ def read_checkpoint(path, expected_sha256: str | None = None) -> dict:
     return payload
 
 
-def load_model(path, expected_sha256: str | None = None) -> tuple[HMC, dict]:
-    """Build the model stored in ``path`` in eval mode; returns ``(model, meta)``."""
+def load_model(path, expected_sha256: str | None = None, overrides: dict | None = None) -> tuple[HMC, dict]:
+    """Build the model stored in ``path`` in eval mode; returns ``(model, meta)``.
+
+    overrides : config fields to change before building, e.g. the weightless
+        ``translation`` / ``root_travel`` (a field with weights would not load).
+    """
     payload = read_checkpoint(path, expected_sha256)
-    model = HMC(HMCConfig.from_dict(payload["config"]))
+    model = HMC(HMCConfig.from_dict({**payload["config"], **(overrides or {})}))
     model.load_state_dict(payload["state_dict"])
     model.eval()
     meta = dict(payload.get("meta", {}))
@@ -110,10 +114,10 @@ def has_default() -> bool:
     return w.is_file() and r.is_file()
 
 
-def load_default() -> tuple[HMC, dict]:
-    """The shipped default model, checked against its recorded checksum."""
+def load_default(overrides: dict | None = None) -> tuple[HMC, dict]:
+    """The shipped default model, checked against its recorded checksum (``overrides``: see load_model)."""
     weights, record = default_paths()
     if not (weights.is_file() and record.is_file()):
         raise HmcError(f"{weights}: the default HMC weights are not installed")
     info = json.loads(record.read_text())
-    return load_model(weights, expected_sha256=info["sha256"])
+    return load_model(weights, expected_sha256=info["sha256"], overrides=overrides)
