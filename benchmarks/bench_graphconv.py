@@ -101,11 +101,24 @@ def bench(n_vertices=2000, batch=16, width=128, repeats=5):
     return g.shape[0], g.nnz, rows
 
 
+def training_step(model, opt, src, tgt, pose, gt):
+    """One HMC optimiser step on fixed packed levels, as a closure for :func:`timeit`."""
+    from hmc_usd.model.losses import hmc_loss
+
+    def step():
+        se, te = model.encode(src), model.encode(tgt)
+        loss, _ = hmc_loss(model, model.retarget(se, pose, te), se, te, gt, 0.5)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    return step
+
+
 def bench_model(batch=4, repeats=5, threads=None):
     """HMC (default config, K=1) training step on toy pairs: V0 ≈ 2000, V1 ≈ 1200, packed batch of `batch` pairs."""
     from hmc_usd.model.graph_tensors import build_levels
     from hmc_usd.model.hmc import HMC, HMCConfig
-    from hmc_usd.model.losses import hmc_loss
     from hmc_usd.model.toy import bend, toy_character
 
     if threads:
@@ -126,13 +139,7 @@ def bench_model(batch=4, repeats=5, threads=None):
             with torch.no_grad():
                 model(src, pose, tgt)
 
-        def step():
-            se, te = model.encode(src), model.encode(tgt)
-            loss, _ = hmc_loss(model, model.retarget(se, pose, te), se, te, gt, 0.5)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-
+        step = training_step(model, opt, src, tgt, pose, gt)
         results[b] = (timeit(fwd, repeats), timeit(step, repeats), src[0].n_vertices // b, src[1].n_vertices // b)
     # inference: target + source encoded once, 120 frames batched in chunks of 30
     src = build_levels([toy_character(res)])
@@ -151,12 +158,7 @@ def bench_model(batch=4, repeats=5, threads=None):
     tgt = build_levels([toy_character(res, radius=0.18 + 0.01 * i, height=0.9) for i in range(batch)])
     opt_w = torch.optim.AdamW(wide.parameters(), lr=1e-4)
 
-    def step_wide():
-        se, te = wide.encode(src), wide.encode(tgt)
-        loss, _ = hmc_loss(wide, wide.retarget(se, pose, te), se, te, gt, 0.5)
-        opt_w.zero_grad(set_to_none=True)
-        loss.backward()
-        opt_w.step()
+    step_wide = training_step(wide, opt_w, src, tgt, pose, gt)
 
     results["wide"] = (wide.n_parameters(), timeit(step_wide, repeats))
     return results

@@ -38,7 +38,7 @@ from hmc_usd.eval.report import replace_section  # noqa: E402
 from hmc_usd.model.checkpoint import load_default, load_model  # noqa: E402
 from hmc_usd.model.lbs import lbs  # noqa: E402
 from hmc_usd.model.part_transforms import compose, weighted_kabsch  # noqa: E402
-from hmc_usd.model.train import TrainConfig, _levels  # noqa: E402
+from hmc_usd.model.train import TrainConfig, _levels, validation_samples  # noqa: E402
 
 VARIANTS = ("model", "fitted", "model R, GT t", "GT R, model t", "model R, copied t")
 
@@ -87,19 +87,13 @@ def main(argv=None) -> int:
     ap.add_argument("--note", action="append", default=[], help="a line under the table (repeatable)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    from hmc_usd.data.dataset import RetargetSamples
-
     rows, val = [], None
     for path in args.checkpoints or [None]:
         shipped = path in (None, "default")
         model, meta = load_default() if shipped else load_model(path)
         model.eval()
         if val is None:
-            cfg = TrainConfig.from_dict(meta["train_config"])
-            ds = RetargetSamples("val", seed=cfg.seed, kinds=("paired",), kind_weights=(1.0,),
-                                 character_kinds=cfg.character_kinds, poses_per_sample=cfg.poses_per_sample,
-                                 target_vertices=cfg.working_vertices)
-            val = (ds.bank, ds.fixed(args.samples))
+            val = validation_samples(TrainConfig.from_dict(meta["train_config"]), args.samples)
         res = decompose(model, *val)
         name = f"shipped ({meta.get('name', 'hmc_default')}, step {meta.get('step')})" if shipped else path
         rows.append((name, res))

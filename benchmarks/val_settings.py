@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from hmc_usd.model.checkpoint import load_model  # noqa: E402
-from hmc_usd.model.train import WEIGHTLESS, TrainConfig, _levels, validate  # noqa: E402
+from hmc_usd.model.train import WEIGHTLESS, TrainConfig, _levels, validate, validation_samples  # noqa: E402
 
 
 def rig_parents() -> list:
@@ -35,11 +35,6 @@ def rig_parents() -> list:
 
     bank = CharacterBank(characters("val", ("human",))[:1], skip_missing=True)
     return [int(p) for p in bank[bank.names[0]].parents]
-
-
-def load(path, overrides: dict):
-    model, meta = load_model(path, overrides=overrides)
-    return model, meta
 
 
 def main(argv=None) -> int:
@@ -57,22 +52,16 @@ def main(argv=None) -> int:
             ap.error(f"{key} is not a weightless setting ({', '.join(WEIGHTLESS)})")
         overrides[key] = rig_parents() if (key, value) == ("part_parents", "rig") else (
             json.loads(value) if value.startswith("[") else value)
-    from hmc_usd.data.dataset import RetargetSamples
-
     val = None
     for path in args.checkpoints:
-        model, meta = load(path, overrides)
+        model, meta = load_model(path, overrides=overrides)
         if val is None:
-            cfg = TrainConfig.from_dict(meta["train_config"])
-            ds = RetargetSamples("val", seed=cfg.seed, kinds=("paired",), kind_weights=(1.0,),
-                                 character_kinds=cfg.character_kinds, poses_per_sample=cfg.poses_per_sample,
-                                 target_vertices=cfg.working_vertices)
-            val = ds.fixed(args.samples)
+            bank, val = validation_samples(TrainConfig.from_dict(meta["train_config"]), args.samples)
         with torch.no_grad():
-            ret = validate(model, ds.bank, val)
+            ret = validate(model, bank, val)
             rec = []
             for s in val[:12]:
-                lev = _levels(model, ds.bank, s["source"])
+                lev = _levels(model, bank, s["source"])
                 out = model(lev, s["source_posed"], lev)
                 rec.append(float((out.levels[0].vertices - s["source_posed"]).norm(dim=-1).mean()))
         print(f"{path} step {meta.get('step')}: val ret. {100 * ret:.2f}  rec. {100 * np.mean(rec):.2f}")

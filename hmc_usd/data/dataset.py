@@ -242,7 +242,17 @@ class PoseSampler:
         return d, r, info
 
 
-class RetargetSamples(torch.utils.data.IterableDataset):
+class SampleBatches:
+    """``batches()`` for a sample stream with ``sample(rng)`` and a ``seed``."""
+
+    def batches(self, batch_size: int, seed: int | None = None):
+        """Endless iterator of ``list[dict]`` batches (samples have different vertex counts)."""
+        rng = np.random.default_rng([self.seed if seed is None else int(seed), 0])
+        while True:
+            yield [self.sample(rng) for _ in range(batch_size)]
+
+
+class RetargetSamples(SampleBatches, torch.utils.data.IterableDataset):
     """Endless stream of training samples (paired / self / unpaired) for one split.
 
     Parameters
@@ -330,12 +340,6 @@ class RetargetSamples(torch.utils.data.IterableDataset):
         rng = np.random.default_rng([self.seed, worker])
         while True:
             yield self.sample(rng)
-
-    def batches(self, batch_size: int, seed: int | None = None):
-        """Endless iterator of ``list[dict]`` batches (samples have different vertex counts)."""
-        rng = np.random.default_rng([self.seed if seed is None else int(seed), 0])
-        while True:
-            yield [self.sample(rng) for _ in range(batch_size)]
 
     def fixed(self, count: int, seed: int = 1234) -> list:
         """A fixed list of ``count`` samples (for validation): same samples every call."""

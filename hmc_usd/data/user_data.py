@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .characters import DEFAULT_TARGET_VERTICES, reduce_rig
-from .dataset import CharacterBank
+from .dataset import CharacterBank, SampleBatches
 from .poses import motion_to_pose
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
@@ -88,7 +88,7 @@ def group_by_joints(characters) -> dict:
     return groups
 
 
-class UserSamples:
+class UserSamples(SampleBatches):
     """Paired / self samples from a user library (see module docstring).
 
     Parameters
@@ -152,11 +152,6 @@ class UserSamples:
         elif kind == "paired":
             out["target_posed"], out["target_transforms"] = b.pose(tgt, self._reorder(delta[rows], src, tgt), root[rows])
         return out
-
-    def batches(self, batch_size: int, seed: int | None = None):
-        rng = np.random.default_rng([self.seed if seed is None else int(seed), 0])
-        while True:
-            yield [self.sample(rng) for _ in range(batch_size)]
 
     def fixed(self, count: int, seed: int = 1234) -> list:
         """A fixed list of ``count`` paired (or, without pairs, self) samples, for validation."""

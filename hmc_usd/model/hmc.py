@@ -70,6 +70,14 @@ from .part_transforms import compose
 from .retarget_layer import RetargetLayer
 
 
+def config_from_dict(cls, d: dict, what: str, tuples=()):
+    """Build dataclass ``cls`` from a JSON dict: unknown keys refused, list fields ``tuples`` made tuples."""
+    unknown = set(d) - {f.name for f in fields(cls)}
+    if unknown:
+        raise ValueError(f"unknown {what} config keys: {sorted(unknown)}")
+    return cls(**{k: tuple(v) if k in tuples else v for k, v in d.items()})
+
+
 @dataclass
 class HMCConfig:
     """Model hyper-parameters (stored in checkpoints as a dict).
@@ -113,16 +121,7 @@ class HMCConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "HMCConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown HMC config keys: {sorted(unknown)}")
-        d = dict(d)
-        if "widths" in d:
-            d["widths"] = tuple(d["widths"])
-        if "part_parents" in d:
-            d["part_parents"] = tuple(int(p) for p in d["part_parents"])
-        return cls(**d)
+        return config_from_dict(cls, d, "HMC", ("widths", "part_parents"))
 
 
 @dataclass

@@ -24,14 +24,14 @@ import csv
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from .checkpoint import read_checkpoint, save_checkpoint
-from .hmc import HMC, HMCConfig
+from .hmc import HMC, HMCConfig, config_from_dict
 from .losses import LossWeights, cycle_loss, edge_length_loss, hmc_loss, skinning_joint_ce
 
 
@@ -67,15 +67,7 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown training config keys: {sorted(unknown)}")
-        d = dict(d)
-        for key in ("kinds", "kind_weights", "character_kinds"):
-            if key in d:
-                d[key] = tuple(d[key])
-        return cls(**d)
+        return config_from_dict(cls, d, "training", ("kinds", "kind_weights", "character_kinds"))
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -150,6 +142,16 @@ def validate(model: HMC, bank, samples: list) -> float:
         errs.append(float((out.levels[0].vertices - s["target_posed"]).norm(dim=-1).mean()))
     model.train()
     return float(np.mean(errs)) if errs else float("nan")
+
+
+def validation_samples(cfg: TrainConfig, count: int | None = None):
+    """The fixed paired validation samples ``hmc-usd train`` scores: ``(bank, samples)``."""
+    from ..data.dataset import RetargetSamples
+
+    ds = RetargetSamples("val", seed=cfg.seed, kinds=("paired",), kind_weights=(1.0,),
+                         character_kinds=cfg.character_kinds, poses_per_sample=cfg.poses_per_sample,
+                         target_vertices=cfg.working_vertices, skip_missing=cfg.skip_missing)
+    return ds.bank, ds.fixed(cfg.val_samples if count is None else count)
 
 
 def _plot(out_dir: Path) -> None:
@@ -244,9 +246,7 @@ def _train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_se
                       skip_missing=cfg.skip_missing)
         dataset = RetargetSamples("train", seed=cfg.seed, **common)
         if val_set is None:
-            val_ds = RetargetSamples("val", seed=cfg.seed, **{**common, "kinds": ("paired",), "kind_weights": (1.0,)})
-            val_set = val_ds.fixed(cfg.val_samples)
-            val_bank = val_ds.bank
+            val_bank, val_set = validation_samples(cfg)
         else:
             val_bank = dataset.bank
     else:
