@@ -55,14 +55,16 @@ data: env
 testsets: data
 	$(BIN)/hmc-usd data export-testset -o .cache/testsets
 
-# Trains the default model in two stages (about 60 + 35 min on 2 CPU cores): stage 1 with the
-# decoders' own translations, stage 2 fine-tunes its best checkpoint with FK translations and
-# hip-height root travel (configs/README.md).  Stage 2 assumes stage 1 ran its full 4500 steps
-# (check runs/hmc_default/val.csv); once runs/hmc_fk/last.pt exists, --resume continues it and
-# --init is ignored.  Ship with scripts/ship_model.py runs/hmc_fk --base runs/hmc_default.
+# Trains the default model in three stages (about 60 + 35 + 40 min on 2 CPU cores): stage 1 with
+# the decoders' own translations, stage 2 fine-tunes its best checkpoint with FK translations and
+# hip-height root travel, stage 3 adds the joint regressor and sharpened source rotations
+# (configs/README.md).  Each stage assumes the one before ran all its steps (check
+# runs/*/val.csv); once a stage's last.pt exists, --resume continues it and --init is ignored.
+# Ship with scripts/ship_model.py runs/hmc_joints --base runs/hmc_default --base runs/hmc_fk.
 train: data
 	$(BIN)/hmc-usd train --config configs/hmc_default.json --out runs/hmc_default --resume
 	$(BIN)/hmc-usd train --config configs/hmc_fk.json --out runs/hmc_fk --init runs/hmc_default/best.pt --resume
+	$(BIN)/hmc-usd train --config configs/hmc_joints.json --out runs/hmc_joints --init runs/hmc_fk/best.pt --resume
 
 # Reproduces the Quality section of BENCHMARKS.md (PMD tables, JSON, figure).  Besides the shipped
 # model it scores runs/single_level_fk (the single-level model, configs/single_level*.json) and

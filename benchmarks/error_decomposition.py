@@ -18,8 +18,12 @@ centroids ``c̄``); a handle's motion is ``v ↦ R (v − c̄) + c̄ + t``:
   translation copied from the source part (the decoder's translation residual
   switched off).
 
-PMD ×10⁻² (unit height).  ``--write`` replaces BENCHMARKS.md's
-"## Error decomposition" section.
+PMD ×10⁻² (unit height).  Two inputs of the FK translations are scored
+beside them (models with a part tree): ``joint err`` — mean distance of the
+target's rest joint points from the rig's bind joint heads (×10⁻² of the
+height), and ``src R err`` — mean angle (degrees) between the source parts'
+measured rotations and the rig joints' true rotations.  ``--write`` replaces
+BENCHMARKS.md's "## Error decomposition" section.
 """
 
 from __future__ import annotations
@@ -38,15 +42,23 @@ from hmc_usd.eval.report import replace_section  # noqa: E402
 from hmc_usd.model.checkpoint import load_default, load_model  # noqa: E402
 from hmc_usd.model.lbs import lbs  # noqa: E402
 from hmc_usd.model.part_transforms import compose, weighted_kabsch  # noqa: E402
-from hmc_usd.model.train import TrainConfig, _levels, validation_samples  # noqa: E402
+from hmc_usd.model.train import TrainConfig, _levels, _rig_joints, validation_samples  # noqa: E402
 
 VARIANTS = ("model", "fitted", "model R, GT t", "GT R, model t", "model R, copied t")
+INPUTS = ("joint err", "src R err (°)")
+
+
+def _angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Rotation angle of aᵀb in degrees, (…, 3, 3) → (…)."""
+    d = a.transpose(-1, -2) @ b
+    return torch.rad2deg(torch.acos(((d.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)))
 
 
 def decompose(model, bank, samples) -> dict:
     """Mean PMD (fraction of height) of every variant over ``samples``."""
-    errs = {v: [] for v in VARIANTS}
+    errs = {v: [] for v in VARIANTS + INPUTS}
     K = model.config.levels
+    J = len(model.config.part_parents)
     with torch.no_grad():
         for s in samples:
             sl, tl = _levels(model, bank, s["source"]), _levels(model, bank, s["target"])
@@ -76,7 +88,12 @@ def decompose(model, bank, samples) -> dict:
             for name, rig in rigs.items():
                 v = lbs(lev.rest, w, rig, lev)
                 errs[name].append(float((v - gt).norm(dim=-1).mean()))
-    return {k: float(np.mean(v)) for k, v in errs.items()}
+            if J:
+                errs["joint err"].append(float((tgt.joints[0] - _rig_joints(bank, s["target"], J)).norm(dim=-1).mean()))
+                r_s = model.layer(0).source_motion(sl[0], s["source_posed"], src.weights[0])[0]
+                truth = s["source_transforms"][:, :J, :3, :3].to(r_s.dtype)
+                errs["src R err (°)"].append(float(_angle_deg(r_s[:, 0, :J], truth).mean()) / 100)
+    return {k: float(np.mean(v)) if v else float("nan") for k, v in errs.items()}
 
 
 def main(argv=None) -> int:
@@ -97,13 +114,14 @@ def main(argv=None) -> int:
         res = decompose(model, *val)
         name = f"shipped ({meta.get('name', 'hmc_default')}, step {meta.get('step')})" if shipped else path
         rows.append((name, res))
-        print(name, " ".join(f"{k}: {100 * v:.2f}" for k, v in res.items()))
+        print(name, " ".join(f"{k}: {100 * v:.2f}" for k, v in res.items()))  # angles were stored /100
     lines = ["## Error decomposition", "",
              f"`{' '.join(['python benchmarks/error_decomposition.py', *args.checkpoints])}` "
              f"— PMD ×10⁻² on the {args.samples} fixed validation pairs, level 0, each model's own rig; one",
              "factor at a time is replaced by the ground truth (see the script's docstring).", "",
-             "| checkpoint | " + " | ".join(VARIANTS) + " |", "|---|" + "---:|" * len(VARIANTS)]
-    lines += [f"| {n} | " + " | ".join(f"{100 * r[v]:.2f}" for v in VARIANTS) + " |" for n, r in rows]
+             "| checkpoint | " + " | ".join(VARIANTS + INPUTS) + " |", "|---|" + "---:|" * len(VARIANTS + INPUTS)]
+    lines += [f"| {n} | " + " | ".join("–" if np.isnan(r[v]) else f"{100 * r[v]:.2f}" for v in VARIANTS + INPUTS) + " |"
+              for n, r in rows]
     text = "\n".join(lines) + "\n" + "".join(f"\n{n}\n" for n in args.note)
     if args.write:
         replace_section(REPO / "BENCHMARKS.md", "Error decomposition", text)

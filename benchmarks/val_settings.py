@@ -50,8 +50,13 @@ def main(argv=None) -> int:
         key, value = item.split("=", 1)
         if key not in WEIGHTLESS:
             ap.error(f"{key} is not a weightless setting ({', '.join(WEIGHTLESS)})")
-        overrides[key] = rig_parents() if (key, value) == ("part_parents", "rig") else (
-            json.loads(value) if value.startswith("[") else value)
+        if (key, value) == ("part_parents", "rig"):
+            overrides[key] = rig_parents()
+        else:
+            try:
+                overrides[key] = json.loads(value)  # numbers and lists
+            except json.JSONDecodeError:
+                overrides[key] = value
     val = None
     for path in args.checkpoints:
         model, meta = load_model(path, overrides=overrides)

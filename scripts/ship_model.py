@@ -1,10 +1,12 @@
 """Package a training run's best checkpoint as the shipped default model.
 
     python scripts/ship_model.py runs/hmc_default [--eval benchmarks/quality.json]
-    python scripts/ship_model.py runs/hmc_fk --base runs/hmc_default --base-command "..." --command "..."
+    python scripts/ship_model.py runs/hmc_joints --base runs/hmc_default --base-command "..." \
+        --base runs/hmc_fk --base-command "..." --command "..."
 
-``--base``: the run was fine-tuned (``hmc-usd train --init``) from that run's
-best checkpoint; the card then records both stages.
+``--base`` (repeatable, in training order): the run was fine-tuned
+(``hmc-usd train --init``) from the last base's best checkpoint, that one from
+the one before; the card records every stage.
 
 Writes ``hmc_usd/model/weights/hmc_default.pt`` (weights only, no optimizer
 state), ``hmc_default.json`` (its SHA-256 and how it was trained) and
@@ -26,14 +28,28 @@ from hmc_usd.model.hmc import HMC, HMCConfig
 WEIGHTS = Path(__file__).resolve().parents[1] / "hmc_usd" / "model" / "weights"
 
 
+def _val_pmd(path, overrides: dict) -> float:
+    """Validation PMD of a checkpoint under other weightless settings (as benchmarks/val_settings.py)."""
+    import torch
+
+    from hmc_usd.model.checkpoint import load_model
+    from hmc_usd.model.train import TrainConfig, validate, validation_samples
+
+    model, meta = load_model(path, overrides=overrides)
+    bank, val = validation_samples(TrainConfig.from_dict(meta["train_config"]), 24)
+    with torch.no_grad():
+        return validate(model.eval(), bank, val)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path)
     ap.add_argument("--checkpoint", default="best.pt")
     ap.add_argument("--eval", type=Path, default=None, help="hmc-usd eval JSON to quote test PMD from")
     ap.add_argument("--command", default=None, help="how the run was started (recorded)")
-    ap.add_argument("--base", type=Path, default=None, help="the run this one was fine-tuned from")
-    ap.add_argument("--base-command", default=None, help="how the base run was started (recorded)")
+    ap.add_argument("--base", type=Path, action="append", default=[],
+                    help="a run this one descends from (repeatable, first stage first)")
+    ap.add_argument("--base-command", action="append", default=[], help="how each base run was started (recorded)")
     args = ap.parse_args()
 
     payload = read_checkpoint(args.run / args.checkpoint)
@@ -64,24 +80,27 @@ def main() -> int:
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
     }
     base_lines = ""
-    if args.base:
-        base_last = read_checkpoint(args.base / "last.pt")
-        base_best = read_checkpoint(args.base / "best.pt")
-        base_cfg = json.loads((args.base / "config.json").read_text())
-        record["base"] = {
-            "run": str(args.base), "command": args.base_command or f"hmc-usd train --out {args.base}",
+    record["bases"] = []
+    commands = args.base_command + [None] * (len(args.base) - len(args.base_command))
+    for stage, (base, command) in enumerate(zip(args.base, commands), start=1):
+        base_last = read_checkpoint(base / "last.pt")
+        base_best = read_checkpoint(base / "best.pt")
+        base_cfg = json.loads((base / "config.json").read_text())
+        b = {
+            "run": str(base), "command": command or f"hmc-usd train --out {base}",
             "train_config": base_cfg, "best_step": base_best["meta"].get("step"),
             "best_val_pmd": base_best["meta"].get("val_pmd"), "final_step": base_last["meta"].get("step"),
             "train_seconds": base_last["meta"].get("seconds"),
         }
-        b = record["base"]
-        base_rows = list(csv.DictReader(open(args.base / "val.csv")))
-        base_lines = (
-            f"- **Base training** (stage 1): `{b['command']}`; config `{json.dumps(base_cfg)}`.\n"
+        record["bases"].append(b)
+        base_rows = list(csv.DictReader(open(base / "val.csv")))
+        base_lines += (
+            f"- **{'Base training' if stage == 1 else 'Fine-tuning'} (stage {stage})**: `{b['command']}`; "
+            f"config `{json.dumps(base_cfg)}`.\n"
             f"  {b['final_step']} steps, {float(b['train_seconds'] or 0) / 60:.0f} min; best validation checkpoint at "
             f"step {b['best_step']} ({100 * float(b['best_val_pmd']):.2f} ×10⁻² with that run's settings), "
-            "which stage 2 starts from.\n"
-            "  Stage-1 validation PMD by step: "
+            f"which stage {stage + 1} starts from.\n"
+            f"  Stage-{stage} validation PMD by step: "
             + ", ".join(f"{r['step']}: {100 * float(r['val_pmd']):.2f}" for r in base_rows[::2]) + ".\n"
         )
     (WEIGHTS / "hmc_default.json").write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
@@ -100,11 +119,13 @@ def main() -> int:
                           for r in val_rows)
     fk_limit = ""
     if payload["config"].get("translation") == "fk":
+        decoder_pmd = _val_pmd(args.run / args.checkpoint, {"translation": "decoder", "root_travel": "copy"})
         fk_limit = ("Part translations come from forward kinematics over the training rig's humanoid joint tree\n"
                     "(`part_parents`). For a character whose parts cannot follow that tree, pass\n"
                     "`translation=\"decoder\", root_travel=\"copy\"` (Python `HMCMethod(...)`, eval\n"
                     "`hmc:translation=decoder:root_travel=copy`) for the stage-1 behaviour; on the validation pairs\n"
-                    "these weights then score 5.67, against 2.52 with FK.\n"
+                    f"these weights then score {100 * decoder_pmd:.2f}, against "
+                    f"{100 * float(meta.get('val_pmd')):.2f} with FK.\n"
                     "The real set's ret. ground truth scales root travel by hip height (BENCHMARKS.md, Quality).\n")
     card = f"""# Model card: hmc_default
 
@@ -117,7 +138,7 @@ The default weights of `hmc-usd retarget --method hmc` (the CLI's and API's defa
   accessories) at ~2,500 working vertices, posed with CMU motion clips (train clips only),
   random poses within joint limits, mirroring; paired / self / unpaired (cycle) samples.
   See `hmc_usd/data/README.md`.
-{base_lines}- **{"Fine-tuning (stage 2)" if args.base else "Training"}**: `{record['command']}`; config `{json.dumps(train_cfg)}`.
+{base_lines}- **{f"Fine-tuning (stage {len(args.base) + 1})" if args.base else "Training"}**: `{record['command']}`; config `{json.dumps(train_cfg)}`.
   {record['final_step']} steps, {float(record['train_seconds'] or 0) / 60:.0f} min of training on a
   2-core CPU ({record['machine']}, torch {record['torch']}, 1 thread). Best validation
   checkpoint at step {record['best_step']}.

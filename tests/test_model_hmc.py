@@ -226,6 +226,28 @@ def test_fk_moves_children_through_the_targets_own_joints():
     assert errs["fk"] < 0.5 * errs["copy"], errs
 
 
+def test_sharpened_rotation_fit_finds_the_rigid_cores_rotation():
+    """Soft weights across a hinge bias the Kabsch rotation towards the parent's; w^p fits the core."""
+    torch.manual_seed(8)
+    lev = build_levels([toy_character(RES[:1], radius=0.15)])[0]
+    y = lev.rest[:, 1:2]
+    w = torch.cat([1 - torch.sigmoid(12 * y), torch.sigmoid(12 * y)], 1)  # wide blend zone at y = 0
+    angle = 0.9
+    c, s = np.cos(angle), np.sin(angle)
+    rot = torch.tensor([[1.0, 0, 0], [0, c, -s], [0, s, c]], dtype=torch.float32)  # the upper part turns about the hinge at the origin
+    posed = (w[:, :1] * lev.rest + w[:, 1:] * (lev.rest @ rot.T))[None]  # exact two-bone LBS
+    errs = {}
+    for p in (1.0, 4.0):
+        layer = HMC(HMCConfig(levels=0, **dict(TINY, parts=2), rotation_sharpness=p)).layers[0]
+        r, t, _ = layer.source_motion(lev, posed, w)
+        errs[p] = float(torch.linalg.matrix_norm(r[0, 0, 1] - rot))
+        if p == 1.0:
+            t_plain = t
+        else:
+            torch.testing.assert_close(t, t_plain)  # centroid motion is not sharpened
+    assert errs[4.0] < 0.5 * errs[1.0], errs
+
+
 def test_translation_settings_are_validated():
     with pytest.raises(ValueError, match="needs part_parents"):
         HMC(HMCConfig(translation="fk", **TINY))
@@ -237,7 +259,11 @@ def test_translation_settings_are_validated():
         HMC(HMCConfig(source_fit="svd", **TINY))
     with pytest.raises(ValueError, match="parents must come first"):
         HMC(HMCConfig(translation="fk", part_parents=(0, -1), **TINY))
-    cfg = HMCConfig(translation="fk", part_parents=TREE, **TINY)
+    with pytest.raises(ValueError, match="joint_regressor needs part_parents"):
+        HMC(HMCConfig(joint_regressor=True, **TINY))
+    with pytest.raises(ValueError, match="rotation_sharpness must be > 0"):
+        HMC(HMCConfig(rotation_sharpness=0.0, **TINY))
+    cfg = HMCConfig(translation="fk", part_parents=TREE, joint_regressor=True, rotation_sharpness=4.0, **TINY)
     assert HMCConfig.from_dict(cfg.to_dict()) == HMC(cfg).config
 
 

@@ -46,6 +46,29 @@ def test_joint_points_match_a_loop():
     torch.testing.assert_close(q[:, 1], 0.5 * (cent[:, 1] + cent[:, 0]), atol=1e-6, rtol=0)
 
 
+def test_joint_regressor_logits_reweight_the_overlap_per_character():
+    """g = 0 is the plain estimate; otherwise each character's overlap is scaled by exp(g) (a loop)."""
+    rng = np.random.default_rng(4)
+    lev = _packed(2)
+    rest = lev.rest.double()
+    w = _soft_weights(rest, 6, rng)
+    plain = joint_points(rest, w, lev, PARENTS, eps=0.0)
+    torch.testing.assert_close(joint_points(rest, w, lev, PARENTS, eps=0.0, logits=torch.zeros(len(rest), 5,
+                                                                                               dtype=torch.float64)),
+                               plain, atol=1e-12, rtol=0)
+    g = torch.as_tensor(rng.normal(size=(len(rest), 5)) * 3.0)
+    g[lev.seg_id == 1] += 500.0  # a huge per-character offset must not overflow or leak across characters
+    q = joint_points(rest, w, lev, PARENTS, eps=0.0, logits=g)
+    seg = lev.seg_id.numpy()
+    for s in range(2):
+        v, ws, gs = rest.numpy()[seg == s], w.numpy()[seg == s], g.numpy()[seg == s]
+        for j, p in enumerate(PARENTS):
+            if p >= 0:
+                a = ws[:, j] * ws[:, p] * np.exp(gs[:, j] - gs[:, j].max())
+                np.testing.assert_allclose(q[s, j].numpy(), (a[:, None] * v).sum(0) / a.sum(), atol=1e-9)
+        np.testing.assert_allclose(q[s, 0].numpy(), q[s, [1, 3]].mean(0).numpy(), atol=1e-12)
+
+
 def _fk_loop(rot, cent, joints, parents, travel):
     """Reference: one character, one frame, numpy."""
     posed = {}

@@ -117,3 +117,27 @@ def test_init_accepts_other_weightless_settings_only(tmp_path):
     with pytest.raises(ValueError, match="model config differs"):
         train(TrainConfig(model=dict(new, hidden=8), steps=1), tmp_path / "c", dataset=data, val_set=val,
               progress=False, init=tmp_path / "a" / "last.pt")
+
+
+def test_init_adds_a_zero_initialised_joint_regressor(tmp_path):
+    """--init from a checkpoint without a joint head: it starts at the plain joint estimate (same output)."""
+    data = ToySamples(kinds=("paired",))
+    val = [data.sample(np.random.default_rng(6), "paired")]
+    fk = dict(TINY, translation="fk", part_parents=[-1, 0])
+    train(TrainConfig(model=fk, steps=1, batch=1, val_every=1, checkpoint_every=1, warmup=1), tmp_path / "a",
+          dataset=data, val_set=val, progress=False)
+    old, _ = load_model(tmp_path / "a" / "last.pt")
+    train(TrainConfig(model=dict(fk, joint_regressor=True), steps=1, batch=1, val_every=1, checkpoint_every=1,
+                      warmup=1, lr=0.0),
+          tmp_path / "b", dataset=data, val_set=val, progress=False, init=tmp_path / "a" / "last.pt")
+    new, _ = load_model(tmp_path / "b" / "last.pt")
+    assert any("joint_head" in k for k in new.state_dict()) and not any("joint_head" in k for k in old.state_dict())
+    s = val[0]
+    lev_s, lev_t = data.bank.levels[s["source"]], data.bank.levels[s["target"]]
+    with torch.no_grad():
+        a, b = old(lev_s, s["source_posed"], lev_t), new(lev_s, s["source_posed"], lev_t)
+    torch.testing.assert_close(b.levels[0].vertices, a.levels[0].vertices, atol=1e-6, rtol=0)
+    # the other way round (dropping a trained head) is a real config difference
+    with pytest.raises(ValueError, match="model config differs"):
+        train(TrainConfig(model=fk, steps=1), tmp_path / "c", dataset=data, val_set=val, progress=False,
+              init=tmp_path / "b" / "last.pt")

@@ -58,5 +58,6 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
         # Part j <-> joint j only holds for the training rig; a studio rig's joint order would scramble
         # the parts (and the part tree the FK translations use).
         cfg.joint_ce = 0.0
+        cfg.joint_l2 = 0.0
     summary = train(cfg, out_dir, resume=resume, progress=not quiet, init=init_path, dataset=dataset, val_set=val)
     click.echo(json.dumps(summary))

@@ -98,6 +98,8 @@ class HMCMethod(Method):
             "parts": int(cfg.parts),
             "translation": str(cfg.translation),
             "rootTravel": str(cfg.root_travel),
+            "rotationSharpness": float(cfg.rotation_sharpness),
+            "jointRegressor": bool(cfg.joint_regressor),
             "workingVertices": self.working_vertices,
             "densify": self.densify,
         }

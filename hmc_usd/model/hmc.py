@@ -40,7 +40,17 @@ carry nearly all of the error (5.68).  Two weightless settings fix most of it:
   proportions place its parts and S = T is unchanged.
 
 On the stage-1 weights: 5.68 → 4.39 (hip travel alone) → 2.85 (both); the
-shipped weights were then fine-tuned with both (stage 2) to 2.52.
+stage-2 weights were then fine-tuned with both to 2.52.  FK then carried the
+error: through the overlap joint estimates (2.3 % of the height off the rig's
+joints) and the source rotations (Kabsch with blended weights, 11° off the
+joints' rotations).  Two more settings (stage 3):
+
+* ``joint_regressor=True`` — a small per-vertex head (a GCNStack per layer,
+  zero-initialised) reweights the overlap estimate of every joint point
+  (:func:`~hmc_usd.model.kinematics.joint_points`), trained against the rig's
+  bind joints (``TrainConfig.joint_l2``);
+* ``rotation_sharpness=p`` (weightless) — the source parts' rotations are
+  fitted with weights ``w^p`` (the rigid core of each part); centroids keep ``w``.
 
 Usage (target-side work once, per-frame work batched)::
 
@@ -112,6 +122,8 @@ class HMCConfig:
     translation: str = "decoder"
     source_fit: str = "kabsch"
     part_parents: tuple = ()
+    rotation_sharpness: float = 1.0
+    joint_regressor: bool = False
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -201,11 +213,16 @@ class HMC(nn.Module):
             config.part_parents = check_parents(config.part_parents, config.parts)
         elif config.translation == "fk":
             raise ValueError("translation='fk' needs part_parents (the part tree)")
+        if config.joint_regressor and not config.part_parents:
+            raise ValueError("joint_regressor needs part_parents (the part tree)")
+        if not config.rotation_sharpness > 0:
+            raise ValueError(f"rotation_sharpness must be > 0, got {config.rotation_sharpness}")
         n_layers = config.levels + 1 if config.hr else 1
         self.layers = nn.ModuleList(
             RetargetLayer(config.parts, config.code_dim, tuple(config.widths), config.hidden, config.decoder_hidden,
                           config.part_embed, config.source_residual,
-                          config.source_fit)
+                          config.source_fit, config.rotation_sharpness,
+                          len(config.part_parents) if config.joint_regressor else 0)
             for _ in range(n_layers)
         )
 
@@ -250,7 +267,8 @@ class HMC(nn.Module):
         if cfg.part_parents:
             for k in range(K + 1):
                 if weights[k] is not None:
-                    joints[k] = joint_points(levels[k].rest, weights[k], levels[k], cfg.part_parents)
+                    joints[k] = joint_points(levels[k].rest, weights[k], levels[k], cfg.part_parents,
+                                             logits=self.layer(k).joint_logits(levels[k]))
         lev = levels[K]
         floor = -lev.segment_max(-lev.rest[None, :, 1:2])[0, :, 0]  # (S,)
         root = self._root()

@@ -40,13 +40,16 @@ def check_parents(parents: Sequence[int], parts: int) -> tuple:
 
 
 def joint_points(rest: torch.Tensor, weights: torch.Tensor, level: GraphLevel, parents: Sequence[int],
-                 eps: float = 1e-6) -> torch.Tensor:
+                 eps: float = 1e-6, logits: torch.Tensor | None = None) -> torch.Tensor:
     """Rest joint point of every tree part with its parent.
 
     ``q_j = Σ_i w_ij w_ip v̄_i / Σ_i w_ij w_ip`` — where part j's and its parent's
     skinning overlap (for LBS weights, around the joint).  A root's joint point
     (its pivot) is the mean of its children's; a root without children uses its
     centroid.  Parts with no overlap fall back to the mean of the two centroids.
+
+    With ``logits`` g (N, J) — the learned joint regressor — each overlap weight
+    is scaled by ``exp(g_ij − max_segment g_j)``: g = 0 is the plain estimate.
 
     rest : (N, 3); weights : (N, P); parents : J entries → (S, J, 3).
     """
@@ -60,6 +63,10 @@ def joint_points(rest: torch.Tensor, weights: torch.Tensor, level: GraphLevel, p
     if child:
         par = [parents[j] for j in child]
         ov = w[:, :, child] * w[:, :, par]  # (N, S, C)
+        if logits is not None:
+            g = logits[:, child]
+            g = g - level.broadcast(level.segment_max(g[None]))[0]  # stable per character
+            ov = ov * torch.exp(g)[:, None, :]
         mid = 0.5 * (cent[:, child] + cent[:, par])
         q_child = (torch.einsum("nsk,nc->skc", ov, rest) + eps * mid) / (ov.sum(0)[..., None] + eps)
         q[:, child] = q_child

@@ -117,21 +117,35 @@ class RetargetLayer(nn.Module):
     """Skinning predictor + pose encoder + pose decoder of one resolution."""
 
     def __init__(self, parts=40, code_dim=128, widths=(32, 64, 64), hidden=128, decoder_hidden=256,
-                 part_embed=16, source_residual=True, source_fit="kabsch"):
+                 part_embed=16, source_residual=True, source_fit="kabsch", rotation_sharpness=1.0,
+                 joint_regressor=0):
         super().__init__()
         if source_fit not in ("kabsch", "lbs"):
             raise ValueError(f"source_fit must be 'kabsch' or 'lbs', got {source_fit!r}")
         self.parts = parts
         self.source_fit = source_fit
+        self.rotation_sharpness = float(rotation_sharpness)
         self.source_residual = source_residual
         self.skin = GCNStack(6, widths, parts, hidden)
         self.enc = GCNStack(6, widths, code_dim, hidden)
         self.dec = PoseDecoder(code_dim, parts, decoder_hidden, part_embed, source_features=source_residual)
+        # Joint regressor: per-vertex log-reweighting of the skinning-overlap joint estimate
+        # (kinematics.joint_points); zero-initialised, so an untrained head gives that estimate.
+        self.joint_head = GCNStack(6, widths, joint_regressor, hidden) if joint_regressor else None
+        if self.joint_head is not None:
+            nn.init.zeros_(self.joint_head.mlp[-1].weight)
+            nn.init.zeros_(self.joint_head.mlp[-1].bias)
 
     def skinning(self, level: GraphLevel, rest: torch.Tensor | None = None) -> torch.Tensor:
         """Predicted skinning ``W (N, P)`` (rows sum to 1) of the rest mesh."""
         rest = level.rest if rest is None else rest
         return torch.softmax(self.skin(vertex_features(rest[None], level), level)[0], dim=-1)
+
+    def joint_logits(self, level: GraphLevel) -> torch.Tensor | None:
+        """Joint regressor log-weights ``g (N, J)`` of the rest mesh, or None without a joint head."""
+        if self.joint_head is None:
+            return None
+        return self.joint_head(vertex_features(level.rest[None], level), level)[0]
 
     def encode(self, level: GraphLevel, vertices: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
         """Part codes of poses ``vertices (B, N, 3)`` pooled with ``weights (N, P)`` → (B, S, P, D)."""
@@ -141,7 +155,12 @@ class RetargetLayer(nn.Module):
         """Measured source part motion (no grad): R_S (B, S, P, 3, 3), t_S (B, S, P, 3), features (B, S, P, 9)."""
         with torch.no_grad():
             fit = lbs_fit if self.source_fit == "lbs" else weighted_kabsch
-            r, c_rest, c_posed = fit(level.rest, pose, weights.detach(), level)
+            w = weights.detach()
+            r, c_rest, c_posed = fit(level.rest, pose, w, level)
+            if self.rotation_sharpness != 1.0:
+                # Blend-zone vertices follow two parts; sharpened weights w^p fit each part's rotation
+                # to its rigid core (BENCHMARKS.md "Error decomposition").  Centroids stay as they are.
+                r = weighted_kabsch(level.rest, pose, w ** self.rotation_sharpness, level)[0]
             t = c_posed - c_rest
         return r, t, torch.cat([matrix_to_rotation_6d(r), t], dim=-1)
 

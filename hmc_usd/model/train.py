@@ -32,7 +32,7 @@ import torch
 
 from .checkpoint import read_checkpoint, save_checkpoint
 from .hmc import HMC, HMCConfig, config_from_dict
-from .losses import LossWeights, cycle_loss, edge_length_loss, hmc_loss, skinning_joint_ce
+from .losses import LossWeights, cycle_loss, edge_length_loss, hmc_loss, joint_position_loss, skinning_joint_ce
 
 
 @dataclass
@@ -51,6 +51,7 @@ class TrainConfig:
     grad_clip: float = 1.0
     cycle_weight: float = 0.5
     joint_ce: float = 0.0  # weight of losses.skinning_joint_ce (part j <-> rig joint j); 0 = paper losses only
+    joint_l2: float = 0.0  # weight of losses.joint_position_loss (needs model.joint_regressor and the shared rig)
     kinds: tuple = ("paired", "self", "unpaired")
     kind_weights: tuple = (0.7, 0.15, 0.15)
     character_kinds: tuple = ("human", "stylized")
@@ -100,6 +101,13 @@ def _levels(model: HMC, bank, name: str) -> list:
     return levels[: model.n_levels]
 
 
+def _rig_joints(bank, name: str, count: int) -> torch.Tensor:
+    """The character's first ``count`` bind joint heads in its normalised frame: (1, count, 3)."""
+    ch = bank[name]
+    heads = bank.norm[name].apply(np.asarray(ch.bind_world, np.float64)[:count, :3, 3])
+    return torch.as_tensor(heads, dtype=torch.float32)[None]
+
+
 def sample_loss(model: HMC, bank, sample: dict, progress: float, cfg: TrainConfig, lw: LossWeights):
     """Loss of one sample; returns (scalar, dict of floats)."""
     s_levels = _levels(model, bank, sample["source"])
@@ -119,7 +127,13 @@ def sample_loss(model: HMC, bank, sample: dict, progress: float, cfg: TrainConfi
                      for w, j in zip(enc.weights, joints) if w is not None)
             loss = loss + cfg.joint_ce * ce
             terms["joint_ce"] = float(ce.detach())
-            terms["total"] = float(loss.detach())
+        if cfg.joint_l2 > 0:
+            count = len(model.config.part_parents)
+            jl = sum(joint_position_loss(q, _rig_joints(bank, sample[role], count))
+                     for role, enc in (("source", src), ("target", tgt)) for q in enc.joints if q is not None)
+            loss = loss + cfg.joint_l2 * jl
+            terms["joint_l2"] = float(jl.detach())
+        terms["total"] = float(loss.detach())
         return loss, terms
     # Unpaired: S -> T -> S must give the source poses back (paper eq. 10, one direction).
     poses = model.pose_pyramid(s_levels, pose)
@@ -194,21 +208,29 @@ def _truncate_logs(out_dir: Path, step: int) -> None:
 
 
 LOG_FIELDS = ["step", "seconds", "lr", "total", "vert0", "vert1", "trans0", "trans1", "rig0", "rig1", "skin",
-              "joint_ce", "cycle", "rig_unpaired"]
+              "joint_ce", "joint_l2", "cycle", "rig_unpaired"]
 
 
 #: Model settings that carry no weights: a checkpoint trained with other values still fits.
-WEIGHTLESS = ("root_travel", "translation", "part_parents", "source_fit")
+WEIGHTLESS = ("root_travel", "translation", "part_parents", "source_fit", "rotation_sharpness")
+#: Settings that add zero-initialised modules (``--init`` from a checkpoint without them starts them fresh).
+ADDITIVE = {"joint_regressor": "joint_head."}
 
 
 def _load_init(model: HMC, payload: dict, path) -> None:
     """Start from a checkpoint's weights: same config up to the :data:`WEIGHTLESS` settings."""
     mine = model.config.to_dict()
     theirs = {**HMCConfig().to_dict(), **payload["config"]}  # fields added since it was written
-    differ = sorted(k for k in set(theirs) | set(mine) if k not in WEIGHTLESS and theirs.get(k) != mine.get(k))
+    added = {k for k, v in ADDITIVE.items() if mine.get(k) and not theirs.get(k)}
+    differ = sorted(k for k in set(theirs) | set(mine)
+                    if k not in WEIGHTLESS and k not in added and theirs.get(k) != mine.get(k))
     if differ:
         raise ValueError(f"{path}: its model config differs from the training config's in {', '.join(differ)}")
-    model.load_state_dict(payload["state_dict"])
+    missing, unexpected = model.load_state_dict(payload["state_dict"], strict=not added)
+    fresh = tuple(ADDITIVE[k] for k in added)
+    bad = [k for k in missing if not any(f in k for f in fresh)] + list(unexpected)
+    if bad:
+        raise ValueError(f"{path}: state dict does not fit the model ({', '.join(bad[:3])} ...)")
 
 
 def train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_set=None, progress=True,
@@ -282,7 +304,11 @@ def _train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_se
 
     new_log = not (out_dir / "log.csv").is_file() or (out_dir / "log.csv").stat().st_size == 0
     log_fh = open(out_dir / "log.csv", "a", newline="")
-    log = csv.DictWriter(log_fh, fieldnames=LOG_FIELDS, extrasaction="ignore", restval="")
+    fields = LOG_FIELDS
+    if not new_log:  # a run resumed across versions keeps its own columns
+        with open(out_dir / "log.csv", newline="") as fh:
+            fields = next(csv.reader(fh), LOG_FIELDS) or LOG_FIELDS
+    log = csv.DictWriter(log_fh, fieldnames=fields, extrasaction="ignore", restval="")
     if new_log:
         log.writeheader()
         log_fh.flush()
