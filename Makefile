@@ -67,10 +67,10 @@ train: data
 	$(BIN)/hmc-usd train --config configs/hmc_joints.json --out runs/hmc_joints --init runs/hmc_fk/best.pt --resume
 
 # Reproduces the Quality section of BENCHMARKS.md (PMD tables, JSON, figure).  Besides the shipped
-# model it scores runs/single_level_fk (the single-level model, configs/single_level*.json) and
-# runs/hmc_default (stage 1); absent checkpoints are skipped with a note.
-EVAL_METHODS ?= hmc,hmc:densify=false,hmc:checkpoint=runs/single_level_fk/best.pt,hmc:checkpoint=runs/hmc_default/best.pt,nn-transfer,rest-pose
-EVAL_LEGEND = --legend "Methods: \`hmc\` is the shipped model (stage 2); \`hmc:densify=false\` the same without subdividing low-poly targets; \`runs/single_level_fk\` the single-level model trained the same way (both stages); \`runs/hmc_default\` the shipped network's stage-1 weights with their stage-1 settings (decoder translations, copied root travel)."
+# model it scores runs/single_level_joints (the single-level model, configs/single_level*.json),
+# runs/hmc_fk (stage 2) and runs/hmc_default (stage 1); absent checkpoints are skipped with a note.
+EVAL_METHODS ?= hmc,hmc:densify=false,hmc:checkpoint=runs/single_level_joints/best.pt,hmc:checkpoint=runs/hmc_fk/best.pt,hmc:checkpoint=runs/hmc_default/best.pt,nn-transfer,rest-pose
+EVAL_LEGEND = --legend "Methods: \`hmc\` is the shipped model (stage 3: joint regressor, rotation_sharpness 2); \`hmc:densify=false\` the same without subdividing low-poly targets; \`runs/single_level_joints\` the single-level model trained the same way (all three stages); \`runs/hmc_fk\` the previous shipped weights (stage 2); \`runs/hmc_default\` the stage-1 weights with their stage-1 settings (decoder translations, copied root travel)."
 eval: env
 	$(BIN)/hmc-usd eval --methods "$(EVAL_METHODS)" --sets real,human,stylized,real-height \
 		--cases .cache/testsets/human --cases .cache/testsets/stylized \

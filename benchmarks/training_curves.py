@@ -1,6 +1,7 @@
 """Validation PMD of training runs at equal steps: the "## Training" section of BENCHMARKS.md.
 
-    python benchmarks/training_curves.py runs/hmc_default runs/single_level ... [--stage2 runs/hmc_fk ...] [--write]
+    python benchmarks/training_curves.py runs/hmc_default runs/single_level ... [--stage2 runs/hmc_fk ...] \
+        [--stage3 runs/hmc_joints ...] [--write]
 
 Every run's ``val.csv`` (written by ``hmc-usd train``) gives the level-0 PMD on
 the same fixed validation samples; runs sharing a step count share their
@@ -44,11 +45,11 @@ def section(runs: list, command: str) -> str:
     return "\n".join(lines)
 
 
-def stage2_table(runs: list, start: dict) -> list:
+def stage_table(runs: list, start: dict, stage: int = 2) -> list:
     """Fine-tuning runs (``hmc-usd train --init``): steps count from the initial weights."""
     steps = sorted({s for r in runs for s in r["val"]})
-    lines = ["", "### Stage 2: fine-tuning from the runs above (`hmc-usd train --init`)", "",
-             "Steps count from the initial weights; step 0 is those weights with the stage-2 model settings.", "",
+    lines = ["", f"### Stage {stage}: fine-tuning from the runs above (`hmc-usd train --init`)", "",
+             f"Steps count from the initial weights; step 0 is those weights with the stage-{stage} model settings.", "",
              "| run | " + " | ".join(f"step {s}" for s in [0, *steps]) + " | minutes |",
              "|---|" + "---:|" * (len(steps) + 2)]
     for r in runs:
@@ -56,9 +57,12 @@ def stage2_table(runs: list, start: dict) -> list:
         cells = [f"{zero:.2f}" if zero is not None else ""]
         cells += [f"{100 * r['val'][s]:.2f}" if s in r["val"] else "" for s in steps]
         lines.append(f"| {r['name']} | " + " | ".join(cells) + f" | {max(r['minutes'].values()):.0f} |")
-    lines += ["", "Stage-2 configs: " + ", ".join(f"`{r['name']}`: `{json.dumps(r['config'].get('model', {}))}` "
-                                                  f"lr {r['config'].get('lr')}, {r['config'].get('steps')} steps"
-                                                  for r in runs), ""]
+    lines += ["", f"Stage-{stage} configs: " + ", ".join(
+        f"`{r['name']}`: `{json.dumps(r['config'].get('model', {}))}` lr {r['config'].get('lr')}, "
+        f"{r['config'].get('steps')} steps"
+        + (f", joint_l2 {r['config']['joint_l2']}" if r['config'].get('joint_l2') else "")
+        + (f", frozen {'/'.join(r['config']['freeze'])}" if r['config'].get('freeze') else "")
+        for r in runs), ""]
     return lines
 
 
@@ -90,17 +94,23 @@ def main() -> int:
     ap.add_argument("--start", action="append", default=[],
                     help="RUN=PMD: a stage-2 run's validation PMD (×10⁻²) before its first step")
     ap.add_argument("--stage2-note", action="append", default=[], help="a line under the stage-2 table")
+    ap.add_argument("--stage3", nargs="*", type=Path, default=[], help="runs fine-tuned from stage 2")
+    ap.add_argument("--stage3-note", action="append", default=[], help="a line under the stage-3 table")
     args = ap.parse_args()
     runs = [read_run(r) for r in args.runs if (r / "val.csv").is_file()]
     command = "python benchmarks/training_curves.py " + " ".join(str(r) for r in args.runs)
     if args.stage2:
         command += " --stage2 " + " ".join(str(r) for r in args.stage2)
+    if args.stage3:
+        command += " --stage3 " + " ".join(str(r) for r in args.stage3)
+    if args.stage2 or args.stage3:
         command += "".join(f" --start {a}" for a in args.start)
     text = section(runs, command) + "".join(f"\n{n}\n" for n in args.note)
-    stage2 = [read_run(r) for r in args.stage2 if (r / "val.csv").is_file()]
-    if stage2:
-        start = {k: float(v) for k, v in (a.split("=", 1) for a in args.start)}
-        text += "\n".join(stage2_table(stage2, start)) + "".join(f"\n{n}\n" for n in args.stage2_note)
+    start = {k: float(v) for k, v in (a.split("=", 1) for a in args.start)}
+    for stage, paths, notes in ((2, args.stage2, args.stage2_note), (3, args.stage3, args.stage3_note)):
+        later = [read_run(r) for r in paths if (r / "val.csv").is_file()]
+        if later:
+            text += "\n".join(stage_table(later, start, stage)) + "".join(f"\n{n}\n" for n in notes)
     print(text)
     plot(runs, REPO / "benchmarks" / "training_curves.png")
     if args.write:

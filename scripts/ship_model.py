@@ -24,8 +24,14 @@ from pathlib import Path
 
 from hmc_usd.model.checkpoint import read_checkpoint, save_checkpoint
 from hmc_usd.model.hmc import HMC, HMCConfig
+from hmc_usd.model.train import WEIGHTLESS
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "hmc_usd" / "model" / "weights"
+
+
+def _val_pmd_config(payload: dict, path) -> float:
+    """Validation PMD of a checkpoint's weights under ``payload['config']``."""
+    return _val_pmd(path, {k: payload["config"][k] for k in WEIGHTLESS if k in payload["config"]})
 
 
 def _val_pmd(path, overrides: dict) -> float:
@@ -50,10 +56,23 @@ def main() -> int:
     ap.add_argument("--base", type=Path, action="append", default=[],
                     help="a run this one descends from (repeatable, first stage first)")
     ap.add_argument("--base-command", action="append", default=[], help="how each base run was started (recorded)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="ship with another weightless setting (chosen on validation; recorded)")
     args = ap.parse_args()
 
     payload = read_checkpoint(args.run / args.checkpoint)
     last = read_checkpoint(args.run / "last.pt")
+    shipped_settings = {}
+    for item in args.set:
+        key, value = item.split("=", 1)
+        if key not in WEIGHTLESS:
+            ap.error(f"{key} is not a weightless setting ({', '.join(WEIGHTLESS)})")
+        shipped_settings[key] = json.loads(value) if value[:1] in "-0123456789[" else value
+    if shipped_settings:
+        payload["config"] = {**payload["config"], **shipped_settings}
+        meta_val = _val_pmd_config(payload, args.run / args.checkpoint)
+        payload["meta"] = {**payload["meta"], "trained_val_pmd": payload["meta"].get("val_pmd"), "val_pmd": meta_val,
+                           "shipped_settings": shipped_settings}
     model = HMC(HMCConfig.from_dict(payload["config"]))
     model.load_state_dict(payload["state_dict"])
     meta = dict(payload["meta"])
@@ -76,6 +95,7 @@ def main() -> int:
         "train_seconds": last["meta"].get("seconds"),
         "train_config": train_cfg,
         "command": args.command or f"hmc-usd train --config <config> --out {args.run}",
+        "shipped_settings": shipped_settings,
         "torch": meta.get("torch"),
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
     }
@@ -119,7 +139,8 @@ def main() -> int:
                           for r in val_rows)
     fk_limit = ""
     if payload["config"].get("translation") == "fk":
-        decoder_pmd = _val_pmd(args.run / args.checkpoint, {"translation": "decoder", "root_travel": "copy"})
+        decoder_pmd = _val_pmd(args.run / args.checkpoint,
+                               {**shipped_settings, "translation": "decoder", "root_travel": "copy"})
         fk_limit = ("Part translations come from forward kinematics over the training rig's humanoid joint tree\n"
                     "(`part_parents`). For a character whose parts cannot follow that tree, pass\n"
                     "`translation=\"decoder\", root_travel=\"copy\"` (Python `HMCMethod(...)`, eval\n"
@@ -127,6 +148,12 @@ def main() -> int:
                     f"these weights then score {100 * decoder_pmd:.2f}, against "
                     f"{100 * float(meta.get('val_pmd')):.2f} with FK.\n"
                     "The real set's ret. ground truth scales root travel by hip height (BENCHMARKS.md, Quality).\n")
+    shipped_note = ""
+    if shipped_settings:
+        shipped_note = (
+            f"\n  Shipped with {', '.join(f'`{k}={v}`' for k, v in shipped_settings.items())} (weightless, chosen on the "
+            f"validation pairs): validation PMD {100 * float(meta['val_pmd']):.3f}, against "
+            f"{100 * float(meta['trained_val_pmd']):.3f} with the training setting.")
     card = f"""# Model card: hmc_default
 
 The default weights of `hmc-usd retarget --method hmc` (the CLI's and API's default method).
@@ -141,7 +168,7 @@ The default weights of `hmc-usd retarget --method hmc` (the CLI's and API's defa
 {base_lines}- **{f"Fine-tuning (stage {len(args.base) + 1})" if args.base else "Training"}**: `{record['command']}`; config `{json.dumps(train_cfg)}`.
   {record['final_step']} steps, {float(record['train_seconds'] or 0) / 60:.0f} min of training on a
   2-core CPU ({record['machine']}, torch {record['torch']}, 1 thread). Best validation
-  checkpoint at step {record['best_step']}.
+  checkpoint at step {record['best_step']}.{shipped_note}
 - **Validation PMD** (level 0, unit height, fixed 24 paired val samples):
 
 | step | minutes | val PMD ×10⁻² |

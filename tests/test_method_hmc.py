@@ -124,6 +124,15 @@ def test_weightless_settings_can_be_overridden_per_call(tmp_path):
     assert np.abs(a - b).max() > 1e-4  # the settings reach the model
     with pytest.raises(BadInputError, match="translation must be"):
         HMCMethod(checkpoint=str(path), translation="ik")
+    sharp = HMCMethod(checkpoint=str(path), rotation_sharpness="4")  # as eval's NAME:key=value passes it
+    assert sharp.describe()["rotationSharpness"] == 4.0 and fk.describe()["rotationSharpness"] == 1.0
+    bent = s_rest[None] + 0.02 * rng.normal(size=(3,) + s_rest.shape)
+    assert np.abs(sharp.retarget(s_rest, s_faces, bent, t_rest, t_faces).points
+                  - fk.retarget(s_rest, s_faces, bent, t_rest, t_faces).points).max() > 1e-6
+    with pytest.raises(BadInputError, match="rotation_sharpness must be a number"):
+        HMCMethod(checkpoint=str(path), rotation_sharpness="sharp")
+    with pytest.raises(BadInputError, match="rotation_sharpness must be > 0"):
+        HMCMethod(checkpoint=str(path), rotation_sharpness=0)
 
 
 def test_densify_option_is_parsed_strictly(tmp_path):

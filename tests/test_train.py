@@ -141,3 +141,25 @@ def test_init_adds_a_zero_initialised_joint_regressor(tmp_path):
     with pytest.raises(ValueError, match="model config differs"):
         train(TrainConfig(model=fk, steps=1), tmp_path / "c", dataset=data, val_set=val, progress=False,
               init=tmp_path / "b" / "last.pt")
+
+
+def test_freeze_keeps_named_sub_networks_as_initialised(tmp_path):
+    data = ToySamples(kinds=("paired",))
+    val = [data.sample(np.random.default_rng(8), "paired")]
+    train(TrainConfig(model=TINY, steps=1, batch=1, val_every=1, checkpoint_every=1, warmup=1), tmp_path / "a",
+          dataset=data, val_set=val, progress=False)
+    start, _ = load_model(tmp_path / "a" / "last.pt")
+    train(TrainConfig(model=TINY, steps=3, batch=1, val_every=3, checkpoint_every=3, warmup=1, lr=1e-2,
+                      freeze=("enc", "dec")),
+          tmp_path / "b", dataset=data, val_set=val, progress=False, init=tmp_path / "a" / "last.pt")
+    tuned, meta = load_model(tmp_path / "b" / "last.pt")
+    before, after = start.state_dict(), tuned.state_dict()
+    for name in before:
+        same = torch.equal(before[name], after[name])
+        if ".enc." in name or ".dec." in name:
+            assert same, f"{name} is frozen but changed"
+    assert not all(torch.equal(before[n], after[n]) for n in before if ".skin." in n), "skin must train"
+    assert meta["train_config"]["freeze"] == ["enc", "dec"]
+    with pytest.raises(ValueError, match="no sub-network decoder"):
+        train(TrainConfig(model=TINY, steps=1, freeze=("decoder",)), tmp_path / "c", dataset=data, val_set=val,
+              progress=False)

@@ -54,23 +54,33 @@ class HMCMethod(Method):
         Override the checkpoint's weightless settings (see :class:`~hmc_usd.model.hmc.HMCConfig`),
         e.g. ``translation="decoder"`` for a character whose parts do not follow the training
         rig's joint tree (the shipped model uses ``"fk"`` and ``"hip"``).
+    rotation_sharpness : float, optional
+        Override the exponent p of the source rotation fit (weights ``w^p``; the
+        shipped model's value was chosen on the validation pairs).  Larger p gives
+        better rec. / cyc. and, past the shipped value, worse ret.
     densify : bool
         Default True.  Subdivide meshes with at most a quarter of ``working_vertices``
         (after welding seams; flat midpoint rounds, surface unchanged) so a low-poly
         character reaches about the vertex density the model was trained on.  On the
         real set (RiggedFigure: 370 vertices, 130 after welding) the shipped model's
-        ret. PMD is 1.37 with it and 2.54 without; rec. of RiggedFigure 0.16 vs 0.36,
-        while RiggedSimple's rec. is slightly worse with it (0.44 vs 0.40).  Meshes of
+        ret. PMD is 1.37 with it and 2.38 without; rec. of RiggedFigure 0.16 vs 0.34,
+        while RiggedSimple's rec. is slightly worse with it (0.40 vs 0.39).  Meshes of
         700–2,500 vertices are used as they are.
     """
 
     name = "hmc"
 
     def __init__(self, checkpoint: str | None = None, working_vertices: int | None = None, chunk: int = 32,
-                 influences: int = 8, densify=True, translation: str | None = None, root_travel: str | None = None):
+                 influences: int = 8, densify=True, translation: str | None = None, root_travel: str | None = None,
+                 rotation_sharpness: float | str | None = None):
         from ..model.checkpoint import load_default, load_model
 
         overrides = {k: v for k, v in (("translation", translation), ("root_travel", root_travel)) if v is not None}
+        if rotation_sharpness is not None:
+            try:
+                overrides["rotation_sharpness"] = float(rotation_sharpness)
+            except ValueError:
+                raise BadInputError(f"hmc: rotation_sharpness must be a number, got {rotation_sharpness!r}") from None
         try:
             if checkpoint:
                 self.model, self.meta = load_model(checkpoint, overrides=overrides)

@@ -52,6 +52,14 @@ joints' rotations).  Two more settings (stage 3):
 * ``rotation_sharpness=p`` (weightless) — the source parts' rotations are
   fitted with weights ``w^p`` (the rigid core of each part); centroids keep ``w``.
 
+Stage 3 trains the skinning predictor and the joint head only.  The pose
+encoder and decoder stay frozen at stage 2, because training them too made the
+decoder drift: real-set rec. went 0.31 → 0.47.  Validation goes 2.52 → 2.09,
+joint points 2.4 → 1.4 % of the height, source rotations 10.7° → 7.2°.
+p = 2 was chosen on validation: weights trained at p = 4 score 2.10 / 2.09 /
+2.14 at p = 1 / 2 / 4 (rec. 0.28 / 0.22 / 0.21), and sharper fits cost
+real-set ret.  BENCHMARKS.md "## Training", stage 3.
+
 Usage (target-side work once, per-frame work batched)::
 
     model = HMC(HMCConfig())

@@ -52,6 +52,7 @@ class TrainConfig:
     cycle_weight: float = 0.5
     joint_ce: float = 0.0  # weight of losses.skinning_joint_ce (part j <-> rig joint j); 0 = paper losses only
     joint_l2: float = 0.0  # weight of losses.joint_position_loss (needs model.joint_regressor and the shared rig)
+    freeze: tuple = ()  # sub-networks kept as initialised, e.g. ("enc", "dec") = pose encoder and decoder
     kinds: tuple = ("paired", "self", "unpaired")
     kind_weights: tuple = (0.7, 0.15, 0.15)
     character_kinds: tuple = ("human", "stylized")
@@ -68,11 +69,11 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
-        return config_from_dict(cls, d, "training", ("kinds", "kind_weights", "character_kinds"))
+        return config_from_dict(cls, d, "training", ("kinds", "kind_weights", "character_kinds", "freeze"))
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        for key in ("kinds", "kind_weights", "character_kinds"):
+        for key in ("kinds", "kind_weights", "character_kinds", "freeze"):
             d[key] = list(d[key])
         return d
 
@@ -217,6 +218,22 @@ WEIGHTLESS = ("root_travel", "translation", "part_parents", "source_fit", "rotat
 ADDITIVE = {"joint_regressor": "joint_head."}
 
 
+def trainable_parameters(model: HMC, freeze=()) -> list:
+    """Parameters left to train: ``freeze`` names sub-networks of every layer (``skin``, ``enc``,
+    ``dec``, ``joint_head``); theirs get ``requires_grad=False``."""
+    known = {name.split(".")[2] for name, _ in model.named_parameters() if name.startswith("layers.")}
+    unknown = sorted(set(freeze) - known)
+    if unknown:
+        raise ValueError(f"freeze: no sub-network {', '.join(unknown)} (the model has {', '.join(sorted(known))})")
+    out = []
+    for name, p in model.named_parameters():
+        frozen = name.startswith("layers.") and name.split(".")[2] in freeze
+        p.requires_grad_(not frozen)
+        if not frozen:
+            out.append(p)
+    return out
+
+
 def _load_init(model: HMC, payload: dict, path) -> None:
     """Start from a checkpoint's weights: same config up to the :data:`WEIGHTLESS` settings."""
     mine = model.config.to_dict()
@@ -279,7 +296,7 @@ def _train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_se
     if init is not None and not (resume and (out_dir / "last.pt").is_file()):
         payload = read_checkpoint(init)
         _load_init(model, payload, init)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    opt = torch.optim.AdamW(trainable_parameters(model, cfg.freeze), lr=cfg.lr, weight_decay=cfg.weight_decay)
     lw = LossWeights(**cfg.loss)
     step, best, elapsed = 0, float("inf"), 0.0
     last = out_dir / "last.pt"
