@@ -55,7 +55,7 @@ data: env
 testsets: data
 	$(BIN)/hmc-usd data export-testset -o .cache/testsets
 
-# Trains the default model in three stages (about 60 + 35 + 40 min on 2 CPU cores): stage 1 with
+# Trains the default model in three stages (about 60 + 30 + 20 min on 2 CPU cores): stage 1 with
 # the decoders' own translations, stage 2 fine-tunes its best checkpoint with FK translations and
 # hip-height root travel, stage 3 adds the joint regressor and sharpened source rotations
 # (configs/README.md).  Each stage assumes the one before ran all its steps (check

@@ -67,7 +67,10 @@ def main() -> int:
         key, value = item.split("=", 1)
         if key not in WEIGHTLESS:
             ap.error(f"{key} is not a weightless setting ({', '.join(WEIGHTLESS)})")
-        shipped_settings[key] = json.loads(value) if value[:1] in "-0123456789[" else value
+        try:
+            shipped_settings[key] = json.loads(value)  # numbers and lists
+        except json.JSONDecodeError:
+            shipped_settings[key] = value
     if shipped_settings:
         payload["config"] = {**payload["config"], **shipped_settings}
         meta_val = _val_pmd_config(payload, args.run / args.checkpoint)
@@ -101,6 +104,8 @@ def main() -> int:
     }
     base_lines = ""
     record["bases"] = []
+    if len(args.base_command) > len(args.base):
+        ap.error("more --base-command than --base")
     commands = args.base_command + [None] * (len(args.base) - len(args.base_command))
     for stage, (base, command) in enumerate(zip(args.base, commands), start=1):
         base_last = read_checkpoint(base / "last.pt")

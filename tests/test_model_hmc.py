@@ -248,6 +248,25 @@ def test_sharpened_rotation_fit_finds_the_rigid_cores_rotation():
     assert errs[4.0] < 0.5 * errs[1.0], errs
 
 
+def test_joint_head_reaches_the_encodings_joint_points():
+    """A non-zero joint head changes enc.joints exactly as joint_points(..., logits=head(level))."""
+    from hmc_usd.model.kinematics import joint_points
+
+    torch.manual_seed(9)
+    src, _ = _pair(1, packed=2)
+    model = HMC(HMCConfig(levels=1, translation="fk", part_parents=TREE, joint_regressor=True, **TINY)).eval()
+    with torch.no_grad():
+        plain = [q.clone() for q in model.encode(src).joints]
+        for layer in model.layers:
+            layer.joint_head.mlp[-1].weight.normal_(0.0, 0.5)
+        enc = model.encode(src)
+    for k in range(2):
+        assert (enc.joints[k] - plain[k]).abs().max() > 1e-4
+        with torch.no_grad():
+            ref = joint_points(src[k].rest, enc.weights[k], src[k], TREE, logits=model.layer(k).joint_logits(src[k]))
+        torch.testing.assert_close(enc.joints[k], ref)
+
+
 def test_translation_settings_are_validated():
     with pytest.raises(ValueError, match="needs part_parents"):
         HMC(HMCConfig(translation="fk", **TINY))
@@ -263,6 +282,8 @@ def test_translation_settings_are_validated():
         HMC(HMCConfig(joint_regressor=True, **TINY))
     with pytest.raises(ValueError, match="rotation_sharpness must be > 0"):
         HMC(HMCConfig(rotation_sharpness=0.0, **TINY))
+    with pytest.raises(ValueError, match="applies to source_fit='kabsch' only"):
+        HMC(HMCConfig(rotation_sharpness=2.0, source_fit="lbs", **TINY))
     cfg = HMCConfig(translation="fk", part_parents=TREE, joint_regressor=True, rotation_sharpness=4.0, **TINY)
     assert HMCConfig.from_dict(cfg.to_dict()) == HMC(cfg).config
 

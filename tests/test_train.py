@@ -137,6 +137,8 @@ def test_init_adds_a_zero_initialised_joint_regressor(tmp_path):
     with torch.no_grad():
         a, b = old(lev_s, s["source_posed"], lev_t), new(lev_s, s["source_posed"], lev_t)
     torch.testing.assert_close(b.levels[0].vertices, a.levels[0].vertices, atol=1e-6, rtol=0)
+    with pytest.raises(ValueError, match="part_parents cannot be changed"):
+        load_model(tmp_path / "b" / "last.pt", overrides={"part_parents": [-1, -1]})
     # the other way round (dropping a trained head) is a real config difference
     with pytest.raises(ValueError, match="model config differs"):
         train(TrainConfig(model=fk, steps=1), tmp_path / "c", dataset=data, val_set=val, progress=False,
@@ -162,4 +164,67 @@ def test_freeze_keeps_named_sub_networks_as_initialised(tmp_path):
     assert meta["train_config"]["freeze"] == ["enc", "dec"]
     with pytest.raises(ValueError, match="no sub-network decoder"):
         train(TrainConfig(model=TINY, steps=1, freeze=("decoder",)), tmp_path / "c", dataset=data, val_set=val,
+              progress=False)
+
+
+class _Norm:
+    def apply(self, x):
+        return np.asarray(x, np.float64)
+
+
+class _Rigged:
+    def __init__(self, heads):
+        self.bind_world = np.tile(np.eye(4), (len(heads), 1, 1))
+        self.bind_world[:, :3, 3] = heads
+
+
+class JointBank(ToyBank):
+    """ToyBank with rig joints at the bend's pivot (a root's joint point is its children's mean)."""
+
+    def __init__(self):
+        super().__init__()
+        self.norm = {name: _Norm() for name in self.levels}
+        self.rigs = {}
+        for name in self.levels:
+            self.rigs[name] = _Rigged(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]))
+
+    def __getitem__(self, name):
+        return self.rigs[name]
+
+
+def test_joint_l2_trains_the_joint_regressor_towards_the_rig_joints(tmp_path):
+    from hmc_usd.model.train import _rig_joints
+
+    data = ToySamples(kinds=("paired",))
+    data.bank = JointBank()
+    val = [data.sample(np.random.default_rng(9), "paired")]
+    model_cfg = dict(TINY, translation="fk", part_parents=[-1, 0], joint_regressor=True)
+
+    def joint_error(path):
+        model, _ = load_model(path)
+        with torch.no_grad():
+            return float(np.mean([(model.encode(data.bank.levels[n]).joints[0] - _rig_joints(data.bank, n, 2))
+                                  .norm(dim=-1).mean() for n in ("thin", "wide")]))
+
+    cfg = dict(steps=1, batch=2, val_every=1, checkpoint_every=1, warmup=1, joint_l2=1.0, lr=0.0)
+    train(TrainConfig(model=model_cfg, **cfg), tmp_path / "a", dataset=data, val_set=val, progress=False)
+    rows = _rows(tmp_path / "a" / "log.csv")
+    assert float(rows[0]["joint_l2"]) > 0
+    before = joint_error(tmp_path / "a" / "last.pt")
+    cfg.update(steps=60, lr=3e-2, val_every=60, checkpoint_every=60, freeze=("skin", "enc", "dec"))
+    train(TrainConfig(model=model_cfg, **cfg), tmp_path / "b", dataset=data, val_set=val, progress=False,
+          init=tmp_path / "a" / "last.pt")
+    after = joint_error(tmp_path / "b" / "last.pt")
+    assert after < 0.5 * before, (before, after)
+
+
+def test_joint_losses_are_refused_where_they_cannot_apply(tmp_path):
+    data = ToySamples(kinds=("paired",))
+    val = [data.sample(np.random.default_rng(10), "paired")]
+    with pytest.raises(ValueError, match="needs model.joint_regressor"):
+        train(TrainConfig(model=TINY, steps=1, joint_l2=1.0), tmp_path / "a", dataset=data, val_set=val,
+              progress=False)
+    data.shared_rig = False  # as UserSamples: each character brings its own rig
+    with pytest.raises(ValueError, match="need the training rig's joints"):
+        train(TrainConfig(model=TINY, steps=1, joint_ce=1.0), tmp_path / "b", dataset=data, val_set=val,
               progress=False)

@@ -91,11 +91,16 @@ def group_by_joints(characters) -> dict:
 class UserSamples(SampleBatches):
     """Paired / self samples from a user library (see module docstring).
 
+    ``shared_rig = False``: the characters bring their own rigs, so the joint
+    losses of the training rig (``joint_ce``, ``joint_l2``) do not apply.
+
     Parameters
     ----------
     directory : folder of USD files; target_vertices : working resolution.
     kinds, kind_weights : as RetargetSamples ("unpaired" pairs characters of *different* rigs too).
     """
+
+    shared_rig = False
 
     def __init__(self, directory, target_vertices: int = DEFAULT_TARGET_VERTICES, kinds=("paired", "self"),
                  kind_weights=(0.8, 0.2), seed: int = 0, poses_per_sample: int = 1):

@@ -13,6 +13,7 @@ and writes a chunk of frames at a time.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -56,8 +57,8 @@ class HMCMethod(Method):
         rig's joint tree (the shipped model uses ``"fk"`` and ``"hip"``).
     rotation_sharpness : float, optional
         Override the exponent p of the source rotation fit (weights ``w^p``; the
-        shipped model's value was chosen on the validation pairs).  Larger p gives
-        better rec. / cyc. and, past the shipped value, worse ret.
+        shipped model's value, 2, was chosen on the validation pairs).  Larger p gives
+        better rec. / cyc. and worse real-set ret. (BENCHMARKS.md "## Training", stage 3).
     densify : bool
         Default True.  Subdivide meshes with at most a quarter of ``working_vertices``
         (after welding seams; flat midpoint rounds, surface unchanged) so a low-poly
@@ -79,8 +80,10 @@ class HMCMethod(Method):
         if rotation_sharpness is not None:
             try:
                 overrides["rotation_sharpness"] = float(rotation_sharpness)
-            except ValueError:
+            except (TypeError, ValueError):
                 raise BadInputError(f"hmc: rotation_sharpness must be a number, got {rotation_sharpness!r}") from None
+            if not math.isfinite(overrides["rotation_sharpness"]):
+                raise BadInputError(f"hmc: rotation_sharpness must be finite, got {rotation_sharpness!r}")
         try:
             if checkpoint:
                 self.model, self.meta = load_model(checkpoint, overrides=overrides)

@@ -95,7 +95,12 @@ def load_model(path, expected_sha256: str | None = None, overrides: dict | None 
         ``translation`` / ``root_travel`` (a field with weights would not load).
     """
     payload = read_checkpoint(path, expected_sha256)
-    model = HMC(HMCConfig.from_dict({**payload["config"], **(overrides or {})}))
+    overrides = dict(overrides or {})
+    stored = payload["config"]
+    if (stored.get("joint_regressor") and "part_parents" in overrides
+            and [int(p) for p in overrides["part_parents"]] != [int(p) for p in stored.get("part_parents", [])]):
+        raise ValueError(f"{path}: part_parents cannot be changed, its joint regressor was trained on that tree")
+    model = HMC(HMCConfig.from_dict({**stored, **overrides}))
     model.load_state_dict(payload["state_dict"])
     model.eval()
     meta = dict(payload.get("meta", {}))

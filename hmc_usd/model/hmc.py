@@ -41,7 +41,7 @@ carry nearly all of the error (5.68).  Two weightless settings fix most of it:
 
 On the stage-1 weights: 5.68 → 4.39 (hip travel alone) → 2.85 (both); the
 stage-2 weights were then fine-tuned with both to 2.52.  FK then carried the
-error: through the overlap joint estimates (2.3 % of the height off the rig's
+error: through the overlap joint estimates (2.4 % of the height off the rig's
 joints) and the source rotations (Kabsch with blended weights, 11° off the
 joints' rotations).  Two more settings (stage 3):
 

@@ -233,7 +233,7 @@ def joint_position_loss(predicted: torch.Tensor, joints: torch.Tensor) -> torch.
 
     predicted, joints : (S, J, 3), normalised units (unit height).  Our addition: FK
     translations run through these points, and the plain skinning-overlap estimate
-    is off by 2.3 % of the height on the validation characters.
+    is off by 2.4 % of the height on the validation characters (stage-2 weights).
     """
     if predicted.shape != joints.shape:
         raise ValueError(f"joint points {tuple(predicted.shape)} vs rig joints {tuple(joints.shape)}")

@@ -122,6 +122,8 @@ class RetargetLayer(nn.Module):
         super().__init__()
         if source_fit not in ("kabsch", "lbs"):
             raise ValueError(f"source_fit must be 'kabsch' or 'lbs', got {source_fit!r}")
+        if source_fit == "lbs" and float(rotation_sharpness) != 1.0:
+            raise ValueError("rotation_sharpness applies to source_fit='kabsch' only (the LBS fit solves R and t jointly)")
         self.parts = parts
         self.source_fit = source_fit
         self.rotation_sharpness = float(rotation_sharpness)

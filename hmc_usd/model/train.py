@@ -238,9 +238,11 @@ def _load_init(model: HMC, payload: dict, path) -> None:
     """Start from a checkpoint's weights: same config up to the :data:`WEIGHTLESS` settings."""
     mine = model.config.to_dict()
     theirs = {**HMCConfig().to_dict(), **payload["config"]}  # fields added since it was written
-    added = {k for k, v in ADDITIVE.items() if mine.get(k) and not theirs.get(k)}
+    added = {k for k in ADDITIVE if mine.get(k) and not theirs.get(k)}
+    # with a joint head the part tree sizes (and names the columns of) its output
+    weightless = [k for k in WEIGHTLESS if not (k == "part_parents" and theirs.get("joint_regressor"))]
     differ = sorted(k for k in set(theirs) | set(mine)
-                    if k not in WEIGHTLESS and k not in added and theirs.get(k) != mine.get(k))
+                    if k not in weightless and k not in added and theirs.get(k) != mine.get(k))
     if differ:
         raise ValueError(f"{path}: its model config differs from the training config's in {', '.join(differ)}")
     missing, unexpected = model.load_state_dict(payload["state_dict"], strict=not added)
@@ -293,6 +295,12 @@ def _train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_se
         val_set = val_set or []
 
     model = HMC(HMCConfig.from_dict(cfg.model))
+    if cfg.joint_l2 > 0 and not model.config.joint_regressor:
+        raise ValueError("joint_l2 > 0 needs model.joint_regressor (and part_parents)")
+    if (cfg.joint_ce > 0 or cfg.joint_l2 > 0) and not getattr(dataset, "shared_rig", True):
+        # part j <-> joint j only holds for the training rig; a studio rig's joint order would scramble it
+        raise ValueError("joint_ce / joint_l2 need the training rig's joints; this dataset has its own rigs "
+                         "(set both to 0)")
     if init is not None and not (resume and (out_dir / "last.pt").is_file()):
         payload = read_checkpoint(init)
         _load_init(model, payload, init)
