@@ -46,6 +46,12 @@ from hmc_usd.model.train import TrainConfig, _levels, _rig_joints, validation_sa
 
 VARIANTS = ("model", "fitted", "model R, GT t", "GT R, model t", "model R, copied t")
 INPUTS = ("joint err", "src R err (°)")
+#: Printed value = stored × scale: PMD and joint distances are fractions of the height (×10⁻²), angles degrees.
+SCALE = {"src R err (°)": 1.0}
+
+
+def _cell(name: str, value: float) -> str:
+    return "–" if np.isnan(value) else f"{SCALE.get(name, 100.0) * value:.2f}"
 
 
 def _angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -55,7 +61,7 @@ def _angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def decompose(model, bank, samples) -> dict:
-    """Mean PMD (fraction of height) of every variant over ``samples``."""
+    """Mean of every variant (PMD, fraction of height) and input error over ``samples``."""
     errs = {v: [] for v in VARIANTS + INPUTS}
     K = model.config.levels
     J = len(model.config.part_parents)
@@ -72,12 +78,9 @@ def decompose(model, bank, samples) -> dict:
             t_m = (r_m @ c[..., None])[..., 0] + m[..., :3, 3] - c  # the model's handle-centroid displacement
             # Copied translations: each level's source part displacement, handles in the model's order.
             poses = model.pose_pyramid(sl, s["source_posed"])
-            copied = []
-            for k in range(K + 1):
-                lay = model.layer(k)
-                if lay is not None:
-                    copied.append(lay.source_motion(sl[k], poses[k], src.weights[k])[1])
-            t_copy = torch.cat(copied, dim=2)
+            motions = {k: model.layer(k).source_motion(sl[k], poses[k], src.weights[k])
+                       for k in range(K + 1) if model.layer(k) is not None}
+            t_copy = torch.cat([motions[k][1] for k in sorted(motions)], dim=2)
             rigs = {
                 "model": m,
                 "fitted": compose(r_gt, c, c_gt - c_rest),
@@ -88,11 +91,11 @@ def decompose(model, bank, samples) -> dict:
             for name, rig in rigs.items():
                 v = lbs(lev.rest, w, rig, lev)
                 errs[name].append(float((v - gt).norm(dim=-1).mean()))
-            if J:
+            if J and 0 in motions:
                 errs["joint err"].append(float((tgt.joints[0] - _rig_joints(bank, s["target"], J)).norm(dim=-1).mean()))
-                r_s = model.layer(0).source_motion(sl[0], s["source_posed"], src.weights[0])[0]
+                r_s = motions[0][0]
                 truth = s["source_transforms"][:, :J, :3, :3].to(r_s.dtype)
-                errs["src R err (°)"].append(float(_angle_deg(r_s[:, 0, :J], truth).mean()) / 100)
+                errs["src R err (°)"].append(float(_angle_deg(r_s[:, 0, :J], truth).mean()))
     return {k: float(np.mean(v)) if v else float("nan") for k, v in errs.items()}
 
 
@@ -114,14 +117,13 @@ def main(argv=None) -> int:
         res = decompose(model, *val)
         name = f"shipped ({meta.get('name', 'hmc_default')}, step {meta.get('step')})" if shipped else path
         rows.append((name, res))
-        print(name, " ".join(f"{k}: {100 * v:.2f}" for k, v in res.items()))  # angles were stored /100
+        print(name, " ".join(f"{k}: {_cell(k, v)}" for k, v in res.items()))
     lines = ["## Error decomposition", "",
              f"`{' '.join(['python benchmarks/error_decomposition.py', *args.checkpoints])}` "
              f"— PMD ×10⁻² on the {args.samples} fixed validation pairs, level 0, each model's own rig; one",
              "factor at a time is replaced by the ground truth (see the script's docstring).", "",
              "| checkpoint | " + " | ".join(VARIANTS + INPUTS) + " |", "|---|" + "---:|" * len(VARIANTS + INPUTS)]
-    lines += [f"| {n} | " + " | ".join("–" if np.isnan(r[v]) else f"{100 * r[v]:.2f}" for v in VARIANTS + INPUTS) + " |"
-              for n, r in rows]
+    lines += [f"| {n} | " + " | ".join(_cell(v, r[v]) for v in VARIANTS + INPUTS) + " |" for n, r in rows]
     text = "\n".join(lines) + "\n" + "".join(f"\n{n}\n" for n in args.note)
     if args.write:
         replace_section(REPO / "BENCHMARKS.md", "Error decomposition", text)

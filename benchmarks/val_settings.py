@@ -3,7 +3,7 @@
     python benchmarks/val_settings.py runs/hmc_default/best.pt runs/ablation_wo_hr/best.pt \
         --set translation=fk --set root_travel=hip --set part_parents=rig
 
-The weightless settings (``hmc_usd.model.train.WEIGHTLESS``: translation,
+The weightless settings (``hmc_usd.model.hmc.WEIGHTLESS``: translation,
 root_travel, part_parents, source_fit) change what the network's outputs are
 turned into, not the network, so a checkpoint trained under one setting can
 be scored under another.  ``part_parents=rig`` is the training rig's joint
@@ -15,7 +15,6 @@ plus the reconstruction (S → S) PMD on the sources of the first 12 of them.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -26,7 +25,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from hmc_usd.model.checkpoint import load_model  # noqa: E402
-from hmc_usd.model.train import WEIGHTLESS, TrainConfig, _levels, validate, validation_samples  # noqa: E402
+from hmc_usd.model.hmc import WEIGHTLESS, parse_weightless  # noqa: E402
+from hmc_usd.model.train import TrainConfig, _levels, validate, validation_samples  # noqa: E402
 
 
 def rig_parents() -> list:
@@ -45,18 +45,12 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=24)
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    overrides = {}
-    for item in args.set:
-        key, value = item.split("=", 1)
-        if key not in WEIGHTLESS:
-            ap.error(f"{key} is not a weightless setting ({', '.join(WEIGHTLESS)})")
-        if (key, value) == ("part_parents", "rig"):
-            overrides[key] = rig_parents()
-        else:
-            try:
-                overrides[key] = json.loads(value)  # numbers and lists
-            except json.JSONDecodeError:
-                overrides[key] = value
+    try:
+        overrides = parse_weightless(args.set)
+    except ValueError as exc:
+        ap.error(str(exc))
+    if overrides.get("part_parents") == "rig":
+        overrides["part_parents"] = rig_parents()
     val = None
     for path in args.checkpoints:
         model, meta = load_model(path, overrides=overrides)

@@ -23,15 +23,9 @@ import platform
 from pathlib import Path
 
 from hmc_usd.model.checkpoint import read_checkpoint, save_checkpoint
-from hmc_usd.model.hmc import HMC, HMCConfig
-from hmc_usd.model.train import WEIGHTLESS
+from hmc_usd.model.hmc import HMC, HMCConfig, parse_weightless
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "hmc_usd" / "model" / "weights"
-
-
-def _val_pmd_config(payload: dict, path) -> float:
-    """Validation PMD of a checkpoint's weights under ``payload['config']``."""
-    return _val_pmd(path, {k: payload["config"][k] for k in WEIGHTLESS if k in payload["config"]})
 
 
 def _val_pmd(path, overrides: dict) -> float:
@@ -62,18 +56,13 @@ def main() -> int:
 
     payload = read_checkpoint(args.run / args.checkpoint)
     last = read_checkpoint(args.run / "last.pt")
-    shipped_settings = {}
-    for item in args.set:
-        key, value = item.split("=", 1)
-        if key not in WEIGHTLESS:
-            ap.error(f"{key} is not a weightless setting ({', '.join(WEIGHTLESS)})")
-        try:
-            shipped_settings[key] = json.loads(value)  # numbers and lists
-        except json.JSONDecodeError:
-            shipped_settings[key] = value
+    try:
+        shipped_settings = parse_weightless(args.set)
+    except ValueError as exc:
+        ap.error(str(exc))
     if shipped_settings:
+        meta_val = _val_pmd(args.run / args.checkpoint, shipped_settings)
         payload["config"] = {**payload["config"], **shipped_settings}
-        meta_val = _val_pmd_config(payload, args.run / args.checkpoint)
         payload["meta"] = {**payload["meta"], "trained_val_pmd": payload["meta"].get("val_pmd"), "val_pmd": meta_val,
                            "shipped_settings": shipped_settings}
     model = HMC(HMCConfig.from_dict(payload["config"]))

@@ -24,21 +24,28 @@ def _soft_weights(rest, parts, rng):
     return torch.softmax(logits, dim=1)
 
 
+def _check_joint_points_loop(q, lev, rest, w, g=None):
+    """Reference, per character in numpy: overlap (× exp(g − max g)) weighted means; a root = its kids' mean."""
+    seg = lev.seg_id.numpy()
+    for s in range(lev.n_segments):
+        v, ws = rest.numpy()[seg == s], w.numpy()[seg == s]
+        for j, p in enumerate(PARENTS):
+            if p >= 0:
+                a = ws[:, j] * ws[:, p]
+                if g is not None:
+                    gs = g.numpy()[seg == s, j]
+                    a = a * np.exp(gs - gs.max())
+                np.testing.assert_allclose(q[s, j].numpy(), (a[:, None] * v).sum(0) / a.sum(), atol=1e-9)
+        kids = [j for j, p in enumerate(PARENTS) if p == 0]
+        np.testing.assert_allclose(q[s, 0].numpy(), q[s, kids].mean(0).numpy(), atol=1e-12)
+
+
 def test_joint_points_match_a_loop():
     rng = np.random.default_rng(0)
     lev = _packed(2)
     rest = lev.rest.double()
     w = _soft_weights(rest, 6, rng)
-    q = joint_points(rest, w, lev, PARENTS, eps=0.0)
-    seg = lev.seg_id.numpy()
-    for s in range(2):
-        v, ws = rest.numpy()[seg == s], w.numpy()[seg == s]
-        for j, p in enumerate(PARENTS):
-            if p >= 0:
-                ov = ws[:, j] * ws[:, p]
-                np.testing.assert_allclose(q[s, j].numpy(), (ov[:, None] * v).sum(0) / ov.sum(), atol=1e-9)
-        kids = [j for j, p in enumerate(PARENTS) if p == 0]
-        np.testing.assert_allclose(q[s, 0].numpy(), q[s, kids].mean(0).numpy(), atol=1e-12)
+    _check_joint_points_loop(joint_points(rest, w, lev, PARENTS, eps=0.0), lev, rest, w)
     # parts that never overlap their parent: the joint falls back to the mean of the two centroids
     hard = torch.nn.functional.one_hot(torch.arange(len(rest)) % 6, 6).double()
     q = joint_points(rest, hard, lev, PARENTS)
@@ -58,15 +65,7 @@ def test_joint_regressor_logits_reweight_the_overlap_per_character():
                                plain, atol=1e-12, rtol=0)
     g = torch.as_tensor(rng.normal(size=(len(rest), 5)) * 3.0)
     g[lev.seg_id == 1] += 500.0  # a huge per-character offset must not overflow or leak across characters
-    q = joint_points(rest, w, lev, PARENTS, eps=0.0, logits=g)
-    seg = lev.seg_id.numpy()
-    for s in range(2):
-        v, ws, gs = rest.numpy()[seg == s], w.numpy()[seg == s], g.numpy()[seg == s]
-        for j, p in enumerate(PARENTS):
-            if p >= 0:
-                a = ws[:, j] * ws[:, p] * np.exp(gs[:, j] - gs[:, j].max())
-                np.testing.assert_allclose(q[s, j].numpy(), (a[:, None] * v).sum(0) / a.sum(), atol=1e-9)
-        np.testing.assert_allclose(q[s, 0].numpy(), q[s, [1, 3]].mean(0).numpy(), atol=1e-12)
+    _check_joint_points_loop(joint_points(rest, w, lev, PARENTS, eps=0.0, logits=g), lev, rest, w, g)
 
 
 def _fk_loop(rot, cent, joints, parents, travel):

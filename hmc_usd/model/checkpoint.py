@@ -24,7 +24,7 @@ from pathlib import Path
 import torch
 
 from ..errors import BadInputError, HmcError
-from .hmc import HMC, HMCConfig
+from .hmc import HMC, HMCConfig, weightless_fields
 
 FORMAT = "hmc-usd/1"
 DEFAULT_NAME = "hmc_default"
@@ -91,16 +91,17 @@ def read_checkpoint(path, expected_sha256: str | None = None) -> dict:
 def load_model(path, expected_sha256: str | None = None, overrides: dict | None = None) -> tuple[HMC, dict]:
     """Build the model stored in ``path`` in eval mode; returns ``(model, meta)``.
 
-    overrides : config fields to change before building, e.g. the weightless
-        ``translation`` / ``root_travel`` (a field with weights would not load).
+    overrides : config fields to change before building: the weightless ones
+        (:func:`~hmc_usd.model.hmc.weightless_fields`), e.g. ``translation`` / ``root_travel``.
     """
     payload = read_checkpoint(path, expected_sha256)
-    overrides = dict(overrides or {})
     stored = payload["config"]
-    if (stored.get("joint_regressor") and "part_parents" in overrides
-            and [int(p) for p in overrides["part_parents"]] != [int(p) for p in stored.get("part_parents", [])]):
-        raise ValueError(f"{path}: part_parents cannot be changed, its joint regressor was trained on that tree")
-    model = HMC(HMCConfig.from_dict({**stored, **overrides}))
+    config = HMCConfig.from_dict({**stored, **(overrides or {})})
+    base, mine = HMCConfig.from_dict(stored).to_dict(), config.to_dict()
+    fixed = [k for k in (overrides or {}) if k not in weightless_fields(stored) and mine[k] != base[k]]
+    if fixed:
+        raise ValueError(f"{path}: {', '.join(fixed)} cannot be changed, the stored weights depend on it")
+    model = HMC(config)
     model.load_state_dict(payload["state_dict"])
     model.eval()
     meta = dict(payload.get("meta", {}))

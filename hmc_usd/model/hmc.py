@@ -75,6 +75,7 @@ the source drives segment s of the target).
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, field, fields
 from typing import Sequence
 
@@ -142,6 +143,33 @@ class HMCConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "HMCConfig":
         return config_from_dict(cls, d, "HMC", ("widths", "part_parents"))
+
+
+#: Model settings that carry no weights: a checkpoint trained with other values still fits.
+WEIGHTLESS = ("root_travel", "translation", "part_parents", "source_fit", "rotation_sharpness")
+
+
+def weightless_fields(config: dict) -> tuple:
+    """The :data:`WEIGHTLESS` settings a stored config may change: with a trained joint head the
+    part tree is no longer one of them (it sizes, and names the columns of, the head's output)."""
+    return tuple(k for k in WEIGHTLESS if not (k == "part_parents" and config.get("joint_regressor")))
+
+
+def parse_weightless(items) -> dict:
+    """``["KEY=VALUE", ...]`` (command-line ``--set``) → overrides; values as JSON (numbers, lists) or text.
+
+    Raises ValueError for a key outside :data:`WEIGHTLESS` or an item without ``=``.
+    """
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in WEIGHTLESS:
+            raise ValueError(f"{item!r}: expected KEY=VALUE with a weightless KEY ({', '.join(WEIGHTLESS)})")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
 
 
 @dataclass

@@ -54,6 +54,22 @@ def part_centroids(vertices: torch.Tensor, weights: torch.Tensor, level: GraphLe
     return cen.reshape(vertices.shape[0], s, p, 3), mass.reshape(s, p)
 
 
+def _centroids64(rest64, posed64, weights, level: GraphLevel, eps: float):
+    """Segment weights (N, S*P), masses (S*P,), rest (S*P, 3) and posed (B, S*P, 3) centroids, float64."""
+    ws = level.segment_weights(weights.double())
+    mass = ws.sum(0)
+    denom = mass[:, None] + eps
+    return ws, mass, (ws.T @ rest64) / denom, torch.einsum("nq,bnc->bqc", ws, posed64) / denom
+
+
+def weighted_centroids(rest: torch.Tensor, posed: torch.Tensor, weights: torch.Tensor, level: GraphLevel,
+                       eps: float = 1e-8):
+    """The centroids of :func:`weighted_kabsch` without its rotations: (S, P, 3) rest, (B, S, P, 3) posed."""
+    _, _, c_rest, c_posed = _centroids64(rest.double(), posed.double(), weights, level, eps)
+    s, p = level.n_segments, weights.shape[1]
+    return c_rest.reshape(s, p, 3).to(rest.dtype), c_posed.reshape(posed.shape[0], s, p, 3).to(rest.dtype)
+
+
 def weighted_kabsch(rest: torch.Tensor, posed: torch.Tensor, weights: torch.Tensor, level: GraphLevel, eps: float = 1e-8):
     """Best rigid motion per part from rest to posed vertices, weighted by skinning.
 
@@ -77,14 +93,10 @@ def weighted_kabsch(rest: torch.Tensor, posed: torch.Tensor, weights: torch.Tens
     c_posed : (B, S, P, 3)  posed centroids (so ``t = c_posed − c_rest``)
     """
     dtype = rest.dtype
-    rest64, posed64, w64 = rest.double(), posed.double(), weights.double()
+    rest64, posed64 = rest.double(), posed.double()
     b, n = posed64.shape[:2]
     s, p = level.n_segments, weights.shape[1]
-    ws = level.segment_weights(w64)  # (N, S*P)
-    mass = ws.sum(0)  # (S*P,)
-    denom = mass[:, None] + eps
-    c_rest = (ws.T @ rest64) / denom  # (S*P, 3)
-    c_posed = torch.einsum("nq,bnc->bqc", ws, posed64) / denom  # (B, S*P, 3)
+    ws, mass, c_rest, c_posed = _centroids64(rest64, posed64, weights, level, eps)
     # H_j = Σ w (x − c̄)(y − c)^T = Σ w x y^T − m c̄ c^T (one product for every part and segment).
     outer = (rest64[None, :, :, None] * posed64[:, :, None, :]).reshape(b, n, 9)
     cov = torch.einsum("nq,bnk->bqk", ws, outer).reshape(b, -1, 3, 3)

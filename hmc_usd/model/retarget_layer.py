@@ -35,7 +35,14 @@ from torch import nn
 
 from .graph_conv import MeanGraphConv
 from .graph_tensors import GraphLevel
-from .part_transforms import lbs_fit, matrix_to_rotation_6d, part_centroids, rotation_6d_to_matrix, weighted_kabsch
+from .part_transforms import (
+    lbs_fit,
+    matrix_to_rotation_6d,
+    part_centroids,
+    rotation_6d_to_matrix,
+    weighted_centroids,
+    weighted_kabsch,
+)
 
 
 def vertex_normals(vertices: torch.Tensor, faces: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
@@ -158,11 +165,13 @@ class RetargetLayer(nn.Module):
         with torch.no_grad():
             fit = lbs_fit if self.source_fit == "lbs" else weighted_kabsch
             w = weights.detach()
-            r, c_rest, c_posed = fit(level.rest, pose, w, level)
-            if self.rotation_sharpness != 1.0:
+            if self.rotation_sharpness == 1.0:
+                r, c_rest, c_posed = fit(level.rest, pose, w, level)
+            else:
                 # Blend-zone vertices follow two parts; sharpened weights w^p fit each part's rotation
                 # to its rigid core (BENCHMARKS.md "Error decomposition").  Centroids stay as they are.
                 r = weighted_kabsch(level.rest, pose, w ** self.rotation_sharpness, level)[0]
+                c_rest, c_posed = weighted_centroids(level.rest, pose, w, level)
             t = c_posed - c_rest
         return r, t, torch.cat([matrix_to_rotation_6d(r), t], dim=-1)
 

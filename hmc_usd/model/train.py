@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from .checkpoint import read_checkpoint, save_checkpoint
-from .hmc import HMC, HMCConfig, config_from_dict
+from .hmc import HMC, HMCConfig, config_from_dict, weightless_fields
 from .losses import LossWeights, cycle_loss, edge_length_loss, hmc_loss, joint_position_loss, skinning_joint_ce
 
 
@@ -212,8 +212,6 @@ LOG_FIELDS = ["step", "seconds", "lr", "total", "vert0", "vert1", "trans0", "tra
               "joint_ce", "joint_l2", "cycle", "rig_unpaired"]
 
 
-#: Model settings that carry no weights: a checkpoint trained with other values still fits.
-WEIGHTLESS = ("root_travel", "translation", "part_parents", "source_fit", "rotation_sharpness")
 #: Settings that add zero-initialised modules (``--init`` from a checkpoint without them starts them fresh).
 ADDITIVE = {"joint_regressor": "joint_head."}
 
@@ -235,12 +233,11 @@ def trainable_parameters(model: HMC, freeze=()) -> list:
 
 
 def _load_init(model: HMC, payload: dict, path) -> None:
-    """Start from a checkpoint's weights: same config up to the :data:`WEIGHTLESS` settings."""
+    """Start from a checkpoint's weights: same config up to its :func:`~hmc_usd.model.hmc.weightless_fields`."""
     mine = model.config.to_dict()
     theirs = {**HMCConfig().to_dict(), **payload["config"]}  # fields added since it was written
     added = {k for k in ADDITIVE if mine.get(k) and not theirs.get(k)}
-    # with a joint head the part tree sizes (and names the columns of) its output
-    weightless = [k for k in WEIGHTLESS if not (k == "part_parents" and theirs.get("joint_regressor"))]
+    weightless = weightless_fields(theirs)
     differ = sorted(k for k in set(theirs) | set(mine)
                     if k not in weightless and k not in added and theirs.get(k) != mine.get(k))
     if differ:
