@@ -145,6 +145,34 @@ def test_init_adds_a_zero_initialised_joint_regressor(tmp_path):
               init=tmp_path / "b" / "last.pt")
 
 
+def test_init_turns_off_ablation_switches_on_the_full_models_weights(tmp_path):
+    """w/o ref keeps every weight; w/o HR keeps the coarsest layer's (the only one it has); never the reverse."""
+    data = ToySamples(kinds=("paired",))
+    val = [data.sample(np.random.default_rng(9), "paired")]
+    step = dict(steps=1, batch=1, val_every=1, checkpoint_every=1, warmup=1)
+    train(TrainConfig(model=TINY, **step), tmp_path / "full", dataset=data, val_set=val, progress=False)
+    full, _ = load_model(tmp_path / "full" / "last.pt")
+    for name, switch in (("wo_ref", {"refine": False}), ("wo_hr", {"hr": False})):
+        train(TrainConfig(model=dict(TINY, **switch), lr=0.0, **step), tmp_path / name, dataset=data,
+              val_set=val, progress=False, init=tmp_path / "full" / "last.pt")
+    wo_ref, _ = load_model(tmp_path / "wo_ref" / "last.pt")
+    wo_hr, _ = load_model(tmp_path / "wo_hr" / "last.pt")
+    assert not wo_ref.config.refine and not wo_hr.config.hr and len(wo_hr.layers) == 1
+    for a, b in zip(full.state_dict().values(), wo_ref.state_dict().values()):
+        torch.testing.assert_close(b, a, atol=0, rtol=0)
+    coarse = full.layer(TINY["levels"]).state_dict()
+    for key, value in wo_hr.layer(TINY["levels"]).state_dict().items():
+        torch.testing.assert_close(value, coarse[key], atol=0, rtol=0, msg=key)
+    s = val[0]
+    lev_s, lev_t = data.bank.levels[s["source"]], data.bank.levels[s["target"]]
+    with torch.no_grad():
+        a, b = full(lev_s, s["source_posed"], lev_t), wo_hr(lev_s, s["source_posed"], lev_t)
+    torch.testing.assert_close(b.levels[-1].vertices, a.levels[-1].vertices)  # the coarse level is the same model
+    with pytest.raises(ValueError, match="no fine-level layers"):
+        train(TrainConfig(model=TINY, **step), tmp_path / "back", dataset=data, val_set=val, progress=False,
+              init=tmp_path / "wo_hr" / "last.pt")
+
+
 def test_freeze_keeps_named_sub_networks_as_initialised(tmp_path):
     data = ToySamples(kinds=("paired",))
     val = [data.sample(np.random.default_rng(8), "paired")]

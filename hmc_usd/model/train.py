@@ -232,17 +232,30 @@ def trainable_parameters(model: HMC, freeze=()) -> list:
     return out
 
 
+#: Ablation switches a fine-tuning run may turn off on the full model's weights: ``refine`` keeps every
+#: weight; ``hr`` True → False keeps the coarsest level's layer (the only one w/o HR has).
+ABLATION_INIT = ("refine", "hr")
+
+
 def _load_init(model: HMC, payload: dict, path) -> None:
-    """Start from a checkpoint's weights: same config up to its :func:`~hmc_usd.model.hmc.weightless_fields`."""
+    """Start from a checkpoint's weights: same config up to its :func:`~hmc_usd.model.hmc.weightless_fields`
+    (and :data:`ABLATION_INIT`)."""
     mine = model.config.to_dict()
     theirs = {**HMCConfig().to_dict(), **payload["config"]}  # fields added since it was written
     added = {k for k in ADDITIVE if mine.get(k) and not theirs.get(k)}
     weightless = weightless_fields(theirs)
+    if theirs["hr"] is False and mine["hr"] is True:
+        raise ValueError(f"{path}: a model without HR has no fine-level layers to start the full model from")
     differ = sorted(k for k in set(theirs) | set(mine)
-                    if k not in weightless and k not in added and theirs.get(k) != mine.get(k))
+                    if k not in weightless and k not in added and k not in ABLATION_INIT
+                    and theirs.get(k) != mine.get(k))
     if differ:
         raise ValueError(f"{path}: its model config differs from the training config's in {', '.join(differ)}")
-    missing, unexpected = model.load_state_dict(payload["state_dict"], strict=not added)
+    state = payload["state_dict"]
+    if theirs["hr"] and not mine["hr"]:
+        coarse = f"layers.{theirs['levels']}."
+        state = {"layers.0." + k[len(coarse):]: v for k, v in state.items() if k.startswith(coarse)}
+    missing, unexpected = model.load_state_dict(state, strict=not added)
     fresh = tuple(ADDITIVE[k] for k in added)
     bad = [k for k in missing if not any(f in k for f in fresh)] + list(unexpected)
     if bad:
