@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 TORCH_PIN ?= torch==2.13.0
 DEMO_OUT ?= out/demo
 
-.PHONY: env blender-env demo test test-fast bench eval data testsets train clean
+.PHONY: env blender-env demo test test-fast bench eval data testsets train ablations clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -65,6 +65,18 @@ train: data
 	$(BIN)/hmc-usd train --config configs/hmc_default.json --out runs/hmc_default --resume
 	$(BIN)/hmc-usd train --config configs/hmc_fk.json --out runs/hmc_fk --init runs/hmc_default/best.pt --resume
 	$(BIN)/hmc-usd train --config configs/hmc_joints.json --out runs/hmc_joints --init runs/hmc_fk/best.pt --resume
+
+# The paper's ablations under stages 2-3 of the shipped recipe (about 50 min each, w/o HR 25, on one
+# core; session 4 ran them two at a time): each starts from runs/hmc_default/best.pt with its switch
+# off and is compared with runs/hmc_fk / runs/hmc_joints (BENCHMARKS.md ## Training).
+ABLATIONS = wo_hr wo_ref wo_var
+ablations: data
+	for a in $(ABLATIONS); do \
+		$(BIN)/hmc-usd train --config configs/ablation_$${a}_fk.json --out runs/ablation_$${a}_fk \
+			--init runs/hmc_default/best.pt --resume && \
+		$(BIN)/hmc-usd train --config configs/ablation_$${a}_joints.json --out runs/ablation_$${a}_joints \
+			--init runs/ablation_$${a}_fk/best.pt --resume || exit 1; \
+	done
 
 # Reproduces the Quality section of BENCHMARKS.md (PMD tables, JSON, figure).  Besides the shipped
 # model it scores runs/single_level_joints (the single-level model, configs/single_level*.json),
