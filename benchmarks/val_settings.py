@@ -10,6 +10,12 @@ be scored under another.  ``part_parents=rig`` is the training rig's joint
 tree (the one the joint cross-entropy pins the parts to).  Prints the same
 number ``hmc-usd train`` logs: level-0 PMD ×10⁻² on the fixed validation pairs,
 plus the reconstruction (S → S) PMD on the sources of the first 12 of them.
+
+``--blend R`` (repeatable) also scores each checkpoint with the refinement
+blend r (the weight of the coarser levels' handles, trained at 0.6) set to R:
+a diagnostic of what each level contributes, not a setting to ship (r is not
+weightless; the network was trained with its own).  r = 0 leaves the finest
+level's handles alone, r = 1 the coarser levels' alone.
 """
 
 from __future__ import annotations
@@ -43,6 +49,8 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help=f"a weightless setting ({', '.join(WEIGHTLESS)})")
     ap.add_argument("--samples", type=int, default=24)
+    ap.add_argument("--blend", type=float, action="append", default=[], metavar="R",
+                    help="also score with the refinement blend r = R (diagnostic)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     try:
@@ -56,14 +64,21 @@ def main(argv=None) -> int:
         model, meta = load_model(path, overrides=overrides)
         if val is None:
             bank, val = validation_samples(TrainConfig.from_dict(meta["train_config"]), args.samples)
-        with torch.no_grad():
-            ret = validate(model, bank, val)
-            rec = []
-            for s in val[:12]:
-                lev = _levels(model, bank, s["source"])
-                out = model(lev, s["source_posed"], lev)
-                rec.append(float((out.levels[0].vertices - s["source_posed"]).norm(dim=-1).mean()))
-        print(f"{path} step {meta.get('step')}: val ret. {100 * ret:.2f}  rec. {100 * np.mean(rec):.2f}")
+        for blend in [None] + args.blend:
+            if blend is not None:
+                if not 0.0 <= blend <= 1.0:
+                    ap.error(f"--blend must be in [0, 1], got {blend}")
+                model.config.r = blend
+            with torch.no_grad():
+                ret = validate(model, bank, val)
+                rec = []
+                for s in val[:12]:
+                    lev = _levels(model, bank, s["source"])
+                    out = model(lev, s["source_posed"], lev)
+                    rec.append(float((out.levels[0].vertices - s["source_posed"]).norm(dim=-1).mean()))
+            tag = "" if blend is None else f" r={blend:g}"
+            print(f"{path} step {meta.get('step')}{tag}: val ret. {100 * ret:.2f}  rec. {100 * np.mean(rec):.2f}",
+                  flush=True)
     return 0
 
 
