@@ -118,7 +118,7 @@ def write_case(directory: Path, name: str, source, target, delta, root) -> dict:
     return {"stage": stage_rel, "gt": gt_rel, "times": times}
 
 
-def export_testsets(output, n_cases: int = 4, n_frames: int = 40, seed: int = 0, cache_dir=None,
+def export_testsets(output, n_cases: int = 12, n_frames: int = 40, seed: int = 0, cache_dir=None,
                     target_vertices: int = DEFAULT_TARGET_VERTICES, sets=("human", "stylized")) -> list:
     """Write the ``human`` and ``stylized`` case sets under ``output``; returns their directories."""
     from .poses import load_pose_bank
