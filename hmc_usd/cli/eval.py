@@ -103,7 +103,7 @@ def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, json_out, markd
             click.echo(suite.markdown_table(records, method_list))
             if markdown:
                 click.echo("")
-                click.echo(suite.detail_table(records))
+                click.echo(suite.task_table(records, method_list))
         if not quiet:
             for n in notes:
                 click.echo(f"note: {n}", err=True)

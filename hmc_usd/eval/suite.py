@@ -217,15 +217,71 @@ def markdown_table(records, methods=None) -> str:
     return "\n".join(lines)
 
 
-def detail_table(records) -> str:
-    """Per-task rows: PMD ×10⁻², jitter ratio, frames × vertices, seconds."""
-    lines = ["| set | task | case | method | PMD ×10⁻² | jitter ratio | frames × vertices | s |",
-             "|---|---|---|---|---:|---:|---:|---:|"]
-    for r in sorted(records, key=lambda r: (r["set"], KINDS.index(r["kind"]), r["name"], r["method"])):
-        lines.append(f"| {r['set']} | {KIND_LABEL[r['kind']]} | {r['name']} | {r['method']} | "
-                     f"{100 * r['pmd']:.3f} | {_fmt(r['jitter_ratio'])} | {r['frames']} × {r['vertices']} | "
-                     f"{r['seconds']:.2f} |")
+def task_table(records, methods=None) -> str:
+    """One row per task (set, kind, case), one PMD ×10⁻² column per method; the row's best in bold."""
+    methods = [m for m in (methods or _methods(records)) if any(r["method"] == m for r in records)]
+    rows = {}
+    for r in records:
+        rows.setdefault((r["set"], r["kind"], r["name"]), {})[r["method"]] = r
+    lines = ["| set | task | case | frames × vertices | " + " | ".join(methods) + " |",
+             "|---|---|---|---:|" + "---:|" * len(methods)]
+    for key in sorted(rows, key=lambda k: (k[0], KINDS.index(k[1]), k[2])):
+        cells = rows[key]
+        best = min((cells[m]["pmd"] for m in methods if m in cells), default=None)
+        shape = next(iter(cells.values()))
+        vals = []
+        for m in methods:
+            if m not in cells:
+                vals.append("–")
+                continue
+            v = f"{100 * cells[m]['pmd']:.3f}"
+            vals.append(f"**{v}**" if cells[m]["pmd"] == best and len(cells) > 1 else v)
+        lines.append(f"| {key[0]} | {KIND_LABEL[key[1]]} | {key[2]} | {shape['frames']} × {shape['vertices']} | "
+                     + " | ".join(vals) + " |")
     return "\n".join(lines)
+
+
+def paired_ratios(records, base: str, other: str, kind: str = "ret") -> dict:
+    """``base`` against ``other`` on the tasks both ran: ``{set: (mean_base / mean_other, wins, n)}``.
+
+    wins counts the tasks where ``base`` has the lower PMD; the ratio is of the set means (as the
+    summary table), so < 1 means ``base`` is better.
+    """
+    by = {}
+    for r in records:
+        if r["kind"] == kind and r["method"] in (base, other):
+            by.setdefault(r["set"], {}).setdefault(r["name"], {})[r["method"]] = r["pmd"]
+    out = {}
+    for set_name, cases in by.items():
+        both = [c for c in cases.values() if base in c and other in c]
+        if both:
+            a = np.array([c[base] for c in both])
+            b = np.array([c[other] for c in both])
+            out[set_name] = (float(a.mean() / b.mean()), int((a < b).sum()), len(both))
+    return out
+
+
+def paired_table(records, methods=None, kind: str = "ret") -> str:
+    """The first method against each other one: ratio of mean PMDs per set (wins / tasks)."""
+    methods = [m for m in (methods or _methods(records)) if any(r["method"] == m for r in records)]
+    if len(methods) < 2:
+        return ""
+    base = methods[0]
+    sets = [s for s, k in _columns(records) if k == kind]
+    lines = [f"| {base} {KIND_LABEL[kind]} vs | " + " | ".join(sets) + " |", "|---|" + "---:|" * len(sets)]
+    for m in methods[1:]:
+        pr = paired_ratios(records, base, m, kind)
+        cells = [f"{pr[s][0]:.2f}× ({pr[s][1]}/{pr[s][2]})" if s in pr else "–" for s in sets]
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _methods(records) -> list:
+    out = []
+    for r in records:
+        if r["method"] not in out:
+            out.append(r["method"])
+    return out
 
 
 def machine() -> str:
@@ -276,9 +332,20 @@ def quality_section(records, notes, command: str, methods=None, figure=None, leg
         "",
         markdown_table(records, methods),
         "",
-        "Per task:",
+    ]
+    paired = paired_table(records, methods)
+    if paired:
+        parts += [
+            f"Paired ret. comparison: the first method's mean PMD over the other's on the same tasks, "
+            f"per set (< 1: the first is better), with the tasks it wins:",
+            "",
+            paired,
+            "",
+        ]
+    parts += [
+        "Per task (PMD ×10⁻²; best of each row in bold; seconds per task are in the JSON):",
         "",
-        detail_table(records),
+        task_table(records, methods),
         "",
         "Real-set ground truth for ret. (CesiumMan ↔ RiggedFigure) is the target's own skeleton posed by "
         "world-space rotation transfer relative to the bind pose, skinned with its own weights: "
