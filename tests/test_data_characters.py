@@ -192,3 +192,25 @@ def test_splits_are_disjoint_and_fixed():
     assert splits.clips("test", clips) == ["cmu_classic/12_03"]
     assert splits.clips("val", clips) == ["cmu_classic/03_03"]
     assert set(splits.TEST_CLIPS).isdisjoint(splits.VAL_CLIPS)
+
+
+@pytest.mark.slow
+def test_deeper_hierarchy_keeps_the_cached_levels(bank):
+    """k_levels=2 adds a level below the cached two; the cached ones come back unchanged."""
+    from hmc_usd.geometry.coarsen import build_hierarchy
+    from hmc_usd.geometry.mesh import TriMesh
+
+    cached = bank.level_data(HUMAN)
+    deep = bank.level_data(HUMAN, k_levels=2)
+    assert len(cached) == 2 and len(deep) == 3
+    for a, b in zip(cached, deep[:2]):
+        np.testing.assert_array_equal(a.vertices, b.vertices)
+        assert (a.graph != b.graph).nnz == 0
+    ch = bank[HUMAN]
+    ref = build_hierarchy(TriMesh(ch.coarse_vertices.astype(np.float64), ch.coarse_faces.astype(np.int64)),
+                          levels=1, ratio=0.6)
+    np.testing.assert_allclose(deep[2].vertices, bank.norm[HUMAN].apply(ref.meshes[1].vertices), atol=1e-6)
+    assert deep[1].a_inv.shape == (len(deep[1].vertices), len(deep[2].vertices))
+    np.testing.assert_allclose(np.asarray(deep[1].a_inv.sum(1)).ravel(), 1.0, atol=1e-6)
+    levels = bank.graph_levels(HUMAN, k_levels=2)
+    assert [lv.n_vertices for lv in levels] == [len(d.vertices) for d in deep]

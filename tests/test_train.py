@@ -168,6 +168,16 @@ def test_init_turns_off_ablation_switches_on_the_full_models_weights(tmp_path):
     with torch.no_grad():
         a, b = full(lev_s, s["source_posed"], lev_t), wo_hr(lev_s, s["source_posed"], lev_t)
     torch.testing.assert_close(b.levels[-1].vertices, a.levels[-1].vertices)  # the coarse level is the same model
+    # w/o HR one level deeper starts from the same coarse layer
+    deep = ToySamples(kinds=("paired",))
+    deep.bank.levels = {"thin": build_levels([toy_character(((12, 14), (8, 10), (6, 7)), radius=0.10)]),
+                        "wide": build_levels([toy_character(((14, 12), (9, 8), (6, 6)), radius=0.22)])}
+    train(TrainConfig(model=dict(TINY, hr=False, levels=2), lr=0.0, **step), tmp_path / "deeper", dataset=deep,
+          val_set=[deep.sample(np.random.default_rng(9), "paired")], progress=False,
+          init=tmp_path / "full" / "last.pt")
+    deeper, _ = load_model(tmp_path / "deeper" / "last.pt")
+    for key, value in deeper.layer(2).state_dict().items():
+        torch.testing.assert_close(value, coarse[key], atol=0, rtol=0, msg=key)
     with pytest.raises(ValueError, match="no fine-level layers"):
         train(TrainConfig(model=TINY, **step), tmp_path / "back", dataset=data, val_set=val, progress=False,
               init=tmp_path / "wo_hr" / "last.pt")

@@ -75,6 +75,9 @@ class CharacterBank:
     ``characters[name]`` the :class:`~hmc_usd.data.characters.Character` (world metres).
     """
 
+    #: graph_levels(name, k_levels=K) rebuilds hierarchies deeper than the cached one (train._levels).
+    deeper_levels = True
+
     def __init__(self, names, cache_dir=None, target_vertices: int = DEFAULT_TARGET_VERTICES, build: bool = False,
                  skip_missing: bool = False):
         self.names = list(names)
@@ -111,8 +114,9 @@ class CharacterBank:
         self.rest[ch.name] = torch.from_numpy(norm.apply(ch.vertices).astype(np.float32))
         self.weights[ch.name] = torch.from_numpy(np.ascontiguousarray(ch.weights, np.float32))
         self.faces[ch.name] = torch.from_numpy(ch.faces.astype(np.int64))
-        self._levels.pop(ch.name, None)
-        self._graph_levels.pop(ch.name, None)
+        for cache in (self._levels, self._graph_levels):
+            for key in [k for k in cache if k == ch.name or (isinstance(k, tuple) and k[0] == ch.name)]:
+                del cache[key]
 
     def __len__(self) -> int:
         return len(self.names)
@@ -120,30 +124,54 @@ class CharacterBank:
     def __getitem__(self, name: str) -> Character:
         return self.characters[name]
 
-    def level_data(self, name: str) -> list:
-        """``list[LevelData]`` (k = 0 working mesh, k = 1 coarse), normalised vertices, for
-        :func:`hmc_usd.model.graph_tensors.build_levels` (packing several characters)."""
-        if name not in self._levels:
+    def level_data(self, name: str, k_levels: int | None = None) -> list:
+        """``list[LevelData]`` (k = 0 working mesh, k = 1 coarse, ...), normalised vertices, for
+        :func:`hmc_usd.model.graph_tensors.build_levels` (packing several characters).
+
+        k_levels : K of a deeper hierarchy than the cached one (K = 1): the cached levels are kept and
+            the coarsest is coarsened further the same way (ratio 0.6, ε edges at the same height
+            fraction), as ``build_hierarchy(levels=K)`` at inference would.
+        """
+        ch = self.characters[name]
+        deeper = k_levels is not None and k_levels + 1 > len(ch.graphs)
+        key = (name, int(k_levels)) if deeper else name
+        if key not in self._levels:
             from hmc_usd.model.graph_tensors import LevelData
 
-            ch, norm = self.characters[name], self.norm[name]
-            verts = [norm.apply(ch.vertices), norm.apply(ch.coarse_vertices)]
+            norm = self.norm[name]
+            verts = [ch.vertices, ch.coarse_vertices]
             faces = [ch.faces.astype(np.int64), ch.coarse_faces.astype(np.int64)]
-            k_count = len(ch.graphs)
-            self._levels[name] = [
-                LevelData(verts[k], faces[k], ch.graphs[k], ch.A_inv[k] if k < k_count - 1 else None,
-                          ch.A[k] if k < k_count - 1 else None)
+            graphs, a_maps, a_inv = list(ch.graphs), list(ch.A), list(ch.A_inv)
+            if deeper:
+                from hmc_usd.geometry.coarsen import build_hierarchy
+                from hmc_usd.geometry.mesh import TriMesh
+
+                coarse = TriMesh(ch.coarse_vertices.astype(np.float64), faces[-1])
+                # eps is a fraction of the mesh's height: rescale so it stays one of level 0's
+                eps = 0.01 * TriMesh(ch.vertices.astype(np.float64), faces[0]).height / coarse.height
+                hier = build_hierarchy(coarse, levels=int(k_levels) - len(ch.graphs) + 1, ratio=0.6, eps=eps)
+                verts += [m.vertices for m in hier.meshes[1:]]
+                faces += [m.faces.astype(np.int64) for m in hier.meshes[1:]]
+                graphs += list(hier.graphs[1:])
+                a_maps += list(hier.A)
+                a_inv += list(hier.A_inv)
+            verts = [norm.apply(v) for v in verts]
+            k_count = len(graphs)
+            self._levels[key] = [
+                LevelData(verts[k], faces[k], graphs[k], a_inv[k] if k < k_count - 1 else None,
+                          a_maps[k] if k < k_count - 1 else None)
                 for k in range(k_count)
             ]
-        return self._levels[name]
+        return self._levels[key]
 
-    def graph_levels(self, name: str) -> list:
-        """``list[GraphLevel]`` of one character (torch, built once and cached)."""
-        if name not in self._graph_levels:
+    def graph_levels(self, name: str, k_levels: int | None = None) -> list:
+        """``list[GraphLevel]`` of one character (torch, built once and cached); k_levels as level_data."""
+        key = (name, int(k_levels)) if k_levels is not None else name
+        if key not in self._graph_levels:
             from hmc_usd.model.graph_tensors import build_levels
 
-            self._graph_levels[name] = build_levels([self.level_data(name)])
-        return self._graph_levels[name]
+            self._graph_levels[key] = build_levels([self.level_data(name, k_levels)])
+        return self._graph_levels[key]
 
     def joint_transforms(self, name: str, delta, root) -> torch.Tensor:
         """(P, J, 4, 4) float32 rest → posed joint transforms in the character's normalised space."""

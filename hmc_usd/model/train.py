@@ -97,6 +97,8 @@ def _joints_per_level(levels, weights: torch.Tensor) -> list:
 def _levels(model: HMC, bank, name: str) -> list:
     """The character's cached level tensors, cut to the model's K + 1 levels (K = 0 uses level 0 only)."""
     levels = bank.graph_levels(name)
+    if len(levels) < model.n_levels and getattr(bank, "deeper_levels", False):
+        levels = bank.graph_levels(name, k_levels=model.config.levels)  # rebuilt deeper, once
     if len(levels) < model.n_levels:
         raise ValueError(f"{name}: cached hierarchy has {len(levels)} levels, the model needs {model.n_levels}")
     return levels[: model.n_levels]
@@ -233,7 +235,8 @@ def trainable_parameters(model: HMC, freeze=()) -> list:
 
 
 #: Ablation switches a fine-tuning run may turn off on the full model's weights: ``refine`` keeps every
-#: weight; ``hr`` True → False keeps the coarsest level's layer (the only one w/o HR has).
+#: weight; ``hr`` True → False keeps the coarsest level's layer (the only one w/o HR has), which may then
+#: sit at another depth (``levels``).
 ABLATION_INIT = ("refine", "hr")
 
 
@@ -248,7 +251,7 @@ def _load_init(model: HMC, payload: dict, path) -> None:
         raise ValueError(f"{path}: a model without HR has no fine-level layers to start the full model from")
     differ = sorted(k for k in set(theirs) | set(mine)
                     if k not in weightless and k not in added and k not in ABLATION_INIT
-                    and theirs.get(k) != mine.get(k))
+                    and not (k == "levels" and not mine["hr"]) and theirs.get(k) != mine.get(k))
     if differ:
         raise ValueError(f"{path}: its model config differs from the training config's in {', '.join(differ)}")
     state = payload["state_dict"]
