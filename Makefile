@@ -69,7 +69,7 @@ train: data
 # The paper's ablations under stages 2-3 of the shipped recipe (about 50 min each, w/o HR 25, on one
 # core; session 4 ran them two at a time): each starts from runs/hmc_default/best.pt with its switch
 # off and is compared with runs/hmc_fk / runs/hmc_joints (BENCHMARKS.md ## Training).
-ABLATIONS = wo_hr wo_ref wo_var
+ABLATIONS = wo_hr wo_ref wo_var wo_hr_k2
 ablations: data
 	for a in $(ABLATIONS); do \
 		$(BIN)/hmc-usd train --config configs/ablation_$${a}_fk.json --out runs/ablation_$${a}_fk \
