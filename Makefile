@@ -79,10 +79,11 @@ ablations: data
 	done
 
 # Reproduces the Quality section of BENCHMARKS.md (PMD tables, JSON, figure).  Besides the shipped
-# model it scores runs/single_level_joints (the single-level model, configs/single_level*.json),
-# runs/hmc_fk (stage 2) and runs/hmc_default (stage 1); absent checkpoints are skipped with a note.
-EVAL_METHODS ?= hmc,hmc:densify=false,hmc:checkpoint=runs/single_level_joints/best.pt,hmc:checkpoint=runs/hmc_fk/best.pt,hmc:checkpoint=runs/hmc_default/best.pt,nn-transfer,rest-pose
-EVAL_LEGEND = --legend "Methods: \`hmc\` is the shipped model (stage 3: joint regressor, rotation_sharpness 2); \`hmc:densify=false\` the same without subdividing low-poly targets; \`runs/single_level_joints\` the single-level model trained the same way (all three stages); \`runs/hmc_fk\` the previous shipped weights (stage 2); \`runs/hmc_default\` the stage-1 weights with their stage-1 settings (decoder translations, copied root travel)."
+# model it scores runs/single_level_joints (the single-level model, configs/single_level*.json), the
+# ablations (make ablations), runs/hmc_fk (stage 2) and runs/hmc_default (stage 1); absent checkpoints
+# are skipped with a note.
+EVAL_METHODS ?= hmc,hmc:densify=false,hmc:checkpoint=runs/single_level_joints/best.pt,hmc:checkpoint=runs/ablation_wo_hr_joints/best.pt,hmc:checkpoint=runs/ablation_wo_hr_k2_joints/best.pt,hmc:checkpoint=runs/ablation_wo_ref_joints/best.pt,hmc:checkpoint=runs/ablation_wo_var_joints/best.pt,hmc:checkpoint=runs/hmc_fk/best.pt,hmc:checkpoint=runs/hmc_default/best.pt,nn-transfer,rest-pose
+EVAL_LEGEND = --legend "Methods: \`hmc\` is the shipped model (stage 3: joint regressor, rotation_sharpness 2); \`hmc:densify=false\` the same without subdividing low-poly targets; \`runs/single_level_joints\` the single-level model trained the same way (all three stages); \`runs/ablation_wo_*_joints\` the paper's ablations through stages 2-3 from the same stage-1 weights (\`make ablations\`; \`wo_hr_k2\` is w/o HR one level deeper); \`runs/hmc_fk\` the previous shipped weights (stage 2); \`runs/hmc_default\` the stage-1 weights with their stage-1 settings (decoder translations, copied root travel)."
 eval: env
 	$(BIN)/hmc-usd eval --methods "$(EVAL_METHODS)" --sets real,human,stylized,real-height \
 		--cases .cache/testsets/human --cases .cache/testsets/stylized \

@@ -22,7 +22,8 @@ PMD ×10⁻² (unit height).  Two inputs of the FK translations are scored
 beside them (models with a part tree): ``joint err`` — mean distance of the
 target's rest joint points from the rig's bind joint heads (×10⁻² of the
 height), and ``src R err`` — mean angle (degrees) between the source parts'
-measured rotations and the rig joints' true rotations.  ``--write`` replaces
+measured rotations and the rig joints' true rotations, both at the finest
+level that has a retargeting layer.  ``--write`` replaces
 BENCHMARKS.md's "## Error decomposition" section.
 """
 
@@ -91,9 +92,10 @@ def decompose(model, bank, samples) -> dict:
             for name, rig in rigs.items():
                 v = lbs(lev.rest, w, rig, lev)
                 errs[name].append(float((v - gt).norm(dim=-1).mean()))
-            if J and 0 in motions:
-                errs["joint err"].append(float((tgt.joints[0] - _rig_joints(bank, s["target"], J)).norm(dim=-1).mean()))
-                r_s = motions[0][0]
+            if J:
+                k0 = min(motions)  # the finest level with a layer (the coarsest alone without HR)
+                errs["joint err"].append(float((tgt.joints[k0] - _rig_joints(bank, s["target"], J)).norm(dim=-1).mean()))
+                r_s = motions[k0][0]
                 truth = s["source_transforms"][:, :J, :3, :3].to(r_s.dtype)
                 errs["src R err (°)"].append(float(_angle_deg(r_s[:, 0, :J], truth).mean()))
     return {k: float(np.mean(v)) if v else float("nan") for k, v in errs.items()}
