@@ -46,3 +46,18 @@ def test_task_table_pivots_and_marks_the_best():
     assert rows[("human", "ret.", "c3")].endswith("| 0.500 | – |")  # alone in its row: nothing to beat
     assert rows[("real", "rec.", "r1")].endswith("| 0.100 | **0.050** |")
     assert len(lines) == 2 + 5
+
+
+def test_colour_limit_ignores_a_baseline_far_off():
+    import numpy as np
+
+    from hmc_usd.eval.figure import colour_limit, short_label
+
+    rng = np.random.default_rng(0)
+    learned = {f"m{i}": rng.uniform(0, 0.02 * (1 + i), size=(3, 100)) for i in range(3)}
+    ref = float(np.percentile(np.concatenate([e.ravel() for e in learned.values()]), 99))
+    assert colour_limit(learned) == pytest.approx(ref)
+    assert colour_limit({**learned, "rest-pose": np.full((3, 100), 1.0)}) == pytest.approx(ref)
+    assert colour_limit({"only": np.full((2, 5), 0.5)}) == pytest.approx(0.5)
+    assert short_label("hmc:checkpoint=runs/hmc_fk/best.pt") == "hmc:hmc_fk"
+    assert short_label("nn-transfer") == "nn-transfer"

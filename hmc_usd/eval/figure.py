@@ -24,6 +24,24 @@ def pick_task(records, prefer=("ret", "cyc", "rec")):
     return None
 
 
+def colour_limit(errs: dict, outlier: float = 4.0) -> float:
+    """Top of the colour scale: the 99th percentile of the errors of every method whose mean error is
+    within ``outlier`` × the median method's.
+
+    errs : {method: (T, V) errors / height}.  A baseline far off (the rest pose) would otherwise set
+    the scale and paint every learned method the same colour; its panels saturate instead.
+    """
+    means = {m: float(np.mean(e)) for m, e in errs.items()}
+    med = float(np.median(list(means.values())))
+    kept = [e.ravel() for m, e in errs.items() if means[m] <= outlier * med] or [e.ravel() for e in errs.values()]
+    return max(float(np.percentile(np.concatenate(kept), 99)), 1e-6)
+
+
+def short_label(method: str) -> str:
+    """``hmc:checkpoint=runs/NAME/best.pt`` → ``hmc:NAME`` (panel titles)."""
+    return method.replace("checkpoint=runs/", "").replace("/best.pt", "")
+
+
 def error_figure(records, path, task=None, n_frames: int = 3, methods=None, max_points: int = 4000) -> Path:
     """Draw ground truth and each method's prediction for one task at a few frames.
 
@@ -67,7 +85,7 @@ def error_figure(records, path, task=None, n_frames: int = 3, methods=None, max_
     rng = np.random.default_rng(0)
     sub = np.sort(rng.choice(v_count, max_points, replace=False)) if v_count > max_points else np.arange(v_count)
     errs = {r["method"]: np.linalg.norm(r["_pred"] - gt, axis=-1) / h for r in rows}
-    vmax = max(float(np.percentile(np.concatenate([e[frames].ravel() for e in errs.values()]), 99)), 1e-6)
+    vmax = colour_limit({m: e[frames] for m, e in errs.items()})
 
     # One extent for every panel of a row, so motion and scale are comparable.
     ncols = 1 + len(rows)
@@ -91,7 +109,8 @@ def error_figure(records, path, task=None, n_frames: int = 3, methods=None, max_
                 r = rows[j - 1]
                 sc = ax.scatter(p[idx, 0], p[idx, 1], s=size, c=errs[r["method"]][f, idx], cmap="inferno_r",
                                 vmin=0.0, vmax=vmax, linewidths=0)
-                label = "\n".join(textwrap.wrap(r["method"], 24, break_on_hyphens=False)) or r["method"]
+                short = short_label(r["method"])
+                label = "\n".join(textwrap.wrap(short, 24, break_on_hyphens=False)) or short
                 title = f"{label}\nPMD {100 * errs[r['method']][f].mean():.2f}e-2"
             ax.set_xlim(lo[0] - pad, hi[0] + pad)
             ax.set_ylim(lo[1] - pad, hi[1] + pad)
@@ -104,7 +123,7 @@ def error_figure(records, path, task=None, n_frames: int = 3, methods=None, max_
     set_name, kind, name = task
     fig.suptitle(f"{set_name} {kind}. {name}: error / height (front view)", fontsize=9)
     if sc is not None:
-        cb = fig.colorbar(sc, ax=axes, shrink=0.6)
+        cb = fig.colorbar(sc, ax=axes, shrink=0.6, extend="max")
         cb.set_label("‖pred − GT‖ / height", fontsize=8)
     path = Path(path)
     fig.savefig(path, dpi=110)
