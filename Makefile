@@ -66,11 +66,13 @@ train: data
 	$(BIN)/hmc-usd train --config configs/hmc_fk.json --out runs/hmc_fk --init runs/hmc_default/best.pt --resume
 	$(BIN)/hmc-usd train --config configs/hmc_joints.json --out runs/hmc_joints --init runs/hmc_fk/best.pt --resume
 
-# The paper's ablations under stages 2-3 of the shipped recipe (about 50 min each, w/o HR 25, on one
-# core; session 4 ran them two at a time): each starts from runs/hmc_default/best.pt with its switch
-# off and is compared with runs/hmc_fk / runs/hmc_joints (BENCHMARKS.md ## Training).
+# The paper's ablations under stages 2-3 of the shipped recipe (session 4, two at a time on 2 cores:
+# w/o ref and w/o var about 50 min each, w/o HR 18, w/o HR at K = 2 24): each starts from
+# runs/hmc_default/best.pt (make train's stage 1) with its switch off and is compared with
+# runs/hmc_fk / runs/hmc_joints (BENCHMARKS.md ## Training).
 ABLATIONS = wo_hr wo_ref wo_var wo_hr_k2
 ablations: data
+	@test -f runs/hmc_default/best.pt || { echo "make ablations: runs/hmc_default/best.pt is missing (run make train's stage 1 first)" >&2; exit 2; }
 	for a in $(ABLATIONS); do \
 		$(BIN)/hmc-usd train --config configs/ablation_$${a}_fk.json --out runs/ablation_$${a}_fk \
 			--init runs/hmc_default/best.pt --resume && \

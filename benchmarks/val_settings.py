@@ -57,6 +57,9 @@ def main(argv=None) -> int:
         overrides = parse_weightless(args.set)
     except ValueError as exc:
         ap.error(str(exc))
+    bad = [b for b in args.blend if not 0.0 <= b <= 1.0]
+    if bad:
+        ap.error(f"--blend must be in [0, 1], got {bad[0]}")
     if overrides.get("part_parents") == "rig":
         overrides["part_parents"] = rig_parents()
     val = None
@@ -66,8 +69,6 @@ def main(argv=None) -> int:
             bank, val = validation_samples(TrainConfig.from_dict(meta["train_config"]), args.samples)
         for blend in [None] + args.blend:
             if blend is not None:
-                if not 0.0 <= blend <= 1.0:
-                    ap.error(f"--blend must be in [0, 1], got {blend}")
                 model.config.r = blend
             with torch.no_grad():
                 ret = validate(model, bank, val)

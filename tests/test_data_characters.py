@@ -196,21 +196,32 @@ def test_splits_are_disjoint_and_fixed():
 
 @pytest.mark.slow
 def test_deeper_hierarchy_keeps_the_cached_levels(bank):
-    """k_levels=2 adds a level below the cached two; the cached ones come back unchanged."""
-    from hmc_usd.geometry.coarsen import build_hierarchy
+    """k_levels=2 adds a level below the cached two, as inference's build_hierarchy step would make it
+    (decimate the coarse level at 0.6; ε edges at 1 % of the working mesh's height)."""
+    from hmc_usd.geometry.coarsen import decimate
+    from hmc_usd.geometry.graph import mesh_graph
     from hmc_usd.geometry.mesh import TriMesh
 
     cached = bank.level_data(HUMAN)
     deep = bank.level_data(HUMAN, k_levels=2)
     assert len(cached) == 2 and len(deep) == 3
+    assert len(bank.level_data(HUMAN, k_levels=1)) == 2  # not deeper than the cache: the cached levels
     for a, b in zip(cached, deep[:2]):
         np.testing.assert_array_equal(a.vertices, b.vertices)
         assert (a.graph != b.graph).nnz == 0
     ch = bank[HUMAN]
-    ref = build_hierarchy(TriMesh(ch.coarse_vertices.astype(np.float64), ch.coarse_faces.astype(np.int64)),
-                          levels=1, ratio=0.6)
-    np.testing.assert_allclose(deep[2].vertices, bank.norm[HUMAN].apply(ref.meshes[1].vertices), atol=1e-6)
+    coarse = TriMesh(ch.coarse_vertices.astype(np.float64), ch.coarse_faces.astype(np.int64))
+    level2 = decimate(coarse.clean(merge_duplicates=False).mesh, 0.6)
+    np.testing.assert_allclose(deep[2].vertices, bank.norm[HUMAN].apply(level2.vertices), atol=1e-6)
+    height0 = TriMesh(ch.vertices.astype(np.float64), ch.faces.astype(np.int64)).height
+    ref_graph = mesh_graph(level2, eps=0.01, scale=height0)
+    assert deep[2].graph.shape == ref_graph.shape and abs(deep[2].graph - ref_graph).max() < 1e-12
     assert deep[1].a_inv.shape == (len(deep[1].vertices), len(deep[2].vertices))
     np.testing.assert_allclose(np.asarray(deep[1].a_inv.sum(1)).ravel(), 1.0, atol=1e-6)
     levels = bank.graph_levels(HUMAN, k_levels=2)
     assert [lv.n_vertices for lv in levels] == [len(d.vertices) for d in deep]
+    assert bank.graph_levels(HUMAN, k_levels=1) is bank.graph_levels(HUMAN)
+    # replacing the character drops every cached hierarchy of it, deeper ones included
+    bank.add(ch)
+    assert not any(k == HUMAN or (isinstance(k, tuple) and k[0] == HUMAN)
+                   for cache in (bank._levels, bank._graph_levels) for k in cache)

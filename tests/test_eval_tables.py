@@ -46,6 +46,10 @@ def test_task_table_pivots_and_marks_the_best():
     assert rows[("human", "ret.", "c3")].endswith("| 0.500 | – |")  # alone in its row: nothing to beat
     assert rows[("real", "rec.", "r1")].endswith("| 0.100 | **0.050** |")
     assert len(lines) == 2 + 5
+    # equal printed values are both bold; a lone shown method is not bold because a hidden one ran
+    tie = [_rec("a", "human", "ret", "t", 0.0046501), _rec("b", "human", "ret", "t", 0.0046499)]
+    assert suite.task_table(tie, ["a", "b"]).splitlines()[2].endswith("| **0.465** | **0.465** |")
+    assert suite.task_table(tie, ["a"]).splitlines()[2].endswith("| 0.465 |")
 
 
 def test_colour_limit_ignores_a_baseline_far_off():

@@ -266,3 +266,29 @@ def test_joint_losses_are_refused_where_they_cannot_apply(tmp_path):
     with pytest.raises(ValueError, match="need the training rig's joints"):
         train(TrainConfig(model=TINY, steps=1, joint_ce=1.0), tmp_path / "b", dataset=data, val_set=val,
               progress=False)
+
+
+def test_levels_asks_a_deeper_bank_for_a_deeper_model():
+    """_levels rebuilds a deeper hierarchy only from banks that can (``deeper_levels``)."""
+    from hmc_usd.model.hmc import HMC, HMCConfig
+    from hmc_usd.model.train import _levels
+
+    class DeepToyBank(ToyBank):
+        deeper_levels = True
+
+        def __init__(self):
+            super().__init__()
+            self.calls = []
+
+        def graph_levels(self, name, k_levels=None):
+            if k_levels is None:
+                return self.levels[name]
+            self.calls.append((name, k_levels))
+            return build_levels([toy_character(((12, 14), (8, 10), (6, 7)), radius=0.10)])
+
+    deep = HMC(HMCConfig.from_dict(dict(TINY, levels=2, hr=False)))
+    bank = DeepToyBank()
+    assert len(_levels(deep, bank, "thin")) == 3 and bank.calls == [("thin", 2)]
+    assert len(_levels(HMC(HMCConfig.from_dict(TINY)), bank, "thin")) == 2 and len(bank.calls) == 1
+    with pytest.raises(ValueError, match="cached hierarchy has 2 levels"):
+        _levels(deep, ToyBank(), "thin")

@@ -75,7 +75,8 @@ def preview_cmd(output, split, samples, seed, cache_dir):
 @click.option("-o", "--output", type=click.Path(file_okay=False), default=None,
               help="Directory (default <repo>/.cache/testsets); gets human/ and stylized/ case sets.")
 @click.option("--cases", "n_cases", type=int, default=12, show_default=True,
-              help="Cases per set (12: the first 4 are the 4-case sets of sessions 1-3).")
+              help="Cases per set (the 4-case sets of sessions 1-3 had the same first 4 character pairs "
+                   "and clips, other frame windows).")
 @click.option("--frames", "n_frames", type=int, default=40, show_default=True, help="Frames per case.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None)

@@ -103,6 +103,10 @@ def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, json_out, markd
             click.echo(suite.markdown_table(records, method_list))
             if markdown:
                 click.echo("")
+                paired = suite.paired_table(records, method_list)
+                if paired:
+                    click.echo(paired)
+                    click.echo("")
                 click.echo(suite.task_table(records, method_list))
         if not quiet:
             for n in notes:

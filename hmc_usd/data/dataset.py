@@ -129,8 +129,11 @@ class CharacterBank:
         :func:`hmc_usd.model.graph_tensors.build_levels` (packing several characters).
 
         k_levels : K of a deeper hierarchy than the cached one (K = 1): the cached levels are kept and
-            the coarsest is coarsened further the same way (ratio 0.6, ε edges at the same height
-            fraction), as ``build_hierarchy(levels=K)`` at inference would.
+            the coarsest is coarsened further with the cache's settings (ratio 0.6, ε = 0.01 of the
+            working mesh's height).  ``build_hierarchy(levels=K)`` at inference does the same, except
+            that it does not merge duplicate vertices of a coarse level before decimating it (QEM
+            output has none on the training characters).  K at or below the cached depth returns
+            the cached levels (``_levels`` in training cuts them to the model's).
         """
         ch = self.characters[name]
         deeper = k_levels is not None and k_levels + 1 > len(ch.graphs)
@@ -166,7 +169,9 @@ class CharacterBank:
 
     def graph_levels(self, name: str, k_levels: int | None = None) -> list:
         """``list[GraphLevel]`` of one character (torch, built once and cached); k_levels as level_data."""
-        key = (name, int(k_levels)) if k_levels is not None else name
+        ch = self.characters[name]
+        deeper = k_levels is not None and k_levels + 1 > len(ch.graphs)
+        key = (name, int(k_levels)) if deeper else name
         if key not in self._graph_levels:
             from hmc_usd.model.graph_tensors import build_levels
 

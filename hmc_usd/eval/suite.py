@@ -227,7 +227,9 @@ def task_table(records, methods=None) -> str:
              "|---|---|---|---:|" + "---:|" * len(methods)]
     for key in sorted(rows, key=lambda k: (k[0], KINDS.index(k[1]), k[2])):
         cells = rows[key]
-        best = min((cells[m]["pmd"] for m in methods if m in cells), default=None)
+        shown = [m for m in methods if m in cells]
+        # ties are judged on the printed value, so equal-looking cells are all bold or none
+        best = min((f"{100 * cells[m]['pmd']:.3f}" for m in shown), key=float, default=None)
         shape = next(iter(cells.values()))
         vals = []
         for m in methods:
@@ -235,7 +237,7 @@ def task_table(records, methods=None) -> str:
                 vals.append("–")
                 continue
             v = f"{100 * cells[m]['pmd']:.3f}"
-            vals.append(f"**{v}**" if cells[m]["pmd"] == best and len(cells) > 1 else v)
+            vals.append(f"**{v}**" if v == best and len(shown) > 1 else v)
         lines.append(f"| {key[0]} | {KIND_LABEL[key[1]]} | {key[2]} | {shape['frames']} × {shape['vertices']} | "
                      + " | ".join(vals) + " |")
     return "\n".join(lines)
@@ -244,8 +246,8 @@ def task_table(records, methods=None) -> str:
 def paired_ratios(records, base: str, other: str, kind: str = "ret") -> dict:
     """``base`` against ``other`` on the tasks both ran: ``{set: (mean_base / mean_other, wins, n)}``.
 
-    wins counts the tasks where ``base`` has the lower PMD; the ratio is of the set means (as the
-    summary table), so < 1 means ``base`` is better.
+    wins counts the tasks where ``base`` has the strictly lower PMD (ties count as losses); the
+    ratio is of the set means (as the summary table), so < 1 means ``base`` is better.
     """
     by = {}
     for r in records:
@@ -337,7 +339,7 @@ def quality_section(records, notes, command: str, methods=None, figure=None, leg
     if paired:
         parts += [
             f"Paired ret. comparison: the first method's mean PMD over the other's on the same tasks, "
-            f"per set (< 1: the first is better), with the tasks it wins:",
+            f"per set (< 1: the first is better), with the tasks where its PMD is strictly lower:",
             "",
             paired,
             "",

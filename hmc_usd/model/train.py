@@ -234,9 +234,9 @@ def trainable_parameters(model: HMC, freeze=()) -> list:
     return out
 
 
-#: Ablation switches a fine-tuning run may turn off on the full model's weights: ``refine`` keeps every
-#: weight; ``hr`` True → False keeps the coarsest level's layer (the only one w/o HR has), which may then
-#: sit at another depth (``levels``).
+#: Ablation switches a fine-tuning run may change on a checkpoint's weights: ``refine`` (either way) keeps
+#: every weight; ``hr`` True → False keeps the coarsest level's layer (the only one w/o HR has), which may
+#: then sit at another depth (``levels``); ``hr`` False → True is refused (no fine layers to start from).
 ABLATION_INIT = ("refine", "hr")
 
 
@@ -251,7 +251,7 @@ def _load_init(model: HMC, payload: dict, path) -> None:
         raise ValueError(f"{path}: a model without HR has no fine-level layers to start the full model from")
     differ = sorted(k for k in set(theirs) | set(mine)
                     if k not in weightless and k not in added and k not in ABLATION_INIT
-                    and not (k == "levels" and not mine["hr"]) and theirs.get(k) != mine.get(k))
+                    and not (k == "levels" and theirs["hr"] and not mine["hr"]) and theirs.get(k) != mine.get(k))
     if differ:
         raise ValueError(f"{path}: its model config differs from the training config's in {', '.join(differ)}")
     state = payload["state_dict"]
