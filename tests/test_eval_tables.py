@@ -37,6 +37,14 @@ def test_paired_table_rows_and_cells():
     assert suite.paired_table(RECORDS, ["a"]) == ""
 
 
+def test_tables_refuse_two_tasks_with_one_name():
+    twice = RECORDS + [_rec("a", "human", "ret", "c1", 0.5)]
+    with pytest.raises(ValueError, match="names must be unique"):
+        suite.task_table(twice, ["a", "b"])
+    with pytest.raises(ValueError, match="names must be unique"):
+        suite.paired_ratios(twice, "a", "b")
+
+
 def test_task_table_pivots_and_marks_the_best():
     lines = suite.task_table(RECORDS, ["a", "b"]).splitlines()
     assert lines[0] == "| set | task | case | frames × vertices | a | b |"

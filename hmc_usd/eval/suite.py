@@ -222,7 +222,10 @@ def task_table(records, methods=None) -> str:
     methods = [m for m in (methods or _methods(records)) if any(r["method"] == m for r in records)]
     rows = {}
     for r in records:
-        rows.setdefault((r["set"], r["kind"], r["name"]), {})[r["method"]] = r
+        cells = rows.setdefault((r["set"], r["kind"], r["name"]), {})
+        if r["method"] in cells:
+            raise ValueError(f"two {r['set']} {r['kind']} tasks named {r['name']!r} for {r['method']}: names must be unique")
+        cells[r["method"]] = r
     lines = ["| set | task | case | frames × vertices | " + " | ".join(methods) + " |",
              "|---|---|---|---:|" + "---:|" * len(methods)]
     for key in sorted(rows, key=lambda k: (k[0], KINDS.index(k[1]), k[2])):
@@ -252,7 +255,10 @@ def paired_ratios(records, base: str, other: str, kind: str = "ret") -> dict:
     by = {}
     for r in records:
         if r["kind"] == kind and r["method"] in (base, other):
-            by.setdefault(r["set"], {}).setdefault(r["name"], {})[r["method"]] = r["pmd"]
+            cells = by.setdefault(r["set"], {}).setdefault(r["name"], {})
+            if r["method"] in cells:
+                raise ValueError(f"two {r['set']} {kind} tasks named {r['name']!r} for {r['method']}: names must be unique")
+            cells[r["method"]] = r["pmd"]
     out = {}
     for set_name, cases in by.items():
         both = [c for c in cases.values() if base in c and other in c]
