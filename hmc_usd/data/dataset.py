@@ -124,6 +124,11 @@ class CharacterBank:
     def __getitem__(self, name: str) -> Character:
         return self.characters[name]
 
+    def _level_key(self, name: str, k_levels: int | None):
+        """Cache key of a hierarchy: ``name`` for the cached depth, ``(name, K)`` for a deeper one."""
+        deeper = k_levels is not None and k_levels + 1 > len(self.characters[name].graphs)
+        return (name, int(k_levels)) if deeper else name
+
     def level_data(self, name: str, k_levels: int | None = None) -> list:
         """``list[LevelData]`` (k = 0 working mesh, k = 1 coarse, ...), normalised vertices, for
         :func:`hmc_usd.model.graph_tensors.build_levels` (packing several characters).
@@ -135,17 +140,15 @@ class CharacterBank:
             output has none on the training characters).  K at or below the cached depth returns
             the cached levels (``_levels`` in training cuts them to the model's).
         """
-        ch = self.characters[name]
-        deeper = k_levels is not None and k_levels + 1 > len(ch.graphs)
-        key = (name, int(k_levels)) if deeper else name
+        key = self._level_key(name, k_levels)
         if key not in self._levels:
             from hmc_usd.model.graph_tensors import LevelData
 
-            norm = self.norm[name]
+            ch, norm = self.characters[name], self.norm[name]
             verts = [ch.vertices, ch.coarse_vertices]
             faces = [ch.faces.astype(np.int64), ch.coarse_faces.astype(np.int64)]
             graphs, a_maps, a_inv = list(ch.graphs), list(ch.A), list(ch.A_inv)
-            if deeper:
+            if key != name:
                 from hmc_usd.geometry.coarsen import build_hierarchy
                 from hmc_usd.geometry.mesh import TriMesh
 
@@ -169,9 +172,7 @@ class CharacterBank:
 
     def graph_levels(self, name: str, k_levels: int | None = None) -> list:
         """``list[GraphLevel]`` of one character (torch, built once and cached); k_levels as level_data."""
-        ch = self.characters[name]
-        deeper = k_levels is not None and k_levels + 1 > len(ch.graphs)
-        key = (name, int(k_levels)) if deeper else name
+        key = self._level_key(name, k_levels)
         if key not in self._graph_levels:
             from hmc_usd.model.graph_tensors import build_levels
 

@@ -219,13 +219,8 @@ def markdown_table(records, methods=None) -> str:
 
 def task_table(records, methods=None) -> str:
     """One row per task (set, kind, case), one PMD ×10⁻² column per method; the row's best in bold."""
-    methods = [m for m in (methods or _methods(records)) if any(r["method"] == m for r in records)]
-    rows = {}
-    for r in records:
-        cells = rows.setdefault((r["set"], r["kind"], r["name"]), {})
-        if r["method"] in cells:
-            raise ValueError(f"two {r['set']} {r['kind']} tasks named {r['name']!r} for {r['method']}: names must be unique")
-        cells[r["method"]] = r
+    methods = _methods(records, methods)
+    rows = _by_task(records)
     lines = ["| set | task | case | frames × vertices | " + " | ".join(methods) + " |",
              "|---|---|---|---:|" + "---:|" * len(methods)]
     for key in sorted(rows, key=lambda k: (k[0], KINDS.index(k[1]), k[2])):
@@ -253,25 +248,19 @@ def paired_ratios(records, base: str, other: str, kind: str = "ret") -> dict:
     ratio is of the set means (as the summary table), so < 1 means ``base`` is better.
     """
     by = {}
-    for r in records:
-        if r["kind"] == kind and r["method"] in (base, other):
-            cells = by.setdefault(r["set"], {}).setdefault(r["name"], {})
-            if r["method"] in cells:
-                raise ValueError(f"two {r['set']} {kind} tasks named {r['name']!r} for {r['method']}: names must be unique")
-            cells[r["method"]] = r["pmd"]
+    for (set_name, k, _), cells in _by_task(records).items():
+        if k == kind and base in cells and other in cells:
+            by.setdefault(set_name, []).append((cells[base]["pmd"], cells[other]["pmd"]))
     out = {}
-    for set_name, cases in by.items():
-        both = [c for c in cases.values() if base in c and other in c]
-        if both:
-            a = np.array([c[base] for c in both])
-            b = np.array([c[other] for c in both])
-            out[set_name] = (float(a.mean() / b.mean()), int((a < b).sum()), len(both))
+    for set_name, pairs in by.items():
+        a, b = np.array(pairs).T
+        out[set_name] = (float(a.mean() / b.mean()), int((a < b).sum()), len(pairs))
     return out
 
 
 def paired_table(records, methods=None, kind: str = "ret") -> str:
     """The first method against each other one: ratio of mean PMDs per set (wins / tasks)."""
-    methods = [m for m in (methods or _methods(records)) if any(r["method"] == m for r in records)]
+    methods = _methods(records, methods)
     if len(methods) < 2:
         return ""
     base = methods[0]
@@ -284,12 +273,21 @@ def paired_table(records, methods=None, kind: str = "ret") -> str:
     return "\n".join(lines)
 
 
-def _methods(records) -> list:
-    out = []
+def _methods(records, methods=None) -> list:
+    """``methods`` (default: every method, in record order) that have records."""
+    present = dict.fromkeys(r["method"] for r in records)
+    return [m for m in (methods or present) if m in present]
+
+
+def _by_task(records) -> dict:
+    """``{(set, kind, name): {method: record}}``; a task name must be unique within its set and kind."""
+    rows = {}
     for r in records:
-        if r["method"] not in out:
-            out.append(r["method"])
-    return out
+        cells = rows.setdefault((r["set"], r["kind"], r["name"]), {})
+        if r["method"] in cells:
+            raise ValueError(f"two {r['set']} {r['kind']} tasks named {r['name']!r} for {r['method']}: names must be unique")
+        cells[r["method"]] = r
+    return rows
 
 
 def machine() -> str:

@@ -246,16 +246,15 @@ def _load_init(model: HMC, payload: dict, path) -> None:
     mine = model.config.to_dict()
     theirs = {**HMCConfig().to_dict(), **payload["config"]}  # fields added since it was written
     added = {k for k in ADDITIVE if mine.get(k) and not theirs.get(k)}
-    weightless = weightless_fields(theirs)
     if theirs["hr"] is False and mine["hr"] is True:
         raise ValueError(f"{path}: a model without HR has no fine-level layers to start the full model from")
-    differ = sorted(k for k in set(theirs) | set(mine)
-                    if k not in weightless and k not in added and k not in ABLATION_INIT
-                    and not (k == "levels" and theirs["hr"] and not mine["hr"]) and theirs.get(k) != mine.get(k))
+    coarse_only = theirs["hr"] and not mine["hr"]
+    free = {*weightless_fields(theirs), *added, *ABLATION_INIT, *(("levels",) if coarse_only else ())}
+    differ = sorted(k for k in set(theirs) | set(mine) if k not in free and theirs.get(k) != mine.get(k))
     if differ:
         raise ValueError(f"{path}: its model config differs from the training config's in {', '.join(differ)}")
     state = payload["state_dict"]
-    if theirs["hr"] and not mine["hr"]:
+    if coarse_only:
         coarse = f"layers.{theirs['levels']}."
         state = {"layers.0." + k[len(coarse):]: v for k, v in state.items() if k.startswith(coarse)}
     missing, unexpected = model.load_state_dict(state, strict=not added)
