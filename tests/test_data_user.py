@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from pxr import Usd, UsdGeom
 
@@ -40,7 +41,7 @@ def test_user_library_pairs_and_ground_truth(tmp_path):
     b.ground()
     _write(tmp_path / "a.usda", a, random_delta(rng, 5, len(NAMES), 40))
     _write(tmp_path / "b.usda", b, random_delta(rng, 5, len(NAMES), 40))
-    us = UserSamples(tmp_path, target_vertices=100_000, seed=1)  # no reduction: vertices stay as written
+    us = UserSamples(tmp_path, target_vertices=100_000, seed=1, densify=False)  # vertices stay as written
     assert sorted(us.bank.names) == ["a:/World/Char", "b:/World/Char"] and len(us.pairable) == 1
     sa = load_skinned(open_stage(str(tmp_path / "a.usda")), "/World/Char")
     sb = load_skinned(open_stage(str(tmp_path / "b.usda")), "/World/Char")
@@ -96,8 +97,55 @@ def test_train_cli_fine_tunes_on_a_user_library(tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["step"] == 2 and np.isfinite(summary["best_val_pmd"])
     assert json.loads((out / "config.json").read_text())["joint_ce"] == 0.0  # user rigs: no part j <-> joint j
+    # what was held out is recorded (default: the last 20 % of each animation, time codes 1..4)
+    record = json.loads((out / "data.json").read_text())
+    assert record["holdout"] == 0.2 and sorted(record["characters"]) == ["a:/World/Char", "b:/World/Char"]
+    assert all(c["train_times"] == [1.0, 2.0, 3.0] and c["holdout_times"] == [4.0]
+               for c in record["characters"].values())
     # an empty folder is a one-line error naming it
     empty = tmp_path / "empty"
     empty.mkdir()
     assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "r2"), "--data", str(empty), "-q"]) == 2
     assert "empty" in capsys.readouterr().err
+
+
+def test_holdout_frames_never_train_and_are_all_validation_sees(tmp_path):
+    rng = np.random.default_rng(3)
+    a = toy_rig()
+    _write(tmp_path / "a.usda", a, random_delta(rng, 10, len(NAMES), 40))  # time codes 1..10
+    us = UserSamples(tmp_path, target_vertices=100_000, seed=4, poses_per_sample=3, holdout=0.3, densify=False)
+    name = us.bank.names[0]
+    train_rows, held_rows = us.rows[name]
+    assert train_rows.tolist() == list(range(7)) and held_rows.tolist() == [7, 8, 9]
+    assert us.holdout_times(name) == [8.0, 9.0, 10.0]
+    used = {f for b in zip(range(40), us.batches(2)) for s in b[1] for f in s["pose"]["frames"]}
+    assert used and used <= set(range(7))
+    assert {f for s in us.fixed(6) for f in s["pose"]["frames"]} <= {7, 8, 9}
+    # the held-out poses are the animation's own frames there (self samples: target = source pose)
+    delta, root = us.motions[name]
+    s = us.fixed(1)[0]
+    posed, _ = us.bank.pose(name, delta[s["pose"]["frames"]], root[s["pose"]["frames"]])
+    np.testing.assert_allclose(s["target_posed"].numpy(), posed.numpy())
+    # no holdout: validation falls back on the training frames; a bad fraction is refused
+    us0 = UserSamples(tmp_path, target_vertices=100_000, seed=4, densify=False)
+    assert us0.rows[name][1].size == 0 and us0.holdout_times(name) == []
+    assert {f for s in us0.fixed(4) for f in s["pose"]["frames"]} <= set(range(10))
+    with pytest.raises(ValueError, match="holdout"):
+        UserSamples(tmp_path, target_vertices=100_000, holdout=1.0, densify=False)
+
+
+def test_low_poly_user_characters_get_the_inference_working_mesh(tmp_path):
+    from hmc_usd.geometry.coarsen import working_mesh
+    from hmc_usd.geometry.mesh import TriMesh
+
+    rng = np.random.default_rng(5)
+    a = toy_rig()
+    _write(tmp_path / "a.usda", a, random_delta(rng, 3, len(NAMES), 40))
+    target = 8 * len(a.vertices)  # a "low-poly" character for this working size
+    us = UserSamples(tmp_path, target_vertices=target, seed=0)
+    ch = us.bank[us.bank.names[0]]
+    # the reference: what --method hmc builds for the same mesh (its default densify=True)
+    sa = load_skinned(open_stage(str(tmp_path / "a.usda")), "/World/Char")
+    ref = working_mesh(TriMesh(sa.rest_vertices, a.faces), target_vertices=target, densify=True).mesh
+    assert len(ch.vertices) == ref.n_vertices > 2 * len(a.vertices)
+    assert len(UserSamples(tmp_path, target_vertices=target, densify=False).bank[ch.name].vertices) < ref.n_vertices

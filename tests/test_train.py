@@ -12,7 +12,7 @@ torch = pytest.importorskip("torch")
 from hmc_usd.model.checkpoint import load_model  # noqa: E402
 from hmc_usd.model.graph_tensors import build_levels  # noqa: E402
 from hmc_usd.model.toy import bend, toy_character  # noqa: E402
-from hmc_usd.model.train import TrainConfig, train  # noqa: E402
+from hmc_usd.model.train import TrainConfig, train, validate  # noqa: E402
 
 TINY = {"levels": 1, "parts": 4, "code_dim": 8, "widths": [8, 8, 8], "hidden": 16, "decoder_hidden": 16,
         "part_embed": 2}
@@ -94,6 +94,14 @@ def test_train_budget_stops_and_init_loads_weights(tmp_path):
     out = train(budget, tmp_path / "b", dataset=data, val_set=val, progress=False, init=tmp_path / "a" / "last.pt")
     assert out["step"] == 1, "the time budget must stop the run (checkpointed)"
     assert (tmp_path / "b" / "last.pt").is_file()
+    # the initial weights are validated first (step 0) and stay best.pt unless a step beats them
+    rows = _rows(tmp_path / "b" / "val.csv")
+    assert [int(r["step"]) for r in rows] == [0, 1]
+    init_model, _ = load_model(tmp_path / "a" / "last.pt")
+    assert float(rows[0]["val_pmd"]) == pytest.approx(validate(init_model, data.bank, val), rel=1e-6)
+    best, meta = load_model(tmp_path / "b" / "best.pt")
+    want = 0 if float(rows[0]["val_pmd"]) <= float(rows[1]["val_pmd"]) else 1
+    assert meta["step"] == want and meta["best_val_pmd"] == pytest.approx(min(float(r["val_pmd"]) for r in rows))
     other = dict(TINY, parts=5)
     with pytest.raises(ValueError, match="model config differs"):
         train(TrainConfig(model=other, steps=1), tmp_path / "c", dataset=data, val_set=val, progress=False,

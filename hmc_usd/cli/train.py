@@ -22,8 +22,11 @@ import click
 @click.option("--data", "data_dir", type=click.Path(exists=True, file_okay=False, path_type=Path), default=None,
               help="Fine-tune on your own animated UsdSkel characters in this folder (paired by joint names; "
                    "see hmc_usd/data/user_data.py) instead of the Anny/CMU cache; use with --init.")
+@click.option("--holdout", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.2, show_default=True,
+              help="With --data: the last fraction of every animation, kept out of training and used for "
+                   "validation (0: validate on training frames).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
-def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_path, data_dir, quiet):
+def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_path, data_dir, holdout, quiet):
     """Train HMC on the cached Anny/CMU data (build it first with `hmc-usd data build`).
 
     \b
@@ -51,7 +54,7 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
 
         try:
             dataset = UserSamples(data_dir, target_vertices=cfg.working_vertices, seed=cfg.seed,
-                                  poses_per_sample=cfg.poses_per_sample)
+                                  poses_per_sample=cfg.poses_per_sample, holdout=holdout)
         except ValueError as exc:
             raise BadInputError(f"{data_dir}: {exc}") from None
         val = dataset.fixed(min(cfg.val_samples, 8))
@@ -59,5 +62,21 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
         # the parts (and the part tree the FK translations use).
         cfg.joint_ce = 0.0
         cfg.joint_l2 = 0.0
+        _record_user_data(out_dir, data_dir, dataset)
     summary = train(cfg, out_dir, resume=resume, progress=not quiet, init=init_path, dataset=dataset, val_set=val)
     click.echo(json.dumps(summary))
+
+
+def _record_user_data(out_dir: Path, data_dir: Path, dataset) -> None:
+    """``OUT/data.json``: the library and each character's training / held-out time codes,
+    so a run can be evaluated on exactly the frames it never trained on."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    chars = {}
+    for name in dataset.bank.names:
+        times = dataset.bank[name].meta["times"]
+        train_rows, held_rows = dataset.rows[name]
+        ch = dataset.bank[name]
+        chars[name] = {"file": ch.meta["file"], "prim": ch.meta["prim"],
+                       "train_times": [times[i] for i in train_rows], "holdout_times": [times[i] for i in held_rows]}
+    record = {"data": str(data_dir.resolve()), "holdout": dataset.holdout, "characters": chars}
+    (out_dir / "data.json").write_text(json.dumps(record, indent=2))

@@ -213,8 +213,14 @@ def full_rig(kind: str, seed: int, body=None):
     return rig
 
 
-def reduce_rig(rig, name: str, target_vertices: int = DEFAULT_TARGET_VERTICES, meta: dict | None = None) -> Character:
-    """Working-resolution :class:`Character` of a full-resolution rig (+ hierarchy, graphs)."""
+def reduce_rig(rig, name: str, target_vertices: int = DEFAULT_TARGET_VERTICES, meta: dict | None = None,
+               densify: bool = False) -> Character:
+    """Working-resolution :class:`Character` of a full-resolution rig (+ hierarchy, graphs).
+
+    ``densify`` subdivides low-poly pieces as :func:`~hmc_usd.geometry.coarsen.working_mesh`
+    does at inference (``--method hmc``'s default), so a user's low-poly character is
+    trained on the mesh the model will see.  The Anny meshes are never low-poly.
+    """
     from hmc_usd.geometry.coarsen import build_hierarchy, map_to_surface, working_mesh
     from hmc_usd.geometry.mesh import TriMesh
 
@@ -235,7 +241,7 @@ def reduce_rig(rig, name: str, target_vertices: int = DEFAULT_TARGET_VERTICES, m
         # Rounded to 1 µm: BLAS / anny results differ by ulps with threads and batch
         # sizes, and QEM would amplify that into different working meshes.
         full = TriMesh(np.round(rig.vertices[sel], 6), remap[rig.faces[fmask]])
-        work = working_mesh(full, budgets[p]).mesh
+        work = working_mesh(full, budgets[p], densify=densify).mesh
         # Each working vertex as barycentric coordinates on its nearest full face → weights.
         bary, _ = map_to_surface(work.vertices, full)
         w = np.asarray(bary @ rig.weights[sel])

@@ -7,13 +7,21 @@ weights, bind and animated joints, canonical frame), reduces each to working
 resolution (weights carried by the barycentric map, hierarchy and graphs
 built once) and turns its animation into poses (world-rotation changes
 relative to the bind, root displacement in units of the root's bind height:
-:mod:`hmc_usd.data.poses`).
+:mod:`hmc_usd.data.poses`).  Each piece is reduced (or, when low-poly,
+subdivided) the way ``--method hmc`` prepares a mesh at inference, so the
+model trains on the working mesh it will later see.
 
 :class:`UserSamples` pairs characters whose joint *leaf names* are the same
 set (order may differ): a sample poses the source with one of its own frames
 and the target with the same per-joint world-rotation changes — the
 world-rotation transfer the evaluation uses for UsdSkel ground truth.
 Sample dicts have the same keys as :class:`hmc_usd.data.dataset.RetargetSamples`.
+
+Validation must not see the training poses: the last ``holdout`` fraction of
+every character's animation (contiguous, since neighbouring frames are nearly
+the same pose) is kept out of :meth:`UserSamples.sample` and is all that
+:meth:`UserSamples.fixed` draws from; :meth:`UserSamples.holdout_times` gives
+those frames' time codes, to evaluate on them.
 """
 
 from __future__ import annotations
@@ -33,8 +41,10 @@ def _leaf(name: str) -> str:
     return str(name).rsplit("/", 1)[-1]
 
 
-def load_user_characters(directory, target_vertices: int = DEFAULT_TARGET_VERTICES) -> list:
+def load_user_characters(directory, target_vertices: int = DEFAULT_TARGET_VERTICES, densify: bool = True) -> list:
     """Read a directory of UsdSkel characters.
+
+    ``densify`` subdivides low-poly meshes as ``--method hmc`` does by default (its ``densify``).
 
     Returns
     -------
@@ -69,8 +79,9 @@ def load_user_characters(directory, target_vertices: int = DEFAULT_TARGET_VERTIC
             names = [_leaf(n) for n in sk.joint_names]
             rig = Rig(src.rest_vertices.copy(), src.faces.copy(), weights, names, np.asarray(sk.parents, np.int64),
                       sk.bind.copy(), sk.bind[:, :3, 3].copy())
-            ch = reduce_rig(rig, f"{path.stem}:{prim_path}", target_vertices, meta={"file": str(path),
-                                                                                    "prim": prim_path})
+            ch = reduce_rig(rig, f"{path.stem}:{prim_path}", target_vertices, densify=densify,
+                            meta={"file": str(path), "prim": prim_path,
+                                  "times": [float(t) for t in sk.times]})
             # Rotation changes must be rotations (UsdSkel allows scale): polar factor.
             u, _, vt = np.linalg.svd(sk.world[..., :3, :3])
             world = sk.world.copy()
@@ -98,20 +109,33 @@ class UserSamples(SampleBatches):
     ----------
     directory : folder of USD files; target_vertices : working resolution.
     kinds, kind_weights : as RetargetSamples ("unpaired" pairs characters of *different* rigs too).
+    holdout : fraction of each animation (its last frames) kept for validation only (0: none;
+        then :meth:`fixed` validates on training frames).
+    densify : see :func:`load_user_characters`.
     """
 
     shared_rig = False
 
     def __init__(self, directory, target_vertices: int = DEFAULT_TARGET_VERTICES, kinds=("paired", "self"),
-                 kind_weights=(0.8, 0.2), seed: int = 0, poses_per_sample: int = 1):
-        loaded = load_user_characters(directory, target_vertices)
+                 kind_weights=(0.8, 0.2), seed: int = 0, poses_per_sample: int = 1, holdout: float = 0.0,
+                 densify: bool = True):
+        holdout = float(holdout)
+        if not 0.0 <= holdout < 1.0:
+            raise ValueError(f"holdout must be in [0, 1), got {holdout:g}")
+        loaded = load_user_characters(directory, target_vertices, densify)
         if not loaded:
             raise ValueError(f"no animated UsdSkel characters in {directory}")
         self.bank = CharacterBank([])
         self.motions = {}
+        self.rows = {}  # name -> (training frame rows, held-out frame rows)
         for ch, delta, root in loaded:
             self.bank.add(ch)
             self.motions[ch.name] = (delta, root)
+            n = len(delta)
+            # at least one training frame; no held-out frame when holdout is 0
+            cut = n - min(int(round(holdout * n)), n - 1)
+            self.rows[ch.name] = (np.arange(cut), np.arange(cut, n))
+        self.holdout = holdout
         self.groups = group_by_joints([self.bank[n] for n in self.bank.names])
         self.pairable = [g for g in self.groups.values() if len(g) >= 2]
         kinds = tuple(kinds)
@@ -130,7 +154,13 @@ class UserSamples(SampleBatches):
         idx = [s_names.index(n) for n in self.bank[tgt].joint_names]
         return delta[:, idx]
 
-    def sample(self, rng: np.random.Generator) -> dict:
+    def holdout_times(self, name: str) -> list:
+        """USD time codes of character ``name``'s held-out frames (empty without a holdout)."""
+        times = self.bank[name].meta["times"]
+        return [times[i] for i in self.rows[name][1]]
+
+    def sample(self, rng: np.random.Generator, held_out: bool = False) -> dict:
+        """One training sample (``held_out``: posed with held-out frames only, for validation)."""
         kind = self.kinds[int(rng.choice(len(self.kinds), p=self.kind_p))]
         names = self.bank.names
         if kind == "paired":
@@ -141,7 +171,9 @@ class UserSamples(SampleBatches):
         else:
             src, tgt = (str(x) for x in rng.choice(names, 2, replace=False))
         delta, root = self.motions[src]
-        rows = rng.integers(len(delta), size=self.poses_per_sample)
+        train_rows, val_rows = self.rows[src]
+        pool = val_rows if held_out and len(val_rows) else train_rows
+        rows = pool[rng.integers(len(pool), size=self.poses_per_sample)]
         b = self.bank
         s_posed, s_g = b.pose(src, delta[rows], root[rows])
         out = {
@@ -159,11 +191,12 @@ class UserSamples(SampleBatches):
         return out
 
     def fixed(self, count: int, seed: int = 1234) -> list:
-        """A fixed list of ``count`` paired (or, without pairs, self) samples, for validation."""
+        """A fixed list of ``count`` paired (or, without pairs, self) samples, for validation:
+        posed with held-out frames only (training frames when ``holdout`` is 0)."""
         rng = np.random.default_rng([int(seed), 99])
         out = []
         while len(out) < count:
-            s = self.sample(rng)
+            s = self.sample(rng, held_out=True)
             if s["target_posed"] is not None:
                 out.append(s)
         return out

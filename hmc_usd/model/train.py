@@ -284,7 +284,8 @@ def _train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_se
     dataset : an object with ``.bank`` and ``.batches(batch_size, seed)`` (default:
         :class:`hmc_usd.data.dataset.RetargetSamples` on the train split).
     val_set : list of validation samples (default: a fixed set from the val split).
-    init : checkpoint path whose weights start a new run (fine-tuning).
+    init : checkpoint path whose weights start a new run (fine-tuning); they are validated first
+        (``val.csv`` step 0) and are ``best.pt`` until a step beats them.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -361,6 +362,14 @@ def _train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_se
         from tqdm import tqdm
 
         bar = tqdm(total=cfg.steps, initial=step, unit="step", dynamic_ncols=True)
+    if init is not None and step == 0 and val_set:
+        # A fine-tune's best.pt is never worse on validation than the weights it started from.
+        pmd = validate(model, val_bank, val_set)
+        val_log.writerow([0, 0.0, pmd])
+        val_fh.flush()
+        if pmd < best:
+            best = pmd
+            save_checkpoint(out_dir / "best.pt", model, meta({"val_pmd": pmd}))
     batches = dataset.batches(cfg.batch, seed=cfg.seed * 1_000_003 + step)  # a fresh, seeded stream on resume
     model.train()
     try:
