@@ -149,3 +149,48 @@ def test_low_poly_user_characters_get_the_inference_working_mesh(tmp_path):
     ref = working_mesh(TriMesh(sa.rest_vertices, a.faces), target_vertices=target, densify=True).mesh
     assert len(ch.vertices) == ref.n_vertices > 2 * len(a.vertices)
     assert len(UserSamples(tmp_path, target_vertices=target, densify=False).bank[ch.name].vertices) < ref.n_vertices
+
+
+def test_mixed_samples_replay_the_base_data_through_one_bank(tmp_path):
+    from hmc_usd.data.user_data import MixedSamples
+    from hmc_usd.model.train import TrainConfig, train
+
+    rng = np.random.default_rng(6)
+    a = toy_rig()
+    (tmp_path / "user").mkdir()
+    (tmp_path / "base").mkdir()
+    _write(tmp_path / "user" / "a.usda", a, random_delta(rng, 10, len(NAMES), 40))
+    _write(tmp_path / "base" / "b.usda", a, random_delta(rng, 10, len(NAMES), 40))
+    user = UserSamples(tmp_path / "user", target_vertices=400, seed=1, holdout=0.3, densify=False)
+    base = UserSamples(tmp_path / "base", target_vertices=400, seed=2, densify=False)  # stands in for the Anny data
+    mixed = MixedSamples(user, base, base_fraction=0.25, seed=3)
+    assert sorted(mixed.bank.names) == ["a:/World/Char", "b:/World/Char"] and user.bank is mixed.bank
+    draws = [s for b in zip(range(100), mixed.batches(4)) for s in b[1]]
+    from_base = [s["source"] == "b:/World/Char" for s in draws]
+    assert 0.15 < np.mean(from_base) < 0.35
+    # the user's own samples still never use its held-out frames; validation is only those
+    assert all(f < 7 for s in draws if s["source"] == "a:/World/Char" for f in s["pose"]["frames"])
+    assert {s["source"] for s in mixed.fixed(4)} == {"a:/World/Char"}
+    tiny = {"levels": 1, "parts": 30, "code_dim": 8, "widths": [8, 8, 8], "hidden": 16, "decoder_hidden": 16,
+            "part_embed": 2}
+    out = train(TrainConfig(model=tiny, steps=2, batch=2, val_every=2, checkpoint_every=2, warmup=1,
+                            working_vertices=400, joint_ce=0.0),
+                tmp_path / "run", dataset=mixed, val_set=mixed.fixed(2), progress=False)
+    assert out["step"] == 2 and np.isfinite(out["best_val_pmd"])
+    with pytest.raises(ValueError, match="named like"):
+        MixedSamples(UserSamples(tmp_path / "user", target_vertices=400, densify=False), base)
+    with pytest.raises(ValueError, match="base_fraction"):
+        MixedSamples(user, base, base_fraction=1.0)
+
+
+def test_mix_base_without_the_base_data_is_a_one_line_error(tmp_path, monkeypatch, capsys):
+    from hmc_usd.cli.main import main
+
+    rng = np.random.default_rng(7)
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    _write(lib / "a.usda", toy_rig(), random_delta(rng, 4, len(NAMES), 40))
+    monkeypatch.setenv("HMC_DATA_DIR", str(tmp_path / "no_cache"))
+    code = main(["train", "--out", str(tmp_path / "run"), "--data", str(lib), "--mix-base", "0.5", "-q"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "--mix-base needs the base training data" in err[0]

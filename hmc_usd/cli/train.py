@@ -25,8 +25,12 @@ import click
 @click.option("--holdout", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.2, show_default=True,
               help="With --data: the last fraction of every animation, kept out of training and used for "
                    "validation (0: validate on training frames).")
+@click.option("--mix-base", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0, show_default=True,
+              help="With --data: draw this fraction of the samples from the base training data (the Anny/CMU "
+                   "cache, `make data`), so the model does not forget the characters it was trained on.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
-def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_path, data_dir, holdout, quiet):
+def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_path, data_dir, holdout, mix_base,
+              quiet):
     """Train HMC on the cached Anny/CMU data (build it first with `hmc-usd data build`).
 
     \b
@@ -57,26 +61,43 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
                                   poses_per_sample=cfg.poses_per_sample, holdout=holdout)
         except ValueError as exc:
             raise BadInputError(f"{data_dir}: {exc}") from None
+        if mix_base > 0:
+            dataset = _mixed(dataset, cfg, mix_base)
         val = dataset.fixed(min(cfg.val_samples, 8))
         # Part j <-> joint j only holds for the training rig; a studio rig's joint order would scramble
         # the parts (and the part tree the FK translations use).
         cfg.joint_ce = 0.0
         cfg.joint_l2 = 0.0
-        _record_user_data(out_dir, data_dir, dataset)
+        _record_user_data(out_dir, data_dir, getattr(dataset, "user", dataset), mix_base)
     summary = train(cfg, out_dir, resume=resume, progress=not quiet, init=init_path, dataset=dataset, val_set=val)
     click.echo(json.dumps(summary))
 
 
-def _record_user_data(out_dir: Path, data_dir: Path, dataset) -> None:
+def _mixed(user, cfg, fraction: float):
+    """``user`` mixed with the base training split (:class:`~hmc_usd.data.user_data.MixedSamples`)."""
+    from ..data.dataset import RetargetSamples
+    from ..data.user_data import MixedSamples
+    from ..errors import BadInputError
+
+    try:
+        base = RetargetSamples("train", seed=cfg.seed, kinds=cfg.kinds, kind_weights=cfg.kind_weights,
+                               character_kinds=cfg.character_kinds, poses_per_sample=cfg.poses_per_sample,
+                               target_vertices=cfg.working_vertices, skip_missing=True)
+    except (FileNotFoundError, ValueError) as exc:
+        raise BadInputError(f"--mix-base needs the base training data (build it with `make data`): {exc}") from None
+    return MixedSamples(user, base, fraction, seed=cfg.seed)
+
+
+def _record_user_data(out_dir: Path, data_dir: Path, dataset, mix_base: float = 0.0) -> None:
     """``OUT/data.json``: the library and each character's training / held-out time codes,
     so a run can be evaluated on exactly the frames it never trained on."""
     out_dir.mkdir(parents=True, exist_ok=True)
     chars = {}
-    for name in dataset.bank.names:
+    for name in dataset.names:
         times = dataset.bank[name].meta["times"]
         train_rows, held_rows = dataset.rows[name]
         ch = dataset.bank[name]
         chars[name] = {"file": ch.meta["file"], "prim": ch.meta["prim"],
                        "train_times": [times[i] for i in train_rows], "holdout_times": [times[i] for i in held_rows]}
-    record = {"data": str(data_dir.resolve()), "holdout": dataset.holdout, "characters": chars}
+    record = {"data": str(data_dir.resolve()), "holdout": dataset.holdout, "mix_base": mix_base, "characters": chars}
     (out_dir / "data.json").write_text(json.dumps(record, indent=2))

@@ -136,6 +136,7 @@ class UserSamples(SampleBatches):
             cut = n - min(int(round(holdout * n)), n - 1)
             self.rows[ch.name] = (np.arange(cut), np.arange(cut, n))
         self.holdout = holdout
+        self.names = list(self.bank.names)  # its own characters (the bank may be shared: MixedSamples)
         self.groups = group_by_joints([self.bank[n] for n in self.bank.names])
         self.pairable = [g for g in self.groups.values() if len(g) >= 2]
         kinds = tuple(kinds)
@@ -162,7 +163,7 @@ class UserSamples(SampleBatches):
     def sample(self, rng: np.random.Generator, held_out: bool = False) -> dict:
         """One training sample (``held_out``: posed with held-out frames only, for validation)."""
         kind = self.kinds[int(rng.choice(len(self.kinds), p=self.kind_p))]
-        names = self.bank.names
+        names = self.names
         if kind == "paired":
             group = self.pairable[int(rng.integers(len(self.pairable)))]
             src, tgt = (str(x) for x in rng.choice(group, 2, replace=False))
@@ -200,3 +201,38 @@ class UserSamples(SampleBatches):
             if s["target_posed"] is not None:
                 out.append(s)
         return out
+
+
+class MixedSamples(SampleBatches):
+    """A user library mixed with the base training data, against forgetting.
+
+    Fine-tuning on a few characters alone makes the model worse on every other
+    character (BENCHMARKS.md, "Fine-tuning on your own characters"); replaying
+    base samples (:class:`~hmc_usd.data.dataset.RetargetSamples`) with
+    probability ``base_fraction`` keeps it near the base model elsewhere.
+    Both streams share one :class:`~hmc_usd.data.dataset.CharacterBank` (the
+    base bank, with the user's characters added), which the losses look names
+    up in.  ``shared_rig = False``: the joint losses stay off, as for a user
+    library alone.  :meth:`fixed` is the user library's held-out validation.
+    """
+
+    shared_rig = False
+
+    def __init__(self, user: UserSamples, base, base_fraction: float = 0.5, seed: int = 0):
+        base_fraction = float(base_fraction)
+        if not 0.0 < base_fraction < 1.0:
+            raise ValueError(f"base_fraction must be in (0, 1), got {base_fraction:g}")
+        clash = set(user.names) & set(base.bank.names)
+        if clash:
+            raise ValueError(f"user characters named like base characters: {sorted(clash)[:3]}")
+        for name in user.names:
+            base.bank.add(user.bank[name])
+        user.bank = base.bank
+        self.user, self.base, self.bank = user, base, base.bank
+        self.base_fraction, self.seed = base_fraction, int(seed)
+
+    def sample(self, rng: np.random.Generator) -> dict:
+        return (self.base if rng.random() < self.base_fraction else self.user).sample(rng)
+
+    def fixed(self, count: int, seed: int = 1234) -> list:
+        return self.user.fixed(count, seed)
