@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 TORCH_PIN ?= torch==2.13.0
 DEMO_OUT ?= out/demo
 
-.PHONY: env blender-env demo test test-fast bench eval data testsets train ablations clean
+.PHONY: env blender-env demo test test-fast bench eval data testsets train ablations finetune-real clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -79,6 +79,23 @@ ablations: data
 		$(BIN)/hmc-usd train --config configs/ablation_$${a}_joints.json --out runs/ablation_$${a}_joints \
 			--init runs/ablation_$${a}_fk/best.pt --resume || exit 1; \
 	done
+
+# Fine-tuning the shipped weights on the real characters (BENCHMARKS.md "Fine-tuning on your own
+# characters"): on all three, and on all but CesiumMan (a character the run never saw), each on the
+# library alone and mixed half and half with the base data; each run keeps the last 20 % of every
+# animation out of training and is scored on it.  About 4 + 6 + 4 + 6 min on 2 cores.
+REAL ?= ../shared/data/real
+FT = $(BIN)/hmc-usd train --config configs/fine_tune_user.json --init hmc_usd/model/weights/hmc_default.pt -q
+finetune-real: data
+	@test -d $(REAL) || { echo "make finetune-real: $(REAL) is missing (the real characters)" >&2; exit 2; }
+	mkdir -p runs/lib_no_cesium
+	ln -sf $(abspath $(REAL))/RiggedFigure.usda $(abspath $(REAL))/RiggedSimple.usda runs/lib_no_cesium/
+	$(FT) --data $(REAL) --out runs/ft_real_all
+	$(FT) --data $(REAL) --out runs/ft_real_all_mix --mix-base 0.5
+	$(FT) --data runs/lib_no_cesium --out runs/ft_real_loo_all
+	$(FT) --data runs/lib_no_cesium --out runs/ft_real_loo_all_mix --mix-base 0.5
+	$(BIN)/python benchmarks/fine_tune_real.py runs/ft_real_all runs/ft_real_all_mix runs/ft_real_loo_all \
+		runs/ft_real_loo_all_mix --human --update-benchmarks
 
 # Reproduces the Quality section of BENCHMARKS.md (PMD tables, JSON, figure).  Besides the shipped
 # model it scores runs/single_level_joints (the single-level model, configs/single_level*.json), the

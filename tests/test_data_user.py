@@ -102,6 +102,10 @@ def test_train_cli_fine_tunes_on_a_user_library(tmp_path, capsys):
     assert record["holdout"] == 0.2 and sorted(record["characters"]) == ["a:/World/Char", "b:/World/Char"]
     assert all(c["train_times"] == [1.0, 2.0, 3.0] and c["holdout_times"] == [4.0]
                for c in record["characters"].values())
+    # --holdout 0: validation can only use training frames, and says so
+    assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "r0"), "--data", str(lib), "--holdout", "0",
+                 "-q"]) == 0
+    assert "validation uses training frames" in capsys.readouterr().err
     # an empty folder is a one-line error naming it
     empty = tmp_path / "empty"
     empty.mkdir()
@@ -194,3 +198,6 @@ def test_mix_base_without_the_base_data_is_a_one_line_error(tmp_path, monkeypatc
     code = main(["train", "--out", str(tmp_path / "run"), "--data", str(lib), "--mix-base", "0.5", "-q"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "--mix-base needs the base training data" in err[0]
+    code = main(["train", "--out", str(tmp_path / "run"), "--mix-base", "0.5", "-q"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "needs --data" in err[0]

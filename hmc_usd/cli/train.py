@@ -52,6 +52,10 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
     if threads is not None:
         cfg.threads = threads
     dataset = val = None
+    if data_dir is None and mix_base > 0:
+        from ..errors import BadInputError
+
+        raise BadInputError("--mix-base mixes the base data into a user library: it needs --data DIR")
     if data_dir is not None:
         from ..data.user_data import UserSamples
         from ..errors import BadInputError
@@ -64,6 +68,10 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
         if mix_base > 0:
             dataset = _mixed(dataset, cfg, mix_base)
         val = dataset.fixed(min(cfg.val_samples, 8))
+        user = getattr(dataset, "user", dataset)
+        if not any(len(user.rows[n][1]) for n in user.names):
+            click.echo(f"hmc-usd train: no held-out frames in {data_dir} (--holdout {holdout:g}); "
+                       "validation uses training frames", err=True)
         # Part j <-> joint j only holds for the training rig; a studio rig's joint order would scramble
         # the parts (and the part tree the FK translations use).
         cfg.joint_ce = 0.0
