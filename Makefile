@@ -88,6 +88,7 @@ REAL ?= ../shared/data/real
 FT = $(BIN)/hmc-usd train --config configs/fine_tune_user.json --init hmc_usd/model/weights/hmc_default.pt -q
 finetune-real: data
 	@test -d $(REAL) || { echo "make finetune-real: $(REAL) is missing (the real characters)" >&2; exit 2; }
+	@test -f .cache/testsets/human/cases.json || { echo "make finetune-real: .cache/testsets/human is missing (run make testsets)" >&2; exit 2; }
 	mkdir -p runs/lib_no_cesium
 	ln -sf $(abspath $(REAL))/RiggedFigure.usda $(abspath $(REAL))/RiggedSimple.usda runs/lib_no_cesium/
 	$(FT) --data $(REAL) --out runs/ft_real_all
@@ -95,7 +96,7 @@ finetune-real: data
 	$(FT) --data runs/lib_no_cesium --out runs/ft_real_loo_all
 	$(FT) --data runs/lib_no_cesium --out runs/ft_real_loo_all_mix --mix-base 0.5
 	$(BIN)/python benchmarks/fine_tune_real.py runs/ft_real_all runs/ft_real_all_mix runs/ft_real_loo_all \
-		runs/ft_real_loo_all_mix --human --update-benchmarks
+		runs/ft_real_loo_all_mix --human --data-root $(dir $(abspath $(REAL))) --update-benchmarks
 
 # Reproduces the Quality section of BENCHMARKS.md (PMD tables, JSON, figure).  Besides the shipped
 # model it scores runs/single_level_joints (the single-level model, configs/single_level*.json), the

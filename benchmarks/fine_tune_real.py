@@ -9,10 +9,11 @@ the library it was fine-tuned on and, per character, the held-out time codes
 (the last ``--holdout`` fraction of its animation).  The real set's tasks
 (:mod:`hmc_usd.eval.real`) are rebuilt with every task's source animation cut
 to its held-out frames, and scored with the shipped weights, each run's
-``best.pt`` and nn-transfer.  A character the run did not train on (absent
-from its ``data.json``) is scored on the first run's held-out frames for it;
-with ``--human`` the human test set's ret. tasks (``.cache/testsets/human``)
-show what fine-tuning costs on the characters it did not see.
+``best.pt`` and nn-transfer.  A character's frames are those held out by
+every run that trained on it (runs that did not train on it have seen none
+of its frames); tasks whose source no run trained on are left out.  With
+``--human`` the human test set's ret. tasks (``.cache/testsets/human``, from
+``make testsets``) show what fine-tuning does to characters no run saw.
 
 Prints PMD ×10⁻² per task and per set; ``--update-benchmarks`` writes the
 section "## Fine-tuning on your own characters" of BENCHMARKS.md.
@@ -37,33 +38,37 @@ from hmc_usd.eval.suite import KIND_LABEL, collect_tasks, machine, run_suite  # 
 SECTION = "Fine-tuning on your own characters"
 
 
-def frames_spec(times) -> str:
-    """``"A:B:step"`` for a run of evenly spaced time codes (the held-out tail of one animation)."""
-    t = np.asarray(times, dtype=np.float64)
+def frames_range(times, name: str = "") -> tuple:
+    """``(start, end, step)`` (``--frames`` as a tuple: no rounding) of evenly spaced time codes."""
+    t = np.asarray(sorted(times), dtype=np.float64)
     if len(t) == 0:
-        raise SystemExit("a character has no held-out frames: train with --holdout > 0")
+        raise SystemExit(f"{name}: no frame is held out by every run that trained on it "
+                         "(train with --holdout > 0, the same for every run)")
     step = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
     if len(t) > 1 and not np.allclose(np.diff(t), step):
-        raise SystemExit(f"held-out time codes are not evenly spaced: {t.tolist()}")
-    return f"{t[0]:g}:{t[-1]:g}:{step:g}"
+        raise SystemExit(f"{name}: held-out time codes are not evenly spaced: {t.tolist()}")
+    return float(t[0]), float(t[-1]), step
 
 
 def held_out_tasks(data_root, records: list) -> list:
     """The real set's ret./rec./cyc. tasks, each cut to its source's held-out frames.
 
-    records : the runs' ``data.json`` dicts; the first that lists a character decides its frames.
+    records : the runs' ``data.json`` dicts; a character's frames are those held out by every
+        run that lists it.
     """
     held = {}
     for rec in records:
-        for name, ch in rec["characters"].items():
-            held.setdefault(ch["prim"].rsplit("/", 1)[-1], ch["holdout_times"])
+        for ch in rec["characters"].values():
+            name = ch["prim"].rsplit("/", 1)[-1]
+            held[name] = held.get(name, set(ch["holdout_times"])) & set(ch["holdout_times"])
+    held = {name: frames_range(times, name) for name, times in held.items()}
     tasks = []
     for t in real_tasks(data_root):
         src = t.source.rsplit("/", 1)[-1]
         if src not in held:
             continue
-        # real_tasks builds every task with one selection; rebuild this one with its source's frames
-        t.frames = frames_spec(held[src])
+        # real_tasks builds every task with one selection; give this one its source's frames
+        t.frames = held[src]
         tasks.append(t)
     return tasks
 
@@ -103,7 +108,8 @@ def means(records, methods, labels) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", nargs="+", type=Path, help="run directories of `hmc-usd train --data`")
-    ap.add_argument("--data-root", type=Path, default=REPO.parent / "shared" / "data")
+    ap.add_argument("--data-root", type=Path, default=REPO.parent / "shared" / "data",
+                    help="the folder holding real/ (default ../shared/data)")
     ap.add_argument("--human", action="store_true", help="also score the human test set's ret. tasks")
     ap.add_argument("--update-benchmarks", action="store_true")
     ap.add_argument("--note", action="append", default=[], help="a line to add under the tables")

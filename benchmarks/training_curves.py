@@ -47,13 +47,14 @@ def section(runs: list, command: str) -> str:
 
 def stage_table(runs: list, start: dict, stage: int = 2) -> list:
     """Fine-tuning runs (``hmc-usd train --init``): steps count from the initial weights."""
-    steps = sorted({s for r in runs for s in r["val"]})
+    steps = sorted({s for r in runs for s in r["val"] if s > 0})
     lines = ["", f"### Stage {stage}: fine-tuning from the runs above (`hmc-usd train --init`)", "",
              f"Steps count from the initial weights; step 0 is those weights with the stage-{stage} model settings.", "",
              "| run | " + " | ".join(f"step {s}" for s in [0, *steps]) + " | minutes |",
              "|---|" + "---:|" * (len(steps) + 2)]
     for r in runs:
-        zero = start.get(r["name"])
+        # runs since session 5 log their initial weights as step 0 themselves
+        zero = 100 * r["val"][0] if 0 in r["val"] else start.get(r["name"])
         cells = [f"{zero:.2f}" if zero is not None else ""]
         cells += [f"{100 * r['val'][s]:.2f}" if s in r["val"] else "" for s in steps]
         lines.append(f"| {r['name']} | " + " | ".join(cells) + f" | {max(r['minutes'].values()):.0f} |")

@@ -107,7 +107,8 @@ def main() -> int:
             "train_seconds": base_last["meta"].get("seconds"),
         }
         record["bases"].append(b)
-        base_rows = list(csv.DictReader(open(base / "val.csv")))
+        # every other validation after step 0 (the initial weights' row, logged since session 5)
+        base_rows = [r for r in csv.DictReader(open(base / "val.csv")) if int(r["step"]) > 0]
         base_lines += (
             f"- **{'Base training' if stage == 1 else 'Fine-tuning'} (stage {stage})**: `{b['command']}`; "
             f"config `{json.dumps(base_cfg)}`.\n"

@@ -102,6 +102,17 @@ def test_train_cli_fine_tunes_on_a_user_library(tmp_path, capsys):
     assert record["holdout"] == 0.2 and sorted(record["characters"]) == ["a:/World/Char", "b:/World/Char"]
     assert all(c["train_times"] == [1.0, 2.0, 3.0] and c["holdout_times"] == [4.0]
                for c in record["characters"].values())
+    # a resumed run keeps its split: another --holdout is refused, the same one continues
+    code = main(["train", "--config", str(cfg), "--out", str(out), "--data", str(lib), "--holdout", "0.5",
+                 "--resume", "--steps", "3", "-q"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "another split" in err[0]
+    assert main(["train", "--config", str(cfg), "--out", str(out), "--data", str(lib), "--resume", "--steps", "3",
+                 "-q"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["step"] == 3
+    # library options without a library are refused
+    assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "r1"), "--holdout", "0.3", "-q"]) == 2
+    assert "needs --data" in capsys.readouterr().err
     # --holdout 0: validation can only use training frames, and says so
     assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "r0"), "--data", str(lib), "--holdout", "0",
                  "-q"]) == 0
@@ -136,6 +147,13 @@ def test_holdout_frames_never_train_and_are_all_validation_sees(tmp_path):
     assert {f for s in us0.fixed(4) for f in s["pose"]["frames"]} <= set(range(10))
     with pytest.raises(ValueError, match="holdout"):
         UserSamples(tmp_path, target_vertices=100_000, holdout=1.0, densify=False)
+    # a short clip still holds one frame out (ceil), and a one-frame clip keeps its frame for training
+    _write(tmp_path / "b.usda", a, random_delta(rng, 2, len(NAMES), 40))
+    _write(tmp_path / "c.usda", a, random_delta(rng, 1, len(NAMES), 40))
+    us = UserSamples(tmp_path, target_vertices=100_000, seed=4, holdout=0.2, densify=False)
+    assert [us.rows[n][1].tolist() for n in us.names] == [[8, 9], [1], []]
+    # validation leaves out the character with nothing held out rather than use its training frame
+    assert {s["source"] for s in us.fixed(12)} == {"a:/World/Char", "b:/World/Char"}
 
 
 def test_low_poly_user_characters_get_the_inference_working_mesh(tmp_path):

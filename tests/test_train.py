@@ -64,6 +64,10 @@ def _rows(path):
     return list(csv.DictReader(open(path)))
 
 
+def best_state(run):
+    return load_model(run / "best.pt")[0].state_dict()
+
+
 def test_train_checkpoints_logs_and_resumes(tmp_path):
     data = ToySamples()
     val = [data.sample(np.random.default_rng(7), "paired") for _ in range(2)]
@@ -102,6 +106,14 @@ def test_train_budget_stops_and_init_loads_weights(tmp_path):
     best, meta = load_model(tmp_path / "b" / "best.pt")
     want = 0 if float(rows[0]["val_pmd"]) <= float(rows[1]["val_pmd"]) else 1
     assert meta["step"] == want and meta["best_val_pmd"] == pytest.approx(min(float(r["val_pmd"]) for r in rows))
+    # a fine-tune that cannot improve (lr 0) keeps the initial weights as best.pt
+    still = TrainConfig(model=TINY, steps=2, batch=1, val_every=1, checkpoint_every=1, warmup=1, lr=0.0, lr_min=0.0,
+                        weight_decay=0.0)
+    train(still, tmp_path / "d", dataset=data, val_set=val, progress=False, init=tmp_path / "a" / "last.pt")
+    _, meta = load_model(tmp_path / "d" / "best.pt")
+    assert meta["step"] == 0
+    for name, tensor in best_state(tmp_path / "d").items():
+        torch.testing.assert_close(tensor, init_model.state_dict()[name])
     other = dict(TINY, parts=5)
     with pytest.raises(ValueError, match="model config differs"):
         train(TrainConfig(model=other, steps=1), tmp_path / "c", dataset=data, val_set=val, progress=False,

@@ -52,10 +52,13 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
     if threads is not None:
         cfg.threads = threads
     dataset = val = None
-    if data_dir is None and mix_base > 0:
+    if data_dir is None:
         from ..errors import BadInputError
 
-        raise BadInputError("--mix-base mixes the base data into a user library: it needs --data DIR")
+        given = [o for o in ("holdout", "mix_base")
+                 if click.get_current_context().get_parameter_source(o) == click.core.ParameterSource.COMMANDLINE]
+        if given:
+            raise BadInputError(f"--{given[0].replace('_', '-')} applies to a user library: it needs --data DIR")
     if data_dir is not None:
         from ..data.user_data import UserSamples
         from ..errors import BadInputError
@@ -69,14 +72,18 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
             dataset = _mixed(dataset, cfg, mix_base)
         val = dataset.fixed(min(cfg.val_samples, 8))
         user = getattr(dataset, "user", dataset)
-        if not any(len(user.rows[n][1]) for n in user.names):
+        bare = [n for n in user.names if not len(user.rows[n][1])]
+        if len(bare) == len(user.names):
             click.echo(f"hmc-usd train: no held-out frames in {data_dir} (--holdout {holdout:g}); "
                        "validation uses training frames", err=True)
+        elif bare:
+            click.echo(f"hmc-usd train: {', '.join(bare)}: too few frames to hold any out; "
+                       "validation leaves them out", err=True)
         # Part j <-> joint j only holds for the training rig; a studio rig's joint order would scramble
         # the parts (and the part tree the FK translations use).
         cfg.joint_ce = 0.0
         cfg.joint_l2 = 0.0
-        _record_user_data(out_dir, data_dir, getattr(dataset, "user", dataset), mix_base)
+        _record_user_data(out_dir, data_dir, user, mix_base, resume)
     summary = train(cfg, out_dir, resume=resume, progress=not quiet, init=init_path, dataset=dataset, val_set=val)
     click.echo(json.dumps(summary))
 
@@ -96,9 +103,12 @@ def _mixed(user, cfg, fraction: float):
     return MixedSamples(user, base, fraction, seed=cfg.seed)
 
 
-def _record_user_data(out_dir: Path, data_dir: Path, dataset, mix_base: float = 0.0) -> None:
+def _record_user_data(out_dir: Path, data_dir: Path, dataset, mix_base: float = 0.0, resume: bool = False) -> None:
     """``OUT/data.json``: the library and each character's training / held-out time codes,
-    so a run can be evaluated on exactly the frames it never trained on."""
+    so a run can be evaluated on exactly the frames it never trained on.  A resumed run must
+    keep the split it started with (else its held-out frames would have been trained on)."""
+    from ..errors import BadInputError
+
     out_dir.mkdir(parents=True, exist_ok=True)
     chars = {}
     for name in dataset.names:
@@ -108,4 +118,13 @@ def _record_user_data(out_dir: Path, data_dir: Path, dataset, mix_base: float = 
         chars[name] = {"file": ch.meta["file"], "prim": ch.meta["prim"],
                        "train_times": [times[i] for i in train_rows], "holdout_times": [times[i] for i in held_rows]}
     record = {"data": str(data_dir.resolve()), "holdout": dataset.holdout, "mix_base": mix_base, "characters": chars}
-    (out_dir / "data.json").write_text(json.dumps(record, indent=2))
+    path = out_dir / "data.json"
+    if resume and (out_dir / "last.pt").is_file() and path.is_file():
+        before = json.loads(path.read_text())
+        if before.get("characters") != chars:
+            raise BadInputError(f"{path}: this run trained on another split of its library (other characters, "
+                                "frames or --holdout); resume it with the same --data and --holdout")
+        return
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(record, indent=2))
+    tmp.replace(path)

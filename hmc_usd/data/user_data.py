@@ -132,8 +132,8 @@ class UserSamples(SampleBatches):
             self.bank.add(ch)
             self.motions[ch.name] = (delta, root)
             n = len(delta)
-            # at least one training frame; no held-out frame when holdout is 0
-            cut = n - min(int(round(holdout * n)), n - 1)
+            # at least one held-out frame when holdout > 0 (a short clip too), at least one training frame
+            cut = n - min(int(np.ceil(holdout * n - 1e-9)), n - 1)
             self.rows[ch.name] = (np.arange(cut), np.arange(cut, n))
         self.holdout = holdout
         self.names = list(self.bank.names)  # its own characters (the bank may be shared: MixedSamples)
@@ -164,13 +164,17 @@ class UserSamples(SampleBatches):
         """One training sample (``held_out``: posed with held-out frames only, for validation)."""
         kind = self.kinds[int(rng.choice(len(self.kinds), p=self.kind_p))]
         names = self.names
+        if held_out and any(len(self.rows[n][1]) for n in names):
+            names = [n for n in names if len(self.rows[n][1])]  # one-frame clips have nothing held out
         if kind == "paired":
-            group = self.pairable[int(rng.integers(len(self.pairable)))]
-            src, tgt = (str(x) for x in rng.choice(group, 2, replace=False))
+            groups = [g for g in self.pairable if set(g) & set(names)]
+            group = groups[int(rng.integers(len(groups)))] if groups else self.pairable[0]
+            src = str(rng.choice([n for n in group if n in names] or group))
+            tgt = str(rng.choice([n for n in group if n != src]))
         elif kind == "self":
             src = tgt = names[int(rng.integers(len(names)))]
-        else:
-            src, tgt = (str(x) for x in rng.choice(names, 2, replace=False))
+        else:  # unpaired: never a validation sample (it has no target pose)
+            src, tgt = (str(x) for x in rng.choice(self.names, 2, replace=False))
         delta, root = self.motions[src]
         train_rows, val_rows = self.rows[src]
         pool = val_rows if held_out and len(val_rows) else train_rows
