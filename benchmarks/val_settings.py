@@ -16,6 +16,11 @@ blend r (the weight of the coarser levels' handles, trained at 0.6) set to R:
 a diagnostic of what each level contributes, not a setting to ship (r is not
 weightless; the network was trained with its own).  r = 0 leaves the finest
 level's handles alone, r = 1 the coarser levels' alone.
+
+``--joints-from K`` (repeatable) also scores each checkpoint with every
+level's forward kinematics run through level K's joint points (the same rig
+joints, estimated by each level's own regressor): a diagnostic of which
+level's joint estimate is better, not a setting to ship.
 """
 
 from __future__ import annotations
@@ -43,6 +48,22 @@ def rig_parents() -> list:
     return [int(p) for p in bank[bank.names[0]].parents]
 
 
+def _share_joints(model, level):
+    """Make ``model.encode`` hand every level level ``level``'s joint points (None: undo)."""
+    model.__dict__.pop("encode", None)
+    if level is None:
+        return
+    own = type(model).encode.__get__(model)
+
+    def encode(levels):
+        enc = own(levels)
+        if enc.joints is not None and enc.joints[level] is not None:
+            enc.joints = [enc.joints[level] if j is not None else None for j in enc.joints]
+        return enc
+
+    model.encode = encode
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("checkpoints", nargs="+")
@@ -51,6 +72,8 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=24)
     ap.add_argument("--blend", type=float, action="append", default=[], metavar="R",
                     help="also score with the refinement blend r = R (diagnostic)")
+    ap.add_argument("--joints-from", type=int, action="append", default=[], metavar="K",
+                    help="also score with every level's FK through level K's joint points (diagnostic)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     try:
@@ -67,9 +90,13 @@ def main(argv=None) -> int:
         model, meta = load_model(path, overrides=overrides)
         if val is None:
             bank, val = validation_samples(TrainConfig.from_dict(meta["train_config"]), args.samples)
-        for blend in [None] + args.blend:
-            if blend is not None:
-                model.config.r = blend
+        trained_r = model.config.r
+        for blend, joints_from in [(None, None)] + [(b, None) for b in args.blend] + [(None, k) for k in args.joints_from]:
+            model.config.r = trained_r if blend is None else blend
+            if joints_from is not None and not 0 <= joints_from <= model.config.levels:
+                print(f"{path}: --joints-from {joints_from} skipped (levels 0..{model.config.levels})")
+                continue
+            _share_joints(model, joints_from)
             with torch.no_grad():
                 ret = validate(model, bank, val)
                 rec = []
@@ -77,7 +104,7 @@ def main(argv=None) -> int:
                     lev = _levels(model, bank, s["source"])
                     out = model(lev, s["source_posed"], lev)
                     rec.append(float((out.levels[0].vertices - s["source_posed"]).norm(dim=-1).mean()))
-            tag = "" if blend is None else f" r={blend:g}"
+            tag = ("" if blend is None else f" r={blend:g}") + ("" if joints_from is None else f" joints from level {joints_from}")
             print(f"{path} step {meta.get('step')}{tag}: val ret. {100 * ret:.2f}  rec. {100 * np.mean(rec):.2f}",
                   flush=True)
     return 0

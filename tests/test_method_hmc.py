@@ -133,6 +133,9 @@ def test_weightless_settings_can_be_overridden_per_call(tmp_path):
         HMCMethod(checkpoint=str(path), rotation_sharpness="sharp")
     with pytest.raises(BadInputError, match="rotation_sharpness must be > 0"):
         HMCMethod(checkpoint=str(path), rotation_sharpness=0)
+    assert HMCMethod(checkpoint=str(path), joint_source="coarsest").describe()["jointSource"] == "coarsest"
+    with pytest.raises(BadInputError, match="joint_source must be"):
+        HMCMethod(checkpoint=str(path), joint_source="finest")
 
 
 def test_densify_option_is_parsed_strictly(tmp_path):

@@ -267,6 +267,31 @@ def test_joint_head_reaches_the_encodings_joint_points():
         torch.testing.assert_close(enc.joints[k], ref)
 
 
+def test_coarsest_joint_source_gives_every_level_the_coarse_joints():
+    """joint_source="coarsest": every level's FK runs through the coarsest level's own joint estimate;
+    S = T still reconstructs exactly as without FK."""
+    torch.manual_seed(10)
+    src, tgt = _pair(1, packed=2)
+    own = HMC(HMCConfig(levels=1, translation="fk", part_parents=TREE, joint_regressor=True, **TINY)).eval()
+    with torch.no_grad():
+        for layer in own.layers:
+            layer.joint_head.mlp[-1].weight.normal_(0.0, 0.5)
+            layer.dec.mlp[-1].weight.normal_(0.0, 0.02)
+    shared = _with(own, joint_source="coarsest")
+    poses = torch.stack([_bent(src, 0.6), _bent(src, -0.3)])
+    with torch.no_grad():
+        mine, theirs = own.encode(tgt), shared.encode(tgt)
+        torch.testing.assert_close(theirs.joints[0], mine.joints[1])
+        torch.testing.assert_close(theirs.joints[1], mine.joints[1])
+        assert (mine.joints[0] - mine.joints[1]).abs().max() > 1e-4  # so the test can tell them apart
+        a, b = own(src, poses, tgt).levels[0].vertices, shared(src, poses, tgt).levels[0].vertices
+        assert (a - b).abs().max() > 1e-5
+        plain = _with(own, translation="decoder")(src, poses, src).levels[0].vertices
+        torch.testing.assert_close(shared(src, poses, src).levels[0].vertices, plain, atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match="joint_source must be"):
+        HMC(HMCConfig(joint_source="finest", **TINY))
+
+
 def test_translation_settings_are_validated():
     with pytest.raises(ValueError, match="needs part_parents"):
         HMC(HMCConfig(translation="fk", **TINY))

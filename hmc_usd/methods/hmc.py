@@ -51,7 +51,7 @@ class HMCMethod(Method):
         Frames per batched forward pass.
     influences : int
         Handles kept per vertex in the final full-resolution LBS.
-    translation, root_travel : str, optional
+    translation, root_travel, joint_source : str, optional
         Override the checkpoint's weightless settings (see :class:`~hmc_usd.model.hmc.HMCConfig`),
         e.g. ``translation="decoder"`` for a character whose parts do not follow the training
         rig's joint tree (the shipped model uses ``"fk"`` and ``"hip"``).
@@ -73,10 +73,11 @@ class HMCMethod(Method):
 
     def __init__(self, checkpoint: str | None = None, working_vertices: int | None = None, chunk: int = 32,
                  influences: int = 8, densify=True, translation: str | None = None, root_travel: str | None = None,
-                 rotation_sharpness: float | str | None = None):
+                 rotation_sharpness: float | str | None = None, joint_source: str | None = None):
         from ..model.checkpoint import load_default, load_model
 
-        overrides = {k: v for k, v in (("translation", translation), ("root_travel", root_travel)) if v is not None}
+        overrides = {k: v for k, v in (("translation", translation), ("root_travel", root_travel),
+                                       ("joint_source", joint_source)) if v is not None}
         if rotation_sharpness is not None:
             try:
                 overrides["rotation_sharpness"] = float(rotation_sharpness)
@@ -113,6 +114,7 @@ class HMCMethod(Method):
             "rootTravel": str(cfg.root_travel),
             "rotationSharpness": float(cfg.rotation_sharpness),
             "jointRegressor": bool(cfg.joint_regressor),
+            "jointSource": str(cfg.joint_source),
             "workingVertices": self.working_vertices,
             "densify": self.densify,
         }

@@ -52,6 +52,12 @@ joints' rotations).  Two more settings (stage 3):
 * ``rotation_sharpness=p`` (weightless) — the source parts' rotations are
   fitted with weights ``w^p`` (the rigid core of each part); centroids keep ``w``.
 
+* ``joint_source="coarsest"`` (weightless) — every level's FK runs through the coarsest
+  level's joint points instead of its own (part j is rig joint j at every level, and the
+  levels share coordinates).  On the shipped weights the fine level's own estimate is the
+  worse one: validation 2.35 with level 0's joints everywhere, 2.05 with level 1's, 2.09 as
+  trained (``benchmarks/val_settings.py --joints-from K``).
+
 Stage 3 trains the skinning predictor and the joint head only.  The pose
 encoder and decoder stay frozen at stage 2, because training them too made the
 decoder drift: real-set rec. went 0.31 → 0.47.  Validation goes 2.52 → 2.09,
@@ -112,6 +118,8 @@ class HMCConfig:
     translation : "decoder" (the decoders' translations) or "fk" (forward kinematics over part_parents).
     source_fit : how the source part motion is measured: "kabsch" (per part) or "lbs" (joint LBS fit).
     part_parents : parent part of each of the first J parts (-1 for a root), for "fk" and "hip".
+    joint_source : whose joint points every level's FK uses: "own" (each level its own estimate)
+        or "coarsest" (the coarsest level's, for every level; see the module docstring).
     """
 
     levels: int = 1
@@ -133,6 +141,7 @@ class HMCConfig:
     part_parents: tuple = ()
     rotation_sharpness: float = 1.0
     joint_regressor: bool = False
+    joint_source: str = "own"
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -146,7 +155,7 @@ class HMCConfig:
 
 
 #: Model settings that carry no weights: a checkpoint trained with other values still fits.
-WEIGHTLESS = ("root_travel", "translation", "part_parents", "source_fit", "rotation_sharpness")
+WEIGHTLESS = ("root_travel", "translation", "part_parents", "source_fit", "rotation_sharpness", "joint_source")
 
 
 def weightless_fields(config: dict) -> tuple:
@@ -251,6 +260,8 @@ class HMC(nn.Module):
             raise ValueError("translation='fk' needs part_parents (the part tree)")
         if config.joint_regressor and not config.part_parents:
             raise ValueError("joint_regressor needs part_parents (the part tree)")
+        if config.joint_source not in ("own", "coarsest"):
+            raise ValueError(f"joint_source must be 'own' or 'coarsest', got {config.joint_source!r}")
         if not config.rotation_sharpness > 0:
             raise ValueError(f"rotation_sharpness must be > 0, got {config.rotation_sharpness}")
         n_layers = config.levels + 1 if config.hr else 1
@@ -305,6 +316,9 @@ class HMC(nn.Module):
                 if weights[k] is not None:
                     joints[k] = joint_points(levels[k].rest, weights[k], levels[k], cfg.part_parents,
                                              logits=self.layer(k).joint_logits(levels[k]))
+            if cfg.joint_source == "coarsest":
+                # part j is rig joint j at every level, and all levels share coordinates
+                joints = [joints[K] if j is not None else None for j in joints]
         lev = levels[K]
         floor = -lev.segment_max(-lev.rest[None, :, 1:2])[0, :, 0]  # (S,)
         root = self._root()
