@@ -86,6 +86,7 @@ ablations: data
 # animation out of training and is scored on it.  About 4 + 6 + 4 + 6 min on 2 cores.
 REAL ?= ../shared/data/real
 FT = $(BIN)/hmc-usd train --config configs/fine_tune_user.json --init hmc_usd/model/weights/hmc_default.pt -q
+FT_NOTES = --note "- \`*_mix\` against the same run without it: fine-tuning on the library alone makes the model worse on characters it did not see (human ret.); drawing half the samples from the base data (\`--mix-base 0.5\`) keeps them at the shipped model's level." --note "- \`ft_real_loo_*\` never saw CesiumMan: its CesiumMan rows (rec., cyc., the ret. source) show what fine-tuning does to an unseen character of the same kind." --note "- The real characters are also the real test set. These runs are scored only on frames they never trained on, and none of their weights is shipped." --note "- Held-out frames are the end of each clip. CesiumMan walks in a cycle, so its held-out poses resemble trained ones."
 finetune-real: data
 	@test -d $(REAL) || { echo "make finetune-real: $(REAL) is missing (the real characters)" >&2; exit 2; }
 	@test -f .cache/testsets/human/cases.json || { echo "make finetune-real: .cache/testsets/human is missing (run make testsets)" >&2; exit 2; }
@@ -96,7 +97,7 @@ finetune-real: data
 	$(FT) --data runs/lib_no_cesium --out runs/ft_real_loo_all
 	$(FT) --data runs/lib_no_cesium --out runs/ft_real_loo_all_mix --mix-base 0.5
 	$(BIN)/python benchmarks/fine_tune_real.py runs/ft_real_all runs/ft_real_all_mix runs/ft_real_loo_all \
-		runs/ft_real_loo_all_mix --human --data-root $(dir $(abspath $(REAL))) --update-benchmarks
+		runs/ft_real_loo_all_mix --human --data-root $(dir $(abspath $(REAL))) --update-benchmarks --make $(FT_NOTES)
 
 # Reproduces the Quality section of BENCHMARKS.md (PMD tables, JSON, figure).  Besides the shipped
 # model it scores runs/single_level_joints (the single-level model, configs/single_level*.json), the

@@ -112,6 +112,7 @@ def main(argv=None) -> int:
                     help="the folder holding real/ (default ../shared/data)")
     ap.add_argument("--human", action="store_true", help="also score the human test set's ret. tasks")
     ap.add_argument("--update-benchmarks", action="store_true")
+    ap.add_argument("--make", action="store_true", help="say the section comes from `make finetune-real`")
     ap.add_argument("--note", action="append", default=[], help="a line to add under the tables")
     args = ap.parse_args(argv)
 
@@ -148,6 +149,8 @@ def main(argv=None) -> int:
             for r, rec in zip(names, records))
         cmd = "python benchmarks/fine_tune_real.py " + " ".join(str(r) for r in args.runs) + (
             " --human" if args.human else "")
+        if args.make:
+            cmd = f"make finetune-real` (the four runs below, then `{cmd}"
         section = "\n".join([
             f"## {SECTION}",
             "",
