@@ -362,7 +362,7 @@ def _train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_se
         from tqdm import tqdm
 
         bar = tqdm(total=cfg.steps, initial=step, unit="step", dynamic_ncols=True)
-    if init is not None and step == 0 and val_set:
+    if init is not None and step == 0 and val_set and new_val:  # (once: not again on a --resume without last.pt)
         # A fine-tune's best.pt is never worse on validation than the weights it started from.
         pmd = validate(model, val_bank, val_set)
         val_log.writerow([0, 0.0, pmd])
