@@ -36,8 +36,8 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
     \b
     $ hmc-usd train --config configs/default.json --out runs/default
     $ hmc-usd train --config configs/default.json --out runs/default --resume
-    $ hmc-usd train --config configs/hmc_fk.json --out runs/mine --init hmc_usd/model/weights/hmc_default.pt \\
-        --data studio_chars/ --steps 500
+    $ hmc-usd train --config configs/fine_tune_user.json --out runs/mine \\
+        --init hmc_usd/model/weights/hmc_default.pt --data studio_chars/ --mix-base 0.5
     """
     from ..model.train import TrainConfig, train
 
