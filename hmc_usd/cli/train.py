@@ -34,8 +34,8 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
     """Train HMC on the cached Anny/CMU data (build it first with `hmc-usd data build`).
 
     \b
-    $ hmc-usd train --config configs/default.json --out runs/default
-    $ hmc-usd train --config configs/default.json --out runs/default --resume
+    $ hmc-usd train --config configs/hmc_default.json --out runs/hmc_default
+    $ hmc-usd train --config configs/hmc_default.json --out runs/hmc_default --resume
     $ hmc-usd train --config configs/fine_tune_user.json --out runs/mine \\
         --init hmc_usd/model/weights/hmc_default.pt --data studio_chars/ --mix-base 0.5
     """
