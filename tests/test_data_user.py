@@ -219,3 +219,41 @@ def test_mix_base_without_the_base_data_is_a_one_line_error(tmp_path, monkeypatc
     code = main(["train", "--out", str(tmp_path / "run"), "--mix-base", "0.5", "-q"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "needs --data" in err[0]
+
+
+def test_joint_map_pairs_rigs_that_name_the_same_skeleton_differently(tmp_path, capsys):
+    import dataclasses
+    import json
+
+    from hmc_usd.cli.main import main
+
+    rng = np.random.default_rng(8)
+    a = toy_rig()
+    scales = np.ones((len(NAMES), 3))
+    scales[NAMES.index("Head")] = 1.6
+    b = part_scale(a, scales)
+    b.ground()
+    renamed = dataclasses.replace(b, joint_names=[f"rig_{n}" for n in b.joint_names])
+    da, db = random_delta(rng, 6, len(NAMES), 40), random_delta(rng, 6, len(NAMES), 40)
+    for folder, other in (("plain", b), ("renamed", renamed)):
+        (tmp_path / folder).mkdir()
+        _write(tmp_path / folder / "a.usda", a, da)
+        _write(tmp_path / folder / "b.usda", other, db)
+    kw = dict(target_vertices=100_000, seed=3, densify=False)
+    assert not UserSamples(tmp_path / "renamed", **kw).pairable  # no shared names, nothing to pair
+    mapping = {f"rig_{n}": n for n in NAMES}
+    mapped = UserSamples(tmp_path / "renamed", joint_map=mapping, **kw)
+    plain = UserSamples(tmp_path / "plain", **kw)  # the reference: the same rigs under one set of names
+    assert len(mapped.pairable) == 1 and mapped.bank["b:/World/Char"].joint_names == list(NAMES)
+    for s, ref in zip(mapped.fixed(6), plain.fixed(6)):
+        assert (s["kind"], s["source"], s["target"], s["pose"]) == (ref["kind"], ref["source"], ref["target"], ref["pose"])
+        torch.testing.assert_close(s["target_posed"], ref["target_posed"])
+    # two joints mapped onto one name, or a map that is not a JSON object, are one-line errors
+    with pytest.raises(ValueError, match="two joints the name"):
+        UserSamples(tmp_path / "renamed", joint_map={"rig_Head": "rig_Hips"}, **kw)
+    bad = tmp_path / "map.json"
+    bad.write_text(json.dumps(["Hips"]))
+    code = main(["train", "--out", str(tmp_path / "run"), "--data", str(tmp_path / "renamed"), "--joint-map", str(bad),
+                 "-q"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "map.json" in err[0] and "JSON object" in err[0]

@@ -28,9 +28,12 @@ import click
 @click.option("--mix-base", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0, show_default=True,
               help="With --data: draw this fraction of the samples from the base training data (the Anny/CMU "
                    "cache, `make data`), so the model does not forget the characters it was trained on.")
+@click.option("--joint-map", "joint_map_path", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              default=None, help="With --data: a JSON object renaming joints ({\"mixamorig:Hips\": \"Hips\", ...}) "
+                                 "so that rigs sharing a skeleton under other names are paired.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_path, data_dir, holdout, mix_base,
-              quiet):
+              joint_map_path, quiet):
     """Train HMC on the cached Anny/CMU data (build it first with `hmc-usd data build`).
 
     \b
@@ -55,17 +58,19 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
     if data_dir is None:
         from ..errors import BadInputError
 
-        given = [o for o in ("holdout", "mix_base")
+        given = [o for o in ("holdout", "mix_base", "joint_map_path")
                  if click.get_current_context().get_parameter_source(o) == click.core.ParameterSource.COMMANDLINE]
         if given:
-            raise BadInputError(f"--{given[0].replace('_', '-')} applies to a user library: it needs --data DIR")
+            option = "--" + given[0].removesuffix("_path").replace("_", "-")
+            raise BadInputError(f"{option} applies to a user library: it needs --data DIR")
     if data_dir is not None:
         from ..data.user_data import UserSamples
         from ..errors import BadInputError
 
+        joint_map = _read_joint_map(joint_map_path) if joint_map_path else None
         try:
             dataset = UserSamples(data_dir, target_vertices=cfg.working_vertices, seed=cfg.seed,
-                                  poses_per_sample=cfg.poses_per_sample, holdout=holdout)
+                                  poses_per_sample=cfg.poses_per_sample, holdout=holdout, joint_map=joint_map)
         except ValueError as exc:
             raise BadInputError(f"{data_dir}: {exc}") from None
         if mix_base > 0:
@@ -83,9 +88,22 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
         # the parts (and the part tree the FK translations use).
         cfg.joint_ce = 0.0
         cfg.joint_l2 = 0.0
-        _record_user_data(out_dir, data_dir, user, mix_base, resume)
+        _record_user_data(out_dir, data_dir, user, mix_base, resume, joint_map_path)
     summary = train(cfg, out_dir, resume=resume, progress=not quiet, init=init_path, dataset=dataset, val_set=val)
     click.echo(json.dumps(summary))
+
+
+def _read_joint_map(path: Path) -> dict:
+    """``--joint-map``: a JSON object of joint name → shared name (one-line error otherwise)."""
+    from ..errors import BadInputError
+
+    try:
+        mapping = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise BadInputError(f"{path}: not a readable JSON joint map ({exc})") from None
+    if not isinstance(mapping, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in mapping.items()):
+        raise BadInputError(f"{path}: a joint map must be a JSON object of joint name -> shared name (strings)")
+    return mapping
 
 
 def _mixed(user, cfg, fraction: float):
@@ -103,7 +121,8 @@ def _mixed(user, cfg, fraction: float):
     return MixedSamples(user, base, fraction, seed=cfg.seed)
 
 
-def _record_user_data(out_dir: Path, data_dir: Path, dataset, mix_base: float = 0.0, resume: bool = False) -> None:
+def _record_user_data(out_dir: Path, data_dir: Path, dataset, mix_base: float = 0.0, resume: bool = False,
+                      joint_map_path: Path | None = None) -> None:
     """``OUT/data.json``: the library and each character's training / held-out time codes,
     so a run can be evaluated on exactly the frames it never trained on.  A resumed run must
     keep the split it started with (else its held-out frames would have been trained on)."""
@@ -117,7 +136,8 @@ def _record_user_data(out_dir: Path, data_dir: Path, dataset, mix_base: float = 
         ch = dataset.bank[name]
         chars[name] = {"file": ch.meta["file"], "prim": ch.meta["prim"],
                        "train_times": [times[i] for i in train_rows], "holdout_times": [times[i] for i in held_rows]}
-    record = {"data": str(data_dir.resolve()), "holdout": dataset.holdout, "mix_base": mix_base, "characters": chars}
+    record = {"data": str(data_dir.resolve()), "holdout": dataset.holdout, "mix_base": mix_base,
+              "joint_map": str(joint_map_path.resolve()) if joint_map_path else None, "characters": chars}
     path = out_dir / "data.json"
     if resume and (out_dir / "last.pt").is_file() and path.is_file():
         before = json.loads(path.read_text())

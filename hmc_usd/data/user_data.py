@@ -41,10 +41,13 @@ def _leaf(name: str) -> str:
     return str(name).rsplit("/", 1)[-1]
 
 
-def load_user_characters(directory, target_vertices: int = DEFAULT_TARGET_VERTICES, densify: bool = True) -> list:
+def load_user_characters(directory, target_vertices: int = DEFAULT_TARGET_VERTICES, densify: bool = True,
+                         joint_map: dict | None = None) -> list:
     """Read a directory of UsdSkel characters.
 
     ``densify`` subdivides low-poly meshes as ``--method hmc`` does by default (its ``densify``).
+    ``joint_map`` renames joints (leaf name → shared name) before characters are paired, for
+    rigs that share a skeleton under other names (``"mixamorig:Hips"`` → ``"Hips"``).
 
     Returns
     -------
@@ -77,6 +80,11 @@ def load_user_characters(directory, target_vertices: int = DEFAULT_TARGET_VERTIC
             weights = np.asarray(sk.weights[idx].todense())
             weights /= weights.sum(1, keepdims=True)
             names = [_leaf(n) for n in sk.joint_names]
+            if joint_map:
+                names = [joint_map.get(n, n) for n in names]
+                dup = sorted({n for n in names if names.count(n) > 1})
+                if dup:
+                    raise ValueError(f"{path}:{prim_path}: the joint map gives two joints the name {dup[0]!r}")
             rig = Rig(src.rest_vertices.copy(), src.faces.copy(), weights, names, np.asarray(sk.parents, np.int64),
                       sk.bind.copy(), sk.bind[:, :3, 3].copy())
             ch = reduce_rig(rig, f"{path.stem}:{prim_path}", target_vertices, densify=densify,
@@ -111,18 +119,18 @@ class UserSamples(SampleBatches):
     kinds, kind_weights : as RetargetSamples ("unpaired" pairs characters of *different* rigs too).
     holdout : fraction of each animation (its last frames) kept for validation only (0: none;
         then :meth:`fixed` validates on training frames).
-    densify : see :func:`load_user_characters`.
+    densify, joint_map : see :func:`load_user_characters`.
     """
 
     shared_rig = False
 
     def __init__(self, directory, target_vertices: int = DEFAULT_TARGET_VERTICES, kinds=("paired", "self"),
                  kind_weights=(0.8, 0.2), seed: int = 0, poses_per_sample: int = 1, holdout: float = 0.0,
-                 densify: bool = True):
+                 densify: bool = True, joint_map: dict | None = None):
         holdout = float(holdout)
         if not 0.0 <= holdout < 1.0:
             raise ValueError(f"holdout must be in [0, 1), got {holdout:g}")
-        loaded = load_user_characters(directory, target_vertices, densify)
+        loaded = load_user_characters(directory, target_vertices, densify, joint_map)
         if not loaded:
             raise ValueError(f"no animated UsdSkel characters in {directory}")
         self.bank = CharacterBank([])
