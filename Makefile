@@ -82,11 +82,12 @@ ablations: data
 
 # Fine-tuning the shipped weights on the real characters (BENCHMARKS.md "Fine-tuning on your own
 # characters"): on all three, and on all but CesiumMan (a character the run never saw), each on the
-# library alone and mixed half and half with the base data; each run keeps the last 20 % of every
-# animation out of training and is scored on it.  About 4 + 6 + 4 + 6 min on 2 cores.
+# library alone and mixed half and half with the base data, and on all three with CesiumMan and
+# RiggedFigure paired through a joint map (same hierarchy, other names); each run keeps the last
+# 20 % of every animation out of training and is scored on it.  About 4 + 6 + 4 + 6 + 6 min.
 REAL ?= ../shared/data/real
 FT = $(BIN)/hmc-usd train --config configs/fine_tune_user.json --init hmc_usd/model/weights/hmc_default.pt -q
-FT_NOTES = --note "- \`*_mix\` against the same run without it: fine-tuning on the library alone makes the model worse on characters it did not see (human ret.); drawing half the samples from the base data (\`--mix-base 0.5\`) keeps them at the shipped model's level." --note "- \`ft_real_loo_*\` never saw CesiumMan: its CesiumMan rows (rec., cyc., the ret. source) show what fine-tuning does to an unseen character of the same kind." --note "- The real characters are also the real test set. These runs are scored only on frames they never trained on, and none of their weights is shipped." --note "- Held-out frames are the end of each clip. CesiumMan walks in a cycle, so its held-out poses resemble trained ones."
+FT_NOTES = --note "- \`*_mix\` against the same run without it: fine-tuning on the library alone makes the model worse on characters it did not see (human ret.); drawing half the samples from the base data (\`--mix-base 0.5\`) keeps them at the shipped model's level." --note "- \`ft_real_loo_*\` never saw CesiumMan: its CesiumMan rows (rec., cyc., the ret. source) show what fine-tuning does to an unseen character of the same kind." --note "- The real characters are also the real test set. These runs are scored only on frames they never trained on, and none of their weights is shipped." --note "- Held-out frames are the end of each clip. CesiumMan walks in a cycle, so its held-out poses resemble trained ones." --note "- \`ft_real_pairs_mix\` also pairs CesiumMan with RiggedFigure (\`scripts/joint_map_by_order.py\`: same hierarchy, other joint names). Its paired samples use the world-rotation transfer that defines the real set's ret. ground truth, so its real ret. rows show that definition fitted on frames it never saw."
 finetune-real: data
 	@test -d $(REAL) || { echo "make finetune-real: $(REAL) is missing (the real characters)" >&2; exit 2; }
 	@test -f .cache/testsets/human/cases.json || { echo "make finetune-real: .cache/testsets/human is missing (run make testsets)" >&2; exit 2; }
@@ -96,8 +97,10 @@ finetune-real: data
 	$(FT) --data $(REAL) --out runs/ft_real_all_mix --mix-base 0.5
 	$(FT) --data runs/lib_no_cesium --out runs/ft_real_loo_all
 	$(FT) --data runs/lib_no_cesium --out runs/ft_real_loo_all_mix --mix-base 0.5
+	$(BIN)/python scripts/joint_map_by_order.py $(REAL)/CesiumMan.usda $(REAL)/RiggedFigure.usda -o runs/cesium_to_figure.json
+	$(FT) --data $(REAL) --out runs/ft_real_pairs_mix --mix-base 0.5 --joint-map runs/cesium_to_figure.json
 	$(BIN)/python benchmarks/fine_tune_real.py runs/ft_real_all runs/ft_real_all_mix runs/ft_real_loo_all \
-		runs/ft_real_loo_all_mix --human --data-root $(dir $(abspath $(REAL))) --update-benchmarks --make $(FT_NOTES)
+		runs/ft_real_loo_all_mix runs/ft_real_pairs_mix --human --data-root $(dir $(abspath $(REAL))) --update-benchmarks --make $(FT_NOTES)
 
 # Reproduces the Quality section of BENCHMARKS.md (PMD tables, JSON, figure).  Besides the shipped
 # model it scores runs/single_level_joints (the single-level model, configs/single_level*.json), the

@@ -146,11 +146,12 @@ def main(argv=None) -> int:
         runs_txt = "; ".join(
             f"`{r}` fine-tuned on {', '.join(sorted(seen[r]))}"
             + (f", {rec['mix_base']:g} of its samples from the base data (`--mix-base`)" if rec.get("mix_base") else "")
+            + (f", joints renamed by `--joint-map {Path(rec['joint_map']).name}`" if rec.get("joint_map") else "")
             for r, rec in zip(names, records))
         cmd = "python benchmarks/fine_tune_real.py " + " ".join(str(r) for r in args.runs) + (
             " --human" if args.human else "")
         if args.make:
-            cmd = f"make finetune-real` (the four runs below, then `{cmd}"
+            cmd = f"make finetune-real` (the runs below, then `{cmd}"
         section = "\n".join([
             f"## {SECTION}",
             "",

@@ -257,3 +257,31 @@ def test_joint_map_pairs_rigs_that_name_the_same_skeleton_differently(tmp_path, 
                  "-q"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "map.json" in err[0] and "JSON object" in err[0]
+
+
+def test_joint_map_by_order_script(tmp_path):
+    import dataclasses
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "joint_map_by_order", Path(__file__).resolve().parents[1] / "scripts" / "joint_map_by_order.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    rng = np.random.default_rng(9)
+    a = toy_rig()
+    renamed = dataclasses.replace(a, joint_names=[f"rig_{n}" for n in a.joint_names])
+    _write(tmp_path / "a.usda", a, random_delta(rng, 2, len(NAMES), 40))
+    _write(tmp_path / "r.usda", renamed, random_delta(rng, 2, len(NAMES), 40))
+    assert script.main([str(tmp_path / "r.usda"), str(tmp_path / "a.usda"), "-o", str(tmp_path / "m.json")]) == 0
+    assert json.loads((tmp_path / "m.json").read_text()) == {f"rig_{n}": n for n in NAMES}
+    # another hierarchy (the last joint re-parented to the root) is refused, and so is a missing file
+    parents = np.asarray(a.parents).copy()
+    assert parents[-1] != 0
+    parents[-1] = 0
+    _write(tmp_path / "p.usda", dataclasses.replace(a, parents=parents), random_delta(rng, 2, len(NAMES), 40))
+    with pytest.raises(SystemExit, match="hierarchies differ"):
+        script.main([str(tmp_path / "r.usda"), str(tmp_path / "p.usda"), "-o", str(tmp_path / "x.json")])
+    with pytest.raises(SystemExit, match="cannot open|expected one Skeleton"):
+        script.main([str(tmp_path / "r.usda"), str(tmp_path / "m.json"), "-o", str(tmp_path / "x.json")])
