@@ -38,6 +38,11 @@ from hmc_usd.eval.suite import KIND_LABEL, collect_tasks, machine, run_suite  # 
 SECTION = "Fine-tuning on your own characters"
 
 
+def character(entry: dict) -> str:
+    """A ``data.json`` character entry's name in the real set (its SkelRoot's leaf name)."""
+    return entry["prim"].rsplit("/", 1)[-1]
+
+
 def frames_range(times, name: str = "") -> tuple:
     """``(start, end, step)`` (``--frames`` as a tuple: no rounding) of evenly spaced time codes."""
     t = np.asarray(sorted(times), dtype=np.float64)
@@ -59,7 +64,7 @@ def held_out_tasks(data_root, records: list) -> list:
     held = {}
     for rec in records:
         for ch in rec["characters"].values():
-            name = ch["prim"].rsplit("/", 1)[-1]
+            name = character(ch)
             held[name] = held.get(name, set(ch["holdout_times"])) & set(ch["holdout_times"])
     held = {name: frames_range(times, name) for name, times in held.items()}
     tasks = []
@@ -75,7 +80,7 @@ def held_out_tasks(data_root, records: list) -> list:
 
 def trained_on(records, run_names) -> dict:
     """``{run: set of character names it fine-tuned on}``."""
-    return {r: {ch["prim"].rsplit("/", 1)[-1] for ch in rec["characters"].values()} for r, rec in zip(run_names, records)}
+    return {r: {character(ch) for ch in rec["characters"].values()} for r, rec in zip(run_names, records)}
 
 
 def table(records, methods, labels) -> str:

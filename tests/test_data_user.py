@@ -31,6 +31,15 @@ def _write(path, rig, delta):
     stage.GetRootLayer().Save()
 
 
+def _big_headed(rig, factor):
+    """``rig`` with its head scaled by ``factor``, standing on y = 0 (a second character of one skeleton)."""
+    scales = np.ones((len(NAMES), 3))
+    scales[NAMES.index("Head")] = factor
+    out = part_scale(rig, scales)
+    out.ground()
+    return out
+
+
 def test_user_library_pairs_and_ground_truth(tmp_path):
     rng = np.random.default_rng(0)
     a = toy_rig()
@@ -78,10 +87,7 @@ def test_train_cli_fine_tunes_on_a_user_library(tmp_path, capsys):
 
     rng = np.random.default_rng(2)
     a = toy_rig()
-    scales = np.ones((len(NAMES), 3))
-    scales[NAMES.index("Head")] = 1.5
-    b = part_scale(a, scales)
-    b.ground()
+    b = _big_headed(a, 1.5)
     lib = tmp_path / "lib"
     lib.mkdir()
     _write(lib / "a.usda", a, random_delta(rng, 4, len(NAMES), 40))
@@ -229,10 +235,7 @@ def test_joint_map_pairs_rigs_that_name_the_same_skeleton_differently(tmp_path, 
 
     rng = np.random.default_rng(8)
     a = toy_rig()
-    scales = np.ones((len(NAMES), 3))
-    scales[NAMES.index("Head")] = 1.6
-    b = part_scale(a, scales)
-    b.ground()
+    b = _big_headed(a, 1.6)
     renamed = dataclasses.replace(b, joint_names=[f"rig_{n}" for n in b.joint_names])
     da, db = random_delta(rng, 6, len(NAMES), 40), random_delta(rng, 6, len(NAMES), 40)
     for folder, other in (("plain", b), ("renamed", renamed)):

@@ -42,6 +42,7 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
     $ hmc-usd train --config configs/fine_tune_user.json --out runs/mine \\
         --init hmc_usd/model/weights/hmc_default.pt --data studio_chars/ --mix-base 0.5
     """
+    from ..errors import BadInputError
     from ..model.train import TrainConfig, train
 
     if config_path:
@@ -56,8 +57,6 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
         cfg.threads = threads
     dataset = val = None
     if data_dir is None:
-        from ..errors import BadInputError
-
         given = [o for o in ("holdout", "mix_base", "joint_map_path")
                  if click.get_current_context().get_parameter_source(o) == click.core.ParameterSource.COMMANDLINE]
         if given:
@@ -65,7 +64,6 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
             raise BadInputError(f"{option} applies to a user library: it needs --data DIR")
     if data_dir is not None:
         from ..data.user_data import UserSamples
-        from ..errors import BadInputError
 
         joint_map = _read_joint_map(joint_map_path) if joint_map_path else None
         try:
@@ -131,11 +129,10 @@ def _record_user_data(out_dir: Path, data_dir: Path, dataset, mix_base: float = 
     out_dir.mkdir(parents=True, exist_ok=True)
     chars = {}
     for name in dataset.names:
-        times = dataset.bank[name].meta["times"]
-        train_rows, held_rows = dataset.rows[name]
-        ch = dataset.bank[name]
-        chars[name] = {"file": ch.meta["file"], "prim": ch.meta["prim"],
-                       "train_times": [times[i] for i in train_rows], "holdout_times": [times[i] for i in held_rows]}
+        meta = dataset.bank[name].meta
+        train_times, holdout_times = dataset.split_times(name)
+        chars[name] = {"file": meta["file"], "prim": meta["prim"], "train_times": train_times,
+                       "holdout_times": holdout_times}
     record = {"data": str(data_dir.resolve()), "holdout": dataset.holdout, "mix_base": mix_base,
               "joint_map": str(joint_map_path.resolve()) if joint_map_path else None, "characters": chars}
     path = out_dir / "data.json"

@@ -145,6 +145,8 @@ class UserSamples(SampleBatches):
             self.rows[ch.name] = (np.arange(cut), np.arange(cut, n))
         self.holdout = holdout
         self.names = list(self.bank.names)  # its own characters (the bank may be shared: MixedSamples)
+        # validation draws from these (all of them when no clip is long enough to hold a frame out)
+        self.held_names = [n for n in self.names if len(self.rows[n][1])] or self.names
         self.groups = group_by_joints([self.bank[n] for n in self.bank.names])
         self.pairable = [g for g in self.groups.values() if len(g) >= 2]
         kinds = tuple(kinds)
@@ -163,17 +165,19 @@ class UserSamples(SampleBatches):
         idx = [s_names.index(n) for n in self.bank[tgt].joint_names]
         return delta[:, idx]
 
+    def split_times(self, name: str) -> tuple:
+        """USD time codes of character ``name``'s (training, held-out) frames."""
+        times = self.bank[name].meta["times"]
+        return tuple([times[i] for i in rows] for rows in self.rows[name])
+
     def holdout_times(self, name: str) -> list:
         """USD time codes of character ``name``'s held-out frames (empty without a holdout)."""
-        times = self.bank[name].meta["times"]
-        return [times[i] for i in self.rows[name][1]]
+        return self.split_times(name)[1]
 
     def sample(self, rng: np.random.Generator, held_out: bool = False) -> dict:
         """One training sample (``held_out``: posed with held-out frames only, for validation)."""
         kind = self.kinds[int(rng.choice(len(self.kinds), p=self.kind_p))]
-        names = self.names
-        if held_out and any(len(self.rows[n][1]) for n in names):
-            names = [n for n in names if len(self.rows[n][1])]  # one-frame clips have nothing held out
+        names = self.held_names if held_out else self.names
         if kind == "paired":
             groups = [g for g in self.pairable if set(g) & set(names)]
             group = groups[int(rng.integers(len(groups)))] if groups else self.pairable[0]
