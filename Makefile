@@ -55,16 +55,18 @@ data: env
 testsets: data
 	$(BIN)/hmc-usd data export-testset -o .cache/testsets
 
-# Trains the default model in three stages (about 60 + 30 + 20 min on 2 CPU cores): stage 1 with
+# Trains the default model in four stages (about 60 + 30 + 20 + 30 min on 2 CPU cores): stage 1 with
 # the decoders' own translations, stage 2 fine-tunes its best checkpoint with FK translations and
-# hip-height root travel, stage 3 adds the joint regressor and sharpened source rotations
-# (configs/README.md).  Each stage assumes the one before ran all its steps (check
-# runs/*/val.csv); once a stage's last.pt exists, --resume continues it and --init is ignored.
-# Ship with scripts/ship_model.py runs/hmc_joints --base runs/hmc_default --base runs/hmc_fk.
+# hip-height root travel, stage 3 adds the joint regressor and sharpened source rotations, stage 4
+# fits the joint heads alone to the pair term on rest meshes (configs/README.md).  Each stage
+# assumes the one before ran all its steps (check runs/*/val.csv); once a stage's last.pt exists,
+# --resume continues it and --init is ignored.
+# Ship with scripts/ship_model.py runs/hmc_joint_fit --base runs/hmc_default --base runs/hmc_fk --base runs/hmc_joints.
 train: data
 	$(BIN)/hmc-usd train --config configs/hmc_default.json --out runs/hmc_default --resume
 	$(BIN)/hmc-usd train --config configs/hmc_fk.json --out runs/hmc_fk --init runs/hmc_default/best.pt --resume
 	$(BIN)/hmc-usd train --config configs/hmc_joints.json --out runs/hmc_joints --init runs/hmc_fk/best.pt --resume
+	$(BIN)/hmc-usd train --config configs/hmc_joint_fit.json --out runs/hmc_joint_fit --init runs/hmc_joints/best.pt --resume
 
 # The paper's ablations under stages 2-3 of the shipped recipe (session 4, two at a time on 2 cores:
 # w/o ref and w/o var about 50 min each, w/o HR 18, w/o HR at K = 2 24): each starts from
@@ -103,11 +105,11 @@ finetune-real: data
 		runs/ft_real_loo_all_mix runs/ft_real_pairs_mix --human --data-root $(dir $(abspath $(REAL))) --update-benchmarks --make $(FT_NOTES)
 
 # Reproduces the Quality section of BENCHMARKS.md (PMD tables, JSON, figure).  Besides the shipped
-# model it scores runs/single_level_joints (the single-level model, configs/single_level*.json), the
-# ablations (make ablations), runs/hmc_fk (stage 2) and runs/hmc_default (stage 1); absent checkpoints
-# are skipped with a note.
-EVAL_METHODS ?= hmc,hmc:densify=false,hmc:joint_source=coarsest,hmc:checkpoint=runs/single_level_joints/best.pt,hmc:checkpoint=runs/ablation_wo_hr_joints/best.pt,hmc:checkpoint=runs/ablation_wo_hr_k2_joints/best.pt,hmc:checkpoint=runs/ablation_wo_ref_joints/best.pt,hmc:checkpoint=runs/ablation_wo_var_joints/best.pt,hmc:checkpoint=runs/hmc_fk/best.pt,hmc:checkpoint=runs/hmc_default/best.pt,nn-transfer,rest-pose
-EVAL_LEGEND = --legend "Methods: \`hmc\` is the shipped model (stage 3: joint regressor, rotation_sharpness 2); \`hmc:densify=false\` the same without subdividing low-poly targets; \`hmc:joint_source=coarsest\` the same weights with every level's FK through the coarse level's joint points; \`runs/single_level_joints\` the single-level model trained the same way (all three stages); \`runs/ablation_wo_*_joints\` the paper's ablations through stages 2-3 from the same stage-1 weights (\`make ablations\`; \`wo_hr_k2\` is w/o HR one level deeper); \`runs/hmc_fk\` the previous shipped weights (stage 2); \`runs/hmc_default\` the stage-1 weights with their stage-1 settings (decoder translations, copied root travel)."
+# model it scores the single-level model (configs/single_level*.json) at stages 4 and 3, w/o HR at
+# stages 4 and 3, the other ablations (make ablations, stage 3), runs/hmc_joints (stage 3),
+# runs/hmc_fk (stage 2) and runs/hmc_default (stage 1); absent checkpoints are skipped with a note.
+EVAL_METHODS ?= hmc,hmc:densify=false,hmc:joint_source=coarsest,hmc:checkpoint=runs/single_level_joint_fit/last.pt,hmc:checkpoint=runs/ablation_wo_hr_joint_fit/last.pt,hmc:checkpoint=runs/hmc_joints/best.pt,hmc:checkpoint=runs/single_level_joints/best.pt,hmc:checkpoint=runs/ablation_wo_hr_joints/best.pt,hmc:checkpoint=runs/ablation_wo_hr_k2_joints/best.pt,hmc:checkpoint=runs/ablation_wo_ref_joints/best.pt,hmc:checkpoint=runs/ablation_wo_var_joints/best.pt,hmc:checkpoint=runs/hmc_fk/best.pt,hmc:checkpoint=runs/hmc_default/best.pt,nn-transfer,rest-pose
+EVAL_LEGEND = --legend "Methods: \`hmc\` is the shipped model (stage 4: the stage-3 network with its joint heads fitted to the pair term, \`configs/hmc_joint_fit.json\`); \`hmc:densify=false\` the same without subdividing low-poly targets; \`hmc:joint_source=coarsest\` the same weights with every level's FK through the coarse level's joint points; \`runs/single_level_joint_fit\` the single-level model trained the same way (all four stages); \`runs/ablation_wo_hr_joint_fit\` w/o HR through stage 4 (stage-4 runs at step 2000, \`last.pt\`, as shipped); \`runs/hmc_joints\` the previous shipped weights (stage 3: joint regressor, rotation_sharpness 2) and \`runs/single_level_joints\` its single-level counterpart; \`runs/ablation_wo_*_joints\` the paper's ablations through stages 2-3 from the same stage-1 weights (\`make ablations\`; \`wo_hr_k2\` is w/o HR one level deeper), to compare with \`runs/hmc_joints\`; \`runs/hmc_fk\` stage 2; \`runs/hmc_default\` the stage-1 weights with their stage-1 settings (decoder translations, copied root travel)."
 eval: env
 	$(BIN)/hmc-usd eval --methods "$(EVAL_METHODS)" --sets real,human,stylized,real-height \
 		--cases .cache/testsets/human --cases .cache/testsets/stylized \

@@ -1,7 +1,7 @@
 """Validation PMD of training runs at equal steps: the "## Training" section of BENCHMARKS.md.
 
     python benchmarks/training_curves.py runs/hmc_default runs/single_level ... [--stage2 runs/hmc_fk ...] \
-        [--stage3 runs/hmc_joints ...] [--write]
+        [--stage3 runs/hmc_joints ...] [--stage4 runs/hmc_joint_fit ...] [--write]
 
 Every run's ``val.csv`` (written by ``hmc-usd train``) gives the level-0 PMD on
 the same fixed validation samples; runs sharing a step count share their
@@ -62,6 +62,8 @@ def stage_table(runs: list, start: dict, stage: int = 2) -> list:
         f"`{r['name']}`: `{json.dumps(r['config'].get('model', {}))}` lr {r['config'].get('lr')}, "
         f"{r['config'].get('steps')} steps"
         + (f", joint_l2 {r['config']['joint_l2']}" if r['config'].get('joint_l2') else "")
+        + (f", joint_pair {r['config']['joint_pair']}" if r['config'].get('joint_pair') else "")
+        + (f", {'/'.join(r['config']['kinds'])} samples" if r['config'].get('kinds') == ["rest"] else "")
         + (f", frozen {'/'.join(r['config']['freeze'])}" if r['config'].get('freeze') else "")
         for r in runs), ""]
     return lines
@@ -97,6 +99,8 @@ def main() -> int:
     ap.add_argument("--stage2-note", action="append", default=[], help="a line under the stage-2 table")
     ap.add_argument("--stage3", nargs="*", type=Path, default=[], help="runs fine-tuned from stage 2")
     ap.add_argument("--stage3-note", action="append", default=[], help="a line under the stage-3 table")
+    ap.add_argument("--stage4", nargs="*", type=Path, default=[], help="runs fine-tuned from stage 3")
+    ap.add_argument("--stage4-note", action="append", default=[], help="a line under the stage-4 table")
     args = ap.parse_args()
     runs = [read_run(r) for r in args.runs if (r / "val.csv").is_file()]
     command = "python benchmarks/training_curves.py " + " ".join(str(r) for r in args.runs)
@@ -104,11 +108,14 @@ def main() -> int:
         command += " --stage2 " + " ".join(str(r) for r in args.stage2)
     if args.stage3:
         command += " --stage3 " + " ".join(str(r) for r in args.stage3)
-    if args.stage2 or args.stage3:
+    if args.stage4:
+        command += " --stage4 " + " ".join(str(r) for r in args.stage4)
+    if args.stage2 or args.stage3 or args.stage4:
         command += "".join(f" --start {a}" for a in args.start)
     text = section(runs, command) + "".join(f"\n{n}\n" for n in args.note)
     start = {k: float(v) for k, v in (a.split("=", 1) for a in args.start)}
-    for stage, paths, notes in ((2, args.stage2, args.stage2_note), (3, args.stage3, args.stage3_note)):
+    for stage, paths, notes in ((2, args.stage2, args.stage2_note), (3, args.stage3, args.stage3_note),
+                                (4, args.stage4, args.stage4_note)):
         later = [read_run(r) for r in paths if (r / "val.csv").is_file()]
         if later:
             text += "\n".join(stage_table(later, start, stage)) + "".join(f"\n{n}\n" for n in notes)

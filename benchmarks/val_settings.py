@@ -17,6 +17,10 @@ a diagnostic of what each level contributes, not a setting to ship (r is not
 weightless; the network was trained with its own).  r = 0 leaves the finest
 level's handles alone, r = 1 the coarser levels' alone.
 
+``--offset N`` scores the fixed validation pairs N … N + samples − 1 instead of the first
+``samples``: ``--offset 24 --samples 96`` gives 96 pairs that no run's ``best.pt`` was
+chosen on (training validates on the first 24).
+
 ``--joints-from K`` (repeatable) also scores each checkpoint with every
 level's forward kinematics run through level K's joint points (the same rig
 joints, estimated by each level's own regressor): a diagnostic of which
@@ -70,6 +74,7 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help=f"a weightless setting ({', '.join(WEIGHTLESS)})")
     ap.add_argument("--samples", type=int, default=24)
+    ap.add_argument("--offset", type=int, default=0, help="skip the first N fixed validation pairs")
     ap.add_argument("--blend", type=float, action="append", default=[], metavar="R",
                     help="also score with the refinement blend r = R (diagnostic)")
     ap.add_argument("--joints-from", type=int, action="append", default=[], metavar="K",
@@ -80,6 +85,8 @@ def main(argv=None) -> int:
         overrides = parse_weightless(args.set)
     except ValueError as exc:
         ap.error(str(exc))
+    if args.offset < 0 or args.samples < 1:
+        ap.error("--offset must be >= 0 and --samples >= 1")
     bad = [b for b in args.blend if not 0.0 <= b <= 1.0]
     if bad:
         ap.error(f"--blend must be in [0, 1], got {bad[0]}")
@@ -89,7 +96,8 @@ def main(argv=None) -> int:
     for path in args.checkpoints:
         model, meta = load_model(path, overrides=overrides)
         if val is None:
-            bank, val = validation_samples(TrainConfig.from_dict(meta["train_config"]), args.samples)
+            bank, val = validation_samples(TrainConfig.from_dict(meta["train_config"]), args.offset + args.samples)
+            val = val[args.offset:]
         trained_r = model.config.r
         for blend, joints_from in [(None, None)] + [(b, None) for b in args.blend] + [(None, k) for k in args.joints_from]:
             model.config.r = trained_r if blend is None else blend

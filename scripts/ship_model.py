@@ -50,6 +50,7 @@ def main() -> int:
     ap.add_argument("--base", type=Path, action="append", default=[],
                     help="a run this one descends from (repeatable, first stage first)")
     ap.add_argument("--base-command", action="append", default=[], help="how each base run was started (recorded)")
+    ap.add_argument("--choice", default=None, help="why this checkpoint, when it is not best.pt (recorded)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="ship with another weightless setting (chosen on validation; recorded)")
     args = ap.parse_args()
@@ -60,6 +61,8 @@ def main() -> int:
         shipped_settings = parse_weightless(args.set)
     except ValueError as exc:
         ap.error(str(exc))
+    if "val_pmd" not in payload["meta"]:  # last.pt: scored here as training scores its best.pt
+        payload["meta"] = {**payload["meta"], "val_pmd": _val_pmd(args.run / args.checkpoint, {})}
     if shipped_settings:
         meta_val = _val_pmd(args.run / args.checkpoint, shipped_settings)
         payload["config"] = {**payload["config"], **shipped_settings}
@@ -81,7 +84,9 @@ def main() -> int:
         "size_mb": round(size_mb, 2),
         "config": payload["config"],
         "parameters": model.n_parameters(),
-        "best_step": meta.get("step"),
+        "checkpoint": args.checkpoint,
+        "choice": args.choice,
+        "best_step": meta.get("step"),  # the shipped checkpoint's step and validation (best.pt unless --checkpoint)
         "best_val_pmd": meta.get("val_pmd"),
         "final_step": last["meta"].get("step"),
         "train_seconds": last["meta"].get("seconds"),
@@ -149,6 +154,14 @@ def main() -> int:
             f"\n  Shipped with {', '.join(f'`{k}={v}`' for k, v in shipped_settings.items())} (weightless, chosen on the "
             f"validation pairs): validation PMD {100 * float(meta['val_pmd']):.3f}, against "
             f"{100 * float(meta['trained_val_pmd']):.3f} with the training setting.")
+    ckpt_line = f"Best validation\n  checkpoint at step {record['best_step']}."
+    if args.checkpoint != "best.pt":
+        ckpt_line = (f"Shipped checkpoint: `{args.checkpoint}`, step {record['best_step']}"
+                     + (f" ({args.choice})" if args.choice else "") + ".")
+    rest_note = ""
+    if list(train_cfg.get("kinds", [])) == ["rest"]:
+        rest_note = (";\n  the last stage fits the joint heads on the training characters' rest meshes alone "
+                     "(`rest` samples, `joint_pair`)")
     card = f"""# Model card: hmc_default
 
 The default weights of `hmc-usd retarget --method hmc` (the CLI's and API's default method).
@@ -158,12 +171,11 @@ The default weights of `hmc-usd retarget --method hmc` (the CLI's and API's defa
 - **File**: `hmc_default.pt`, SHA-256 `{digest}` (checked at load).
 - **Data**: `hmc_usd.data` v1 splits — Anny humans and stylized characters (part scaling,
   accessories) at ~2,500 working vertices, posed with CMU motion clips (train clips only),
-  random poses within joint limits, mirroring; paired / self / unpaired (cycle) samples.
+  random poses within joint limits, mirroring; paired / self / unpaired (cycle) samples{rest_note}.
   See `hmc_usd/data/README.md`.
 {base_lines}- **{f"Fine-tuning (stage {len(args.base) + 1})" if args.base else "Training"}**: `{record['command']}`; config `{json.dumps(train_cfg)}`.
   {record['final_step']} steps, {float(record['train_seconds'] or 0) / 60:.0f} min of training on a
-  2-core CPU ({record['machine']}, torch {record['torch']}, 1 thread). Best validation
-  checkpoint at step {record['best_step']}.{shipped_note}
+  2-core CPU ({record['machine']}, torch {record['torch']}, 1 thread). {ckpt_line}{shipped_note}
 - **Validation PMD** (level 0, unit height, fixed 24 paired val samples):
 
 | step | minutes | val PMD ×10⁻² |
@@ -177,7 +189,7 @@ CPU budget of about two hours — far less than the paper's 125k GPU iterations.
 be weaker on non-humanoid characters; compare with `--method nn-transfer` on your own shots.
 To fit your own characters, fine-tune on them: `hmc-usd train --config configs/fine_tune_user.json
 --init hmc_usd/model/weights/hmc_default.pt --data DIR --mix-base 0.5` (README, "Fine-tuning on
-your own characters"; on the real characters' held-out frames ret. 0.98 → 0.60).
+your own characters"; measured in BENCHMARKS.md, "Fine-tuning on your own characters").
 {fk_limit}
 """
     (WEIGHTS / "MODEL_CARD.md").write_text(card)

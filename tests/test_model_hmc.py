@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -16,6 +17,7 @@ from hmc_usd.model.losses import (
     cycle_loss,
     edge_length_loss,
     hmc_loss,
+    joint_pair_loss,
     level_weights,
     skinning_gt_kl,
     skinning_level_kl,
@@ -224,6 +226,39 @@ def test_fk_moves_children_through_the_targets_own_joints():
             out = m(src, _bent(src, 0.8)[None], tgt)
         errs[name] = float((out.levels[0].vertices - gt).norm(dim=-1).mean())
     assert errs["fk"] < 0.5 * errs["copy"], errs
+
+
+def test_fk_shift_ignores_a_joint_error_both_characters_share():
+    """The premise of joint_pair_loss: FK(target joints) − FK(source joints) with the same rotations
+    does not see a joint offset common to both characters (exactly, with copied root travel)."""
+    torch.manual_seed(11)
+    src, tgt = _pair(1)
+    model = _with(HMC(HMCConfig(levels=1, **TINY)).eval(), translation="fk", part_parents=(-1, 0, 1))
+    pose = _bent(src, 0.7)[None]
+    bias = torch.tensor([[0.03, -0.05, 0.02], [-0.04, 0.01, 0.06], [0.02, 0.03, -0.05]])
+    with torch.no_grad():
+        se, te = model.encode(src), model.encode(tgt)
+        base = model.retarget(se, pose, te).levels[0].vertices
+
+        def moved(enc, b):
+            return dataclasses.replace(enc, joints=[q + b for q in enc.joints])
+
+        shared = model.retarget(moved(se, bias), pose, moved(te, bias)).levels[0].vertices
+        target_only = model.retarget(se, pose, moved(te, bias)).levels[0].vertices
+    assert (shared - base).abs().max() < 1e-5
+    assert (target_only - base).norm(dim=-1).mean() > 1e-3
+
+
+def test_joint_pair_loss_against_a_loop():
+    gen = torch.Generator().manual_seed(5)
+    qs, js, qt, jt = (torch.randn(2, 4, 3, generator=gen) for _ in range(4))
+    ref = np.mean([np.linalg.norm((qt[s, j] - jt[s, j]) - (qs[s, j] - js[s, j]))
+                   for s in range(2) for j in range(4)])
+    assert abs(float(joint_pair_loss(qs, js, qt, jt)) - ref) < 1e-6
+    bias = torch.randn(2, 4, 3, generator=gen)
+    assert float(joint_pair_loss(js + bias, js, jt + bias, jt)) < 1e-6  # a shared error costs nothing
+    with pytest.raises(ValueError, match="joint points"):
+        joint_pair_loss(qs, js, qt[:, :3], jt)
 
 
 def test_sharpened_rotation_fit_finds_the_rigid_cores_rotation():

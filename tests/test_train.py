@@ -50,6 +50,9 @@ class ToySamples:
             w = torch.sigmoid(20 * y)
             return torch.cat([1 - w, w], dim=1)
 
+        if kind == "rest":
+            return {"kind": kind, "source": src, "target": tgt, "source_posed": None, "target_posed": None,
+                    "source_weights": joints(src), "target_weights": joints(tgt)}
         return {"kind": kind, "source": src, "target": tgt, "source_posed": posed(src),
                 "target_posed": posed(tgt) if kind == "paired" else None,
                 "source_weights": joints(src), "target_weights": joints(tgt)}
@@ -276,12 +279,47 @@ def test_joint_l2_trains_the_joint_regressor_towards_the_rig_joints(tmp_path):
     assert after < 0.5 * before, (before, after)
 
 
+def test_rest_samples_fit_the_joint_heads_to_the_pair_term(tmp_path):
+    """'rest' samples (no poses) train the joint terms only; joint_pair lowers the difference of the two
+    characters' joint errors, which is what FK sees (losses.joint_pair_loss)."""
+    from hmc_usd.model.losses import joint_pair_loss
+    from hmc_usd.model.train import _rig_joints
+
+    data = ToySamples(kinds=("rest",))
+    data.bank = JointBank()
+    data.bank.rigs["wide"] = _Rigged(np.array([[0.0, 0.05, 0.0], [0.0, 0.05, 0.0]]))  # errors that differ
+    val = [ToySamples(kinds=("paired",)).sample(np.random.default_rng(9), "paired")]
+    model_cfg = dict(TINY, translation="fk", part_parents=[-1, 0], joint_regressor=True)
+
+    def pair_error(path):
+        model, _ = load_model(path)
+        with torch.no_grad():
+            q = {n: model.encode(data.bank.levels[n]).joints for n in ("thin", "wide")}
+            return sum(float(joint_pair_loss(a, _rig_joints(data.bank, "thin", 2), b, _rig_joints(data.bank, "wide", 2)))
+                       for a, b in zip(q["thin"], q["wide"]))
+
+    cfg = dict(steps=1, batch=2, val_every=1, checkpoint_every=1, warmup=1, joint_pair=1.0, lr=0.0)
+    train(TrainConfig(model=model_cfg, **cfg), tmp_path / "a", dataset=data, val_set=val, progress=False)
+    row = _rows(tmp_path / "a" / "log.csv")[0]
+    assert float(row["joint_pair"]) > 0 and row["vert0"] == "" and row["joint_l2"] == ""
+    before = pair_error(tmp_path / "a" / "last.pt")
+    cfg.update(steps=60, lr=3e-2, val_every=60, checkpoint_every=60, freeze=("skin", "enc", "dec"))
+    train(TrainConfig(model=model_cfg, **cfg), tmp_path / "b", dataset=data, val_set=val, progress=False,
+          init=tmp_path / "a" / "last.pt")
+    after = pair_error(tmp_path / "b" / "last.pt")
+    assert after < 0.5 * before, (before, after)
+    with pytest.raises(ValueError, match="'rest' samples train only the joint terms"):
+        train(TrainConfig(model=model_cfg, steps=1, kinds=("rest",)), tmp_path / "c", dataset=data, val_set=val,
+              progress=False)
+
+
 def test_joint_losses_are_refused_where_they_cannot_apply(tmp_path):
     data = ToySamples(kinds=("paired",))
     val = [data.sample(np.random.default_rng(10), "paired")]
-    with pytest.raises(ValueError, match="needs model.joint_regressor"):
-        train(TrainConfig(model=TINY, steps=1, joint_l2=1.0), tmp_path / "a", dataset=data, val_set=val,
-              progress=False)
+    for name in ("joint_l2", "joint_pair"):
+        with pytest.raises(ValueError, match=f"{name} > 0 needs model.joint_regressor"):
+            train(TrainConfig(model=TINY, steps=1, **{name: 1.0}), tmp_path / name, dataset=data, val_set=val,
+                  progress=False)
     data.shared_rig = False  # as UserSamples: each character brings its own rig
     with pytest.raises(ValueError, match="need the training rig's joints"):
         train(TrainConfig(model=TINY, steps=1, joint_ce=1.0), tmp_path / "b", dataset=data, val_set=val,

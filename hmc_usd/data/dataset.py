@@ -35,7 +35,9 @@ from . import splits as _splits
 from .characters import DEFAULT_TARGET_VERTICES, Character, character_dir, load_character
 from .poses import JointLimits, PoseBank, hip_height, root_index, load_pose_bank, mirror_permutation, mirror_poses, random_poses
 
-KINDS = ("paired", "self", "unpaired")
+KINDS = ("paired", "self", "unpaired", "rest")
+#: What RetargetSamples draws unless told: "rest" (two characters, no poses) is for joint-head fits.
+POSED_KINDS = KINDS[:3]
 
 
 def forward_world(delta: np.ndarray, root: np.ndarray, bind_world: np.ndarray, parents, hips: int,
@@ -287,12 +289,13 @@ class SampleBatches:
 
 
 class RetargetSamples(SampleBatches, torch.utils.data.IterableDataset):
-    """Endless stream of training samples (paired / self / unpaired) for one split.
+    """Endless stream of training samples (paired / self / unpaired, or rest) for one split.
 
     Parameters
     ----------
     split : "train", "val" or "test" (characters and clips from :mod:`hmc_usd.data.splits`).
-    kinds, kind_weights : which sample kinds, with what probability.
+    kinds, kind_weights : which sample kinds, with what probability ("rest": two characters'
+        rest meshes and rigs, no poses; never drawn unless named).
     character_kinds : ("human", "stylized") or a subset.
     poses_per_sample : P, poses per sample (sharing the pair).
     contiguous : those P poses are consecutive clip frames.
@@ -303,7 +306,7 @@ class RetargetSamples(SampleBatches, torch.utils.data.IterableDataset):
         characters of the split (e.g. while the cache is still being built).
     """
 
-    def __init__(self, split: str = "train", kinds=KINDS, kind_weights=(0.7, 0.15, 0.15),
+    def __init__(self, split: str = "train", kinds=POSED_KINDS, kind_weights=(0.7, 0.15, 0.15),
                  character_kinds=("human", "stylized"), poses_per_sample: int = 1, contiguous: bool = False,
                  random_fraction: float = 0.2, mirror_prob: float = 0.5, root_motion: str = "full", seed: int = 0,
                  cache_dir=None, target_vertices: int = DEFAULT_TARGET_VERTICES, bank: CharacterBank | None = None,
@@ -343,8 +346,14 @@ class RetargetSamples(SampleBatches, torch.utils.data.IterableDataset):
         else:
             j = int(rng.integers(len(self.names) - 1))
             tgt = self.names[j + (j >= i)]
-        delta, root, info = self.poses.draw(rng, self.poses_per_sample, self.contiguous)
         b = self.bank
+        if kind == "rest":  # the two rest meshes and rigs only (joint-head fits): no pose is drawn
+            return {"kind": kind, "source": src, "target": tgt,
+                    "source_rest": b.rest[src], "source_posed": None, "source_faces": b.faces[src],
+                    "source_weights": b.weights[src], "source_transforms": None,
+                    "target_rest": b.rest[tgt], "target_faces": b.faces[tgt], "target_weights": b.weights[tgt],
+                    "target_posed": None, "target_transforms": None, "pose": None}
+        delta, root, info = self.poses.draw(rng, self.poses_per_sample, self.contiguous)
         s_posed, s_g = b.pose(src, delta, root)
         out = {
             "kind": kind,

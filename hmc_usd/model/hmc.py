@@ -58,6 +58,13 @@ joints' rotations).  Two more settings (stage 3):
   worse one: validation 2.35 with level 0's joints everywhere, 2.05 with level 1's, 2.09 as
   trained (``benchmarks/val_settings.py --joints-from K``).
 
+Stage 4 (``configs/hmc_joint_fit.json``) fits the joint heads alone, on rest meshes only, to
+:func:`~hmc_usd.model.losses.joint_pair_loss`: FK translations are FK(target joints) −
+FK(source joints) with the same rotations, so what moves the target's parts is the
+*difference* of the two characters' joint errors, not either error.  On the stage-3 weights,
+rig joints for both characters take validation 2.09 → 1.02, for either one alone only to
+about 2.0; the pair fit takes it to 1.86 (2.55 → 1.97 on 96 further validation pairs).
+
 Stage 3 trains the skinning predictor and the joint head only.  The pose
 encoder and decoder stay frozen at stage 2, because training them too made the
 decoder drift: real-set rec. went 0.31 → 0.47.  Validation goes 2.52 → 2.09,

@@ -27,6 +27,9 @@ All vertex quantities are in the normalised frame (unit height).
     (cosine of the columns), KL(W_j ‖ Ḡ_j*).
 * :func:`edge_length_loss` — L_rig: mean |‖ṽ_a − ṽ_b‖ − ‖v̄_a − v̄_b‖| over mesh edges.
 * :func:`cycle_loss` — one direction of L_cyc: A → B → A at every level.
+* :func:`joint_position_loss`, :func:`joint_pair_loss` (our additions) — the joint regressor's
+  targets: each character's joint points against its rig's, and the difference of two
+  characters' errors, which is what FK translations see.
 """
 
 from __future__ import annotations
@@ -238,3 +241,20 @@ def joint_position_loss(predicted: torch.Tensor, joints: torch.Tensor) -> torch.
     if predicted.shape != joints.shape:
         raise ValueError(f"joint points {tuple(predicted.shape)} vs rig joints {tuple(joints.shape)}")
     return (predicted - joints).norm(dim=-1).mean()
+
+
+def joint_pair_loss(predicted_s: torch.Tensor, joints_s: torch.Tensor,
+                    predicted_t: torch.Tensor, joints_t: torch.Tensor) -> torch.Tensor:
+    """Mean distance between two characters' joint-point errors, ``‖(q̂_T − q_T) − (q̂_S − q_S)‖``.
+
+    predicted_*, joints_* : (S, J, 3), normalised units (unit height); the two characters of a
+    pair.  Our addition: FK translations are FK(target joints) − FK(source joints) with the same
+    rotations (hmc.py), so an error both characters share cancels and only their difference
+    moves the target's parts.  Measured on the shipped weights' validation pairs: rig joints
+    for both characters take PMD 2.09 → 1.02, for either one alone only to 2.0, and fitting
+    the joint heads to :func:`joint_position_loss` lowered the joint error while PMD rose.
+    """
+    if not (predicted_s.shape == joints_s.shape == predicted_t.shape == joints_t.shape):
+        raise ValueError(f"joint points {tuple(predicted_s.shape)}, {tuple(predicted_t.shape)} vs rig joints "
+                         f"{tuple(joints_s.shape)}, {tuple(joints_t.shape)}")
+    return ((predicted_t - joints_t) - (predicted_s - joints_s)).norm(dim=-1).mean()

@@ -13,7 +13,9 @@ A training step draws ``batch`` samples (each a character pair sharing
 ``poses_per_sample`` poses) and accumulates their gradients; characters have
 different vertex counts, so each sample is its own graph (the pair's rest
 encodings are computed once for all its poses).  Paired and self samples use
-:func:`hmc_usd.model.losses.hmc_loss`; unpaired samples use the cycle loss.
+:func:`hmc_usd.model.losses.hmc_loss`; unpaired samples use the cycle loss; rest
+samples (two characters, no poses) only the joint terms (``joint_ce``, ``joint_l2``,
+``joint_pair``), which makes a joint-head fit about as cheap as the rest encodings.
 The validation PMD is the mean over target vertices of ‖pred − GT‖₂ at the
 working level, in unit-height units, on a fixed set of validation samples.
 """
@@ -32,7 +34,8 @@ import torch
 
 from .checkpoint import read_checkpoint, save_checkpoint
 from .hmc import HMC, HMCConfig, config_from_dict, weightless_fields
-from .losses import LossWeights, cycle_loss, edge_length_loss, hmc_loss, joint_position_loss, skinning_joint_ce
+from .losses import (LossWeights, cycle_loss, edge_length_loss, hmc_loss, joint_pair_loss, joint_position_loss,
+                     skinning_joint_ce)
 
 
 @dataclass
@@ -52,8 +55,9 @@ class TrainConfig:
     cycle_weight: float = 0.5
     joint_ce: float = 0.0  # weight of losses.skinning_joint_ce (part j <-> rig joint j); 0 = paper losses only
     joint_l2: float = 0.0  # weight of losses.joint_position_loss (needs model.joint_regressor and the shared rig)
+    joint_pair: float = 0.0  # weight of losses.joint_pair_loss on the two characters of each sample (same needs)
     freeze: tuple = ()  # sub-networks kept as initialised, e.g. ("enc", "dec") = pose encoder and decoder
-    kinds: tuple = ("paired", "self", "unpaired")
+    kinds: tuple = ("paired", "self", "unpaired")  # data.dataset.KINDS; "rest" samples train the joint terms only
     kind_weights: tuple = (0.7, 0.15, 0.15)
     character_kinds: tuple = ("human", "stylized")
     val_every: int = 250
@@ -118,24 +122,33 @@ def sample_loss(model: HMC, bank, sample: dict, progress: float, cfg: TrainConfi
     src = model.encode(s_levels)
     tgt = src if sample["target"] == sample["source"] else model.encode(t_levels)
     pose = sample["source_posed"]
-    if sample["target_posed"] is not None:
-        out = model.retarget(src, pose, tgt)
+    if sample["kind"] == "rest" or sample["target_posed"] is not None:
         js = _joints_per_level(s_levels, sample["source_weights"])
         jt = _joints_per_level(t_levels, sample["target_weights"])
-        loss, terms = hmc_loss(model, out, src, tgt, sample["target_posed"], progress, lw,
-                               joints_source=js, joints_target=jt)
-        terms = {k: float(v) for k, v in terms.items()}
+        if sample["kind"] == "rest":  # rest meshes only: the joint terms alone
+            loss, terms = torch.zeros(()), {}
+        else:
+            out = model.retarget(src, pose, tgt)
+            loss, terms = hmc_loss(model, out, src, tgt, sample["target_posed"], progress, lw,
+                                   joints_source=js, joints_target=jt)
+            terms = {k: float(v) for k, v in terms.items()}
         if cfg.joint_ce > 0:
             ce = sum(skinning_joint_ce(w, j) for enc, joints in ((src, js), (tgt, jt))
                      for w, j in zip(enc.weights, joints) if w is not None)
             loss = loss + cfg.joint_ce * ce
             terms["joint_ce"] = float(ce.detach())
+        count = len(model.config.part_parents)
         if cfg.joint_l2 > 0:
-            count = len(model.config.part_parents)
             jl = sum(joint_position_loss(q, _rig_joints(bank, sample[role], count))
                      for role, enc in (("source", src), ("target", tgt)) for q in enc.joints if q is not None)
             loss = loss + cfg.joint_l2 * jl
             terms["joint_l2"] = float(jl.detach())
+        if cfg.joint_pair > 0 and sample["target"] != sample["source"]:
+            rig_s, rig_t = _rig_joints(bank, sample["source"], count), _rig_joints(bank, sample["target"], count)
+            jp = sum(joint_pair_loss(qs, rig_s, qt, rig_t)
+                     for qs, qt in zip(src.joints, tgt.joints) if qs is not None)
+            loss = loss + cfg.joint_pair * jp
+            terms["joint_pair"] = float(jp.detach())
         terms["total"] = float(loss.detach())
         return loss, terms
     # Unpaired: S -> T -> S must give the source poses back (paper eq. 10, one direction).
@@ -211,7 +224,7 @@ def _truncate_logs(out_dir: Path, step: int) -> None:
 
 
 LOG_FIELDS = ["step", "seconds", "lr", "total", "vert0", "vert1", "trans0", "trans1", "rig0", "rig1", "skin",
-              "joint_ce", "joint_l2", "cycle", "rig_unpaired"]
+              "joint_ce", "joint_l2", "joint_pair", "cycle", "rig_unpaired"]
 
 
 #: Settings that add zero-initialised modules (``--init`` from a checkpoint without them starts them fresh).
@@ -308,12 +321,15 @@ def _train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_se
         val_set = val_set or []
 
     model = HMC(HMCConfig.from_dict(cfg.model))
-    if cfg.joint_l2 > 0 and not model.config.joint_regressor:
-        raise ValueError("joint_l2 > 0 needs model.joint_regressor (and part_parents)")
-    if (cfg.joint_ce > 0 or cfg.joint_l2 > 0) and not getattr(dataset, "shared_rig", True):
+    for name in ("joint_l2", "joint_pair"):
+        if getattr(cfg, name) > 0 and not model.config.joint_regressor:
+            raise ValueError(f"{name} > 0 needs model.joint_regressor (and part_parents)")
+    if (cfg.joint_ce > 0 or cfg.joint_l2 > 0 or cfg.joint_pair > 0) and not getattr(dataset, "shared_rig", True):
         # part j <-> joint j only holds for the training rig; a studio rig's joint order would scramble it
-        raise ValueError("joint_ce / joint_l2 need the training rig's joints; this dataset has its own rigs "
-                         "(set both to 0)")
+        raise ValueError("joint_ce / joint_l2 / joint_pair need the training rig's joints; this dataset has its "
+                         "own rigs (set them to 0)")
+    if "rest" in cfg.kinds and not (cfg.joint_ce > 0 or cfg.joint_l2 > 0 or cfg.joint_pair > 0):
+        raise ValueError("'rest' samples train only the joint terms: set joint_l2, joint_pair or joint_ce above 0")
     if init is not None and not (resume and (out_dir / "last.pt").is_file()):
         payload = read_checkpoint(init)
         _load_init(model, payload, init)
