@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 TORCH_PIN ?= torch==2.13.0
 DEMO_OUT ?= out/demo
 
-.PHONY: env blender-env demo test test-fast bench eval data testsets train ablations finetune-real clean
+.PHONY: env blender-env demo test test-fast bench eval data testsets train ablations single-level finetune-real clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -55,7 +55,7 @@ data: env
 testsets: data
 	$(BIN)/hmc-usd data export-testset -o .cache/testsets
 
-# Trains the default model in four stages (about 60 + 30 + 20 + 30 min on 2 CPU cores): stage 1 with
+# Trains the default model in four stages (about 60 + 30 + 20 + 25 min on 2 CPU cores): stage 1 with
 # the decoders' own translations, stage 2 fine-tunes its best checkpoint with FK translations and
 # hip-height root travel, stage 3 adds the joint regressor and sharpened source rotations, stage 4
 # fits the joint heads alone to the pair term on rest meshes (configs/README.md).  Each stage
@@ -71,7 +71,8 @@ train: data
 # The paper's ablations under stages 2-3 of the shipped recipe (session 4, two at a time on 2 cores:
 # w/o ref and w/o var about 50 min each, w/o HR 18, w/o HR at K = 2 24): each starts from
 # runs/hmc_default/best.pt (make train's stage 1) with its switch off and is compared with
-# runs/hmc_fk / runs/hmc_joints (BENCHMARKS.md ## Training).
+# runs/hmc_fk / runs/hmc_joints (BENCHMARKS.md ## Training).  w/o HR also gets stage 4 (10 min),
+# compared with runs/hmc_joint_fit.
 ABLATIONS = wo_hr wo_ref wo_var wo_hr_k2
 ablations: data
 	@test -f runs/hmc_default/best.pt || { echo "make ablations: runs/hmc_default/best.pt is missing (run make train's stage 1 first)" >&2; exit 2; }
@@ -81,6 +82,16 @@ ablations: data
 		$(BIN)/hmc-usd train --config configs/ablation_$${a}_joints.json --out runs/ablation_$${a}_joints \
 			--init runs/ablation_$${a}_fk/best.pt --resume || exit 1; \
 	done
+	$(BIN)/hmc-usd train --config configs/ablation_wo_hr_joint_fit.json --out runs/ablation_wo_hr_joint_fit \
+		--init runs/ablation_wo_hr_joints/best.pt --resume
+
+# The single-level model (K = 0, the SfPT setting) through the same four stages (stage 1 about as long
+# as make train's, then about 20 + 13 + 14 min), the reference for the hierarchy's gain (BENCHMARKS.md ## Training).
+single-level: data
+	$(BIN)/hmc-usd train --config configs/single_level.json --out runs/single_level --resume
+	$(BIN)/hmc-usd train --config configs/single_level_fk.json --out runs/single_level_fk --init runs/single_level/best.pt --resume
+	$(BIN)/hmc-usd train --config configs/single_level_joints.json --out runs/single_level_joints --init runs/single_level_fk/best.pt --resume
+	$(BIN)/hmc-usd train --config configs/single_level_joint_fit.json --out runs/single_level_joint_fit --init runs/single_level_joints/best.pt --resume
 
 # Fine-tuning the shipped weights on the real characters (BENCHMARKS.md "Fine-tuning on your own
 # characters"): on all three, and on all but CesiumMan (a character the run never saw), each on the

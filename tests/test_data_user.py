@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -225,6 +227,10 @@ def test_mix_base_without_the_base_data_is_a_one_line_error(tmp_path, monkeypatc
     code = main(["train", "--out", str(tmp_path / "run"), "--mix-base", "0.5", "-q"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "needs --data" in err[0]
+    fit = Path(__file__).resolve().parents[1] / "configs" / "hmc_joint_fit.json"  # 'rest' samples: training rig only
+    code = main(["train", "--config", str(fit), "--out", str(tmp_path / "run"), "--data", str(lib), "-q"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "'rest' samples" in err[0] and "hmc_joint_fit.json" in err[0]
 
 
 def test_joint_map_pairs_rigs_that_name_the_same_skeleton_differently(tmp_path, capsys):

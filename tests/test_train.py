@@ -308,6 +308,29 @@ def test_rest_samples_fit_the_joint_heads_to_the_pair_term(tmp_path):
           init=tmp_path / "a" / "last.pt")
     after = pair_error(tmp_path / "b" / "last.pt")
     assert after < 0.5 * before, (before, after)
+    # Only the difference of the two errors trains: with both rigs' joints moved by one offset along the
+    # tubes, the pair fit places the joint points where it did; an absolute fit (joint_l2) follows the rigs.
+    def joint_height(path):
+        model, _ = load_model(path)
+        with torch.no_grad():
+            return float(np.mean([model.encode(data.bank.levels[n]).joints[0][..., 1].mean() for n in ("thin", "wide")]))
+
+    cfg_l2 = dict(cfg, joint_pair=0.0, joint_l2=1.0)
+    for name in ("thin", "wide"):
+        data.bank.rigs[name].bind_world[:, 1, 3] += 0.2
+    for run, c in (("b2", cfg), ("c2", cfg_l2)):
+        train(TrainConfig(model=model_cfg, **c), tmp_path / run, dataset=data, val_set=val, progress=False,
+              init=tmp_path / "a" / "last.pt")
+    for name in ("thin", "wide"):
+        data.bank.rigs[name].bind_world[:, 1, 3] -= 0.2
+    train(TrainConfig(model=model_cfg, **cfg_l2), tmp_path / "c", dataset=data, val_set=val, progress=False,
+          init=tmp_path / "a" / "last.pt")
+    pair_shift = joint_height(tmp_path / "b2" / "last.pt") - joint_height(tmp_path / "b" / "last.pt")
+    l2_shift = joint_height(tmp_path / "c2" / "last.pt") - joint_height(tmp_path / "c" / "last.pt")
+    assert abs(pair_shift) < 0.03 and l2_shift > 0.1, (pair_shift, l2_shift)
+    with pytest.raises(ValueError, match="none of the joint terms reaches a trained sub-network"):
+        train(TrainConfig(model=model_cfg, **dict(cfg, freeze=("skin", "joint_head"))),
+              tmp_path / "d", dataset=data, val_set=val, progress=False, init=tmp_path / "a" / "last.pt")
     with pytest.raises(ValueError, match="'rest' samples train only the joint terms"):
         train(TrainConfig(model=model_cfg, steps=1, kinds=("rest",)), tmp_path / "c", dataset=data, val_set=val,
               progress=False)

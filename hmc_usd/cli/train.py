@@ -65,6 +65,10 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
     if data_dir is not None:
         from ..data.user_data import UserSamples
 
+        if "rest" in cfg.kinds:
+            raise BadInputError(f"{config_path}: 'rest' samples fit the joint heads to the training rig's joints; "
+                                "they do not apply to --data (use configs/fine_tune_user.json)")
+
         joint_map = _read_joint_map(joint_map_path) if joint_map_path else None
         try:
             dataset = UserSamples(data_dir, target_vertices=cfg.working_vertices, seed=cfg.seed,
@@ -86,6 +90,7 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
         # the parts (and the part tree the FK translations use).
         cfg.joint_ce = 0.0
         cfg.joint_l2 = 0.0
+        cfg.joint_pair = 0.0
         _record_user_data(out_dir, data_dir, user, mix_base, resume, joint_map_path)
     summary = train(cfg, out_dir, resume=resume, progress=not quiet, init=init_path, dataset=dataset, val_set=val)
     click.echo(json.dumps(summary))

@@ -64,7 +64,7 @@ class HMCMethod(Method):
         (after welding seams; flat midpoint rounds, surface unchanged) so a low-poly
         character reaches about the vertex density the model was trained on.  On the
         real set (RiggedFigure: 370 vertices, 130 after welding) the shipped model's
-        ret. PMD is 1.37 with it and 2.38 without; rec. of RiggedFigure 0.16 vs 0.34,
+        ret. PMD is 1.33 with it and 2.42 without; rec. of RiggedFigure 0.16 vs 0.34,
         while RiggedSimple's rec. is slightly worse with it (0.40 vs 0.39).  Meshes of
         700–2,500 vertices are used as they are.
     """

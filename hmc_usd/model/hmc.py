@@ -54,9 +54,10 @@ joints' rotations).  Two more settings (stage 3):
 
 * ``joint_source="coarsest"`` (weightless) — every level's FK runs through the coarsest
   level's joint points instead of its own (part j is rig joint j at every level, and the
-  levels share coordinates).  On the shipped weights the fine level's own estimate is the
+  levels share coordinates).  On the stage-3 weights the fine level's own estimate was the
   worse one: validation 2.35 with level 0's joints everywhere, 2.05 with level 1's, 2.09 as
-  trained (``benchmarks/val_settings.py --joints-from K``).
+  trained (``benchmarks/val_settings.py --joints-from K``).  After stage 4 it no longer helps
+  (test ret. 1.75 / 2.27 against 1.71 / 2.18 on human / stylized, BENCHMARKS.md Quality).
 
 Stage 4 (``configs/hmc_joint_fit.json``) fits the joint heads alone, on rest meshes only, to
 :func:`~hmc_usd.model.losses.joint_pair_loss`: FK translations are FK(target joints) −

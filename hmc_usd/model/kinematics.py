@@ -65,8 +65,8 @@ def joint_points(rest: torch.Tensor, weights: torch.Tensor, level: GraphLevel, p
         ov = w[:, :, child] * w[:, :, par]  # (N, S, C)
         if logits is not None:
             g = logits[:, child]
-            # stable per character; the shipped heads give |g| < 7 on the validation characters,
-            # so exp(g − max) stays far from float32 underflow
+            # stable per character; the shipped heads give |g| < 13 on the validation characters,
+            # so exp(g − max) ≥ e^-26 stays far from float32 underflow
             g = g - level.broadcast(level.segment_max(g[None]))[0]
             ov = ov * torch.exp(g)[:, None, :]
         mid = 0.5 * (cent[:, child] + cent[:, par])

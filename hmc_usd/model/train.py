@@ -122,10 +122,12 @@ def sample_loss(model: HMC, bank, sample: dict, progress: float, cfg: TrainConfi
     src = model.encode(s_levels)
     tgt = src if sample["target"] == sample["source"] else model.encode(t_levels)
     pose = sample["source_posed"]
-    if sample["kind"] == "rest" or sample["target_posed"] is not None:
-        js = _joints_per_level(s_levels, sample["source_weights"])
-        jt = _joints_per_level(t_levels, sample["target_weights"])
-        if sample["kind"] == "rest":  # rest meshes only: the joint terms alone
+    rest = sample["kind"] == "rest"  # rest meshes only: the joint terms alone
+    if rest or sample["target_posed"] is not None:
+        if not rest or cfg.joint_ce > 0:
+            js = _joints_per_level(s_levels, sample["source_weights"])
+            jt = _joints_per_level(t_levels, sample["target_weights"])
+        if rest:
             loss, terms = torch.zeros(()), {}
         else:
             out = model.retarget(src, pose, tgt)
@@ -149,6 +151,9 @@ def sample_loss(model: HMC, bank, sample: dict, progress: float, cfg: TrainConfi
                      for qs, qt in zip(src.joints, tgt.joints) if qs is not None)
             loss = loss + cfg.joint_pair * jp
             terms["joint_pair"] = float(jp.detach())
+        if rest and not loss.requires_grad:
+            raise ValueError("'rest' samples: none of the joint terms reaches a trained sub-network "
+                             "(joint_l2 / joint_pair train joint_head, joint_ce trains skin; check freeze)")
         terms["total"] = float(loss.detach())
         return loss, terms
     # Unpaired: S -> T -> S must give the source poses back (paper eq. 10, one direction).
