@@ -133,6 +133,7 @@ def main() -> int:
         rows = [f"| {m} | " + " | ".join(f"{100 * table[m][c]['pmd']:.2f}" if c in table[m] else "" for c in cols) + " |"
                 for m in ("hmc", "nn-transfer", "rest-pose") if m in table]
         quality = ("\n## Test PMD (×10⁻², lower is better; from `" + str(args.eval) + "`, see BENCHMARKS.md)\n\n"
+                   "Human and stylized: 12 ret. cases per set, each also scored as rec. and cyc.; real: 2 ret., 3 rec., 3 cyc.\n\n"
                    "| method | " + " | ".join(c.replace("/", " ") + "." for c in cols) + " |\n"
                    "|---|" + "---:|" * len(cols) + "\n" + "\n".join(rows) + "\n")
     val_lines = "\n".join(f"| {r['step']} | {float(r['seconds']) / 60:.0f} | {100 * float(r['val_pmd']):.3f} |"
