@@ -253,29 +253,46 @@ class JointBank(ToyBank):
         return self.rigs[name]
 
 
+JOINT_MODEL = dict(TINY, translation="fk", part_parents=[-1, 0], joint_regressor=True)
+
+
+def _joint_points(path, bank) -> dict:
+    """{character: its joint points per level} of a checkpoint on the toy bank."""
+    model, _ = load_model(path)
+    with torch.no_grad():
+        return {n: model.encode(bank.levels[n]).joints for n in ("thin", "wide")}
+
+
+def _fit_joint_heads(data, val, tmp_path, **terms):
+    """One lr-0 step (the log row and the untrained heads, run ``a``), then 60 steps of the joint heads
+    alone from it (run ``b``); returns (first log row, fit) with ``fit(run, **changes)`` for more runs."""
+    cfg = dict(steps=1, batch=2, val_every=1, checkpoint_every=1, warmup=1, lr=0.0, **terms)
+    train(TrainConfig(model=JOINT_MODEL, **cfg), tmp_path / "a", dataset=data, val_set=val, progress=False)
+    cfg.update(steps=60, lr=3e-2, val_every=60, checkpoint_every=60, freeze=("skin", "enc", "dec"))
+
+    def fit(run, **changes):
+        train(TrainConfig(model=JOINT_MODEL, **{**cfg, **changes}), tmp_path / run, dataset=data, val_set=val,
+              progress=False, init=tmp_path / "a" / "last.pt")
+        return tmp_path / run / "last.pt"
+
+    fit("b")
+    return _rows(tmp_path / "a" / "log.csv")[0], fit
+
+
 def test_joint_l2_trains_the_joint_regressor_towards_the_rig_joints(tmp_path):
     from hmc_usd.model.train import _rig_joints
 
     data = ToySamples(kinds=("paired",))
     data.bank = JointBank()
     val = [data.sample(np.random.default_rng(9), "paired")]
-    model_cfg = dict(TINY, translation="fk", part_parents=[-1, 0], joint_regressor=True)
 
     def joint_error(path):
-        model, _ = load_model(path)
-        with torch.no_grad():
-            return float(np.mean([(model.encode(data.bank.levels[n]).joints[0] - _rig_joints(data.bank, n, 2))
-                                  .norm(dim=-1).mean() for n in ("thin", "wide")]))
+        q = _joint_points(path, data.bank)
+        return float(np.mean([(q[n][0] - _rig_joints(data.bank, n, 2)).norm(dim=-1).mean() for n in q]))
 
-    cfg = dict(steps=1, batch=2, val_every=1, checkpoint_every=1, warmup=1, joint_l2=1.0, lr=0.0)
-    train(TrainConfig(model=model_cfg, **cfg), tmp_path / "a", dataset=data, val_set=val, progress=False)
-    rows = _rows(tmp_path / "a" / "log.csv")
-    assert float(rows[0]["joint_l2"]) > 0
-    before = joint_error(tmp_path / "a" / "last.pt")
-    cfg.update(steps=60, lr=3e-2, val_every=60, checkpoint_every=60, freeze=("skin", "enc", "dec"))
-    train(TrainConfig(model=model_cfg, **cfg), tmp_path / "b", dataset=data, val_set=val, progress=False,
-          init=tmp_path / "a" / "last.pt")
-    after = joint_error(tmp_path / "b" / "last.pt")
+    row, _ = _fit_joint_heads(data, val, tmp_path, joint_l2=1.0)
+    assert float(row["joint_l2"]) > 0
+    before, after = joint_error(tmp_path / "a" / "last.pt"), joint_error(tmp_path / "b" / "last.pt")
     assert after < 0.5 * before, (before, after)
 
 
@@ -289,50 +306,34 @@ def test_rest_samples_fit_the_joint_heads_to_the_pair_term(tmp_path):
     data.bank = JointBank()
     data.bank.rigs["wide"] = _Rigged(np.array([[0.0, 0.05, 0.0], [0.0, 0.05, 0.0]]))  # errors that differ
     val = [ToySamples(kinds=("paired",)).sample(np.random.default_rng(9), "paired")]
-    model_cfg = dict(TINY, translation="fk", part_parents=[-1, 0], joint_regressor=True)
 
     def pair_error(path):
-        model, _ = load_model(path)
-        with torch.no_grad():
-            q = {n: model.encode(data.bank.levels[n]).joints for n in ("thin", "wide")}
-            return sum(float(joint_pair_loss(a, _rig_joints(data.bank, "thin", 2), b, _rig_joints(data.bank, "wide", 2)))
-                       for a, b in zip(q["thin"], q["wide"]))
+        q = _joint_points(path, data.bank)
+        return sum(float(joint_pair_loss(a, _rig_joints(data.bank, "thin", 2), b, _rig_joints(data.bank, "wide", 2)))
+                   for a, b in zip(q["thin"], q["wide"]))
 
-    cfg = dict(steps=1, batch=2, val_every=1, checkpoint_every=1, warmup=1, joint_pair=1.0, lr=0.0)
-    train(TrainConfig(model=model_cfg, **cfg), tmp_path / "a", dataset=data, val_set=val, progress=False)
-    row = _rows(tmp_path / "a" / "log.csv")[0]
+    def joint_height(path):
+        return float(np.mean([q[0][..., 1].mean() for q in _joint_points(path, data.bank).values()]))
+
+    row, fit = _fit_joint_heads(data, val, tmp_path, joint_pair=1.0)
     assert float(row["joint_pair"]) > 0 and row["vert0"] == "" and row["joint_l2"] == ""
-    before = pair_error(tmp_path / "a" / "last.pt")
-    cfg.update(steps=60, lr=3e-2, val_every=60, checkpoint_every=60, freeze=("skin", "enc", "dec"))
-    train(TrainConfig(model=model_cfg, **cfg), tmp_path / "b", dataset=data, val_set=val, progress=False,
-          init=tmp_path / "a" / "last.pt")
-    after = pair_error(tmp_path / "b" / "last.pt")
+    before, after = pair_error(tmp_path / "a" / "last.pt"), pair_error(tmp_path / "b" / "last.pt")
     assert after < 0.5 * before, (before, after)
     # Only the difference of the two errors trains: with both rigs' joints moved by one offset along the
     # tubes, the pair fit places the joint points where it did; an absolute fit (joint_l2) follows the rigs.
-    def joint_height(path):
-        model, _ = load_model(path)
-        with torch.no_grad():
-            return float(np.mean([model.encode(data.bank.levels[n]).joints[0][..., 1].mean() for n in ("thin", "wide")]))
-
-    cfg_l2 = dict(cfg, joint_pair=0.0, joint_l2=1.0)
+    l2 = dict(joint_pair=0.0, joint_l2=1.0)
     for name in ("thin", "wide"):
         data.bank.rigs[name].bind_world[:, 1, 3] += 0.2
-    for run, c in (("b2", cfg), ("c2", cfg_l2)):
-        train(TrainConfig(model=model_cfg, **c), tmp_path / run, dataset=data, val_set=val, progress=False,
-              init=tmp_path / "a" / "last.pt")
+    moved_pair, moved_l2 = fit("b2"), fit("c2", **l2)
     for name in ("thin", "wide"):
         data.bank.rigs[name].bind_world[:, 1, 3] -= 0.2
-    train(TrainConfig(model=model_cfg, **cfg_l2), tmp_path / "c", dataset=data, val_set=val, progress=False,
-          init=tmp_path / "a" / "last.pt")
-    pair_shift = joint_height(tmp_path / "b2" / "last.pt") - joint_height(tmp_path / "b" / "last.pt")
-    l2_shift = joint_height(tmp_path / "c2" / "last.pt") - joint_height(tmp_path / "c" / "last.pt")
+    pair_shift = joint_height(moved_pair) - joint_height(tmp_path / "b" / "last.pt")
+    l2_shift = joint_height(moved_l2) - joint_height(fit("c", **l2))
     assert abs(pair_shift) < 0.03 and l2_shift > 0.1, (pair_shift, l2_shift)
     with pytest.raises(ValueError, match="none of the joint terms reaches a trained sub-network"):
-        train(TrainConfig(model=model_cfg, **dict(cfg, freeze=("skin", "joint_head"))),
-              tmp_path / "d", dataset=data, val_set=val, progress=False, init=tmp_path / "a" / "last.pt")
+        fit("d", freeze=("skin", "joint_head"))
     with pytest.raises(ValueError, match="'rest' samples train only the joint terms"):
-        train(TrainConfig(model=model_cfg, steps=1, kinds=("rest",)), tmp_path / "c", dataset=data, val_set=val,
+        train(TrainConfig(model=JOINT_MODEL, steps=1, kinds=("rest",)), tmp_path / "c", dataset=data, val_set=val,
               progress=False)
 
 

@@ -347,30 +347,27 @@ class RetargetSamples(SampleBatches, torch.utils.data.IterableDataset):
             j = int(rng.integers(len(self.names) - 1))
             tgt = self.names[j + (j >= i)]
         b = self.bank
-        if kind == "rest":  # the two rest meshes and rigs only (joint-head fits): no pose is drawn
-            return {"kind": kind, "source": src, "target": tgt,
-                    "source_rest": b.rest[src], "source_posed": None, "source_faces": b.faces[src],
-                    "source_weights": b.weights[src], "source_transforms": None,
-                    "target_rest": b.rest[tgt], "target_faces": b.faces[tgt], "target_weights": b.weights[tgt],
-                    "target_posed": None, "target_transforms": None, "pose": None}
-        delta, root, info = self.poses.draw(rng, self.poses_per_sample, self.contiguous)
-        s_posed, s_g = b.pose(src, delta, root)
         out = {
             "kind": kind,
             "source": src,
             "target": tgt,
             "source_rest": b.rest[src],
-            "source_posed": s_posed,
+            "source_posed": None,
             "source_faces": b.faces[src],
             "source_weights": b.weights[src],
-            "source_transforms": s_g,
+            "source_transforms": None,
             "target_rest": b.rest[tgt],
             "target_faces": b.faces[tgt],
             "target_weights": b.weights[tgt],
             "target_posed": None,
             "target_transforms": None,
-            "pose": info,
+            "pose": None,
         }
+        if kind == "rest":  # the two rest meshes and rigs only (joint-head fits): no pose is drawn
+            return out
+        delta, root, out["pose"] = self.poses.draw(rng, self.poses_per_sample, self.contiguous)
+        s_posed, s_g = b.pose(src, delta, root)
+        out["source_posed"], out["source_transforms"] = s_posed, s_g
         if kind == "self":
             out["target_posed"], out["target_transforms"] = s_posed, s_g
         elif kind == "paired":

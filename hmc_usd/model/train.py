@@ -329,11 +329,12 @@ def _train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_se
     for name in ("joint_l2", "joint_pair"):
         if getattr(cfg, name) > 0 and not model.config.joint_regressor:
             raise ValueError(f"{name} > 0 needs model.joint_regressor (and part_parents)")
-    if (cfg.joint_ce > 0 or cfg.joint_l2 > 0 or cfg.joint_pair > 0) and not getattr(dataset, "shared_rig", True):
+    joint_terms = cfg.joint_ce > 0 or cfg.joint_l2 > 0 or cfg.joint_pair > 0
+    if joint_terms and not getattr(dataset, "shared_rig", True):
         # part j <-> joint j only holds for the training rig; a studio rig's joint order would scramble it
         raise ValueError("joint_ce / joint_l2 / joint_pair need the training rig's joints; this dataset has its "
                          "own rigs (set them to 0)")
-    if "rest" in cfg.kinds and not (cfg.joint_ce > 0 or cfg.joint_l2 > 0 or cfg.joint_pair > 0):
+    if "rest" in cfg.kinds and not joint_terms:
         raise ValueError("'rest' samples train only the joint terms: set joint_l2, joint_pair or joint_ce above 0")
     if init is not None and not (resume and (out_dir / "last.pt").is_file()):
         payload = read_checkpoint(init)
