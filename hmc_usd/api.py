@@ -188,7 +188,7 @@ def retarget(
         input_path = layer.realPath or None
     if isinstance(frames, str):
         frames = parse_frames(frames)
-    src = read_source(stage, source=source, frames=frames)
+    src = read_source(stage, source=source, frames=frames, exclude=target)
     tgt = read_target(stage, target)
     if rig:
         from .usd.write import check_rig_target

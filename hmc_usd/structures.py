@@ -36,6 +36,11 @@ class MeshRange:
     local_to_canonical : (4, 4) float64
         Maps the mesh's authored (local) points to the canonical frame at the
         rest time; the writer applies its inverse to put results back.
+    skel_bound : bool
+        Target meshes only: the input skins this mesh with UsdSkel (joint
+        influences or blend shapes).  Its rest vertices are then the bind pose
+        and ``local_to_canonical`` is the mesh's own transform, the one that
+        holds once the writer switches that skinning off.
     """
 
     prim_path: str
@@ -44,6 +49,7 @@ class MeshRange:
     face_start: int = 0
     face_count: int = 0
     local_to_canonical: np.ndarray = field(default_factory=lambda: np.eye(4))
+    skel_bound: bool = False
 
 
 @dataclass(frozen=True)

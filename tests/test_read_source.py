@@ -250,6 +250,33 @@ def test_real_rest_equals_target_copy(shared_data):
         np.testing.assert_array_equal(src.faces, tgt.faces)
 
 
+def test_source_auto_pick_skips_an_animated_target(tmp_path):
+    """Two animated SkelRoots: ambiguous alone; with the other one excluded (the target),
+    the remaining one is the source."""
+    from pxr import Sdf
+
+    a = make_skinned_stage(tmp_path / "a.usda")
+    root = Sdf.Layer.CreateNew(str(tmp_path / "two.usda"))
+    lyr = Sdf.Layer.FindOrOpen(str(a))
+    root.subLayerPaths = [str(a)]
+    for key in ("startTimeCode", "endTimeCode", "timeCodesPerSecond"):
+        setattr(root, key, getattr(lyr, key))
+    # A second, identical character under another name (an internal reference of the first).
+    char = "/World/Parent/Char"
+    spec = Sdf.CreatePrimInLayer(root, "/World/Other")
+    spec.referenceList.Prepend(Sdf.Reference(str(a), char))
+    root.Save()
+    st = S.open_stage(tmp_path / "two.usda")
+    assert R.find_sources(st) == [char, "/World/Other"]
+    with pytest.raises(BadInputError, match="several animated sources"):
+        R.read_source(st)
+    assert R.read_source(st, exclude="/World/Other").prim_path == char
+    assert R.read_source(st, exclude="/World/Parent").prim_path == "/World/Other"  # above a source
+    assert R.read_source(st, exclude=char + "/Geom").prim_path == "/World/Other"  # inside a source
+    # The target as the only source is still read (the caller refuses target == source).
+    assert R.read_source(S.open_stage(a), exclude=char).prim_path == char
+
+
 # --------------------------------------------------------------------------- point caches
 
 

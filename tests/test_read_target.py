@@ -11,7 +11,7 @@ from hmc_usd.usd import stage as S
 from hmc_usd.usd.read_target import read_target
 
 from conftest import real_stages
-from usd_fixtures import make_bad_stage, make_target_stage, prism_mesh, rot_z
+from usd_fixtures import make_bad_stage, make_skinned_stage, make_target_stage, prism_mesh, rot_x, rot_z, translate
 
 
 def _tri_normals(v, f):
@@ -112,6 +112,35 @@ def test_z_up_centimetre_target(tmp_path):
     np.testing.assert_allclose(tgt.rest_vertices, np.stack([pts[:, 0], pts[:, 2], -pts[:, 1]], 1) * 0.01, atol=1e-9)
     # the winding stays outward after the proper rotation
     assert _signed_volume(tgt.rest_vertices, tgt.faces) > 0
+
+
+def test_skinned_target_reads_its_bind_pose(tmp_path):
+    """A mesh UsdSkel skins, passed as the target: the same bind pose the source reader
+    gives (geomBindTransform and the Skeleton's transform applied, the mesh's own ignored),
+    flagged ``skel_bound``, with the mesh's own transform kept for writing back."""
+    from pxr import UsdGeom
+
+    path = make_skinned_stage(
+        tmp_path / "rigged.usda",
+        root_xform=rot_x(0.3),
+        skel_xform=translate(0, 1, 0) @ np.diag([2.0, 2.0, 2.0, 1.0]),
+        mesh_xform=translate(5, 5, 5),
+        geom_bind=translate(0.1, 0.2, 0) @ rot_z(0.5),
+    )
+    st = S.open_stage(path)
+    src = R.read_source(st)
+    tgt = read_target(st, src.prim_path)
+    np.testing.assert_allclose(tgt.rest_vertices, src.rest_vertices, atol=1e-6)
+    np.testing.assert_array_equal(tgt.faces, src.faces)
+    (m,) = tgt.meshes
+    assert m.skel_bound
+    own = S.gf_to_np(UsdGeom.Xformable(st.GetPrimAtPath(m.prim_path)).ComputeLocalToWorldTransform(S.rest_time(st)))
+    np.testing.assert_allclose(m.local_to_canonical, S.canonical_matrix(st) @ own, atol=1e-12)
+    # The unrigged reading of the same points would differ (the test can fail).
+    assert np.abs(src.rest_vertices - (np.c_[R.points_at(UsdGeom.Mesh(st.GetPrimAtPath(m.prim_path)).GetPointsAttr(),
+                                                         S.rest_time(st)), np.ones(m.count)] @ m.local_to_canonical.T)[:, :3]).max() > 0.1
+    plain = read_target(S.open_stage(make_target_stage(tmp_path / "plain.usda")), "/World/Target")
+    assert not any(r.skel_bound for r in plain.meshes)
 
 
 def test_real_targets(shared_data):

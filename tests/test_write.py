@@ -518,3 +518,64 @@ def test_real_stage_rest_pose(shared_data, tmp_path):
                 assert np.abs(got - tgt.rest_vertices[m.start : m.start + m.count]).max() < 1e-5 * size, (key, t)
                 assert shot.GetPrimAtPath(m.prim_path).HasAPI("HmcPartSkinningAPI")
     assert info["rig_max_error"] < 1e-5 * size  # one part: the rig is exact
+
+
+@pytest.mark.real
+@pytest.mark.parametrize("name", ["RiggedFigure", "CesiumMan"])
+def test_rigged_target_is_read_in_bind_pose_and_unskinned(shared_data, tmp_path, name):
+    """A target that UsdSkel skins (and animates): read upright in its bind pose, written
+    so that its own skeleton never deforms our points a second time (points and rig shots).
+
+    Reference: the unrigged ``_target`` copy of the same character (its bind pose).
+    """
+    from hmc_usd.methods.rest_pose import RestPose
+    from hmc_usd.usd.read_source import read_source
+    from hmc_usd.usd.read_target import read_target
+    from hmc_usd.usd.stage import canonical_matrix
+
+    real = shared_data / "real"
+    source_name = "RiggedSimple"
+    root = Sdf.Layer.CreateNew(str(tmp_path / "shot_in.usda"))
+    root.subLayerPaths = [str(real / f"{name}.usda"), str(real / f"{source_name}.usda")]
+    ref = Sdf.Layer.FindOrOpen(str(real / f"{source_name}.usda"))
+    for key in ("startTimeCode", "endTimeCode", "timeCodesPerSecond", "framesPerSecond"):
+        setattr(root, key, getattr(ref, key))
+    root.defaultPrim = "World"
+    stage = Usd.Stage.Open(root)
+    ref_stage = Usd.Stage.Open(ref)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.GetStageUpAxis(ref_stage))
+    UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(ref_stage))
+    root.Save()
+    prim = f"/World/{name}"
+    tgt = read_target(stage, prim)
+    unrigged = read_target(Usd.Stage.Open(str(real / f"{name}_target.usda")), f"/World/{name}_Target")
+    size = float(np.ptp(unrigged.rest_vertices, axis=0).max())
+    assert np.abs(tgt.rest_vertices - unrigged.rest_vertices).max() < 1e-5 * size
+    assert all(m.skel_bound for m in tgt.meshes)
+    src = read_source(stage, f"/World/{source_name}")
+    pick = np.arange(0, min(len(src.times), 36), 5)  # inside the target's own animation too
+    times = src.times[pick]
+    out = RestPose().retarget(src.rest_vertices, src.faces, src.frames[pick], tgt.rest_vertices, tgt.faces)
+    info = write_result(
+        str(tmp_path / "out.usdc"), stage, tgt, out, times, source_prim=src.prim_path,
+        provenance={"method": "rest-pose"}, rig=True, shot_path=str(tmp_path / "shot.usda"),
+    )
+    u = canonical_matrix(stage)
+    # The input's own skinning does move this mesh away from its bind pose (the test can fail).
+    mesh0 = tgt.meshes[0]
+    moved = max(np.abs(skinned_canonical_at(stage, prim, float(t), u)[mesh0.prim_path]
+                       - tgt.rest_vertices[: mesh0.count]).max() for t in times)
+    assert moved > 1e-2 * size
+    for key in ("shot", "shot_rig"):
+        shot = Usd.Stage.Open(info[key])
+        assert validation_errors(shot) == [], key
+        for t in times:
+            skinned = skinned_canonical_at(shot, prim, float(t), u)
+            for m in tgt.meshes:
+                expect = tgt.rest_vertices[m.start : m.start + m.count]
+                if key == "shot":
+                    assert m.prim_path not in skinned  # UsdSkel no longer deforms it
+                    got = canonical_points(shot, m.prim_path, float(t), u)
+                else:
+                    got = skinned[m.prim_path]  # skinned by our rig only
+                assert np.abs(got - expect).max() < 1e-5 * size, (key, t, m.prim_path)

@@ -257,7 +257,13 @@ def find_sources(stage) -> list:
 # --------------------------------------------------------------------------- reading
 
 
-def read_source(stage, source: str | None = None, frames=None) -> SourceAnimation:
+def _related(a: str, b: str) -> bool:
+    """Whether prim paths ``a`` and ``b`` are equal or one is an ancestor of the other."""
+    a, b = a.rstrip("/") + "/", b.rstrip("/") + "/"
+    return a.startswith(b) or b.startswith(a)
+
+
+def read_source(stage, source: str | None = None, frames=None, exclude: str | None = None) -> SourceAnimation:
     """Read the animated source character.
 
     Parameters
@@ -268,6 +274,10 @@ def read_source(stage, source: str | None = None, frames=None) -> SourceAnimatio
         ``None`` → :func:`find_sources` must find exactly one.
     frames : str or (start, end, step), optional
         See :func:`hmc_usd.usd.stage.frame_times`.
+    exclude : str, optional
+        With ``source=None``: a prim path (the target) whose own animation is not a
+        candidate when others exist — sources at, inside or above it are skipped,
+        so an animated, rigged target next to one source needs no ``--source``.
 
     Returns
     -------
@@ -286,6 +296,10 @@ def read_source(stage, source: str | None = None, frames=None) -> SourceAnimatio
     label = stage_mod.stage_label(stage)
     if source is None:
         found = find_sources(stage)
+        if exclude is not None:
+            # Only to choose between candidates: a lone source that is the target
+            # is left to the caller's clearer "target is the source" refusal.
+            found = [p for p in found if not _related(p, str(exclude))] or found
         if not found:
             raise bad_input(
                 "no animated source found (need a SkelRoot with a bound SkelAnimation "

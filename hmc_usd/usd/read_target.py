@@ -8,6 +8,16 @@ matrix.  Each :class:`~hmc_usd.structures.MeshRange` keeps that combined
 mesh's own space with its inverse.  Meshes inside instances are read through
 instance proxies; the instanceable ancestors are listed in
 ``TargetCharacter.instance_roots`` (a writer has to un-instance them).
+
+**A rigged target** (our decision): a mesh that UsdSkel skins (a skinning
+target of a SkelRoot at or above it) is read in its *bind pose*, as a source
+is: authored points × ``primvars:skel:geomBindTransform`` × the Skeleton's
+local-to-world at the rest time × the canonical matrix.  Its raw points alone
+are in whatever space the geomBindTransform maps from (glTF conversions: Z-up,
+so the character would lie on its back).  Its ``MeshRange.skel_bound`` is set
+and its ``local_to_canonical`` is the mesh's own transform: the writer switches
+the input's skinning off on that mesh, after which that transform is what
+places the written points (otherwise UsdSkel would deform them a second time).
 """
 
 from __future__ import annotations
@@ -32,6 +42,34 @@ def _instance_roots(prim) -> list:
     return roots[::-1]
 
 
+def _skel_bindings(meshes) -> dict:
+    """UsdSkel skinning of the target's meshes: ``{mesh path: (skinning query, Skeleton prim)}``.
+
+    Only meshes that UsdSkel would deform (joint influences or blend shapes,
+    under a SkelRoot, bound to a Skeleton) are listed.
+    """
+    from pxr import Usd, UsdSkel
+
+    roots = {}
+    for m in meshes:
+        root = UsdSkel.Root.Find(m)
+        if root:
+            roots.setdefault(str(root.GetPrim().GetPath()), root)
+    out = {}
+    if not roots:
+        return out
+    cache = UsdSkel.Cache()
+    pred = Usd.TraverseInstanceProxies()
+    for root in roots.values():
+        cache.Populate(root, pred)
+        for binding in cache.ComputeSkelBindings(root, pred):
+            skel = binding.GetSkeleton().GetPrim()
+            for skin_q in binding.GetSkinningTargets():
+                if skin_q.HasJointInfluences() or skin_q.HasBlendShapes():
+                    out[str(skin_q.GetPrim().GetPath())] = (skin_q, skel)
+    return out
+
+
 def read_target(stage, target: str) -> TargetCharacter:
     """Read and merge every Mesh at or under ``target``.
 
@@ -44,9 +82,10 @@ def read_target(stage, target: str) -> TargetCharacter:
     Returns
     -------
     TargetCharacter
-        ``rest_vertices`` (V, 3) float64 canonical frame, ``faces`` (F, 3)
-        int64 fan-triangulated and right-handed, one MeshRange per mesh in
-        traversal order, ``instance_roots`` sorted by traversal order.
+        ``rest_vertices`` (V, 3) float64 canonical frame (bind pose for meshes
+        UsdSkel skins), ``faces`` (F, 3) int64 fan-triangulated and
+        right-handed, one MeshRange per mesh in traversal order,
+        ``instance_roots`` sorted by traversal order.
 
     Raises
     ------
@@ -67,6 +106,7 @@ def read_target(stage, target: str) -> TargetCharacter:
     canon = stage_mod.canonical_matrix(stage)
     t_rest = stage_mod.rest_time(stage)
     xf_cache = UsdGeom.XformCache(t_rest)
+    skinned = _skel_bindings(meshes)
 
     ranges, rest_chunks, face_chunks, roots = [], [], [], []
     start = fstart = 0
@@ -75,9 +115,15 @@ def read_target(stage, target: str) -> TargetCharacter:
         mesh = UsdGeom.Mesh(m)
         local, faces = rest_mesh(mesh, t_rest, label)
         local_to_c = canon @ stage_mod.gf_to_np(xf_cache.GetLocalToWorldTransform(m))
-        world = local @ local_to_c[:3, :3].T + local_to_c[:3, 3]
+        rest_to_c = local_to_c
+        if mp in skinned:
+            skin_q, skel = skinned[mp]
+            if skin_q.HasJointInfluences():
+                geom_bind = stage_mod.gf_to_np(skin_q.GetGeomBindTransform(t_rest))
+                rest_to_c = canon @ stage_mod.gf_to_np(xf_cache.GetLocalToWorldTransform(skel)) @ geom_bind
+        world = local @ rest_to_c[:3, :3].T + rest_to_c[:3, 3]
         check_finite(world, label, mp, "world-space points")
-        ranges.append(MeshRange(mp, start, len(local), fstart, len(faces), local_to_c))
+        ranges.append(MeshRange(mp, start, len(local), fstart, len(faces), local_to_c, skel_bound=mp in skinned))
         rest_chunks.append(world)
         face_chunks.append(faces + start)
         start += len(local)

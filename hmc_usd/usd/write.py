@@ -60,7 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BadInputError, HmcError, bad_input
-from ..structures import MethodOutput, TargetCharacter
+from ..structures import MeshRange, MethodOutput, TargetCharacter
 from .schema import PART_SKINNING_API
 
 #: Name of the Skeleton prim created under the target root (rig layer).
@@ -337,6 +337,50 @@ def _stale_normals(stage, mesh_path: str) -> list:
         if attr and (attr.HasAuthoredValue() or attr.GetNumTimeSamples() > 0):
             out.append((name, attr.GetTypeName()))
     return out
+
+
+#: UsdSkel properties of an input mesh that make UsdSkel deform it (``skel:skeleton`` is
+#: inherited, so it is only cleared on the mesh itself).
+_SKIN_ATTRS = ("primvars:skel:jointIndices", "primvars:skel:jointWeights", "skel:joints", "skel:blendShapes")
+_SKIN_RELS = ("skel:skeleton", "skel:blendShapeTargets")
+#: What the rig layer must still clear after authoring its own influences and skeleton:
+#: a mesh-local ``skel:joints`` order would re-map our joint indices, blend shapes would add shape.
+_RIG_STALE_ATTRS = ("skel:joints", "skel:blendShapes")
+_RIG_STALE_RELS = ("skel:blendShapeTargets",)
+
+
+def _stale_skinning(stage, mesh: MeshRange, rig: bool) -> tuple:
+    """(attributes as (name, type), relationship names) of the input's skinning to clear on ``mesh``.
+
+    Points layer: everything on a ``skel_bound`` mesh (its points are final; skinning them
+    again would deform them twice).  Rig layer: what our own binding does not replace.
+    """
+    prim = stage.GetPrimAtPath(mesh.prim_path)
+    if not prim or not (rig or mesh.skel_bound):
+        return [], []
+    attr_names, rel_names = (_RIG_STALE_ATTRS, _RIG_STALE_RELS) if rig else (_SKIN_ATTRS, _SKIN_RELS)
+    attrs = []
+    for name in attr_names:
+        attr = prim.GetAttribute(name)
+        if attr and (attr.HasAuthoredValue() or attr.GetNumTimeSamples() > 0):
+            attrs.append((name, attr.GetTypeName(), attr.GetVariability()))
+    rels = [name for name in rel_names if prim.GetRelationship(name) and prim.GetRelationship(name).HasAuthoredTargets()]
+    return attrs, rels
+
+
+def _author_unskinned(layer, stage, target, rig: bool) -> None:
+    """Block the input's stale skinning (:func:`_stale_skinning`) on every target mesh."""
+    from pxr import Sdf
+
+    for m in target.meshes:
+        attrs, rels = _stale_skinning(stage, m, rig)
+        if not attrs and not rels:
+            continue
+        spec = Sdf.CreatePrimInLayer(layer, Sdf.Path(m.prim_path))
+        for name, vtype, variability in attrs:
+            Sdf.AttributeSpec(spec, name, vtype, variability).default = Sdf.ValueBlock()
+        for name in rels:
+            Sdf.RelationshipSpec(spec, name, False).targetPathList.ClearEditsAndMakeExplicit()
 
 
 # --------------------------------------------------------------------------- layer authoring
@@ -714,12 +758,14 @@ def write_result(
             _set_layer_metadata(result_layer, meta, default_prim=False)
             result_layer.customLayerData = {PROVENANCE_KEY: _plain(dict(info, output="points"))}
             _author_common(result_layer, stage, target, indices, kept, normals)
+            _author_unskinned(result_layer, stage, target, rig=False)
             specs = _points_specs(result_layer, target)
             if rig:
                 _set_layer_metadata(rig_layer, meta, default_prim=False)
                 rig_layer.customLayerData = {PROVENANCE_KEY: _plain(dict(info, output="rig"))}
                 _author_common(rig_layer, stage, target, indices, kept, normals)
                 root_ext, canon_to_root = _rig_layer(rig_layer, stage, target, weights, xforms, times, indices, kept)
+                _author_unskinned(rig_layer, stage, target, rig=True)
                 # The rig's own LBS (top-k weights), streamed like the points.
                 topk = MethodOutput(None, _top_k_csr(indices, kept, weights.shape[1]), xforms,
                                     rest_vertices=target.rest_vertices)
