@@ -579,3 +579,53 @@ def test_rigged_target_is_read_in_bind_pose_and_unskinned(shared_data, tmp_path,
                 else:
                     got = skinned[m.prim_path]  # skinned by our rig only
                 assert np.abs(got - expect).max() < 1e-5 * size, (key, t, m.prim_path)
+
+
+@pytest.mark.parametrize("extra", [dict(mesh_joint_order=True), dict(blend_shapes=True)])
+def test_rigged_target_with_joint_order_or_blend_shapes(tmp_path, extra):
+    """A skinned target whose mesh carries its own ``skel:joints`` order or blend shapes:
+    neither may act on the written points (points shot) nor on our rig (rig shot)."""
+    from hmc_usd.usd.read_source import read_source
+    from hmc_usd.usd.read_target import read_target
+    from hmc_usd.usd.stage import canonical_matrix
+
+    from usd_fixtures import make_skinned_stage
+
+    a = make_skinned_stage(tmp_path / "a.usda", **extra)
+    root = Sdf.Layer.CreateNew(str(tmp_path / "in.usda"))
+    lyr = Sdf.Layer.FindOrOpen(str(a))
+    root.subLayerPaths = [str(a)]
+    for key in ("startTimeCode", "endTimeCode", "timeCodesPerSecond"):
+        setattr(root, key, getattr(lyr, key))
+    root.defaultPrim = "World"
+    Sdf.CreatePrimInLayer(root, "/World/Other").referenceList.Prepend(Sdf.Reference(str(a), "/World/Parent/Char"))
+    root.Save()
+    stage = Usd.Stage.Open(root.realPath)
+    src = read_source(stage, "/World/Parent/Char")
+    tgt = read_target(stage, "/World/Other")
+    assert all(m.skel_bound for m in tgt.meshes)
+    # Three parts by height, each moving its own way, so a re-mapped joint order shows.
+    rest = tgt.rest_vertices
+    h = (rest[:, 1] - rest[:, 1].min()) / np.ptp(rest[:, 1])
+    weights = np.stack([np.clip(1 - 3 * abs(h - c), 0, None) + 1e-3 for c in (0.0, 0.5, 1.0)], axis=1)
+    weights /= weights.sum(1, keepdims=True)
+    xforms = np.tile(np.eye(4), (len(src.times), 3, 1, 1))
+    for i in range(len(src.times)):
+        xforms[i, :, :3, 3] = 0.05 * i * np.array([[1, 0, 0], [0, 0, 1], [-1, 0.5, 0]])
+    out = MethodOutput(lbs(rest, weights, xforms), weights.astype(np.float32), xforms)
+    info = write_result(str(tmp_path / "out.usda"), stage, tgt, out, src.times, source_prim=src.prim_path,
+                        provenance={"method": "rest-pose"}, rig=True, shot_path=str(tmp_path / "shot.usda"))
+    u = canonical_matrix(stage)
+    assert np.ptp(out.points[:, :, 0], axis=0).max() > 0.1  # it moves
+    for key in ("shot", "shot_rig"):
+        shot = Usd.Stage.Open(info[key])
+        for ti, t in enumerate(src.times):
+            skinned = skinned_canonical_at(shot, "/World/Other", float(t), u)
+            for m in tgt.meshes:
+                got = canonical_points(shot, m.prim_path, float(t), u) if key == "shot" else skinned[m.prim_path]
+                assert (m.prim_path in skinned) == (key == "shot_rig")
+                # A stale mesh-local joint order only happens to be harmless here (an
+                # order sharing no name with our skeleton); it must not be left in place.
+                binding = UsdSkel.BindingAPI(shot.GetPrimAtPath(m.prim_path))
+                assert binding.GetJointsAttr().Get() is None and binding.GetBlendShapesAttr().Get() is None
+                np.testing.assert_allclose(got, out.points[ti, m.start : m.start + m.count], atol=1e-5, err_msg=key)

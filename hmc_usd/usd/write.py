@@ -365,6 +365,8 @@ def _stale_skinning(stage, mesh: MeshRange, rig: bool) -> tuple:
         if attr and (attr.HasAuthoredValue() or attr.GetNumTimeSamples() > 0):
             attrs.append((name, attr.GetTypeName(), attr.GetVariability()))
     rels = [name for name in rel_names if prim.GetRelationship(name) and prim.GetRelationship(name).HasAuthoredTargets()]
+    if not rig and "skel:skeleton" not in rels:
+        rels.append("skel:skeleton")  # an empty list here also stops the one inherited from the SkelRoot
     return attrs, rels
 
 
