@@ -127,12 +127,26 @@ def test_skinned_target_reads_its_bind_pose(tmp_path):
         mesh_xform=translate(5, 5, 5),
         geom_bind=translate(0.1, 0.2, 0) @ rot_z(0.5),
     )
+    from pxr import Gf, Usd, UsdSkel, Vt
+
     st = S.open_stage(path)
     src = R.read_source(st)
     tgt = read_target(st, src.prim_path)
     np.testing.assert_allclose(tgt.rest_vertices, src.rest_vertices, atol=1e-6)
     np.testing.assert_array_equal(tgt.faces, src.faces)
     (m,) = tgt.meshes
+    # UsdSkel's own bind pose: skinning with identity joint transforms, in skeleton space.
+    cache = UsdSkel.Cache()
+    root = UsdSkel.Root(st.GetPrimAtPath(src.prim_path))
+    cache.Populate(root, Usd.PrimDefaultPredicate)
+    (binding,) = cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate)
+    t = S.rest_time(st)
+    n_joints = len(cache.GetSkelQuery(binding.GetSkeleton()).GetJointOrder())
+    pts = Vt.Vec3fArray(UsdGeom.Mesh(st.GetPrimAtPath(m.prim_path)).GetPointsAttr().Get(t))
+    assert binding.GetSkinningTargets()[0].ComputeSkinnedPoints(Vt.Matrix4dArray([Gf.Matrix4d(1)] * n_joints), pts, t)
+    skel_world = S.gf_to_np(UsdGeom.Xformable(binding.GetSkeleton().GetPrim()).ComputeLocalToWorldTransform(t))
+    ref = np.c_[np.asarray(pts, dtype=np.float64), np.ones(len(pts))] @ (S.canonical_matrix(st) @ skel_world).T
+    np.testing.assert_allclose(tgt.rest_vertices, ref[:, :3], atol=1e-5)
     assert m.skel_bound
     own = S.gf_to_np(UsdGeom.Xformable(st.GetPrimAtPath(m.prim_path)).ComputeLocalToWorldTransform(S.rest_time(st)))
     np.testing.assert_allclose(m.local_to_canonical, S.canonical_matrix(st) @ own, atol=1e-12)

@@ -581,16 +581,18 @@ def test_rigged_target_is_read_in_bind_pose_and_unskinned(shared_data, tmp_path,
                 assert np.abs(got - expect).max() < 1e-5 * size, (key, t, m.prim_path)
 
 
-@pytest.mark.parametrize("extra", [dict(mesh_joint_order=True), dict(blend_shapes=True)])
+@pytest.mark.parametrize("extra", [dict(mesh_joint_order=True), dict(blend_shapes=True), dict(ancestor=True)])
 def test_rigged_target_with_joint_order_or_blend_shapes(tmp_path, extra):
-    """A skinned target whose mesh carries its own ``skel:joints`` order or blend shapes:
-    neither may act on the written points (points shot) nor on our rig (rig shot)."""
+    """A skinned target whose mesh carries its own ``skel:joints`` order or blend shapes, or
+    inherits a joint order and dual-quaternion skinning from its root: none of it may act on
+    the written points (points shot) nor on our rig (rig shot)."""
     from hmc_usd.usd.read_source import read_source
     from hmc_usd.usd.read_target import read_target
     from hmc_usd.usd.stage import canonical_matrix
 
     from usd_fixtures import make_skinned_stage
 
+    ancestor = extra.pop("ancestor", False)
     a = make_skinned_stage(tmp_path / "a.usda", **extra)
     root = Sdf.Layer.CreateNew(str(tmp_path / "in.usda"))
     lyr = Sdf.Layer.FindOrOpen(str(a))
@@ -598,7 +600,13 @@ def test_rigged_target_with_joint_order_or_blend_shapes(tmp_path, extra):
     for key in ("startTimeCode", "endTimeCode", "timeCodesPerSecond"):
         setattr(root, key, getattr(lyr, key))
     root.defaultPrim = "World"
-    Sdf.CreatePrimInLayer(root, "/World/Other").referenceList.Prepend(Sdf.Reference(str(a), "/World/Parent/Char"))
+    other = Sdf.CreatePrimInLayer(root, "/World/Other")
+    other.referenceList.Prepend(Sdf.Reference(str(a), "/World/Parent/Char"))
+    if ancestor:  # inherited by the mesh: the input's skeleton order, reversed, and DQ skinning
+        Sdf.AttributeSpec(other, "skel:joints", Sdf.ValueTypeNames.TokenArray, Sdf.VariabilityUniform).default = (
+            Vt.TokenArray(["J0/J1/J2", "J0/J1", "J0"]))
+        Sdf.AttributeSpec(other, "primvars:skel:skinningMethod", Sdf.ValueTypeNames.Token,
+                          Sdf.VariabilityUniform).default = "dualQuaternion"
     root.Save()
     stage = Usd.Stage.Open(root.realPath)
     src = read_source(stage, "/World/Parent/Char")
@@ -624,8 +632,13 @@ def test_rigged_target_with_joint_order_or_blend_shapes(tmp_path, extra):
             for m in tgt.meshes:
                 got = canonical_points(shot, m.prim_path, float(t), u) if key == "shot" else skinned[m.prim_path]
                 assert (m.prim_path in skinned) == (key == "shot_rig")
-                # A stale mesh-local joint order only happens to be harmless here (an
-                # order sharing no name with our skeleton); it must not be left in place.
-                binding = UsdSkel.BindingAPI(shot.GetPrimAtPath(m.prim_path))
-                assert binding.GetJointsAttr().Get() is None and binding.GetBlendShapesAttr().Get() is None
+                if key == "shot_rig":
+                    # A stale joint order that shares no name with our skeleton happens to be
+                    # harmless; the rig must not depend on that.
+                    cache = UsdSkel.Cache()
+                    cache.Populate(UsdSkel.Root(shot.GetPrimAtPath("/World/Other")), Usd.PrimDefaultPredicate)
+                    skin_q = cache.GetSkinningQuery(shot.GetPrimAtPath(m.prim_path))
+                    assert list(skin_q.GetJointOrder()) == ["part_000", "part_001", "part_002"]
+                    assert skin_q.GetSkinningMethod() == "classicLinear"
+                assert UsdSkel.BindingAPI(shot.GetPrimAtPath(m.prim_path)).GetBlendShapesAttr().Get() is None
                 np.testing.assert_allclose(got, out.points[ti, m.start : m.start + m.count], atol=1e-5, err_msg=key)

@@ -343,9 +343,10 @@ def _stale_normals(stage, mesh_path: str) -> list:
 #: inherited, so it is only cleared on the mesh itself).
 _SKIN_ATTRS = ("primvars:skel:jointIndices", "primvars:skel:jointWeights", "skel:joints", "skel:blendShapes")
 _SKIN_RELS = ("skel:skeleton", "skel:blendShapeTargets")
-#: What the rig layer must still clear after authoring its own influences and skeleton:
-#: a mesh-local ``skel:joints`` order would re-map our joint indices, blend shapes would add shape.
-_RIG_STALE_ATTRS = ("skel:joints", "skel:blendShapes")
+#: What the rig layer must still clear after authoring its own binding (influences, skeleton,
+#: joint order, skinning method): the input's blend shapes would add shape, its dual-quaternion
+#: blend weights would mix into our linear blend.
+_RIG_STALE_ATTRS = ("skel:blendShapes", "primvars:skel:skinningBlendWeights")
 _RIG_STALE_RELS = ("skel:blendShapeTargets",)
 
 
@@ -556,6 +557,11 @@ def _rig_layer(layer, stage, target, weights, xforms, times, indices, kept):
         srel = Sdf.RelationshipSpec(spec, "skel:skeleton", False)
         srel.targetPathList.explicitItems = [skel_path]
         _author_influences(spec, "primvars:skel:jointIndices", "primvars:skel:jointWeights", indices[sl], kept[sl], k)
+        # Always authored: skel:joints and the skinning method are inherited, so an input's
+        # mesh-local joint order (on the mesh or any ancestor) would re-map our indices, and a
+        # dualQuaternion method would not be the linear blend the points layer shows.
+        Sdf.AttributeSpec(spec, "skel:joints", Sdf.ValueTypeNames.TokenArray, uniform).default = joints
+        Sdf.AttributeSpec(spec, "primvars:skel:skinningMethod", Sdf.ValueTypeNames.Token, uniform).default = "classicLinear"
         Sdf.AttributeSpec(spec, "primvars:skel:geomBindTransform", Sdf.ValueTypeNames.Matrix4d).default = _gf_matrix(
             skel_from_canon @ l2c
         )
