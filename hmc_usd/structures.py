@@ -158,11 +158,18 @@ class MethodOutput:
     rest_vertices : (V, 3) float64 or None
         Full-resolution target rest vertices the rig skins; required when
         ``points`` is None.
+    detail : callable or None
+        With a streamed output: ``detail(start, stop)`` → (stop − start, V, 3)
+        float64 offsets added to the rig's points of those frames (per-vertex
+        motion no LBS rig can hold, e.g. :class:`hmc_usd.geometry.detail.DetailTransfer`).
+        The points are then the rig plus this; the rig alone is ``part_weights`` /
+        ``part_transforms``.
     """
 
-    __slots__ = ("_points", "part_weights", "part_transforms", "info", "rest_vertices", "_skinning")
+    __slots__ = ("_points", "part_weights", "part_transforms", "info", "rest_vertices", "_skinning", "detail")
 
-    def __init__(self, points=None, part_weights=None, part_transforms=None, info=None, *, rest_vertices=None):
+    def __init__(self, points=None, part_weights=None, part_transforms=None, info=None, *, rest_vertices=None,
+                 detail=None):
         if part_weights is None or part_transforms is None:
             raise ValueError("MethodOutput needs part_weights and part_transforms")
         if points is None and rest_vertices is None:
@@ -173,6 +180,9 @@ class MethodOutput:
         self.info = {} if info is None else info
         self.rest_vertices = None if rest_vertices is None else np.asarray(rest_vertices, dtype=np.float64)
         self._skinning = None
+        if detail is not None and points is not None:
+            raise ValueError("MethodOutput: detail offsets apply to a streamed output (points=None)")
+        self.detail = detail
 
     def __repr__(self) -> str:
         return (f"MethodOutput(frames={self.frame_count}, vertices={self.vertex_count}, "
@@ -210,9 +220,13 @@ class MethodOutput:
         """Points of frames ``start:stop``: (stop − start, V, 3) float64, canonical frame.
 
         A slice of ``points`` when they are held, else the LBS of the rig for
-        just those frames (the full array is never built); equal to
-        :func:`hmc_usd.geometry.lbs.lbs` up to float rounding (~1e-15 relative).
+        just those frames (the full array is never built), plus ``detail`` when
+        given; the LBS equals :func:`hmc_usd.geometry.lbs.lbs` up to float
+        rounding (~1e-15 relative).
         """
         if self._points is not None:
             return np.asarray(self._points[start:stop], dtype=np.float64)
-        return self._skinner()(self.part_transforms[start:stop])
+        pts = self._skinner()(self.part_transforms[start:stop])
+        if self.detail is not None:
+            pts += self.detail(start, stop)
+        return pts

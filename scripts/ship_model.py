@@ -131,7 +131,7 @@ def main() -> int:
         cols = ["human/ret", "human/rec", "human/cyc", "stylized/ret", "stylized/rec", "stylized/cyc",
                 "real/ret", "real/rec", "real/cyc"]
         rows = [f"| {m} | " + " | ".join(f"{100 * table[m][c]['pmd']:.2f}" if c in table[m] else "" for c in cols) + " |"
-                for m in ("hmc", "nn-transfer", "rest-pose") if m in table]
+                for m in ("hmc", "hmc:detail=false", "nn-transfer", "rest-pose") if m in table]
         quality = ("\n## Test PMD (×10⁻², lower is better; from `" + str(args.eval) + "`, see BENCHMARKS.md)\n\n"
                    "Human and stylized: 12 ret. cases per set, each also scored as rec. and cyc.; real: 2 ret., 3 rec., 3 cyc.\n\n"
                    "| method | " + " | ".join(c.replace("/", " ") + "." for c in cols) + " |\n"

@@ -242,3 +242,23 @@ def test_weights_option_uses_the_given_checkpoint(good_shot, tmp_path, capsys):
         o = tmp_path / "x.usdc"
         rc, _, err = run(["retarget", shot, "-t", "/World/Target", "-o", o, *args], capsys)
         assert rc == 2 and msg in err and len(err.strip().splitlines()) == 1 and not o.exists()
+
+
+def test_detail_option(good_shot, tmp_path, capsys):
+    """hmc's detail transfer is on by default and recorded; --no-detail makes points and rig agree."""
+    pytest.importorskip("torch")
+    shot, _ = good_shot
+    summaries = {}
+    for flag in ("--detail", "--no-detail"):
+        out = tmp_path / f"{flag[2:]}.hmc.usdc"
+        rc, stdout, err = run(["retarget", shot, "-t", "/World/Target", "-o", out, "--rig", "--json", flag], capsys)
+        assert rc == 0, err
+        summaries[flag] = json.loads(stdout)
+        layer = Sdf.Layer.FindOrOpen(str(out))
+        assert dict(layer.customLayerData)["hmcUsd"]["detail"] is (flag == "--detail")
+    height = 1.0  # the fixture's target is about a metre tall
+    err = {k: v["written"]["rig_max_error"] for k, v in summaries.items()}
+    assert err["--no-detail"] < 1e-4 * height < err["--detail"], err
+    o = tmp_path / "x.usdc"
+    rc, _, err = run(["retarget", shot, "-t", "/World/Target", "-o", o, "-m", "nn-transfer", "--no-detail"], capsys)
+    assert rc == 2 and "--detail / --no-detail are for --method hmc" in err and not o.exists()

@@ -38,7 +38,7 @@ def test_hmc_method_output_is_an_lbs_rig(tmp_path, levels):
     t_rest = t_rest + [2.0, 0.0, 0.0]
     rng = np.random.default_rng(0)
     frames = s_rest[None] + 0.02 * rng.normal(size=(5,) + s_rest.shape)
-    method = HMCMethod(checkpoint=str(path), chunk=2)
+    method = HMCMethod(checkpoint=str(path), chunk=2, detail=False)
     seen = []
     out = method.retarget(s_rest, s_faces, frames, t_rest, t_faces, progress=lambda d, t: seen.append((d, t)))
     handles = 6 * (levels + 1)
@@ -55,6 +55,39 @@ def test_hmc_method_output_is_an_lbs_rig(tmp_path, levels):
     np.testing.assert_allclose(r @ np.swapaxes(r, -1, -2), np.broadcast_to(np.eye(3), r.shape), atol=1e-4)
     assert seen[-1] == (5, 5)
     assert out.info["modelChecksum"] == sha256(path)
+
+
+def test_detail_transfer_on_top_of_the_rig(tmp_path):
+    """detail=True (the default): the points are the rig plus the transferred detail; with the
+    source's own mesh as the target they are the source frames (noise no rig holds included)."""
+    from hmc_usd.methods.hmc import HMCMethod
+
+    path, _ = _tiny_checkpoint(tmp_path, 1)
+    s_rest, s_faces = _character(3)
+    rng = np.random.default_rng(0)
+    frames = s_rest[None] + 0.02 * rng.normal(size=(4,) + s_rest.shape)
+    with_detail = HMCMethod(checkpoint=str(path), chunk=3)
+    rig_only = HMCMethod(checkpoint=str(path), chunk=3, detail=False)
+    assert with_detail.describe()["detail"] and not rig_only.describe()["detail"]
+    out = with_detail.retarget(s_rest, s_faces, frames, s_rest, s_faces)
+    plain = rig_only.retarget(s_rest, s_faces, frames, s_rest, s_faces)
+    assert out.streamed and plain.detail is None
+    rig = lbs(s_rest, out.part_weights.astype(np.float64), out.part_transforms)
+    np.testing.assert_allclose(out.part_transforms, plain.part_transforms)
+    np.testing.assert_allclose(out.frame_points(1, 3), rig[1:3] + out.detail(1, 3), atol=1e-9)
+    height = np.ptp(s_rest[:, 1])
+    err = np.linalg.norm(out.points - frames, axis=-1).mean() / height
+    err_rig = np.linalg.norm(plain.points - frames, axis=-1).mean() / height
+    assert err < 1e-4 < 0.1 * err_rig, (err, err_rig)
+    assert 0 < out.info["detailMax"] < height
+    # A target elsewhere and larger: offsets scale with its height, the rig is unchanged.
+    t_rest = 2.0 * s_rest + [3.0, 0.0, 0.0]
+    far = with_detail.retarget(s_rest, s_faces, frames, t_rest, s_faces)
+    np.testing.assert_allclose(far.detail(0, 4), 2.0 * out.detail(0, 4), atol=1e-5 * height)
+    with pytest.raises(BadInputError, match="detail_sigma"):
+        HMCMethod(checkpoint=str(path), detail_sigma=-1)
+    with pytest.raises(BadInputError, match="detail must be true or false"):
+        HMCMethod(checkpoint=str(path), detail="maybe")
 
 
 def test_checkpoint_round_trip_and_tamper_refused(tmp_path):

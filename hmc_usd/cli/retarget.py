@@ -24,6 +24,9 @@ def _default_output(stage_path: Path) -> Path:
 @click.option("--weights", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="hmc only: a checkpoint from `hmc-usd train` (e.g. fine-tuned with --data) instead of the "
                    "shipped weights.")
+@click.option("--detail/--no-detail", default=None,
+              help="hmc only (default on): add the source motion its part rig misses to the points "
+                   "(detail transfer); --no-detail writes the LBS rig alone, so points and --rig agree exactly.")
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Result layer (default: <stem>.hmc.usdc next to STAGE; .usda allowed).")
 @click.option("--rig", is_flag=True,
@@ -37,8 +40,8 @@ def _default_output(stage_path: Path) -> Path:
 @overwrite_opt
 @quiet_opt
 @json_opt
-def retarget_cmd(stage_path, target, source, frames, method, weights, output, rig, shot, top_k, overwrite, quiet,
-                 as_json):
+def retarget_cmd(stage_path, target, source, frames, method, weights, detail, output, rig, shot, top_k, overwrite,
+                 quiet, as_json):
     """Retarget the animation in STAGE onto the unrigged target prim; write a new layer.
 
     \b
@@ -59,6 +62,12 @@ def retarget_cmd(stage_path, target, source, frames, method, weights, output, ri
         if not weights.is_file():
             raise BadInputError(f"{weights}: no such checkpoint file")
         options["checkpoint"] = str(weights)
+    if detail is not None:
+        from ..errors import BadInputError
+
+        if method != "hmc":
+            raise BadInputError(f"--detail / --no-detail are for --method hmc, not {method}")
+        options["detail"] = detail
     output = output or _default_output(stage_path)
     check_output_path(output, overwrite, "output")
     if shot:
@@ -108,4 +117,9 @@ def retarget_cmd(stage_path, target, source, frames, method, weights, output, ri
         f"{len(result.times)} frames x {result.vertex_count} vertices in {total:.2f} s",
         "wrote " + ", ".join(str(written[k]) for k in ("result", "rig", "shot", "shot_rig") if written.get(k)),
     ]
+    if rig and isinstance(written, dict) and "rig_max_error" in written:
+        # The rig holds top-k LBS only; the points may carry more (hmc's detail transfer).
+        lines.append(f"rig layer: at most {written['rig_max_error']:.3g} m from the points"
+                     + (" (hmc detail transfer; --no-detail makes them agree)"
+                        if getattr(result.output, "detail", None) is not None else ""))
     emit(summary, as_json, quiet, lines)

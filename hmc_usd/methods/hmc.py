@@ -8,7 +8,10 @@ level-0 handle weights lifted through the working-mesh map, so the output
 keeps every vertex of the artist's mesh and is exactly an LBS rig with
 P·(K+1) handles (what ``--rig`` writes).  That LBS is left to
 :class:`~hmc_usd.structures.MethodOutput` (``points=None``): the writer skins
-and writes a chunk of frames at a time.
+and writes a chunk of frames at a time.  Detail transfer (on by default,
+``detail``) adds, per chunk, the source motion that the source's own part rig
+misses (:mod:`hmc_usd.geometry.detail`); the source's pose codes are computed
+once per frame for both of its retargets (``HMC.source_work``).
 """
 
 from __future__ import annotations
@@ -23,6 +26,15 @@ from ..errors import BadInputError
 from ..geometry.normalize import Normalization
 from ..structures import MethodOutput
 from .base import Method
+
+
+def _flag(value, name: str) -> bool:
+    """A boolean option that may come as text from ``--method hmc:NAME=VALUE``."""
+    if isinstance(value, str):
+        if value.lower() not in ("1", "true", "yes", "0", "false", "no"):
+            raise BadInputError(f"hmc: {name} must be true or false, got {value!r}")
+        return value.lower() in ("1", "true", "yes")
+    return bool(value)
 
 
 def sparsify_rows(w: np.ndarray, k: int) -> sp.csr_matrix:
@@ -67,13 +79,27 @@ class HMCMethod(Method):
         ret. PMD is 1.33 with it and 2.42 without; rec. of RiggedFigure 0.16 vs 0.34,
         while RiggedSimple's rec. is slightly worse with it (0.40 vs 0.39).  Meshes of
         700–2,500 vertices are used as they are.
+    detail : bool
+        Default True.  Detail transfer (:mod:`hmc_usd.geometry.detail`): the source is also
+        retargeted onto itself, and the motion its own part rig misses (per vertex, in the
+        blended part frame) is carried to the matched target vertices and added to the
+        target's LBS.  The points are then the rig plus that offset (``MethodOutput.detail``);
+        ``part_weights`` / ``part_transforms`` (what ``--rig`` writes) stay the LBS rig, so
+        the rig layer differs from the points by the detail (the writer's ``rig_max_error``).
+        With the source's own mesh as the target the source frames come back exactly.
+        On the validation pairs ret. is unchanged (1.968 → 1.965 ×10⁻²); on the test sets
+        it is what moves real-set rec. and cyc. (BENCHMARKS.md).
+    detail_sigma : float
+        Attenuation scale of the detail in unit-height space: a target vertex whose matched
+        source vertex is d away gets ``exp(−(d/σ)²)`` of it (0: no attenuation).  0.02,
+        chosen on the validation pairs (``benchmarks/detail_val.py``).
     """
 
     name = "hmc"
 
     def __init__(self, checkpoint: str | None = None, working_vertices: int | None = None, chunk: int = 32,
                  influences: int = 8, densify=True, translation: str | None = None, root_travel: str | None = None,
-                 rotation_sharpness: float | str | None = None, joint_source: str | None = None):
+                 rotation_sharpness: float | str | None = None, joint_source: str | None = None, detail=True, detail_sigma=0.02):
         from ..model.checkpoint import load_default, load_model
 
         overrides = {k: v for k, v in (("translation", translation), ("root_travel", root_travel),
@@ -96,11 +122,14 @@ class HMCMethod(Method):
         self.working_vertices = int(working_vertices or self.meta.get("working_vertices", 2000))
         self.chunk = int(chunk)
         self.influences = int(influences)
-        if isinstance(densify, str):
-            if densify.lower() not in ("1", "true", "yes", "0", "false", "no"):
-                raise BadInputError(f"hmc: densify must be true or false, got {densify!r}")
-            densify = densify.lower() in ("1", "true", "yes")
-        self.densify = bool(densify)
+        self.densify = _flag(densify, "densify")
+        self.detail = _flag(detail, "detail")
+        try:
+            self.detail_sigma = float(detail_sigma)
+        except (TypeError, ValueError):
+            raise BadInputError(f"hmc: detail_sigma must be a number, got {detail_sigma!r}") from None
+        if not (math.isfinite(self.detail_sigma) and self.detail_sigma >= 0):
+            raise BadInputError(f"hmc: detail_sigma must be >= 0, got {detail_sigma!r}")
 
     def describe(self) -> dict:
         cfg = self.model.config
@@ -117,6 +146,8 @@ class HMCMethod(Method):
             "jointSource": str(cfg.joint_source),
             "workingVertices": self.working_vertices,
             "densify": self.densify,
+            "detail": self.detail,
+            "detailSigma": self.detail_sigma,
         }
 
     def _prepare(self, rest: np.ndarray, faces: np.ndarray):
@@ -150,7 +181,7 @@ class HMCMethod(Method):
         work_rest = s_work.mesh.vertices
 
         weights = None
-        chunks = []
+        chunks, src_chunks = [], []
         with torch.no_grad():
             src = self.model.encode(s_levels)
             tgt = self.model.encode(t_levels)
@@ -159,19 +190,48 @@ class HMCMethod(Method):
                 block = s_norm.apply(frames[start:start + self.chunk])
                 disp = np.stack([to_work @ (f - s_full.vertices) for f in block])
                 pose = torch.as_tensor(work_rest[None] + disp, dtype=torch.float32)
-                out = self.model.retarget(src, pose, tgt)
+                work = self.model.source_work(src, pose)
+                out = self.model.retarget(src, pose, tgt, work=work)
                 w, m = out.final_handles()
                 if weights is None:
                     weights = w.double().numpy()
                 chunks.append(m.double().numpy())
+                if self.detail:
+                    # the source onto itself: its own part rig, whose misses are the detail
+                    ws, ms = self.model.retarget(src, pose, src, work=work).final_handles()
+                    src_weights = ws.double().numpy()
+                    src_chunks.append(ms.double().numpy())
                 if progress:
                     progress(min(start + self.chunk, t_count), t_count)
         transforms = t_norm.invert_transforms(np.concatenate(chunks))
         full_weights = sparsify_rows(t_work.lift @ weights, self.influences)
         part_weights = np.asarray(full_weights.todense(), dtype=np.float32)
         info = self.describe()
+        detail = None
+        if self.detail:
+            detail = self._detail(s_full, frames, s_norm, s_work.lift @ src_weights, np.concatenate(src_chunks),
+                                  t_full, full_weights, np.concatenate(chunks), t_norm.scale)
+            info["detailMax"] = detail.magnitude()
         info["timings"] = {"setup": t1 - t0, "frames": time.perf_counter() - t1}
         # An exact rig on the full-resolution target: the points are
         # lbs(target_rest, part_weights, transforms), skinned on demand (streamed).
         return MethodOutput(None, part_weights, transforms, info,
-                            rest_vertices=np.asarray(target_rest, dtype=np.float64))
+                            rest_vertices=np.asarray(target_rest, dtype=np.float64), detail=detail)
+
+    def _detail(self, s_full, frames, s_norm, src_weights, src_transforms, t_full, t_weights, t_transforms, t_scale):
+        """:class:`~hmc_usd.geometry.detail.DetailTransfer` from the source's self-retarget rig.
+
+        Both characters in unit-height space (``*_full.vertices`` are normalised); the
+        target rig's transforms there give the rotations that re-pose the detail.
+        """
+        from ..geometry.detail import DetailTransfer, dominant_parts, part_correspondence, source_detail
+
+        parts = self.model.config.parts
+        src_w = sparsify_rows(src_weights, self.influences)
+        local = source_detail(s_full.vertices, s_norm.apply(frames), src_w, src_transforms)
+        index, dist = part_correspondence(t_full.vertices, dominant_parts(t_weights, parts),
+                                          s_full.vertices, dominant_parts(src_w, parts))
+        gain = np.exp(-(dist / self.detail_sigma) ** 2) if self.detail_sigma > 0 else np.ones(len(dist))
+        detail = DetailTransfer(local, index, gain, t_weights, t_transforms, t_scale)
+        detail.distance = dist  # unit-height distance of each match (benchmarks/detail_val.py)
+        return detail

@@ -352,11 +352,25 @@ class HMC(nn.Module):
             out.append(levels[k].restrict(out[-1], levels[k + 1].rest))
         return out
 
-    def retarget(self, source: CharacterEncoding, pose, target: CharacterEncoding) -> HMCOutput:
+    def source_work(self, source: CharacterEncoding, pose) -> list:
+        """The target-independent per-frame work: per level, the pose code and the measured
+        source part motion ``(code, r_s, t_s, feat_s)`` (None for levels without a layer).
+        Hand it to :meth:`retarget` (``work=``) to retarget the same poses onto several targets."""
+        poses = self.pose_pyramid(source.levels, pose)
+        work = [None] * (self.config.levels + 1)
+        for k in range(self.config.levels, -1, -1):
+            lay = self.layer(k)
+            if lay is not None:
+                ws = source.weights[k]
+                work[k] = (lay.encode(source.levels[k], poses[k], ws),) + tuple(lay.source_motion(source.levels[k], poses[k], ws))
+        return work
+
+    def retarget(self, source: CharacterEncoding, pose, target: CharacterEncoding, work: list | None = None) -> HMCOutput:
         """Retarget B source poses onto the target.
 
         source, target : from :meth:`encode` (same number of packed segments S).
         pose : (B, N0_src, 3) source poses at the finest level, or a list of (B, N_k_src, 3) per level.
+        work : :meth:`source_work` of the same source and poses, if already computed.
         """
         cfg = self.config
         K = cfg.levels
@@ -364,7 +378,8 @@ class HMC(nn.Module):
             raise ValueError(
                 f"source has {source.levels[0].n_segments} packed characters, target {target.levels[0].n_segments}"
             )
-        poses = self.pose_pyramid(source.levels, pose)
+        if work is None:
+            work = self.source_work(source, pose)
         own = [None] * (K + 1)  # (R, t, M) of J^(k)
         rho = None  # (S,) root-travel scale
         if cfg.root_travel == "hip":
@@ -374,9 +389,7 @@ class HMC(nn.Module):
             lay = self.layer(k)
             if lay is None:
                 continue
-            ws = source.weights[k]
-            code_pose = lay.encode(source.levels[k], poses[k], ws)
-            r_s, t_s, feat_s = lay.source_motion(source.levels[k], poses[k], ws)
+            code_pose, r_s, t_s, feat_s = work[k]
             r, t = lay.decode(code_pose - source.rest_codes[k], target.rest_codes[k], r_s, t_s, feat_s)
             if cfg.translation == "fk":
                 # a measurement of the source, like t_s: no gradient into the source skinning

@@ -1,0 +1,227 @@
+"""Detail transfer: the source motion that the part rig misses, carried over to the target.
+
+A rig of P(K+1) rigid parts cannot reproduce every vertex of a skinned source:
+the source's own rig has other joints and weights, and may carry corrective
+shapes or soft tissue.  What it misses is measured by retargeting the source
+onto itself — the residual ``D = P_S − LBS(V_S, W_S, M_S)`` of the source's own
+frames — expressed in each vertex's blended part frame (``d = R̄_Sᵀ D``),
+carried to the target vertex matched to it (:func:`part_correspondence`),
+attenuated by how far that match is, and re-posed with the target's blended
+part rotation: ``ΔP_T = g · R̄_T d``.  With the source as its own target the
+correspondence is the identity and the source frames come back exactly.
+
+Our addition (the paper's output is the LBS alone); ``hmc`` turns it on by
+default (:class:`hmc_usd.methods.hmc.HMCMethod`, ``detail``), with the
+attenuation scale chosen on the validation pairs (BENCHMARKS.md).
+
+Blended rotations are normalised quaternion blends of the handles'
+rotations (per vertex, weights as in the LBS): one sparse product per frame,
+where a polar decomposition of the blended matrix costs an SVD per vertex
+and frame (~5 µs each here, 20 s for 120 frames of two 20k-vertex meshes).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from .lbs import Skinning
+
+
+def quaternions(rotations: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``(..., 4)`` as (w, x, y, z), w ≥ 0, of rotation matrices ``(..., 3, 3)``."""
+    r = np.asarray(rotations, dtype=np.float64)
+    xyzw = Rotation.from_matrix(r.reshape(-1, 3, 3)).as_quat()
+    q = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
+    q[q[:, 0] < 0] *= -1.0  # a canonical sign (blending aligns signs per vertex)
+    return q.reshape(r.shape[:-2] + (4,))
+
+
+def blended_quaternions(weights, quats: np.ndarray, dominant: np.ndarray | None = None,
+                        vertex_major: bool = False) -> np.ndarray:
+    """Per-vertex blend of handle rotations.
+
+    Each vertex blends its handles' quaternions after turning each into the hemisphere
+    of its dominant handle's (q and −q are the same rotation; blending them would cancel),
+    as dual-quaternion skinning does; that also makes the blend commute with a rotation
+    applied to every handle.
+
+    Parameters
+    ----------
+    weights : (V, H) array or scipy sparse matrix
+        Skinning weights, rows summing to 1.
+    quats : (T, H, 4) float
+        Handle rotations as unit quaternions (w, x, y, z), from :func:`quaternions`.
+    dominant : (V,) int, optional
+        Each vertex's largest-weight handle (computed when not given).
+    vertex_major : bool
+        Return the (V, T, 4) array it computes (contiguous) instead of its (T, V, 4) view.
+
+    Returns
+    -------
+    (T, V, 4) float64 unit quaternions (identity where the blend cancels out).
+    """
+    q = np.asarray(quats, dtype=np.float64)
+    w = sp.csr_matrix(weights, dtype=np.float64)
+    t_count, h = q.shape[:2]
+    v_count = w.shape[0]
+    dom = np.asarray(w.argmax(axis=1)).ravel() if dominant is None else np.asarray(dominant)
+    # sign[t, d, j]: handle j turned into handle d's hemisphere.  Vertices sharing a dominant
+    # handle share their signs: sorted by it, each group is one sparse product over all frames.
+    sign = np.where(np.einsum("tdk,tjk->tdj", q, q) < 0, -1.0, 1.0)
+    order = np.argsort(dom, kind="stable")
+    ws = w[order]
+    groups, starts = np.unique(dom[order], return_index=True)
+    ends = np.r_[starts[1:], v_count]
+    out = np.empty((v_count, t_count * 4))
+    for d, a, b in zip(groups, starts, ends):
+        rhs = (sign[:, d, :, None] * q).transpose(1, 0, 2).reshape(h, t_count * 4)
+        out[a:b] = ws[a:b] @ rhs
+    out = out[np.argsort(order)].reshape(v_count, t_count, 4)
+    norm = np.sqrt(np.einsum("vtk,vtk->vt", out, out))
+    bad = norm <= 1e-12
+    out /= np.where(bad, 1.0, norm)[..., None]
+    out[bad] = [1.0, 0.0, 0.0, 0.0]
+    return out if vertex_major else out.transpose(1, 0, 2)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` over the last axis, by components (np.cross copies strided inputs; ~8× slower here)."""
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
+
+
+#: Vectors rotated per block: numpy's temporaries then stay in cache (~3× faster for millions).
+_BLOCK = 16384
+
+
+def rotate(q: np.ndarray, v: np.ndarray, inverse: bool = False) -> np.ndarray:
+    """Rotate vectors ``v (..., 3)`` by unit quaternions ``q (..., 4)`` (w, x, y, z); by q⁻¹ if ``inverse``.
+
+    Leading axes broadcast; returns float64 of the broadcast shape.
+    """
+    q, v = np.asarray(q, dtype=np.float64), np.asarray(v, dtype=np.float64)
+    shape = np.broadcast_shapes(q.shape[:-1], v.shape[:-1])
+    qf = np.ascontiguousarray(np.broadcast_to(q, shape + (4,))).reshape(-1, 4)
+    vf = np.ascontiguousarray(np.broadcast_to(v, shape + (3,))).reshape(-1, 3)
+    out = np.empty_like(vf)
+    for a in range(0, len(vf), _BLOCK):
+        w, u, x = qf[a:a + _BLOCK, :1], qf[a:a + _BLOCK, 1:], vf[a:a + _BLOCK]
+        if inverse:
+            u = -u
+        t = 2.0 * _cross(u, x)
+        out[a:a + _BLOCK] = x + w * t + _cross(u, t)
+    return out.reshape(shape + (3,))
+
+
+def dominant_parts(weights, parts: int) -> np.ndarray:
+    """(V,) int64 part of largest total weight, the handles of every level folded onto ``parts``.
+
+    Handle ``h`` of a hierarchy's final rig is part ``h mod parts`` (level 0's parts first,
+    then each coarser level's, which stand for the same rig joints).
+    """
+    w = sp.csr_matrix(weights)
+    h = w.shape[1]
+    fold = sp.csr_matrix((np.ones(h), (np.arange(h), np.arange(h) % parts)), shape=(h, parts))
+    return np.asarray((w @ fold).argmax(axis=1)).ravel().astype(np.int64)
+
+
+def part_correspondence(target_vertices, target_parts, source_vertices, source_parts):
+    """Nearest source vertex of the same dominant part for every target vertex.
+
+    Parameters
+    ----------
+    target_vertices : (V_t, 3) float, target_parts : (V_t,) int
+    source_vertices : (V_s, 3) float, source_parts : (V_s,) int
+        Rest vertices of both characters in a shared frame (unit height), and their
+        dominant parts (:func:`dominant_parts`).  A target part that no source
+        vertex has falls back to the nearest source vertex of any part.
+
+    Returns
+    -------
+    index : (V_t,) int64 matched source vertex.
+    distance : (V_t,) float64 distance to it.
+    """
+    xt = np.asarray(target_vertices, dtype=np.float64)
+    xs = np.asarray(source_vertices, dtype=np.float64)
+    pt, ps = np.asarray(target_parts), np.asarray(source_parts)
+    dist, index = cKDTree(xs).query(xt)
+    for p in np.unique(pt):
+        src = np.flatnonzero(ps == p)
+        if len(src) == 0:
+            continue
+        tgt = np.flatnonzero(pt == p)
+        d, i = cKDTree(xs[src]).query(xt[tgt])
+        dist[tgt], index[tgt] = d, src[i]
+    return index.astype(np.int64), dist
+
+
+def source_detail(rest_vertices, frames, weights, transforms) -> np.ndarray:
+    """What the source's own part rig misses, in each vertex's blended part frame.
+
+    Parameters
+    ----------
+    rest_vertices : (V, 3) float, frames : (T, V, 3) float
+        The source's rest mesh and its frames.
+    weights : (V, H) array or sparse, transforms : (T, H, 4, 4) float
+        The source's part rig (the model retargeting the source onto itself).
+
+    Returns
+    -------
+    (T, V, 3) float32 ``R̄ᵀ (frames − LBS)``, in the units of the inputs.
+    """
+    m = np.asarray(transforms, dtype=np.float64)
+    residual = np.asarray(frames, dtype=np.float64) - Skinning(rest_vertices, weights)(m)
+    blend = blended_quaternions(weights, quaternions(m[..., :3, :3]))
+    return rotate(blend, residual, inverse=True).astype(np.float32)
+
+
+class DetailTransfer:
+    """Per-frame detail offsets for the target, computed a chunk of frames at a time.
+
+    Parameters
+    ----------
+    local : (T, V_s, 3) float32
+        :func:`source_detail` of the source.
+    index : (V_t,) int64, gain : (V_t,) float
+        Matched source vertex and attenuation of every target vertex.
+    weights : (V_t, H) sparse or array, transforms : (T, H, 4, 4) float
+        The target's part rig (its rotations re-pose the detail).
+    scale : float
+        Target units per unit of ``local`` (the target's height over the source's
+        frame unit, e.g. both normalised to unit height).
+
+    Calling ``detail(start, stop)`` returns (stop − start, V_t, 3) float64 offsets to add
+    to the rig's points of those frames.
+    """
+
+    def __init__(self, local, index, gain, weights, transforms, scale: float):
+        self.local = np.asarray(local, dtype=np.float32)
+        self.index = np.asarray(index, dtype=np.int64)
+        self.gain = np.asarray(gain, dtype=np.float64)
+        self.weights = weights
+        self.transforms = np.asarray(transforms, dtype=np.float64)
+        self.scale = float(scale)
+        self.dominant = np.asarray(sp.csr_matrix(weights).argmax(axis=1)).ravel()
+        self._local_vt = np.ascontiguousarray(self.local.transpose(1, 0, 2))  # (V_s, T, 3)
+        if len(self.local) != len(self.transforms):
+            raise ValueError(f"detail has {len(self.local)} frames, the target rig {len(self.transforms)}")
+        if self.index.shape != self.gain.shape:
+            raise ValueError("index and gain must have one entry per target vertex")
+
+    def __call__(self, start: int, stop: int) -> np.ndarray:
+        # vertex-major throughout (the blend's own layout): one transpose at the end
+        q = blended_quaternions(self.weights, quaternions(self.transforms[start:stop, :, :3, :3]), self.dominant,
+                                vertex_major=True)
+        d = self._local_vt[self.index, start:stop]
+        out = rotate(q, d)
+        out *= (self.gain * self.scale)[:, None, None]
+        return np.ascontiguousarray(out.transpose(1, 0, 2))
+
+    def magnitude(self) -> float:
+        """Largest offset over all frames and vertices (target units)."""
+        n = np.linalg.norm(self.local, axis=-1)[:, self.index] * (self.gain * self.scale)[None]
+        return float(n.max()) if n.size else 0.0

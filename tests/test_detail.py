@@ -1,0 +1,121 @@
+"""Tests of hmc_usd.geometry.detail (detail transfer) against slow, obvious references."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.spatial.transform import Rotation
+
+from hmc_usd.geometry.detail import (
+    DetailTransfer,
+    blended_quaternions,
+    dominant_parts,
+    part_correspondence,
+    quaternions,
+    rotate,
+    source_detail,
+)
+from hmc_usd.geometry.lbs import lbs
+from hmc_usd.structures import MethodOutput
+
+
+def _rig(rng, v_count=60, h=5, t_count=4):
+    rest = rng.normal(size=(v_count, 3))
+    w = rng.random((v_count, h)) ** 4
+    w /= w.sum(1, keepdims=True)
+    m = np.tile(np.eye(4), (t_count, h, 1, 1))
+    m[:, :, :3, :3] = Rotation.random(t_count * h, random_state=rng).as_matrix().reshape(t_count, h, 3, 3)
+    m[:, :, :3, 3] = rng.normal(size=(t_count, h, 3))
+    return rest, w, m
+
+
+def test_quaternion_rotation_matches_matrices():
+    rng = np.random.default_rng(0)
+    r = Rotation.random(50, random_state=rng).as_matrix()
+    v = rng.normal(size=(50, 3))
+    q = quaternions(r)
+    assert np.all(q[:, 0] >= 0)
+    np.testing.assert_allclose(rotate(q, v), np.einsum("nab,nb->na", r, v), atol=1e-12)
+    np.testing.assert_allclose(rotate(q, v, inverse=True), np.einsum("nba,nb->na", r, v), atol=1e-12)
+
+
+def test_blended_quaternions_naive_loop_and_limits():
+    rng = np.random.default_rng(1)
+    _, w, m = _rig(rng)
+    q = quaternions(m[..., :3, :3])
+    got = blended_quaternions(sp.csr_matrix(w), q)
+    ref = np.zeros_like(got)
+    for t in range(len(q)):
+        for i in range(len(w)):
+            dom = q[t, np.argmax(w[i])]
+            s = sum(w[i, j] * q[t, j] * (1 if q[t, j] @ dom >= 0 else -1) for j in range(q.shape[1]))
+            ref[t, i] = s / np.linalg.norm(s)
+    np.testing.assert_allclose(got, ref, atol=1e-12)
+    # one-hot weights give the handle's own rotation; equal halves of two z-rotations their mean angle
+    onehot = np.eye(q.shape[1])[rng.integers(0, q.shape[1], 30)]
+    np.testing.assert_allclose(blended_quaternions(onehot, q), q[:, onehot.argmax(1)], atol=1e-12)
+    two = quaternions(Rotation.from_euler("z", [[0.2], [1.0]]).as_matrix())[None]
+    mid = blended_quaternions(np.array([[0.5, 0.5]]), two)[0, 0]
+    np.testing.assert_allclose(Rotation.from_quat(np.r_[mid[1:], mid[0]]).as_euler("xyz")[2], 0.6, atol=1e-12)
+
+
+def test_dominant_parts_folds_levels():
+    rng = np.random.default_rng(2)
+    parts, levels = 4, 3
+    w = rng.random((40, parts * levels))
+    got = dominant_parts(sp.csr_matrix(w), parts)
+    ref = [int(np.argmax([sum(w[i, k * parts + p] for k in range(levels)) for p in range(parts)])) for i in range(40)]
+    assert got.tolist() == ref
+
+
+def test_part_correspondence_brute_force():
+    rng = np.random.default_rng(3)
+    xs, xt = rng.normal(size=(80, 3)), rng.normal(size=(50, 3))
+    ps, pt = rng.integers(0, 4, 80), rng.integers(0, 5, 50)  # part 4: no source vertex has it
+    index, dist = part_correspondence(xt, pt, xs, ps)
+    for i in range(len(xt)):
+        pool = np.flatnonzero(ps == pt[i]) if (ps == pt[i]).any() else np.arange(len(xs))
+        d = np.linalg.norm(xs[pool] - xt[i], axis=1)
+        assert index[i] == pool[np.argmin(d)] and np.isclose(dist[i], d.min())
+
+
+def test_source_onto_itself_is_exact():
+    """Detail of the source re-posed by the same rig gives the source frames back."""
+    rng = np.random.default_rng(4)
+    rest, w, m = _rig(rng)
+    frames = lbs(rest, w, m) + 0.05 * rng.normal(size=(len(m), len(rest), 3))  # motion no rig holds
+    local = source_detail(rest, frames, w, m)
+    detail = DetailTransfer(local, np.arange(len(rest)), np.ones(len(rest)), sp.csr_matrix(w), m, 1.0)
+    np.testing.assert_allclose(lbs(rest, w, m) + detail(0, len(m)), frames, atol=1e-5)  # float32 detail
+    out = MethodOutput(None, w.astype(np.float32), m, rest_vertices=rest, detail=detail)
+    np.testing.assert_allclose(out.frame_points(1, 3), frames[1:3], atol=1e-5)
+    np.testing.assert_allclose(out.points, frames, atol=1e-5)
+    assert np.isclose(detail.magnitude(), np.linalg.norm(frames - lbs(rest, w, m), axis=-1).max(), rtol=1e-5)
+
+
+def test_detail_follows_the_target_rotation_and_scale():
+    """A target posed like the source but turned by G_t (per frame, in world) and s times larger:
+    its rig S G_t M S⁻¹ with the detail gives S G_t frames — the detail turns with the parts."""
+    rng = np.random.default_rng(5)
+    rest, w, m = _rig(rng)
+    frames = lbs(rest, w, m) + 0.05 * rng.normal(size=(len(m), len(rest), 3))
+    g = np.tile(np.eye(4), (len(m), 1, 1))
+    g[:, :3, :3] = Rotation.random(len(m), random_state=rng).as_matrix()
+    s = 1.7
+    scale = np.diag([s, s, s, 1.0])
+    m_t = scale @ g[:, None] @ m @ np.linalg.inv(scale)
+    gain = rng.random(len(rest))
+    detail = DetailTransfer(source_detail(rest, frames, w, m), np.arange(len(rest)), gain, w, m_t, s)
+    expect = lbs(rest, w, m) + gain[None, :, None] * (frames - lbs(rest, w, m))
+    expect = s * np.einsum("tab,tvb->tva", g[:, :3, :3], expect)
+    np.testing.assert_allclose(lbs(s * rest, w, m_t) + detail(0, len(m)), expect, atol=1e-5)
+
+
+def test_detail_needs_a_streamed_output():
+    rng = np.random.default_rng(6)
+    rest, w, m = _rig(rng)
+    with pytest.raises(ValueError, match="streamed"):
+        MethodOutput(lbs(rest, w, m), w, m, detail=lambda a, b: 0)
+    with pytest.raises(ValueError, match="frames"):
+        DetailTransfer(np.zeros((2, len(rest), 3)), np.arange(len(rest)), np.ones(len(rest)), w, m, 1.0)
