@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 TORCH_PIN ?= torch==2.13.0
 DEMO_OUT ?= out/demo
 
-.PHONY: env blender-env demo test test-fast bench eval data testsets train ablations single-level finetune-real clean
+.PHONY: env blender-env demo test test-fast bench eval eval-parallel data testsets train ablations single-level finetune-real clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -125,6 +125,18 @@ eval: env
 	$(BIN)/hmc-usd eval --methods "$(EVAL_METHODS)" --sets real,human,stylized,real-height \
 		--cases .cache/testsets/human --cases .cache/testsets/stylized \
 		--json benchmarks/quality.json --figure benchmarks/quality.png --update-benchmarks $(EVAL_LEGEND)
+
+# The same tables in about half the time on 2 cores: two method groups in parallel, then
+# scripts/merge_eval.py (the records do not depend on which methods ran together).
+EVAL_METHODS_A ?= hmc,hmc:detail=false,hmc:densify=false,hmc:joint_source=coarsest,hmc:checkpoint=runs/single_level_joint_fit/last.pt,hmc:checkpoint=runs/single_level_joint_fit/last.pt:detail=false,hmc:checkpoint=runs/ablation_wo_hr_joint_fit/last.pt,nn-transfer,rest-pose
+EVAL_METHODS_B ?= hmc:checkpoint=runs/hmc_joints/best.pt,hmc:checkpoint=runs/single_level_joints/best.pt,hmc:checkpoint=runs/ablation_wo_hr_joints/best.pt,hmc:checkpoint=runs/ablation_wo_hr_k2_joints/best.pt,hmc:checkpoint=runs/ablation_wo_ref_joints/best.pt,hmc:checkpoint=runs/ablation_wo_var_joints/best.pt,hmc:checkpoint=runs/hmc_fk/best.pt,hmc:checkpoint=runs/hmc_default/best.pt
+EVAL_ARGS = --sets real,human,stylized,real-height --cases .cache/testsets/human --cases .cache/testsets/stylized
+eval-parallel: env
+	mkdir -p runs
+	$(BIN)/hmc-usd eval --methods "$(EVAL_METHODS_A)" $(EVAL_ARGS) --json runs/eval_A.json --figure benchmarks/quality.png -q & \
+	$(BIN)/hmc-usd eval --methods "$(EVAL_METHODS_B)" $(EVAL_ARGS) --json runs/eval_B.json -q; wait
+	$(BIN)/python scripts/merge_eval.py runs/eval_A.json runs/eval_B.json --methods "$(EVAL_METHODS)" \
+		--json benchmarks/quality.json --figure benchmarks/quality.png --update-benchmarks BENCHMARKS.md $(EVAL_LEGEND)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -86,7 +86,7 @@ def main(argv=None) -> int:
             "part rig; what that rig misses of the source frames, per vertex and in the vertex's blended "
             "part frame, is carried to the nearest target vertex of the same dominant part, weighted "
             "`exp(−(d/σ)²)` by that match's distance d (unit height), and re-posed with the target's "
-            "blended part rotation. `--method hmc` ships with σ = 0.02, the best row here. On these pairs "
+            "blended part rotation. `--method hmc` ships with σ = 0.02, the best row here — though every σ ≤ 0.05 is within noise of `off` (63 of 120 pairs better at 0.02: a sign test gives p ≈ 0.3). On these pairs "
             "ret. barely moves (a guess at why: the validation characters share one rig family, and what a "
             "source's own rig adds beyond the parts is then mostly not the target's). The test sets' effect is in `## Quality` (`hmc` against "
             "`hmc:detail=false`).\n\n"

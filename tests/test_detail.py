@@ -86,12 +86,41 @@ def test_source_onto_itself_is_exact():
     rest, w, m = _rig(rng)
     frames = lbs(rest, w, m) + 0.05 * rng.normal(size=(len(m), len(rest), 3))  # motion no rig holds
     local = source_detail(rest, frames, w, m)
+    assert local.shape == (len(rest), len(m), 3)  # vertex-major
     detail = DetailTransfer(local, np.arange(len(rest)), np.ones(len(rest)), sp.csr_matrix(w), m, 1.0)
     np.testing.assert_allclose(lbs(rest, w, m) + detail(0, len(m)), frames, atol=1e-5)  # float32 detail
     out = MethodOutput(None, w.astype(np.float32), m, rest_vertices=rest, detail=detail)
     np.testing.assert_allclose(out.frame_points(1, 3), frames[1:3], atol=1e-5)
     np.testing.assert_allclose(out.points, frames, atol=1e-5)
     assert np.isclose(detail.magnitude(), np.linalg.norm(frames - lbs(rest, w, m), axis=-1).max(), rtol=1e-5)
+
+
+def test_detail_transfer_naive_loop_with_a_matching():
+    """Random matches into a larger source, a subset of its rows, gains: against a per-vertex loop
+    with the blended rotations written out as matrices (polar factor of sum_j w_j R_j for a
+    blend of nearby rotations is close to the quaternion blend; here one handle per vertex)."""
+    rng = np.random.default_rng(7)
+    rest_s, w_s, m_s = _rig(rng, v_count=90)
+    frames = lbs(rest_s, w_s, m_s) + 0.05 * rng.normal(size=(len(m_s), 90, 3))
+    v_t, h = 40, w_s.shape[1]
+    w_t = np.eye(h)[rng.integers(0, h, v_t)]  # one handle per target vertex: its rotation is exact
+    m_t = m_s.copy()
+    m_t[:, :, :3, :3] = Rotation.random(len(m_s) * h, random_state=rng).as_matrix().reshape(len(m_s), h, 3, 3)
+    match = rng.integers(0, 90, v_t)
+    gain = rng.random(v_t)
+    rows, index = np.unique(match, return_inverse=True)
+    local = source_detail(rest_s, frames, w_s, m_s, rows)
+    full = source_detail(rest_s, frames, w_s, m_s)
+    np.testing.assert_allclose(local, full[rows])
+    got = DetailTransfer(local, index, gain, w_t, m_t, 2.5)(0, len(m_s))
+    q_s = blended_quaternions(w_s, quaternions(m_s[..., :3, :3]))
+    for t in range(len(m_s)):
+        for i in range(v_t):
+            j = match[i]
+            r_s = Rotation.from_quat(np.r_[q_s[t, j, 1:], q_s[t, j, 0]]).as_matrix()
+            d = r_s.T @ (frames[t, j] - lbs(rest_s, w_s, m_s)[t, j])
+            expect = 2.5 * gain[i] * m_t[t, np.argmax(w_t[i]), :3, :3] @ d
+            np.testing.assert_allclose(got[t, i], expect, atol=1e-5)
 
 
 def test_detail_follows_the_target_rotation_and_scale():
@@ -118,4 +147,4 @@ def test_detail_needs_a_streamed_output():
     with pytest.raises(ValueError, match="streamed"):
         MethodOutput(lbs(rest, w, m), w, m, detail=lambda a, b: 0)
     with pytest.raises(ValueError, match="frames"):
-        DetailTransfer(np.zeros((2, len(rest), 3)), np.arange(len(rest)), np.ones(len(rest)), w, m, 1.0)
+        DetailTransfer(np.zeros((len(rest), 2, 3)), np.arange(len(rest)), np.ones(len(rest)), w, m, 1.0)

@@ -434,3 +434,18 @@ def test_config_roundtrip_and_unknown_keys():
 def test_default_model_is_small_enough_to_ship():
     n = HMC(HMCConfig()).n_parameters()
     assert n * 4 < 20 * 2**20, n  # float32 checkpoint under 20 MB
+
+
+def test_source_work_shared_between_targets_gives_the_same_result():
+    """retarget(work=source_work(...)) is the plain retarget, for the target and for the source itself."""
+    torch.manual_seed(0)
+    model = HMC(HMCConfig(levels=1, **TINY)).eval()
+    src_levels, tgt_levels = _pair(1)
+    pose = torch.stack([_bent(src_levels, 0.3), _bent(src_levels, -0.5)])
+    with torch.no_grad():
+        src, tgt = model.encode(src_levels), model.encode(tgt_levels)
+        work = model.source_work(src, pose)
+        for target in (tgt, src):
+            a = model.retarget(src, pose, target).levels[0]
+            b = model.retarget(src, pose, target, work=work).levels[0]
+            assert torch.equal(a.vertices, b.vertices) and torch.equal(a.handle_transforms, b.handle_transforms)

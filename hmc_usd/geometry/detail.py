@@ -159,23 +159,30 @@ def part_correspondence(target_vertices, target_parts, source_vertices, source_p
     return index.astype(np.int64), dist
 
 
-def source_detail(rest_vertices, frames, weights, transforms) -> np.ndarray:
+def source_detail(rest_vertices, frames, weights, transforms, rows=None) -> np.ndarray:
     """What the source's own part rig misses, in each vertex's blended part frame.
 
     Parameters
     ----------
     rest_vertices : (V, 3) float, frames : (T, V, 3) float
-        The source's rest mesh and its frames.
+        The source's rest mesh and its frames (or a chunk of them).
     weights : (V, H) array or sparse, transforms : (T, H, 4, 4) float
         The source's part rig (the model retargeting the source onto itself).
+    rows : (R,) int, optional
+        Only these source vertices (the ones some target vertex is matched to).
 
     Returns
     -------
-    (T, V, 3) float32 ``R̄ᵀ (frames − LBS)``, in the units of the inputs.
+    (R, T, 3) float32 ``R̄ᵀ (frames − LBS)``, vertex-major, in the units of the inputs.
     """
+    v = np.asarray(rest_vertices, dtype=np.float64)
+    w = sp.csr_matrix(weights, dtype=np.float64)
+    f = np.asarray(frames)
+    if rows is not None:
+        v, w, f = v[rows], w[rows], f[:, rows]
     m = np.asarray(transforms, dtype=np.float64)
-    residual = np.asarray(frames, dtype=np.float64) - Skinning(rest_vertices, weights)(m)
-    blend = blended_quaternions(weights, quaternions(m[..., :3, :3]))
+    residual = (f - Skinning(v, w)(m)).transpose(1, 0, 2)
+    blend = blended_quaternions(w, quaternions(m[..., :3, :3]), vertex_major=True)
     return rotate(blend, residual, inverse=True).astype(np.float32)
 
 
@@ -184,44 +191,48 @@ class DetailTransfer:
 
     Parameters
     ----------
-    local : (T, V_s, 3) float32
-        :func:`source_detail` of the source.
+    local : (R, T, 3) float32
+        :func:`source_detail` of the source vertices the target is matched to (vertex-major).
     index : (V_t,) int64, gain : (V_t,) float
-        Matched source vertex and attenuation of every target vertex.
+        Each target vertex's row of ``local`` and its attenuation.
     weights : (V_t, H) sparse or array, transforms : (T, H, 4, 4) float
         The target's part rig (its rotations re-pose the detail).
     scale : float
         Target units per unit of ``local`` (the target's height over the source's
         frame unit, e.g. both normalised to unit height).
+    distance : (V_t,) float, optional
+        The matches' distances (kept for diagnostics, e.g. ``benchmarks/detail_val.py``).
 
     Calling ``detail(start, stop)`` returns (stop − start, V_t, 3) float64 offsets to add
     to the rig's points of those frames.
     """
 
-    def __init__(self, local, index, gain, weights, transforms, scale: float):
+    def __init__(self, local, index, gain, weights, transforms, scale: float, distance=None):
         self.local = np.asarray(local, dtype=np.float32)
         self.index = np.asarray(index, dtype=np.int64)
         self.gain = np.asarray(gain, dtype=np.float64)
         self.weights = weights
         self.transforms = np.asarray(transforms, dtype=np.float64)
         self.scale = float(scale)
-        self.dominant = np.asarray(sp.csr_matrix(weights).argmax(axis=1)).ravel()
-        self._local_vt = np.ascontiguousarray(self.local.transpose(1, 0, 2))  # (V_s, T, 3)
-        if len(self.local) != len(self.transforms):
-            raise ValueError(f"detail has {len(self.local)} frames, the target rig {len(self.transforms)}")
+        self.distance = None if distance is None else np.asarray(distance, dtype=np.float64)
+        if self.local.ndim != 3 or self.local.shape[1] != len(self.transforms):
+            raise ValueError(f"detail must be (R, T, 3) with T = {len(self.transforms)} frames of the target rig, "
+                             f"got {self.local.shape}")
         if self.index.shape != self.gain.shape:
             raise ValueError("index and gain must have one entry per target vertex")
+        self.dominant = np.asarray(sp.csr_matrix(weights).argmax(axis=1)).ravel()
 
     def __call__(self, start: int, stop: int) -> np.ndarray:
         # vertex-major throughout (the blend's own layout): one transpose at the end
         q = blended_quaternions(self.weights, quaternions(self.transforms[start:stop, :, :3, :3]), self.dominant,
                                 vertex_major=True)
-        d = self._local_vt[self.index, start:stop]
-        out = rotate(q, d)
+        out = rotate(q, self.local[self.index, start:stop])
         out *= (self.gain * self.scale)[:, None, None]
         return np.ascontiguousarray(out.transpose(1, 0, 2))
 
     def magnitude(self) -> float:
         """Largest offset over all frames and vertices (target units)."""
-        n = np.linalg.norm(self.local, axis=-1)[:, self.index] * (self.gain * self.scale)[None]
-        return float(n.max()) if n.size else 0.0
+        if self.local.size == 0 or self.index.size == 0:
+            return 0.0
+        row_max = np.linalg.norm(self.local, axis=-1).max(axis=1)  # (R,)
+        return float((row_max[self.index] * self.gain).max() * self.scale)

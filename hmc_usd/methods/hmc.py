@@ -86,9 +86,10 @@ class HMCMethod(Method):
         target's LBS.  The points are then the rig plus that offset (``MethodOutput.detail``);
         ``part_weights`` / ``part_transforms`` (what ``--rig`` writes) stay the LBS rig, so
         the rig layer differs from the points by the detail (the writer's ``rig_max_error``).
-        With the source's own mesh as the target the source frames come back exactly.
-        On the validation pairs ret. is unchanged (1.968 → 1.965 ×10⁻²); on the test sets
-        it is what moves real-set rec. and cyc. (BENCHMARKS.md).
+        With a copy of the source's own mesh as the target the source frames come back
+        exactly (so rec. tasks on such targets stop measuring the rig).  On the validation
+        pairs ret. is unchanged within noise (1.968 → 1.965 ×10⁻², 63 of 120 pairs better);
+        the test sets' figures are in BENCHMARKS.md (``hmc`` against ``hmc:detail=false``).
     detail_sigma : float
         Attenuation scale of the detail in unit-height space: a target vertex whose matched
         source vertex is d away gets ``exp(−(d/σ)²)`` of it (0: no attenuation).  0.02,
@@ -228,10 +229,24 @@ class HMCMethod(Method):
 
         parts = self.model.config.parts
         src_w = sparsify_rows(src_weights, self.influences)
-        local = source_detail(s_full.vertices, s_norm.apply(frames), src_w, src_transforms)
         index, dist = part_correspondence(t_full.vertices, dominant_parts(t_weights, parts),
                                           s_full.vertices, dominant_parts(src_w, parts))
         gain = np.exp(-(dist / self.detail_sigma) ** 2) if self.detail_sigma > 0 else np.ones(len(dist))
-        detail = DetailTransfer(local, index, gain, t_weights, t_transforms, t_scale)
-        detail.distance = dist  # unit-height distance of each match (benchmarks/detail_val.py)
-        return detail
+        # Only the source vertices some target vertex takes detail from (most, across
+        # characters of other shapes, get none), a chunk of frames at a time: the held
+        # detail is (used vertices, T, 3) float32, never a float64 copy of every frame.
+        keep = gain > 1e-6
+        if not keep.any():  # no target vertex takes any detail
+            zero = np.zeros((1, len(frames), 3), dtype=np.float32)
+            return DetailTransfer(zero, np.zeros(len(gain), dtype=np.int64), np.zeros(len(gain)), t_weights,
+                                  t_transforms, t_scale, distance=dist)
+        rows, index = np.unique(index[keep], return_inverse=True)
+        full_index = np.zeros(len(gain), dtype=np.int64)
+        full_index[keep] = index
+        gain = np.where(keep, gain, 0.0)
+        local = np.empty((len(rows), len(frames), 3), dtype=np.float32)
+        for a in range(0, len(frames), self.chunk):
+            b = min(a + self.chunk, len(frames))
+            local[:, a:b] = source_detail(s_full.vertices, s_norm.apply(frames[a:b]), src_w, src_transforms[a:b],
+                                          rows)
+        return DetailTransfer(local, full_index, gain, t_weights, t_transforms, t_scale, distance=dist)
