@@ -119,7 +119,7 @@ def api_child(stage: str, out: str, method: str) -> int:
     return 0
 
 
-#: Extra ``hmc-usd retarget`` arguments (``--weights``), set by main().
+#: Extra ``hmc-usd retarget`` arguments (``--weights``, ``--no-detail``), set by main().
 EXTRA_ARGS: list = []
 
 
@@ -262,6 +262,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--method", default="nn-transfer")
     ap.add_argument("--weights", type=Path, default=None, help="hmc: this checkpoint instead of the shipped one")
+    ap.add_argument("--no-detail", action="store_true", help="hmc: without detail transfer (the LBS rig alone)")
     ap.add_argument("--vertices", default=None, help="comma-separated target sizes (default 5000,20000)")
     ap.add_argument("--frames", default=None, help="comma-separated frame counts (default 30,120)")
     ap.add_argument("--full", action="store_true", help="the issue's grid: 5k/20k/200k × 30/120/1000")
@@ -276,6 +277,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.weights:
         EXTRA_ARGS[:] = ["--weights", str(args.weights)]
+    if args.no_detail:
+        EXTRA_ARGS.append("--no-detail")
     vs = [int(x) for x in (args.vertices or ("5000,20000,200000" if args.full else "5000,20000")).split(",")]
     ts = [int(x) for x in (args.frames or ("30,120,1000" if args.full else "30,120")).split(",")]
 
