@@ -220,15 +220,24 @@ class DetailTransfer:
                              f"got {self.local.shape}")
         if self.index.shape != self.gain.shape:
             raise ValueError("index and gain must have one entry per target vertex")
-        self.dominant = np.asarray(sp.csr_matrix(weights).argmax(axis=1)).ravel()
+        # Only vertices with a non-zero gain are re-posed (across characters of other shapes
+        # most are faded to exactly 0).
+        self.active = np.flatnonzero(self.gain != 0)
+        w = sp.csr_matrix(weights)[self.active]
+        self._active_weights = w
+        self.dominant = np.asarray(w.argmax(axis=1)).ravel()
 
     def __call__(self, start: int, stop: int) -> np.ndarray:
+        out = np.zeros((stop - start, len(self.gain), 3))
+        if not len(self.active):
+            return out
         # vertex-major throughout (the blend's own layout): one transpose at the end
-        q = blended_quaternions(self.weights, quaternions(self.transforms[start:stop, :, :3, :3]), self.dominant,
-                                vertex_major=True)
-        out = rotate(q, self.local[self.index, start:stop])
-        out *= (self.gain * self.scale)[:, None, None]
-        return np.ascontiguousarray(out.transpose(1, 0, 2))
+        q = blended_quaternions(self._active_weights, quaternions(self.transforms[start:stop, :, :3, :3]),
+                                self.dominant, vertex_major=True)
+        d = rotate(q, self.local[self.index[self.active], start:stop])
+        d *= (self.gain[self.active] * self.scale)[:, None, None]
+        out[:, self.active] = d.transpose(1, 0, 2)
+        return out
 
     def magnitude(self) -> float:
         """Largest offset over all frames and vertices (target units)."""
