@@ -15,8 +15,8 @@ default (:class:`hmc_usd.methods.hmc.HMCMethod`, ``detail``), with the
 attenuation scale chosen on the validation pairs (BENCHMARKS.md).
 
 Blended rotations are normalised quaternion blends of the handles'
-rotations (per vertex, weights as in the LBS): one sparse product per frame,
-where a polar decomposition of the blended matrix costs an SVD per vertex
+rotations (per vertex, weights as in the LBS): one sparse product per group of
+vertices sharing a dominant handle, over all frames at once, where a polar decomposition of the blended matrix costs an SVD per vertex
 and frame (~5 µs each here, 20 s for 120 frames of two 20k-vertex meshes).
 """
 
@@ -148,15 +148,16 @@ def part_correspondence(target_vertices, target_parts, source_vertices, source_p
     xt = np.asarray(target_vertices, dtype=np.float64)
     xs = np.asarray(source_vertices, dtype=np.float64)
     pt, ps = np.asarray(target_parts), np.asarray(source_parts)
-    dist, index = cKDTree(xs).query(xt)
-    for p in np.unique(pt):
+    dist, index = np.empty(len(xt)), np.empty(len(xt), dtype=np.int64)
+    orphan = ~np.isin(pt, ps)  # parts no source vertex has: nearest of any part
+    if orphan.any():
+        dist[orphan], index[orphan] = cKDTree(xs).query(xt[orphan])
+    for p in np.unique(pt[~orphan]):
         src = np.flatnonzero(ps == p)
-        if len(src) == 0:
-            continue
         tgt = np.flatnonzero(pt == p)
-        d, i = cKDTree(xs[src]).query(xt[tgt])
-        dist[tgt], index[tgt] = d, src[i]
-    return index.astype(np.int64), dist
+        dist[tgt], i = cKDTree(xs[src]).query(xt[tgt])
+        index[tgt] = src[i]
+    return index, dist
 
 
 def source_detail(rest_vertices, frames, weights, transforms, rows=None) -> np.ndarray:
@@ -211,7 +212,6 @@ class DetailTransfer:
         self.local = np.asarray(local, dtype=np.float32)
         self.index = np.asarray(index, dtype=np.int64)
         self.gain = np.asarray(gain, dtype=np.float64)
-        self.weights = weights
         self.transforms = np.asarray(transforms, dtype=np.float64)
         self.scale = float(scale)
         self.distance = None if distance is None else np.asarray(distance, dtype=np.float64)

@@ -182,7 +182,7 @@ class HMCMethod(Method):
         work_rest = s_work.mesh.vertices
 
         weights = None
-        chunks, src_chunks = [], []
+        chunks, src_chunks = [], []  # per chunk of frames: the target's and (detail) the source's own rig
         with torch.no_grad():
             src = self.model.encode(s_levels)
             tgt = self.model.encode(t_levels)
@@ -199,9 +199,7 @@ class HMCMethod(Method):
                 chunks.append(m.double().numpy())
                 if self.detail:
                     # the source onto itself: its own part rig, whose misses are the detail
-                    ws, ms = self.model.retarget(src, pose, src, work=work).final_handles()
-                    src_weights = ws.double().numpy()
-                    src_chunks.append(ms.double().numpy())
+                    src_chunks.append(self.model.retarget(src, pose, src, work=work).final_handles()[1].double().numpy())
                 if progress:
                     progress(min(start + self.chunk, t_count), t_count)
         transforms = t_norm.invert_transforms(np.concatenate(chunks))
@@ -210,6 +208,8 @@ class HMCMethod(Method):
         info = self.describe()
         detail = None
         if self.detail:
+            # the source's own handle weights are its encoding's (frame-independent)
+            src_weights = src.handle_weights[0].double().numpy()
             detail = self._detail(s_full, frames, s_norm, s_work.lift @ src_weights, np.concatenate(src_chunks),
                                   t_full, full_weights, np.concatenate(chunks), t_norm.scale)
             info["detailMax"] = detail.magnitude()
@@ -236,16 +236,12 @@ class HMCMethod(Method):
         # characters of other shapes, get none), a chunk of frames at a time: the held
         # detail is (used vertices, T, 3) float32, never a float64 copy of every frame.
         keep = gain > 1e-6
-        if not keep.any():  # no target vertex takes any detail
-            zero = np.zeros((1, len(frames), 3), dtype=np.float32)
-            return DetailTransfer(zero, np.zeros(len(gain), dtype=np.int64), np.zeros(len(gain)), t_weights,
-                                  t_transforms, t_scale, distance=dist)
         rows, index = np.unique(index[keep], return_inverse=True)
         full_index = np.zeros(len(gain), dtype=np.int64)
         full_index[keep] = index
-        gain = np.where(keep, gain, 0.0)
+        gain = np.where(keep, gain, 0.0)  # DetailTransfer skips vertices of gain 0
         local = np.empty((len(rows), len(frames), 3), dtype=np.float32)
-        for a in range(0, len(frames), self.chunk):
+        for a in range(0, len(frames) if len(rows) else 0, self.chunk):
             b = min(a + self.chunk, len(frames))
             local[:, a:b] = source_detail(s_full.vertices, s_norm.apply(frames[a:b]), src_w, src_transforms[a:b],
                                           rows)

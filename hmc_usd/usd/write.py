@@ -326,17 +326,19 @@ def _world_col(stage, path: str, time: float) -> np.ndarray:
     return np.array(m, dtype=np.float64).T
 
 
-def _stale_normals(stage, mesh_path: str) -> list:
-    """(name, type) of authored normals on the input mesh that would no longer match."""
-    prim = stage.GetPrimAtPath(mesh_path)
+def _authored_attrs(prim, names) -> list:
+    """(name, type, variability) of those of ``names`` that ``prim`` authors (a value or time samples)."""
     out = []
-    if not prim:
-        return out
-    for name in ("normals", "primvars:normals"):
-        attr = prim.GetAttribute(name)
+    for name in names:
+        attr = prim.GetAttribute(name) if prim else None
         if attr and (attr.HasAuthoredValue() or attr.GetNumTimeSamples() > 0):
-            out.append((name, attr.GetTypeName()))
+            out.append((name, attr.GetTypeName(), attr.GetVariability()))
     return out
+
+
+def _stale_normals(stage, mesh_path: str) -> list:
+    """(name, type, variability) of authored normals on the input mesh that would no longer match."""
+    return _authored_attrs(stage.GetPrimAtPath(mesh_path), ("normals", "primvars:normals"))
 
 
 #: UsdSkel properties of an input mesh that make UsdSkel deform it (``skel:skeleton`` is
@@ -351,7 +353,7 @@ _RIG_STALE_RELS = ("skel:blendShapeTargets",)
 
 
 def _stale_skinning(stage, mesh: MeshRange, rig: bool) -> tuple:
-    """(attributes as (name, type), relationship names) of the input's skinning to clear on ``mesh``.
+    """(attributes as (name, type, variability), relationship names) of the input's skinning to clear on ``mesh``.
 
     Points layer: everything on a ``skel_bound`` mesh (its points are final; skinning them
     again would deform them twice).  Rig layer: what our own binding does not replace.
@@ -360,12 +362,8 @@ def _stale_skinning(stage, mesh: MeshRange, rig: bool) -> tuple:
     if not prim or not (rig or mesh.skel_bound):
         return [], []
     attr_names, rel_names = (_RIG_STALE_ATTRS, _RIG_STALE_RELS) if rig else (_SKIN_ATTRS, _SKIN_RELS)
-    attrs = []
-    for name in attr_names:
-        attr = prim.GetAttribute(name)
-        if attr and (attr.HasAuthoredValue() or attr.GetNumTimeSamples() > 0):
-            attrs.append((name, attr.GetTypeName(), attr.GetVariability()))
-    rels = [name for name in rel_names if prim.GetRelationship(name) and prim.GetRelationship(name).HasAuthoredTargets()]
+    attrs = _authored_attrs(prim, attr_names)
+    rels = [name for name in rel_names if (rel := prim.GetRelationship(name)) and rel.HasAuthoredTargets()]
     if not rig and "skel:skeleton" not in rels:
         rels.append("skel:skeleton")  # an empty list here also stops the one inherited from the SkelRoot
     return attrs, rels
@@ -402,8 +400,8 @@ def _author_common(layer, stage, target, indices, kept, normals_by_mesh) -> None
         spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=[PART_SKINNING_API]))
         sl = slice(m.start, m.start + m.count)
         _author_influences(spec, "primvars:hmc:partIndices", "primvars:hmc:partWeights", indices[sl], kept[sl], k)
-        for name, vtype in stale:
-            Sdf.AttributeSpec(spec, name, vtype).default = Sdf.ValueBlock()
+        for name, vtype, variability in stale:
+            Sdf.AttributeSpec(spec, name, vtype, variability).default = Sdf.ValueBlock()
 
 
 def _points_specs(layer, target) -> list:
