@@ -146,6 +146,7 @@ def retarget(
     method_options: dict | None = None,
     progress=None,
     rig: bool = False,
+    source_rest_time=None,
 ) -> Result:
     """Retarget the source character's animation onto the unrigged ``target``.
 
@@ -167,6 +168,10 @@ def retarget(
         Called as frames complete.
     rig : bool
         The caller will write a rig: refuse a target that cannot hold one before computing.
+    source_rest_time : float or "default", optional
+        A point-cache source's rest: the time code whose points are its rest mesh, or
+        ``"default"`` (its authored default ``points``).  Default: the authored default
+        points when every mesh has them, else the first frame.
 
     Returns
     -------
@@ -188,7 +193,7 @@ def retarget(
         input_path = layer.realPath or None
     if isinstance(frames, str):
         frames = parse_frames(frames)
-    src = read_source(stage, source=source, frames=frames, exclude=target)
+    src = read_source(stage, source=source, frames=frames, exclude=target, rest_time=source_rest_time)
     tgt = read_target(stage, target)
     if rig:
         from .usd.write import check_rig_target

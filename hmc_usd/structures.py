@@ -94,6 +94,10 @@ class SourceAnimation:
         Per-mesh vertex/face ranges inside the merged character.
     skeleton : Skeleton or None
     time_codes_per_second : float
+    rest : str
+        Where ``rest_vertices`` came from: ``"bind pose"`` (skinned), ``"authored default
+        points"`` or ``"first frame (time code t)"`` (point caches; see
+        :func:`hmc_usd.usd.read_source.point_cache_rest`).
     """
 
     prim_path: str
@@ -104,6 +108,7 @@ class SourceAnimation:
     meshes: list
     skeleton: Skeleton | None = None
     time_codes_per_second: float = 24.0
+    rest: str = "bind pose"
 
 
 @dataclass(frozen=True)

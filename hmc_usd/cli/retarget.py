@@ -20,6 +20,10 @@ def _default_output(stage_path: Path) -> Path:
 @click.option("--target", "-t", required=True, help="Prim path of the unrigged target (every Mesh under it).")
 @click.option("--source", "-s", default=None, help="SkelRoot or point-cache prim of the source (auto when only one).")
 @click.option("--frames", default=None, metavar="A:B[:STEP]", help="Time codes to retarget (default: the stage's range).")
+@click.option("--source-rest-time", default=None, metavar="TIME|default",
+              help="Point-cache sources: the time code whose points are the source's rest, or 'default' "
+                   "(its authored default points). Default: the authored default points when every mesh has "
+                   "them (as a layer written by hmc-usd does), else the first frame.")
 @click.option("--method", "-m", default=None, help="hmc (default: the shipped weights), nn-transfer or rest-pose.")
 @click.option("--weights", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="hmc only: a checkpoint from `hmc-usd train` (e.g. fine-tuned with --data) instead of the "
@@ -40,7 +44,7 @@ def _default_output(stage_path: Path) -> Path:
 @overwrite_opt
 @quiet_opt
 @json_opt
-def retarget_cmd(stage_path, target, source, frames, method, weights, detail, output, rig, shot, top_k, overwrite,
+def retarget_cmd(stage_path, target, source, frames, source_rest_time, method, weights, detail, output, rig, shot, top_k, overwrite,
                  quiet, as_json):
     """Retarget the animation in STAGE onto the unrigged target prim; write a new layer.
 
@@ -68,6 +72,13 @@ def retarget_cmd(stage_path, target, source, frames, method, weights, detail, ou
         if method != "hmc":
             raise BadInputError(f"--detail / --no-detail are for --method hmc, not {method}")
         options["detail"] = detail
+    if source_rest_time is not None and source_rest_time.strip().lower() != "default":
+        try:
+            source_rest_time = float(source_rest_time)
+        except ValueError:
+            from ..errors import BadInputError
+
+            raise BadInputError(f"--source-rest-time {source_rest_time!r}: expected a time code or 'default'") from None
     output = output or _default_output(stage_path)
     check_output_path(output, overwrite, "output")
     if shot:
@@ -90,7 +101,8 @@ def retarget_cmd(stage_path, target, source, frames, method, weights, detail, ou
 
     with progress_bar(None, f"retarget {target}", quiet or as_json) as update:
         result = retarget(str(stage_path), target=target, source=source, frames=frames,
-                          method=method, method_options=options or None, progress=update, rig=rig)
+                          method=method, method_options=options or None, progress=update, rig=rig,
+                          source_rest_time=source_rest_time)
     written = result.write(output, rig=rig, top_k=top_k, shot_path=shot)
     total = time.perf_counter() - t_start
 

@@ -37,7 +37,8 @@ def stage_info(stage) -> dict:
         ``start_time_code`` / ``end_time_code`` (None when no range is authored),
         ``default_prim``, ``skinned_characters`` (path, skeleton, joints,
         animation, frame_range, meshes, vertices, triangles),
-        ``point_caches`` (path, vertices, frame_range), ``meshes`` (every Mesh:
+        ``point_caches`` (path, vertices, frame_range, rest: where the rest mesh of the cache
+        as a source is read, see :func:`~hmc_usd.usd.read_source.point_cache_rest`), ``meshes`` (every Mesh:
         path, vertices, faces, triangles, time_sampled, instance_proxy,
         skel_root), ``totals`` (meshes, vertices, triangles).
     """
@@ -107,9 +108,12 @@ def stage_info(stage) -> dict:
                 }
             )
             if sampled and inside is None:
+                from .read_source import point_cache_rest
+
                 times = attr.GetTimeSamples()
                 caches.append(
-                    {"path": path, "vertices": v, "frame_range": _range(times), "frames": len(times)}
+                    {"path": path, "vertices": v, "frame_range": _range(times), "frames": len(times),
+                     "rest": point_cache_rest(stage, [prim])[2]}
                 )
     info["skinned_characters"] = skinned
     info["point_caches"] = caches
@@ -149,7 +153,7 @@ def format_info(info: dict) -> str:
         )
     lines.append(f"  point caches: {len(info['point_caches'])}")
     for c in info["point_caches"]:
-        lines.append(f"    {c['path']}  {c['vertices']} vertices, frames {rng(c['frame_range'])}")
+        lines.append(f"    {c['path']}  {c['vertices']} vertices, frames {rng(c['frame_range'])}, rest: {c['rest']}")
     t = info["totals"]
     lines.append(f"  meshes: {t['meshes']} ({t['vertices']} vertices, {t['triangles']} triangles)")
     for m in info["meshes"]:

@@ -263,7 +263,8 @@ def _related(a: str, b: str) -> bool:
     return a.startswith(b) or b.startswith(a)
 
 
-def read_source(stage, source: str | None = None, frames=None, exclude: str | None = None) -> SourceAnimation:
+def read_source(stage, source: str | None = None, frames=None, exclude: str | None = None,
+                rest_time=None) -> SourceAnimation:
     """Read the animated source character.
 
     Parameters
@@ -278,6 +279,10 @@ def read_source(stage, source: str | None = None, frames=None, exclude: str | No
         With ``source=None``: a prim path (the target) whose own animation is not a
         candidate when others exist — sources at, inside or above it are skipped,
         so an animated, rigged target next to one source needs no ``--source``.
+    rest_time : float or "default", optional
+        Point caches only (``--source-rest-time``): the time code whose points are the rest
+        mesh, or ``"default"`` for the authored default ``points``.  ``None`` →
+        :func:`point_cache_rest`.
 
     Returns
     -------
@@ -315,16 +320,64 @@ def read_source(stage, source: str | None = None, frames=None, exclude: str | No
     if prim is None or not prim.IsValid():
         raise bad_input("source prim not found", label, str(source))
     if prim.IsA(UsdSkel.Root):
+        if rest_time is not None:
+            raise bad_input("--source-rest-time applies to point-cache sources only; a skinned "
+                            "source's rest is its bind pose", label, str(source))
         return _read_skinned(stage, prim, frames, label)
     root = _skel_root_ancestor(prim)
     if root is not None:
         raise bad_input(
             f"is inside SkelRoot {root.GetPath()}; use --source {root.GetPath()}", label, str(source)
         )
-    return _read_point_cache(stage, prim, frames, label)
+    return _read_point_cache(stage, prim, frames, label, rest_time)
 
 
-def _finish(meshes_data, stage, prim_path, times, rest_chunks, frame_chunks, skeleton):
+def point_cache_rest(stage, mesh_prims, override=None):
+    """Where a point-cache source's rest mesh is read: ``(points_time, xform_time, description)``.
+
+    The rest is the authored default ``points`` of every mesh when each has one (what a
+    layer written by ``hmc-usd retarget`` leaves under its time samples: the delivered
+    mesh), else the first frame: the stage's start time code when a range is authored,
+    else the earliest time sample.  Transforms are read at the first frame when they are
+    animated (a time-sampled op has no value at the default time), else at the default.
+    ``override`` (a time code, or ``"default"``) replaces the choice of points time.
+
+    Raises BadInputError when ``override`` is ``"default"`` and a mesh has no default points.
+    """
+    from pxr import Usd, UsdGeom
+
+    samples = []
+    for m in mesh_prims:
+        samples += list(UsdGeom.Mesh(m).GetPointsAttr().GetTimeSamples())
+    if stage.HasAuthoredTimeCodeRange():
+        first = float(stage.GetStartTimeCode())
+    elif samples:
+        first = float(min(samples))
+    else:
+        first = None
+    first_tc = Usd.TimeCode(first) if first is not None else Usd.TimeCode.Default()
+    animated_xform = any(_xform_time_samples(m) for m in mesh_prims)
+    xform_tc = first_tc if animated_xform else Usd.TimeCode.Default()
+
+    def has_default(m):
+        return (UsdGeom.Mesh(m).GetPointsAttr().GetResolveInfo(Usd.TimeCode.Default()).GetSource()
+                == Usd.ResolveInfoSourceDefault)
+
+    if override is not None:
+        if isinstance(override, str) and override.strip().lower() == "default":
+            missing = [str(m.GetPath()) for m in mesh_prims if not has_default(m)]
+            if missing:
+                raise bad_input("--source-rest-time default: mesh has no authored default points",
+                                stage_mod.stage_label(stage), missing[0])
+            return Usd.TimeCode.Default(), xform_tc, "authored default points (--source-rest-time)"
+        t = float(override)
+        return Usd.TimeCode(t), Usd.TimeCode(t), f"time code {t:g} (--source-rest-time)"
+    if mesh_prims and all(has_default(m) for m in mesh_prims):
+        return Usd.TimeCode.Default(), xform_tc, "authored default points"
+    return first_tc, first_tc, ("first frame" + (f" (time code {first:g})" if first is not None else ""))
+
+
+def _finish(meshes_data, stage, prim_path, times, rest_chunks, frame_chunks, skeleton, rest_from="bind pose"):
     """Merge per-mesh arrays into a SourceAnimation."""
     ranges, faces, start, fstart = [], [], 0, 0
     for (path, local_to_c, f), rest in zip(meshes_data, rest_chunks):
@@ -342,6 +395,7 @@ def _finish(meshes_data, stage, prim_path, times, rest_chunks, frame_chunks, ske
         meshes=ranges,
         skeleton=skeleton,
         time_codes_per_second=float(stage.GetTimeCodesPerSecond()),
+        rest=rest_from,
     )
 
 
@@ -522,7 +576,7 @@ def _skeleton_info(skel_q, canon, skel_rest_l2w, world, tcs) -> Skeleton:
     return Skeleton(joint_names=names, parents=parents, bind_world=bind_world, world=joint_world)
 
 
-def _read_point_cache(stage, prim, frames, label):
+def _read_point_cache(stage, prim, frames, label, rest_override=None):
     from pxr import Usd, UsdGeom
 
     path = str(prim.GetPath())
@@ -530,7 +584,7 @@ def _read_point_cache(stage, prim, frames, label):
     if not mesh_prims:
         raise bad_input("source is not a Mesh and has no Mesh prims under it", label, path)
     canon = stage_mod.canonical_matrix(stage)
-    t_rest = stage_mod.rest_time(stage)
+    t_rest, t_xform, rest_desc = point_cache_rest(stage, mesh_prims, rest_override)
     # validate every mesh first: an empty or broken mesh is the clearer error
     rests, avail = [], []
     for m in mesh_prims:
@@ -563,8 +617,8 @@ def _read_point_cache(stage, prim, frames, label):
             posed[i] = p
         posed = _apply(canon @ world[mp], posed)
         check_finite(posed, label, mp, "posed points")
-        local_to_c = canon @ _local_to_world(m, t_rest)
+        local_to_c = canon @ _local_to_world(m, t_xform)
         meshes_data.append((mp, local_to_c, faces))
         rest_chunks.append(_apply(local_to_c, rest_local))
         frame_chunks.append(posed)
-    return _finish(meshes_data, stage, path, times, rest_chunks, frame_chunks, None)
+    return _finish(meshes_data, stage, path, times, rest_chunks, frame_chunks, None, rest_from=rest_desc)
