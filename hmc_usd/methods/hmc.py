@@ -90,6 +90,18 @@ class HMCMethod(Method):
         exactly (so rec. tasks on such targets stop measuring the rig).  On the validation
         pairs ret. is unchanged within noise (1.968 → 1.965 ×10⁻², 63 of 120 pairs better);
         the test sets' figures are in BENCHMARKS.md (``hmc`` against ``hmc:detail=false``).
+    rest_align : bool, optional
+        Default: on for models with ``translation="fk"`` (the shipped one).  Rest-pose independence: each tree part's decoded rotation is composed
+        with the rotation that turns the target's rest bone onto the source's
+        (:meth:`hmc_usd.model.hmc.HMC.rest_alignment`, through the predicted joint points), so
+        the target takes the source's *pose* — where its arms, legs and head point — whatever
+        rest pose either was delivered in.  Rest differences under 5° are ignored, full from
+        15° (``HMCConfig.rest_dead_zone``).  Needs a model with ``translation="fk"``.
+    pieces : bool
+        Default True.  Piece-aware skinning (:mod:`hmc_usd.geometry.pieces`): a welded piece of
+        the target that is small against its part or dominated by one part (a robot plate, a
+        bolt, an eye) moves rigidly with one blended transform — an extra handle of the rig —
+        instead of stretching between parts.  A one-piece mesh is unchanged.
     detail_sigma : float
         Attenuation scale of the detail in unit-height space: a target vertex whose matched
         source vertex is d away gets ``exp(−(d/σ)²)`` of it (0: no attenuation).  0.02,
@@ -100,7 +112,8 @@ class HMCMethod(Method):
 
     def __init__(self, checkpoint: str | None = None, working_vertices: int | None = None, chunk: int = 32,
                  influences: int = 8, densify=True, translation: str | None = None, root_travel: str | None = None,
-                 rotation_sharpness: float | str | None = None, joint_source: str | None = None, detail=True, detail_sigma=0.02):
+                 rotation_sharpness: float | str | None = None, joint_source: str | None = None, detail=True, detail_sigma=0.02,
+                 rest_align=None, pieces=True):
         from ..model.checkpoint import load_default, load_model
 
         overrides = {k: v for k, v in (("translation", translation), ("root_travel", root_travel),
@@ -119,12 +132,20 @@ class HMCMethod(Method):
                 self.model, self.meta = load_default(overrides)
         except ValueError as exc:  # a bad override value
             raise BadInputError(f"hmc: {exc}") from None
+        cfg = self.model.config
+        if rest_align is None:
+            cfg.rest_align = cfg.translation == "fk" and bool(cfg.part_parents)
+        else:
+            cfg.rest_align = _flag(rest_align, "rest_align")
+            if cfg.rest_align and cfg.translation != "fk":
+                raise BadInputError("hmc: rest_align needs a model with translation='fk'")
         self.checkpoint = checkpoint
         self.working_vertices = int(working_vertices or self.meta.get("working_vertices", 2000))
         self.chunk = int(chunk)
         self.influences = int(influences)
         self.densify = _flag(densify, "densify")
         self.detail = _flag(detail, "detail")
+        self.pieces = _flag(pieces, "pieces")
         try:
             self.detail_sigma = float(detail_sigma)
         except (TypeError, ValueError):
@@ -145,10 +166,12 @@ class HMCMethod(Method):
             "rotationSharpness": float(cfg.rotation_sharpness),
             "jointRegressor": bool(cfg.joint_regressor),
             "jointSource": str(cfg.joint_source),
+            "restAlign": bool(cfg.rest_align),
             "workingVertices": self.working_vertices,
             "densify": self.densify,
             "detail": self.detail,
             "detailSigma": self.detail_sigma,
+            "pieces": self.pieces,
         }
 
     def _prepare(self, rest: np.ndarray, faces: np.ndarray):
@@ -204,14 +227,22 @@ class HMCMethod(Method):
                     progress(min(start + self.chunk, t_count), t_count)
         transforms = t_norm.invert_transforms(np.concatenate(chunks))
         full_weights = sparsify_rows(t_work.lift @ weights, self.influences)
-        part_weights = np.asarray(full_weights.todense(), dtype=np.float32)
         info = self.describe()
+        rig_weights, plan = full_weights, None
+        if self.pieces:
+            from ..geometry.pieces import apply_plan, plan_pieces
+
+            plan = plan_pieces(target_rest, target_faces, full_weights, self.model.config.parts)
+            rig_weights, transforms = apply_plan(full_weights, transforms, plan)
+            info["rigidPieces"] = int(len(plan.rigid))
+        part_weights = np.asarray(rig_weights.todense(), dtype=np.float32)
         detail = None
         if self.detail:
             # the source's own handle weights are its encoding's (frame-independent)
             src_weights = src.handle_weights[0].double().numpy()
             detail = self._detail(s_full, frames, s_norm, s_work.lift @ src_weights, np.concatenate(src_chunks),
-                                  t_full, full_weights, np.concatenate(chunks), t_norm.scale)
+                                  t_full, full_weights, np.concatenate(chunks), t_norm.scale,
+                                  rigid=None if plan is None else plan.rigid_vertices)
             info["detailMax"] = detail.magnitude()
         info["timings"] = {"setup": t1 - t0, "frames": time.perf_counter() - t1}
         # An exact rig on the full-resolution target: the points are
@@ -219,7 +250,8 @@ class HMCMethod(Method):
         return MethodOutput(None, part_weights, transforms, info,
                             rest_vertices=np.asarray(target_rest, dtype=np.float64), detail=detail)
 
-    def _detail(self, s_full, frames, s_norm, src_weights, src_transforms, t_full, t_weights, t_transforms, t_scale):
+    def _detail(self, s_full, frames, s_norm, src_weights, src_transforms, t_full, t_weights, t_transforms, t_scale,
+                rigid=None):
         """:class:`~hmc_usd.geometry.detail.DetailTransfer` from the source's self-retarget rig.
 
         Both characters in unit-height space (``*_full.vertices`` are normalised); the
@@ -232,6 +264,8 @@ class HMCMethod(Method):
         index, dist = part_correspondence(t_full.vertices, dominant_parts(t_weights, parts),
                                           s_full.vertices, dominant_parts(src_w, parts))
         gain = np.exp(-(dist / self.detail_sigma) ** 2) if self.detail_sigma > 0 else np.ones(len(dist))
+        if rigid is not None:
+            gain = np.where(rigid, 0.0, gain)  # a rigid piece takes no per-vertex detail
         # Only the source vertices some target vertex takes detail from (most, across
         # characters of other shapes, get none), a chunk of frames at a time: the held
         # detail is (used vertices, T, 3) float32, never a float64 copy of every frame.

@@ -90,6 +90,7 @@ the source drives segment s of the target).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field, fields
 from typing import Sequence
 
@@ -97,7 +98,7 @@ import torch
 from torch import nn
 
 from .graph_tensors import GraphLevel
-from .kinematics import check_parents, forward_kinematics, joint_points, pivot_displacement
+from .kinematics import check_parents, forward_kinematics, joint_points, pivot_displacement, rest_alignment
 from .lbs import lbs
 from .part_transforms import compose
 from .retarget_layer import RetargetLayer
@@ -150,20 +151,24 @@ class HMCConfig:
     rotation_sharpness: float = 1.0
     joint_regressor: bool = False
     joint_source: str = "own"
+    rest_align: bool = False
+    rest_dead_zone: tuple = (5.0, 15.0)
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["widths"] = list(self.widths)
         d["part_parents"] = [int(p) for p in self.part_parents]
+        d["rest_dead_zone"] = [float(x) for x in self.rest_dead_zone]
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "HMCConfig":
-        return config_from_dict(cls, d, "HMC", ("widths", "part_parents"))
+        return config_from_dict(cls, d, "HMC", ("widths", "part_parents", "rest_dead_zone"))
 
 
 #: Model settings that carry no weights: a checkpoint trained with other values still fits.
-WEIGHTLESS = ("root_travel", "translation", "part_parents", "source_fit", "rotation_sharpness", "joint_source")
+WEIGHTLESS = ("root_travel", "translation", "part_parents", "source_fit", "rotation_sharpness", "joint_source",
+              "rest_align", "rest_dead_zone")
 
 
 def weightless_fields(config: dict) -> tuple:
@@ -270,6 +275,10 @@ class HMC(nn.Module):
             raise ValueError("joint_regressor needs part_parents (the part tree)")
         if config.joint_source not in ("own", "coarsest"):
             raise ValueError(f"joint_source must be 'own' or 'coarsest', got {config.joint_source!r}")
+        if config.rest_align and config.translation != "fk":
+            raise ValueError("rest_align needs translation='fk' (parts placed through the joint tree)")
+        if len(config.rest_dead_zone) != 2 or not 0 <= config.rest_dead_zone[0] <= config.rest_dead_zone[1]:
+            raise ValueError(f"rest_dead_zone must be (lo, hi) degrees with 0 <= lo <= hi, got {config.rest_dead_zone}")
         if not config.rotation_sharpness > 0:
             raise ValueError(f"rotation_sharpness must be > 0, got {config.rotation_sharpness}")
         n_layers = config.levels + 1 if config.hr else 1
@@ -385,12 +394,16 @@ class HMC(nn.Module):
         if cfg.root_travel == "hip":
             rho = (target.root_height / source.root_height).clamp(0.5, 2.0)
         root, J = self._root(), len(cfg.part_parents)
+        align = self.rest_alignment(source, target) if cfg.rest_align else None
         for k in range(K, -1, -1):
             lay = self.layer(k)
             if lay is None:
                 continue
             code_pose, r_s, t_s, feat_s = work[k]
             r, t = lay.decode(code_pose - source.rest_codes[k], target.rest_codes[k], r_s, t_s, feat_s)
+            r_src = r  # the rotations as the source's own rest sees them (its FK below)
+            if align is not None:
+                r = torch.cat([r[:, :, :J] @ align[None], r[:, :, J:]], dim=2)
             if cfg.translation == "fk":
                 # a measurement of the source, like t_s: no gradient into the source skinning
                 c_s, q_s = source.centroids[k].detach(), source.joints[k].detach()
@@ -399,7 +412,7 @@ class HMC(nn.Module):
                 # Forward kinematics of the same rotations through each character's own joints; the
                 # difference is what the proportions change (zero when S = T, so rec. stays exact).
                 fk_t = forward_kinematics(r, target.centroids[k], target.joints[k], cfg.part_parents, scaled)
-                fk_s = forward_kinematics(r, source.centroids[k], source.joints[k], cfg.part_parents, d)
+                fk_s = forward_kinematics(r_src, source.centroids[k], source.joints[k], cfg.part_parents, d)
                 shift = (fk_t - target.centroids[k][:, :J]) - (fk_s - source.centroids[k][:, :J])
                 # parts outside the tree get the root's travel correction only
                 t = t + torch.cat([shift, (scaled - d)[:, :, None].expand(-1, -1, t.shape[2] - J, -1)], dim=2)
@@ -433,6 +446,20 @@ class HMC(nn.Module):
                 handle_weights=target.handle_weights[k], handle_transforms=handles,
             )
         return HMCOutput(outs)
+
+    def rest_alignment(self, source: CharacterEncoding, target: CharacterEncoding) -> torch.Tensor:
+        """``rest_align``: per tree part, the rotation (S, J, 3, 3) that turns the target's rest
+        onto the source's (:func:`~hmc_usd.model.kinematics.rest_alignment`, through the joint
+        points averaged over the levels), composed on the right of every level's decoded rotation.
+        The target then takes the source's pose — where its bones point in the world — instead
+        of the source's rotation relative to its own rest, so the two may be delivered in
+        different rest poses (T, A, arms forward, legs apart).  With both in one rest it is the
+        identity up to the dead zone."""
+        cfg = self.config
+        js = [j for j in source.joints if j is not None]
+        jt = [j for j in target.joints if j is not None]
+        lo, hi = (math.radians(float(x)) for x in cfg.rest_dead_zone)
+        return rest_alignment(torch.stack(js).mean(0), torch.stack(jt).mean(0), cfg.part_parents, (lo, hi))
 
     def forward(self, source_levels, pose, target_levels) -> HMCOutput:
         """Encode both characters and retarget (training path)."""

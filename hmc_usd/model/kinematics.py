@@ -113,3 +113,112 @@ def pivot_displacement(rotations: torch.Tensor, centroids: torch.Tensor, posed_c
     q = joints[:, root]
     moved = posed_centroids[:, :, root] + (rotations[:, :, root] @ (q - centroids[:, root])[..., None])[..., 0]
     return moved - q
+
+
+def _smoothstep(x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
+    if hi <= lo:
+        return (x >= lo).to(x.dtype)
+    u = ((x - lo) / (hi - lo)).clamp(0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def _swing(a: torch.Tensor, b: torch.Tensor, eps: float = 1e-9) -> torch.Tensor:
+    """The smallest rotation taking unit direction ``a`` onto ``b``: (..., 3) → (..., 3, 3) (Rodrigues)."""
+    v = torch.cross(a, b, dim=-1)
+    c = (a * b).sum(-1).clamp(-1.0, 1.0)
+    s = v.norm(dim=-1)
+    theta = torch.atan2(s, c)
+    axis = v / s.clamp_min(eps)[..., None]
+    # antiparallel: any axis orthogonal to a
+    anti = (s < 1e-6) & (c < 0)
+    if anti.any():
+        ref = torch.where(a[..., :1].abs() < 0.9, torch.tensor([1.0, 0.0, 0.0], dtype=a.dtype),
+                          torch.tensor([0.0, 1.0, 0.0], dtype=a.dtype))
+        ortho = torch.cross(a, ref, dim=-1)
+        ortho = ortho / ortho.norm(dim=-1, keepdim=True).clamp_min(eps)
+        axis = torch.where(anti[..., None], ortho, axis)
+    return axis_angle_matrix(axis, theta)
+
+
+def axis_angle_matrix(axis: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices (..., 3, 3) from unit axes (..., 3) and angles (...) in radians."""
+    x, y, z = axis.unbind(-1)
+    zero = torch.zeros_like(x)
+    k = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(axis.shape[:-1] + (3, 3))
+    eye = torch.eye(3, dtype=axis.dtype).expand_as(k)
+    st, ct = torch.sin(theta)[..., None, None], torch.cos(theta)[..., None, None]
+    return eye + st * k + (1.0 - ct) * (k @ k)
+
+
+def matrix_axis_angle(r: torch.Tensor, eps: float = 1e-9):
+    """Axis (..., 3) and angle (...) in [0, π] of rotation matrices (..., 3, 3)."""
+    tr = r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2]
+    v = torch.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1)
+    n = v.norm(dim=-1)  # 2 sin θ
+    theta = torch.atan2(n / 2.0, (tr - 1.0) / 2.0)  # exact near 0, unlike acos
+    axis = v / n.clamp_min(eps)[..., None]
+    near_pi = n < 1e-6
+    if near_pi.any():
+        # θ ≈ π: the axis is the column of (R + I) / 2 with the largest norm
+        b = (r + torch.eye(3, dtype=r.dtype)) / 2.0
+        col = b.norm(dim=-2).argmax(-1)
+        alt = torch.gather(b, -1, col[..., None, None].expand(b.shape[:-1] + (1,)))[..., 0]
+        alt = alt / alt.norm(dim=-1, keepdim=True).clamp_min(eps)
+        axis = torch.where(near_pi[..., None], alt, axis)
+    return axis, theta
+
+
+def rest_alignment(source_joints: torch.Tensor, target_joints: torch.Tensor, parents: Sequence[int],
+                   dead_zone: tuple = (0.0, 0.0)) -> torch.Tensor:
+    """World rotations ``D_j`` that turn each tree part of the target's rest onto the source's rest.
+
+    A part's rest direction is its bone, joint point q_j → each child's joint point; with
+    one child ``D_j`` is the smallest rotation taking the target's bone direction onto the
+    source's, with several the rotation that best fits all unit bone directions (Kabsch,
+    det +1).  A leaf part takes its parent's ``D``.  Composed on the right of a part's
+    rest-relative rotation R_j (``R_j D_j``), the target's bone then points where the
+    source's points at every frame: the two characters share the *pose*, whatever rest
+    pose each was delivered in.
+
+    ``dead_zone = (lo, hi)`` radians: a rotation of angle θ is scaled to
+    ``θ · smoothstep(θ; lo, hi)``, so rests that differ by less than ``lo`` (proportions,
+    joint-estimate noise) are treated as the same rest and left alone.
+
+    source_joints, target_joints : (S, J, 3) rest joint points (:func:`joint_points`) in
+    each character's own normalised frame (both upright, facing +Z); parents : J entries.
+    Returns (S, J, 3, 3).
+    """
+    J = len(parents)
+    if source_joints.shape != target_joints.shape or source_joints.shape[1] != J:
+        raise ValueError(f"joints must both be (S, {J}, 3), got {tuple(source_joints.shape)} "
+                         f"and {tuple(target_joints.shape)}")
+    S = source_joints.shape[0]
+    dtype = source_joints.dtype
+    out = [None] * J
+    children = [[c for c in range(J) if parents[c] == j] for j in range(J)]
+    for j in range(J):
+        kids = children[j]
+        if not kids:
+            continue
+        bs = source_joints[:, kids] - source_joints[:, j:j + 1]  # (S, C, 3)
+        bt = target_joints[:, kids] - target_joints[:, j:j + 1]
+        bs = bs / bs.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        bt = bt / bt.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        if len(kids) == 1:
+            out[j] = _swing(bt[:, 0], bs[:, 0])
+        else:
+            h = bt.transpose(1, 2) @ bs  # (S, 3, 3): Σ t sᵀ
+            u, _, vh = torch.linalg.svd(h)
+            d = torch.sign(torch.det(vh.transpose(1, 2) @ u.transpose(1, 2)))
+            fix = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
+            out[j] = vh.transpose(1, 2) @ fix @ u.transpose(1, 2)
+    eye = torch.eye(3, dtype=dtype).expand(S, 3, 3)
+    for j in range(J):
+        if out[j] is None:
+            out[j] = out[parents[j]] if parents[j] >= 0 else eye
+    rot = torch.stack(out, dim=1)  # (S, J, 3, 3)
+    lo, hi = dead_zone
+    if hi > 0 or lo > 0:
+        axis, theta = matrix_axis_angle(rot)
+        rot = axis_angle_matrix(axis, theta * _smoothstep(theta, lo, hi))
+    return rot

@@ -1,0 +1,148 @@
+"""geometry.pieces against slow obvious twins, and rigid motion of rigid pieces."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.linalg import polar
+from scipy.spatial.transform import Rotation
+
+from hmc_usd.geometry.lbs import lbs
+from hmc_usd.geometry.pieces import apply_plan, piece_strain, plan_pieces, rigid_blend, welded_pieces
+
+
+def _box(center, size, split_seam=False):
+    """A closed box as 12 triangles; ``split_seam``: every face its own vertices (glTF facets)."""
+    c = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * size / 2 + center
+    q = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    f = np.array([t for a, b, cc, d in q for t in ((a, b, cc), (a, cc, d))])
+    if split_seam:
+        return c[f.reshape(-1)], np.arange(len(f) * 3).reshape(-1, 3)
+    return c, f
+
+
+def _join(parts):
+    vs, fs, n = [], [], 0
+    for v, f in parts:
+        vs.append(v)
+        fs.append(f + n)
+        n += len(v)
+    return np.concatenate(vs), np.concatenate(fs)
+
+
+def _union_find_pieces(v, f):
+    parent = list(range(len(v)))
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i in range(len(v)):
+        for j in range(i):
+            if np.array_equal(v[i] + 0.0, v[j] + 0.0):
+                parent[find(i)] = find(j)
+    for a, b, c in f:
+        parent[find(a)] = find(b)
+        parent[find(b)] = find(c)
+    roots = [find(i) for i in range(len(v))]
+    first = {}
+    return np.array([first.setdefault(r, len(first)) for r in roots])
+
+
+@pytest.mark.parametrize("split", [False, True])
+def test_welded_pieces_match_a_union_find(split):
+    v, f = _join([_box((0, 0, 0), 1.0, split), _box((3, 0, 0), 0.5, split), _box((0.25, 0, 0), 0.5, split)])
+    lab = welded_pieces(v, f)
+    np.testing.assert_array_equal(lab, _union_find_pieces(v, f))
+    assert lab.max() == 2  # facets split as glTF does weld back into one piece each
+
+
+def test_rigid_blend_matches_a_per_piece_polar_loop():
+    rng = np.random.default_rng(1)
+    T, H, R = 3, 5, 4
+    m = np.zeros((T, H, 4, 4))
+    m[..., :3, :3] = Rotation.random(T * H, random_state=2).as_matrix().reshape(T, H, 3, 3)
+    m[..., :3, 3] = rng.normal(size=(T, H, 3))
+    m[..., 3, 3] = 1
+    w = rng.random((R, H))
+    w /= w.sum(1, keepdims=True)
+    c = rng.normal(size=(R, 3))
+    out = rigid_blend(m, w, c)
+    for t in range(T):
+        for r in range(R):
+            blend = sum(w[r, h] * m[t, h] for h in range(H))
+            rot, _ = polar(blend[:3, :3])
+            if np.linalg.det(rot) < 0:  # nearest rotation, not reflection
+                u, _, vt = np.linalg.svd(blend[:3, :3])
+                u[:, 2] *= -1
+                rot = u @ vt
+            np.testing.assert_allclose(out[t, r, :3, :3], rot, atol=1e-9)
+            np.testing.assert_allclose(out[t, r, :3, :3] @ c[r] + out[t, r, :3, 3], blend[:3, :3] @ c[r] + blend[:3, 3],
+                                       atol=1e-9)
+
+
+def _two_part_rig(angle):
+    """Handles 0 (fixed) and 1 (rotated by ``angle`` about z through the origin); P = 2, H = 2."""
+    m = np.tile(np.eye(4), (1, 2, 1, 1))
+    m[0, 1, :3, :3] = Rotation.from_rotvec([0, 0, angle]).as_matrix()
+    return m
+
+
+def test_a_small_piece_between_two_parts_moves_rigidly():
+    body, bf = _box((0, 0, 0), 2.0)
+    plate, pf = _box((1.2, 0, 0), 0.3)
+    v, f = _join([(body, bf), (plate, pf)])
+    w = np.zeros((len(v), 2))
+    w[:, 0] = np.where(v[:, 0] < 0, 1.0, 0.1)
+    w[:, 1] = 1 - w[:, 0]
+    w[len(body):] = [[0.6, 0.4]] * len(plate)  # the plate blended across two parts: LBS shears it
+    w[len(body):len(body) + 4] = [0.3, 0.7]
+    m = _two_part_rig(1.0)
+    before = piece_strain(v, lbs(v, w, m), f)
+    plan = plan_pieces(v, f, w, parts=2, max_share=0.9)
+    assert list(plan.rigid) == [1]  # the plate, not the body
+    w2, m2 = apply_plan(w, m, plan)
+    assert w2.shape == (len(v), 3) and m2.shape == (1, 3, 4, 4)
+    np.testing.assert_allclose(np.asarray(w2.sum(1)).ravel(), 1.0)
+    posed = lbs(v, w2.toarray(), m2)
+    after = piece_strain(v, posed, f)
+    assert before[1] > 0.01 and after[1] < 1e-12
+    np.testing.assert_allclose(posed[:, :len(body)], lbs(v, w, m)[:, :len(body)])  # the body as before
+
+
+def test_a_mesh_of_one_piece_is_left_alone():
+    v, f = _box((0, 0, 0), 1.0)
+    w = np.tile([0.5, 0.5], (len(v), 1))
+    plan = plan_pieces(v, f, w, parts=2)
+    assert len(plan.rigid) == 0
+    w2, m2 = apply_plan(w, _two_part_rig(0.3), plan)
+    np.testing.assert_allclose(w2.toarray(), w)
+
+
+def test_piece_strain_matches_a_loop():
+    rng = np.random.default_rng(3)
+    v, f = _join([_box((0, 0, 0), 1.0), _box((3, 0, 0), 0.5)])
+    frames = v[None] + 0.05 * rng.normal(size=(4,) + v.shape)
+    lab = welded_pieces(v, f)
+    got = piece_strain(v, frames, f)
+    edges = {tuple(sorted((a, b))) for t in f for a, b in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0]))}
+    for p in range(lab.max() + 1):
+        per_frame = []
+        for fr in frames:
+            rel = [(np.linalg.norm(fr[a] - fr[b]) - np.linalg.norm(v[a] - v[b])) / np.linalg.norm(v[a] - v[b])
+                   for a, b in edges if lab[a] == p]
+            per_frame.append(np.sqrt(np.mean(np.square(rel))))
+        assert got[p] == pytest.approx(np.mean(per_frame), rel=1e-12)
+    rigid = Rotation.from_rotvec([0.3, 0.2, 0.1]).apply(v) + 1.0
+    np.testing.assert_allclose(piece_strain(v, rigid[None], f), 0.0, atol=1e-12)
+
+
+def test_bad_shapes_raise_value_error():
+    v, f = _box((0, 0, 0), 1.0)
+    with pytest.raises(ValueError):
+        welded_pieces(v[:, :2], f)
+    with pytest.raises(ValueError):
+        plan_pieces(v, f, np.ones((len(v), 3)) / 3, parts=2)
