@@ -1,49 +1,29 @@
-"""Contact sheet of training samples (matplotlib, painter's-algorithm mesh rendering)."""
+"""Contact sheet of training samples (meshes drawn by :mod:`hmc_usd.render`)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 
+def draw_#: Colours of the pieces of a training character (piece id modulo the list).
+PALETTE = np.array([[0.75, 0.72, 0.68], [0.35, 0.55, 0.85], [0.85, 0.45, 0.35], [0.45, 0.75, 0.45],
+                    [0.8, 0.7, 0.3], [0.6, 0.45, 0.75], [0.3, 0.7, 0.7]])
+
+
 def draw_mesh(ax, vertices, faces, pieces=None, view: str = "front", title: str | None = None) -> None:
-    """Shaded orthographic render of a triangle mesh on a matplotlib axis.
+    """Shaded orthographic render of a triangle mesh on a matplotlib axis (:func:`hmc_usd.render.draw_mesh`).
 
-    vertices : (V, 3) Y-up; faces : (F, 3); pieces : (V,) int, piece id per vertex (coloured
-    differently); view : "front" (looking along −Z) or "side" (along −X).
+    vertices : (V, 3) metres, Y-up; faces : (F, 3); pieces : (V,) int, piece id per vertex (coloured
+    differently, a face takes its first vertex's piece); view : "front" (looking along −Z) or "side" (along −X).
     """
-    from matplotlib.collections import PolyCollection
+    from ..render import draw_mesh as render_mesh
 
-    v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
-    if view == "side":
-        v = v[:, [2, 1, 0]] * np.array([-1.0, 1.0, 1.0])
-    tri = v[f]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    light = np.array([0.3, 0.5, 0.8])
-    light /= np.linalg.norm(light)
-    shade = 0.25 + 0.75 * np.clip(np.abs(n @ light), 0, 1)
-    order = np.argsort(tri[:, :, 2].mean(1))  # far to near
-    palette = np.array([[0.75, 0.72, 0.68], [0.35, 0.55, 0.85], [0.85, 0.45, 0.35], [0.45, 0.75, 0.45],
-                        [0.8, 0.7, 0.3], [0.6, 0.45, 0.75], [0.3, 0.7, 0.7]])
-    if pieces is not None:
-        pc = np.asarray(pieces)[f[:, 0]] % len(palette)
-        base = palette[pc]
-    else:
-        base = np.tile(palette[0], (len(f), 1))
-    colors = np.clip(base * shade[:, None], 0, 1)
-    ax.add_collection(PolyCollection(tri[order][:, :, :2], facecolors=colors[order], edgecolors="none"))
-    lo, hi = v.min(0), v.max(0)
-    c, r = (lo + hi) / 2, max(hi[0] - lo[0], hi[1] - lo[1]) / 2 * 1.05
-    ax.set_xlim(c[0] - r, c[0] + r)
-    ax.set_ylim(c[1] - r, c[1] + r)
-    ax.set_aspect("equal")
-    ax.axis("off")
-    if title:
-        ax.set_title(title, fontsize=7)
+    colors = None if pieces is None else PALETTE[np.asarray(pieces)[f[:, 0]] % len(PALETTE)]
+    render_mesh(ax, vertices, f, colors, view=view, title=title)
 
 
-def contact_sheet(output, split: str = "train", count: int = 8, seed: int = 0, cache_dir=None, dataset=None):
+ct_sheet(output, split: str = "train", count: int = 8, seed: int = 0, cache_dir=None, dataset=None):
     """Write a PNG: one row per paired sample — source posed, target rest, target ground truth.
 
     Half of the rows use a stylized target when the split has them.

@@ -1,0 +1,277 @@
+"""``hmc-usd preview``: a flat-shaded contact sheet (PNG) or animation (GIF) of a stage or shot.
+
+The geometry is the composed stage's, read by the readers of :mod:`hmc_usd.usd`:
+a SkelRoot with an animated skeleton through UsdSkel skinning
+(:func:`~hmc_usd.usd.read_source.read_source`), time-sampled meshes through the
+point-cache path (a shot made by ``hmc-usd retarget --shot`` composes the
+result's time-sampled points over the input), a static mesh in its rest (bind)
+pose (:func:`~hmc_usd.usd.read_target.read_target`).  Pictures are drawn by
+:func:`hmc_usd.render.contact_sheet`; no GPU.
+
+Which prims (``--source`` / ``--target`` override): the source and target
+recorded in the layers' ``hmcUsd`` provenance (a result or shot layer), else
+:func:`~hmc_usd.usd.read_source.find_sources` for sources and the point caches
+``hmc-usd info`` lists (time-sampled meshes outside any SkelRoot) for targets.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import click
+import numpy as np
+
+from .options import overwrite_opt, quiet_opt
+
+#: Most frames a preview draws (a contact sheet of more is unreadable).
+MAX_FRAMES = 60
+_SUFFIXES = (".png", ".gif")
+
+
+def _check_output(path: Path, overwrite: bool) -> None:
+    from ..errors import bad_input
+
+    if path.suffix.lower() not in _SUFFIXES:
+        raise bad_input("output must end in .png (contact sheet) or .gif (animation)", str(path))
+    if path.is_dir():
+        raise bad_input("output is a directory", str(path))
+    if path.exists() and not overwrite:
+        raise bad_input("output exists; pass --overwrite to replace it", str(path))
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise bad_input(f"output directory {parent} does not exist", str(path))
+    if not os.access(parent, os.W_OK):
+        raise bad_input(f"output directory {parent} is not writable", str(path))
+
+
+def _related(a: str, b: str) -> bool:
+    a, b = a.rstrip("/") + "/", b.rstrip("/") + "/"
+    return a.startswith(b) or b.startswith(a)
+
+
+def provenance_prims(stage) -> tuple[list, list]:
+    """(sources, targets) recorded in ``customLayerData["hmcUsd"]`` of the stage's layers (strongest first)."""
+    from ..usd.write import PROVENANCE_KEY
+
+    sources, targets = [], []
+    for layer in stage.GetLayerStack(includeSessionLayers=False):
+        data = (layer.customLayerData or {}).get(PROVENANCE_KEY) or {}
+        for key, out in (("source", sources), ("target", targets)):
+            p = data.get(key)
+            if isinstance(p, str) and p.startswith("/") and p not in out and stage.GetPrimAtPath(p):
+                out.append(p)
+    return sources, targets
+
+
+def default_prims(stage, sources=(), targets=()) -> tuple[list, list]:
+    """The prims a preview draws when ``--source`` / ``--target`` are not given (see the module docstring)."""
+    from ..usd.info import stage_info
+    from ..usd.read_source import find_sources
+
+    sources, targets = list(sources), list(targets)
+    prov_s, prov_t = provenance_prims(stage)
+    if not targets:
+        targets = prov_t or [
+            c["path"] for c in stage_info(stage)["point_caches"] if not any(_related(c["path"], s) for s in sources)
+        ]
+    if not sources:
+        sources = prov_s or [p for p in find_sources(stage) if not any(_related(p, t) for t in targets)]
+    targets = [t for t in targets if not any(_related(t, s) for s in sources)] if not prov_t else targets
+    return sources, targets
+
+
+def _time_range(stage, prims) -> tuple[float, float] | None:
+    """(first, last) time code to spread frames over: the stage's authored range, else the prims' samples."""
+    if stage.HasAuthoredTimeCodeRange():
+        return float(stage.GetStartTimeCode()), float(stage.GetEndTimeCode())
+    from ..usd.info import stage_info
+
+    info = stage_info(stage)
+    ranges = [c["frame_range"] for c in info["skinned_characters"] + info["point_caches"]
+              if c["frame_range"] and any(_related(c["path"], p) for p in prims)]
+    if not ranges:
+        return None
+    return min(r[0] for r in ranges), max(r[1] for r in ranges)
+
+
+def choose_times(stage, prims, frames: str | None, count: int) -> np.ndarray:
+    """Time codes to draw.
+
+    ``frames``: ``None`` (``count`` spread over the range), ``"A:B"`` (``count`` spread over A..B),
+    ``"A:B:step"`` (every step), or ``"t1,t2,..."``.  Integer ranges give integer time codes.
+    """
+    from ..errors import bad_input
+    from ..usd.stage import parse_frames, stage_label
+
+    label = stage_label(stage)
+    if frames is not None and "," in frames:
+        try:
+            times = np.array([float(x) for x in frames.split(",") if x.strip()])
+        except ValueError:
+            raise bad_input(f"--frames must be A:B, A:B:step or t1,t2,... (time codes), got {frames!r}") from None
+    else:
+        rng = _time_range(stage, prims)
+        if frames is None:
+            if rng is None:
+                return np.array([0.0])
+            lo, hi, step = rng[0], rng[1], None
+        else:
+            lo, hi, step = parse_frames(frames)
+            step = step if frames.count(":") == 2 else None  # A:B spreads --count frames
+        if step is not None:
+            times = lo + step * np.arange(int(np.floor((hi - lo) / step + 1e-9)) + 1)
+        else:
+            integer = float(lo).is_integer() and float(hi).is_integer()
+            n = min(count, int(hi - lo) + 1) if integer else count
+            times = np.linspace(lo, hi, n)
+            if integer:
+                times = np.round(times)
+    times = np.unique(times)
+    if len(times) == 0 or not np.isfinite(times).all():
+        raise bad_input(f"--frames selects no time codes: {frames!r}")
+    if len(times) > MAX_FRAMES:
+        raise bad_input(f"--frames selects {len(times)} frames; a preview draws at most {MAX_FRAMES}", label)
+    return times
+
+
+def read_frames(stage, path: str, times) -> tuple[np.ndarray, np.ndarray]:
+    """Posed points of one prim at ``times``, through the project's readers.
+
+    Returns ``(frames (T, V, 3) float64 canonical frame — metres, Y-up —, faces (F, 3) int64)``.
+    A SkelRoot (or a prim under one) whose skeleton has an animation is skinned by UsdSkel
+    (:func:`read_source`; meshes whose skinning a result layer blocked follow their own
+    time-sampled points); a prim with time-sampled points or transforms is a point cache; anything
+    else is drawn static, in its rest (bind) pose.
+    """
+    from pxr import UsdGeom, UsdSkel
+
+    from ..errors import bad_input
+    from ..usd import read_source as rs
+    from ..usd.read_target import read_target
+    from ..usd.stage import stage_label
+
+    label = stage_label(stage)
+    prim = stage.GetPrimAtPath(path) if str(path).startswith("/") else None
+    if prim is None or not prim.IsValid():
+        raise bad_input("prim not found", label, str(path))
+    root = prim if prim.IsA(UsdSkel.Root) else rs._skel_root_ancestor(prim)
+    if root is not None and rs._animated_bindings(UsdSkel.Cache(), UsdSkel.Root(root)):
+        read = lambda t: rs.read_source(stage, str(root.GetPath()), frames=(t, t))  # noqa: E731
+    else:
+        meshes = rs._mesh_prims(prim)
+        animated = any(UsdGeom.Mesh(m).GetPointsAttr().GetNumTimeSamples() > 1 or len(set(rs._xform_time_samples(m))) > 1
+                       for m in meshes)
+        if not animated:
+            tgt = read_target(stage, str(path))
+            return np.repeat(tgt.rest_vertices[None], len(times), axis=0), tgt.faces
+        read = lambda t: rs._read_point_cache(stage, prim, (t, t), label)  # noqa: E731
+    chunks, faces = [], None
+    for t in times:
+        anim = read(float(t))
+        chunks.append(anim.frames[0])
+        faces = anim.faces
+    return np.stack(chunks), faces
+
+
+def parse_ground_truth(spec: str) -> tuple[str, str | None]:
+    """``LAYER[:PRIM]`` → (layer path, prim path or None); PRIM starts with ``/``."""
+    k = spec.rfind(":/")
+    if k > 0:
+        return spec[:k], spec[k + 1 :]
+    return spec, None
+
+
+def _short(path: str) -> str:
+    return path.rstrip("/").rsplit("/", 1)[-1] or path
+
+
+@click.command("preview")
+@click.argument("stage_path", metavar="STAGE_OR_SHOT", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path, dir_okay=False),
+              help="out.png (contact sheet: a column per frame) or out.gif (one picture per frame).")
+@click.option("--source", "-s", "sources", multiple=True,
+              help="Source prim (repeatable; default: the provenance's source, else the stage's animated sources).")
+@click.option("--target", "-t", "targets", multiple=True,
+              help="Target prim (repeatable; default: the provenance's target, else every point cache).")
+@click.option("--frames", default=None, metavar="A:B[:STEP]|T1,T2,...",
+              help="Time codes: a range (--count frames spread over it; every STEP with one), or a list. "
+                   "Default: --count frames spread over the stage's range.")
+@click.option("--count", default=6, show_default=True, type=click.IntRange(1, MAX_FRAMES),
+              help="Frames spread over the range.")
+@click.option("--ground-truth", "ground_truth", default=None, metavar="LAYER[:PRIM]",
+              help="Colour the target by its per-vertex distance to this animation (same vertex count; "
+                   "PRIM defaults to the target's path, else the layer's one source).")
+@click.option("--views", default="front,side", show_default=True, help="Comma-separated: front, side, top.")
+@click.option("--size", default=200, show_default=True, type=click.IntRange(64, 1024), help="Panel height (pixels).")
+@click.option("--fps", default=8.0, show_default=True, type=click.FloatRange(0.5, 60), help="GIF playback rate.")
+@overwrite_opt
+@quiet_opt
+def preview_cmd(stage_path, output, sources, targets, frames, count, ground_truth, views, size, fps, overwrite, quiet):
+    """Draw the source and the retargeted target of STAGE_OR_SHOT at a few frames.
+
+    \b
+    $ hmc-usd retarget shot.usda -t /World/Char --shot shot_char.usda
+    $ hmc-usd preview shot_char.usda -o char.png
+    $ hmc-usd preview shot_char.usda -o char.gif --frames 1:120:4
+    $ hmc-usd preview shot_char.usda -o err.png --ground-truth gt.usda:/World/Char
+    """
+    from ..errors import bad_input
+    from ..render import VIEWS, contact_sheet
+    from ..usd.stage import open_stage, stage_label
+
+    _check_output(output, overwrite)
+    view_list = tuple(v.strip() for v in views.split(",") if v.strip())
+    unknown = [v for v in view_list if v not in VIEWS]
+    if not view_list or unknown:
+        raise bad_input(f"--views must list some of {', '.join(VIEWS)}, got {views!r}")
+    gt_layer, gt_prim = parse_ground_truth(ground_truth) if ground_truth else (None, None)
+    gt_stage = open_stage(gt_layer) if gt_layer else None
+
+    stage = open_stage(stage_path)
+    label = stage_label(stage)
+    src, tgt = default_prims(stage, sources, targets)
+    if not src and not tgt:
+        raise bad_input("nothing to draw: no animated source or target found (name them with --source/--target)",
+                        label)
+    if gt_stage is not None and len(tgt) != 1:
+        raise bad_input(f"--ground-truth needs exactly one target, found {len(tgt)} (choose one with --target)",
+                        label)
+    times = choose_times(stage, src + tgt, frames, count)
+
+    rows = []
+    for role, paths in (("source", src), ("result", tgt)):
+        for p in paths:
+            fr, fa = read_frames(stage, p, times)
+            rows.append((f"{role} {_short(p)}", fr, fa))
+    errors = None
+    summary = ""
+    if gt_stage is not None:
+        from ..eval.metrics import mesh_height, vertex_errors
+        from ..usd.read_source import find_sources
+
+        gt_label = stage_label(gt_stage)
+        if gt_prim is None:
+            if gt_stage.GetPrimAtPath(tgt[0]):
+                gt_prim = tgt[0]
+            else:
+                found = find_sources(gt_stage)
+                if len(found) != 1:
+                    raise bad_input(f"ground truth: name its prim as LAYER:PRIM ({len(found)} animated prims, "
+                                    f"and none at {tgt[0]})", gt_label)
+                gt_prim = found[0]
+        gt_frames, gt_faces = read_frames(gt_stage, gt_prim, times)
+        result = rows[-1][1]
+        if gt_frames.shape[1] != result.shape[1]:
+            raise bad_input(f"ground truth has {gt_frames.shape[1]} vertices, target {tgt[0]} has "
+                            f"{result.shape[1]}", gt_label, gt_prim)
+        height = mesh_height(gt_frames[0])
+        err = vertex_errors(result, gt_frames, height) * 100.0  # (T, V), ×10⁻² of the height
+        rows.append((f"ground truth {_short(gt_prim)}", gt_frames, gt_faces))
+        errors = [None] * (len(rows) - 2) + [err, None]
+        summary = f", mean error {err.mean():.2f} ×10⁻² of the height (max {err.max():.2f})"
+    contact_sheet(rows, output, frame_labels=[f"t = {t:g}" for t in times], views=view_list, errors=errors,
+                  error_label="distance / target height (×10⁻²)", panel_height=size, fps=fps,
+                  title=Path(label).name)
+    if not quiet:
+        click.echo(f"{output}: {len(rows)} rows × {len(times)} frames × {len(view_list)} views{summary}")

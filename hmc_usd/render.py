@@ -1,0 +1,502 @@
+"""Flat-shaded orthographic pictures of triangle meshes: panels, contact sheets, GIFs.
+
+Every picture of a mesh in hmc-usd goes through this module (``hmc-usd preview``,
+``hmc-usd data preview``, the BENCHMARKS.md figures).  CPU only: a numpy
+z-buffer rasteriser (two-sided, one flat colour per face, 2× supersampled),
+laid out with matplotlib and written with Pillow.
+
+A numpy rasteriser rather than matplotlib's ``PolyCollection``: building and
+drawing a collection costs about a second per 40k-triangle panel, a contact
+sheet has dozens of panels, and most triangles of a 20k-vertex body cover
+less than a pixel anyway.  The z-buffer is also right where a painter's sort is
+not (intersecting limbs).
+
+Conventions
+-----------
+* Vertices are ``(V, 3)`` (one frame) or ``(T, V, 3)`` float, **metres, Y-up**
+  (the canonical frame of :mod:`hmc_usd.structures`); faces ``(F, 3)`` int.
+* Views are orthographic cameras looking at the origin's side of the mesh:
+  ``"front"`` looks along −Z (screen right = +X), ``"side"`` along −X
+  (screen right = −Z), ``"top"`` along −Y (screen right = +X, screen up = −Z).
+  Screen up is +Y for front and side.
+* Images are ``(H, W, 3)`` float in [0, 1].
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+#: (screen x, screen y, depth towards the camera) rows of each view's rotation.
+VIEWS = {
+    "front": np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
+    "side": np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]),
+    "top": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
+}
+#: Light direction in camera space (towards the light): upper right, in front.
+_LIGHT = np.array([0.35, 0.55, 0.76]) / np.linalg.norm([0.35, 0.55, 0.76])
+#: Colour of untinted faces (a light clay) and of the background.
+BASE_COLOR = (0.78, 0.74, 0.69)
+BACKGROUND = (1.0, 1.0, 1.0)
+#: Candidate pixels handled per rasteriser chunk (bounds the temporaries to ~200 MB).
+_CHUNK = 1 << 22
+
+
+def view_matrix(view: str) -> np.ndarray:
+    """(3, 3) rotation world → camera (rows: screen x, screen y, depth towards the camera)."""
+    if view not in VIEWS:
+        raise ValueError(f"view must be one of {', '.join(VIEWS)}, got {view!r}")
+    return VIEWS[view]
+
+
+def _as_frames(frames, name="frames") -> np.ndarray:
+    a = np.asarray(frames, dtype=np.float64)
+    if a.ndim == 2:
+        a = a[None]
+    if a.ndim != 3 or a.shape[-1] != 3 or a.shape[1] == 0:
+        raise ValueError(f"{name} must be (T, V, 3) or (V, 3), got {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name} contain NaN or inf")
+    return a
+
+
+def _as_faces(faces, v_count: int) -> np.ndarray:
+    f = np.asarray(faces)
+    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+        raise ValueError(f"faces must be (F, 3) with F >= 1, got {f.shape}")
+    f = f.astype(np.int64)
+    if f.min() < 0 or f.max() >= v_count:
+        raise ValueError(f"faces index vertices outside 0..{v_count - 1}")
+    return f
+
+
+# --------------------------------------------------------------------------- rasteriser
+
+
+def shade(camera_vertices, faces, face_colors=None) -> np.ndarray:
+    """Flat two-sided Lambert shading.
+
+    Parameters
+    ----------
+    camera_vertices : (V, 3) float
+        Vertices in camera space (see :func:`view_matrix`).
+    faces : (F, 3) int
+    face_colors : (F, 3) float in [0, 1], optional
+        Unlit colour per face (default :data:`BASE_COLOR`).
+
+    Returns
+    -------
+    (F, 3) float in [0, 1]
+    """
+    v = np.asarray(camera_vertices, np.float64)
+    a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
+    e1, e2 = b - a, c - a
+    n = np.stack([e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1],
+                  e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2],
+                  e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]], axis=1)  # np.cross is ~5x slower
+    length = np.sqrt(np.einsum("ij,ij->i", n, n))
+    lit = 0.32 + 0.68 * np.abs(n @ _LIGHT) / np.maximum(length, 1e-300)
+    base = np.broadcast_to(np.asarray(BASE_COLOR if face_colors is None else face_colors, np.float64), (len(faces), 3))
+    return np.clip(base * lit[:, None], 0.0, 1.0)
+
+
+def rasterize(pixels, depth, colors, height: int, width: int, background=BACKGROUND) -> np.ndarray:
+    """Z-buffer triangles into an image (nearest = largest depth wins).
+
+    Parameters
+    ----------
+    pixels : (F, 3, 2) float
+        Vertex positions in pixel units: x right, y down; pixel (i, j) covers
+        [j, j+1) × [i, i+1) and is sampled at its centre.
+    depth : (F, 3) float
+        Depth towards the camera per vertex (interpolated linearly).
+    colors : (F, 3) float in [0, 1]
+    height, width : int
+    background : 3 floats
+
+    Returns
+    -------
+    (height, width, 3) float64 image.
+    """
+    pixels = np.asarray(pixels, np.float64)
+    depth = np.asarray(depth, np.float64)
+    colors = np.asarray(colors, np.float64)
+    x, y = pixels[..., 0], pixels[..., 1]
+    area = (x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (x[:, 2] - x[:, 0]) * (y[:, 1] - y[:, 0])
+    # min/max of three columns elementwise: a reduction over a length-3 axis is ~10x slower
+    x0, x1, x2 = x[:, 0], x[:, 1], x[:, 2]
+    y0, y1, y2 = y[:, 0], y[:, 1], y[:, 2]
+    j_lo = np.maximum(np.ceil(np.minimum(np.minimum(x0, x1), x2) - 0.5), 0).astype(np.int64)
+    j_hi = np.minimum(np.floor(np.maximum(np.maximum(x0, x1), x2) - 0.5), width - 1).astype(np.int64)
+    i_lo = np.maximum(np.ceil(np.minimum(np.minimum(y0, y1), y2) - 0.5), 0).astype(np.int64)
+    i_hi = np.minimum(np.floor(np.maximum(np.maximum(y0, y1), y2) - 0.5), height - 1).astype(np.int64)
+    nx, ny = j_hi - j_lo + 1, i_hi - i_lo + 1
+    keep = np.flatnonzero((nx > 0) & (ny > 0) & (np.abs(area) > 1e-12))
+    # z-buffer of packed keys (quantised depth << face bits | face): one np.maximum.at per chunk
+    face_bits = max(1, int(len(colors) - 1).bit_length())
+    depth_bits = min(40, 62 - face_bits)
+    z_lo, z_hi = (float(depth.min()), float(depth.max())) if depth.size else (0.0, 1.0)
+    z_scale = (2.0**depth_bits - 1) / max(z_hi - z_lo, 1e-300)
+    zkey = np.full(height * width, -1, dtype=np.int64)
+    counts = (nx * ny)[keep]
+    cum = np.cumsum(counts)
+    cuts = np.searchsorted(cum, np.arange(_CHUNK, cum[-1], _CHUNK), side="right") if len(cum) else []
+    edges = np.unique(np.r_[0, cuts, len(keep)]).astype(np.int64)
+    for a, b in zip(edges[:-1], edges[1:]):
+        f, c = keep[a:b], counts[a:b]
+        fi = np.repeat(f, c)  # candidate → face
+        off = np.arange(fi.size) - np.repeat(cum[a:b] - c, c)
+        w_f = nx[fi]
+        row = np.floor((off + 0.5) / w_f).astype(np.int64)  # float division: ~5x faster than divmod
+        col = off - row * w_f
+        jj = j_lo[fi] + col
+        ii = i_lo[fi] + row
+        px, py = jj + 0.5, ii + 0.5
+        xa, xb, xc = x[fi, 0], x[fi, 1], x[fi, 2]
+        ya, yb, yc = y[fi, 0], y[fi, 1], y[fi, 2]
+        inv = 1.0 / area[fi]
+        wa = ((xb - px) * (yc - py) - (xc - px) * (yb - py)) * inv
+        wb = ((xc - px) * (ya - py) - (xa - px) * (yc - py)) * inv
+        wc = 1.0 - wa - wb
+        inside = (wa >= -1e-9) & (wb >= -1e-9) & (wc >= -1e-9)
+        fi, wa, wb, wc = fi[inside], wa[inside], wb[inside], wc[inside]
+        z = wa * depth[fi, 0] + wb * depth[fi, 1] + wc * depth[fi, 2]
+        q = np.clip((z - z_lo) * z_scale, 0, 2.0**depth_bits - 1).astype(np.int64)
+        np.maximum.at(zkey, (ii * width + jj)[inside], (q << face_bits) | fi)
+    image = np.empty((height * width, 3))
+    image[:] = np.asarray(background, np.float64)
+    hit = zkey >= 0
+    image[hit] = colors[zkey[hit] & ((1 << face_bits) - 1)]
+    return image.reshape(height, width, 3)
+
+
+def render_panel(vertices, faces, view: str, window, height: int, face_colors=None, supersample: int = 2) -> np.ndarray:
+    """One orthographic picture of one mesh pose.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float, metres, Y-up
+    faces : (F, 3) int
+    view : "front", "side" or "top"
+    window : (x0, x1, y0, y1) float
+        Screen-space rectangle shown (metres, in the view's screen axes).
+    height : int
+        Image height in pixels; the width follows the window's aspect.
+    face_colors : (F, 3) float, optional
+        Unlit colour per face.
+    supersample : int
+        Samples per pixel side (box-filtered).
+
+    Returns
+    -------
+    (height, width, 3) float64 image.
+    """
+    x0, x1, y0, y1 = (float(w) for w in window)
+    if not (x1 > x0 and y1 > y0):
+        raise ValueError(f"window must have x1 > x0 and y1 > y0, got {window}")
+    width = max(1, int(round(height * (x1 - x0) / (y1 - y0))))
+    cam = np.asarray(vertices, np.float64) @ view_matrix(view).T
+    s = supersample
+    scale = height * s / (y1 - y0)
+    tri = cam[faces]  # (F, 3, 3)
+    pix = np.stack([(tri[..., 0] - x0) * scale, (y1 - tri[..., 1]) * scale], axis=-1)
+    img = rasterize(pix, tri[..., 2], shade(cam, faces, face_colors), height * s, width * s)
+    if s == 1:
+        return img
+    # box filter: sum the s×s sub-pixels with strided slices (a 5-D mean is ~10x slower)
+    acc = np.zeros((height, width, 3))
+    for di in range(s):
+        for dj in range(s):
+            acc += img[di::s, dj::s]
+    return acc / (s * s)
+
+
+def screen_bounds(frames, view: str) -> np.ndarray:
+    """Per-frame screen-space bounding boxes.
+
+    frames : (T, V, 3) or (V, 3) float → (T, 4) float64 ``(x0, x1, y0, y1)``.
+    """
+    cam = _as_frames(frames) @ view_matrix(view)[:2].T  # (T, V, 2)
+    lo, hi = cam.min(axis=1), cam.max(axis=1)
+    return np.stack([lo[:, 0], hi[:, 0], lo[:, 1], hi[:, 1]], axis=1)
+
+
+def error_colors(errors, faces, vmax: float, cmap: str = "magma_r") -> np.ndarray:
+    """Per-face colours of per-vertex errors: (V,) errors, (F, 3) faces → (F, 3) RGB.
+
+    A face takes the mean of its vertices' errors; 0 … ``vmax`` spans the colour map
+    (clipped at ``vmax``).  ``magma_r`` keeps small errors light.
+    """
+    from matplotlib import colormaps
+
+    e = np.asarray(errors, np.float64)[faces].mean(axis=1)
+    t = np.clip(e / max(float(vmax), 1e-300), 0.0, 1.0)
+    # stay off the map's darkest tenth, where flat shading stops reading
+    return colormaps[cmap](0.05 + 0.85 * t)[:, :3]
+
+
+def draw_mesh(ax, vertices, faces, face_colors=None, view: str = "front", title: str | None = None,
+              height: int = 240, window=None) -> None:
+    """Render one mesh pose onto a matplotlib axis (imshow; axis turned off).
+
+    vertices : (V, 3) metres, Y-up; faces : (F, 3); face_colors : (F, 3) optional;
+    window : (x0, x1, y0, y1) screen rectangle (default: the mesh's bounds, square, 5 % margin).
+    """
+    v = _as_frames(vertices, "vertices")[0]
+    f = _as_faces(faces, len(v))
+    if window is None:
+        b = screen_bounds(v, view)[0]
+        cx, cy = (b[0] + b[1]) / 2, (b[2] + b[3]) / 2
+        r = max(b[1] - b[0], b[3] - b[2], 1e-9) / 2 * 1.05
+        window = (cx - r, cx + r, cy - r, cy + r)
+    img = render_panel(v, f, view, window, height, face_colors)
+    ax.imshow(img, extent=(window[0], window[1], window[2], window[3]), interpolation="antialiased")
+    ax.set_axis_off()
+    if title:
+        ax.set_title(title, fontsize=7)
+
+
+# --------------------------------------------------------------------------- contact sheets
+
+
+def _check_rows(rows, errors):
+    if not rows:
+        raise ValueError("rows must hold at least one (title, frames, faces) row")
+    out, t_count = [], None
+    for k, row in enumerate(rows):
+        try:
+            title, frames, faces = row
+        except (TypeError, ValueError):
+            raise ValueError(f"row {k} must be (title, frames, faces)") from None
+        fr = _as_frames(frames, f"row {k} frames")
+        fa = _as_faces(faces, fr.shape[1])
+        if t_count is None:
+            t_count = len(fr)
+        elif len(fr) != t_count:
+            raise ValueError(f"row {k} has {len(fr)} frames, row 0 has {t_count}")
+        out.append((str(title), fr, fa))
+    errs = [None] * len(out)
+    if errors is not None:
+        if len(errors) != len(out):
+            raise ValueError(f"errors must hold one entry per row ({len(out)}), got {len(errors)}")
+        for k, e in enumerate(errors):
+            if e is None:
+                continue
+            e = np.asarray(e, np.float64)
+            if e.shape != out[k][1].shape[:2]:
+                raise ValueError(f"errors of row {k} must be (T, V) = {out[k][1].shape[:2]}, got {e.shape}")
+            if not np.isfinite(e).all() or (e < 0).any():
+                raise ValueError(f"errors of row {k} must be finite and non-negative")
+            errs[k] = e
+    return out, errs, t_count
+
+
+def _windows(rows, view: str, margin: float = 0.04):
+    """Screen windows (R, T, 4) of one view: one scale and one vertical range for every
+    panel (so sizes compare across rows and frames), each centred horizontally on its mesh."""
+    bounds = np.stack([screen_bounds(fr, view) for _, fr, _ in rows])  # (R, T, 4)
+    y0, y1 = bounds[..., 2].min(), bounds[..., 3].max()
+    tall = max(y1 - y0, 1e-9)
+    wide = max((bounds[..., 1] - bounds[..., 0]).max(), 0.3 * tall)
+    pad = margin * tall
+    half = wide / 2 + pad
+    cx = (bounds[..., 0] + bounds[..., 1]) / 2
+    win = np.empty(bounds.shape)
+    win[..., 0], win[..., 1] = cx - half, cx + half
+    win[..., 2], win[..., 3] = y0 - pad, y1 + pad
+    return win
+
+
+def _panels(rows, errs, views, panel_height, vmax):
+    """Images[v][r][t] (H, W_v, 3) and the windows used."""
+    images = []
+    for view in views:
+        win = _windows(rows, view)
+        per_row = []
+        for r, (_, fr, fa) in enumerate(rows):
+            per_t = []
+            for t in range(len(fr)):
+                colors = None if errs[r] is None else error_colors(errs[r][t], fa, vmax)
+                per_t.append(render_panel(fr[t], fa, view, win[r, t], panel_height, colors))
+            per_row.append(per_t)
+        images.append(per_row)
+    return images
+
+
+def _atomic_save(output: Path, save) -> None:
+    """Call ``save(tmp_path)`` on a temporary file next to ``output``, then rename it over ``output``."""
+    parent = output.parent if str(output.parent) else Path(".")
+    fd, tmp = tempfile.mkstemp(dir=parent, prefix=f".{output.name}.", suffix=output.suffix)
+    os.close(fd)
+    try:
+        save(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, output)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def _figure_image(fig) -> np.ndarray:
+    """(H, W, 3) uint8 pixels of a matplotlib Figure (drawn with Agg, no pyplot state)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
+def _to_pil(rgb: np.ndarray, colors: int = 256):
+    """(H, W, 3) uint8 → a palette image (small PNGs, and what GIF needs)."""
+    from PIL import Image
+
+    return Image.fromarray(rgb).quantize(colors=colors, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+
+
+def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), errors=None, *,
+                  error_label: str = "error", error_max: float | None = None, panel_height: int = 200,
+                  fps: float = 8.0, title: str | None = None):
+    """Write a contact sheet (``.png``) or an animation (``.gif``) of mesh sequences.
+
+    Parameters
+    ----------
+    rows : list of (title, frames, faces)
+        ``title`` str; ``frames`` (T, V, 3) float, metres, Y-up (every row the same T;
+        V may differ per row); ``faces`` (F, 3) int.
+    output : str or os.PathLike
+        ``.png``: one picture, a column per frame and, per view, one line of
+        panels per row (rows of the same view are adjacent).  ``.gif``: one
+        picture per frame, the rows side by side, one line per view.
+        Written atomically (temporary file, then rename).
+    frame_labels : list of T str, optional
+        Column (PNG) or picture (GIF) captions; default ``"frame k"``.
+    views : sequence of "front" / "side" / "top"
+    errors : list (one per row) of (T, V) float or None, optional
+        Per-vertex error; rows that have one are coloured by it (0 … ``error_max``,
+        shared by every row) and a colour bar labelled ``error_label`` is drawn.
+    error_max : float, optional
+        Top of the colour scale (default: the largest error given).
+    panel_height : int
+        Pixels per panel; the width follows the widest pose of the view.
+    fps : float
+        GIF playback rate.
+    title : str, optional
+        Caption above the sheet.
+
+    Every panel of a view shares one scale and one vertical range (sizes and
+    heights compare across rows and frames); each panel is centred
+    horizontally on its own mesh, so travelling characters stay in frame.
+
+    Returns
+    -------
+    pathlib.Path of the written file.
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, non-finite values, unknown view or output suffix.
+    """
+    output = Path(output)
+    kind = output.suffix.lower()
+    if kind not in (".png", ".gif"):
+        raise ValueError(f"output must end in .png or .gif, got {output.name!r}")
+    views = tuple(views)
+    for v in views:
+        view_matrix(v)
+    if not views:
+        raise ValueError("views must name at least one view")
+    rows, errs, t_count = _check_rows(rows, errors)
+    labels = [f"frame {k}" for k in range(t_count)] if frame_labels is None else [str(s) for s in frame_labels]
+    if len(labels) != t_count:
+        raise ValueError(f"frame_labels must hold {t_count} labels, got {len(labels)}")
+    has_err = any(e is not None for e in errs)
+    vmax = None
+    if has_err:
+        vmax = float(error_max) if error_max is not None else max(float(e.max()) for e in errs if e is not None)
+        if not np.isfinite(vmax) or vmax <= 0:
+            vmax = 1e-9
+    images = _panels(rows, errs, views, int(panel_height), vmax)
+
+    from matplotlib.figure import Figure
+
+    dpi = 100
+    label_w = 0.22 * panel_height  # inches·dpi of the row-title strip
+    bar_w = 0.55 * panel_height if has_err else 0.0
+
+    def compose(grid, col_titles, line_titles, caption):
+        # grid[line][col] images; a column's width is its widest image
+        n_l, n_c = len(grid), len(grid[0])
+        col_w = [max(grid[ln][c].shape[1] for ln in range(n_l)) for c in range(n_c)]
+        head = 0.16 * panel_height + (0.14 * panel_height if caption else 0)
+        fig_w = label_w + sum(col_w) + bar_w + 8
+        fig_h = head + n_l * panel_height + 8
+        fig = Figure(figsize=(fig_w / dpi, fig_h / dpi), dpi=dpi, facecolor="white")
+        fs = max(6.0, panel_height / 26)
+        x = label_w
+        for c in range(n_c):
+            for ln in range(n_l):
+                img = grid[ln][c]
+                y = fig_h - head - (ln + 1) * panel_height
+                ax = fig.add_axes(((x + (col_w[c] - img.shape[1]) / 2) / fig_w, y / fig_h,
+                                   img.shape[1] / fig_w, panel_height / fig_h))
+                ax.imshow(img, interpolation="nearest", aspect="auto")
+                ax.set_axis_off()
+            fig.text((x + col_w[c] / 2) / fig_w, (fig_h - head + 0.03 * panel_height) / fig_h, col_titles[c],
+                     ha="center", va="bottom", fontsize=fs)
+            x += col_w[c]
+        for ln, text in enumerate(line_titles):
+            y = fig_h - head - (ln + 0.5) * panel_height
+            fig.text(label_w * 0.92 / fig_w, y / fig_h, text, ha="right", va="center", fontsize=fs, wrap=True)
+        if caption:
+            fig.text(0.5, 1 - 0.08 * panel_height / fig_h, caption, ha="center", va="top", fontsize=fs * 1.15)
+        if has_err:
+            from matplotlib import colormaps
+            from matplotlib.cm import ScalarMappable
+            from matplotlib.colors import ListedColormap, Normalize
+
+            cm = ListedColormap(colormaps["magma_r"](np.linspace(0.05, 0.9, 256)))
+            bar_h = min(n_l * panel_height * 0.8, 2.5 * panel_height)
+            cax = fig.add_axes(((x + 0.12 * panel_height) / fig_w, (fig_h - head - bar_h) / fig_h,
+                                0.07 * panel_height / fig_w, bar_h / fig_h))
+            cb = fig.colorbar(ScalarMappable(Normalize(0, vmax), cm), cax=cax)
+            cb.ax.tick_params(labelsize=fs * 0.85)
+            cb.set_label(error_label, fontsize=fs * 0.9)
+        return _figure_image(fig)
+
+    line_titles, grid_png = [], []
+    for vi, view in enumerate(views):
+        for r, (rt, _, _) in enumerate(rows):
+            line_titles.append(f"{rt}\n{view}")
+            grid_png.append(images[vi][r])
+    if kind == ".png":
+        rgb = compose(grid_png, labels, line_titles, title)
+        _atomic_save(output, lambda p: _to_pil(rgb).save(p, format="PNG", optimize=True))
+    else:
+        pictures = []
+        for t in range(t_count):
+            grid = [[images[vi][r][t] for r in range(len(rows))] for vi in range(len(views))]
+            caption = f"{title} · {labels[t]}" if title else labels[t]
+            pictures.append(compose(grid, [rt for rt, _, _ in rows], list(views), caption))
+        h = max(p.shape[0] for p in pictures)
+        w = max(p.shape[1] for p in pictures)
+        frames = []
+        for p in pictures:
+            canvas = np.full((h, w, 3), 255, np.uint8)
+            canvas[: p.shape[0], : p.shape[1]] = p
+            frames.append(_to_pil(canvas))
+        duration = int(round(1000.0 / max(float(fps), 0.1)))
+
+        def save_gif(p):
+            frames[0].save(p, format="GIF", save_all=True, append_images=frames[1:], duration=duration, loop=0,
+                           disposal=1)
+
+        _atomic_save(output, save_gif)
+    return output
