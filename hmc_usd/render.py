@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -428,7 +429,7 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
     from matplotlib.figure import Figure
 
     dpi = 100
-    label_w = 0.22 * panel_height  # inches·dpi of the row-title strip
+    label_w = max(0.42 * panel_height, 60.0)  # pixels of the row-title strip
     bar_w = 0.55 * panel_height if has_err else 0.0
 
     def compose(grid, col_titles, line_titles, caption):
@@ -454,7 +455,7 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
             x += col_w[c]
         for ln, text in enumerate(line_titles):
             y = fig_h - head - (ln + 0.5) * panel_height
-            fig.text(label_w * 0.92 / fig_w, y / fig_h, text, ha="right", va="center", fontsize=fs, wrap=True)
+            fig.text(label_w * 0.92 / fig_w, y / fig_h, text, ha="right", va="center", fontsize=fs)
         if caption:
             fig.text(0.5, 1 - 0.08 * panel_height / fig_h, caption, ha="center", va="top", fontsize=fs * 1.15)
         if has_err:
@@ -474,7 +475,7 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
     line_titles, grid_png = [], []
     for vi, view in enumerate(views):
         for r, (rt, _, _) in enumerate(rows):
-            line_titles.append(f"{rt}\n{view}")
+            line_titles.append("\n".join(textwrap.wrap(rt, 12, break_long_words=True) + [view]))
             grid_png.append(images[vi][r])
     if kind == ".png":
         rgb = compose(grid_png, labels, line_titles, title)

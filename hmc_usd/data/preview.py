@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 
-def draw_#: Colours of the pieces of a training character (piece id modulo the list).
+#: Colours of the pieces of a training character (piece id modulo the list).
 PALETTE = np.array([[0.75, 0.72, 0.68], [0.35, 0.55, 0.85], [0.85, 0.45, 0.35], [0.45, 0.75, 0.45],
                     [0.8, 0.7, 0.3], [0.6, 0.45, 0.75], [0.3, 0.7, 0.7]])
 
@@ -23,7 +23,7 @@ def draw_mesh(ax, vertices, faces, pieces=None, view: str = "front", title: str 
     render_mesh(ax, vertices, f, colors, view=view, title=title)
 
 
-ct_sheet(output, split: str = "train", count: int = 8, seed: int = 0, cache_dir=None, dataset=None):
+def contact_sheet(output, split: str = "train", count: int = 8, seed: int = 0, cache_dir=None, dataset=None):
     """Write a PNG: one row per paired sample — source posed, target rest, target ground truth.
 
     Half of the rows use a stylized target when the split has them.
