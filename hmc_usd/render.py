@@ -135,38 +135,52 @@ def rasterize(pixels, depth, colors, height: int, width: int, background=BACKGRO
     i_lo = np.maximum(np.ceil(np.minimum(np.minimum(y0, y1), y2) - 0.5), 0).astype(np.int64)
     i_hi = np.minimum(np.floor(np.maximum(np.maximum(y0, y1), y2) - 0.5), height - 1).astype(np.int64)
     nx, ny = j_hi - j_lo + 1, i_hi - i_lo + 1
-    keep = np.flatnonzero((nx > 0) & (ny > 0) & (np.abs(area) > 1e-12))
-    # z-buffer of packed keys (quantised depth << face bits | face): one np.maximum.at per chunk
+    keep = (nx > 0) & (ny > 0) & (np.abs(area) > 1e-12)
+    # Barycentric weights and depth are affine in the pixel centre: w = A·px + B·py + C per face.
+    # Evaluated at the bbox corner once per face, then broadcast over (dy, dx) offsets.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(keep, 1.0 / np.where(keep, area, 1.0), 0.0)
+    ax_, bx_ = (y1 - y2) * inv, (x2 - x1) * inv  # w_a = ax_·px + bx_·py + c_a
+    ay_, by_ = (y2 - y0) * inv, (x0 - x2) * inv  # w_b
+    ca, cb = (x1 * y2 - x2 * y1) * inv, (x2 * y0 - x0 * y2) * inv
+    za, zb, zc = depth[:, 0] - depth[:, 2], depth[:, 1] - depth[:, 2], depth[:, 2]
+    px0, py0 = j_lo + 0.5, i_lo + 0.5
+    wa0, wb0 = ax_ * px0 + bx_ * py0 + ca, ay_ * px0 + by_ * py0 + cb
+    # z-buffer of packed keys (quantised depth << face bits | face): one np.maximum.at per batch
     face_bits = max(1, int(len(colors) - 1).bit_length())
     depth_bits = min(40, 62 - face_bits)
     z_lo, z_hi = (float(depth.min()), float(depth.max())) if depth.size else (0.0, 1.0)
     z_scale = (2.0**depth_bits - 1) / max(z_hi - z_lo, 1e-300)
     zkey = np.full(height * width, -1, dtype=np.int64)
-    counts = (nx * ny)[keep]
-    cum = np.cumsum(counts)
-    cuts = np.searchsorted(cum, np.arange(_CHUNK, cum[-1], _CHUNK), side="right") if len(cum) else []
-    edges = np.unique(np.r_[0, cuts, len(keep)]).astype(np.int64)
-    for a, b in zip(edges[:-1], edges[1:]):
-        f, c = keep[a:b], counts[a:b]
-        fi = np.repeat(f, c)  # candidate → face
-        off = np.arange(fi.size) - np.repeat(cum[a:b] - c, c)
-        w_f = nx[fi]
-        row = np.floor((off + 0.5) / w_f).astype(np.int64)  # float division: ~5x faster than divmod
-        col = off - row * w_f
-        jj = j_lo[fi] + col
-        ii = i_lo[fi] + row
-        px, py = jj + 0.5, ii + 0.5
-        xa, xb, xc = x[fi, 0], x[fi, 1], x[fi, 2]
-        ya, yb, yc = y[fi, 0], y[fi, 1], y[fi, 2]
-        inv = 1.0 / area[fi]
-        wa = ((xb - px) * (yc - py) - (xc - px) * (yb - py)) * inv
-        wb = ((xc - px) * (ya - py) - (xa - px) * (yc - py)) * inv
-        wc = 1.0 - wa - wb
-        inside = (wa >= -1e-9) & (wb >= -1e-9) & (wc >= -1e-9)
-        fi, wa, wb, wc = fi[inside], wa[inside], wb[inside], wc[inside]
-        z = wa * depth[fi, 0] + wb * depth[fi, 1] + wc * depth[fi, 2]
-        q = np.clip((z - z_lo) * z_scale, 0, 2.0**depth_bits - 1).astype(np.int64)
-        np.maximum.at(zkey, (ii * width + jj)[inside], (q << face_bits) | fi)
+    # Faces grouped by bbox size rounded up to a few sizes (the offsets past a face's own bbox
+    # fall outside it, or outside the image, and are masked).
+    sizes = np.array([1, 2, 3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024])
+    def bucket(n):
+        k = np.searchsorted(sizes, n)
+        return np.where(k < len(sizes), sizes[np.minimum(k, len(sizes) - 1)], n)
+    gx, gy = bucket(nx), bucket(ny)
+    idx = np.flatnonzero(keep)
+    key = gx[idx] * 1_000_003 + gy[idx]
+    order = np.argsort(key, kind="stable")
+    idx, key = idx[order], key[order]
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    for s0, s1 in zip(starts, np.r_[starts[1:], len(idx)]):
+        fx, fy = int(gx[idx[s0]]), int(gy[idx[s0]])
+        per = max(1, _CHUNK // (fx * fy))
+        for c0 in range(s0, s1, per):
+            f = idx[c0 : min(c0 + per, s1)]
+            dx = np.arange(fx, dtype=np.float64)[None, None, :]
+            dy = np.arange(fy, dtype=np.float64)[None, :, None]
+            wa = wa0[f, None, None] + ax_[f, None, None] * dx + bx_[f, None, None] * dy
+            wb = wb0[f, None, None] + ay_[f, None, None] * dx + by_[f, None, None] * dy
+            jj = j_lo[f, None, None] + np.arange(fx)[None, None, :]
+            ii = i_lo[f, None, None] + np.arange(fy)[None, :, None]
+            inside = (wa >= -1e-9) & (wb >= -1e-9) & (wa + wb <= 1.0 + 1e-9) & (jj < width) & (ii < height)
+            z = zc[f, None, None] + wa * za[f, None, None] + wb * zb[f, None, None]
+            q = np.clip((z[inside] - z_lo) * z_scale, 0, 2.0**depth_bits - 1).astype(np.int64)
+            faces_in = np.broadcast_to(f[:, None, None], inside.shape)[inside]
+            pix = (ii * width + jj)[inside]
+            np.maximum.at(zkey, pix, (q << face_bits) | faces_in)
     image = np.empty((height * width, 3))
     image[:] = np.asarray(background, np.float64)
     hit = zkey >= 0
