@@ -360,6 +360,20 @@ def _atomic_save(output: Path, save) -> None:
         raise
 
 
+def fs_of(panel_height: int) -> float:
+    """Font size (points) of the captions of a sheet of ``panel_height``-pixel panels."""
+    return max(6.0, panel_height / 26)
+
+
+def _title_lines(title: str, width: int) -> list:
+    """Row title → lines of at most ``width`` characters (words kept whole; a longer word is cut with …)."""
+    lines = []
+    for part in title.split("\n"):
+        for ln in textwrap.wrap(part, max(width, 4), break_long_words=False) or [""]:
+            lines.append(ln if len(ln) <= width else ln[: max(width - 1, 3)] + "…")
+    return lines
+
+
 def _figure_image(fig) -> np.ndarray:
     """(H, W, 3) uint8 pixels of a matplotlib Figure (drawn with Agg, no pyplot state)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -443,7 +457,7 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
     from matplotlib.figure import Figure
 
     dpi = 100
-    label_w = max(0.42 * panel_height, 60.0)  # pixels of the row-title strip
+    label_w = max(0.6 * panel_height, 90.0)  # pixels of the row-title strip
     bar_w = 0.55 * panel_height if has_err else 0.0
 
     def compose(grid, col_titles, line_titles, caption):
@@ -454,7 +468,7 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
         fig_w = label_w + sum(col_w) + bar_w + 8
         fig_h = head + n_l * panel_height + 8
         fig = Figure(figsize=(fig_w / dpi, fig_h / dpi), dpi=dpi, facecolor="white")
-        fs = max(6.0, panel_height / 26)
+        fs = fs_of(panel_height)
         x = label_w
         for c in range(n_c):
             for ln in range(n_l):
@@ -489,7 +503,7 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
     line_titles, grid_png = [], []
     for vi, view in enumerate(views):
         for r, (rt, _, _) in enumerate(rows):
-            line_titles.append("\n".join(textwrap.wrap(rt, 12, break_long_words=True) + [view]))
+            line_titles.append("\n".join(_title_lines(rt, int(label_w / (0.62 * fs_of(panel_height)))) + [view]))
             grid_png.append(images[vi][r])
     if kind == ".png":
         rgb = compose(grid_png, labels, line_titles, title)

@@ -111,6 +111,33 @@ def test_skinned_source_is_drawn_posed_and_result_as_composed(shot, tmp_path, ca
     assert np.abs(r_frames[-1] - r_frames[0]).max() > 0.01  # it moves
 
 
+def test_plain_input_draws_the_source_and_a_named_static_target(shot, tmp_path, capsys, captured):
+    rc, _, err = run(["preview", shot / "input.usda", "-o", tmp_path / "a.png", "--size", SIZE, "--count", 2], capsys)
+    assert rc == 0, err
+    assert [r[0] for r in captured[0]["rows"]] == ["source Char"]  # no provenance, no point cache
+    rc, _, err = run(["preview", shot / "input.usda", "-o", tmp_path / "b.png", "--size", SIZE, "--count", 2,
+                      "-t", "/World/Target"], capsys)
+    assert rc == 0, err
+    title, frames, _ = captured[1]["rows"][1]
+    assert title == "target Target (rest)" and np.array_equal(frames[0], frames[1])
+
+
+@pytest.mark.real
+def test_real_character_source_matches_the_reader(shared_data, tmp_path, capsys, captured):
+    stage_path = shared_data / "stages" / "cesium_to_riggedfigure.usda"
+    if not stage_path.is_file():
+        pytest.skip(f"{stage_path} not found")
+    rc, _, err = run(["preview", stage_path, "-o", tmp_path / "c.png", "--size", SIZE, "--frames", "1,30",
+                      "-t", "/World/RiggedFigure_Target"], capsys)
+    assert rc == 0, err
+    src = captured[0]["rows"][0][1]
+    stage = Usd.Stage.Open(str(stage_path))
+    for i, t in enumerate((1.0, 30.0)):
+        want = read_source(stage, "/World/CesiumMan", frames=(t, t)).frames[0]
+        np.testing.assert_allclose(src[i], want, atol=1e-9)
+    assert np.abs(src[1] - src[0]).max() > 0.05  # it walks
+
+
 def _perturbed_shot(d: Path, out: Path, offset: float) -> Path:
     """A layer over ``shot.usda`` moving the target's points by ``offset`` (m) along X at every frame."""
     layer = Sdf.Layer.CreateNew(str(out))

@@ -135,10 +135,11 @@ def choose_times(stage, prims, frames: str | None, count: int) -> np.ndarray:
     return times
 
 
-def read_frames(stage, path: str, times) -> tuple[np.ndarray, np.ndarray]:
+def read_frames(stage, path: str, times) -> tuple[np.ndarray, np.ndarray, str]:
     """Posed points of one prim at ``times``, through the project's readers.
 
-    Returns ``(frames (T, V, 3) float64 canonical frame — metres, Y-up —, faces (F, 3) int64)``.
+    Returns ``(frames (T, V, 3) float64 canonical frame — metres, Y-up —, faces (F, 3) int64, how)``
+    with ``how`` one of ``"skinned"``, ``"point cache"``, ``"rest"``.
     A SkelRoot (or a prim under one) whose skeleton has an animation is skinned by UsdSkel
     (:func:`read_source`; meshes whose skinning a result layer blocked follow their own
     time-sampled points); a prim with time-sampled points or transforms is a point cache; anything
@@ -157,6 +158,7 @@ def read_frames(stage, path: str, times) -> tuple[np.ndarray, np.ndarray]:
         raise bad_input("prim not found", label, str(path))
     root = prim if prim.IsA(UsdSkel.Root) else rs._skel_root_ancestor(prim)
     if root is not None and rs._animated_bindings(UsdSkel.Cache(), UsdSkel.Root(root)):
+        how = "skinned"
         read = lambda t: rs.read_source(stage, str(root.GetPath()), frames=(t, t))  # noqa: E731
     else:
         meshes = rs._mesh_prims(prim)
@@ -164,14 +166,15 @@ def read_frames(stage, path: str, times) -> tuple[np.ndarray, np.ndarray]:
                        for m in meshes)
         if not animated:
             tgt = read_target(stage, str(path))
-            return np.repeat(tgt.rest_vertices[None], len(times), axis=0), tgt.faces
+            return np.repeat(tgt.rest_vertices[None], len(times), axis=0), tgt.faces, "rest"
+        how = "point cache"
         read = lambda t: rs._read_point_cache(stage, prim, (t, t), label)  # noqa: E731
     chunks, faces = [], None
     for t in times:
         anim = read(float(t))
         chunks.append(anim.frames[0])
         faces = anim.faces
-    return np.stack(chunks), faces
+    return np.stack(chunks), faces, how
 
 
 def parse_ground_truth(spec: str) -> tuple[str, str | None]:
@@ -204,10 +207,12 @@ def _short(path: str) -> str:
                    "PRIM defaults to the target's path, else the layer's one source).")
 @click.option("--views", default="front,side", show_default=True, help="Comma-separated: front, side, top.")
 @click.option("--size", default=200, show_default=True, type=click.IntRange(64, 1024), help="Panel height (pixels).")
+@click.option("--title", default=None, help="Caption above the pictures (default: the stage's file name).")
 @click.option("--fps", default=8.0, show_default=True, type=click.FloatRange(0.5, 60), help="GIF playback rate.")
 @overwrite_opt
 @quiet_opt
-def preview_cmd(stage_path, output, sources, targets, frames, count, ground_truth, views, size, fps, overwrite, quiet):
+def preview_cmd(stage_path, output, sources, targets, frames, count, ground_truth, views, size, title, fps, overwrite,
+                quiet):
     """Draw the source and the retargeted target of STAGE_OR_SHOT at a few frames.
 
     \b
@@ -240,10 +245,12 @@ def preview_cmd(stage_path, output, sources, targets, frames, count, ground_trut
     times = choose_times(stage, src + tgt, frames, count)
 
     rows = []
-    for role, paths in (("source", src), ("result", tgt)):
+    _, prov_targets = provenance_prims(stage)
+    for kind, paths in (("source", src), ("target", tgt)):
         for p in paths:
-            fr, fa = read_frames(stage, p, times)
-            rows.append((f"{role} {_short(p)}", fr, fa))
+            fr, fa, how = read_frames(stage, p, times)
+            role = "result" if kind == "target" and p in prov_targets and how != "rest" else kind
+            rows.append((f"{role} {_short(p)}" + (" (rest)" if how == "rest" else ""), fr, fa))
     errors = None
     summary = ""
     if gt_stage is not None:
@@ -260,7 +267,7 @@ def preview_cmd(stage_path, output, sources, targets, frames, count, ground_trut
                     raise bad_input(f"ground truth: name its prim as LAYER:PRIM ({len(found)} animated prims, "
                                     f"and none at {tgt[0]})", gt_label)
                 gt_prim = found[0]
-        gt_frames, gt_faces = read_frames(gt_stage, gt_prim, times)
+        gt_frames, gt_faces, _ = read_frames(gt_stage, gt_prim, times)
         result = rows[-1][1]
         if gt_frames.shape[1] != result.shape[1]:
             raise bad_input(f"ground truth has {gt_frames.shape[1]} vertices, target {tgt[0]} has "
@@ -272,6 +279,6 @@ def preview_cmd(stage_path, output, sources, targets, frames, count, ground_trut
         summary = f", mean error {err.mean():.2f} ×10⁻² of the height (max {err.max():.2f})"
     contact_sheet(rows, output, frame_labels=[f"t = {t:g}" for t in times], views=view_list, errors=errors,
                   error_label="distance / target height (×10⁻²)", panel_height=size, fps=fps,
-                  title=Path(label).name)
+                  title=Path(label).name if title is None else title)
     if not quiet:
         click.echo(f"{output}: {len(rows)} rows × {len(times)} frames × {len(view_list)} views{summary}")
