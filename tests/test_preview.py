@@ -12,7 +12,7 @@ from pxr import Sdf, Usd, UsdGeom, Vt
 import hmc_usd.render as render
 from hmc_usd.cli.main import main
 from hmc_usd.usd.read_source import read_source
-from usd_fixtures import bake_reference, make_skinned_stage, make_target_stage, prism_mesh
+from usd_fixtures import bake_reference, make_point_cache_stage, make_skinned_stage, make_target_stage, prism_mesh
 
 SIZE = 64  # panel height used by the CLI tests (small: CPU is scarce)
 
@@ -120,6 +120,12 @@ def test_plain_input_draws_the_source_and_a_named_static_target(shot, tmp_path, 
     assert rc == 0, err
     title, frames, _ = captured[1]["rows"][1]
     assert title == "target Target (rest)" and np.array_equal(frames[0], frames[1])
+    # a point cache alone is the source; its frames are the time-sampled points
+    cache = make_point_cache_stage(tmp_path / "cache.usda", n_frames=4, start=1.0)
+    rc, _, err = run(["preview", cache, "-o", tmp_path / "c.gif", "--size", SIZE], capsys)
+    assert rc == 0, err
+    (title, frames, _), = captured[2]["rows"]
+    assert title == "source Mesh0" and len(frames) == 4 and np.abs(frames[1] - frames[0]).max() > 1e-3
 
 
 @pytest.mark.real

@@ -10,8 +10,9 @@ pose (:func:`~hmc_usd.usd.read_target.read_target`).  Pictures are drawn by
 
 Which prims (``--source`` / ``--target`` override): the source and target
 recorded in the layers' ``hmcUsd`` provenance (a result or shot layer), else
-:func:`~hmc_usd.usd.read_source.find_sources` for sources and the point caches
-``hmc-usd info`` lists (time-sampled meshes outside any SkelRoot) for targets.
+the animated SkelRoots :func:`~hmc_usd.usd.read_source.find_sources` finds as
+sources and the point caches ``hmc-usd info`` lists (time-sampled meshes
+outside any SkelRoot) as targets (see :func:`default_prims`).
 """
 
 from __future__ import annotations
@@ -65,20 +66,25 @@ def provenance_prims(stage) -> tuple[list, list]:
 
 
 def default_prims(stage, sources=(), targets=()) -> tuple[list, list]:
-    """The prims a preview draws when ``--source`` / ``--target`` are not given (see the module docstring)."""
-    from ..usd.info import stage_info
+    """The prims a preview draws: ``sources`` / ``targets`` when given (``--source`` / ``--target``),
+    else the provenance's, else the stage's animated SkelRoots as sources and its point caches (what
+    ``hmc-usd info`` lists: time-sampled meshes outside any SkelRoot) as targets — all of them
+    sources when there is no animated SkelRoot.  A default never repeats a prim given for the other role.
+    """
+    from pxr import UsdSkel
+
     from ..usd.read_source import find_sources
 
-    sources, targets = list(sources), list(targets)
+    given_s, given_t = list(sources), list(targets)
     prov_s, prov_t = provenance_prims(stage)
-    if not targets:
-        targets = prov_t or [
-            c["path"] for c in stage_info(stage)["point_caches"] if not any(_related(c["path"], s) for s in sources)
-        ]
-    if not sources:
-        sources = prov_s or [p for p in find_sources(stage) if not any(_related(p, t) for t in targets)]
-    targets = [t for t in targets if not any(_related(t, s) for s in sources)] if not prov_t else targets
-    return sources, targets
+    found = find_sources(stage)
+    skel = [p for p in found if stage.GetPrimAtPath(p).IsA(UsdSkel.Root)]
+    caches = [p for p in found if p not in skel]
+    if not skel:
+        skel, caches = caches, []
+    out_s = given_s or [p for p in (prov_s or skel) if not any(_related(p, t) for t in given_t)]
+    out_t = given_t or [p for p in (prov_t or caches) if not any(_related(p, q) for q in out_s)]
+    return out_s, out_t
 
 
 def _time_range(stage, prims) -> tuple[float, float] | None:
