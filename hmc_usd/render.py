@@ -457,35 +457,42 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
     from matplotlib.figure import Figure
 
     dpi = 100
-    label_w = max(0.6 * panel_height, 90.0)  # pixels of the row-title strip
-    bar_w = 0.55 * panel_height if has_err else 0.0
+    label_w = int(max(0.6 * panel_height, 90.0))  # pixels of the row-title strip
+    bar_w = int(0.55 * panel_height) if has_err else 0
 
     def compose(grid, col_titles, line_titles, caption):
-        # grid[line][col] images; a column's width is its widest image
+        """grid[line][col] images → one RGB array; a column is as wide as its widest image.
+
+        The panels are pasted into one canvas drawn with ``figimage`` (pixel for pixel, no axes:
+        a matplotlib Axes per panel costs ~0.1 s each); matplotlib adds the text and colour bar.
+        """
         n_l, n_c = len(grid), len(grid[0])
         col_w = [max(grid[ln][c].shape[1] for ln in range(n_l)) for c in range(n_c)]
-        head = 0.16 * panel_height + (0.14 * panel_height if caption else 0)
-        fig_w = label_w + sum(col_w) + bar_w + 8
-        fig_h = head + n_l * panel_height + 8
-        fig = Figure(figsize=(fig_w / dpi, fig_h / dpi), dpi=dpi, facecolor="white")
         fs = fs_of(panel_height)
-        x = label_w
+        line = fs * dpi / 72 * 1.5  # pixels per line of text
+        head = int(line * (2.3 if caption else 1.2)) + 4
+        canvas = np.ones((n_l * panel_height, sum(col_w), 3))
+        x = 0
         for c in range(n_c):
             for ln in range(n_l):
                 img = grid[ln][c]
-                y = fig_h - head - (ln + 1) * panel_height
-                ax = fig.add_axes(((x + (col_w[c] - img.shape[1]) / 2) / fig_w, y / fig_h,
-                                   img.shape[1] / fig_w, panel_height / fig_h))
-                ax.imshow(img, interpolation="nearest", aspect="auto")
-                ax.set_axis_off()
-            fig.text((x + col_w[c] / 2) / fig_w, (fig_h - head + 0.03 * panel_height) / fig_h, col_titles[c],
+                x0 = x + (col_w[c] - img.shape[1]) // 2
+                canvas[ln * panel_height : ln * panel_height + img.shape[0], x0 : x0 + img.shape[1]] = img
+            x += col_w[c]
+        fig_w = label_w + canvas.shape[1] + bar_w + 8
+        fig_h = head + canvas.shape[0] + 8
+        fig = Figure(figsize=(fig_w / dpi, fig_h / dpi), dpi=dpi, facecolor="white")
+        fig.figimage(canvas, xo=label_w, yo=8, origin="upper")
+        x = label_w
+        for c in range(n_c):
+            fig.text((x + col_w[c] / 2) / fig_w, (fig_h - head + 3) / fig_h, col_titles[c],
                      ha="center", va="bottom", fontsize=fs)
             x += col_w[c]
         for ln, text in enumerate(line_titles):
             y = fig_h - head - (ln + 0.5) * panel_height
             fig.text(label_w * 0.92 / fig_w, y / fig_h, text, ha="right", va="center", fontsize=fs)
         if caption:
-            fig.text(0.5, 1 - 0.08 * panel_height / fig_h, caption, ha="center", va="top", fontsize=fs * 1.15)
+            fig.text(0.5, 1 - 3 / fig_h, caption, ha="center", va="top", fontsize=fs * 1.15)
         if has_err:
             from matplotlib import colormaps
             from matplotlib.cm import ScalarMappable
