@@ -1,6 +1,7 @@
 """Options and helpers shared by several commands.
 
-* ``--quiet`` / ``--json``: ``retarget``, ``eval``
+* ``--quiet``: ``retarget``, ``eval``, ``preview``; ``--json``: ``retarget``, ``eval``
+* ``--overwrite``: ``retarget``, ``coarsen``, ``preview`` (its own output check: images, not layers)
 * ``--frames A:B[:step]``: ``retarget``
 * :func:`progress_bar`: a tqdm bar over frames on stderr, silent under ``--quiet``.
 """
