@@ -104,6 +104,16 @@ def shade(camera_vertices, faces, face_colors=None) -> np.ndarray:
     return np.clip(base * lit[:, None], 0.0, 1.0)
 
 
+#: Bounding-box sizes (pixels) faces are grouped by in :func:`rasterize`.
+_BUCKETS = np.array([1, 2, 3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024])
+
+
+def _bucket(n: np.ndarray) -> np.ndarray:
+    """Each size rounded up to the next of :data:`_BUCKETS` (kept as is beyond the last)."""
+    k = np.searchsorted(_BUCKETS, n)
+    return np.where(k < len(_BUCKETS), _BUCKETS[np.minimum(k, len(_BUCKETS) - 1)], n)
+
+
 def rasterize(pixels, depth, colors, height: int, width: int, background=BACKGROUND) -> np.ndarray:
     """Z-buffer triangles into an image (nearest = largest depth wins).
 
@@ -154,11 +164,7 @@ def rasterize(pixels, depth, colors, height: int, width: int, background=BACKGRO
     zkey = np.full(height * width, -1, dtype=np.int64)
     # Faces grouped by bbox size rounded up to a few sizes (the offsets past a face's own bbox
     # fall outside it, or outside the image, and are masked).
-    sizes = np.array([1, 2, 3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024])
-    def bucket(n):
-        k = np.searchsorted(sizes, n)
-        return np.where(k < len(sizes), sizes[np.minimum(k, len(sizes) - 1)], n)
-    gx, gy = bucket(nx), bucket(ny)
+    gx, gy = _bucket(nx), _bucket(ny)
     idx = np.flatnonzero(keep)
     key = gx[idx] * 1_000_003 + gy[idx]
     order = np.argsort(key, kind="stable")
