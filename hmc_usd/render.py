@@ -476,7 +476,10 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
         col_w = [max(grid[ln][c].shape[1] for ln in range(n_l)) for c in range(n_c)]
         fs = fs_of(panel_height)
         line = fs * dpi / 72 * 1.5  # pixels per line of text
-        head = int(line * (2.3 if caption else 1.2)) + 4
+        chars = [max(4, int(w / (0.6 * fs * dpi / 72))) for w in col_w]  # characters that fit a column
+        col_lines = ["\n".join(_title_lines(t, n)) for t, n in zip(col_titles, chars)]
+        n_head = max(t.count("\n") + 1 for t in col_lines)
+        head = int(line * (n_head + (1.1 if caption else 0.0) + 0.2)) + 4
         canvas = np.ones((n_l * panel_height, sum(col_w), 3))
         x = 0
         for c in range(n_c):
@@ -491,7 +494,7 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
         fig.figimage(canvas, xo=label_w, yo=8, origin="upper")
         x = label_w
         for c in range(n_c):
-            fig.text((x + col_w[c] / 2) / fig_w, (fig_h - head + 3) / fig_h, col_titles[c],
+            fig.text((x + col_w[c] / 2) / fig_w, (fig_h - head + 3) / fig_h, col_lines[c],
                      ha="center", va="bottom", fontsize=fs)
             x += col_w[c]
         for ln, text in enumerate(line_titles):
