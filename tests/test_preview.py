@@ -285,9 +285,6 @@ def test_contact_sheet_refuses_bad_arrays(tmp_path):
 
 
 def test_data_preview_draws_through_the_renderer():
-    import matplotlib
-
-    matplotlib.use("Agg")
     from matplotlib.figure import Figure
 
     from hmc_usd.data.preview import draw_mesh
@@ -299,3 +296,7 @@ def test_data_preview_draws_through_the_renderer():
     (im,) = ax.get_images()
     arr = im.get_array()
     assert arr.shape[2] == 3 and (arr < 0.99).any()
+    assert len(np.unique(arr.reshape(-1, 3)[(arr < 0.99).any(-1).ravel()].round(1), axis=0)) > 3  # pieces tinted
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig).draw()  # it draws
