@@ -168,8 +168,10 @@ def read_frames(stage, path: str, times) -> tuple[np.ndarray, np.ndarray, str]:
         read = lambda t: rs.read_source(stage, str(root.GetPath()), frames=(t, t))  # noqa: E731
     else:
         meshes = rs._mesh_prims(prim)
-        animated = any(UsdGeom.Mesh(m).GetPointsAttr().GetNumTimeSamples() > 1 or len(set(rs._xform_time_samples(m))) > 1
-                       for m in meshes)
+        animated = any(
+            UsdGeom.Mesh(m).GetPointsAttr().GetNumTimeSamples() > 1 or len(set(rs._xform_time_samples(m))) > 1
+            for m in meshes
+        )
         if not animated:
             tgt = read_target(stage, str(path))
             return np.repeat(tgt.rest_vertices[None], len(times), axis=0), tgt.faces, "rest"
