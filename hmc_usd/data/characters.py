@@ -62,7 +62,8 @@ def character_name(kind: str, seed: int) -> str:
 
 
 def parse_name(name: str) -> tuple[str, int]:
-    kind, seed = name.rsplit("_", 1)
+    """``"human_0003"`` → ("human", 3); a derived character's ``"+variant"`` suffix is ignored."""
+    kind, seed = name.split("+", 1)[0].rsplit("_", 1)
     return kind, int(seed)
 
 
@@ -83,6 +84,10 @@ class Character:
     graphs : [ (V, V), (V1, V1) ] scipy CSR (mesh_graph: 1-ring + ε edges, mean-normalised)
     A : [ (V1, V) CSR ], A_inv : [ (V, V1) CSR ]
     meta : dict (phenotype, style, build parameters)
+    rest_delta : (J, 3, 3) float64 or None; set on a character *delivered* in another rest pose
+        (:mod:`hmc_usd.data.rest_poses`): each joint's world-rotation change from the canonical
+        (Anny A-pose) bind to this character's ``bind_world``.  A pose ``delta`` on the canonical
+        rig drives it as ``delta @ rest_deltaᵀ`` (:func:`hmc_usd.data.rest_poses.own_delta`).
     """
 
     name: str
@@ -100,6 +105,7 @@ class Character:
     A: list
     A_inv: list
     meta: dict = field(default_factory=dict)
+    rest_delta: np.ndarray | None = None
 
     @property
     def kind(self) -> str:
@@ -148,6 +154,8 @@ def save_character(ch: Character, path) -> None:
         coarse_faces=ch.coarse_faces.astype(np.int32),
         meta=np.asarray(json.dumps(ch.meta, sort_keys=True)),
     )
+    if ch.rest_delta is not None:
+        d["rest_delta"] = np.asarray(ch.rest_delta, np.float64)
     for k, g in enumerate(ch.graphs):
         _put_csr(d, f"graph{k}", g)
     for k, (a, b) in enumerate(zip(ch.A, ch.A_inv)):
@@ -181,6 +189,7 @@ def load_character(path) -> Character:
             A=[_get_csr(z, f"A{k}") for k in range(levels - 1)],
             A_inv=[_get_csr(z, f"A_inv{k}") for k in range(levels - 1)],
             meta=json.loads(str(z["meta"])),
+            rest_delta=z["rest_delta"] if "rest_delta" in z.files else None,
         )
 
 
