@@ -73,20 +73,36 @@ def preview_cmd(output, split, samples, seed, cache_dir):
 
 @data_cmd.command("export-testset")
 @click.option("-o", "--output", type=click.Path(file_okay=False), default=None,
-              help="Directory (default <repo>/.cache/testsets); gets human/ and stylized/ case sets.")
-@click.option("--cases", "n_cases", type=int, default=12, show_default=True,
-              help="Cases per set (the 4-case sets of sessions 1-3 had the same first 4 character pairs "
-                   "and clips, other frame windows).")
-@click.option("--frames", "n_frames", type=int, default=40, show_default=True, help="Frames per case.")
+              help="Directory (default <repo>/.cache/testsets); gets one case set per --set (human/, stylized/, ...).")
+@click.option("--set", "sets", multiple=True,
+              type=click.Choice(["human", "stylized", "rest-pose", "rigid", "remesh"]),
+              help="Which sets (repeatable; default human and stylized). rest-pose: random rest poses on both "
+                   "sides; rigid: multi-piece rigid targets; remesh: re-tessellated targets "
+                   "(hmc_usd/data/variant_sets.py).")
+@click.option("--cases", "n_cases", type=int, default=None,
+              help="Cases per set (default 12 for human/stylized, 8 for the others).")
+@click.option("--frames", "n_frames", type=int, default=None,
+              help="Frames per case (default 40 for human/stylized, 30 for the others).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None)
-def export_cmd(output, n_cases, n_frames, seed, cache_dir):
+@click.option("-q", "--quiet", is_flag=True)
+def export_cmd(output, sets, n_cases, n_frames, seed, cache_dir, quiet):
     """Write the test split as USD case sets (manifest format of hmc_usd.eval.cases)."""
     from ..data.testset import default_testset_dir, export_testsets
+    from ..data.variant_sets import SETS, export_variant_set
 
     out = Path(output) if output else default_testset_dir()
-    for d in export_testsets(out, n_cases=n_cases, n_frames=n_frames, seed=seed, cache_dir=cache_dir):
-        click.echo(str(d))
+    sets = list(sets) or ["human", "stylized"]
+    plain = [s for s in sets if s not in SETS]
+    if plain:
+        for d in export_testsets(out, n_cases=n_cases or 12, n_frames=n_frames or 40, seed=seed, cache_dir=cache_dir,
+                                 sets=plain):
+            click.echo(str(d))
+    for s in sets:
+        if s in SETS:
+            d = export_variant_set(out, s, n_cases=n_cases or 8, n_frames=n_frames or 30, seed=seed,
+                                   cache_dir=cache_dir, progress=lambda m: _echo(m, quiet))
+            click.echo(str(d))
 
 
 @data_cmd.command("info")

@@ -39,8 +39,9 @@ def _command(methods, sets, kinds, data_root, case_dirs, frames, json_out, figur
               help="Comma-separated methods, each NAME or NAME:key=value:... (constructor options, "
                    "e.g. hmc:checkpoint=runs/x/best.pt:densify=false); unavailable ones are skipped with a note.")
 @click.option("--sets", default="real,human,stylized", show_default=True,
-              help="Comma-separated test sets (real, human, stylized, real-height = real's ret. tasks with "
-                   "total-height root travel, or a --cases set); absent sets are skipped with a note.")
+              help="Comma-separated test sets (real, human, stylized, rest-pose, rigid, remesh, real-height = "
+                   "real's ret. tasks with total-height root travel, or a --cases set); absent sets are skipped "
+                   "with a note.")
 @click.option("--tasks", "kinds", default="ret,rec,cyc", show_default=True, help="Which tasks to run.")
 @click.option("--data", "data_root", type=click.Path(path_type=Path, file_okay=False), default=None,
               help="Shared data folder (default: $HMC_SHARED_DATA or ../shared/data).")
@@ -101,6 +102,11 @@ def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, json_out, markd
         if not quiet:
             click.echo("PMD ×10⁻² (lower is better)")
             click.echo(suite.markdown_table(records, method_list))
+            shapes = suite.shape_table(records, method_list)
+            if shapes:
+                click.echo("")
+                click.echo("ret.: piece strain % (mean / p95 over pieces), arm-bone direction error ° (median / p95)")
+                click.echo(shapes)
             if markdown:
                 click.echo("")
                 paired = suite.paired_table(records, method_list)

@@ -45,6 +45,11 @@ Rules:
   ``over``s) or a separate prim.  It is read through the point-cache reader
   with the layer composed over the stage (``[gt_layer, stage]``).
 * Heights for PMD are the target's rest mesh Y extent (canonical frame).
+* Optional per case: ``"joints": "facts/<name>.npz"`` with ``"joints_target": KEY`` — the
+  facts of the arm-bone direction metric (``times``, ``source_joints`` (T, 4, 3), and
+  ``KEY_index``/``KEY_weight`` (4, K) the final target's joint regressor, ``KEY_joints`` its true
+  posed joints; :mod:`hmc_usd.data.variant_sets`); they reach the task as ``Task.info``.
+  Any other key (``description``) is ignored.
 """
 
 from __future__ import annotations
@@ -96,7 +101,10 @@ def load_manifest(directory) -> dict:
         gt = c.get("ground_truth")
         if gt is not None and not (isinstance(gt, dict) and gt.get("layer") and gt.get("prim")):
             raise _bad(path, f"{where}: 'ground_truth' must be {{\"layer\": ..., \"prim\": ...}}")
-        for rel in [c["stage"]] + ([gt["layer"]] if gt else []):
+        joints = c.get("joints")
+        if joints is not None and not (isinstance(joints, str) and isinstance(c.get("joints_target"), str)):
+            raise _bad(path, f"{where}: 'joints' must be a facts file path with a 'joints_target' key")
+        for rel in [c["stage"]] + ([gt["layer"]] if gt else []) + ([joints] if joints else []):
             if not (Path(directory) / rel).is_file():
                 raise _bad(path, f"{where}: file not found: {rel}")
     return man
@@ -165,10 +173,14 @@ def case_tasks(directory, set_name: str | None = None) -> list:
             gt = _layer_gt(stage_file, (directory / gt_spec["layer"]).resolve(), gt_spec["prim"])
         else:
             gt = _source_gt(stage_file, c.get("source"))
+        info = {}
+        if c.get("joints"):
+            info["joints"] = str((directory / c["joints"]).resolve())
+            info["joints_target"] = c["joints_target"]
         tasks.append(Task(
             set=set_name, kind=c["task"], name=c["name"],
             stage=lambda f=stage_file: compose_stage([f]),
             source=c.get("source"), target=c["target"], via=c.get("via"),
-            ground_truth=gt, frames=c.get("frames"),
+            ground_truth=gt, frames=c.get("frames"), info=info,
         ))
     return tasks

@@ -5,8 +5,13 @@ Sets:
 * ``real`` — :mod:`hmc_usd.eval.real` on ``DATA/real``.
 * ``real-height`` — its ret. tasks with the older ground truth whose root
   travel scales by total height instead of hip height (for comparison).
-* ``human``, ``stylized`` (or any name) — a test-case directory
-  (:mod:`hmc_usd.eval.cases`) at ``DATA/eval/<set>/cases.json``.
+* ``human``, ``stylized``, ``rest-pose``, ``rigid``, ``remesh`` (or any name) — a test-case
+  directory (:mod:`hmc_usd.eval.cases`) given with ``--cases``, else ``DATA/eval/<set>/cases.json``,
+  else ``<repo>/.cache/testsets/<set>/cases.json`` (``hmc-usd data export-testset``).
+
+Besides PMD and jitter, every task gets the target's piece strain and, where the case has
+joint facts (the rest-pose / rigid / remesh sets), the arm-bone direction error
+(:func:`add_shape_metrics`, :mod:`hmc_usd.eval.metrics`).
 
 ``DATA`` is ``$HMC_SHARED_DATA`` or the first ``shared/data`` found next to
 the working directory or the repository.  Sets that are absent are skipped
@@ -44,6 +49,11 @@ def default_data_root() -> Path | None:
         if cand.is_dir():
             return cand
     return None
+
+
+def default_testset_root() -> Path:
+    """``<repo>/.cache/testsets`` (where ``hmc-usd data export-testset`` writes by default)."""
+    return Path(__file__).resolve().parents[2] / ".cache" / "testsets"
 
 
 def collect_tasks(sets, data_root=None, case_dirs=(), kinds=KINDS, frames=None):
@@ -86,8 +96,12 @@ def collect_tasks(sets, data_root=None, case_dirs=(), kinds=KINDS, frames=None):
             continue
         d = data_root / "eval" / s if data_root else None
         if d is None or not (d / MANIFEST).is_file():
-            notes.append(f"set '{s}' skipped: no {MANIFEST} at {d}")
-            continue
+            exported = default_testset_root() / s
+            if (exported / MANIFEST).is_file():
+                d = exported
+            else:
+                notes.append(f"set '{s}' skipped: no {MANIFEST} at {d} or {exported}")
+                continue
         tasks += [t for t in case_tasks(d, set_name=s) if t.kind in kinds]
     return tasks, notes
 
@@ -141,7 +155,7 @@ def run_suite(methods, tasks, progress=None, keep_arrays=False):
     -------
     (records, notes) : list[dict], list[str]
     """
-    records, notes, gt_cache = [], [], {}
+    records, notes, gt_cache, extra_cache = [], [], {}, {}
     for m in methods:
         why = _method_available(m)
         if why:
@@ -155,6 +169,11 @@ def run_suite(methods, tasks, progress=None, keep_arrays=False):
             except Exception as exc:
                 notes.append(f"{m} on {t.set}/{t.kind} {t.name} failed: {type(exc).__name__}: {exc}")
                 continue
+            try:
+                add_shape_metrics(t, r, extra_cache)
+            except Exception as exc:
+                notes.append(f"{m} on {t.set}/{t.kind} {t.name}: piece strain / arm error failed: "
+                             f"{type(exc).__name__}: {exc}")
             if not keep_arrays:
                 r = {k: v for k, v in r.items() if not k.startswith("_")}
             records.append(r)
@@ -162,6 +181,99 @@ def run_suite(methods, tasks, progress=None, keep_arrays=False):
                 progress(f"{m:>12} {t.set}/{KIND_LABEL[t.kind]} {t.name}: PMD {100 * r['pmd']:.3f}e-2 "
                          f"({r['frames']} frames, {r['seconds']:.2f} s)")
     return records, notes
+
+
+#: Record keys of the shape metrics (fractions for strain, degrees for the arm error).
+SHAPE_KEYS = ("piece_strain", "piece_strain_p95", "arm_error_median_deg", "arm_error_p95_deg",
+              "gt_piece_strain", "gt_piece_strain_p95", "gt_arm_error_median_deg", "gt_arm_error_p95_deg",
+              "gt_joint_regressor_error_deg")
+
+
+def _facts(path: str, cache: dict) -> dict:
+    if path not in cache:
+        with np.load(path) as z:
+            cache[path] = {k: z[k] for k in z.files}
+    return cache[path]
+
+
+def add_shape_metrics(task, record: dict, cache: dict) -> None:
+    """Add piece strain (every task) and the arm-bone direction error (tasks with joint facts) to ``record``.
+
+    Uses the record's ``_pred``, ``_gt``, ``_rest``, ``_faces``; the ground truth's own values
+    (``gt_*``, the floor: 0 strain on rigid characters, ~0° arm error) are computed once per task.
+    Keeps per-piece strains and per-frame angles under ``_piece_strains`` / ``_arm_angles``.
+    """
+    from .metrics import angle_summary, arm_direction_errors, piece_strains, regress_joints, strain_summary
+
+    rest, faces = record["_rest"], record["_faces"]
+    ps = piece_strains(record["_pred"], rest, faces)
+    s = strain_summary(ps)
+    record["piece_strain"], record["piece_strain_p95"], record["_piece_strains"] = s["mean"], s["p95"], ps
+    key = ("gt", task.set, task.kind, task.name)
+    if key not in cache:
+        g = {"_gt_piece_strains": piece_strains(record["_gt"], rest, faces)}
+        gs = strain_summary(g["_gt_piece_strains"])
+        g["gt_piece_strain"], g["gt_piece_strain_p95"] = gs["mean"], gs["p95"]
+        cache[key] = g
+    record.update(cache[key])
+    path = task.info.get("joints") if task.info else None
+    if not path:
+        return
+    z = _facts(path, cache)
+    tkey = task.info["joints_target"]
+    times = np.asarray(record.get("_times", z["times"][: len(record["_pred"])]), np.float64)
+    idx = np.clip(np.searchsorted(z["times"], times), 0, len(z["times"]) - 1)
+    if not np.allclose(z["times"][idx], times):
+        raise ValueError(f"{path}: no joint facts at some of the result's time codes")
+    src = z["source_joints"][idx]
+    reg_i, reg_w = z[f"{tkey}_index"], z[f"{tkey}_weight"]
+    ang = arm_direction_errors(src, regress_joints(record["_pred"], reg_i, reg_w))
+    a = angle_summary(ang)
+    record["arm_error_median_deg"], record["arm_error_p95_deg"], record["_arm_angles"] = a["median"], a["p95"], ang
+    gkey = ("gt_arm", task.set, task.kind, task.name)
+    if gkey not in cache:
+        gj = regress_joints(record["_gt"], reg_i, reg_w)
+        gang = arm_direction_errors(src, gj)
+        ga = angle_summary(gang)
+        check = angle_summary(arm_direction_errors(z[f"{tkey}_joints"][idx], gj))
+        cache[gkey] = {"gt_arm_error_median_deg": ga["median"], "gt_arm_error_p95_deg": ga["p95"], "_gt_arm_angles": gang,
+                       "gt_joint_regressor_error_deg": check["median"]}
+    record.update(cache[gkey])
+
+
+def _pooled(recs, arr_key, fn, fallback_key):
+    """``fn`` over the concatenated per-task arrays, else the mean of the per-task ``fallback_key``."""
+    arrays = [np.ravel(r[arr_key]) for r in recs if arr_key in r]
+    if arrays and len(arrays) == len(recs):
+        a = np.concatenate(arrays)
+        return float(fn(a)) if a.size else float("nan")
+    vals = [r[fallback_key] for r in recs if isinstance(r.get(fallback_key), (int, float))
+            and r[fallback_key] is not None and np.isfinite(r[fallback_key])]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def shape_aggregate(recs) -> dict:
+    """Set-level shape metrics of the records of one (method, set, kind): pieces / frames pooled over tasks.
+
+    ``piece_strain`` = mean over every piece of every task, ``piece_strain_p95`` its 95th percentile;
+    ``arm_error_median_deg`` / ``_p95_deg`` over every frame and arm; ``gt_*`` the same for the ground truth.
+    From JSON records (no arrays) the per-task values are averaged instead.
+    """
+    out = {}
+    p95 = lambda a: np.percentile(a, 95)  # noqa: E731
+    if any("piece_strain" in r for r in recs):
+        rs = [r for r in recs if "piece_strain" in r]
+        out["piece_strain"] = _pooled(rs, "_piece_strains", np.mean, "piece_strain")
+        out["piece_strain_p95"] = _pooled(rs, "_piece_strains", p95, "piece_strain_p95")
+        out["gt_piece_strain"] = _pooled(rs, "_gt_piece_strains", np.mean, "gt_piece_strain")
+        out["gt_piece_strain_p95"] = _pooled(rs, "_gt_piece_strains", p95, "gt_piece_strain_p95")
+    ra = [r for r in recs if "arm_error_median_deg" in r]
+    if ra:
+        out["arm_error_median_deg"] = _pooled(ra, "_arm_angles", np.median, "arm_error_median_deg")
+        out["arm_error_p95_deg"] = _pooled(ra, "_arm_angles", p95, "arm_error_p95_deg")
+        out["gt_arm_error_median_deg"] = _pooled(ra, "_gt_arm_angles", np.median, "gt_arm_error_median_deg")
+        out["gt_arm_error_p95_deg"] = _pooled(ra, "_gt_arm_angles", p95, "gt_arm_error_p95_deg")
+    return out
 
 
 def aggregate(records) -> dict:
@@ -177,9 +289,10 @@ def aggregate(records) -> dict:
         cell = out.setdefault(r["method"], {}).setdefault(f"{r['set']}/{r['kind']}", {"pmds": []})
         cell["pmds"].append(r["pmd"])
     for m, cells in out.items():
-        for cell in cells.values():
+        for key, cell in cells.items():
             cell["pmd"] = float(np.mean(cell["pmds"]))
             cell["n"] = len(cell.pop("pmds"))
+            cell.update(shape_aggregate([r for r in records if r["method"] == m and f"{r['set']}/{r['kind']}" == key]))
         # Comparison sets re-score the same predictions against another ground truth: count them once.
         ratios = [r["jitter_ratio"] for r in records if r["method"] == m and r["kind"] == "ret"
                   and r["set"] not in COMPARISON_SETS and np.isfinite(r["jitter_ratio"])]
@@ -214,6 +327,42 @@ def markdown_table(records, methods=None) -> str:
     for m in methods:
         cells = [_fmt(100 * agg[m][f"{s}/{k}"]["pmd"]) if f"{s}/{k}" in agg[m] else "–" for s, k in cols]
         lines.append(f"| {m} | " + " | ".join(cells) + f" | {_fmt(agg[m]['jitter_ratio'])} |")
+    return "\n".join(lines)
+
+
+def shape_table(records, methods=None, kind: str = "ret") -> str:
+    """Piece strain (% mean / p95 over pieces) and arm-bone direction error (° median / p95) per set,
+    one row per method plus the ground truth's own values; empty when no record has them."""
+    methods = _methods(records, methods)
+    sets = [s for s, k in _columns(records) if k == kind]
+    agg = aggregate(records)
+    strain_sets = [s for s in sets if any("piece_strain" in agg[m].get(f"{s}/{kind}", {}) for m in methods)]
+    arm_sets = [s for s in sets if any("arm_error_median_deg" in agg[m].get(f"{s}/{kind}", {}) for m in methods)]
+    if not strain_sets and not arm_sets:
+        return ""
+    head = ["method"] + [f"{s} strain %" for s in strain_sets] + [f"{s} arm °" for s in arm_sets]
+    lines = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
+
+    def row(label, get):
+        cells = []
+        for s in strain_sets:
+            c = get(s)
+            cells.append(f"{_fmt(100 * c.get(pre + 'piece_strain', float('nan')))} / "
+                         f"{_fmt(100 * c.get(pre + 'piece_strain_p95', float('nan')))}" if c else "–")
+        for s in arm_sets:
+            c = get(s)
+            cells.append(f"{_fmt(c.get(pre + 'arm_error_median_deg', float('nan')), 1)} / "
+                         f"{_fmt(c.get(pre + 'arm_error_p95_deg', float('nan')), 1)}"
+                         if c and (pre + "arm_error_median_deg") in c else "–")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+
+    pre = ""
+    for m in methods:
+        row(m, lambda s, m=m: agg[m].get(f"{s}/{kind}", {}))
+    pre = "gt_"
+    first = methods[0] if methods else None
+    if first:
+        row("ground truth", lambda s: agg[first].get(f"{s}/{kind}", {}))
     return "\n".join(lines)
 
 
@@ -308,13 +457,18 @@ def to_json(records, notes, command: str | None = None) -> dict:
     """The JSON report: per-task records, aggregated table, notes and provenance."""
     clean = [{k: v for k, v in r.items() if not k.startswith("_")} for r in records]
     for r in clean:
-        for k in ("pmd", "jitter_ratio", "height"):
+        for k in ("pmd", "jitter_ratio", "height", *SHAPE_KEYS):
             if isinstance(r.get(k), float) and math.isnan(r[k]):
                 r[k] = None
     agg = aggregate(records)
     for cells in agg.values():
         if isinstance(cells.get("jitter_ratio"), float) and math.isnan(cells["jitter_ratio"]):
             cells["jitter_ratio"] = None
+        for cell in cells.values():
+            if isinstance(cell, dict):
+                for k, v in cell.items():
+                    if isinstance(v, float) and math.isnan(v):
+                        cell[k] = None
     return {
         "metric": "PMD: mean over frames and target vertices of |pred - gt|_2 / target height (fraction; x100 in tables)",
         "records": clean,
@@ -346,6 +500,19 @@ def quality_section(records, notes, command: str, methods=None, figure=None, leg
             f"per set (< 1: the first is better), with the tasks where its PMD is strictly lower:",
             "",
             paired,
+            "",
+        ]
+    shapes = shape_table(records, methods)
+    if shapes:
+        parts += [
+            "Shape (ret.): piece strain = per welded connected piece of the target, the RMS relative change of "
+            "its edge lengths against the rest, averaged over frames; % mean / 95th percentile over the pieces of "
+            "all tasks (a rigid piece moved rigidly: 0). Arm = angle between the source's and the result's upper-arm "
+            "directions (shoulder → elbow), each through its own joints (the result's regressed from its vertices); "
+            "° median / 95th percentile over frames and both arms. \"ground truth\" is the ground truth's own value "
+            "(the floor).",
+            "",
+            shapes,
             "",
         ]
     parts += [

@@ -194,6 +194,7 @@ class Task:
             "_gt": gt,
             "_rest": pred.target_rest,
             "_faces": pred.target_faces,
+            "_times": pred.times,
         }
 
 
