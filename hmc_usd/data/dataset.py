@@ -36,6 +36,10 @@ from .characters import DEFAULT_TARGET_VERTICES, Character, character_dir, load_
 from .poses import JointLimits, PoseBank, hip_height, root_index, load_pose_bank, mirror_permutation, mirror_poses, random_poses
 
 KINDS = ("paired", "self", "unpaired", "rest")
+#: Character variants RetargetSamples can draw (``variants=``): see :meth:`CharacterBank.variant`.
+VARIANTS = ("rest_pose", "rigid", "remesh")
+#: Re-tessellations used for training (dense ones are reduced to the working mesh anyway).
+TRAIN_REMESH = ("lowpoly", "lowpoly_facets", "hard_edges", "slide")
 #: What RetargetSamples draws unless told: "rest" (two characters, no poses) is for joint-head fits.
 POSED_KINDS = KINDS[:3]
 
@@ -106,9 +110,9 @@ class CharacterBank:
         for n in self.names:
             self.add(load_character(self.dir / f"{n}.npz"))
 
-    def add(self, ch: Character) -> None:
-        """Add (or replace) a character."""
-        if ch.name not in self.names:
+    def add(self, ch: Character, listed: bool = True) -> None:
+        """Add (or replace) a character (``listed``: also in ``names``; variants are not)."""
+        if listed and ch.name not in self.names:
             self.names.append(ch.name)
         norm = Normalization.fit(ch.vertices)
         self.characters[ch.name] = ch
@@ -119,6 +123,48 @@ class CharacterBank:
         for cache in (self._levels, self._graph_levels):
             for key in [k for k in cache if k == ch.name or (isinstance(k, tuple) and k[0] == ch.name)]:
                 del cache[key]
+
+    def variant(self, name: str, variant: str, version: int, seed: int = 0) -> str:
+        """Name of version ``version`` of ``variant`` of character ``name``, built (and added) on first use.
+
+        variant : ``"rest_pose"`` (:func:`~hmc_usd.data.rest_poses.random_rest_pose`), ``"rigid"``
+        (:func:`~hmc_usd.data.pieces.random_rigid`) or ``"remesh"`` (:func:`~hmc_usd.data.remesh.remesh`
+        with a random recipe of :data:`TRAIN_REMESH`, then reduced to the working mesh the model sees
+        at inference, ``working_mesh(densify=True)``, weights carried again).  Deterministic in
+        (name, variant, version, seed); ~1 s to build, then cached in the bank.
+        """
+        key = f"{name}+{variant}{int(version)}"
+        if key in self.characters:
+            return key
+        rng = np.random.default_rng([int(seed), VARIANTS.index(variant), int(version),
+                                     *[ord(c) for c in name]])
+        base = self.characters[name]
+        if variant == "rest_pose":
+            from .rest_poses import random_rest_pose, with_rest_pose
+
+            ch = with_rest_pose(base, random_rest_pose(rng), suffix=f"{variant}{version}")
+        elif variant == "rigid":
+            from .pieces import random_rigid
+
+            ch = random_rigid(base, rng, suffix=f"{variant}{version}")
+        elif variant == "remesh":
+            from hmc_usd.geometry.coarsen import working_mesh
+            from hmc_usd.geometry.mesh import TriMesh
+
+            from .derive import carry_weights, derived
+            from .remesh import remesh
+
+            recipe = TRAIN_REMESH[int(rng.integers(len(TRAIN_REMESH)))]
+            r = remesh(base, recipe, rng, hierarchy=False)
+            work = working_mesh(TriMesh(r.vertices.astype(np.float64), r.faces.astype(np.int64)),
+                                len(self.characters[name].vertices), densify=True).mesh
+            w, piece, _ = carry_weights(work.vertices, base)
+            ch = derived(base, f"{variant}{version}", work.vertices, work.faces, w, piece, base.piece_names,
+                         meta={"remesh": recipe, "working_mesh": True})
+        else:
+            raise ValueError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
+        self.add(ch, listed=False)
+        return key
 
     def __len__(self) -> int:
         return len(self.names)
@@ -182,9 +228,17 @@ class CharacterBank:
         return self._graph_levels[key]
 
     def joint_transforms(self, name: str, delta, root) -> torch.Tensor:
-        """(P, J, 4, 4) float32 rest → posed joint transforms in the character's normalised space."""
+        """(P, J, 4, 4) float32 rest → posed joint transforms in the character's normalised space.
+
+        ``delta`` is a pose on the canonical rig; a character delivered in another rest pose
+        (``rest_delta``) takes it relative to its own bind (:func:`hmc_usd.data.rest_poses.own_delta`).
+        """
         ch = self.characters[name]
         hips = root_index(ch.joint_names)
+        if ch.rest_delta is not None:  # delivered in another rest pose: the same joint rotations as the canonical
+            from .rest_poses import own_delta
+
+            delta = own_delta(ch, delta)
         w = forward_world(delta, root, ch.bind_world, ch.parents, hips, hip_height(ch.bind_world, ch.joint_names))
         g = w @ np.linalg.inv(ch.bind_world)[None]
         return torch.from_numpy(self.norm[name].apply_transforms(g).astype(np.float32))
@@ -304,14 +358,32 @@ class RetargetSamples(SampleBatches, torch.utils.data.IterableDataset):
     bank, pose_bank : reuse already loaded ones (e.g. train and val sharing a bank).
     build : build missing characters / the pose bank; skip_missing : use only the cached
         characters of the split (e.g. while the cache is still being built).
+    variants : character variants to draw sources and targets from (:data:`VARIANTS`:
+        ``"rest_pose"``, ``"rigid"``, ``"remesh"``); empty (default) leaves every sample unchanged.
+    variant_weights : probability of each variant for each side of a sample, independently (the
+        rest of the probability keeps the cached character); default 0.2 each.
+    variant_versions : distinct versions per (character, variant), built on first use and kept
+        in the bank (memory: ~0.5 MB each).
     """
 
     def __init__(self, split: str = "train", kinds=POSED_KINDS, kind_weights=(0.7, 0.15, 0.15),
                  character_kinds=("human", "stylized"), poses_per_sample: int = 1, contiguous: bool = False,
                  random_fraction: float = 0.2, mirror_prob: float = 0.5, root_motion: str = "full", seed: int = 0,
                  cache_dir=None, target_vertices: int = DEFAULT_TARGET_VERTICES, bank: CharacterBank | None = None,
-                 pose_bank: PoseBank | None = None, build: bool = False, skip_missing: bool = False):
+                 pose_bank: PoseBank | None = None, build: bool = False, skip_missing: bool = False,
+                 variants=(), variant_weights=None, variant_versions: int = 8):
         super().__init__()
+        self.variants = tuple(variants)
+        bad = set(self.variants) - set(VARIANTS)
+        if bad:
+            raise ValueError(f"unknown variants {sorted(bad)}; known: {VARIANTS}")
+        vw = np.full(len(self.variants), 0.2) if variant_weights is None else np.asarray(variant_weights, np.float64)
+        if len(vw) != len(self.variants) or np.any(vw < 0) or vw.sum() > 1 + 1e-9:
+            raise ValueError("variant_weights: one non-negative probability per variant, summing to at most 1")
+        self.variant_p = vw
+        self.variant_versions = int(variant_versions)
+        if self.variant_versions < 1:
+            raise ValueError("variant_versions must be ≥ 1")
         self.split = split
         self.kinds = tuple(kinds)
         unknown = set(self.kinds) - set(KINDS)
@@ -346,6 +418,9 @@ class RetargetSamples(SampleBatches, torch.utils.data.IterableDataset):
         else:
             j = int(rng.integers(len(self.names) - 1))
             tgt = self.names[j + (j >= i)]
+        if self.variants:  # drawn only when asked, so samples without variants are unchanged
+            src = self._maybe_variant(src, rng)
+            tgt = src if kind == "self" else self._maybe_variant(tgt, rng)
         b = self.bank
         out = {
             "kind": kind,
@@ -373,6 +448,14 @@ class RetargetSamples(SampleBatches, torch.utils.data.IterableDataset):
         elif kind == "paired":
             out["target_posed"], out["target_transforms"] = b.pose(tgt, delta, root)
         return out
+
+    def _maybe_variant(self, name: str, rng: np.random.Generator) -> str:
+        u = rng.random()
+        edges = np.cumsum(self.variant_p)
+        k = int(np.searchsorted(edges, u, side="right"))
+        if k >= len(self.variants):
+            return name
+        return self.bank.variant(name, self.variants[k], int(rng.integers(self.variant_versions)), self.seed)
 
     def __iter__(self):
         info = torch.utils.data.get_worker_info()
