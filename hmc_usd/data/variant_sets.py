@@ -136,8 +136,8 @@ def write_variant_case(directory: Path, name: str, source, target, rec_target, d
     facts = {"times": times, "source_joints": src_world[:, jid][..., :3, 3]}
     for key, ch, off in (("Target", target, TARGET_OFFSET), ("Source_Target", rec_target, REC_OFFSET)):
         off = np.asarray(off, np.float64)
-        pts = posed_vertices(ch, delta, root) + off
-        _gt_mesh(gstage, f"/World/{key}_GT", ch, pts, times, tuple(off))
+        # points in the Xform's frame: the translate is authored on the GT prim, as on the target
+        _gt_mesh(gstage, f"/World/{key}_GT", ch, posed_vertices(ch, delta, root), times, tuple(off))
         idx, w = joint_regressor(ch.vertices, ch.weights, ch.bind_world, ch.parents, ch.joint_names)
         facts[f"{key}_index"], facts[f"{key}_weight"] = idx, w
         facts[f"{key}_joints"] = posed_world(ch, delta, root)[:, jid][..., :3, 3] + off

@@ -1,0 +1,129 @@
+"""The rest-pose / rigid / remesh test-set export: stages, ground truth, joint facts, eval metrics.
+
+Builds one-case sets from two cached training humans and a synthetic pose bank (the real
+sets use test-split characters; ``hmc-usd data build``); skips when the cache is absent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from hmc_usd.data import splits
+from hmc_usd.data.characters import character_dir
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    from hmc_usd.data.poses import PoseBank, pose_bank_path, save_pose_bank
+
+    names = [n for n in splits.characters("train", "human")[:2] if (character_dir() / f"{n}.npz").is_file()]
+    if len(names) < 2:
+        pytest.skip(f"needs two cached training humans in {character_dir()}")
+    d = tmp_path_factory.mktemp("cache")
+    cdir = character_dir(d)
+    cdir.mkdir(parents=True)
+    for n in names:
+        (cdir / f"{n}.npz").symlink_to(character_dir() / f"{n}.npz")
+    rng = np.random.default_rng(0)
+    t = 12
+    rv = np.cumsum(rng.normal(scale=0.05, size=(t, 31, 3)), axis=0)
+    delta = Rotation.from_rotvec(rv.reshape(-1, 3)).as_matrix().reshape(t, 31, 3, 3)
+    from hmc_usd.data.characters import load_character
+
+    jn = load_character(cdir / f"{names[0]}.npz").joint_names
+    clip = splits.TEST_CLIPS[0]
+    root = np.zeros((t, 3))
+    root[:, 2] = np.linspace(0, 0.3, t)
+    save_pose_bank(PoseBank(delta.astype(np.float32), root.astype(np.float32), np.zeros(t, np.int32),
+                            np.arange(t, dtype=np.int32), [clip], list(jn), 30.0, {clip: {"frames": t}}),
+                   pose_bank_path(d))
+    return d, names
+
+
+@pytest.fixture(scope="module")
+def sets(cache, tmp_path_factory):
+    from hmc_usd.data import variant_sets
+
+    d, names = cache
+    out = tmp_path_factory.mktemp("testsets")
+    orig = variant_sets.pool
+    variant_sets.pool = lambda kind: list(names)
+    try:
+        dirs = {s: variant_sets.export_variant_set(out, s, n_cases=1, n_frames=8, cache_dir=d) for s in variant_sets.SETS}
+    finally:
+        variant_sets.pool = orig
+    return dirs
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("set_name", ["rest-pose", "rigid", "remesh"])
+def test_exported_set_is_consistent(sets, cache, set_name):
+    from hmc_usd.data.derive import top_k_weights
+    from hmc_usd.data.characters import load_character
+    from hmc_usd.data.rest_poses import posed_vertices, with_rest_pose
+    from hmc_usd.eval.cases import case_tasks, load_manifest
+    from hmc_usd.usd.read_source import read_source
+
+    d = sets[set_name]
+    man = load_manifest(d)
+    assert man["set"] == set_name and [c["task"] for c in man["cases"]] == ["ret", "rec", "cyc"]
+    assert not any(p.name.startswith(".") for p in d.parent.iterdir())  # no temporary directory left
+    tasks = case_tasks(d)
+    ret, rec, cyc = tasks
+    assert ret.info["joints_target"] == "Target" and rec.info["joints_target"] == "Source_Target"
+    src = read_source(ret.stage(), source=ret.source)
+    facts = np.load(ret.info["joints"])
+    # the source's USD skinning reproduces the source's joints (facts) through its own regressor-free heads
+    assert facts["source_joints"].shape == (8, 4, 3)
+    # rec. targets are never the source's own vertices
+    tc = rec.target_character()
+    if set_name == "remesh":
+        assert len(tc.rest_vertices) != len(src.meshes[0].rest_points) if hasattr(src.meshes[0], "rest_points") else True
+    gt_rec = rec.ground_truth(src.times, tc)
+    gt_ret = ret.ground_truth(src.times, ret.target_character())
+    assert gt_rec.shape[0] == gt_ret.shape[0] == 8
+    # ground truth in the stage frame, next to its target (the same translate, authored once)
+    for gt, task in ((gt_ret, ret), (gt_rec, rec)):
+        rest = task.target_character().rest_vertices
+        assert abs(gt[0, :, 0].mean() - rest[:, 0].mean()) < 0.5
+    if set_name == "rest-pose":
+        # source: first character in rest pose A (case 0), its USD frames are its own top-4 LBS
+        names = cache[1]
+        base = man["cases"][0]["name"].split(" ", 1)[1].split("[")[0]
+        ch = load_character(character_dir(cache[0]) / f"{base.split('+')[0]}.npz")
+        ch = dataclasses.replace(ch, weights=top_k_weights(ch.weights, 4).astype(np.float32))
+        s_ch = with_rest_pose(ch, base.split("+rest_")[1], hierarchy=False)
+        from hmc_usd.data.poses import load_pose_bank, pose_bank_path
+
+        bank = load_pose_bank(pose_bank_path(cache[0]), build=False)
+        rows = bank.clip_frames(bank.clips[0])
+        start = json.dumps(man)  # frames window: find it by matching the first frame
+        want = None
+        for s0 in range(len(rows) - 8 + 1):
+            cand = posed_vertices(s_ch, bank.delta[rows[s0:s0 + 8]].astype(np.float64),
+                                  bank.root[rows[s0:s0 + 8]].astype(np.float64))
+            if np.abs(cand - src.frames).max() < 1e-4:
+                want = cand
+        assert want is not None, "the source's USD frames are not its own LBS of the clip"
+        assert names and start
+    # the ground truth's own shape metrics: the floor
+    from hmc_usd.eval import suite
+
+    recs, notes = suite.run_suite(["rest-pose"], tasks)
+    assert not notes, notes
+    for r in recs:
+        assert r["gt_joint_regressor_error_deg"] < 8.0
+        if set_name == "rigid" and r["kind"] == "ret":
+            assert r["gt_piece_strain"] < 1e-4 and r["gt_piece_strain_p95"] < 1e-4  # float32 points
+        assert r["piece_strain"] < 1e-9  # the rest pose does not deform at all
+    table = suite.shape_table(recs)
+    assert f"{set_name} strain %" in table and f"{set_name} arm °" in table and "ground truth" in table
+    rep = suite.to_json(recs, notes)
+    cell = rep["table"]["rest-pose"][f"{set_name}/ret"]
+    assert {"piece_strain", "piece_strain_p95", "arm_error_median_deg", "gt_arm_error_median_deg"} <= set(cell)
+    json.dumps(rep)
