@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from hmc_usd.data import splits
 from hmc_usd.data.characters import character_dir
+from hmc_usd.data.variant_sets import REC_OFFSET as REC_SHIFT
 
 
 @pytest.fixture(scope="module")
@@ -78,12 +79,11 @@ def test_exported_set_is_consistent(sets, cache, set_name):
     assert ret.info["joints_target"] == "Target" and rec.info["joints_target"] == "Source_Target"
     src = read_source(ret.stage(), source=ret.source)
     facts = np.load(ret.info["joints"])
-    # the source's USD skinning reproduces the source's joints (facts) through its own regressor-free heads
-    assert facts["source_joints"].shape == (8, 4, 3)
+    assert facts["source_joints"].shape == (8, 4, 3) and facts["Target_index"].shape == facts["Target_weight"].shape
     # rec. targets are never the source's own vertices
     tc = rec.target_character()
-    if set_name == "remesh":
-        assert len(tc.rest_vertices) != len(src.meshes[0].rest_points) if hasattr(src.meshes[0], "rest_points") else True
+    if set_name == "remesh" and len(tc.rest_vertices) == len(src.rest_vertices):
+        assert np.abs(tc.rest_vertices - np.asarray(REC_SHIFT) - src.rest_vertices).max() > 1e-3
     gt_rec = rec.ground_truth(src.times, tc)
     gt_ret = ret.ground_truth(src.times, ret.target_character())
     assert gt_rec.shape[0] == gt_ret.shape[0] == 8
@@ -92,8 +92,7 @@ def test_exported_set_is_consistent(sets, cache, set_name):
         rest = task.target_character().rest_vertices
         assert abs(gt[0, :, 0].mean() - rest[:, 0].mean()) < 0.5
     if set_name == "rest-pose":
-        # source: first character in rest pose A (case 0), its USD frames are its own top-4 LBS
-        names = cache[1]
+        # the source's USD frames are its own top-4 LBS of the clip window, in its delivered rest pose
         base = man["cases"][0]["name"].split(" ", 1)[1].split("[")[0]
         ch = load_character(character_dir(cache[0]) / f"{base.split('+')[0]}.npz")
         ch = dataclasses.replace(ch, weights=top_k_weights(ch.weights, 4).astype(np.float32))
@@ -102,15 +101,13 @@ def test_exported_set_is_consistent(sets, cache, set_name):
 
         bank = load_pose_bank(pose_bank_path(cache[0]), build=False)
         rows = bank.clip_frames(bank.clips[0])
-        start = json.dumps(man)  # frames window: find it by matching the first frame
-        want = None
+        want = None  # the frame window is random: find it
         for s0 in range(len(rows) - 8 + 1):
             cand = posed_vertices(s_ch, bank.delta[rows[s0:s0 + 8]].astype(np.float64),
                                   bank.root[rows[s0:s0 + 8]].astype(np.float64))
             if np.abs(cand - src.frames).max() < 1e-4:
                 want = cand
         assert want is not None, "the source's USD frames are not its own LBS of the clip"
-        assert names and start
     # the ground truth's own shape metrics: the floor
     from hmc_usd.eval import suite
 
