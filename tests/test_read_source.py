@@ -303,7 +303,14 @@ def test_point_cache_single_mesh(tmp_path):
     np.testing.assert_array_equal(src.times, np.arange(8))
     assert src.skeleton is None
     np.testing.assert_allclose(src.frames, _manual_point_cache(st, ["/World/Cache/Mesh0"], src.times), atol=1e-6)
-    np.testing.assert_allclose(src.rest_vertices, src.frames[0], atol=1e-12)
+    # the rest: the authored default points, under the (animated) transform of the first frame
+    from pxr import Usd, UsdGeom
+
+    mesh = UsdGeom.Mesh(st.GetPrimAtPath("/World/Cache/Mesh0"))
+    p = np.asarray(mesh.GetPointsAttr().Get(Usd.TimeCode.Default()), dtype=np.float64)
+    m = np.array(mesh.ComputeLocalToWorldTransform(Usd.TimeCode(0.0)))
+    np.testing.assert_allclose(src.rest_vertices, (np.c_[p, np.ones(len(p))] @ m)[:, :3], atol=1e-6)
+    assert src.rest == "authored default points"
 
 
 def test_point_cache_xform_of_meshes_and_z_up(tmp_path):

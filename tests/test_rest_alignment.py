@@ -87,3 +87,11 @@ def test_axis_angle_round_trip_near_zero_and_pi():
 def test_shapes_are_checked():
     with pytest.raises(ValueError):
         rest_alignment(_t(REST), _t(REST[:5]), PARENTS)
+
+
+def test_short_bones_do_not_steer():
+    raised = _rotate_chain(REST, 3, Rotation.from_rotvec([0, 0, math.radians(40.0)]))
+    # bones 3 → 4 and 4 → 5 are ~0.16 long: ignored at min_length 0.2, so the arm inherits the chest's D
+    d = rest_alignment(_t(REST), _t(raised), PARENTS, min_length=0.2)[0].numpy()
+    np.testing.assert_allclose(d[3], d[1], atol=1e-9)
+    np.testing.assert_allclose(d[4], d[1], atol=1e-9)

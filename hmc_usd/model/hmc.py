@@ -129,6 +129,10 @@ class HMCConfig:
     part_parents : parent part of each of the first J parts (-1 for a root), for "fk" and "hip".
     joint_source : whose joint points every level's FK uses: "own" (each level its own estimate)
         or "coarsest" (the coarsest level's, for every level; see the module docstring).
+    rest_align : turn the target's rest onto the source's through the joint points before FK
+        (:meth:`HMC.rest_alignment`), so the two characters may be delivered in other rest poses.
+    rest_dead_zone : (lo, hi) degrees: rest differences below lo are kept, above hi removed fully.
+    rest_min_bone : bones shorter than this (unit height) do not steer the alignment.
     """
 
     levels: int = 1
@@ -153,6 +157,7 @@ class HMCConfig:
     joint_source: str = "own"
     rest_align: bool = False
     rest_dead_zone: tuple = (5.0, 15.0)
+    rest_min_bone: float = 0.08
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -168,7 +173,7 @@ class HMCConfig:
 
 #: Model settings that carry no weights: a checkpoint trained with other values still fits.
 WEIGHTLESS = ("root_travel", "translation", "part_parents", "source_fit", "rotation_sharpness", "joint_source",
-              "rest_align", "rest_dead_zone")
+              "rest_align", "rest_dead_zone", "rest_min_bone")
 
 
 def weightless_fields(config: dict) -> tuple:
@@ -459,7 +464,8 @@ class HMC(nn.Module):
         js = [j for j in source.joints if j is not None]
         jt = [j for j in target.joints if j is not None]
         lo, hi = (math.radians(float(x)) for x in cfg.rest_dead_zone)
-        return rest_alignment(torch.stack(js).mean(0), torch.stack(jt).mean(0), cfg.part_parents, (lo, hi))
+        return rest_alignment(torch.stack(js).mean(0), torch.stack(jt).mean(0), cfg.part_parents, (lo, hi),
+                              min_length=cfg.rest_min_bone)
 
     def forward(self, source_levels, pose, target_levels) -> HMCOutput:
         """Encode both characters and retarget (training path)."""

@@ -169,13 +169,15 @@ def matrix_axis_angle(r: torch.Tensor, eps: float = 1e-9):
 
 
 def rest_alignment(source_joints: torch.Tensor, target_joints: torch.Tensor, parents: Sequence[int],
-                   dead_zone: tuple = (0.0, 0.0)) -> torch.Tensor:
+                   dead_zone: tuple = (0.0, 0.0), min_length: float = 0.0) -> torch.Tensor:
     """World rotations ``D_j`` that turn each tree part of the target's rest onto the source's rest.
 
     A part's rest direction is its bone, joint point q_j → each child's joint point; with
     one child ``D_j`` is the smallest rotation taking the target's bone direction onto the
     source's, with several the rotation that best fits all unit bone directions (Kabsch,
-    det +1).  A leaf part takes its parent's ``D``.  Composed on the right of a part's
+    det +1).  Only bones at least ``min_length`` long in both characters count (a short bone's
+    direction is mostly joint-estimate noise); a part with none, like a leaf, takes its
+    parent's ``D`` (a root the identity).  Composed on the right of a part's
     rest-relative rotation R_j (``R_j D_j``), the target's bone then points where the
     source's points at every frame: the two characters share the *pose*, whatever rest
     pose each was delivered in.
@@ -196,26 +198,31 @@ def rest_alignment(source_joints: torch.Tensor, target_joints: torch.Tensor, par
     dtype = source_joints.dtype
     out = [None] * J
     children = [[c for c in range(J) if parents[c] == j] for j in range(J)]
+    eye = torch.eye(3, dtype=dtype).expand(S, 3, 3)
     for j in range(J):
+        inherit = out[parents[j]] if parents[j] >= 0 else eye
         kids = children[j]
         if not kids:
+            out[j] = inherit
             continue
         bs = source_joints[:, kids] - source_joints[:, j:j + 1]  # (S, C, 3)
         bt = target_joints[:, kids] - target_joints[:, j:j + 1]
-        bs = bs / bs.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-        bt = bt / bt.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-        if len(kids) == 1:
-            out[j] = _swing(bt[:, 0], bs[:, 0])
-        else:
-            h = bt.transpose(1, 2) @ bs  # (S, 3, 3): Σ t sᵀ
-            u, _, vh = torch.linalg.svd(h)
-            d = torch.sign(torch.det(vh.transpose(1, 2) @ u.transpose(1, 2)))
-            fix = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
-            out[j] = vh.transpose(1, 2) @ fix @ u.transpose(1, 2)
-    eye = torch.eye(3, dtype=dtype).expand(S, 3, 3)
-    for j in range(J):
-        if out[j] is None:
-            out[j] = out[parents[j]] if parents[j] >= 0 else eye
+        ls, lt = bs.norm(dim=-1), bt.norm(dim=-1)
+        use = ((ls >= min_length) & (lt >= min_length)).to(dtype)  # (S, C)
+        bs = bs / ls.clamp_min(1e-9)[..., None]
+        bt = bt / lt.clamp_min(1e-9)[..., None]
+        n_use = use.sum(1)  # (S,)
+        # one long bone: its swing; several: Kabsch of the long ones; none: the parent's
+        first = use.argmax(1)
+        pick = torch.arange(S)
+        swing = _swing(bt[pick, first], bs[pick, first])
+        h = (bt * use[..., None]).transpose(1, 2) @ bs  # (S, 3, 3): Σ t sᵀ over long bones
+        u, _, vh = torch.linalg.svd(h)
+        d = torch.sign(torch.det(vh.transpose(1, 2) @ u.transpose(1, 2)))
+        fix = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
+        kabsch = vh.transpose(1, 2) @ fix @ u.transpose(1, 2)
+        sel = n_use[:, None, None]
+        out[j] = torch.where(sel >= 2, kabsch, torch.where(sel >= 1, swing, inherit))
     rot = torch.stack(out, dim=1)  # (S, J, 3, 3)
     lo, hi = dead_zone
     if hi > 0 or lo > 0:
