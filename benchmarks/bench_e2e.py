@@ -22,6 +22,7 @@ against frames.
     python benchmarks/bench_e2e.py                       # 5k/20k × 30/120, nn-transfer
     python benchmarks/bench_e2e.py --full --json benchmarks/e2e.json --plot benchmarks/e2e.png
     python benchmarks/bench_e2e.py --method rest-pose --vertices 20000 --frames 30,120
+    python benchmarks/bench_e2e.py --method hmc --vertices 16000 --frames 120 --pieces 80   # multi-piece target
 
 Goals (issue 6, 2-core machine): 120 frames onto 20k vertices ≤ 5 s including
 process start; ≤ 10 ms per extra frame; 200k × 1000 with peak RSS ≤ output
@@ -62,7 +63,21 @@ def _ring_shape(n_vertices: int):
     return rings, segments
 
 
-def write_stage(path: Path, target_vertices: int, frames: int, source_vertices: int = 2000, joints: int = 8) -> dict:
+def pieces_target(n_vertices: int, pieces: int, height: float = 1.6, radius: float = 0.25):
+    """A multi-piece target: ``pieces`` separate stacked cylinders (gaps between), about ``n_vertices`` in all."""
+    vs, fs, n = [], [], 0
+    step = height / pieces
+    for i in range(pieces):
+        v, f = cylinder(*_ring_shape(max(16, n_vertices // pieces)), 0.85 * step, radius * (0.9 + 0.2 * (i % 2)))
+        v[:, 1] += i * step
+        vs.append(v)
+        fs.append(f + n)
+        n += len(v)
+    return np.concatenate(vs), np.concatenate(fs)
+
+
+def write_stage(path: Path, target_vertices: int, frames: int, source_vertices: int = 2000, joints: int = 8,
+                pieces: int = 1) -> dict:
     """A shot stage with a skinned bending source at ``/World/Source`` and a target at ``/World/Target``."""
     import hmc_usd  # noqa: F401  (schema registration before the first stage)
     from pxr import Usd, UsdGeom
@@ -96,7 +111,7 @@ def write_stage(path: Path, target_vertices: int, frames: int, source_vertices: 
     UsdGeom.Xform.Define(stage, "/World")
     export_skinned_character(stage, "/World/Source", sv, sf, w, names, bind, rest_local, local,
                              np.arange(1, frames + 1, dtype=float))
-    tv, tf = cylinder(*_ring_shape(target_vertices), 1.6, 0.25)
+    tv, tf = cylinder(*_ring_shape(target_vertices), 1.6, 0.25) if pieces <= 1 else pieces_target(target_vertices, pieces)
     export_static_mesh(stage, "/World/Target", tv, tf)
     stage.GetRootLayer().Save()
     return {"target_vertices": int(len(tv)), "source_vertices": int(len(sv)), "frames": frames}
@@ -271,6 +286,8 @@ def main(argv=None) -> int:
     ap.add_argument("--runner", choices=("cli", "api"), default="cli",
                     help="cli: the hmc-usd command; api: hmc_usd.api.retarget + Result.write in a child process")
     ap.add_argument("--source-vertices", type=int, default=2000)
+    ap.add_argument("--pieces", type=int, default=1,
+                    help="a multi-piece target: this many separate stacked cylinders (piece-aware skinning at work)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--plot", type=Path, default=None)
     ap.add_argument("--keep", type=Path, default=None, help="keep (and reuse) the stages in this folder")
@@ -288,12 +305,12 @@ def main(argv=None) -> int:
     try:
         for v in vs:
             for t in ts:
-                stage = work / f"bench_{v}_{t}.usdc"
+                stage = work / (f"bench_{v}_{t}.usdc" if args.pieces <= 1 else f"bench_{v}_{t}_p{args.pieces}.usdc")
                 meta_path = stage.with_suffix(".json")
                 if args.keep and stage.exists() and meta_path.exists():
                     meta = json.loads(meta_path.read_text())
                 else:
-                    meta = write_stage(stage, v, t, args.source_vertices)
+                    meta = write_stage(stage, v, t, args.source_vertices, pieces=args.pieces)
                     meta_path.write_text(json.dumps(meta))
                 repeats = 1 if v * t > args.once_above else args.repeats
                 out = work / f"out_{v}_{t}.usdc"

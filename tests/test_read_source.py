@@ -327,11 +327,12 @@ def test_point_cache_xform_of_meshes_and_z_up(tmp_path):
     ref = _manual_point_cache(st, ["/World/Cache/Mesh0", "/World/Cache/Mesh1"], src.times)
     ref = np.stack([ref[..., 0], ref[..., 2], -ref[..., 1]], -1) * 0.01
     np.testing.assert_allclose(src.frames, ref, atol=1e-8)
-    # local_to_canonical maps the authored points onto the rest mesh
-    from pxr import UsdGeom
+    # local_to_canonical maps the authored (default) points onto the rest mesh
+    from pxr import Usd, UsdGeom
 
     for m in src.meshes:
-        pts = np.asarray(UsdGeom.Mesh(st.GetPrimAtPath(m.prim_path)).GetPointsAttr().Get(0.0), dtype=float)
+        attr = UsdGeom.Mesh(st.GetPrimAtPath(m.prim_path)).GetPointsAttr()
+        pts = np.asarray(attr.Get(Usd.TimeCode.Default()), dtype=float)
         L = m.local_to_canonical
         np.testing.assert_allclose(
             pts @ L[:3, :3].T + L[:3, 3], src.rest_vertices[m.start:m.start + m.count], atol=1e-9

@@ -78,7 +78,7 @@ def test_axis_angle_round_trip_near_zero_and_pi():
     for theta in (0.0, 1e-4, 0.7, 2.5, math.pi - 1e-7, math.pi):
         axis = rng.normal(size=3)
         axis /= np.linalg.norm(axis)
-        m = axis_angle_matrix(torch.tensor(axis), torch.tensor(theta))
+        m = axis_angle_matrix(torch.tensor(axis), torch.tensor(theta, dtype=torch.float64))
         np.testing.assert_allclose(m.numpy(), Rotation.from_rotvec(axis * theta).as_matrix(), atol=1e-9)
         a, t = matrix_axis_angle(m)
         np.testing.assert_allclose(axis_angle_matrix(a, t).numpy(), m.numpy(), atol=1e-6)
