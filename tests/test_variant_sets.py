@@ -124,3 +124,29 @@ def test_exported_set_is_consistent(sets, cache, set_name):
     cell = rep["table"]["rest-pose"][f"{set_name}/ret"]
     assert {"piece_strain", "piece_strain_p95", "arm_error_median_deg", "gt_arm_error_median_deg"} <= set(cell)
     json.dumps(rep)
+
+
+@pytest.mark.slow
+def test_cli_export_and_bad_manifest(cache, tmp_path, monkeypatch, capsys):
+    from hmc_usd.cli.main import main
+    from hmc_usd.data import variant_sets
+    from hmc_usd.errors import BadInputError
+    from hmc_usd.eval.cases import load_manifest
+
+    d, names = cache
+    monkeypatch.setattr(variant_sets, "pool", lambda kind: list(names))
+    assert main(["data", "export-testset", "--set", "rigid", "--cases", "1", "--frames", "4", "--cache", str(d),
+                 "-o", str(tmp_path), "-q"]) == 0
+    man = load_manifest(tmp_path / "rigid")
+    assert len(man["cases"]) == 3 and man["cases"][0]["frames"] == "1:4"
+    man["cases"][0]["joints"] = "facts/missing.npz"
+    (tmp_path / "rigid" / "cases.json").write_text(json.dumps(man))
+    with pytest.raises(BadInputError, match="file not found: facts/missing.npz"):
+        load_manifest(tmp_path / "rigid")
+    monkeypatch.setattr(variant_sets, "pool", lambda kind: ["human_9999", "human_9998"])
+    capsys.readouterr()
+    assert main(["data", "export-testset", "--set", "rigid", "--cases", "1", "--cache", str(d),
+                 "-o", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "human_999" in err and "missing from the cache" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x" / "rigid").exists()
