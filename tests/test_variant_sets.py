@@ -123,7 +123,11 @@ def test_exported_set_is_consistent(sets, cache, set_name):
     rep = suite.to_json(recs, notes)
     cell = rep["table"]["rest-pose"][f"{set_name}/ret"]
     assert {"piece_strain", "piece_strain_p95", "arm_error_median_deg", "gt_arm_error_median_deg"} <= set(cell)
-    json.dumps(rep)
+    # the JSON keeps the per-piece / per-frame arrays: set-level figures survive a merge of reports
+    back = json.loads(json.dumps(rep))["records"]
+    cell2 = suite.aggregate(back)["rest-pose"][f"{set_name}/ret"]
+    for k in ("piece_strain", "piece_strain_p95", "arm_error_median_deg", "arm_error_p95_deg", "gt_arm_error_p95_deg"):
+        assert cell2[k] == pytest.approx(cell[k], abs=1e-5)
 
 
 @pytest.mark.slow

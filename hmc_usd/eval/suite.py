@@ -201,18 +201,20 @@ def add_shape_metrics(task, record: dict, cache: dict) -> None:
 
     Uses the record's ``_pred``, ``_gt``, ``_rest``, ``_faces``; the ground truth's own values
     (``gt_*``, the floor: 0 strain on rigid characters, ~0° arm error) are computed once per task.
-    Keeps per-piece strains and per-frame angles under ``_piece_strains`` / ``_arm_angles``.
+    Keeps the per-piece strains and per-frame angles (``piece_strains``, ``arm_angles_deg`` (T, 2) and
+    their ``gt_`` twins; lists in the JSON) so set-level percentiles pool every piece / frame, also
+    after ``scripts/merge_eval.py``.
     """
     from .metrics import angle_summary, arm_direction_errors, piece_strains, regress_joints, strain_summary
 
     rest, faces = record["_rest"], record["_faces"]
     ps = piece_strains(record["_pred"], rest, faces)
     s = strain_summary(ps)
-    record["piece_strain"], record["piece_strain_p95"], record["_piece_strains"] = s["mean"], s["p95"], ps
+    record["piece_strain"], record["piece_strain_p95"], record["piece_strains"] = s["mean"], s["p95"], ps
     key = ("gt", task.set, task.kind, task.name)
     if key not in cache:
-        g = {"_gt_piece_strains": piece_strains(record["_gt"], rest, faces)}
-        gs = strain_summary(g["_gt_piece_strains"])
+        g = {"gt_piece_strains": piece_strains(record["_gt"], rest, faces)}
+        gs = strain_summary(g["gt_piece_strains"])
         g["gt_piece_strain"], g["gt_piece_strain_p95"] = gs["mean"], gs["p95"]
         cache[key] = g
     record.update(cache[key])
@@ -229,14 +231,14 @@ def add_shape_metrics(task, record: dict, cache: dict) -> None:
     reg_i, reg_w = z[f"{tkey}_index"], z[f"{tkey}_weight"]
     ang = arm_direction_errors(src, regress_joints(record["_pred"], reg_i, reg_w))
     a = angle_summary(ang)
-    record["arm_error_median_deg"], record["arm_error_p95_deg"], record["_arm_angles"] = a["median"], a["p95"], ang
+    record["arm_error_median_deg"], record["arm_error_p95_deg"], record["arm_angles_deg"] = a["median"], a["p95"], ang
     gkey = ("gt_arm", task.set, task.kind, task.name)
     if gkey not in cache:
         gj = regress_joints(record["_gt"], reg_i, reg_w)
         gang = arm_direction_errors(src, gj)
         ga = angle_summary(gang)
         check = angle_summary(arm_direction_errors(z[f"{tkey}_joints"][idx], gj))
-        cache[gkey] = {"gt_arm_error_median_deg": ga["median"], "gt_arm_error_p95_deg": ga["p95"], "_gt_arm_angles": gang,
+        cache[gkey] = {"gt_arm_error_median_deg": ga["median"], "gt_arm_error_p95_deg": ga["p95"], "gt_arm_angles_deg": gang,
                        "gt_joint_regressor_error_deg": check["median"]}
     record.update(cache[gkey])
 
@@ -257,22 +259,22 @@ def shape_aggregate(recs) -> dict:
 
     ``piece_strain`` = mean over every piece of every task, ``piece_strain_p95`` its 95th percentile;
     ``arm_error_median_deg`` / ``_p95_deg`` over every frame and arm; ``gt_*`` the same for the ground truth.
-    From JSON records (no arrays) the per-task values are averaged instead.
+    Records without the arrays (older JSON) average the per-task values instead.
     """
     out = {}
     p95 = lambda a: np.percentile(a, 95)  # noqa: E731
     if any("piece_strain" in r for r in recs):
         rs = [r for r in recs if "piece_strain" in r]
-        out["piece_strain"] = _pooled(rs, "_piece_strains", np.mean, "piece_strain")
-        out["piece_strain_p95"] = _pooled(rs, "_piece_strains", p95, "piece_strain_p95")
-        out["gt_piece_strain"] = _pooled(rs, "_gt_piece_strains", np.mean, "gt_piece_strain")
-        out["gt_piece_strain_p95"] = _pooled(rs, "_gt_piece_strains", p95, "gt_piece_strain_p95")
+        out["piece_strain"] = _pooled(rs, "piece_strains", np.mean, "piece_strain")
+        out["piece_strain_p95"] = _pooled(rs, "piece_strains", p95, "piece_strain_p95")
+        out["gt_piece_strain"] = _pooled(rs, "gt_piece_strains", np.mean, "gt_piece_strain")
+        out["gt_piece_strain_p95"] = _pooled(rs, "gt_piece_strains", p95, "gt_piece_strain_p95")
     ra = [r for r in recs if "arm_error_median_deg" in r]
     if ra:
-        out["arm_error_median_deg"] = _pooled(ra, "_arm_angles", np.median, "arm_error_median_deg")
-        out["arm_error_p95_deg"] = _pooled(ra, "_arm_angles", p95, "arm_error_p95_deg")
-        out["gt_arm_error_median_deg"] = _pooled(ra, "_gt_arm_angles", np.median, "gt_arm_error_median_deg")
-        out["gt_arm_error_p95_deg"] = _pooled(ra, "_gt_arm_angles", p95, "gt_arm_error_p95_deg")
+        out["arm_error_median_deg"] = _pooled(ra, "arm_angles_deg", np.median, "arm_error_median_deg")
+        out["arm_error_p95_deg"] = _pooled(ra, "arm_angles_deg", p95, "arm_error_p95_deg")
+        out["gt_arm_error_median_deg"] = _pooled(ra, "gt_arm_angles_deg", np.median, "gt_arm_error_median_deg")
+        out["gt_arm_error_p95_deg"] = _pooled(ra, "gt_arm_angles_deg", p95, "gt_arm_error_p95_deg")
     return out
 
 
@@ -455,7 +457,8 @@ def machine() -> str:
 
 def to_json(records, notes, command: str | None = None) -> dict:
     """The JSON report: per-task records, aggregated table, notes and provenance."""
-    clean = [{k: v for k, v in r.items() if not k.startswith("_")} for r in records]
+    clean = [{k: (np.round(np.asarray(v, np.float64), 6).tolist() if isinstance(v, np.ndarray) else v)
+              for k, v in r.items() if not k.startswith("_")} for r in records]
     for r in clean:
         for k in ("pmd", "jitter_ratio", "height", *SHAPE_KEYS):
             if isinstance(r.get(k), float) and math.isnan(r[k]):
