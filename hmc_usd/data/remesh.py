@@ -181,14 +181,14 @@ def remesh(ch: Character, recipe: str, rng: np.random.Generator, hierarchy: bool
     if recipe == "lowpoly":
         low = decimate(ch, int(rng.integers(600, LOWPOLY_VERTICES + 1)), hierarchy=False)
         out = slide_project(low, rng, 0.25, hierarchy=False)
-        out = _carry_from(ch, out, "lowpoly", hierarchy, keep_positions=True)
+        out = _carry_from(ch, out, "lowpoly", hierarchy)
     elif recipe == "lowpoly_facets":
         out = facets(decimate(ch, int(rng.integers(300, 700)), hierarchy=False), hierarchy=False)
-        out = _carry_from(ch, out, "lowpoly_facets", hierarchy, keep_positions=True)
+        out = _carry_from(ch, out, "lowpoly_facets", hierarchy)
     elif recipe == "hard_edges":
         out = split_hard_edges(decimate(ch, int(rng.integers(900, 1500)), hierarchy=False),
                                float(rng.uniform(25, 45)), hierarchy=False)
-        out = _carry_from(ch, out, "hard_edges", hierarchy, keep_positions=True)
+        out = _carry_from(ch, out, "hard_edges", hierarchy)
     elif recipe == "slide":
         out = slide_project(ch, rng, float(rng.uniform(0.2, 0.45)), suffix="slide", hierarchy=hierarchy)
     elif recipe == "dense":
@@ -197,13 +197,13 @@ def remesh(ch: Character, recipe: str, rng: np.random.Generator, hierarchy: bool
         while len(sub.vertices) < DENSE_VERTICES:
             sub = subdivide(sub, 1, hierarchy=False)
         out = slide_project(sub, rng, 0.3, hierarchy=False)
-        out = _carry_from(ch, out, "dense", hierarchy, keep_positions=True)
+        out = _carry_from(ch, out, "dense", hierarchy)
     else:
         raise ValueError(f"unknown remesh recipe {recipe!r}; known: {', '.join(RECIPES)}")
     return out
 
 
-def _carry_from(ch: Character, out: Character, suffix: str, hierarchy: bool, keep_positions: bool) -> Character:
+def _carry_from(ch: Character, out: Character, suffix: str, hierarchy: bool) -> Character:
     """``out``'s mesh with weights and pieces carried from ``ch``'s (original) surface, named ``ch.name+suffix``."""
     from .derive import carry_weights, derived
 

@@ -162,7 +162,7 @@ def _top4(ch):
 
 
 def _variant_cases(set_name: str, n_cases: int, rng: np.random.Generator, load):
-    """Yield (label, source, target, rec_target, description) per case."""
+    """Yield (source, target, rec_target, description) per case (characters, a short text)."""
     from . import pieces, remesh, rest_poses
 
     humans, styl = pool("human"), pool("stylized")
