@@ -34,7 +34,7 @@ CHAINS = (("CesiumMan", "RiggedFigure"), ("RiggedFigure", "CesiumMan"), ("Rigged
 
 
 def _stage(path: Path, sublayers: list, like: Path) -> None:
-    from pxr import Sdf, Usd
+    from pxr import Sdf, Usd, UsdGeom
 
     ref = Usd.Stage.Open(str(like))
     layer = Sdf.Layer.CreateNew(str(path))
@@ -42,6 +42,9 @@ def _stage(path: Path, sublayers: list, like: Path) -> None:
     layer.startTimeCode, layer.endTimeCode = ref.GetStartTimeCode(), ref.GetEndTimeCode()
     layer.timeCodesPerSecond = ref.GetTimeCodesPerSecond()
     layer.framesPerSecond = ref.GetFramesPerSecond()
+    stage = Usd.Stage.Open(layer)
+    UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(ref))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.GetStageUpAxis(ref))
     layer.Save()
 
 
@@ -64,16 +67,20 @@ def chain(s: str, t: str, method: str, work: Path) -> dict:
     _stage(back, [REAL / f"{s}_target.usda", work / f"{s}_to_{t}_shot.usda"], REAL / f"{s}.usda")
     _run("retarget", back, "--target", f"/World/{s}_Target", "--source", f"/World/{t}_Target", "--method", method,
          "-o", work / f"{s}_cycle.hmc.usdc", "--shot", work / f"{s}_cycle_shot.usda", "--overwrite", "-q")
-    gt = read_source(open_stage(str(REAL / f"{s}.usda")), f"/World/{s}")
+    from hmc_usd.eval.skel_gt import load_skinned
+    from hmc_usd.eval.tasks import reorder_to_target
+    from hmc_usd.usd.read_target import read_target
+
     final = open_stage(str(work / f"{s}_cycle_shot.usda"))
-    result = read_source(final, f"/World/{s}_Target")
+    result = read_source(final, f"/World/{s}_Target")  # in S_Target's own mesh order
     via = read_source(final, f"/World/{t}_Target")
-    if not np.array_equal(result.times, gt.times):
-        raise SystemExit(f"{s}: frames {result.times[[0, -1]]} do not match the source's {gt.times[[0, -1]]}")
-    h = float(np.ptp(gt.rest_vertices[:, 1]))
-    pmd = float(np.linalg.norm(result.frames - gt.frames, axis=-1).mean() / h * 100)
-    rest = float(np.linalg.norm(result.rest_vertices[None] - gt.frames, axis=-1).mean() / h * 100)
-    return {"source": s, "via": t, "method": method, "frames": int(len(gt.times)), "pmd": pmd,
+    char = load_skinned(open_stage(str(REAL / f"{s}.usda")), f"/World/{s}", result.times)
+    gt = reorder_to_target(char.frames, char.mesh_names, char.mesh_ranges,
+                           read_target(open_stage(str(REAL / f"{s}_target.usda")), f"/World/{s}_Target"))
+    h = float(np.ptp(result.rest_vertices[:, 1]))
+    pmd = float(np.linalg.norm(result.frames - gt, axis=-1).mean() / h * 100)
+    rest = float(np.linalg.norm(result.rest_vertices[None] - gt, axis=-1).mean() / h * 100)
+    return {"source": s, "via": t, "method": method, "frames": int(len(result.times)), "pmd": pmd,
             "rest_pose_pmd": rest, "second_leg_rest": via.rest}
 
 
