@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hmc_usd.data.dataset import RetargetSamples
+from hmc_usd.training.dataset import RetargetSamples
 
 REPO = Path(__file__).resolve().parents[1]
 

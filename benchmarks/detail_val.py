@@ -25,7 +25,7 @@ sys.path.insert(0, str(REPO))
 
 from hmc_usd.geometry.lbs import Skinning  # noqa: E402
 from hmc_usd.methods.hmc import HMCMethod  # noqa: E402
-from hmc_usd.model.train import TrainConfig, validation_samples  # noqa: E402
+from hmc_usd.training.loop import TrainConfig, validation_samples  # noqa: E402
 
 
 def _np(x):

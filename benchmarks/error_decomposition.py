@@ -43,7 +43,7 @@ from hmc_usd.eval.report import replace_section  # noqa: E402
 from hmc_usd.model.checkpoint import load_default, load_model  # noqa: E402
 from hmc_usd.model.lbs import lbs  # noqa: E402
 from hmc_usd.model.part_transforms import compose, weighted_kabsch  # noqa: E402
-from hmc_usd.model.train import TrainConfig, _levels, _rig_joints, validation_samples  # noqa: E402
+from hmc_usd.training.loop import TrainConfig, _levels, _rig_joints, validation_samples  # noqa: E402
 
 VARIANTS = ("model", "fitted", "model R, GT t", "GT R, model t", "model R, copied t")
 INPUTS = ("joint err", "src R err (°)")

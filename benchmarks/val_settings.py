@@ -41,11 +41,11 @@ sys.path.insert(0, str(REPO))
 
 from hmc_usd.model.checkpoint import load_model  # noqa: E402
 from hmc_usd.model.hmc import WEIGHTLESS, parse_weightless  # noqa: E402
-from hmc_usd.model.train import TrainConfig, _levels, validate, validation_samples  # noqa: E402
+from hmc_usd.training.loop import TrainConfig, _levels, validate, validation_samples  # noqa: E402
 
 
 def rig_parents() -> list:
-    from hmc_usd.data.dataset import CharacterBank
+    from hmc_usd.training.dataset import CharacterBank
     from hmc_usd.data.splits import characters
 
     bank = CharacterBank(characters("val", ("human",))[:1], skip_missing=True)

@@ -19,7 +19,7 @@ in the process (``import hmc_usd`` first).
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
+from ._version import __version__
 
 
 def _register_schemas() -> None:

@@ -33,7 +33,7 @@ def _val_pmd(path, overrides: dict) -> float:
     import torch
 
     from hmc_usd.model.checkpoint import load_model
-    from hmc_usd.model.train import TrainConfig, validate, validation_samples
+    from hmc_usd.training.loop import TrainConfig, validate, validation_samples
 
     model, meta = load_model(path, overrides=overrides)
     bank, val = validation_samples(TrainConfig.from_dict(meta["train_config"]), 24)

@@ -25,7 +25,7 @@ def cache(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def bank(cache):
-    from hmc_usd.data.dataset import CharacterBank
+    from hmc_usd.training.dataset import CharacterBank
 
     return CharacterBank([HUMAN, STYLIZED], cache, target_vertices=1200)
 
@@ -139,7 +139,7 @@ def test_accessories_move_with_their_bones(bank):
 
 @pytest.mark.slow
 def test_loader_samples_and_determinism(bank):
-    from hmc_usd.data.dataset import RetargetSamples
+    from hmc_usd.training.dataset import RetargetSamples
 
     pb = _synthetic_pose_bank(bank[HUMAN].joint_names)
     ds = RetargetSamples("train", bank=bank, pose_bank=pb, seed=3, poses_per_sample=2, random_fraction=0.3)

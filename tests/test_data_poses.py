@@ -8,7 +8,8 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from hmc_usd.data.anny_chars import AnnyBody, pose_world
-from hmc_usd.data.dataset import forward_world, lbs_torch
+from hmc_usd.data.poses import forward_world
+from hmc_usd.training.dataset import lbs_torch
 from hmc_usd.data.poses import (
     JointLimits,
     delta_from_local,

@@ -12,7 +12,7 @@ from pxr import Usd, UsdGeom
 from hmc_usd.data.anny_chars import joint_paths
 from hmc_usd.data.poses import pose_to_world
 from hmc_usd.data.stylize import part_scale
-from hmc_usd.data.user_data import UserSamples
+from hmc_usd.training.user_data import UserSamples
 from hmc_usd.eval.skel_gt import load_skinned, skin, world_rotation_transfer
 from hmc_usd.usd.export_skel import export_skinned_character, local_from_world, set_stage_metadata
 from hmc_usd.usd.stage import open_stage
@@ -182,8 +182,8 @@ def test_low_poly_user_characters_get_the_inference_working_mesh(tmp_path):
 
 
 def test_mixed_samples_replay_the_base_data_through_one_bank(tmp_path):
-    from hmc_usd.data.user_data import MixedSamples
-    from hmc_usd.model.train import TrainConfig, train
+    from hmc_usd.training.user_data import MixedSamples
+    from hmc_usd.training.loop import TrainConfig, train
 
     rng = np.random.default_rng(6)
     a = toy_rig()

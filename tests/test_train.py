@@ -12,7 +12,7 @@ torch = pytest.importorskip("torch")
 from hmc_usd.model.checkpoint import load_model  # noqa: E402
 from hmc_usd.model.graph_tensors import build_levels  # noqa: E402
 from hmc_usd.model.toy import bend, toy_character  # noqa: E402
-from hmc_usd.model.train import TrainConfig, train, validate  # noqa: E402
+from hmc_usd.training.loop import TrainConfig, train, validate  # noqa: E402
 
 TINY = {"levels": 1, "parts": 4, "code_dim": 8, "widths": [8, 8, 8], "hidden": 16, "decoder_hidden": 16,
         "part_embed": 2}
@@ -280,7 +280,7 @@ def _fit_joint_heads(data, val, tmp_path, **terms):
 
 
 def test_joint_l2_trains_the_joint_regressor_towards_the_rig_joints(tmp_path):
-    from hmc_usd.model.train import _rig_joints
+    from hmc_usd.training.loop import _rig_joints
 
     data = ToySamples(kinds=("paired",))
     data.bank = JointBank()
@@ -300,7 +300,7 @@ def test_rest_samples_fit_the_joint_heads_to_the_pair_term(tmp_path):
     """'rest' samples (no poses) train the joint terms only; joint_pair lowers the difference of the two
     characters' joint errors, which is what FK sees (losses.joint_pair_loss)."""
     from hmc_usd.model.losses import joint_pair_loss
-    from hmc_usd.model.train import _rig_joints
+    from hmc_usd.training.loop import _rig_joints
 
     data = ToySamples(kinds=("rest",))
     data.bank = JointBank()
@@ -353,7 +353,7 @@ def test_joint_losses_are_refused_where_they_cannot_apply(tmp_path):
 def test_levels_asks_a_deeper_bank_for_a_deeper_model():
     """_levels rebuilds a deeper hierarchy only from banks that can (``deeper_levels``)."""
     from hmc_usd.model.hmc import HMC, HMCConfig
-    from hmc_usd.model.train import _levels
+    from hmc_usd.training.loop import _levels
 
     class DeepToyBank(ToyBank):
         deeper_levels = True

@@ -66,8 +66,10 @@ def build_cmd(cache_dir, target_vertices, splits_, kinds, limit, no_poses, quiet
 def preview_cmd(output, split, samples, seed, cache_dir):
     """Contact sheet of random paired samples: source pose, target rest, target ground truth."""
     from ..data.preview import contact_sheet
+    from ..training.dataset import RetargetSamples
 
-    contact_sheet(output, split=split, count=samples, seed=seed, cache_dir=cache_dir)
+    ds = RetargetSamples(split, kinds=("paired",), seed=seed, cache_dir=cache_dir, skip_missing=True)
+    contact_sheet(output, ds, count=samples, seed=seed)
     click.echo(output)
 
 

@@ -21,7 +21,7 @@ import click
               help="Start from these weights (fine-tuning), e.g. the shipped default.")
 @click.option("--data", "data_dir", type=click.Path(exists=True, file_okay=False, path_type=Path), default=None,
               help="Fine-tune on your own animated UsdSkel characters in this folder (paired by joint names; "
-                   "see hmc_usd/data/user_data.py) instead of the Anny/CMU cache; use with --init.")
+                   "see hmc_usd/training/user_data.py) instead of the Anny/CMU cache; use with --init.")
 @click.option("--holdout", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.2, show_default=True,
               help="With --data: the last fraction of every animation, kept out of training and used for "
                    "validation (0: validate on training frames).")
@@ -43,7 +43,7 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
         --init hmc_usd/model/weights/hmc_default.pt --data studio_chars/ --mix-base 0.5
     """
     from ..errors import BadInputError
-    from ..model.train import TrainConfig, train
+    from ..training.loop import TrainConfig, train
 
     if config_path:
         cfg = TrainConfig.from_dict(json.loads(config_path.read_text()))
@@ -63,7 +63,7 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
             option = "--" + given[0].removesuffix("_path").replace("_", "-")
             raise BadInputError(f"{option} applies to a user library: it needs --data DIR")
     if data_dir is not None:
-        from ..data.user_data import UserSamples
+        from ..training.user_data import UserSamples
 
         if "rest" in cfg.kinds:
             raise BadInputError(f"{config_path}: 'rest' samples fit the joint heads to the training rig's joints; "
@@ -110,9 +110,9 @@ def _read_joint_map(path: Path) -> dict:
 
 
 def _mixed(user, cfg, fraction: float):
-    """``user`` mixed with the base training split (:class:`~hmc_usd.data.user_data.MixedSamples`)."""
-    from ..data.dataset import RetargetSamples
-    from ..data.user_data import MixedSamples
+    """``user`` mixed with the base training split (:class:`~hmc_usd.training.user_data.MixedSamples`)."""
+    from ..training.dataset import RetargetSamples
+    from ..training.user_data import MixedSamples
     from ..errors import BadInputError
 
     try:

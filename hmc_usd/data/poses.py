@@ -154,6 +154,28 @@ def pose_to_world(delta: np.ndarray, root: np.ndarray, bind_world: np.ndarray, p
     return w
 
 
+def forward_world(delta: np.ndarray, root: np.ndarray, bind_world: np.ndarray, parents, hips: int,
+                  hip_h: float) -> np.ndarray:
+    """Posed world joint transforms (P, J, 4, 4) float64 for poses delta (P, J, 3, 3), root (P, 3).
+
+    Same as :func:`pose_to_world` (heads follow parents), for a known root joint ``hips`` and hip height.
+    """
+    rot = np.asarray(delta, np.float64) @ bind_world[None, :, :3, :3]
+    p_count, j_count = rot.shape[:2]
+    w = np.zeros((p_count, j_count, 4, 4))
+    w[..., :3, :3] = rot
+    w[..., 3, 3] = 1.0
+    heads = bind_world[:, :3, 3]
+    for j, p in enumerate(parents):
+        if p < 0:
+            w[:, j, :3, 3] = heads[j] + (np.asarray(root, np.float64) * hip_h if j == hips else 0.0)
+        else:
+            # head_c = W_p B_p⁻¹ h_c  =  R_p B_pᵀ (h_c − h_p) + t_p
+            off = bind_world[p, :3, :3].T @ (heads[j] - heads[p])
+            w[:, j, :3, 3] = rot[:, p] @ off + w[:, p, :3, 3]
+    return w
+
+
 @dataclass(eq=False)
 class PoseBank:
     """Poses of many clips on the shared rig.

@@ -43,9 +43,10 @@ def draw_mesh(ax, vertices, faces, pieces=None, view: str = "front", title: str 
         ax.set_title(title, fontsize=7)
 
 
-def contact_sheet(output, split: str = "train", count: int = 8, seed: int = 0, cache_dir=None, dataset=None):
+def contact_sheet(output, dataset, count: int = 8, seed: int = 0):
     """Write a PNG: one row per paired sample — source posed, target rest, target ground truth.
 
+    ``dataset`` is a paired sample stream (:class:`hmc_usd.training.dataset.RetargetSamples`).
     Half of the rows use a stylized target when the split has them.
     """
     import matplotlib
@@ -53,9 +54,7 @@ def contact_sheet(output, split: str = "train", count: int = 8, seed: int = 0, c
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .dataset import RetargetSamples
-
-    ds = dataset or RetargetSamples(split, kinds=("paired",), seed=seed, cache_dir=cache_dir, skip_missing=True)
+    ds = dataset
     rng = np.random.default_rng([seed, 5])
     samples = []
     stylized = [n for n in ds.names if n.startswith("stylized")]

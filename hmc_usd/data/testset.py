@@ -55,8 +55,7 @@ def _pick_cases(set_name: str, n_cases: int, rng: np.random.Generator, available
 
 
 def _world(ch, delta, root) -> np.ndarray:
-    from .dataset import forward_world
-    from .poses import hip_height
+    from .poses import forward_world, hip_height
 
     hips = ch.joint_names.index("Hips")
     return forward_world(delta, root, ch.bind_world, ch.parents, hips, hip_height(ch.bind_world, ch.joint_names))

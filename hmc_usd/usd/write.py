@@ -708,7 +708,7 @@ def write_result(
     """
     from pxr import Sdf, UsdGeom
 
-    from .. import __version__
+    from .._version import __version__
 
     times, weights, xforms = _check_inputs(target, output, times, top_k)
     out = _check_out_path(out_path, "output layer")

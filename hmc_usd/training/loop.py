@@ -32,10 +32,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .checkpoint import read_checkpoint, save_checkpoint
-from .hmc import HMC, HMCConfig, config_from_dict, weightless_fields
-from .losses import (LossWeights, cycle_loss, edge_length_loss, hmc_loss, joint_pair_loss, joint_position_loss,
-                     skinning_joint_ce)
+from ..model.checkpoint import read_checkpoint, save_checkpoint
+from ..model.hmc import HMC, HMCConfig, config_from_dict, weightless_fields
+from ..model.losses import (LossWeights, cycle_loss, edge_length_loss, hmc_loss, joint_pair_loss,
+                            joint_position_loss, skinning_joint_ce)
 
 
 @dataclass
@@ -57,7 +57,7 @@ class TrainConfig:
     joint_l2: float = 0.0  # weight of losses.joint_position_loss (needs model.joint_regressor and the shared rig)
     joint_pair: float = 0.0  # weight of losses.joint_pair_loss on the two characters of each sample (same needs)
     freeze: tuple = ()  # sub-networks kept as initialised, e.g. ("enc", "dec") = pose encoder and decoder
-    kinds: tuple = ("paired", "self", "unpaired")  # data.dataset.KINDS; "rest" samples train the joint terms only
+    kinds: tuple = ("paired", "self", "unpaired")  # training.dataset.KINDS; "rest" samples train the joint terms only
     kind_weights: tuple = (0.7, 0.15, 0.15)
     character_kinds: tuple = ("human", "stylized")
     val_every: int = 250
@@ -181,7 +181,7 @@ def validate(model: HMC, bank, samples: list) -> float:
 
 def validation_samples(cfg: TrainConfig, count: int | None = None):
     """The fixed paired validation samples ``hmc-usd train`` scores: ``(bank, samples)``."""
-    from ..data.dataset import RetargetSamples
+    from .dataset import RetargetSamples
 
     ds = RetargetSamples("val", seed=cfg.seed, kinds=("paired",), kind_weights=(1.0,),
                          character_kinds=cfg.character_kinds, poses_per_sample=cfg.poses_per_sample,
@@ -300,7 +300,7 @@ def _train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_se
     """Run (or continue) a training run; returns a summary dict.
 
     dataset : an object with ``.bank`` and ``.batches(batch_size, seed)`` (default:
-        :class:`hmc_usd.data.dataset.RetargetSamples` on the train split).
+        :class:`hmc_usd.training.dataset.RetargetSamples` on the train split).
     val_set : list of validation samples (default: a fixed set from the val split).
     init : checkpoint path whose weights start a new run (fine-tuning); they are validated first
         (``val.csv`` step 0) and are ``best.pt`` until a step beats them.
@@ -311,7 +311,7 @@ def _train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_se
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     if dataset is None:
-        from ..data.dataset import RetargetSamples
+        from .dataset import RetargetSamples
 
         common = dict(kinds=cfg.kinds, kind_weights=cfg.kind_weights, character_kinds=cfg.character_kinds,
                       poses_per_sample=cfg.poses_per_sample, target_vertices=cfg.working_vertices,

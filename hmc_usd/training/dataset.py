@@ -9,7 +9,7 @@ the source's, target frames in the target's.
 
 Usage::
 
-    from hmc_usd.data.dataset import CharacterBank, RetargetSamples
+    from hmc_usd.training.dataset import CharacterBank, RetargetSamples
 
     ds = RetargetSamples("train", seed=0)            # loads the cached characters + pose bank
     for batch in ds.batches(8):                        # list of 8 sample dicts, endless
@@ -29,37 +29,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hmc_usd.geometry.normalize import Normalization
-
-from . import splits as _splits
-from .characters import DEFAULT_TARGET_VERTICES, Character, character_dir, load_character
-from .poses import JointLimits, PoseBank, hip_height, root_index, load_pose_bank, mirror_permutation, mirror_poses, random_poses
+from ..data import splits as _splits
+from ..data.characters import DEFAULT_TARGET_VERTICES, Character, character_dir, load_character
+from ..data.poses import (JointLimits, PoseBank, forward_world, hip_height, load_pose_bank, mirror_permutation,
+                          mirror_poses, random_poses, root_index)
+from ..geometry.normalize import Normalization
 
 KINDS = ("paired", "self", "unpaired", "rest")
 #: What RetargetSamples draws unless told: "rest" (two characters, no poses) is for joint-head fits.
 POSED_KINDS = KINDS[:3]
-
-
-def forward_world(delta: np.ndarray, root: np.ndarray, bind_world: np.ndarray, parents, hips: int,
-                  hip_h: float) -> np.ndarray:
-    """Posed world joint transforms (P, J, 4, 4) float64 for poses delta (P, J, 3, 3), root (P, 3).
-
-    Same as :func:`hmc_usd.data.poses.pose_to_world` (heads follow parents).
-    """
-    rot = np.asarray(delta, np.float64) @ bind_world[None, :, :3, :3]
-    p_count, j_count = rot.shape[:2]
-    w = np.zeros((p_count, j_count, 4, 4))
-    w[..., :3, :3] = rot
-    w[..., 3, 3] = 1.0
-    heads = bind_world[:, :3, 3]
-    for j, p in enumerate(parents):
-        if p < 0:
-            w[:, j, :3, 3] = heads[j] + (np.asarray(root, np.float64) * hip_h if j == hips else 0.0)
-        else:
-            # head_c = W_p B_p⁻¹ h_c  =  R_p B_pᵀ (h_c − h_p) + t_p
-            off = bind_world[p, :3, :3].T @ (heads[j] - heads[p])
-            w[:, j, :3, 3] = rot[:, p] @ off + w[:, p, :3, 3]
-    return w
 
 
 class CharacterBank:
@@ -89,7 +67,7 @@ class CharacterBank:
             self.names = [n for n in self.names if n not in set(missing)]
             missing = []
         if missing and build:
-            from .characters import build_cache
+            from ..data.characters import build_cache
 
             build_cache(missing, cache_dir, target_vertices)
         elif missing:
@@ -144,15 +122,15 @@ class CharacterBank:
         """
         key = self._level_key(name, k_levels)
         if key not in self._levels:
-            from hmc_usd.model.graph_tensors import LevelData
+            from ..model.graph_tensors import LevelData
 
             ch, norm = self.characters[name], self.norm[name]
             verts = [ch.vertices, ch.coarse_vertices]
             faces = [ch.faces.astype(np.int64), ch.coarse_faces.astype(np.int64)]
             graphs, a_maps, a_inv = list(ch.graphs), list(ch.A), list(ch.A_inv)
             if key != name:
-                from hmc_usd.geometry.coarsen import build_hierarchy
-                from hmc_usd.geometry.mesh import TriMesh
+                from ..geometry.coarsen import build_hierarchy
+                from ..geometry.mesh import TriMesh
 
                 coarse = TriMesh(ch.coarse_vertices.astype(np.float64), faces[-1])
                 # eps is a fraction of the mesh's height: rescale so it stays one of level 0's
@@ -176,7 +154,7 @@ class CharacterBank:
         """``list[GraphLevel]`` of one character (torch, built once and cached); k_levels as level_data."""
         key = self._level_key(name, k_levels)
         if key not in self._graph_levels:
-            from hmc_usd.model.graph_tensors import build_levels
+            from ..model.graph_tensors import build_levels
 
             self._graph_levels[key] = build_levels([self.level_data(name, k_levels)])
         return self._graph_levels[key]

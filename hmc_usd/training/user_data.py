@@ -15,7 +15,7 @@ model trains on the working mesh it will later see.
 set (order may differ): a sample poses the source with one of its own frames
 and the target with the same per-joint world-rotation changes — the
 world-rotation transfer the evaluation uses for UsdSkel ground truth.
-Sample dicts have the same keys as :class:`hmc_usd.data.dataset.RetargetSamples`.
+Sample dicts have the same keys as :class:`hmc_usd.training.dataset.RetargetSamples`.
 
 Validation must not see the training poses: the last ``holdout`` fraction of
 every character's animation (contiguous, since neighbouring frames are nearly
@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .characters import DEFAULT_TARGET_VERTICES, reduce_rig
+from ..data.characters import DEFAULT_TARGET_VERTICES, reduce_rig
+from ..data.poses import motion_to_pose
 from .dataset import CharacterBank, SampleBatches
-from .poses import motion_to_pose
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
 
@@ -56,11 +56,10 @@ def load_user_characters(directory, target_vertices: int = DEFAULT_TARGET_VERTIC
     """
     from pxr import UsdSkel
 
-    from hmc_usd.eval.skel_gt import load_skinned
-    from hmc_usd.usd.read_source import find_sources, read_source
-    from hmc_usd.usd.stage import open_stage
-
-    from .stylize import Rig
+    from ..data.stylize import Rig
+    from ..eval.skel_gt import load_skinned
+    from ..usd.read_source import find_sources, read_source
+    from ..usd.stage import open_stage
 
     out = []
     files = sorted(p for p in Path(directory).iterdir() if p.suffix in USD_SUFFIXES and not p.stem.endswith("_target"))
@@ -224,9 +223,9 @@ class MixedSamples(SampleBatches):
 
     Fine-tuning on a few characters alone makes the model worse on every other
     character (BENCHMARKS.md, "Fine-tuning on your own characters"); replaying
-    base samples (:class:`~hmc_usd.data.dataset.RetargetSamples`) with
+    base samples (:class:`~hmc_usd.training.dataset.RetargetSamples`) with
     probability ``base_fraction`` keeps it near the base model elsewhere.
-    Both streams share one :class:`~hmc_usd.data.dataset.CharacterBank` (the
+    Both streams share one :class:`~hmc_usd.training.dataset.CharacterBank` (the
     base bank, with the user's characters added), which the losses look names
     up in.  ``shared_rig = False``: the joint losses stay off, as for a user
     library alone.  :meth:`fixed` is the user library's held-out validation.
