@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 import hmc_usd  # noqa: F401  (registers the schema before any stage is opened)
-from hmc_usd.geometry.lbs import lbs
+from hmc_usd.geometry.skinning import lbs
 from hmc_usd.structures import MethodOutput
 from hmc_usd.usd.write import write_result
 
@@ -126,7 +126,8 @@ def run(v_count: int, t_count: int, p_count: int, repeat: int) -> tuple[list, di
 
         def write(name, **kw):
             return write_result(
-                str(tmp / name), stage, target, out, times, source_prim="/World/Source", provenance={"method": "bench"}, **kw
+                str(tmp / name), stage, target, out, times, source_prim="/World/Source", provenance={"method": "bench"},
+                top_k=4, **kw
             )
 
         for label, name, kw in (

@@ -23,7 +23,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from hmc_usd.geometry.lbs import Skinning  # noqa: E402
+from hmc_usd.geometry.skinning import Skinning  # noqa: E402
 from hmc_usd.methods.hmc import HMCMethod  # noqa: E402
 from hmc_usd.training.loop import TrainConfig, validation_samples  # noqa: E402
 

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import HmcError, bad_input
+from .geometry.skinning import DEFAULT_TOP_K
 from .structures import MethodOutput, SourceAnimation, TargetCharacter
 
 
@@ -90,7 +91,7 @@ class Result:
         """Points of frames ``start:stop`` only: (stop − start, V, 3) float64, canonical frame."""
         return self.output.frame_points(start, stop)
 
-    def write(self, path, *, rig: bool = False, top_k: int = 8, shot_path=None, rig_path=None,
+    def write(self, path, *, rig: bool = False, top_k: int = DEFAULT_TOP_K, shot_path=None, rig_path=None,
               shot_rig_path=None) -> dict:
         """Write the result as a new layer of ``over``s (``.usdc`` or ``.usda``).
 
@@ -104,7 +105,8 @@ class Result:
             input is sublayered, so its local opinions (rest ``points``, the root's
             ``Xform`` type) would beat any variant's.
         top_k : int
-            Part influences kept per vertex in the primvars and the rig.
+            Part influences kept per vertex in the primvars and the rig
+            (:data:`~hmc_usd.geometry.skinning.DEFAULT_TOP_K`, 8).
         shot_path : str or Path, optional
             Also write a shot layer sublayering ``[result, input]`` (and, with ``rig``,
             ``shot_rig_path``, default ``<shot stem>.rig<ext>``, sublayering ``[rig, input]``).

@@ -208,9 +208,9 @@ class MethodOutput:
         return self._points
 
     def _skinner(self):
-        """The rig's :class:`~hmc_usd.geometry.lbs.Skinning` (built once, reused for every chunk)."""
+        """The rig's :class:`~hmc_usd.geometry.skinning.Skinning` (built once, reused for every chunk)."""
         if self._skinning is None:
-            from .geometry.lbs import Skinning
+            from .geometry.skinning import Skinning
 
             # A sparse part_weights is accepted too (the writer skins its top-k weights this way).
             self._skinning = Skinning(self.rest_vertices, self.part_weights)
@@ -221,7 +221,7 @@ class MethodOutput:
 
         A slice of ``points`` when they are held, else the LBS of the rig for
         just those frames (the full array is never built), plus ``detail`` when
-        given; the LBS equals :func:`hmc_usd.geometry.lbs.lbs` up to float
+        given; the LBS equals :func:`hmc_usd.geometry.skinning.lbs` up to float
         rounding (~1e-15 relative).
         """
         if self._points is not None:

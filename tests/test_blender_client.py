@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from hmc_usd.geometry.lbs import lbs
-from hmc_usd.usd.write import top_k_influences
+from hmc_usd.geometry.skinning import lbs
+from hmc_usd.geometry.skinning import top_k_influences
 from test_write import build_case, write_case
 
 REPO = Path(__file__).resolve().parents[1]

@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from hmc_usd.data.anny_chars import AnnyBody, pose_world
 from hmc_usd.data.poses import forward_world
-from hmc_usd.training.dataset import lbs_torch
+from hmc_usd.model.lbs import lbs as lbs_torch  # the torch LBS the sample streams pose with
 from hmc_usd.data.poses import (
     JointLimits,
     delta_from_local,
@@ -22,7 +22,7 @@ from hmc_usd.data.poses import (
     random_poses,
 )
 from hmc_usd.data.stylize import Rig, StyleParams, add_accessories, lathe, part_scale, proximity_weights, stylize, tube
-from hmc_usd.geometry.lbs import lbs, lbs_naive
+from hmc_usd.geometry.skinning import lbs, lbs_naive
 
 NAMES = ["Hips", "LeftUpLeg", "LeftLeg", "RightUpLeg", "RightLeg", "Spine1", "LeftArm", "RightArm", "Neck", "Head"]
 PARENTS = np.array([-1, 0, 1, 0, 3, 0, 5, 5, 5, 8])
@@ -147,7 +147,7 @@ def test_local_rotvecs_roundtrip_and_random_poses_within_limits():
     np.testing.assert_allclose(np.linalg.det(d), 1.0, atol=1e-9)
 
 
-def test_lbs_torch_matches_naive():
+def test_torch_lbs_of_poses_matches_naive():
     rng = np.random.default_rng(3)
     v = rng.normal(size=(30, 3))
     w = rng.random((30, 4))

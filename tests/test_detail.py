@@ -16,7 +16,7 @@ from hmc_usd.geometry.detail import (
     rotate,
     source_detail,
 )
-from hmc_usd.geometry.lbs import lbs
+from hmc_usd.geometry.skinning import lbs
 from hmc_usd.structures import MethodOutput
 
 

@@ -8,13 +8,12 @@ from pxr import Gf, Usd, UsdGeom, UsdSkel
 from scipy.spatial.transform import Rotation
 
 from hmc_usd.data.bvh import forward_kinematics
-from hmc_usd.geometry.lbs import lbs
+from hmc_usd.geometry.skinning import lbs, top_k_influences
 from hmc_usd.usd.export_skel import (
     export_skinned_character,
     export_static_mesh,
     local_from_world,
     set_stage_metadata,
-    top_k_influences,
 )
 
 PARENTS = np.array([-1, 0, 1, 1])
@@ -77,7 +76,7 @@ def test_skinned_points_match_numpy_lbs(tmp_path, k):
 
     stage = Usd.Stage.Open(str(tmp_path / "c.usda"))
     got = _usd_skinned(stage, "/World/Char", times)
-    idx, wk = top_k_influences(w, k)
+    idx, wk, _ = top_k_influences(w, k)
     dense = np.zeros_like(w)
     np.put_along_axis(dense, idx, wk, axis=1)
     world = forward_kinematics(PARENTS, local)
@@ -121,13 +120,3 @@ def test_local_from_world_inverts_fk():
     rng = np.random.default_rng(3)
     bind_local, bind_world, *_ = _rig(rng)
     np.testing.assert_allclose(local_from_world(PARENTS, bind_world), bind_local, atol=1e-12)
-
-
-def test_top_k_influences():
-    w = np.array([[0.1, 0.6, 0.3], [0.5, 0.0, 0.5]])
-    idx, wk = top_k_influences(w, 2)
-    assert idx[0].tolist() == [1, 2]
-    np.testing.assert_allclose(wk[0], [2 / 3, 1 / 3], rtol=1e-6)
-    np.testing.assert_allclose(wk.sum(1), 1, rtol=1e-6)
-    with pytest.raises(ValueError, match="no positive"):
-        top_k_influences(np.zeros((1, 3)), 2)

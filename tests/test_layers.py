@@ -18,7 +18,7 @@ In short (each arrow may also skip layers downwards, as ``ALLOWED`` lists)::
 Read it top-down: ``cli`` drives everything; ``training``, ``eval`` and ``data`` form the
 wing above the core; the core is ``api → {usd, methods} → {model, geometry}``, with
 ``structures`` (the plain arrays passed between stages) above ``geometry`` because a
-:class:`~hmc_usd.structures.MethodOutput` skins its frames with ``geometry.lbs``.
+:class:`~hmc_usd.structures.MethodOutput` skins its frames with ``geometry.skinning``.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ ALLOWED = {
     "training": {"data", "eval", "model", "usd", "geometry", "structures"},
     "eval": {"api", "methods", "usd", "geometry", "structures"},
     "data": {"usd", "geometry", "structures"},
-    "api": {"methods", "usd", "structures"},
+    "api": {"methods", "usd", "geometry", "structures"},
     "methods": {"model", "geometry", "structures"},
     "usd": {"geometry", "structures"},
     "model": {"geometry"},

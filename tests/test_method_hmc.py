@@ -9,7 +9,7 @@ import trimesh
 torch = pytest.importorskip("torch")
 
 from hmc_usd.errors import BadInputError, HmcError  # noqa: E402
-from hmc_usd.geometry.lbs import lbs  # noqa: E402
+from hmc_usd.geometry.skinning import lbs  # noqa: E402
 from hmc_usd.model.checkpoint import load_model, read_checkpoint, save_checkpoint, sha256  # noqa: E402
 from hmc_usd.model.hmc import HMC, HMCConfig  # noqa: E402
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from hmc_usd.geometry.lbs import lbs
+from hmc_usd.geometry.skinning import lbs
 from hmc_usd.methods import get_method
 from hmc_usd.methods.nn_transfer import NNTransfer
 from hmc_usd.methods.rest_pose import RestPose

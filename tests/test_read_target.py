@@ -8,6 +8,7 @@ import pytest
 from hmc_usd.errors import BadInputError
 from hmc_usd.usd import read_source as R
 from hmc_usd.usd import stage as S
+from hmc_usd.usd.gf import gf_to_np
 from hmc_usd.usd.read_target import read_target
 
 from conftest import real_stages
@@ -144,11 +145,11 @@ def test_skinned_target_reads_its_bind_pose(tmp_path):
     n_joints = len(cache.GetSkelQuery(binding.GetSkeleton()).GetJointOrder())
     pts = Vt.Vec3fArray(UsdGeom.Mesh(st.GetPrimAtPath(m.prim_path)).GetPointsAttr().Get(t))
     assert binding.GetSkinningTargets()[0].ComputeSkinnedPoints(Vt.Matrix4dArray([Gf.Matrix4d(1)] * n_joints), pts, t)
-    skel_world = S.gf_to_np(UsdGeom.Xformable(binding.GetSkeleton().GetPrim()).ComputeLocalToWorldTransform(t))
+    skel_world = gf_to_np(UsdGeom.Xformable(binding.GetSkeleton().GetPrim()).ComputeLocalToWorldTransform(t))
     ref = np.c_[np.asarray(pts, dtype=np.float64), np.ones(len(pts))] @ (S.canonical_matrix(st) @ skel_world).T
     np.testing.assert_allclose(tgt.rest_vertices, ref[:, :3], atol=1e-5)
     assert m.skel_bound
-    own = S.gf_to_np(UsdGeom.Xformable(st.GetPrimAtPath(m.prim_path)).ComputeLocalToWorldTransform(S.rest_time(st)))
+    own = gf_to_np(UsdGeom.Xformable(st.GetPrimAtPath(m.prim_path)).ComputeLocalToWorldTransform(S.rest_time(st)))
     np.testing.assert_allclose(m.local_to_canonical, S.canonical_matrix(st) @ own, atol=1e-12)
     # The unrigged reading of the same points would differ (the test can fail).
     assert np.abs(src.rest_vertices - (np.c_[R.points_at(UsdGeom.Mesh(st.GetPrimAtPath(m.prim_path)).GetPointsAttr(),

@@ -17,7 +17,7 @@ from pxr import Sdf, Usd, UsdGeom
 import hmc_usd.usd.write as write_mod
 from hmc_usd.api import retarget
 from hmc_usd.errors import HmcError
-from hmc_usd.geometry.lbs import lbs, lbs_naive
+from hmc_usd.geometry.skinning import lbs, lbs_naive
 from hmc_usd.structures import MeshRange, MethodOutput, TargetCharacter
 from hmc_usd.usd.write import write_result
 from test_write import build_case, random_rigid, sha
@@ -37,7 +37,7 @@ def _rig(rng, v_count=40, p_count=5, t_count=7):
 
 @pytest.mark.parametrize("block_rows", [2048, 7])
 def test_frame_points_are_the_rigs_lbs(monkeypatch, block_rows):
-    import hmc_usd.geometry.lbs as lbs_mod
+    import hmc_usd.geometry.skinning as lbs_mod
 
     monkeypatch.setattr(lbs_mod, "BLOCK_ROWS", block_rows)  # 7: ragged row blocks
     rng = np.random.default_rng(1)

@@ -18,9 +18,10 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 from hmc_usd.errors import BadInputError
-from hmc_usd.geometry.lbs import lbs
+from hmc_usd.geometry.skinning import lbs
 from hmc_usd.structures import MeshRange, MethodOutput, TargetCharacter
-from hmc_usd.usd.write import top_k_influences, write_result
+from hmc_usd.geometry.skinning import top_k_influences
+from hmc_usd.usd.write import write_result
 
 TARGET = "/World/Char"
 BODY = "/World/Char/Body"
@@ -157,6 +158,7 @@ def build_case(tmp: Path, p_count: int = 6, seed: int = 0, root_scale=None, up_a
 def write_case(case: Case, out: Path, **kw) -> dict:
     kw.setdefault("source_prim", "/World/Source")
     kw.setdefault("provenance", {"method": "test", "modelChecksum": "sha256:abc"})
+    kw.setdefault("top_k", 4)  # fewer than the case's 6 parts: truncation is exercised
     return write_result(str(out), case.stage, case.target, case.output, case.times, **kw)
 
 

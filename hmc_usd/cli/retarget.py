@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from ..geometry.skinning import DEFAULT_TOP_K
 from .options import check_output_path, emit, json_opt, overwrite_opt, progress_bar, quiet_opt
 
 
@@ -34,7 +35,7 @@ def _default_output(stage_path: Path) -> Path:
                    "(and <shot stem>.rig<ext> with --shot); pick one layer per shot.")
 @click.option("--shot", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Also write a shot layer sublayering [result, STAGE].")
-@click.option("--top-k", default=8, show_default=True, type=click.IntRange(1, 16),
+@click.option("--top-k", default=DEFAULT_TOP_K, show_default=True, type=click.IntRange(1, 16),
               help="Part influences kept per vertex in the primvars and the rig (the methods keep 8, so the "
                    "default rig reproduces the point cache).")
 @overwrite_opt

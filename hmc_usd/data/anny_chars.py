@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hmc_usd.geometry.lbs import lbs
+from hmc_usd.geometry.skinning import lbs
 
 RIG = "cmu_mb"
 

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from hmc_usd.geometry.lbs import lbs
+from hmc_usd.geometry.skinning import lbs
 
 __all__ = [
     "ACCESSORIES",

@@ -65,7 +65,7 @@ def write_case(directory: Path, name: str, source, target, delta, root) -> dict:
     """Write one case stage + GT layer; returns ``{"stage", "gt"}`` relative paths."""
     from pxr import Usd, UsdGeom, Vt
 
-    from hmc_usd.geometry.lbs import lbs
+    from hmc_usd.geometry.skinning import lbs
     from hmc_usd.usd.export_skel import (
         export_skinned_character,
         export_static_mesh,

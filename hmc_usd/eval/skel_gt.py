@@ -14,7 +14,7 @@ of the retargeting pipeline's readers:
   the root joints' heights (hip heights: strides scale with leg length).
   (Copying *local* rotations is wrong when joint axes differ, as they do
   between CesiumMan and RiggedFigure; see ../shared/data/README.md.)
-* :func:`skin` applies skinning transforms with :func:`hmc_usd.geometry.lbs.lbs`.
+* :func:`skin` applies skinning transforms with :func:`hmc_usd.geometry.skinning.lbs`.
 
 Everything is in the canonical frame (Y-up, metres), 4×4 column-vector.
 """
@@ -28,7 +28,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import bad_input
-from ..geometry.lbs import lbs
+from ..geometry.skinning import lbs
 
 
 @dataclass(frozen=True)
@@ -77,10 +77,6 @@ class SkinnedCharacter:
         return float(np.ptp(self.rest_vertices[:, 1]))
 
 
-def _gf_rows_to_cols(m) -> np.ndarray:
-    return np.array(m, dtype=np.float64).reshape(-1, 4, 4).transpose(0, 2, 1)
-
-
 def load_skinned(stage, skel_root: str, times=None) -> SkinnedCharacter:
     """Read a skinned character through UsdSkel.
 
@@ -104,6 +100,7 @@ def load_skinned(stage, skel_root: str, times=None) -> SkinnedCharacter:
     """
     from pxr import Usd, UsdGeom, UsdSkel, Vt
 
+    from ..usd.gf import gf_array_to_np
     from ..usd.stage import canonical_matrix, stage_label
 
     label = stage_label(stage)
@@ -132,14 +129,14 @@ def load_skinned(stage, skel_root: str, times=None) -> SkinnedCharacter:
         raise bad_input("animated skeleton transforms are not supported by the ground-truth builder", label,
                         str(skel_prim.GetPath()))
     # Canonical ← skeleton space (static, checked above).
-    to_c = canonical_matrix(stage) @ _gf_rows_to_cols(xf.ComputeLocalToWorldTransform(Usd.TimeCode.Default()))[0]
+    to_c = canonical_matrix(stage) @ gf_array_to_np(xf.ComputeLocalToWorldTransform(Usd.TimeCode.Default()))[0]
 
     topo = skel_q.GetTopology()
     names = [str(j) for j in skel_q.GetJointOrder()]
     parents = np.array([topo.GetParent(i) for i in range(len(names))], dtype=np.int64)
-    bind = to_c @ _gf_rows_to_cols(binding.GetSkeleton().GetBindTransformsAttr().Get())
+    bind = to_c @ gf_array_to_np(binding.GetSkeleton().GetBindTransformsAttr().Get())
     world = np.stack(
-        [to_c @ _gf_rows_to_cols(skel_q.ComputeJointSkelTransforms(Usd.TimeCode(float(t)))) for t in times]
+        [to_c @ gf_array_to_np(skel_q.ComputeJointSkelTransforms(Usd.TimeCode(float(t)))) for t in times]
     )
 
     rest_chunks, w_blocks, frame_chunks, mesh_names, ranges = [], [], [], [], []
@@ -154,7 +151,7 @@ def load_skinned(stage, skel_root: str, times=None) -> SkinnedCharacter:
             local = mesh.GetPointsAttr().Get(Usd.TimeCode(float(times[0])))
         pts = np.array(local, dtype=np.float64)
         n = len(pts)
-        gbt = _gf_rows_to_cols(skin_q.GetGeomBindTransform())[0]
+        gbt = gf_array_to_np(skin_q.GetGeomBindTransform())[0]
         rest = pts @ (to_c @ gbt)[:3, :3].T + (to_c @ gbt)[:3, 3]
 
         # Influences, mapped from the mesh's own joint order to the skeleton's.

@@ -27,7 +27,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from .lbs import Skinning
+from .skinning import Skinning
 
 
 def quaternions(rotations: np.ndarray) -> np.ndarray:

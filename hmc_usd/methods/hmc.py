@@ -20,10 +20,10 @@ import math
 import time
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..errors import BadInputError
 from ..geometry.normalize import Normalization
+from ..geometry.skinning import top_k_rows
 from ..structures import MethodOutput
 from .base import Method
 
@@ -35,18 +35,6 @@ def _flag(value, name: str) -> bool:
             raise BadInputError(f"hmc: {name} must be true or false, got {value!r}")
         return value.lower() in ("1", "true", "yes")
     return bool(value)
-
-
-def sparsify_rows(w: np.ndarray, k: int) -> sp.csr_matrix:
-    """Keep the ``k`` largest entries per row of ``w`` (V, H), renormalised to sum 1: CSR (V, H)."""
-    w = np.asarray(w, dtype=np.float64)
-    v, h = w.shape
-    k = min(k, h)
-    idx = np.argpartition(-w, k - 1, axis=1)[:, :k] if k < h else np.broadcast_to(np.arange(h), (v, h))
-    vals = np.take_along_axis(w, idx, axis=1).clip(min=0.0)
-    s = vals.sum(axis=1, keepdims=True)
-    vals = np.where(s > 0, vals / np.where(s > 0, s, 1.0), 1.0 / k)
-    return sp.csr_matrix((vals.ravel(), idx.ravel(), np.arange(0, v * k + 1, k)), shape=(v, h))
 
 
 class HMCMethod(Method):
@@ -203,7 +191,7 @@ class HMCMethod(Method):
                 if progress:
                     progress(min(start + self.chunk, t_count), t_count)
         transforms = t_norm.invert_transforms(np.concatenate(chunks))
-        full_weights = sparsify_rows(t_work.lift @ weights, self.influences)
+        full_weights = top_k_rows(t_work.lift @ weights, self.influences)
         part_weights = np.asarray(full_weights.todense(), dtype=np.float32)
         info = self.describe()
         detail = None
@@ -228,7 +216,7 @@ class HMCMethod(Method):
         from ..geometry.detail import DetailTransfer, dominant_parts, part_correspondence, source_detail
 
         parts = self.model.config.parts
-        src_w = sparsify_rows(src_weights, self.influences)
+        src_w = top_k_rows(src_weights, self.influences)
         index, dist = part_correspondence(t_full.vertices, dominant_parts(t_weights, parts),
                                           s_full.vertices, dominant_parts(src_w, parts))
         gain = np.exp(-(dist / self.detail_sigma) ** 2) if self.detail_sigma > 0 else np.ones(len(dist))

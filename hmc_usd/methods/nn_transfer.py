@@ -40,6 +40,7 @@ from ..errors import BadInputError
 from ..geometry.kabsch import rigid_to_matrix, rotation_from_covariance
 from ..geometry.normalize import Normalization
 from ..geometry.proximity import closest_points, point_triangle
+from ..geometry.skinning import top_k_rows
 from ..structures import MethodOutput
 from .base import Method, Progress
 
@@ -149,8 +150,7 @@ class NNTransfer(Method):
         # (one target patch split between two source limbs); smoothing on the
         # target's own surface keeps those jumps from tearing it.
         w = _smooth_weights(_surface_graph(xt_n, ft), w, self.smooth)
-        w = _keep_top(w, self.influences)
-        w /= w.sum(axis=1, keepdims=True)
+        w = top_k_rows(w, self.influences).toarray()
         w32 = _round_rows_to_one(w)
         return {
             "source_norm": ns,
@@ -422,16 +422,6 @@ def _smooth_weights(graph, w, radius, max_steps: int = 64):
         nxt = 0.5 * (w + a @ w)
         nxt[isolated] = w[isolated]
         w = nxt
-    return w
-
-
-def _keep_top(w, k):
-    """Zero all but the ``k`` largest entries of each row of dense ``w`` (V, P)."""
-    if w.shape[1] <= k:
-        return w
-    drop = np.argpartition(w, w.shape[1] - k, axis=1)[:, : w.shape[1] - k]
-    w = w.copy()
-    np.put_along_axis(w, drop, 0.0, axis=1)
     return w
 
 

@@ -2,7 +2,7 @@
 
 All characters share the ``cmu_mb`` rig, so one pose (:mod:`hmc_usd.data.poses`:
 world-rotation changes + root displacement) drives any of them; posing is
-LBS in torch on the fly.  Everything a sample holds is in each character's
+LBS in torch (:func:`hmc_usd.model.lbs.lbs`) on the fly.  Everything a sample holds is in each character's
 *normalised* space (:class:`hmc_usd.geometry.normalize.Normalization` fitted
 to its rest vertices: bounding-box centre at 0, height 1): source frames in
 the source's, target frames in the target's.
@@ -34,6 +34,7 @@ from ..data.characters import DEFAULT_TARGET_VERTICES, Character, character_dir,
 from ..data.poses import (JointLimits, PoseBank, forward_world, hip_height, load_pose_bank, mirror_permutation,
                           mirror_poses, random_poses, root_index)
 from ..geometry.normalize import Normalization
+from ..model.lbs import lbs
 
 KINDS = ("paired", "self", "unpaired", "rest")
 #: What RetargetSamples draws unless told: "rest" (two characters, no poses) is for joint-head fits.
@@ -172,7 +173,7 @@ class CharacterBank:
         joint transforms (P, J, 4, 4) (float32, torch LBS)."""
         g = self.joint_transforms(name, delta, root)
         with single_thread():
-            return lbs_torch(self.rest[name], self.weights[name], g), g
+            return lbs(self.rest[name], self.weights[name], g), g
 
 
 @contextlib.contextmanager
@@ -192,14 +193,6 @@ def single_thread():
         yield
     finally:
         torch.set_num_threads(n)
-
-
-def lbs_torch(rest: torch.Tensor, weights: torch.Tensor, transforms: torch.Tensor) -> torch.Tensor:
-    """LBS: rest (V, 3), weights (V, J), transforms (P, J, 4, 4) → (P, V, 3)."""
-    p, j = transforms.shape[:2]
-    blended = (weights @ transforms[:, :, :3, :].permute(1, 0, 2, 3).reshape(j, p * 12)).reshape(-1, p, 3, 4)
-    out = torch.einsum("vpab,vb->pva", blended[..., :3], rest) + blended[..., 3].permute(1, 0, 2)
-    return out
 
 
 class PoseSampler:

@@ -3,7 +3,7 @@
 Used by ``scripts/make_sample_stages.py`` and by test-data export.  Inputs are
 numpy arrays in the column-vector convention of :mod:`hmc_usd.structures`
 (``p' = M[:3, :3] @ p + M[:3, 3]``); Gf matrices are row-vector, so every
-matrix is transposed once here, at the boundary.
+matrix is transposed once, at the boundary (:mod:`hmc_usd.usd.gf`).
 
 Layout written by :func:`export_skinned_character` under ``root_path``::
 
@@ -20,11 +20,13 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 from scipy.spatial.transform import Rotation
 
+from ..geometry.skinning import top_k_influences
+from .gf import np_to_gf_array
+
 __all__ = [
     "export_skinned_character",
     "export_static_mesh",
     "set_stage_metadata",
-    "top_k_influences",
     "local_from_world",
 ]
 
@@ -37,12 +39,6 @@ def _as_stage(stage_or_layer) -> Usd.Stage:
     raise TypeError(f"expected a Usd.Stage or Sdf.Layer, got {type(stage_or_layer).__name__}")
 
 
-def _gf_matrices(m: np.ndarray) -> Vt.Matrix4dArray:
-    """(N, 4, 4) column-vector → Vt.Matrix4dArray (row-vector, transposed)."""
-    m = np.ascontiguousarray(np.swapaxes(np.asarray(m, dtype=np.float64), -1, -2))
-    return Vt.Matrix4dArray.FromNumpy(m)
-
-
 def set_stage_metadata(stage: Usd.Stage, fps: float, start: float, end: float, default_prim: str | None = None) -> None:
     """Y-up, metres, ``timeCodesPerSecond = fps``, start/end codes, defaultPrim."""
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
@@ -53,31 +49,6 @@ def set_stage_metadata(stage: Usd.Stage, fps: float, start: float, end: float, d
     stage.SetEndTimeCode(float(end))
     if default_prim:
         stage.SetDefaultPrim(stage.GetPrimAtPath(default_prim))
-
-
-def top_k_influences(skin_weights: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Keep the k largest influences per vertex, renormalised.
-
-    Parameters
-    ----------
-    skin_weights : (V, J) float
-    k : int, clamped to J
-
-    Returns
-    -------
-    indices : (V, k) int32, joint index per kept influence (descending weight)
-    weights : (V, k) float32, rows sum to 1
-    """
-    w = np.asarray(skin_weights, dtype=np.float64)
-    if w.ndim != 2:
-        raise ValueError(f"skin_weights must be (V, J), got {w.shape}")
-    k = int(min(k, w.shape[1]))
-    idx = np.argsort(-w, axis=1, kind="stable")[:, :k]
-    kept = np.take_along_axis(w, idx, axis=1)
-    sums = kept.sum(axis=1, keepdims=True)
-    if np.any(sums <= 0):
-        raise ValueError(f"{int(np.sum(sums <= 0))} vertices have no positive skin weight")
-    return idx.astype(np.int32), (kept / sums).astype(np.float32)
 
 
 def local_from_world(parents: np.ndarray, world: np.ndarray) -> np.ndarray:
@@ -208,8 +179,8 @@ def export_skinned_character(
     skel = UsdSkel.Skeleton.Define(stage, f"{root_path}/Skel")
     skel.CreateJointsAttr(Vt.TokenArray(names))
     skel.CreateJointNamesAttr(Vt.TokenArray([n.rsplit("/", 1)[-1] for n in names]))
-    skel.CreateBindTransformsAttr(_gf_matrices(bind))
-    skel.CreateRestTransformsAttr(_gf_matrices(rest))
+    skel.CreateBindTransformsAttr(np_to_gf_array(bind))
+    skel.CreateRestTransformsAttr(np_to_gf_array(rest))
 
     anim = UsdSkel.Animation.Define(stage, f"{root_path}/Skel/Anim")
     anim.CreateJointsAttr(Vt.TokenArray(names))
@@ -226,7 +197,7 @@ def export_skinned_character(
         rot_attr.Set(Vt.QuatfArray.FromNumpy(quats[t].astype(np.float32)), float(code))
 
     mesh = _mesh(stage, f"{root_path}/{mesh_name}", rest_vertices, faces)
-    idx, wts = top_k_influences(skin_weights, k)
+    idx, wts, _ = top_k_influences(skin_weights, k)
     binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
     binding.CreateJointIndicesPrimvar(False, idx.shape[1]).Set(Vt.IntArray.FromNumpy(idx.reshape(-1)))
     binding.CreateJointWeightsPrimvar(False, idx.shape[1]).Set(Vt.FloatArray.FromNumpy(wts.reshape(-1)))

@@ -33,6 +33,7 @@ import numpy as np
 from ..errors import bad_input
 from ..structures import MeshRange, Skeleton, SourceAnimation
 from . import stage as stage_mod
+from .gf import gf_array_to_np, gf_to_np
 
 __all__ = ["triangulate", "find_sources", "read_source", "mesh_topology"]
 
@@ -354,14 +355,14 @@ def _world_matrices(prims, times) -> dict:
     for i, t in enumerate(times):
         cache.SetTime(Usd.TimeCode(float(t)))
         for p in prims:
-            out[str(p.GetPath())][i] = stage_mod.gf_to_np(cache.GetLocalToWorldTransform(p))
+            out[str(p.GetPath())][i] = gf_to_np(cache.GetLocalToWorldTransform(p))
     return out
 
 
 def _local_to_world(prim, time) -> np.ndarray:
     from pxr import UsdGeom
 
-    return stage_mod.gf_to_np(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time))
+    return gf_to_np(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time))
 
 
 _SKIN_ATTRS = (
@@ -448,7 +449,7 @@ def _read_skinned(stage, prim, frames, label):
             skin_q, skel_q = skinned[mp]
             skel_key = str(skel_q.GetSkeleton().GetPrim().GetPath())
             xforms, bs_weights = per_skel[skel_key]
-            geom_bind = stage_mod.gf_to_np(skin_q.GetGeomBindTransform(t_rest))
+            geom_bind = gf_to_np(skin_q.GetGeomBindTransform(t_rest))
             local_to_c = canon @ skel_rest_l2w[skel_key] @ geom_bind
             blend = _blend_shape_setup(skin_q, m)
             varying = pts_attr.ValueMightBeTimeVarying()
@@ -512,11 +513,11 @@ def _skeleton_info(skel_q, canon, skel_rest_l2w, world, tcs) -> Skeleton:
     parents = np.asarray(skel_q.GetTopology().GetParentIndices(), dtype=np.int64)
     bind = skel_q.GetSkeleton().GetBindTransformsAttr().Get()
     if bind is not None and len(bind) == len(names):
-        bind_world = canon @ skel_rest_l2w[key] @ stage_mod.gf_array_to_np(bind)
+        bind_world = canon @ skel_rest_l2w[key] @ gf_array_to_np(bind)
     else:
         bind_world = np.tile(canon @ skel_rest_l2w[key], (len(names), 1, 1))
     per_frame = np.stack(
-        [stage_mod.gf_array_to_np(skel_q.ComputeJointSkelTransforms(t)) for t in tcs]
+        [gf_array_to_np(skel_q.ComputeJointSkelTransforms(t)) for t in tcs]
     )  # (T, J, 4, 4), skeleton space
     joint_world = (canon @ world[key])[:, None] @ per_frame
     return Skeleton(joint_names=names, parents=parents, bind_world=bind_world, world=joint_world)

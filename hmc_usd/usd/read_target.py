@@ -27,6 +27,7 @@ import numpy as np
 from ..errors import bad_input
 from ..structures import MeshRange, TargetCharacter
 from . import stage as stage_mod
+from .gf import gf_to_np
 from .read_source import _mesh_prims, check_finite, rest_mesh
 
 
@@ -114,13 +115,13 @@ def read_target(stage, target: str) -> TargetCharacter:
         mp = str(m.GetPath())
         mesh = UsdGeom.Mesh(m)
         local, faces = rest_mesh(mesh, t_rest, label)
-        local_to_c = canon @ stage_mod.gf_to_np(xf_cache.GetLocalToWorldTransform(m))
+        local_to_c = canon @ gf_to_np(xf_cache.GetLocalToWorldTransform(m))
         rest_to_c = local_to_c
         if mp in skinned:
             skin_q, skel = skinned[mp]
             if skin_q.HasJointInfluences():
-                geom_bind = stage_mod.gf_to_np(skin_q.GetGeomBindTransform(t_rest))
-                rest_to_c = canon @ stage_mod.gf_to_np(xf_cache.GetLocalToWorldTransform(skel)) @ geom_bind
+                geom_bind = gf_to_np(skin_q.GetGeomBindTransform(t_rest))
+                rest_to_c = canon @ gf_to_np(xf_cache.GetLocalToWorldTransform(skel)) @ geom_bind
         world = local @ rest_to_c[:3, :3].T + rest_to_c[:3, 3]
         check_finite(world, label, mp, "world-space points")
         ranges.append(MeshRange(mp, start, len(local), fstart, len(faces), local_to_c, skel_bound=mp in skinned))

@@ -6,7 +6,7 @@ points by :func:`canonical_matrix` so later stages never look at
 ``metersPerUnit`` or ``upAxis`` again.
 
 Gf matrices are row-vector (``p' = p @ M``); everything returned here is
-column-vector (``p' = M[:3, :3] @ p + M[:3, 3]``): :func:`gf_to_np` converts.
+column-vector (``p' = M[:3, :3] @ p + M[:3, 3]``): :mod:`hmc_usd.usd.gf` converts.
 """
 
 from __future__ import annotations
@@ -69,21 +69,11 @@ def open_stage(path):
     return stage
 
 
-def stage_label(stage) -> str:
-    """The root layer's file path (for error messages), or its identifier."""
+def stage_label(stage, input_path=None) -> str:
+    """The input's file for error messages: ``input_path`` when given, else the root layer's
+    file path, or its identifier."""
     layer = stage.GetRootLayer()
-    return layer.realPath or layer.identifier
-
-
-def gf_to_np(matrix) -> np.ndarray:
-    """Gf.Matrix4d (row-vector) → (4, 4) float64 column-vector matrix."""
-    return np.array(matrix, dtype=np.float64).reshape(4, 4).T
-
-
-def gf_array_to_np(matrices) -> np.ndarray:
-    """Vt.Matrix4dArray (row-vector) → (N, 4, 4) float64 column-vector matrices."""
-    m = np.array(matrices, dtype=np.float64).reshape(-1, 4, 4)
-    return np.ascontiguousarray(m.transpose(0, 2, 1))
+    return str(input_path or layer.realPath or layer.identifier)
 
 
 def meters_per_unit(stage) -> float:

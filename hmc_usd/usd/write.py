@@ -60,8 +60,11 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BadInputError, HmcError, bad_input
+from ..geometry.skinning import DEFAULT_TOP_K, influence_matrix, top_k_influences
 from ..structures import MeshRange, MethodOutput, TargetCharacter
+from .gf import gf_to_np, np_to_gf, np_to_gf_array
 from .schema import PART_SKINNING_API
+from .stage import stage_label
 
 #: Name of the Skeleton prim created under the target root (rig layer).
 SKELETON_NAME = "HmcSkeleton"
@@ -74,46 +77,6 @@ _EXTENSIONS = (".usda", ".usdc", ".usd")
 
 
 # --------------------------------------------------------------------------- numpy helpers
-
-
-def top_k_influences(weights: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Keep the ``k`` largest part weights of every vertex and renormalise them.
-
-    Parameters
-    ----------
-    weights : (V, P) float
-        Non-negative part weights, rows with a positive sum.
-    k : int
-        Influences kept per vertex; clipped to P.
-
-    Returns
-    -------
-    indices : (V, K) int32
-        Part indices sorted by decreasing weight (ties: lower index first);
-        slots whose weight is 0 hold index 0.
-    kept : (V, K) float32
-        Weights of those parts, each row summing to 1.
-    truncated : (V,) float64
-        Weight mass dropped per vertex, ``1 - sum(top-k) / sum(all)``.
-    """
-    w = np.asarray(weights, dtype=np.float64)
-    if w.ndim != 2 or w.shape[1] == 0:
-        raise ValueError(f"weights must be (V, P) with P >= 1, got {w.shape}")
-    if k < 1:
-        raise ValueError(f"k must be >= 1, got {k}")
-    k = min(int(k), w.shape[1])
-    # Stable sort of -w: equal weights keep part order, so the result is deterministic.
-    order = np.argsort(-w, axis=1, kind="stable")[:, :k]
-    kept = np.take_along_axis(w, order, axis=1)
-    total = w.sum(axis=1)
-    kept_sum = kept.sum(axis=1)
-    if np.any(kept_sum <= 0.0):
-        bad = int(np.argmax(kept_sum <= 0.0))
-        raise ValueError(f"part weights of vertex {bad} sum to 0")
-    truncated = np.clip(1.0 - kept_sum / total, 0.0, 1.0)
-    kept = kept / kept_sum[:, None]
-    indices = np.where(kept > 0.0, order, 0).astype(np.int32)
-    return indices, kept.astype(np.float32), truncated
 
 
 def part_centroids(rest_vertices: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -311,19 +274,13 @@ def _set_layer_metadata(layer, meta: dict, *, default_prim: bool) -> None:
         layer.defaultPrim = meta["defaultPrim"]
 
 
-def _gf_rows(m: np.ndarray) -> np.ndarray:
-    """Column-vector 4×4 (..., 4, 4) → Gf's row-vector layout."""
-    return np.ascontiguousarray(np.swapaxes(np.asarray(m, dtype=np.float64), -1, -2))
-
-
 def _world_col(stage, path: str, time: float) -> np.ndarray:
     from pxr import Usd, UsdGeom
 
     prim = stage.GetPrimAtPath(path)
     if not prim or not prim.IsA(UsdGeom.Xformable):
         return np.eye(4)
-    m = UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode(time))
-    return np.array(m, dtype=np.float64).T
+    return gf_to_np(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode(time)))
 
 
 def _authored_attrs(prim, names) -> list:
@@ -512,13 +469,13 @@ def _rig_layer(layer, stage, target, weights, xforms, times, indices, kept):
     skel_spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=["SkelBindingAPI"]))
     uniform = Sdf.VariabilityUniform
     Sdf.AttributeSpec(skel_spec, "joints", Sdf.ValueTypeNames.TokenArray, uniform).default = joints
-    bind_vt = Vt.Matrix4dArray.FromNumpy(_gf_rows(bind))
+    bind_vt = np_to_gf_array(bind)
     Sdf.AttributeSpec(skel_spec, "bindTransforms", Sdf.ValueTypeNames.Matrix4dArray, uniform).default = bind_vt
     Sdf.AttributeSpec(skel_spec, "restTransforms", Sdf.ValueTypeNames.Matrix4dArray, uniform).default = bind_vt
     rel = Sdf.RelationshipSpec(skel_spec, "skel:animationSource", False)
     rel.targetPathList.explicitItems = [anim_spec.path]
     if skel_xform is not None:
-        Sdf.AttributeSpec(skel_spec, "xformOp:transform", Sdf.ValueTypeNames.Matrix4d).default = _gf_matrix(skel_xform)
+        Sdf.AttributeSpec(skel_spec, "xformOp:transform", Sdf.ValueTypeNames.Matrix4d).default = np_to_gf(skel_xform)
         Sdf.AttributeSpec(skel_spec, "xformOpOrder", Sdf.ValueTypeNames.TokenArray, uniform).default = Vt.TokenArray(
             ["xformOp:transform"]
         )
@@ -531,7 +488,7 @@ def _rig_layer(layer, stage, target, weights, xforms, times, indices, kept):
     sc_attr = Sdf.AttributeSpec(anim_spec, "scales", Sdf.ValueTypeNames.Half3Array)
     local = skel_from_canon @ xforms @ canon_from_skel @ bind[None]
     for t, frame in zip(times, local):
-        decomposed = UsdSkel.DecomposeTransforms(Vt.Matrix4dArray.FromNumpy(_gf_rows(frame)))
+        decomposed = UsdSkel.DecomposeTransforms(np_to_gf_array(frame))
         if not decomposed:
             raise HmcError(f"part transforms at time {t} cannot be decomposed into translate/rotate/scale")
         translations, rotations, scales = decomposed
@@ -560,7 +517,7 @@ def _rig_layer(layer, stage, target, weights, xforms, times, indices, kept):
         # dualQuaternion method would not be the linear blend the points layer shows.
         Sdf.AttributeSpec(spec, "skel:joints", Sdf.ValueTypeNames.TokenArray, uniform).default = joints
         Sdf.AttributeSpec(spec, "primvars:skel:skinningMethod", Sdf.ValueTypeNames.Token, uniform).default = "classicLinear"
-        Sdf.AttributeSpec(spec, "primvars:skel:geomBindTransform", Sdf.ValueTypeNames.Matrix4d).default = _gf_matrix(
+        Sdf.AttributeSpec(spec, "primvars:skel:geomBindTransform", Sdf.ValueTypeNames.Matrix4d).default = np_to_gf(
             skel_from_canon @ l2c
         )
     return ext_attr.path, canon_to_root
@@ -583,12 +540,6 @@ def _is_similarity(m: np.ndarray, tol: float = 1e-9) -> bool:
     return bool(s2 > 0.0 and np.abs(gram - s2 * np.eye(3)).max() <= tol * s2 and np.linalg.det(a) > 0.0)
 
 
-def _gf_matrix(m: np.ndarray):
-    from pxr import Gf
-
-    return Gf.Matrix4d(*_gf_rows(m).ravel().tolist())
-
-
 def _shot_layer(layer, shot_path: Path, sublayers: list, meta: dict) -> None:
     # Lexical absolute paths, not resolve(): USD anchors a relative sublayer to the path
     # the shot is opened by, so symlinked directories must not be resolved away.
@@ -602,12 +553,6 @@ def _shot_layer(layer, shot_path: Path, sublayers: list, meta: dict) -> None:
             paths.append(Path(p).as_posix())
     layer.subLayerPaths = paths
     _set_layer_metadata(layer, meta, default_prim=True)
-
-
-def _stage_label(stage, input_path=None) -> str:
-    """The input's file (or layer identifier) for error messages."""
-    root = stage.GetRootLayer()
-    return str(input_path or root.realPath or root.identifier)
 
 
 def _default_sibling(path: Path, tag: str) -> Path:
@@ -639,7 +584,7 @@ def check_rig_target(stage, prim_path: str, input_path=None) -> None:
     prim = stage.GetPrimAtPath(prim_path)
     if not prim or prim.IsA(UsdGeom.Mesh) or prim.IsPseudoRoot():
         raise bad_input("a rig needs a target prim above its meshes (it becomes the SkelRoot)",
-                        _stage_label(stage, input_path), prim_path)
+                        stage_label(stage, input_path), prim_path)
 
 
 def write_result(
@@ -652,7 +597,7 @@ def write_result(
     source_prim: str,
     provenance: dict,
     rig: bool = False,
-    top_k: int = 4,
+    top_k: int = DEFAULT_TOP_K,
     shot_path=None,
     input_path=None,
     rig_path=None,
@@ -682,7 +627,8 @@ def write_result(
     rig : bool
         Also write the UsdSkel rig layer.
     top_k : int
-        Part influences kept per vertex (primvars and rig); clipped to P.
+        Part influences kept per vertex (primvars and rig); clipped to P.  Default
+        :data:`~hmc_usd.geometry.skinning.DEFAULT_TOP_K`.
     shot_path : str or Path, optional
         Also write a shot layer sublayering ``[out_path, input]`` (relative paths).
     input_path : str or Path, optional
@@ -724,7 +670,7 @@ def write_result(
         input_file = input_path or stage.GetRootLayer().realPath
         if not input_file:
             raise bad_input("a shot layer needs the input stage saved to a file",
-                            _stage_label(stage, input_path), target.prim_path)
+                            stage_label(stage, input_path), target.prim_path)
         input_file = Path(input_file)
     resolved = [os.path.realpath(p) for p in targets.values()]
     if len(set(resolved)) != len(resolved):
@@ -773,7 +719,7 @@ def write_result(
                 root_ext, canon_to_root = _rig_layer(rig_layer, stage, target, weights, xforms, times, indices, kept)
                 _author_unskinned(rig_layer, stage, target, rig=True)
                 # The rig's own LBS (top-k weights), streamed like the points.
-                topk = MethodOutput(None, _top_k_csr(indices, kept, weights.shape[1]), xforms,
+                topk = MethodOutput(None, influence_matrix(indices, kept, weights.shape[1]), xforms,
                                     rest_vertices=target.rest_vertices)
             # Stream the points a chunk of frames at a time: only the layers' own
             # float32 samples accumulate (a streamed output is skinned here).
@@ -832,13 +778,3 @@ def write_result(
     summary["timings"] = timings
     return summary
 
-
-def _top_k_csr(indices: np.ndarray, kept: np.ndarray, p_count: int):
-    """The top-k influences (V, K) as the (V, P) float64 CSR weights the rig evaluates to."""
-    import scipy.sparse as sp
-
-    v_count, k = indices.shape
-    return sp.csr_matrix(
-        (kept.ravel().astype(np.float64), (np.repeat(np.arange(v_count), k), indices.ravel())),
-        shape=(v_count, p_count),
-    )
