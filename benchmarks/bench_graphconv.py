@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -119,7 +120,8 @@ def bench_model(batch=4, repeats=5, threads=None):
     """HMC (default config, K=1) training step on toy pairs: V0 ≈ 2000, V1 ≈ 1200, packed batch of `batch` pairs."""
     from hmc_usd.model.graph_tensors import build_levels
     from hmc_usd.model.hmc import HMC, HMCConfig
-    from hmc_usd.model.toy import bend, toy_character
+    sys.path.insert(0, str(REPO / "tests"))  # the toy characters are a test fixture
+    from toy import bend, toy_character
 
     if threads:
         torch.set_num_threads(threads)

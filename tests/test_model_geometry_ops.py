@@ -17,7 +17,7 @@ from hmc_usd.model.part_transforms import (
     rotation_6d_to_matrix,
     weighted_kabsch,
 )
-from hmc_usd.model.toy import face_graph, toy_character, tube
+from toy import face_graph, toy_character, tube
 
 
 def _level(n_around=8, n_height=6, copies=1, radius=0.15):

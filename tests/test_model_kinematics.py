@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from hmc_usd.model.graph_tensors import build_levels
 from hmc_usd.model.kinematics import check_parents, forward_kinematics, joint_points, pivot_displacement
 from hmc_usd.model.part_transforms import lbs_fit, weighted_kabsch
-from hmc_usd.model.toy import toy_character
+from toy import toy_character
 
 PARENTS = (-1, 0, 1, 0, 3)  # a root with two chains of two
 

@@ -1,24 +1,68 @@
 """Packaging facts a fresh install relies on."""
 
 import importlib
-import pkgutil
 import subprocess
 import sys
 import tomllib
 from pathlib import Path
 
-import hmc_usd
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def test_every_subpackage_is_listed_in_pyproject():
-    listed = set(tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
-    found = {"hmc_usd"} | {
-        "hmc_usd." + m.name for m in pkgutil.iter_modules(hmc_usd.__path__) if m.ispkg
+def listed_packages(pyproject: Path) -> set:
+    return set(tomllib.loads(pyproject.read_text())["tool"]["setuptools"]["packages"])
+
+
+def packaging_problems(package_dir: Path, listed: set, mapped=("hmc_usd.schemas",)) -> list[str]:
+    """What a wheel built from ``listed`` (setuptools' explicit ``packages``) would get wrong.
+
+    Every folder under ``package_dir`` holding a ``.py`` file is a package the wheel must carry:
+    it needs an ``__init__.py`` (setuptools skips namespace folders) and its dotted name in the
+    list (an explicit list installs nothing else).  A listed name must exist, except those
+    ``mapped`` by ``package-dir`` from elsewhere.
+    """
+    root = package_dir.parent
+    found = {
+        ".".join(d.relative_to(root).parts): d
+        for d in [package_dir, *sorted(p for p in package_dir.rglob("*") if p.is_dir())]
+        if "__pycache__" not in d.parts and any(d.glob("*.py"))
     }
-    assert found - {"hmc_usd.schemas"} <= listed, f"add to pyproject packages: {sorted(found - listed)}"
+    out = [f"{name}: no __init__.py" for name, d in found.items() if not (d / "__init__.py").is_file()]
+    out += [f"{name}: not in pyproject's packages" for name in sorted(set(found) - listed)]
+    out += [f"{name}: listed, but no such package" for name in sorted(listed - set(found) - set(mapped))]
+    return out
+
+
+def test_every_package_is_listed_in_pyproject():
+    listed = listed_packages(REPO / "pyproject.toml")
+    assert packaging_problems(REPO / "hmc_usd", listed) == []
     assert "hmc_usd.schemas" in listed
+
+
+def test_a_missing_package_is_caught(tmp_path):
+    pkg = tmp_path / "hmc_usd"
+    for d in ("", "usd", "training", "model", "model/nested"):
+        (pkg / d).mkdir(parents=True, exist_ok=True)
+        (pkg / d / "__init__.py").write_text("")
+    (pkg / "model" / "weights").mkdir()  # data only: not a package
+    (pkg / "model" / "weights" / "w.json").write_text("{}")
+    (pkg / "loose").mkdir()
+    (pkg / "loose" / "m.py").write_text("")  # a module folder without __init__.py
+    full = {"hmc_usd", "hmc_usd.usd", "hmc_usd.training", "hmc_usd.model", "hmc_usd.model.nested", "hmc_usd.loose"}
+    assert packaging_problems(pkg, full) == ["hmc_usd.loose: no __init__.py"]
+    (pkg / "loose" / "__init__.py").write_text("")
+    assert packaging_problems(pkg, full) == []
+    assert packaging_problems(pkg, full - {"hmc_usd.training"}) == ["hmc_usd.training: not in pyproject's packages"]
+    assert packaging_problems(pkg, full - {"hmc_usd.model.nested"}) == [
+        "hmc_usd.model.nested: not in pyproject's packages"]
+    assert packaging_problems(pkg, full | {"hmc_usd.gone"}) == ["hmc_usd.gone: listed, but no such package"]
+
+
+@pytest.mark.parametrize("module", ["hmc_usd.training.loop", "hmc_usd.geometry.skinning", "hmc_usd.usd.gf"])
+def test_moved_modules_are_in_listed_packages(module):
+    assert module.rsplit(".", 1)[0] in listed_packages(REPO / "pyproject.toml")
 
 
 def test_schema_package_resolves_to_schemas_dir():

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -371,22 +370,17 @@ def test_missing_source_prim_and_frames_out_of_range(tmp_path):
         R.read_source(st, frames="1:500")
 
 
-# --------------------------------------------------------------------------- speed
+# --------------------------------------------------------------------------- size
 
 
 @pytest.mark.slow
-def test_read_speed_20k_vertices_120_frames(tmp_path):
+def test_read_20k_vertices_120_frames(tmp_path):
+    # how fast: the "read" step of benchmarks/bench_e2e.py (tests assert no wall-clock times)
     path = make_skinned_stage(
         tmp_path / "big.usda", n_sides=100, n_rings=200, n_joints=20, n_frames=120,
         animate_root=True, up_axis="Z", meters_per_unit=None,  # per-frame transforms + unit change
     )
     st = S.open_stage(path)
-    R.read_source(st, frames="1:2")  # warm caches
-    best = np.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        src = R.read_source(st)
-        best = min(best, time.perf_counter() - t0)
+    src = R.read_source(st)
     assert src.frames.shape == (120, 20000, 3)
-    # measured ~0.19 s on the shared 2-core machine; the goal is "well under 0.5 s"
-    assert best < 0.5, f"reading took {best:.3f} s"
+    np.testing.assert_allclose(R.read_source(st, frames="1:2").frames, src.frames[:2], atol=1e-12)

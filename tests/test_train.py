@@ -11,7 +11,7 @@ torch = pytest.importorskip("torch")
 
 from hmc_usd.model.checkpoint import load_model  # noqa: E402
 from hmc_usd.model.graph_tensors import build_levels  # noqa: E402
-from hmc_usd.model.toy import bend, toy_character  # noqa: E402
+from toy import bend, toy_character  # noqa: E402
 from hmc_usd.training.loop import TrainConfig, train, validate  # noqa: E402
 
 TINY = {"levels": 1, "parts": 4, "code_dim": 8, "widths": [8, 8, 8], "hidden": 16, "decoder_hidden": 16,

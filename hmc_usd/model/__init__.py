@@ -12,5 +12,6 @@ Modules (import them directly; this package imports nothing so that
 * :mod:`.retarget_layer` — skinning predictor, pose encoder, pose decoder.
 * :mod:`.hmc` — :class:`HMC`, :class:`HMCConfig`: the hierarchy and ablations.
 * :mod:`.losses` — training losses and the varied level-weight schedule.
-* :mod:`.toy` — small synthetic characters for tests and benchmarks.
+
+The training loop is :mod:`hmc_usd.training`; the toy characters of the tests are ``tests/toy.py``.
 """

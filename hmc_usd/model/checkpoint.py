@@ -115,11 +115,6 @@ def default_paths() -> tuple[Path, Path]:
     return d / f"{DEFAULT_NAME}.pt", d / f"{DEFAULT_NAME}.json"
 
 
-def has_default() -> bool:
-    w, r = default_paths()
-    return w.is_file() and r.is_file()
-
-
 def load_default(overrides: dict | None = None) -> tuple[HMC, dict]:
     """The shipped default model, checked against its recorded checksum (``overrides``: see load_model)."""
     weights, record = default_paths()

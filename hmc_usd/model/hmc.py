@@ -173,7 +173,8 @@ def weightless_fields(config: dict) -> tuple:
 
 
 def parse_weightless(items) -> dict:
-    """``["KEY=VALUE", ...]`` (command-line ``--set``) → overrides; values as JSON (numbers, lists) or text.
+    """``["KEY=VALUE", ...]`` → overrides; values as JSON (numbers, lists) or text (the ``--set`` option of
+    ``scripts/ship_model.py`` and ``benchmarks/val_settings.py``).
 
     Raises ValueError for a key outside :data:`WEIGHTLESS` or an item without ``=``.
     """

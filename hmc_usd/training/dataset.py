@@ -356,8 +356,3 @@ class RetargetSamples(SampleBatches, torch.utils.data.IterableDataset):
         """A fixed list of ``count`` samples (for validation): same samples every call."""
         rng = np.random.default_rng([int(seed), 99])
         return [self.sample(rng) for _ in range(count)]
-
-
-def collate_list(samples: list) -> list:
-    """``collate_fn`` for torch DataLoader: keep the samples as a list."""
-    return list(samples)

@@ -15,7 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from .graph_tensors import LevelData
+from hmc_usd.model.graph_tensors import LevelData
 
 
 def tube(n_around: int, n_height: int, radius: float = 0.15, height: float = 1.0):
