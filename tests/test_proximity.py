@@ -62,12 +62,12 @@ def _mixed_mesh():
     return v, f
 
 
-@pytest.mark.parametrize("candidates", [1, 8, 64])
-def test_matches_brute_force(candidates):
+@pytest.mark.parametrize("seed", [0, 1])
+def test_matches_brute_force(seed):
     v, f = _mixed_mesh()
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
     q = np.vstack([rng.normal(size=(600, 3)) * 1.5, v[:200] + rng.normal(size=(200, 3)) * 1e-3])
-    fi, b, p, d = closest_points(v, f, q, candidates=candidates)
+    fi, b, p, d = closest_points(v, f, q)
     rfi, rb, rp, rd = closest_points_brute(v, f, q)
     assert fi.dtype == np.int64 and b.shape == (len(q), 3) and p.shape == (len(q), 3)
     np.testing.assert_allclose(d, rd, rtol=0, atol=1e-12)
@@ -98,7 +98,7 @@ def test_random_soups_match_brute_force(seed, n_faces, scale):
     # Some faces share vertices, some are degenerate.
     f = rng.integers(0, len(v), size=(n_faces, 3))
     q = rng.normal(size=(50, 3)) * scale * 1.5
-    _, b, p, d = closest_points(v, f, q, candidates=2)
+    _, b, p, d = closest_points(v, f, q)
     _, _, _, rd = closest_points_brute(v, f, q)
     np.testing.assert_allclose(d, rd, rtol=1e-9, atol=1e-12 * scale)
     assert np.all(np.isfinite(b)) and np.allclose(b.sum(1), 1)
@@ -132,40 +132,36 @@ def test_bad_inputs():
     assert fi.shape == (0,) and b.shape == (0, 3)
 
 
-def test_seeded_path_matches_brute_force_and_settles_most():
-    """Many queries onto a coarse mesh (the working-mesh lift): the seeded path is exact and used."""
-    from hmc_usd.geometry.proximity import _face_data, _groups, _seeded
 
+def test_many_queries_onto_a_coarse_mesh_match_brute_force():
+    """The working-mesh lift: many queries near a coarse surface, plus far points."""
     coarse = trimesh.creation.icosphere(2)
     v = coarse.vertices * np.array([1.0, 1.5, 0.7])
     f = coarse.faces
     rng = np.random.default_rng(3)
     fine = trimesh.creation.icosphere(4).vertices * np.array([1.0, 1.5, 0.7])
-    q = np.vstack([fine * (1 + 0.01 * rng.standard_normal((len(fine), 1))),
-                   rng.normal(size=(300, 3)) * 2])  # + far points (mostly left to the k-d tree)
-    fd = _face_data(v, f)
-    done, _, _ = _seeded(v, f, fd, _groups(fd[0], fd[1]), q)
-    assert done[:len(fine)].mean() > 0.9
-    fi, b, p, d = closest_points(v, f, q, seeded=True)
-    _, _, _, rd = closest_points_brute(v, f, q)
+    q = np.vstack([fine * (1 + 0.01 * rng.standard_normal((len(fine), 1))), rng.normal(size=(300, 3)) * 2])
+    fi, b, p, d = closest_points(v, f, q)
+    rfi, _, _, rd = closest_points_brute(v, f, q)
     np.testing.assert_allclose(d, rd, rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.einsum("qj,qjk->qk", b, v[f[fi]]), p, atol=1e-12)
     assert np.all(b >= 0) and np.allclose(b.sum(1), 1)
-    # Same answer as the k-d tree search alone.
-    _, _, _, d0 = closest_points(v, f, q, seeded=False)
-    np.testing.assert_allclose(d, d0, rtol=0, atol=1e-12)
+    # another face than brute force's only where both are equally near (a shared edge or corner)
+    other = fi != rfi
+    tri = v[f[rfi[other]]]
+    _, d2_ref = point_triangle(q[other], tri[:, 0], tri[:, 1], tri[:, 2])
+    np.testing.assert_allclose(np.sqrt(d2_ref), d[other], rtol=0, atol=1e-12)
 
 
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), n_faces=st.integers(1, 40), scale=st.sampled_from([1e-3, 1.0, 1e3]))
-def test_seeded_random_soups_match_brute_force(seed, n_faces, scale):
-    """Soups with shared, thin and degenerate faces: the forced seeded path stays exact."""
+def test_queries_near_vertices_of_random_soups_match_brute_force(seed, n_faces, scale):
+    """Soups with shared, thin and degenerate faces, queried near their vertices (many ties)."""
     rng = np.random.default_rng(seed)
     v = rng.normal(size=(3 * n_faces, 3)) * scale
     f = rng.integers(0, len(v), size=(n_faces, 3))
-    # Queries near vertices, where the seeded path settles most.
     q = np.vstack([v + rng.normal(size=v.shape) * 0.05 * scale, rng.normal(size=(20, 3)) * scale])
-    _, b, p, d = closest_points(v, f, q, seeded=True)
+    _, b, p, d = closest_points(v, f, q)
     _, _, _, rd = closest_points_brute(v, f, q)
     np.testing.assert_allclose(d, rd, rtol=1e-9, atol=1e-12 * scale)
     assert np.all(np.isfinite(b)) and np.allclose(b.sum(1), 1)

@@ -1,18 +1,11 @@
 """Exact closest points on a triangle mesh and the sparse barycentric maps built from them.
 
-:func:`closest_points` answers "which point of the surface is nearest to
-each query?" *exactly* (up to float rounding): a k-d tree over face
-centroids proposes candidate faces, the exact point–triangle distance is
-computed for them, and the answer is only accepted once a bound proves
-that no other face can be nearer.  The bound: for a face ``f`` with
-centroid ``c_f`` and radius ``R_f = max |v - c_f|`` over its corners,
-every point of ``f`` is at least ``|q - c_f| - R_f`` away from ``q``.  So
-if the k-th nearest centroid is at ``d_k`` and ``d_k - R >= best`` (``R``
-the largest radius among the faces not yet examined), the best candidate
-is the true nearest face.  Faces are grouped by radius (powers of two) with
-one tree per group, so a few huge triangles do not weaken the bound for the
-many small ones; unproven queries retry with 4× the candidates until the
-group is exhausted.
+:func:`closest_points` answers "which point of the surface is nearest to each
+query?" exactly (up to float rounding) with libigl's AABB tree
+(``igl.point_mesh_squared_distance``); the barycentric coordinates of each
+answer on its face come from :func:`point_triangle`, the exact point–triangle
+kernel (robust to degenerate triangles) that :func:`closest_points_brute`, the
+test reference, applies to every face.
 
 :func:`barycentric_matrix` turns (face, barycentric) pairs into the
 ``(Q, V)`` CSR matrix ``A`` with ``A @ vertices == points`` — the paper's
@@ -23,19 +16,10 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
 from ..errors import BadInputError
 
 __all__ = ["closest_points", "closest_points_brute", "point_triangle", "barycentric_matrix"]
-
-#: Queries processed per block (bounds peak memory to ~ chunk × candidates × 3 floats × a few).
-_CHUNK = 1 << 15
-
-
-def _workers(n: int) -> int:
-    """k-d tree threads: all cores for big queries only (thread start-up dominates small ones)."""
-    return -1 if n >= _CHUNK else 1
 
 
 def _check_inputs(vertices, faces, query):
@@ -121,39 +105,7 @@ def point_triangle(q: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray):
     return bary, best
 
 
-def _face_data(v: np.ndarray, f: np.ndarray):
-    """Per-face centroid, corner radius and unit plane (normal, offset) for the lower bounds."""
-    tri = v[f]  # (F, 3, 3)
-    centroid = tri.mean(axis=1)
-    # Inflated by a relative epsilon so rounding cannot break the exactness proof.
-    radius = np.sqrt(((tri - centroid[:, None, :]) ** 2).sum(axis=2)).max(axis=1) * (1.0 + 1e-9)
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    ln = np.linalg.norm(n, axis=1)
-    # Degenerate faces get a zero normal: their plane bound is 0 (no pruning from it).
-    scale = np.abs(tri).max(axis=(1, 2)) + 1e-300
-    ok = ln > 1e-12 * scale * scale
-    n = np.where(ok[:, None], n / np.where(ok, ln, 1.0)[:, None], 0.0)
-    offset = np.einsum("fi,fi->f", n, tri[:, 0])
-    return centroid, radius, n, offset
-
-
-def _groups(centroid: np.ndarray, radius: np.ndarray):
-    """Split faces into radius classes (powers of two below the largest), one k-d tree each."""
-    rmax = float(radius.max())
-    if rmax <= 0.0:
-        cls = np.zeros(len(radius), dtype=np.int64)
-    else:
-        # Class i holds radii in (rmax/2^(i+1), rmax/2^i]; everything below rmax/2^12 shares the last one.
-        cls = np.floor(-np.log2(np.maximum(radius, rmax * 2.0**-13) / rmax)).astype(np.int64)
-        cls = np.clip(cls, 0, 12)
-    out = []
-    for k in np.unique(cls):
-        ids = np.flatnonzero(cls == k)
-        out.append((ids, cKDTree(centroid[ids]), float(radius[ids].max()) + 1e-300))
-    return out
-
-
-def closest_points(vertices, faces, query, candidates: int = 4, seeded: bool | None = None):
+def closest_points(vertices, faces, query):
     """Exact nearest surface point of a triangle mesh for every query point.
 
     Parameters
@@ -164,16 +116,6 @@ def closest_points(vertices, faces, query, candidates: int = 4, seeded: bool | N
         Triangles indexing ``vertices``; degenerate triangles are allowed.
     query : (Q, 3) float64
         Points to project, same units.
-    candidates : int
-        Candidate faces tried first per query and radius class (grown 4× for
-        queries the bound cannot settle).  Affects speed only, never the answer.
-    seeded : bool or None
-        Try a short precomputed face list of each query's nearest mesh vertex
-        first and accept it where a bound proves no other face is nearer (see
-        :func:`_seeded`); the rest go through the k-d tree search.  It pays
-        off when there are many more queries than mesh vertices (lifting a
-        1M-vertex mesh onto a 5k working mesh); ``None`` (default) uses it
-        when ``Q >= 4 V``.  Affects speed only, never the answer.
 
     Returns
     -------
@@ -187,296 +129,19 @@ def closest_points(vertices, faces, query, candidates: int = 4, seeded: bool | N
     distance : (Q,) float64
         Euclidean distance from query to ``points``, input units.
     """
+    import igl
+
     v, f, q = _check_inputs(vertices, faces, query)
-    candidates = max(1, int(candidates))
-    nq = len(q)
-    face_index = np.zeros(nq, dtype=np.int64)
-    bary = np.zeros((nq, 3), dtype=np.float64)
-    if nq == 0:
-        return face_index, bary, np.zeros((0, 3)), np.zeros(0)
-    fd = _face_data(v, f)
-    groups = _groups(fd[0], fd[1])
-    # Fast path: the faces around each query's nearest vertex, proven by a clearance bound.
-    rest = np.arange(nq)
-    if seeded is None:
-        seeded = nq >= 4 * len(v)
-    if seeded:
-        done, fi, b = _seeded(v, f, fd, groups, q)
-        face_index[done] = fi[done]
-        bary[done] = b[done]
-        rest = np.flatnonzero(~done)
-    for start in range(0, len(rest), _CHUNK):
-        sl = rest[start:start + _CHUNK]
-        fi, b = _closest_block(v, f, fd, q[sl], groups, candidates)
-        face_index[sl] = fi
-        bary[sl] = b
-    points = np.einsum("qj,qjk->qk", bary, v[f[face_index]])
+    if len(q) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
+    _, face_index, _ = igl.point_mesh_squared_distance(np.ascontiguousarray(q), np.ascontiguousarray(v),
+                                                      np.ascontiguousarray(f))
+    face_index = np.asarray(face_index, dtype=np.int64)
+    tri = v[f[face_index]]  # (Q, 3, 3)
+    bary, _ = point_triangle(q, tri[:, 0], tri[:, 1], tri[:, 2])
+    points = np.einsum("qj,qjk->qk", bary, tri)
     distance = np.linalg.norm(q - points, axis=1)
     return face_index, bary, points, distance
-
-
-#: Faces whose corner angle is this close to 0 or π (sin² below it) are left to the robust kernel.
-_SLIVER = 1e-8
-
-
-def _fast_table(v: np.ndarray, f: np.ndarray):
-    """(17, F) float64 per-face constants for :func:`_fast_d2` and (F,) bool "too thin for it".
-
-    Rows: a (3), ab (3), ac (3), unit normal (3), G00 = ab·ab, G01 = ab·ac,
-    G11 = ac·ac, 1 / det G, Gbc = |c - b|².  Stored row-wise so a gather
-    ``tab[:, faces]`` gives contiguous 1-D operands.
-    """
-    a = v[f[:, 0]]
-    ab = v[f[:, 1]] - a
-    ac = v[f[:, 2]] - a
-    g00 = np.einsum("fi,fi->f", ab, ab)
-    g01 = np.einsum("fi,fi->f", ab, ac)
-    g11 = np.einsum("fi,fi->f", ac, ac)
-    det = g00 * g11 - g01 * g01
-    thin = ~(det > _SLIVER * g00 * g11)
-    n = np.cross(ab, ac)
-    n /= np.where(thin, 1.0, np.sqrt(np.maximum(det, 1e-300)))[:, None]  # |ab × ac|² = det G
-    inv = np.where(thin, 0.0, 1.0 / np.where(thin, 1.0, det))
-    gbc = g00 - 2 * g01 + g11
-    # Thin faces get harmless placeholders (their results are never used) so nothing divides by 0.
-    g00, g11, gbc = (np.where(thin, 1.0, x) for x in (g00, g11, gbc))
-    tab = np.concatenate([a.T, ab.T, ac.T, n.T, np.stack([g00, g01, g11, inv, gbc])], axis=0)
-    return np.ascontiguousarray(tab), thin
-
-
-def _fast_d2(t: np.ndarray, q: np.ndarray, want_bary: bool = False):
-    """Squared distance from points ``q`` (3, m) to the triangles of table columns ``t`` (17, m).
-
-    Pythagoras: height over the plane² + in-plane distance² from the
-    projection to the triangle (0 inside, else the nearest of the three
-    clamped edge projections), all from dot products with the precomputed
-    edge Gram matrix — a fraction of :func:`point_triangle`'s work.  Valid
-    for faces :func:`_fast_table` does not flag thin.  With ``want_bary``
-    also returns the (m, 3) barycentric weights of the closest point.
-    """
-    ux, uy, uz = q[0] - t[0], q[1] - t[1], q[2] - t[2]
-    d1 = ux * t[3] + uy * t[4] + uz * t[5]
-    d2 = ux * t[6] + uy * t[7] + uz * t[8]
-    h = ux * t[9] + uy * t[10] + uz * t[11]
-    g00, g01, g11, inv, gbc = t[12], t[13], t[14], t[15], t[16]
-    s = (g11 * d1 - g01 * d2) * inv
-    w = (g00 * d2 - g01 * d1) * inv
-    inside = (s >= 0) & (w >= 0) & (s + w <= 1)
-    pp = s * d1 + w * d2  # |projection - a|²
-    lab = np.clip(d1 / g00, 0.0, 1.0)
-    eab = pp - lab * (2 * d1 - lab * g00)
-    lac = np.clip(d2 / g11, 0.0, 1.0)
-    eac = pp - lac * (2 * d2 - lac * g11)
-    pb = (d2 - d1) - (g01 - g00)  # (projection - b) · (c - b)
-    lbc = np.clip(pb / gbc, 0.0, 1.0)
-    ebc = pp - 2 * d1 + g00 - lbc * (2 * pb - lbc * gbc)
-    edge = np.minimum(np.minimum(eab, eac), ebc)
-    out = h * h + np.where(inside, 0.0, np.maximum(edge, 0.0))
-    if not want_bary:
-        return out
-    z = np.zeros_like(s)
-    bary = np.where(inside[:, None], np.stack([1 - s - w, s, w], 1), np.stack([1 - lab, lab, z], 1))
-    use_ac = ~inside & (eac < eab) & (eac <= ebc)
-    use_bc = ~inside & (ebc < eab) & (ebc < eac)
-    bary = np.where(use_ac[:, None], np.stack([1 - lac, z, lac], 1), bary)
-    bary = np.where(use_bc[:, None], np.stack([z, 1 - lbc, lbc], 1), bary)
-    bary = np.clip(bary, 0.0, None)
-    bary /= bary.sum(axis=1, keepdims=True)
-    return out, bary
-
-
-def _unique_inverse(a: np.ndarray):
-    """``np.unique(a, return_inverse=True)`` for int arrays via one sort (np.unique is slow in numpy 2.4)."""
-    order = np.argsort(a, kind="stable")
-    s = a[order]
-    new = np.r_[True, s[1:] != s[:-1]]
-    inv = np.empty(len(a), dtype=np.int64)
-    inv[order] = np.cumsum(new) - 1
-    return s[new], inv
-
-
-#: Nearest face centroids listed per radius class for each seed vertex.
-_SEED_K = 32
-#: Faces of a seed's list tried first for every query (its 1-ring, typically).
-_SEED_FIRST = 6
-
-
-def _seed_lists(v, fd, groups, tab, thin, seeds):
-    """Per seed vertex: its nearest faces sorted by distance, and a bound for all the others.
-
-    Returns ``faces (S, K)`` int64, ``dist (S, K)`` float64 — lower bounds on
-    the distance from ``v[seeds]`` to those faces (exact, up to rounding;
-    the centroid bound for thin faces), ascending — and ``beyond (S,)``, a
-    lower bound on the distance to every face not listed (``d_k - R`` per
-    radius class, ``inf`` where a class is listed entirely).
-    """
-    radius = fd[1]
-    p = v[seeds]
-    ns = len(seeds)
-    beyond = np.full(ns, np.inf)
-    all_f, all_d = [], []
-    for ids, tree, rad in groups:
-        k = min(_SEED_K, len(ids))
-        dist, idx = tree.query(p, k=k, workers=_workers(len(p)))
-        dist = dist.reshape(ns, k)
-        fid = ids[idx.reshape(ns, k)]
-        if k < len(ids):
-            beyond = np.minimum(beyond, dist[:, -1] - rad)
-        fl = fid.reshape(-1)
-        rows = np.repeat(np.arange(ns), k)
-        d2 = _fast_d2(tab[:, fl], p[rows].T)
-        lb = np.where(thin[fl], dist.reshape(-1) - radius[fl], np.sqrt(np.maximum(d2, 0.0)))
-        all_f.append(fid)
-        all_d.append(lb.reshape(ns, k))
-    faces = np.concatenate(all_f, axis=1)
-    dist = np.concatenate(all_d, axis=1)
-    order = np.argsort(dist, axis=1, kind="stable")
-    return np.take_along_axis(faces, order, 1), np.take_along_axis(dist, order, 1), beyond
-
-
-def _seeded(v, f, fd, groups, q):
-    """Closest faces proven from a short, precomputed face list of each query's nearest vertex.
-
-    For query ``q`` with nearest vertex ``w`` at distance ``r``: every face
-    ``g`` has ``|q - g| >= |p_w - g| - r`` (triangle inequality).  So after
-    testing the first faces of ``w``'s list (its 1-ring, best distance
-    ``b``), only listed faces with ``|p_w - g| <= b + r`` can be nearer;
-    they are tested too, and the answer is proven if the bound on the
-    unlisted faces also exceeds ``b + r`` (margin: 1e-9 of the mesh size,
-    for rounding).  Queries whose proof fails, or that would need a thin
-    face, are returned unsettled for the k-d tree search.
-
-    Returns ``(done (Q,) bool, face_index (Q,), barycentric (Q, 3))``.
-    """
-    nq, nv = len(q), len(v)
-    tab, thin = _fast_table(v, f)
-    used = np.zeros(nv, dtype=bool)
-    used[f.reshape(-1)] = True
-    used = np.flatnonzero(used)
-    scale = float(np.ptp(v[used], axis=0).max())
-    margin = 1e-9 * scale + 1e-300
-    dist_w, wi = cKDTree(v[used]).query(q, k=1, workers=_workers(len(q)))
-    useeds, inv_seed = _unique_inverse(used[wi])
-    lf, ld, beyond = _seed_lists(v, fd, groups, tab, thin, useeds)
-    m0 = min(_SEED_FIRST, lf.shape[1])
-    done = np.zeros(nq, dtype=bool)
-    best_f = np.zeros(nq, dtype=np.int64)
-    best_b = np.zeros((nq, 3))
-    qt = q.T
-    for start in range(0, nq, _CHUNK):
-        sl = slice(start, min(start + _CHUNK, nq))
-        n = sl.stop - sl.start
-        us = inv_seed[sl]
-        r = dist_w[sl]
-        qs = qt[:, sl]
-        f0 = lf[us, :m0]  # (n, m0)
-        d2 = _fast_d2(tab[:, f0.reshape(-1)], np.repeat(qs, m0, axis=1)).reshape(n, m0)
-        j = np.argmin(d2, axis=1)
-        ar = np.arange(n)
-        bd2 = d2[ar, j]
-        bf = f0[ar, j]
-        bad = thin[f0].any(axis=1)
-        # Listed faces that the triangle inequality cannot rule out.
-        reach = np.sqrt(bd2) + r + margin
-        extra = ld[us, m0:] <= reach[:, None]
-        ei, ek = np.nonzero(extra)
-        if len(ei):
-            ef = lf[us[ei], m0 + ek]
-            e2 = _fast_d2(tab[:, ef], qs[:, ei])
-            bad[ei[thin[ef]]] = True
-            # Per-row minimum of the extras (nonzero lists them row by row) and its first face.
-            starts = np.flatnonzero(np.r_[True, ei[1:] != ei[:-1]])
-            rr = ei[starts]
-            mn = np.minimum.reduceat(e2, starts)
-            hit = np.flatnonzero(e2 <= mn[np.cumsum(np.r_[True, ei[1:] != ei[:-1]]) - 1])
-            first = hit[np.r_[True, ei[hit][1:] != ei[hit][:-1]]]
-            better = mn < bd2[rr]
-            bd2[rr[better]] = mn[better]
-            bf[rr[better]] = ef[first][better]
-            # A row needing every listed face cannot be settled by the list.
-            bad[ei[ek == lf.shape[1] - m0 - 1]] = True
-        ok = ~bad & (beyond[us] - r - np.sqrt(bd2) > margin)
-        _, b = _fast_d2(tab[:, bf], qs, want_bary=True)
-        done[sl] = ok
-        best_f[sl] = bf
-        best_b[sl] = b
-    return done, best_f, best_b
-
-
-def _closest_block(v, f, fd, q, groups, candidates):
-    _, radius, normal, offset = fd
-    n = len(q)
-    best_d2 = np.full(n, np.inf)
-    best_f = np.zeros(n, dtype=np.int64)
-    best_b = np.zeros((n, 3))
-
-    def update(rows, d2, b, face_ids):
-        better = d2 < best_d2[rows]
-        sel = rows[better]
-        best_d2[sel] = d2[better]
-        best_f[sel] = face_ids[better]
-        best_b[sel] = b[better]
-
-    def examine(rows, dist, face_ids):
-        # rows (m,), dist/face_ids (m, k) sorted by centroid distance.  The nearest
-        # centroid's face gives an upper bound; only faces whose lower bound
-        # (centroid distance - radius, or distance to the face's plane) beats it
-        # need the exact test.
-        if not np.all(np.isfinite(best_d2[rows])):
-            f0 = face_ids[:, 0]
-            t0 = v[f[f0]]
-            b0, d0 = point_triangle(q[rows], t0[:, 0], t0[:, 1], t0[:, 2])
-            update(rows, d0, b0, f0)
-        lb = np.maximum(
-            dist - radius[face_ids],
-            np.abs(np.einsum("mki,mi->mk", normal[face_ids], q[rows]) - offset[face_ids]),
-        )
-        mask = lb * lb < best_d2[rows][:, None]
-        mi, mk = np.nonzero(mask)
-        if len(mi) == 0:
-            return
-        fid = face_ids[mi, mk]
-        t = v[f[fid]]
-        b, d2 = point_triangle(q[rows[mi]], t[:, 0], t[:, 1], t[:, 2])
-        # Per-row minimum through a dense (m, k) table (pairs are row-major from nonzero).
-        table = np.full(mask.shape, np.inf)
-        table[mi, mk] = d2
-        slot = np.full(mask.shape, -1, dtype=np.int64)
-        slot[mi, mk] = np.arange(len(mi))
-        j = np.argmin(table, axis=1)
-        r = np.arange(len(rows))
-        has = np.isfinite(table[r, j])
-        pick = slot[r, j][has]
-        update(rows[has], d2[pick], b[pick], fid[pick])
-
-    # First pass over every class gives each query a good upper bound.
-    pending = []
-    all_rows = np.arange(n)
-    for ids, tree, rad in groups:
-        k = min(candidates, len(ids))
-        dist, idx = tree.query(q, k=k, workers=_workers(len(q)))
-        dist = dist.reshape(n, k)
-        idx = idx.reshape(n, k)
-        examine(all_rows, dist, ids[idx])
-        pending.append((ids, tree, rad, k, dist[:, -1]))
-    # Then prove each answer per class, growing the candidate set where the bound fails:
-    # a face not among the k nearest centroids is at least d_k - R away.
-    for ids, tree, rad, k, dk in pending:
-        rows = np.flatnonzero((k < len(ids)) & (dk - rad < np.sqrt(best_d2)))
-        while len(rows):
-            k = min(4 * k, len(ids))
-            dist, idx = tree.query(q[rows], k=k, workers=_workers(len(rows)))
-            dist = dist.reshape(len(rows), k)
-            idx = idx.reshape(len(rows), k)
-            # Examine in slabs so (m, k) temporaries stay small even when k grows large.
-            slab = max(1, (1 << 20) // k)
-            for s in range(0, len(rows), slab):
-                examine(rows[s:s + slab], dist[s:s + slab], ids[idx[s:s + slab]])
-            if k >= len(ids):
-                break
-            keep = dist[:, -1] - rad < np.sqrt(best_d2[rows])
-            rows = rows[keep]
-    return best_f, best_b
 
 
 def closest_points_brute(vertices, faces, query):
