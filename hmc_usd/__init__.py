@@ -9,6 +9,10 @@ The flow is ``usd → geometry → model → usd``:
 * :mod:`hmc_usd.model` is the HMC network (torch only, no pxr);
 * :mod:`hmc_usd.methods` puts every retargeting method behind one interface.
 
+Above that core, :mod:`hmc_usd.training`, :mod:`hmc_usd.eval` and :mod:`hmc_usd.data`
+(training data, the training loop, the evaluation) and :mod:`hmc_usd.cli`; the allowed
+import directions are written down, and checked, in ``tests/test_layers.py``.
+
 Dimension names used in docstrings: V vertices, F triangles, T frames,
 J skeleton joints, P parts (handles), K influences kept per vertex, B batch.
 

@@ -1,4 +1,4 @@
 """Geometry: meshes, normalisation, closest points, coarsening, graphs, skinning maths.
 
-numpy / scipy / trimesh / fast-simplification only — no pxr, no torch.
+numpy / scipy / trimesh / fast-simplification / libigl only — no pxr, no torch.
 """
