@@ -29,7 +29,7 @@ def _synthetic_pose_bank(joint_names, seed=0):
 
 @pytest.fixture(scope="module")
 def bank():
-    from hmc_usd.data.dataset import CharacterBank
+    from hmc_usd.training.dataset import CharacterBank
 
     names = [n for n in splits.characters("train", "human")[:2] if (character_dir() / f"{n}.npz").is_file()]
     if len(names) < 2:
@@ -38,7 +38,7 @@ def bank():
 
 
 def _ds(bank, **kw):
-    from hmc_usd.data.dataset import RetargetSamples
+    from hmc_usd.training.dataset import RetargetSamples
 
     pb = _synthetic_pose_bank(bank[bank.names[0]].joint_names)
     return RetargetSamples("train", kinds=("paired",), bank=bank, pose_bank=pb, random_fraction=0.0, seed=3, **kw)

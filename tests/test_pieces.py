@@ -8,7 +8,7 @@ import scipy.sparse as sp
 from scipy.linalg import polar
 from scipy.spatial.transform import Rotation
 
-from hmc_usd.geometry.lbs import lbs
+from hmc_usd.geometry.skinning import lbs
 from hmc_usd.geometry.pieces import apply_plan, piece_strain, plan_pieces, rigid_blend, welded_pieces
 
 

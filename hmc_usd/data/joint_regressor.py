@@ -44,9 +44,9 @@ def _side_weights(v: np.ndarray, head: np.ndarray, ridge: float) -> np.ndarray:
 
 def _fit_samples(v, w, bind_world, parents, joint_names, count: int, seed: int):
     """(S, V, 3) posed vertices and (S, J, 3) posed heads of ``count`` random poses of the character's own rig."""
-    from hmc_usd.geometry.lbs import lbs
+    from hmc_usd.geometry.skinning import lbs
 
-    from .dataset import forward_world
+    from .poses import forward_world
     from .poses import delta_from_local, root_index
 
     rng = np.random.default_rng(seed)

@@ -180,7 +180,7 @@ def own_delta(ch: Character, delta) -> np.ndarray:
 
 def posed_world(ch: Character, delta, root) -> np.ndarray:
     """(T, J, 4, 4) posed world joints of ``ch`` for canonical-rig poses delta (T, J, 3, 3), root (T, 3)."""
-    from .dataset import forward_world
+    from .poses import forward_world
     from .poses import hip_height, root_index
 
     return forward_world(own_delta(ch, delta), root, ch.bind_world, ch.parents, root_index(ch.joint_names),
@@ -189,7 +189,7 @@ def posed_world(ch: Character, delta, root) -> np.ndarray:
 
 def posed_vertices(ch: Character, delta, root, weights=None) -> np.ndarray:
     """(T, V, 3) float64: ``ch`` posed by its own skinning (``weights`` overrides its own)."""
-    from hmc_usd.geometry.lbs import lbs
+    from hmc_usd.geometry.skinning import lbs
 
     world = posed_world(ch, delta, root)
     w = np.asarray(ch.weights if weights is None else weights, np.float64)
@@ -201,7 +201,7 @@ def with_rest_pose(ch: Character, pose: RestPose | str, suffix: str | None = Non
 
     ``ch`` must be canonical (``rest_delta`` None): rest poses are defined on the Anny bind.
     """
-    from hmc_usd.geometry.lbs import lbs
+    from hmc_usd.geometry.skinning import lbs
 
     from .derive import derived
     from .poses import pose_to_world

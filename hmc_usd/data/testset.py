@@ -55,8 +55,7 @@ def _pick_cases(set_name: str, n_cases: int, rng: np.random.Generator, available
 
 
 def _world(ch, delta, root) -> np.ndarray:
-    from .dataset import forward_world
-    from .poses import hip_height
+    from .poses import forward_world, hip_height
 
     hips = ch.joint_names.index("Hips")
     return forward_world(delta, root, ch.bind_world, ch.parents, hips, hip_height(ch.bind_world, ch.joint_names))
@@ -66,7 +65,7 @@ def write_case(directory: Path, name: str, source, target, delta, root) -> dict:
     """Write one case stage + GT layer; returns ``{"stage", "gt"}`` relative paths."""
     from pxr import Usd, UsdGeom, Vt
 
-    from hmc_usd.geometry.lbs import lbs
+    from hmc_usd.geometry.skinning import lbs
     from hmc_usd.usd.export_skel import (
         export_skinned_character,
         export_static_mesh,

@@ -2,14 +2,14 @@
 
 All characters share the ``cmu_mb`` rig, so one pose (:mod:`hmc_usd.data.poses`:
 world-rotation changes + root displacement) drives any of them; posing is
-LBS in torch on the fly.  Everything a sample holds is in each character's
+LBS in torch (:func:`hmc_usd.model.lbs.lbs`) on the fly.  Everything a sample holds is in each character's
 *normalised* space (:class:`hmc_usd.geometry.normalize.Normalization` fitted
 to its rest vertices: bounding-box centre at 0, height 1): source frames in
 the source's, target frames in the target's.
 
 Usage::
 
-    from hmc_usd.data.dataset import CharacterBank, RetargetSamples
+    from hmc_usd.training.dataset import CharacterBank, RetargetSamples
 
     ds = RetargetSamples("train", seed=0)            # loads the cached characters + pose bank
     for batch in ds.batches(8):                        # list of 8 sample dicts, endless
@@ -29,11 +29,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hmc_usd.geometry.normalize import Normalization
-
-from . import splits as _splits
-from .characters import DEFAULT_TARGET_VERTICES, Character, character_dir, load_character
-from .poses import JointLimits, PoseBank, hip_height, root_index, load_pose_bank, mirror_permutation, mirror_poses, random_poses
+from ..data import splits as _splits
+from ..data.characters import DEFAULT_TARGET_VERTICES, Character, character_dir, load_character
+from ..data.poses import (JointLimits, PoseBank, forward_world, hip_height, load_pose_bank, mirror_permutation,
+                          mirror_poses, random_poses, root_index)
+from ..geometry.normalize import Normalization
+from ..model.lbs import lbs
 
 KINDS = ("paired", "self", "unpaired", "rest")
 #: Character variants RetargetSamples can draw (``variants=``): see :meth:`CharacterBank.variant`.
@@ -42,28 +43,6 @@ VARIANTS = ("rest_pose", "rigid", "remesh")
 TRAIN_REMESH = ("lowpoly", "lowpoly_facets", "hard_edges", "slide")
 #: What RetargetSamples draws unless told: "rest" (two characters, no poses) is for joint-head fits.
 POSED_KINDS = KINDS[:3]
-
-
-def forward_world(delta: np.ndarray, root: np.ndarray, bind_world: np.ndarray, parents, hips: int,
-                  hip_h: float) -> np.ndarray:
-    """Posed world joint transforms (P, J, 4, 4) float64 for poses delta (P, J, 3, 3), root (P, 3).
-
-    Same as :func:`hmc_usd.data.poses.pose_to_world` (heads follow parents).
-    """
-    rot = np.asarray(delta, np.float64) @ bind_world[None, :, :3, :3]
-    p_count, j_count = rot.shape[:2]
-    w = np.zeros((p_count, j_count, 4, 4))
-    w[..., :3, :3] = rot
-    w[..., 3, 3] = 1.0
-    heads = bind_world[:, :3, 3]
-    for j, p in enumerate(parents):
-        if p < 0:
-            w[:, j, :3, 3] = heads[j] + (np.asarray(root, np.float64) * hip_h if j == hips else 0.0)
-        else:
-            # head_c = W_p B_p⁻¹ h_c  =  R_p B_pᵀ (h_c − h_p) + t_p
-            off = bind_world[p, :3, :3].T @ (heads[j] - heads[p])
-            w[:, j, :3, 3] = rot[:, p] @ off + w[:, p, :3, 3]
-    return w
 
 
 class CharacterBank:
@@ -93,7 +72,7 @@ class CharacterBank:
             self.names = [n for n in self.names if n not in set(missing)]
             missing = []
         if missing and build:
-            from .characters import build_cache
+            from ..data.characters import build_cache
 
             build_cache(missing, cache_dir, target_vertices)
         elif missing:
@@ -190,15 +169,15 @@ class CharacterBank:
         """
         key = self._level_key(name, k_levels)
         if key not in self._levels:
-            from hmc_usd.model.graph_tensors import LevelData
+            from ..model.graph_tensors import LevelData
 
             ch, norm = self.characters[name], self.norm[name]
             verts = [ch.vertices, ch.coarse_vertices]
             faces = [ch.faces.astype(np.int64), ch.coarse_faces.astype(np.int64)]
             graphs, a_maps, a_inv = list(ch.graphs), list(ch.A), list(ch.A_inv)
             if key != name:
-                from hmc_usd.geometry.coarsen import build_hierarchy
-                from hmc_usd.geometry.mesh import TriMesh
+                from ..geometry.coarsen import build_hierarchy
+                from ..geometry.mesh import TriMesh
 
                 coarse = TriMesh(ch.coarse_vertices.astype(np.float64), faces[-1])
                 # eps is a fraction of the mesh's height: rescale so it stays one of level 0's
@@ -222,7 +201,7 @@ class CharacterBank:
         """``list[GraphLevel]`` of one character (torch, built once and cached); k_levels as level_data."""
         key = self._level_key(name, k_levels)
         if key not in self._graph_levels:
-            from hmc_usd.model.graph_tensors import build_levels
+            from ..model.graph_tensors import build_levels
 
             self._graph_levels[key] = build_levels([self.level_data(name, k_levels)])
         return self._graph_levels[key]
@@ -248,7 +227,7 @@ class CharacterBank:
         joint transforms (P, J, 4, 4) (float32, torch LBS)."""
         g = self.joint_transforms(name, delta, root)
         with single_thread():
-            return lbs_torch(self.rest[name], self.weights[name], g), g
+            return lbs(self.rest[name], self.weights[name], g), g
 
 
 @contextlib.contextmanager
@@ -268,14 +247,6 @@ def single_thread():
         yield
     finally:
         torch.set_num_threads(n)
-
-
-def lbs_torch(rest: torch.Tensor, weights: torch.Tensor, transforms: torch.Tensor) -> torch.Tensor:
-    """LBS: rest (V, 3), weights (V, J), transforms (P, J, 4, 4) → (P, V, 3)."""
-    p, j = transforms.shape[:2]
-    blended = (weights @ transforms[:, :, :3, :].permute(1, 0, 2, 3).reshape(j, p * 12)).reshape(-1, p, 3, 4)
-    out = torch.einsum("vpab,vb->pva", blended[..., :3], rest) + blended[..., 3].permute(1, 0, 2)
-    return out
 
 
 class PoseSampler:
@@ -468,8 +439,3 @@ class RetargetSamples(SampleBatches, torch.utils.data.IterableDataset):
         """A fixed list of ``count`` samples (for validation): same samples every call."""
         rng = np.random.default_rng([int(seed), 99])
         return [self.sample(rng) for _ in range(count)]
-
-
-def collate_list(samples: list) -> list:
-    """``collate_fn`` for torch DataLoader: keep the samples as a list."""
-    return list(samples)
