@@ -37,6 +37,35 @@ def _flag(value, name: str) -> bool:
     return bool(value)
 
 
+#: A character whose rest differs from the model's rest template by more than this on some
+#: part (after the dead zone) is re-posed into the template before its skinning is predicted.
+REPOSE_DEGREES = 20.0
+#: Re-posings: each starts again from the delivered rest with the skinning predicted on the last.
+REPOSE_STEPS = 2
+
+
+def _rest_template(parents):
+    """The shipped model's rest template (``model/weights/rest_template.json``, written by
+    ``scripts/make_rest_template.py``): joint points (1, J, 3), or None for another part tree."""
+    import json
+    from pathlib import Path
+
+    import torch
+
+    path = Path(__file__).resolve().parents[1] / "model" / "weights" / "rest_template.json"
+    data = json.loads(path.read_text())
+    if tuple(data["part_parents"]) != tuple(parents):
+        return None
+    return torch.tensor(data["joints"], dtype=torch.float32)[None]
+
+
+def _from_rest(m, g):
+    """Handle transforms (B, H, 4, 4) of a re-posed rest, made to act on the delivered rest: ``M_h G_part(h)``."""
+    if g is None:
+        return m
+    return m @ g[0].repeat(m.shape[1] // g.shape[1], 1, 1)[None]
+
+
 class HMCMethod(Method):
     """Hierarchical mesh coarsening retargeting with trained weights.
 
@@ -195,8 +224,8 @@ class HMCMethod(Method):
         weights = None
         chunks, src_chunks = [], []  # per chunk of frames: the target's and (detail) the source's own rig
         with torch.no_grad():
-            src = self.model.encode(s_levels)
-            tgt = self.model.encode(t_levels)
+            src, g_src = self._canonical(self.model.encode(s_levels))
+            tgt, g_tgt = self._canonical(self.model.encode(t_levels))
             t1 = time.perf_counter()
             for start in range(0, t_count, self.chunk):
                 block = s_norm.apply(frames[start:start + self.chunk])
@@ -207,10 +236,11 @@ class HMCMethod(Method):
                 w, m = out.final_handles()
                 if weights is None:
                     weights = w.double().numpy()
-                chunks.append(m.double().numpy())
+                chunks.append(_from_rest(m, g_tgt).double().numpy())
                 if self.detail:
                     # the source onto itself: its own part rig, whose misses are the detail
-                    src_chunks.append(self.model.retarget(src, pose, src, work=work).final_handles()[1].double().numpy())
+                    m_src = self.model.retarget(src, pose, src, work=work).final_handles()[1]
+                    src_chunks.append(_from_rest(m_src, g_src).double().numpy())
                 if progress:
                     progress(min(start + self.chunk, t_count), t_count)
         transforms = t_norm.invert_transforms(np.concatenate(chunks))
@@ -237,6 +267,32 @@ class HMCMethod(Method):
         # lbs(target_rest, part_weights, transforms), skinned on demand (streamed).
         return MethodOutput(None, part_weights, transforms, info,
                             rest_vertices=np.asarray(target_rest, dtype=np.float64), detail=detail)
+
+    def _canonical(self, enc):
+        """``rest_align``: a character delivered in a rest far from the training one (beyond
+        ``REPOSE_DEGREES`` on some part) is re-posed into the model's rest template and encoded
+        again there (:meth:`hmc_usd.model.hmc.HMC.repose_rest`), so its skinning and joint points
+        are predicted on a pose the network was trained on.  Returns ``(encoding, G)``; G
+        (1, P, 4, 4) maps the delivered rest onto the re-posed one (None when not re-posed)."""
+        import torch
+
+        from ..model.kinematics import matrix_axis_angle, rest_alignment
+
+        cfg = self.model.config
+        template = _rest_template(cfg.part_parents) if cfg.rest_align else None
+        if template is None:
+            return enc, None
+        lo, hi = (math.radians(float(x)) for x in cfg.rest_dead_zone)
+        levels, cur, g = enc.levels, enc, None
+        for step in range(REPOSE_STEPS):
+            # the delivered rest's joints under the latest skinning (predicted on the latest re-posing)
+            joints = self.model.joints_on(levels, cur)
+            d = rest_alignment(template.expand_as(joints).to(joints.dtype), joints, cfg.part_parents, (lo, hi),
+                               min_length=cfg.rest_min_bone)
+            if step == 0 and float(matrix_axis_angle(d)[1].max()) < math.radians(REPOSE_DEGREES):
+                return enc, None
+            cur, g = self.model.repose_rest(levels, cur, joints, d)
+        return cur, g
 
     def _detail(self, s_full, frames, s_norm, src_weights, src_transforms, t_full, t_weights, t_transforms, t_scale,
                 rigid=None):

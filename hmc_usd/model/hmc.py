@@ -468,6 +468,56 @@ class HMC(nn.Module):
         return rest_alignment(torch.stack(js).mean(0), torch.stack(jt).mean(0), cfg.part_parents, (lo, hi),
                               min_length=cfg.rest_min_bone)
 
+    def joints_on(self, levels: Sequence[GraphLevel], enc: CharacterEncoding) -> torch.Tensor:
+        """Joint points (S, J, 3), averaged over the levels, of ``levels``' rest under ``enc``'s skinning
+        and joint regressor (``enc`` may be the same character re-posed: same graphs, per-vertex values)."""
+        cfg = self.config
+        out = []
+        for k, lev in enumerate(levels):
+            if enc.weights[k] is None:
+                continue
+            lay = self.layer(k)
+            out.append(joint_points(lev.rest, enc.weights[k], lev, cfg.part_parents,
+                                    logits=lay.joint_logits(enc.levels[k])))
+        return torch.stack(out).mean(0)
+
+    def repose_rest(self, levels: Sequence[GraphLevel], enc: CharacterEncoding, joints: torch.Tensor,
+                    align: torch.Tensor):
+        """A character re-posed into another rest, and encoded again there.
+
+        ``levels``: the character as delivered; ``enc``: an encoding whose skinning to re-pose it
+        with (of these levels, or of an earlier re-posing: same graphs); ``joints`` (S, J, 3) its
+        joint points on ``levels`` (:meth:`joints_on`); ``align`` (S, J, 3, 3): a world rotation per
+        tree part (:func:`~hmc_usd.model.kinematics.rest_alignment`); parts outside the tree stay.
+        Each part's rigid motion ``G_j: x ↦ D_j (x − q_j) + q'_j`` turns it about its joint point,
+        whose new place follows from its parent's (``q'_root = q_root``, ``q'_j = q'_p + D_p (q_j − q_p)``).
+        Every level's rest is skinned with ``enc``'s handle weights and those motions, and
+        :meth:`encode` runs on the re-posed levels, so skinning, codes and joint points are
+        predicted on a rest the network knows.  Returns ``(encoding, G)`` with G (S, P, 4, 4): a
+        handle of part j of the new encoding maps the *delivered* rest through ``M_h G_j``.
+        """
+        import copy
+
+        cfg = self.config
+        P, J = cfg.parts, len(cfg.part_parents)
+        q = joints
+        S = q.shape[0]
+        moved = [None] * J
+        for j, p in enumerate(cfg.part_parents):
+            moved[j] = q[:, j] if p < 0 else moved[p] + (align[:, p] @ (q[:, j] - q[:, p])[..., None])[..., 0]
+        moved = torch.stack(moved, 1)
+        g = torch.eye(4, dtype=q.dtype).repeat(S, P, 1, 1)
+        g[:, :J, :3, :3] = align
+        g[:, :J, :3, 3] = moved - (align @ q[..., None])[..., 0]
+        new_levels = []
+        for k, lev in enumerate(levels):
+            hw = enc.handle_weights[k]
+            reps = hw.shape[1] // P
+            new = copy.copy(lev)
+            new.rest = lbs(lev.rest, hw, g.repeat(1, reps, 1, 1)[None], lev)[0].to(lev.rest.dtype)
+            new_levels.append(new)
+        return self.encode(new_levels), g
+
     def forward(self, source_levels, pose, target_levels) -> HMCOutput:
         """Encode both characters and retarget (training path)."""
         return self.retarget(self.encode(source_levels), pose, self.encode(target_levels))
