@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import HmcError, bad_input
+from .errors import BadInputError, HmcError, bad_input
 from .structures import MethodOutput, SourceAnimation, TargetCharacter
 
 
@@ -146,6 +146,7 @@ def retarget(
     method_options: dict | None = None,
     progress=None,
     rig: bool = False,
+    allow_missing_layers: bool = False,
 ) -> Result:
     """Retarget the source character's animation onto the unrigged ``target``.
 
@@ -167,25 +168,48 @@ def retarget(
         Called as frames complete.
     rig : bool
         The caller will write a rig: refuse a target that cannot hold one before computing.
+    allow_missing_layers : bool
+        Go on when a sublayer, reference or payload of the stage failed to load
+        (by default that is a :class:`~hmc_usd.errors.BadInputError` naming it).
 
     Returns
     -------
     Result
+
+    Raises
+    ------
+    BadInputError
+        Unusable arguments (a ``stage`` that is neither a stage nor a path, non-finite
+        ``frames``, unknown ``method_options`` keywords or non-positive ``chunk`` /
+        ``influences`` / ``working_vertices``) and unusable input (one line naming the
+        file, the prim and the problem).
     """
     from .methods import get_method
     from .usd.read_source import read_source
     from .usd.read_target import read_target
     from .usd.stage import open_stage, parse_frames
 
+    from pxr import Usd
+
+    from .usd.stage import check_layers
+
     timings = {}
     t0 = time.perf_counter()
+    if not isinstance(stage, (str, Path, Usd.Stage)):
+        raise BadInputError(f"stage must be a Usd.Stage or a file path, not {type(stage).__name__}")
+    if not isinstance(target, str) or not target:
+        raise BadInputError(f"target must be a prim path string, not {target!r}")
+    if source is not None and not isinstance(source, str):
+        raise BadInputError(f"source must be a prim path string or None, not {source!r}")
+    _check_method_options(method, method_options)
     input_path = None
     if isinstance(stage, (str, Path)):
         input_path = str(stage)
-        stage = open_stage(input_path)
+        stage = open_stage(input_path, allow_missing_layers=allow_missing_layers)
     else:
         layer = stage.GetRootLayer()
         input_path = layer.realPath or None
+        check_layers(stage, input_path or layer.identifier, allow_missing_layers)
     if isinstance(frames, str):
         frames = parse_frames(frames)
     src = read_source(stage, source=source, frames=frames, exclude=target)
@@ -243,6 +267,39 @@ def retarget(
         stage=stage,
         input_path=input_path,
     )
+
+
+#: Method options that count something: positive integers.
+_COUNT_OPTIONS = ("chunk", "influences", "working_vertices")
+
+
+def _check_method_options(method, options) -> None:
+    """Refuse unknown or nonsensical method keywords before any work (BadInputError)."""
+    import importlib
+    import inspect
+
+    from .methods import DEFAULT_METHOD, METHODS
+
+    name = method or DEFAULT_METHOD
+    if name not in METHODS:
+        raise BadInputError(f"unknown method {name!r}; choose one of {', '.join(sorted(METHODS))}")
+    if options is None:
+        return
+    if not isinstance(options, dict):
+        raise BadInputError(f"method_options must be a dict, not {type(options).__name__}")
+    module, cls = METHODS[name].split(":")
+    params = inspect.signature(getattr(importlib.import_module(module), cls).__init__).parameters
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    known = sorted(k for k in params if k != "self" and params[k].kind is not inspect.Parameter.VAR_KEYWORD)
+    unknown = [k for k in options if k not in params] if not takes_any else []
+    if unknown:
+        raise BadInputError(f"method {name}: unknown option {unknown[0]!r}; "
+                            f"it takes {', '.join(known) if known else 'no options'}")
+    for key in _COUNT_OPTIONS:
+        if key in options and options[key] is not None:
+            value = options[key]
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
+                raise BadInputError(f"method {name}: {key} must be a positive integer, got {value!r}")
 
 
 def _check_output(out: MethodOutput, t_count: int, v_count: int, name: str) -> None:

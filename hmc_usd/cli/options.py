@@ -2,6 +2,8 @@
 
 * ``--quiet`` / ``--json``: ``retarget``, ``eval``
 * ``--frames A:B[:step]``: ``retarget``
+* ``--allow-missing-layers``: ``retarget``
+* ``--overwrite``: ``retarget``, ``coarsen`` (and :func:`check_output_path`)
 * :func:`progress_bar`: a tqdm bar over frames on stderr, silent under ``--quiet``.
 """
 
@@ -14,6 +16,9 @@ import sys
 import click
 
 overwrite_opt = click.option("--overwrite", is_flag=True, help="Replace existing output files.")
+allow_missing_layers_opt = click.option(
+    "--allow-missing-layers", is_flag=True,
+    help="Go on when a sublayer, reference or payload of STAGE cannot be loaded (default: exit 2 naming it).")
 
 
 def check_output_path(path, overwrite: bool, what: str = "output") -> None:

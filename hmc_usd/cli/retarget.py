@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from .options import check_output_path, emit, json_opt, overwrite_opt, progress_bar, quiet_opt
+from .options import allow_missing_layers_opt, check_output_path, emit, json_opt, overwrite_opt, progress_bar, quiet_opt
 
 
 def _default_output(stage_path: Path) -> Path:
@@ -38,10 +38,11 @@ def _default_output(stage_path: Path) -> Path:
               help="Part influences kept per vertex in the primvars and the rig (the methods keep 8, so the "
                    "default rig reproduces the point cache).")
 @overwrite_opt
+@allow_missing_layers_opt
 @quiet_opt
 @json_opt
 def retarget_cmd(stage_path, target, source, frames, method, weights, detail, output, rig, shot, top_k, overwrite,
-                 quiet, as_json):
+                 allow_missing_layers, quiet, as_json):
     """Retarget the animation in STAGE onto the unrigged target prim; write a new layer.
 
     \b
@@ -90,7 +91,8 @@ def retarget_cmd(stage_path, target, source, frames, method, weights, detail, ou
 
     with progress_bar(None, f"retarget {target}", quiet or as_json) as update:
         result = retarget(str(stage_path), target=target, source=source, frames=frames,
-                          method=method, method_options=options or None, progress=update, rig=rig)
+                          method=method, method_options=options or None, progress=update, rig=rig,
+                          allow_missing_layers=allow_missing_layers)
     written = result.write(output, rig=rig, top_k=top_k, shot_path=shot)
     total = time.perf_counter() - t_start
 

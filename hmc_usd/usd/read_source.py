@@ -7,7 +7,10 @@ Two kinds of source are understood:
   ``ComputeSkelBindings`` → ``SkinningQuery.ComputeSkinnedPoints``), with
   blend shapes applied first (``UsdSkel.BlendShapeQuery``), then moved from
   skeleton space to world by the Skeleton prim's local-to-world at each time.
-  Meshes under the SkelRoot that are not skinned follow their own transform.
+  Meshes under the SkelRoot that are not skinned follow their own transform;
+  a mesh with blend shapes but no joint influences is deformed by its blend
+  shapes and then follows its own transform (what ``UsdSkel.BakeSkinning``
+  produces: its blend-shape motion is source motion, never a still result).
 * **Point cache**: a ``Mesh`` with time-sampled ``points`` (or an ``Xform``
   holding several meshes): ``points(t)`` × mesh local-to-world(t).
 
@@ -147,6 +150,87 @@ def check_finite(points: np.ndarray, label, prim_path, what="points") -> None:
 
 
 
+#: Points farther than this many times the character's median extent from its
+#: median point are bad input (a stray 3.4e38, a unit mix-up of 10^6), not motion.
+MAX_EXTENT_RATIO = 1e6
+
+
+def _mesh_of_vertex(ranges, vertex: int) -> str | None:
+    for r in ranges:
+        if r.start <= vertex < r.start + r.count:
+            return r.prim_path
+    return None
+
+
+def check_character(rest: np.ndarray, faces: np.ndarray, ranges, label, prim_path, frames=None) -> None:
+    """Refuse a character whose geometry cannot be retargeted, naming the prim.
+
+    Parameters
+    ----------
+    rest : (V, 3) float64, canonical frame
+    faces : (F, 3) int64
+    ranges : list of MeshRange (to name the mesh holding an offending vertex)
+    frames : (T, V, 3) float64, optional
+        Posed points, held to the same bound as the rest points.
+
+    Raises
+    ------
+    BadInputError
+        Zero extent (every point at one place), no face of non-zero area, or a point
+        farther than :data:`MAX_EXTENT_RATIO` × the median extent (the median distance
+        of the vertices from their median point) from that median point.
+    """
+    center = np.median(rest, axis=0)
+    dist = np.linalg.norm(rest - center, axis=1)
+    if not np.any(rest != rest[:1]):
+        raise bad_input("mesh has zero extent (every point is at the same place)", label, prim_path)
+    scale = float(np.median(dist))
+    if scale <= 0.0:  # more than half the points coincide: the spread of the rest
+        scale = float(np.median(dist[dist > 0]))
+    limit = MAX_EXTENT_RATIO * scale
+    for what, pts in (("points", rest), ("posed points", frames)):
+        if pts is None:
+            continue
+        pts = pts.reshape(-1, len(rest), 3)
+        # Cheap first (two contiguous reductions): every coordinate is within
+        # ``a`` of the centre's, so every point within sqrt(3) a of it.
+        a = max(float(pts.max()) - float(center.min()), float(center.max()) - float(pts.min()))
+        if np.sqrt(3.0) * a <= limit:
+            continue
+        d = np.zeros(len(rest))
+        for frame in pts:
+            np.maximum(d, np.linalg.norm(frame - center, axis=-1), out=d)  # NaN propagates
+        if np.all(d <= limit):
+            continue
+        v = int(np.argmax(np.where(np.isfinite(d), d, np.inf)))
+        raise bad_input(
+            f"{what} of vertex {v - _range_start(ranges, v)} are absurdly far ({d[v]:.3g} m) from the "
+            f"character (over {MAX_EXTENT_RATIO:g} x its median extent {scale:.3g} m): bad input, not motion",
+            label, _mesh_of_vertex(ranges, v) or prim_path)
+    e1 = rest[faces[:, 1]] - rest[faces[:, 0]]
+    e2 = rest[faces[:, 2]] - rest[faces[:, 0]]
+    area2 = np.linalg.norm(np.cross(e1, e2), axis=1)
+    if not np.any(area2 > 1e-12 * max(scale, 1e-300) ** 2):
+        raise bad_input("mesh has no non-degenerate faces (every triangle has zero area)", label, prim_path)
+
+
+def _range_start(ranges, vertex: int) -> int:
+    for r in ranges:
+        if r.start <= vertex < r.start + r.count:
+            return r.start
+    return 0
+
+
+def check_joint_paths(joints, label, prim_path, what="skel:joints") -> None:
+    """Refuse duplicated joint paths (UsdSkel would silently bind to one of them)."""
+    seen = set()
+    for j in joints or []:
+        j = str(j)
+        if j in seen:
+            raise bad_input(f"duplicate joint path {j!r} in {what}", label, prim_path)
+        seen.add(j)
+
+
 def rest_mesh(mesh, time, label):
     """A Mesh's authored points at ``time`` and its triangles, validated.
 
@@ -223,7 +307,12 @@ def _animated_bindings(cache, root):
     cache.Populate(root, pred)
     out = []
     for binding in cache.ComputeSkelBindings(root, pred):
-        skel_q = cache.GetSkelQuery(binding.GetSkeleton())
+        skel = binding.GetSkeleton()
+        # UsdSkel drops a skeleton with duplicated joints (invalid topology) or binds one of them:
+        # refuse it by name rather than report "no animation" or skin to the wrong joint.
+        check_joint_paths(skel.GetJointsAttr().Get(), stage_mod.stage_label(root.GetPrim().GetStage()),
+                          str(skel.GetPrim().GetPath()), "the Skeleton's joints")
+        skel_q = cache.GetSkelQuery(skel)
         if skel_q and skel_q.GetAnimQuery():
             out.append((binding, skel_q))
     return out
@@ -333,12 +422,16 @@ def _finish(meshes_data, stage, prim_path, times, rest_chunks, frame_chunks, ske
         faces.append(f + start)
         start += n
         fstart += len(f)
+    rest = np.concatenate(rest_chunks, axis=0)  # (V, 3)
+    faces = np.concatenate(faces, axis=0).astype(np.int64)
+    frames = frame_chunks[0] if len(frame_chunks) == 1 else np.concatenate(frame_chunks, axis=1)
+    check_character(rest, faces, ranges, stage_mod.stage_label(stage), prim_path, frames)
     return SourceAnimation(
         prim_path=prim_path,
-        rest_vertices=np.concatenate(rest_chunks, axis=0),  # (V, 3)
-        faces=np.concatenate(faces, axis=0).astype(np.int64),
+        rest_vertices=rest,
+        faces=faces,
         times=np.asarray(times, dtype=np.float64),
-        frames=frame_chunks[0] if len(frame_chunks) == 1 else np.concatenate(frame_chunks, axis=1),
+        frames=frames,
         meshes=ranges,
         skeleton=skeleton,
         time_codes_per_second=float(stage.GetTimeCodesPerSecond()),
@@ -379,16 +472,30 @@ def _read_skinned(stage, prim, frames, label):
     bindings = _animated_bindings(cache, UsdSkel.Root(prim))
     if not bindings:
         raise bad_input("SkelRoot has no SkelAnimation bound to its skeleton (no animation)", label, path)
+    for _, skel_q in bindings:
+        skel = skel_q.GetSkeleton()
+        check_joint_paths(skel.GetJointsAttr().Get(), label, str(skel.GetPrim().GetPath()), "the Skeleton's joints")
+        anim = UsdSkel.Animation(skel_q.GetAnimQuery().GetPrim())
+        if anim:
+            check_joint_paths(anim.GetJointsAttr().Get(), label, str(anim.GetPrim().GetPath()),
+                              "the SkelAnimation's joints")
     canon = stage_mod.canonical_matrix(stage)
     t_rest = stage_mod.rest_time(stage)
 
-    # Skinned meshes, keyed by path, in stage traversal order.
-    skinned = {}
+    # Skinned meshes, keyed by path, in stage traversal order.  A mesh with blend
+    # shapes but no joint influences is deformed by its blend shapes alone and then
+    # follows its own transform, as UsdSkel.BakeSkinning does (``blend_only``).
+    skinned, blend_only = {}, {}
     for binding, skel_q in bindings:
         for skin_q in binding.GetSkinningTargets():
             mprim = skin_q.GetPrim()
-            if mprim.IsA(UsdGeom.Mesh) and skin_q.HasJointInfluences():
+            if not mprim.IsA(UsdGeom.Mesh):
+                continue
+            if skin_q.HasJointInfluences():
+                check_joint_paths(skin_q.GetJointOrder(), label, str(mprim.GetPath()), "the mesh's skel:joints")
                 skinned[str(mprim.GetPath())] = (skin_q, skel_q)
+            elif skin_q.HasBlendShapes():
+                blend_only[str(mprim.GetPath())] = (skin_q, skel_q)
     mesh_prims = _mesh_prims(prim)
     if not mesh_prims:
         raise bad_input("SkelRoot has no Mesh prims", label, path)
@@ -466,7 +573,19 @@ def _read_skinned(stage, prim, frames, label):
             posed = _apply(canon @ world[skel_key], posed)
         else:
             local_to_c = canon @ _local_to_world(m, t_rest)
+            blend, bs_weights = None, None
+            if mp in blend_only:
+                skin_q, skel_q = blend_only[mp]
+                blend = _blend_shape_setup(skin_q, m)
+                bs_weights = per_skel[str(skel_q.GetSkeleton().GetPrim().GetPath())][1]
             for i, t in enumerate(tcs):
+                if blend is not None:
+                    pts = Vt.Vec3fArray(pts_attr.Get(t))  # copy: deformed in place
+                    if len(pts) != n:
+                        raise bad_input("point count changes over time", label, mp)
+                    blend(pts, bs_weights[i])
+                    posed[i] = np.asarray(pts, dtype=np.float64)
+                    continue
                 p = points_at(pts_attr, t)
                 if p is None or len(p) != n:
                     raise bad_input("point count changes over time", label, mp)

@@ -27,7 +27,7 @@ import numpy as np
 from ..errors import bad_input
 from ..structures import MeshRange, TargetCharacter
 from . import stage as stage_mod
-from .read_source import _mesh_prims, check_finite, rest_mesh
+from .read_source import _mesh_prims, check_character, check_finite, check_joint_paths, rest_mesh
 
 
 def _instance_roots(prim) -> list:
@@ -42,7 +42,7 @@ def _instance_roots(prim) -> list:
     return roots[::-1]
 
 
-def _skel_bindings(meshes) -> dict:
+def _skel_bindings(meshes, label=None) -> dict:
     """UsdSkel skinning of the target's meshes: ``{mesh path: (skinning query, Skeleton prim)}``.
 
     Only meshes that UsdSkel would deform (joint influences or blend shapes,
@@ -64,6 +64,8 @@ def _skel_bindings(meshes) -> dict:
         cache.Populate(root, pred)
         for binding in cache.ComputeSkelBindings(root, pred):
             skel = binding.GetSkeleton().GetPrim()
+            check_joint_paths(binding.GetSkeleton().GetJointsAttr().Get(), label, str(skel.GetPath()),
+                              "the Skeleton's joints")
             for skin_q in binding.GetSkinningTargets():
                 if skin_q.HasJointInfluences() or skin_q.HasBlendShapes():
                     out[str(skin_q.GetPrim().GetPath())] = (skin_q, skel)
@@ -106,7 +108,7 @@ def read_target(stage, target: str) -> TargetCharacter:
     canon = stage_mod.canonical_matrix(stage)
     t_rest = stage_mod.rest_time(stage)
     xf_cache = UsdGeom.XformCache(t_rest)
-    skinned = _skel_bindings(meshes)
+    skinned = _skel_bindings(meshes, label)
 
     ranges, rest_chunks, face_chunks, roots = [], [], [], []
     start = fstart = 0
@@ -132,10 +134,13 @@ def read_target(stage, target: str) -> TargetCharacter:
             for r in _instance_roots(m):
                 if r not in roots:
                     roots.append(r)
+    rest = np.concatenate(rest_chunks)
+    faces = np.concatenate(face_chunks).astype(np.int64)
+    check_character(rest, faces, ranges, label, target)
     return TargetCharacter(
         prim_path=target,
-        rest_vertices=np.concatenate(rest_chunks),
-        faces=np.concatenate(face_chunks).astype(np.int64),
+        rest_vertices=rest,
+        faces=faces,
         meshes=ranges,
         instance_roots=roots,
     )

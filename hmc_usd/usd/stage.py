@@ -27,13 +27,40 @@ _Z_TO_Y = np.array(
 )
 
 
-def open_stage(path):
+#: ``Tf.ErrorException`` text: one ``Error in '…' at line N in file F : 'commentary'`` per error.
+_TF_COMMENTARY = re.compile(r"in file \S+ : '(.*?)'\s*(?=\n\s*Error in |\Z)", re.S)
+
+
+def tf_reasons(text: str) -> list:
+    """The commentaries of a ``Tf.ErrorException``'s text, without USD's generic
+    "Failed to open layer" wrapper (the first is the real reason: syntax error at
+    line N, corrupt crate, …)."""
+    found = [" ".join(m.group(1).split()) for m in _TF_COMMENTARY.finditer(str(text))]
+    if not found and str(text).strip():
+        found = [str(text).strip().splitlines()[-1].strip()]
+    real = [r for r in found if not r.startswith("Failed to open layer")]
+    return real or found
+
+
+def _short(reason: str, path: str) -> str:
+    """A USD reason without the file's own path (the message names it already)."""
+    for prefix in (os.path.abspath(path) + ":", path + ":"):
+        if reason.startswith(prefix):
+            return "line " + reason[len(prefix):].lstrip()
+    return reason
+
+
+def open_stage(path, allow_missing_layers: bool = False):
     """Open a USD stage for reading.
 
     Parameters
     ----------
     path : str or os.PathLike
         ``.usd``, ``.usda``, ``.usdc`` or ``.usdz`` file.
+    allow_missing_layers : bool
+        Go on when a sublayer, reference or payload of the stage cannot be
+        loaded (by default that is bad input: the composed stage would silently
+        lack what the layer holds).
 
     Returns
     -------
@@ -42,7 +69,10 @@ def open_stage(path):
     Raises
     ------
     BadInputError
-        One line naming the file when it is missing, unreadable or not USD.
+        One line naming the file when it is missing, unreadable or not USD (with
+        USD's own reason: syntax error at line N, corrupt crate file), or when one
+        of its layers fails to load (:func:`check_layers`).  USD's diagnostics are
+        captured, never printed.
     """
     from pxr import Sdf, Tf, Usd
 
@@ -58,15 +88,41 @@ def open_stage(path):
         raise bad_input("file is not readable", path)
     if not Sdf.FileFormat.FindByExtension(os.path.splitext(path)[1].lstrip(".") or "none"):
         raise bad_input("not a USD file (unknown extension)", path)
-    try:
-        stage = Usd.Stage.Open(path)
-    except Tf.ErrorException as exc:
-        first = str(exc).strip().splitlines()
-        detail = first[-1].strip() if first else "parse error"
-        raise bad_input(f"cannot open as USD: {detail}", path) from None
+    with Tf.DiagnosticTrap() as trap:
+        try:
+            stage = Usd.Stage.Open(path)
+        except Tf.ErrorException as exc:
+            reasons = tf_reasons(str(exc))
+            trap.Clear()
+            detail = _short(reasons[0], path) if reasons else "parse error"
+            raise bad_input(f"cannot open as USD: {detail}", path) from None
+        notes = [d.commentary for d in list(trap.GetErrors()) + list(trap.GetWarnings())]
+        trap.Clear()
     if stage is None:
-        raise bad_input("cannot open as USD", path)
+        raise bad_input("cannot open as USD" + (f": {notes[0]}" if notes else ""), path)
+    check_layers(stage, path, allow_missing_layers)
     return stage
+
+
+def check_layers(stage, label=None, allow_missing: bool = False) -> list:
+    """Refuse a stage whose sublayers, references or payloads failed to load.
+
+    Returns the composition errors' texts (empty when every layer loaded); with
+    ``allow_missing`` they are returned instead of raised.
+
+    Raises
+    ------
+    BadInputError
+        ``file: could not load sublayer @x.usda@ …; pass --allow-missing-layers …``
+        naming the first failure and how many others there are.
+    """
+    errors = [" ".join(str(e).split()) for e in stage.GetCompositionErrors()]
+    if errors and not allow_missing:
+        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+        first = errors[0].rstrip(".").replace("Could not", "could not")
+        raise bad_input(f"{first}{more}; pass --allow-missing-layers to go on without it",
+                        label or stage_label(stage))
+    return errors
 
 
 def stage_label(stage) -> str:
@@ -209,6 +265,8 @@ def frame_times(stage, available_times, frames=None) -> np.ndarray:
         if len(values) not in (2, 3):
             raise bad_input(f"frames must be (start, end) or (start, end, step), got {frames!r}")
         start, end, step = values if len(values) == 3 else (*values, 1.0)
+    if not all(np.isfinite([start, end, step])):
+        raise bad_input(f"frames must be finite numbers, got {frames!r}")
     if end < start or step <= 0:
         raise bad_input(f"frames must satisfy start <= end and step > 0, got {start:g}:{end:g}:{step:g}")
     lows, highs = [], []
