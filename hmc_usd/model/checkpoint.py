@@ -4,11 +4,22 @@ A checkpoint is a ``torch.save`` dict of plain tensors and Python values, so it
 loads with ``torch.load(weights_only=True)`` (no pickled code runs)::
 
     {"format": "hmc-usd/1", "config": HMCConfig.to_dict(), "state_dict": {...},
-     "meta": {"working_vertices": ..., "ratio": ..., "eps": ..., "step": ..., ...}}
+     "meta": {"working_vertices": ..., "ratio": ..., "eps": ..., "step": ..., ...},
+     "content_sha256": "..."}
+
+``content_sha256`` (written by :func:`save_checkpoint`, so by every ``hmc-usd
+train`` run) is the SHA-256 of the config and the tensors (:func:`content_digest`:
+each tensor's name, dtype, shape and bytes, in key order); :func:`read_checkpoint`
+recomputes it and refuses a checkpoint whose content differs (a flipped bit in a
+tensor loads fine otherwise).  Checkpoints written before it existed carry none
+and are only checked structurally.  Any malformed checkpoint (not loadable, wrong
+format, missing or bad config, missing or extra keys, wrong shapes, NaN/inf
+tensors) is a :class:`~hmc_usd.errors.BadInputError` naming the file.
 
 The shipped default lives in ``hmc_usd/model/weights/`` as ``hmc_default.pt``
 with ``hmc_default.json`` recording its SHA-256; :func:`load_default` refuses
-a file whose checksum differs (tampered or truncated).
+a file whose checksum differs (tampered or truncated).  :func:`load_model`
+returns the file's own SHA-256 as ``meta["sha256"]`` (the layers' provenance).
 """
 
 from __future__ import annotations
@@ -17,6 +28,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import tempfile
 from importlib import resources
 from pathlib import Path
@@ -39,6 +51,26 @@ def sha256(path) -> str:
     return h.hexdigest()
 
 
+def content_digest(config: dict, state_dict: dict) -> str:
+    """Hex SHA-256 of a checkpoint's config (canonical JSON) and tensors.
+
+    Each tensor contributes its key, dtype, shape and little-endian bytes, in
+    sorted key order, so the digest does not depend on how the file was written.
+
+    Raises ValueError when a value of ``state_dict`` is not a tensor.
+    """
+    h = hashlib.sha256()
+    h.update(json.dumps(config, sort_keys=True, default=str).encode())
+    for key in sorted(state_dict):
+        t = state_dict[key]
+        if not isinstance(t, torch.Tensor):
+            raise ValueError(f"state_dict entry {key!r} is a {type(t).__name__}, not a tensor")
+        t = t.detach().cpu().contiguous()
+        h.update(f"\0{key}\0{t.dtype}\0{tuple(t.shape)}\0".encode())
+        h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
 def save_checkpoint(path, model: HMC, meta: dict | None = None, extra: dict | None = None) -> str:
     """Atomically write ``model`` (+ ``meta``, + ``extra`` such as optimizer state) to ``path``; returns its SHA-256."""
     path = Path(path)
@@ -50,6 +82,7 @@ def save_checkpoint(path, model: HMC, meta: dict | None = None, extra: dict | No
         "meta": dict(meta or {}),
     }
     payload.update(extra or {})
+    payload["content_sha256"] = content_digest(payload["config"], payload["state_dict"])
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
@@ -70,7 +103,18 @@ def save_checkpoint(path, model: HMC, meta: dict | None = None, extra: dict | No
 
 
 def read_checkpoint(path, expected_sha256: str | None = None) -> dict:
-    """Load a checkpoint dict safely (``weights_only=True``), verifying the checksum when given."""
+    """Load a checkpoint dict safely (``weights_only=True``) and verify it.
+
+    Checks the file's SHA-256 when ``expected_sha256`` is given (the shipped
+    weights: a mismatch is :class:`HmcError`, our installation is broken), then
+    the payload: format, a config dict, a state dict of finite tensors, and the
+    ``content_sha256`` digest when the checkpoint carries one.
+
+    Raises
+    ------
+    BadInputError
+        ``<file>: <problem>`` for anything malformed.
+    """
     path = Path(path)
     if not path.is_file():
         raise BadInputError(f"{path}: checkpoint not found")
@@ -82,10 +126,40 @@ def read_checkpoint(path, expected_sha256: str | None = None) -> dict:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for a bad file
-        raise BadInputError(f"{path}: not a loadable hmc-usd checkpoint ({type(exc).__name__}: {exc})") from None
+        raise BadInputError(f"{path}: not a loadable hmc-usd checkpoint ({_load_reason(exc)})") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise BadInputError(f"{path}: not an hmc-usd checkpoint (format {payload.get('format') if isinstance(payload, dict) else None!r})")
+    config, state = payload.get("config"), payload.get("state_dict")
+    if not isinstance(config, dict):
+        raise BadInputError(f"{path}: checkpoint has {'no' if config is None else 'a malformed'} model config")
+    if not isinstance(state, dict) or not state:
+        raise BadInputError(f"{path}: checkpoint has {'no' if state is None else 'a malformed'} state_dict")
+    for key, value in state.items():
+        if not isinstance(value, torch.Tensor):
+            raise BadInputError(f"{path}: state_dict entry {key!r} is not a tensor")
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            raise BadInputError(f"{path}: tensor {key!r} contains NaN or inf")
+    stored = payload.get("content_sha256")
+    if stored is not None:
+        if content_digest(config, state) != stored:
+            raise BadInputError(f"{path}: checkpoint content does not match its recorded SHA-256 "
+                                "(the weights are corrupt or were modified)")
+    if not isinstance(payload.get("meta", {}), dict):
+        raise BadInputError(f"{path}: checkpoint meta is not a dict")
     return payload
+
+
+def _load_reason(exc) -> str:
+    """torch.load's failure in a few words: its multi-paragraph ``weights_only`` text folded to one clause."""
+    text = " ".join(str(exc).split())
+    m = re.search(r"Unsupported global: GLOBAL (\S+)", text)
+    if m:
+        return f"it holds pickled objects, which are never run: {m.group(1).rstrip('.,')}"
+    m = re.search(r"WeightsUnpickler error: (.+?)\.?(?= Check the documentation|\. |$)", text)
+    if m:
+        return f"unreadable pickle data: {m.group(1)}"
+    first = text.split(". ")[0][:200]
+    return f"{type(exc).__name__}: {first}" if first else type(exc).__name__
 
 
 def load_model(path, expected_sha256: str | None = None, overrides: dict | None = None) -> tuple[HMC, dict]:
@@ -93,20 +167,59 @@ def load_model(path, expected_sha256: str | None = None, overrides: dict | None 
 
     overrides : config fields to change before building: the weightless ones
         (:func:`~hmc_usd.model.hmc.weightless_fields`), e.g. ``translation`` / ``root_travel``.
+
+    ``meta["sha256"]`` is the file's own SHA-256, ``meta["file"]`` its path; a
+    file that is not the shipped default never keeps the default's name.
+
+    Raises
+    ------
+    BadInputError
+        A malformed checkpoint (:func:`read_checkpoint`), a config that is not an
+        HMC config, weights that do not fit it (missing, unexpected or wrongly shaped).
+    ValueError
+        An override of a field the weights depend on.
     """
     payload = read_checkpoint(path, expected_sha256)
     stored = payload["config"]
+    try:
+        base = HMCConfig.from_dict(stored).to_dict()
+    except (TypeError, ValueError) as exc:
+        raise BadInputError(f"{path}: bad model config in the checkpoint ({exc})") from None
     config = HMCConfig.from_dict({**stored, **(overrides or {})})
-    base, mine = HMCConfig.from_dict(stored).to_dict(), config.to_dict()
+    mine = config.to_dict()
     fixed = [k for k in (overrides or {}) if k not in weightless_fields(stored) and mine[k] != base[k]]
     if fixed:
         raise ValueError(f"{path}: {', '.join(fixed)} cannot be changed, the stored weights depend on it")
-    model = HMC(config)
-    model.load_state_dict(payload["state_dict"])
+    try:
+        model = HMC(config)
+    except Exception as exc:  # a config whose values cannot build the network
+        raise BadInputError(f"{path}: bad model config in the checkpoint ({type(exc).__name__}: {exc})") from None
+    try:
+        model.load_state_dict(payload["state_dict"])
+    except RuntimeError as exc:
+        raise BadInputError(f"{path}: weights do not fit the model config ({_state_problem(exc)})") from None
     model.eval()
     meta = dict(payload.get("meta", {}))
     meta["sha256"] = expected_sha256 or sha256(path)
+    meta["file"] = str(path)
+    if expected_sha256 is None and meta.get("name", DEFAULT_NAME) == DEFAULT_NAME:
+        meta["name"] = Path(path).name
     return model, meta
+
+
+def _state_problem(exc) -> str:
+    """load_state_dict's error in one line: the first missing / unexpected / mismatched key."""
+    text = str(exc)
+    for label, pattern in (("missing key", r'Missing key\(s\) in state_dict: "?([^",\s]+)'),
+                           ("unexpected key", r'Unexpected key\(s\) in state_dict: "?([^",\s]+)'),
+                           ("size mismatch for", r"size mismatch for ([^:]+): copying a param with shape "
+                                                 r"torch\.Size\((\[[^\]]*\])\) from checkpoint, the shape in current model is torch\.Size\((\[[^\]]*\])\)")):
+        m = re.search(pattern, text)
+        if m:
+            if len(m.groups()) == 3:
+                return f"{label} {m.group(1)}: {m.group(2)} in the file, {m.group(3)} expected"
+            return f"{label} {m.group(1)}"
+    return " ".join(text.split())[:200]
 
 
 def default_paths() -> tuple[Path, Path]:

@@ -199,3 +199,107 @@ def _(d):
     layer.subLayerPaths.insert(0, "broken.usda")
     layer.Save()
     return Case(retarget(s), ["shot.usda", "broken.usda", "--allow-missing-layers"])
+
+
+# --------------------------------------------------------------------------- checkpoints
+
+
+def tiny_checkpoint(path, meta_name="tiny"):
+    """A small HMC checkpoint written by save_checkpoint (what ``hmc-usd train`` writes)."""
+    import torch
+
+    from hmc_usd.model.checkpoint import save_checkpoint
+    from hmc_usd.model.hmc import HMC, HMCConfig
+
+    torch.manual_seed(0)
+    model = HMC(HMCConfig(levels=0, parts=6, code_dim=16, widths=(16, 16, 16), hidden=32, decoder_hidden=32,
+                          part_embed=4))
+    save_checkpoint(path, model, meta={"working_vertices": 300, "ratio": 0.6, "eps": 0.01, "name": meta_name})
+    return str(path)
+
+
+def _resave(path, fn, redigest=True):
+    """Load the raw payload, change it with ``fn(payload)``, save it back (digest recomputed)."""
+    import torch
+
+    from hmc_usd.model.checkpoint import content_digest
+
+    payload = torch.load(path, weights_only=True)
+    fn(payload)
+    if redigest and isinstance(payload.get("config"), dict) and isinstance(payload.get("state_dict"), dict):
+        payload["content_sha256"] = content_digest(payload["config"], payload["state_dict"])
+    torch.save(payload, path)
+
+
+def flip_tensor_bit(path):
+    """Flip one bit inside the largest tensor record of a torch zip archive."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as zf:
+        info = max((i for i in zf.infolist() if "/data/" in i.filename), key=lambda i: i.file_size)
+    raw = bytearray(Path(path).read_bytes())
+    name_len = int.from_bytes(raw[info.header_offset + 26:info.header_offset + 28], "little")
+    extra_len = int.from_bytes(raw[info.header_offset + 28:info.header_offset + 30], "little")
+    data = info.header_offset + 30 + name_len + extra_len
+    raw[data + info.file_size // 2] ^= 0x04
+    Path(path).write_bytes(bytes(raw))
+
+
+def _ckpt_case(change, expect):
+    def build(d):
+        s, _, _ = good(d)
+        ck = tiny_checkpoint(d / "mine.pt")
+        change(ck)
+        return Case(retarget(s, "--weights", ck, method=None), ["mine.pt", *expect])
+    return build
+
+
+def _first_key(p):
+    return sorted(p["state_dict"])[0]
+
+
+def _set_first(p, value_fn):
+    k = _first_key(p)
+    p["state_dict"][k] = value_fn(p["state_dict"][k])
+
+
+CHECKPOINT_CASES = {
+    "flipped_bit": (flip_tensor_bit, ["does not match its recorded SHA-256"]),
+    "wrong_shape": (lambda ck: _resave(ck, lambda p: _set_first(p, lambda t: t.new_zeros(tuple(t.shape) + (2,)))),
+                    ["weights do not fit", "size mismatch"]),
+    "missing_key": (lambda ck: _resave(ck, lambda p: p["state_dict"].pop(_first_key(p))), ["missing key"]),
+    "unexpected_key": (lambda ck: _resave(ck, lambda p: p["state_dict"].__setitem__("bogus.weight", p["state_dict"][_first_key(p)])),
+                       ["unexpected key bogus.weight"]),
+    "unknown_config_key": (lambda ck: _resave(ck, lambda p: p["config"].__setitem__("bogus", 1)),
+                           ["bad model config", "bogus"]),
+    "missing_config": (lambda ck: _resave(ck, lambda p: p.pop("config")), ["no model config"]),
+    "config_not_dict": (lambda ck: _resave(ck, lambda p: p.__setitem__("config", [1, 2])), ["malformed model config"]),
+    "no_state_dict": (lambda ck: _resave(ck, lambda p: p.pop("state_dict")), ["no state_dict"]),
+    "nan_tensor": (lambda ck: _resave(ck, lambda p: _set_first(p, lambda t: t.clone().fill_(float("nan")))),
+                   ["contains NaN or inf"]),
+    "stale_digest": (lambda ck: _resave(ck, lambda p: _set_first(p, lambda t: t + 1e-3), redigest=False),
+                     ["does not match its recorded SHA-256"]),
+    "wrong_format": (lambda ck: _resave(ck, lambda p: p.__setitem__("format", "other/9")), ["not an hmc-usd checkpoint"]),
+    "truncated": (lambda ck: Path(ck).write_bytes(Path(ck).read_bytes()[:2000]), ["not a loadable hmc-usd checkpoint"]),
+    "empty_file": (lambda ck: Path(ck).write_bytes(b""), ["not a loadable hmc-usd checkpoint"]),
+    "random_bytes": (lambda ck: Path(ck).write_bytes(np.random.default_rng(0).bytes(4096)),
+                     ["not a loadable hmc-usd checkpoint"]),
+}
+
+for _name, (_change, _expect) in CHECKPOINT_CASES.items():
+    case(f"checkpoint_{_name}")(_ckpt_case(_change, _expect))
+
+
+class _Evil:
+    def __reduce__(self):
+        return (print, ("malicious pickle ran",))
+
+
+@case("checkpoint_malicious_pickle")
+def _(d):
+    import torch
+
+    s, _, _ = good(d)
+    torch.save({"format": "hmc-usd/1", "evil": _Evil()}, d / "mine.pt")
+    return Case(retarget(s, "--weights", d / "mine.pt", method=None),
+                ["mine.pt", "pickled objects, which are never run"])
