@@ -214,6 +214,9 @@ def retarget(
         frames = parse_frames(frames)
     src = read_source(stage, source=source, frames=frames, exclude=target)
     tgt = read_target(stage, target)
+    from .usd.read_source import check_memory
+
+    check_memory(len(src.times), len(tgt.rest_vertices), input_path, tgt.prim_path, "target")
     if rig:
         from .usd.write import check_rig_target
 

@@ -46,32 +46,98 @@ def cli():
     """Skeleton-free animation retargeting for USD stages (HMC)."""
 
 
+class _UsdDiagnostics:
+    """Capture USD's diagnostics (``Tf.DiagnosticTrap``) for the whole command: never printed
+    by USD itself; folded into the one error line, or logged as warnings after a success."""
+
+    def __init__(self):
+        self.notes: list = []
+        self._trap = self._ctx = None
+
+    def __enter__(self):
+        try:
+            from pxr import Tf
+        except ImportError:  # pragma: no cover - usd-core is a dependency
+            return self
+        self._ctx = Tf.DiagnosticTrap()
+        self._trap = self._ctx.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        if self._trap is not None:
+            seen = set()
+            for d in list(self._trap.GetErrors()) + list(self._trap.GetWarnings()):
+                text = " ".join(str(d.commentary).split())
+                if text and text not in seen:
+                    seen.add(text)
+                    self.notes.append(text)
+            self._trap.Clear()
+            self._ctx.__exit__(None, None, None)
+            self._trap = self._ctx = None
+        return False
+
+    def fold(self, message: str) -> str:
+        """``message`` plus USD's first diagnostic it does not already say."""
+        extra = [n for n in self.notes if n not in message]
+        if not extra:
+            return message
+        note = extra[0] if len(extra[0]) <= 240 else extra[0][:237] + "..."
+        return f"{message} (USD: {note}{'; ...' if len(extra) > 1 else ''})"
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _usage_line(exc) -> str:
+    """A click usage error as one line: ``retarget: no such option '--x' (hmc-usd retarget --help)``."""
+    ctx = getattr(exc, "ctx", None)
+    path = ctx.command_path if ctx is not None else "hmc-usd"
+    return f"{_one_line(exc.format_message())} (see {path} --help)"
+
+
 def main(argv=None) -> int:
     """Run the CLI, turning hmc-usd errors into one-line messages and exit codes."""
+    import os
+
     from ..errors import HmcError
 
+    usd = _UsdDiagnostics()
+
+    def error(text: str, code: int) -> int:
+        click.echo(f"hmc-usd: error: {_one_line(usd.fold(_one_line(text)))}", err=True)
+        return code
+
     try:
-        cli.main(args=argv, prog_name="hmc-usd", standalone_mode=False)
+        with usd:
+            cli.main(args=argv, prog_name="hmc-usd", standalone_mode=False)
     except HmcError as exc:
-        click.echo(f"hmc-usd: error: {exc}", err=True)
-        return exc.exit_code
+        return error(str(exc), exc.exit_code)
     except (click.exceptions.Abort, KeyboardInterrupt):
         click.echo("hmc-usd: interrupted", err=True)
         return 130
+    except click.UsageError as exc:
+        return error(_usage_line(exc), 2)
     except click.ClickException as exc:
-        exc.show()
-        return exc.exit_code
+        return error(exc.format_message(), exc.exit_code)
     except click.exceptions.Exit as exc:
         return exc.exit_code
+    except MemoryError:
+        return error("out of memory (choose fewer frames with --frames, or a smaller target)", 1)
+    except OSError as exc:  # the environment: disk full, permissions changed under us
+        if os.environ.get("HMC_USD_DEBUG"):
+            raise
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        return error(f"{where}{exc.strerror or exc}", 1)
     except Exception as exc:  # a bug of ours: one line, the traceback with HMC_USD_DEBUG=1
-        import os
-
         if os.environ.get("HMC_USD_DEBUG"):
             raise
         first = str(exc).splitlines()[0] if str(exc) else ""
-        click.echo(f"hmc-usd: internal error: {type(exc).__name__}: {first} (HMC_USD_DEBUG=1 shows the traceback)",
-                   err=True)
+        click.echo(_one_line(usd.fold(f"hmc-usd: internal error: {type(exc).__name__}: {first}"))
+                   + " (HMC_USD_DEBUG=1 shows the traceback)", err=True)
         return 1
+    for note in usd.notes:
+        click.echo(f"hmc-usd: warning: USD: {note}", err=True)
     return 0
 
 

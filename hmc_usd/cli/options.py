@@ -4,7 +4,7 @@
 * ``--frames A:B[:step]``: ``retarget``
 * ``--allow-missing-layers``: ``retarget``
 * ``--overwrite``: ``retarget``, ``coarsen`` (and :func:`check_output_path`)
-* :func:`progress_bar`: a tqdm bar over frames on stderr, silent under ``--quiet``.
+* :func:`progress_bar`: a tqdm bar over frames on stderr (a terminal only), silent under ``--quiet``: ``retarget``.
 """
 
 from __future__ import annotations
@@ -47,30 +47,63 @@ def check_output_path(path, overwrite: bool, what: str = "output") -> None:
         raise BadInputError(f"{path}: {what} directory {parent} is not writable")
 
 
+def check_distinct(paths: dict) -> None:
+    """Refuse two outputs at one path (``{role: path or None}``, in the order written), naming the second."""
+    import os
+
+    from ..errors import BadInputError
+
+    seen = {}
+    for role, path in paths.items():
+        if path is None:
+            continue
+        real = os.path.realpath(path)
+        if real in seen:
+            raise BadInputError(f"{path}: the {role} is also the {seen[real]}; output paths must differ")
+        seen[real] = role
+
+
 quiet_opt = click.option("-q", "--quiet", is_flag=True, help="No progress bar or summary text.")
 json_opt = click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout (for pipelines).")
 
 
 @contextlib.contextmanager
 def progress_bar(total: int | None, desc: str, quiet: bool):
-    """Yield ``update(done, total)`` feeding a tqdm bar (a no-op when quiet)."""
-    if quiet:
+    """Yield ``update(done, total)`` feeding a tqdm bar on stderr.
+
+    The bar appears on the first update (the first frames done, so after every
+    input check) and only when stderr is a terminal: a log file or a pipe never
+    gets carriage returns.  A no-op when quiet.
+    """
+    if quiet or not _is_terminal(sys.stderr):
         yield lambda done, total=None: None
         return
-    from tqdm import tqdm
+    bar = None
 
-    bar = tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, leave=False, dynamic_ncols=True)
+    def update(done, total_now=None):
+        nonlocal bar
+        if bar is None:
+            from tqdm import tqdm
 
-    def update(done, total=None):
-        if total is not None and bar.total != total:
-            bar.total = total
+            bar = tqdm(total=total_now if total_now is not None else total, desc=desc, unit="frame",
+                       file=sys.stderr, leave=False, dynamic_ncols=True)
+        if total_now is not None and bar.total != total_now:
+            bar.total = total_now
         bar.n = done
         bar.refresh()
 
     try:
         yield update
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
+
+
+def _is_terminal(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):
+        return False
 
 
 def emit(summary: dict, as_json: bool, quiet: bool, lines) -> None:

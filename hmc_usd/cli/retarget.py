@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from .options import allow_missing_layers_opt, check_output_path, emit, json_opt, overwrite_opt, progress_bar, quiet_opt
+from .options import allow_missing_layers_opt, check_distinct, check_output_path, emit, json_opt, overwrite_opt, progress_bar, quiet_opt
 
 
 def _default_output(stage_path: Path) -> Path:
@@ -83,6 +83,10 @@ def retarget_cmd(stage_path, target, source, frames, method, weights, detail, ou
         check_output_path(_default_sibling(output, "rig"), overwrite, "rig layer")
         if shot:
             check_output_path(_default_sibling(shot, "rig"), overwrite, "rig shot layer")
+    from ..usd.write import _default_sibling
+
+    check_distinct({"result layer": output, "rig layer": _default_sibling(output, "rig") if rig else None,
+                    "shot layer": shot, "rig shot layer": _default_sibling(shot, "rig") if rig and shot else None})
     for p in filter(None, (output, shot)):
         if stage_path.exists() and p.resolve() == stage_path.resolve():
             from ..errors import BadInputError

@@ -46,7 +46,10 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
     from ..model.train import TrainConfig, train
 
     if config_path:
-        cfg = TrainConfig.from_dict(json.loads(config_path.read_text()))
+        try:
+            cfg = TrainConfig.from_dict(json.loads(config_path.read_text()))
+        except (ValueError, TypeError, AttributeError) as exc:  # bad JSON, unknown key, wrong value type
+            raise BadInputError(f"{config_path}: bad training config ({exc})") from None
     else:
         cfg = TrainConfig()
     if steps is not None:

@@ -121,7 +121,9 @@ def mesh_topology(mesh, n_points: int, time, label: str | None = None):
     if holes is not None and len(holes):
         keep = ~np.isin(tri_to_face, np.asarray(holes, dtype=np.int64))
         faces, tri_to_face = faces[keep], tri_to_face[keep]
-    if faces.size and (faces.min() < 0 or faces.max() >= n_points):
+    if faces.size and faces.min() < 0:
+        raise bad_input(f"faceVertexIndices has a negative index ({int(faces.min())})", label, path)
+    if faces.size and faces.max() >= n_points:
         raise bad_input(
             f"faceVertexIndices out of range [0, {n_points}) (max {int(faces.max())})", label, path
         )
@@ -219,6 +221,37 @@ def _range_start(ranges, vertex: int) -> int:
         if r.start <= vertex < r.start + r.count:
             return r.start
     return 0
+
+
+#: Bytes per (frame, vertex) a retarget holds at its peak: the source frames
+#: (float64 xyz) and their normalised copy, the output's float32 samples and a chunk.
+BYTES_PER_FRAME_VERTEX = 3 * (8 + 8 + 4 + 4)
+
+
+def available_memory() -> int | None:
+    """Bytes the process may still allocate: ``MemAvailable`` (Linux), else None (unknown)."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def check_memory(n_frames: int, n_vertices: int, label, prim_path, what="source") -> None:
+    """Refuse a frames × vertices job that cannot fit in memory, before allocating it.
+
+    Raises BadInputError naming the sizes and how to choose fewer frames.
+    """
+    need = int(n_frames) * int(n_vertices) * BYTES_PER_FRAME_VERTEX
+    have = available_memory()
+    if have is not None and need > have:
+        raise bad_input(
+            f"{n_frames} frames x {n_vertices} {what} vertices need about {need / 2**30:.1f} GiB, "
+            f"only {have / 2**30:.1f} GiB is available; choose fewer frames with --frames A:B[:step]",
+            label, prim_path)
 
 
 def check_joint_paths(joints, label, prim_path, what="skel:joints") -> None:
@@ -522,6 +555,8 @@ def _read_skinned(stage, prim, frames, label):
             avail += _xform_time_samples(m)
     times = stage_mod.frame_times(stage, avail, frames)
     n_t = len(times)
+    n_points = sum(len(UsdGeom.Mesh(m).GetPointsAttr().Get(t_rest) or []) for m in mesh_prims)
+    check_memory(n_t, n_points, label, path)
     tcs = [Usd.TimeCode(float(t)) for t in times]
 
     rigid_prims = [m for m in mesh_prims if str(m.GetPath()) not in skinned]
@@ -662,6 +697,7 @@ def _read_point_cache(stage, prim, frames, label):
             "source has no animation (no time-sampled points or transforms)", label, path
         )
     times = stage_mod.frame_times(stage, avail, frames)
+    check_memory(len(times), sum(len(r[0]) for r in rests), label, path)
     tcs = [Usd.TimeCode(float(t)) for t in times]
     world = _world_matrices(mesh_prims, times)
     meshes_data, rest_chunks, frame_chunks = [], [], []

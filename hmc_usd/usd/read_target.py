@@ -72,6 +72,18 @@ def _skel_bindings(meshes, label=None) -> dict:
     return out
 
 
+def _check_invertible(matrix: np.ndarray, label, prim_path) -> None:
+    """Refuse a singular (zero-scale) or non-finite mesh transform: results are written
+    in the mesh's own space through its inverse."""
+    m = np.asarray(matrix[:3, :3], dtype=np.float64)
+    if not np.all(np.isfinite(matrix)):
+        raise bad_input("mesh transform contains NaN or inf", label, prim_path)
+    scale = np.abs(m).max()
+    if scale == 0 or abs(np.linalg.det(m)) <= 1e-12 * scale**3:
+        raise bad_input("mesh transform is singular (a zero scale); results cannot be written in its space",
+                        label, prim_path)
+
+
 def read_target(stage, target: str) -> TargetCharacter:
     """Read and merge every Mesh at or under ``target``.
 
@@ -117,6 +129,7 @@ def read_target(stage, target: str) -> TargetCharacter:
         mesh = UsdGeom.Mesh(m)
         local, faces = rest_mesh(mesh, t_rest, label)
         local_to_c = canon @ stage_mod.gf_to_np(xf_cache.GetLocalToWorldTransform(m))
+        _check_invertible(local_to_c, label, mp)
         rest_to_c = local_to_c
         if mp in skinned:
             skin_q, skel = skinned[mp]

@@ -71,6 +71,8 @@ ANIMATION_NAME = "HmcAnimation"
 PROVENANCE_KEY = "hmcUsd"
 
 _EXTENSIONS = (".usda", ".usdc", ".usd")
+#: What each written layer is called in messages.
+_ROLE = {"result": "result layer", "rig": "rig layer", "shot": "shot layer", "shot_rig": "rig shot layer"}
 
 
 # --------------------------------------------------------------------------- numpy helpers
@@ -227,6 +229,39 @@ def _check_out_path(path: str, what: str) -> Path:
     if p.suffix.lower() not in _EXTENSIONS:
         raise bad_input(f"{what} must end in {', '.join(_EXTENSIONS)}", path)
     return p
+
+
+def _export(layer, tmp: str, dst) -> None:
+    """``layer.Export(tmp)`` or one HmcError naming ``dst`` and why (disk full, file size limit)."""
+    from pxr import Tf
+
+    from .stage import tf_reasons
+
+    reasons = []
+    try:
+        ok = layer.Export(tmp)
+    except Tf.ErrorException as exc:
+        ok, reasons = False, [r for r in tf_reasons(str(exc)) if r]
+    if ok:
+        return
+    raise HmcError(f"{dst}: could not write the layer ({_write_failure(tmp, reasons)})")
+
+
+def _write_failure(tmp: str, reasons: list) -> str:
+    """Why writing ``tmp`` failed, in words: USD often says nothing (an empty ErrorException)."""
+    import resource
+
+    size = os.path.getsize(tmp) if os.path.exists(tmp) else 0
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if limit != resource.RLIM_INFINITY and size >= limit * 0.5:
+        return f"file too large: the file size limit (ulimit -f) is {limit} bytes"
+    try:
+        st = os.statvfs(os.path.dirname(os.path.abspath(tmp)))
+        if st.f_bavail * st.f_frsize < max(size, 1 << 20):
+            return "no space left on the device"
+    except OSError:
+        pass
+    return reasons[0] if reasons else "USD failed to export it"
 
 
 class _AtomicFiles:
@@ -727,8 +762,11 @@ def write_result(
                             _stage_label(stage, input_path), target.prim_path)
         input_file = Path(input_file)
     resolved = [os.path.realpath(p) for p in targets.values()]
-    if len(set(resolved)) != len(resolved):
-        raise bad_input("output paths must differ from each other", str(out))
+    seen = {}
+    for (key, p), r in zip(targets.items(), resolved):
+        if r in seen:
+            raise bad_input(f"the {_ROLE[key]} is also the {_ROLE[seen[r]]}; output paths must differ", str(p))
+        seen[r] = key
     used = {os.path.realpath(lyr.realPath) for lyr in stage.GetUsedLayers() if lyr.realPath}
     if input_path:
         used.add(os.path.realpath(input_path))
@@ -804,8 +842,7 @@ def write_result(
                 lyr.defaultPrim = meta["defaultPrim"]
         t0 = time.perf_counter()
         for (key, lyr), tmp in zip(layers.items(), files.temps):
-            if not lyr.Export(tmp):
-                raise HmcError(f"{targets[key]}: USD failed to export the layer")
+            _export(lyr, tmp, targets[key])
         files.commit()
         timings["export"] = time.perf_counter() - t0
 
