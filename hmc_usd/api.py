@@ -91,7 +91,7 @@ class Result:
         return self.output.frame_points(start, stop)
 
     def write(self, path, *, rig: bool = False, top_k: int = 8, shot_path=None, rig_path=None,
-              shot_rig_path=None) -> dict:
+              shot_rig_path=None, overwrite: bool = True) -> dict:
         """Write the result as a new layer of ``over``s (``.usdc`` or ``.usda``).
 
         Parameters
@@ -108,10 +108,19 @@ class Result:
         shot_path : str or Path, optional
             Also write a shot layer sublayering ``[result, input]`` (and, with ``rig``,
             ``shot_rig_path``, default ``<shot stem>.rig<ext>``, sublayering ``[rig, input]``).
+        overwrite : bool
+            Replace existing files (default); False refuses an existing file and creates
+            each exclusively (of two concurrent writers of a new path, one fails).
 
         Returns
         -------
         dict with the written paths and a summary.
+
+        Raises
+        ------
+        BadInputError
+            An output directory that is missing or read-only (by its permission bits,
+            also for root), an existing file with ``overwrite=False``, bad suffixes.
         """
         from .usd.write import write_result
 
@@ -130,6 +139,7 @@ class Result:
             input_path=self.input_path,
             rig_path=str(rig_path) if rig_path else None,
             shot_rig_path=str(shot_rig_path) if shot_rig_path else None,
+            overwrite=overwrite,
         )
         self.timings["write"] = time.perf_counter() - t0
         for key, seconds in (out.get("timings") or {}).items():
@@ -291,7 +301,8 @@ def _check_method_options(method, options) -> None:
     if not isinstance(options, dict):
         raise BadInputError(f"method_options must be a dict, not {type(options).__name__}")
     module, cls = METHODS[name].split(":")
-    params = inspect.signature(getattr(importlib.import_module(module), cls).__init__).parameters
+    init = getattr(importlib.import_module(module), cls).__init__
+    params = {} if init is object.__init__ else inspect.signature(init).parameters
     takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
     known = sorted(k for k in params if k != "self" and params[k].kind is not inspect.Parameter.VAR_KEYWORD)
     unknown = [k for k in options if k not in params] if not takes_any else []

@@ -96,8 +96,42 @@ def _usage_line(exc) -> str:
     return f"{_one_line(exc.format_message())} (see {path} --help)"
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so it unwinds like Ctrl-C (temporaries removed)."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+def _interruption(exc) -> BaseException | None:
+    """The KeyboardInterrupt behind ``exc`` (click wraps it in Abort), or None."""
+    while exc is not None:
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
 def main(argv=None) -> int:
-    """Run the CLI, turning hmc-usd errors into one-line messages and exit codes."""
+    """Run the CLI, turning hmc-usd errors into one-line messages and exit codes.
+
+    Exit codes: 0, 1 (failure), 2 (bad input, usage), 130 (SIGINT), 143 (SIGTERM).
+    """
+    import signal
+    import threading
+
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        return _run(argv)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _run(argv) -> int:
     import os
 
     from ..errors import HmcError
@@ -113,7 +147,10 @@ def main(argv=None) -> int:
             cli.main(args=argv, prog_name="hmc-usd", standalone_mode=False)
     except HmcError as exc:
         return error(str(exc), exc.exit_code)
-    except (click.exceptions.Abort, KeyboardInterrupt):
+    except (click.exceptions.Abort, KeyboardInterrupt) as exc:
+        if isinstance(_interruption(exc), Terminated):
+            click.echo("hmc-usd: terminated", err=True)
+            return 143
         click.echo("hmc-usd: interrupted", err=True)
         return 130
     except click.UsageError as exc:

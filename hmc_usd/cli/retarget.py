@@ -97,7 +97,7 @@ def retarget_cmd(stage_path, target, source, frames, method, weights, detail, ou
         result = retarget(str(stage_path), target=target, source=source, frames=frames,
                           method=method, method_options=options or None, progress=update, rig=rig,
                           allow_missing_layers=allow_missing_layers)
-    written = result.write(output, rig=rig, top_k=top_k, shot_path=shot)
+    written = result.write(output, rig=rig, top_k=top_k, shot_path=shot, overwrite=overwrite)
     total = time.perf_counter() - t_start
 
     summary = {

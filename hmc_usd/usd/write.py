@@ -264,12 +264,84 @@ def _write_failure(tmp: str, reasons: list) -> str:
     return reasons[0] if reasons else "USD failed to export it"
 
 
-class _AtomicFiles:
-    """Temporary files next to each destination, renamed over them only on success."""
+#: Longest file name most file systems allow (bytes).
+_NAME_MAX = 255
+#: Marker between a temporary file's parts: ``.<name>~hmc~<pid>~<random><suffix>``.
+_TMP_MARK = "~hmc~"
 
-    def __init__(self, paths):
+
+def _temp_prefix(dst: Path) -> str:
+    """``.<name>~hmc~`` for the temporaries of ``dst``: the name cut (plus a hash of it) so that a
+    temporary's whole name stays within 255 bytes even for a 250-byte destination name."""
+    import hashlib
+
+    name = dst.name
+    room = _NAME_MAX - len(dst.suffix.encode()) - 1 - len(_TMP_MARK) - 8 - 1 - 10  # pid, "~", random
+    if len(name.encode()) > room:
+        digest = hashlib.sha1(name.encode()).hexdigest()[:10]
+        name = name.encode()[: room - 11].decode("utf-8", "ignore") + "-" + digest
+    return f".{name}{_TMP_MARK}"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # somebody else's live process
+        return True
+    return True
+
+
+def remove_stale_temporaries(dst) -> list:
+    """Delete the temporaries of ``dst`` left by runs that died (kill -9, power loss); returns them.
+
+    A temporary is ``.<name>~hmc~<pid>~<random><suffix>`` next to ``dst``; it is stale
+    when process ``pid`` no longer exists (or is this process, from an earlier write).
+    """
+    dst = Path(dst)
+    parent = dst.parent if str(dst.parent) else Path(".")
+    prefix = _temp_prefix(dst)
+    removed = []
+    try:
+        entries = os.listdir(parent)
+    except OSError:
+        return removed
+    for entry in entries:
+        if not (entry.startswith(prefix) and entry.endswith(dst.suffix)):
+            continue
+        pid_text = entry[len(prefix):].split("~", 1)[0]
+        if not pid_text.isdigit() or (int(pid_text) != os.getpid() and _pid_alive(int(pid_text))):
+            continue
+        try:
+            os.unlink(parent / entry)
+            removed.append(str(parent / entry))
+        except OSError:
+            pass
+    return removed
+
+
+def _writable_dir(parent: Path) -> bool:
+    """Writable by ``os.access`` and by its permission bits (root passes ``os.access`` everywhere)."""
+    import stat
+
+    return os.access(parent, os.W_OK) and bool(parent.stat().st_mode & (stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH))
+
+
+class _AtomicFiles:
+    """Temporary files next to each destination, moved onto them only on success.
+
+    ``overwrite=False`` commits create-exclusively (a hard link, which fails when the
+    destination exists): of two runs racing for one new path, one wins and the other
+    gets "exists", never a silent replace.  Temporaries are named after the process
+    (:func:`remove_stale_temporaries` deletes those of dead runs first) and removed on
+    any failure, SIGINT and SIGTERM included.
+    """
+
+    def __init__(self, paths, overwrite: bool = True):
         self.paths = [Path(p) for p in paths]
         self.temps: list[str] = []
+        self.overwrite = overwrite
 
     def __enter__(self):
         try:
@@ -277,8 +349,14 @@ class _AtomicFiles:
                 parent = p.parent if str(p.parent) else Path(".")
                 if not parent.is_dir():
                     raise bad_input("output directory does not exist", str(parent))
+                if not _writable_dir(parent):
+                    raise bad_input("output directory is not writable", str(parent))
+                if not self.overwrite and (p.exists() or p.is_symlink()):
+                    raise bad_input("output exists; pass --overwrite to replace it", str(p))
+                remove_stale_temporaries(p)
                 try:
-                    fd, tmp = tempfile.mkstemp(dir=parent, prefix=f".{p.name}.", suffix=p.suffix)
+                    fd, tmp = tempfile.mkstemp(dir=parent, prefix=f"{_temp_prefix(p)}{os.getpid()}~",
+                                               suffix=p.suffix)
                 except OSError as exc:
                     raise bad_input(f"output directory is not writable ({exc.strerror})", str(parent)) from None
                 os.close(fd)
@@ -291,11 +369,27 @@ class _AtomicFiles:
     def commit(self):
         umask = os.umask(0)
         os.umask(umask)
-        for tmp, dst in zip(self.temps, self.paths):
+        for tmp in self.temps:
             # mkstemp creates 0600 files; give the result the usual permissions.
             os.chmod(tmp, 0o666 & ~umask)
-            os.replace(tmp, dst)
-        self.temps = []
+        if self.overwrite:
+            for tmp, dst in zip(self.temps, self.paths):
+                os.replace(tmp, dst)
+            self.temps = []
+            return
+        done = []
+        try:
+            for tmp, dst in zip(self.temps, self.paths):
+                _create_exclusive(tmp, dst)
+                done.append(dst)
+        except BaseException:
+            for dst in done:  # ours: created a moment ago by this commit
+                try:
+                    os.unlink(dst)
+                except OSError:
+                    pass
+            raise
+        self._cleanup()
 
     def _cleanup(self):
         for tmp in self.temps:
@@ -308,6 +402,25 @@ class _AtomicFiles:
     def __exit__(self, exc_type, exc, tb):
         self._cleanup()
         return False
+
+
+def _create_exclusive(tmp: str, dst: Path) -> None:
+    """Put ``tmp``'s content at ``dst`` only if ``dst`` does not exist (atomically where links work)."""
+    try:
+        os.link(tmp, dst)
+        return
+    except FileExistsError:
+        raise bad_input("output exists (written by another run meanwhile); pass --overwrite to replace it",
+                        str(dst)) from None
+    except OSError:  # no hard links here (some network / FUSE file systems): claim the name, then move
+        pass
+    try:
+        fd = os.open(dst, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    except FileExistsError:
+        raise bad_input("output exists (written by another run meanwhile); pass --overwrite to replace it",
+                        str(dst)) from None
+    os.close(fd)
+    os.replace(tmp, dst)
 
 
 # --------------------------------------------------------------------------- stage helpers
@@ -692,6 +805,7 @@ def write_result(
     input_path=None,
     rig_path=None,
     shot_rig_path=None,
+    overwrite: bool = True,
 ) -> dict:
     """Write a retarget result next to (never into) the input stage.
 
@@ -724,6 +838,9 @@ def write_result(
         The input file for the shot layer; default the stage's root layer.
     rig_path, shot_rig_path : str or Path, optional
         Override the default ``<stem>.rig<ext>`` names of the rig layer and rig shot.
+    overwrite : bool
+        Replace existing files (default); False creates each file exclusively and
+        raises BadInputError when one exists (also when another run wrote it meanwhile).
 
     Returns
     -------
@@ -795,7 +912,7 @@ def write_result(
     layers = {}
     timings = {"skin": 0.0}
     rig_err = 0.0
-    with _AtomicFiles(targets.values()) as files:
+    with _AtomicFiles(targets.values(), overwrite=overwrite) as files:
         result_layer = Sdf.Layer.CreateAnonymous(out.suffix)
         rig_layer = Sdf.Layer.CreateAnonymous(targets["rig"].suffix) if rig else None
         with Sdf.ChangeBlock():

@@ -1,0 +1,193 @@
+"""Process-level promises: SIGTERM / SIGKILL mid-write, two concurrent runs, long names, the API's refusals."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from corpus import TGT, edit, good, shot
+from hmc_usd.cli.main import main
+from hmc_usd.errors import BadInputError
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _cli(args, **kw):
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("HMC_USD_DEBUG", None)
+    return subprocess.Popen([sys.executable, "-m", "hmc_usd.cli.main", *map(str, args)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def _temporaries(d):
+    return sorted(p.name for p in Path(d).iterdir() if "~hmc~" in p.name)
+
+
+@pytest.fixture(scope="module")
+def big_shot(tmp_path_factory):
+    """A 40k-vertex target and 120 frames: writing takes long enough to be interrupted."""
+    from pxr import UsdGeom, Vt
+
+    from usd_fixtures import prism_mesh
+
+    d = tmp_path_factory.mktemp("big")
+    s, _, tgt = good(d, n_frames=120)
+
+    def bigger(stage):
+        pts, counts, indices = prism_mesh(200, 200)
+        m = UsdGeom.Mesh(stage.GetPrimAtPath(TGT))
+        m.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
+        m.GetFaceVertexCountsAttr().Set(Vt.IntArray(counts.tolist()))
+        m.GetFaceVertexIndicesAttr().Set(Vt.IntArray(indices.tolist()))
+    edit(tgt, bigger)
+    return s
+
+
+def _interrupt_during_write(s, out, sig, timeout=120):
+    """Start a run, wait for its first temporary file, send ``sig``; returns (rc, stderr, temps seen)."""
+    proc = _cli(["retarget", s, "-t", "/World/Target", "-m", "rest-pose", "-o", out, "--rig", "-q"])
+    deadline = time.monotonic() + timeout
+    seen = []
+    while time.monotonic() < deadline and proc.poll() is None:
+        seen = _temporaries(out.parent)
+        if seen:
+            break
+        time.sleep(0.005)
+    assert seen, f"the run ended before writing (rc {proc.poll()}): make the fixture bigger"
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=timeout)
+    return proc.returncode, err, seen
+
+
+@pytest.mark.slow
+def test_sigterm_mid_write_exits_143_and_removes_temporaries(big_shot, tmp_path):
+    out = tmp_path / "o.usdc"
+    rc, err, _ = _interrupt_during_write(big_shot, out, signal.SIGTERM)
+    assert rc == 143, err
+    assert err.strip().splitlines()[-1] == "hmc-usd: terminated"
+    assert _temporaries(tmp_path) == [] and not out.exists() and not (tmp_path / "o.rig.usdc").exists()
+
+
+@pytest.mark.slow
+def test_kill_9_leaves_temporaries_that_the_next_run_removes(big_shot, tmp_path):
+    out = tmp_path / "o.usdc"
+    rc, _, seen = _interrupt_during_write(big_shot, out, signal.SIGKILL)
+    assert rc == -signal.SIGKILL
+    assert _temporaries(tmp_path), "kill -9 cannot clean up; the next run must"
+    assert not out.exists()
+    # The next run (here in process, same output) removes the dead run's temporaries.
+    from hmc_usd.usd.write import remove_stale_temporaries
+
+    removed = remove_stale_temporaries(out) + remove_stale_temporaries(tmp_path / "o.rig.usdc")
+    assert removed and _temporaries(tmp_path) == []
+
+
+def test_stale_temporaries_of_a_dead_process_are_removed_by_the_next_run(tmp_path, capsys):
+    s, _, _ = good(tmp_path)
+    out = tmp_path / "o.usdc"
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = tmp_path / f".o.usdc~hmc~{dead.pid}~abcd1234.usdc"
+    stale.write_bytes(b"half a layer")
+    alive = tmp_path / f".o.usdc~hmc~{os.getppid()}~abcd1234.usdc"  # a live process's: kept
+    alive.write_bytes(b"being written")
+    assert main(["retarget", s, "-t", "/World/Target", "-m", "rest-pose", "-o", str(out), "-q"]) == 0
+    assert out.is_file() and not stale.exists() and alive.exists()
+
+
+@pytest.mark.slow
+def test_two_concurrent_runs_on_one_new_output_one_wins(tmp_path):
+    s, _, _ = good(tmp_path, n_frames=6)
+    out = tmp_path / "o.usdc"
+    procs = [_cli(["retarget", s, "-t", "/World/Target", "-m", "rest-pose", "-o", out, "-q"]) for _ in range(2)]
+    results = [(p.wait(timeout=300), p.communicate()[1]) for p in procs]
+    codes = sorted(rc for rc, _ in results)
+    assert codes == [0, 2], results
+    loser = next(err for rc, err in results if rc == 2)
+    assert "o.usdc" in loser and "exists" in loser and len(loser.strip().splitlines()) == 1
+    from pxr import Sdf
+
+    assert Sdf.Layer.OpenAsAnonymous(str(out)) is not None
+    assert _temporaries(tmp_path) == []
+
+
+def test_create_exclusive_commit_refuses_a_file_written_meanwhile(tmp_path):
+    from hmc_usd.usd.write import _AtomicFiles
+
+    dst = tmp_path / "o.usdc"
+    with pytest.raises(BadInputError, match="exists"):
+        with _AtomicFiles([dst], overwrite=False) as files:
+            Path(files.temps[0]).write_bytes(b"mine")
+            dst.write_bytes(b"the other run's")  # another run won the race
+            files.commit()
+    assert dst.read_bytes() == b"the other run's" and _temporaries(tmp_path) == []
+
+
+def test_a_250_character_output_name_works(tmp_path, capsys):
+    s, _, _ = good(tmp_path)
+    name = "n" * (250 - len(".usdc")) + ".usdc"
+    assert len(name) == 250
+    out = tmp_path / name
+    assert main(["retarget", s, "-t", "/World/Target", "-m", "rest-pose", "-o", str(out), "-q"]) == 0, \
+        capsys.readouterr().err
+    assert out.is_file() and _temporaries(tmp_path) == []
+    from hmc_usd.usd.write import _temp_prefix
+
+    assert len((_temp_prefix(out) + "4194304~abcdefgh.usdc").encode()) <= 255
+
+
+def test_result_write_refuses_a_read_only_directory(tmp_path):
+    import hmc_usd
+
+    s, _, _ = good(tmp_path)
+    result = hmc_usd.retarget(s, target="/World/Target", method="rest-pose")
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    os.chmod(ro, 0o555)
+    try:
+        with pytest.raises(BadInputError, match="not writable"):
+            result.write(ro / "o.usdc")
+    finally:
+        os.chmod(ro, 0o755)
+    assert list(ro.iterdir()) == []
+    (tmp_path / "exists.usdc").write_bytes(b"x")
+    with pytest.raises(BadInputError, match="exists"):
+        result.write(tmp_path / "exists.usdc", overwrite=False)
+    assert (tmp_path / "exists.usdc").read_bytes() == b"x"
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(frames=(float("nan"), 3.0)), "finite"),
+    (dict(frames=(1.0, float("inf"))), "finite"),
+    (dict(method="nn-transfer", method_options={"chunk_size": 3}), "unknown option 'chunk_size'"),
+    (dict(method="hmc", method_options={"chunk": 0}), "chunk must be a positive integer"),
+    (dict(method="hmc", method_options={"chunk": 2.5}), "chunk must be a positive integer"),
+    (dict(method="nn-transfer", method_options={"influences": -1}), "influences must be a positive integer"),
+    (dict(method="rest-pose", method_options={"anything": 1}), "unknown option 'anything'"),
+    (dict(method="rest-pose", method_options=[1]), "must be a dict"),
+    (dict(method="magic"), "unknown method"),
+    (dict(target=None), "target must be a prim path"),
+])
+def test_api_refuses_bad_arguments(tmp_path, kwargs, match):
+    import hmc_usd
+
+    s, _, _ = good(tmp_path)
+    args = dict(target="/World/Target")
+    args.update(kwargs)
+    with pytest.raises(BadInputError, match=match):
+        hmc_usd.retarget(s, **args)
+
+
+@pytest.mark.parametrize("stage", [42, None, object(), b"shot.usda"])
+def test_api_refuses_a_non_stage(stage):
+    import hmc_usd
+
+    with pytest.raises(BadInputError, match="stage must be a Usd.Stage or a file path"):
+        hmc_usd.retarget(stage, target="/World/Target")
