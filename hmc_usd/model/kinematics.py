@@ -24,6 +24,7 @@ from typing import Sequence
 import torch
 
 from .graph_tensors import GraphLevel
+from .reduce import fixed_order
 
 
 def check_parents(parents: Sequence[int], parts: int) -> tuple:
@@ -55,8 +56,9 @@ def joint_points(rest: torch.Tensor, weights: torch.Tensor, level: GraphLevel, p
     """
     s, p = level.n_segments, weights.shape[1]
     w = level.segment_weights(weights).reshape(-1, s, p)  # (N, S, P)
-    mass = w.sum(0)  # (S, P)
-    cent = torch.einsum("nsp,nc->spc", w, rest) / (mass[..., None] + eps)
+    with fixed_order():  # sums over vertices: the same bits for any thread count
+        mass = w.sum(0)  # (S, P)
+        cent = torch.einsum("nsp,nc->spc", w, rest) / (mass[..., None] + eps)
     J = len(parents)
     child = [j for j in range(J) if parents[j] >= 0]
     q = cent[:, :J].clone()
@@ -70,7 +72,8 @@ def joint_points(rest: torch.Tensor, weights: torch.Tensor, level: GraphLevel, p
             g = g - level.broadcast(level.segment_max(g[None]))[0]
             ov = ov * torch.exp(g)[:, None, :]
         mid = 0.5 * (cent[:, child] + cent[:, par])
-        q_child = (torch.einsum("nsk,nc->skc", ov, rest) + eps * mid) / (ov.sum(0)[..., None] + eps)
+        with fixed_order():
+            q_child = (torch.einsum("nsk,nc->skc", ov, rest) + eps * mid) / (ov.sum(0)[..., None] + eps)
         q[:, child] = q_child
     for r in (j for j in range(J) if parents[j] < 0):
         kids = [i for i, j in enumerate(child) if parents[j] == r]

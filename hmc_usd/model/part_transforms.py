@@ -13,6 +13,7 @@ from __future__ import annotations
 import torch
 
 from .graph_tensors import GraphLevel
+from .reduce import fixed_order
 
 
 def rotation_6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
@@ -48,8 +49,9 @@ def part_centroids(vertices: torch.Tensor, weights: torch.Tensor, level: GraphLe
     vertices : (B, N, 3) ; weights : (N, P) → centroids (B, S, P, 3), mass (S, P) = |W_j|_1.
     """
     ws = level.segment_weights(weights)  # (N, S*P)
-    mass = ws.sum(0)  # (S*P,)
-    cen = torch.einsum("nq,bnc->bqc", ws, vertices) / (mass[:, None] + eps)
+    with fixed_order():  # sums over vertices: the same bits for any thread count
+        mass = ws.sum(0)  # (S*P,)
+        cen = torch.einsum("nq,bnc->bqc", ws, vertices) / (mass[:, None] + eps)
     s, p = level.n_segments, weights.shape[1]
     return cen.reshape(vertices.shape[0], s, p, 3), mass.reshape(s, p)
 
@@ -57,9 +59,10 @@ def part_centroids(vertices: torch.Tensor, weights: torch.Tensor, level: GraphLe
 def _centroids64(rest64, posed64, weights, level: GraphLevel, eps: float):
     """Segment weights (N, S*P), masses (S*P,), rest (S*P, 3) and posed (B, S*P, 3) centroids, float64."""
     ws = level.segment_weights(weights.double())
-    mass = ws.sum(0)
-    denom = mass[:, None] + eps
-    return ws, mass, (ws.T @ rest64) / denom, torch.einsum("nq,bnc->bqc", ws, posed64) / denom
+    with fixed_order():  # sums over vertices: the same bits for any thread count
+        mass = ws.sum(0)
+        denom = mass[:, None] + eps
+        return ws, mass, (ws.T @ rest64) / denom, torch.einsum("nq,bnc->bqc", ws, posed64) / denom
 
 
 def weighted_centroids(rest: torch.Tensor, posed: torch.Tensor, weights: torch.Tensor, level: GraphLevel,
@@ -99,7 +102,8 @@ def weighted_kabsch(rest: torch.Tensor, posed: torch.Tensor, weights: torch.Tens
     ws, mass, c_rest, c_posed = _centroids64(rest64, posed64, weights, level, eps)
     # H_j = Σ w (x − c̄)(y − c)^T = Σ w x y^T − m c̄ c^T (one product for every part and segment).
     outer = (rest64[None, :, :, None] * posed64[:, :, None, :]).reshape(b, n, 9)
-    cov = torch.einsum("nq,bnk->bqk", ws, outer).reshape(b, -1, 3, 3)
+    with fixed_order():
+        cov = torch.einsum("nq,bnk->bqk", ws, outer).reshape(b, -1, 3, 3)
     cov = cov - mass[None, :, None, None] * c_rest[None, :, :, None] * c_posed[:, :, None, :]
     u, _sv, vh = torch.linalg.svd(cov)
     v = vh.transpose(-1, -2)

@@ -43,6 +43,7 @@ from .part_transforms import (
     weighted_centroids,
     weighted_kabsch,
 )
+from .reduce import fixed_order
 
 
 def vertex_normals(vertices: torch.Tensor, faces: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
@@ -88,7 +89,8 @@ class GCNStack(nn.Module):
 def pool_parts(codes: torch.Tensor, weights: torch.Tensor, level: GraphLevel, eps: float = 1e-8) -> torch.Tensor:
     """Part codes ``W_j^T E / |W_j|_1`` per segment: codes (B, N, D), weights (N, P) → (B, S, P, D)."""
     ws = level.segment_weights(weights)  # (N, S*P)
-    pooled = torch.einsum("nq,bnd->bqd", ws, codes) / (ws.sum(0)[:, None] + eps)
+    with fixed_order():  # a sum over vertices: the same bits for any thread count
+        pooled = torch.einsum("nq,bnd->bqd", ws, codes) / (ws.sum(0)[:, None] + eps)
     return pooled.reshape(codes.shape[0], level.n_segments, weights.shape[1], codes.shape[-1])
 
 
