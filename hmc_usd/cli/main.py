@@ -2,12 +2,21 @@
 
 Exit codes: 0 success, 1 failure (:class:`~hmc_usd.errors.HmcError`),
 2 bad input (:class:`~hmc_usd.errors.BadInputError` or a usage error).
-Errors are printed as one line on stderr: ``hmc-usd: error: <file>:<prim>: <problem>``.
+Errors are printed as one line on stderr: ``hmc-usd: error: <file>:<prim>: <problem>``
+(click's usage errors and USD's own diagnostics folded into it); SIGTERM exits 143
+like SIGINT's 130, temporaries removed.
+
+Logging (stdlib :mod:`logging`, logger ``hmc_usd``): status goes to stderr as
+``hmc-usd: info: …`` with the group's ``-v`` (INFO: steps and their timings) or
+``-vv`` (DEBUG), warnings always; ``--log-file PATH`` gets every record,
+timestamped, plus the error line.  A command's own output (its summary, ``--json``)
+stays on stdout and is not logging.
 """
 
 from __future__ import annotations
 
 import importlib
+import logging
 import sys
 
 import click
@@ -40,10 +49,74 @@ class LazyGroup(click.Group):
         return importlib.util.find_spec(module) is not None
 
 
+#: The package's logger; commands log status (steps, timings) here, never their output.
+LOGGER = "hmc_usd"
+
+
+class _ConsoleFormat(logging.Formatter):
+    def format(self, record):
+        text = f"hmc-usd: {record.levelname.lower()}: {record.getMessage()}"
+        return " ".join(text.split())  # one line per record
+
+
+class _NotFileOnly(logging.Filter):
+    def filter(self, record):
+        return not getattr(record, "file_only", False)
+
+
+class _Logging:
+    """stdlib logging for one CLI run: status on stderr (``hmc-usd: info: …``, warnings and above unless
+    ``-v`` / ``-vv``), everything (DEBUG, timestamped) in ``--log-file``; handlers removed afterwards."""
+
+    def __init__(self):
+        self.handlers = []
+        self.logger = logging.getLogger(LOGGER)
+        self._level = self.logger.level
+        self._propagate = self.logger.propagate
+
+    def configure(self, verbose: int, log_file) -> None:
+        self.close()
+        console = logging.StreamHandler(sys.stderr)
+        console.setLevel(logging.WARNING if verbose <= 0 else logging.INFO if verbose == 1 else logging.DEBUG)
+        console.setFormatter(_ConsoleFormat())
+        console.addFilter(_NotFileOnly())
+        self.handlers.append(console)
+        if log_file:
+            from ..errors import BadInputError
+
+            try:
+                handler = logging.FileHandler(log_file, encoding="utf-8")
+            except OSError as exc:
+                raise BadInputError(f"{log_file}: cannot write the log file ({exc.strerror})") from None
+            handler.setLevel(logging.DEBUG)
+            handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+            self.handlers.append(handler)
+        for h in self.handlers:
+            self.logger.addHandler(h)
+        self.logger.setLevel(logging.DEBUG)
+        self.logger.propagate = False
+
+    def close(self) -> None:
+        for h in self.handlers:
+            self.logger.removeHandler(h)
+            h.close()
+        self.handlers = []
+        self.logger.setLevel(self._level)
+        self.logger.propagate = self._propagate
+
+
+_LOGGING = _Logging()
+
+
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="hmc-usd")
-def cli():
+@click.option("-v", "--verbose", count=True,
+              help="Log status on stderr: -v steps and timings (INFO), -vv details (DEBUG).")
+@click.option("--log-file", type=click.Path(dir_okay=False), default=None,
+              help="Also write every log record (DEBUG, timestamped) and the error line, if any, to this file.")
+def cli(verbose, log_file):
     """Skeleton-free animation retargeting for USD stages (HMC)."""
+    _LOGGING.configure(verbose, log_file)
 
 
 class _UsdDiagnostics:
@@ -127,6 +200,7 @@ def main(argv=None) -> int:
     try:
         return _run(argv)
     finally:
+        _LOGGING.close()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
 
@@ -138,8 +212,13 @@ def _run(argv) -> int:
 
     usd = _UsdDiagnostics()
 
+    log = logging.getLogger(LOGGER)
+
     def error(text: str, code: int) -> int:
-        click.echo(f"hmc-usd: error: {_one_line(usd.fold(_one_line(text)))}", err=True)
+        line = f"hmc-usd: error: {_one_line(usd.fold(_one_line(text)))}"
+        click.echo(line, err=True)
+        if _LOGGING.handlers:  # the log file gets the line too (the console has it already)
+            log.error("%s (exit %d)", line, code, extra={"file_only": True})
         return code
 
     try:
@@ -170,11 +249,17 @@ def _run(argv) -> int:
         if os.environ.get("HMC_USD_DEBUG"):
             raise
         first = str(exc).splitlines()[0] if str(exc) else ""
-        click.echo(_one_line(usd.fold(f"hmc-usd: internal error: {type(exc).__name__}: {first}"))
-                   + " (HMC_USD_DEBUG=1 shows the traceback)", err=True)
+        line = (_one_line(usd.fold(f"hmc-usd: internal error: {type(exc).__name__}: {first}"))
+                + " (HMC_USD_DEBUG=1 shows the traceback)")
+        click.echo(line, err=True)
+        if _LOGGING.handlers:
+            log.error("%s", line, exc_info=exc, extra={"file_only": True})
         return 1
     for note in usd.notes:
-        click.echo(f"hmc-usd: warning: USD: {note}", err=True)
+        if _LOGGING.handlers:
+            log.warning("USD: %s", note)
+        else:
+            click.echo(f"hmc-usd: warning: USD: {note}", err=True)
     return 0
 
 

@@ -73,10 +73,17 @@ def progress_bar(total: int | None, desc: str, quiet: bool):
 
     The bar appears on the first update (the first frames done, so after every
     input check) and only when stderr is a terminal: a log file or a pipe never
-    gets carriage returns.  A no-op when quiet.
+    gets carriage returns (the updates are DEBUG log records there, ``-vv``).
+    A no-op when quiet.
     """
-    if quiet or not _is_terminal(sys.stderr):
+    if quiet:
         yield lambda done, total=None: None
+        return
+    if not _is_terminal(sys.stderr):  # a pipe or a file: progress as DEBUG log records, no bar
+        import logging
+
+        log = logging.getLogger("hmc_usd.progress")
+        yield lambda done, total_now=None: log.debug("%s: %d/%s frames", desc, done, total_now or total or "?")
         return
     bar = None
 

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
 import click
 
 from .options import allow_missing_layers_opt, check_distinct, check_output_path, emit, json_opt, overwrite_opt, progress_bar, quiet_opt
+
+
+#: How the timings of Result.timings are named in the INFO log (-v).
+_STEP_NAMES = {"read": "read stage, source and target", "load": "load method", "setup": "method setup",
+               "frames": "method per-frame work", "method": "method total", "write": "write layers",
+               "skin": "skin points (in write)", "export": "export files (in write)"}
 
 
 def _default_output(stage_path: Path) -> Path:
@@ -128,4 +135,9 @@ def retarget_cmd(stage_path, target, source, frames, method, weights, detail, ou
         lines.append(f"rig layer: at most {written['rig_max_error']:.3g} m from the points"
                      + (" (hmc detail transfer; --no-detail makes them agree)"
                         if getattr(result.output, "detail", None) is not None else ""))
+    log = logging.getLogger(__name__)
+    for step in ("read", "load", "setup", "frames", "method", "write", "skin", "export"):
+        if step in result.timings:
+            log.info("%s: %.3f s", _STEP_NAMES.get(step, step), result.timings[step])
+    log.info("total: %.3f s", total)
     emit(summary, as_json, quiet, lines)
