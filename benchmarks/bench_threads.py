@@ -99,7 +99,7 @@ def section(rows, meta) -> str:
         f"({meta['V_src']:,} source / {meta['V_tgt']:,} target vertices, {meta['T']} frames), median of "
         f"{meta['repeat']} runs of the method on {platform.machine()} ({os.cpu_count()} CPUs shared).",
         "",
-        "| fixed-order sums | torch threads | max |points − 1-thread points| (m) | seconds |",
+        "| fixed-order sums | torch threads | max point difference from the guarded 1-thread run (m) | seconds |",
         "|---|---:|---:|---:|",
     ]
     for guard, n, diff, secs in rows:
@@ -108,8 +108,10 @@ def section(rows, meta) -> str:
         "",
         "The differences without the guard come from torch splitting sums over vertices between its "
         "threads (each thread count adds the partial sums in another order); with it those sums run on "
-        "one thread and the points are bit-identical for any thread count. Differences of the first "
-        "row group are against the guarded 1-thread run, those of the second against it too.",
+        "one thread and the points are bit-identical for any thread count. Every difference is against "
+        "the guarded 1-thread run. The two 1-thread rows run the same code (the guard does nothing at "
+        "one thread): their spread is this machine's run-to-run noise, which bounds what the table can "
+        "say about the guard's cost.",
         "",
     ]
     return "\n".join(lines)
