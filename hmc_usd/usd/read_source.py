@@ -223,9 +223,10 @@ def _range_start(ranges, vertex: int) -> int:
     return 0
 
 
-#: Bytes per (frame, vertex) a retarget holds at its peak: the source frames
-#: (float64 xyz) and their normalised copy, the output's float32 samples and a chunk.
-BYTES_PER_FRAME_VERTEX = 3 * (8 + 8 + 4 + 4)
+#: Bytes per (frame, vertex) a retarget holds at its peak, per side: the source's
+#: frames (float64 xyz), their normalised copy and the model's float32 input; the
+#: target's float32 layer samples and their float64 chunk while exported.
+BYTES_PER_FRAME_VERTEX = {"source": 3 * (8 + 8 + 4 + 4), "target": 3 * (4 + 8)}
 
 
 def available_memory() -> int | None:
@@ -243,9 +244,10 @@ def available_memory() -> int | None:
 def check_memory(n_frames: int, n_vertices: int, label, prim_path, what="source") -> None:
     """Refuse a frames × vertices job that cannot fit in memory, before allocating it.
 
+    ``what`` is ``"source"`` or ``"target"`` (:data:`BYTES_PER_FRAME_VERTEX`).
     Raises BadInputError naming the sizes and how to choose fewer frames.
     """
-    need = int(n_frames) * int(n_vertices) * BYTES_PER_FRAME_VERTEX
+    need = int(n_frames) * int(n_vertices) * BYTES_PER_FRAME_VERTEX[what]
     have = available_memory()
     if have is not None and need > have:
         raise bad_input(

@@ -427,9 +427,9 @@ def _huge_frames(kind):
             edit(tgt, bigger)
             n_vertices, prim = 40000, "/World/Target"
         s = shot(d, tgt, src)
-        frames = 2 * have // (n_vertices * BYTES_PER_FRAME_VERTEX) + 1
+        frames = 2 * have // (n_vertices * BYTES_PER_FRAME_VERTEX[kind]) + 1
         if kind == "target":  # the source must fit, the target not
-            assert frames * 54 * BYTES_PER_FRAME_VERTEX < have
+            assert frames * 54 * BYTES_PER_FRAME_VERTEX["source"] < have
         step = 3.0 / frames
         return Case(retarget(s, "--frames", f"1:4:{step:.6g}"), ["shot.usda", prim, "GiB", "--frames"])
     return build
