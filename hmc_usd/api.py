@@ -156,6 +156,7 @@ def retarget(
     method_options: dict | None = None,
     progress=None,
     rig: bool = False,
+    source_rest_time=None,
     allow_missing_layers: bool = False,
 ) -> Result:
     """Retarget the source character's animation onto the unrigged ``target``.
@@ -178,6 +179,10 @@ def retarget(
         Called as frames complete.
     rig : bool
         The caller will write a rig: refuse a target that cannot hold one before computing.
+    source_rest_time : float or "default", optional
+        A point-cache source's rest: the time code whose points are its rest mesh, or
+        ``"default"`` (its authored default ``points``).  Default: the authored default
+        points when every mesh has them, else the first frame.
     allow_missing_layers : bool
         Go on when a sublayer, reference or payload of the stage failed to load
         (by default that is a :class:`~hmc_usd.errors.BadInputError` naming it).
@@ -222,7 +227,7 @@ def retarget(
         check_layers(stage, input_path or layer.identifier, allow_missing_layers)
     if isinstance(frames, str):
         frames = parse_frames(frames)
-    src = read_source(stage, source=source, frames=frames, exclude=target)
+    src = read_source(stage, source=source, frames=frames, exclude=target, rest_time=source_rest_time)
     tgt = read_target(stage, target)
     from .usd.read_source import check_memory
 
