@@ -227,11 +227,10 @@ def retarget(
         check_layers(stage, input_path or layer.identifier, allow_missing_layers)
     if isinstance(frames, str):
         frames = parse_frames(frames)
-    src = read_source(stage, source=source, frames=frames, exclude=target, rest_time=source_rest_time)
+    # The target first: its size bounds the output, checked against memory before any source frame is read.
     tgt = read_target(stage, target)
-    from .usd.read_source import check_memory
-
-    check_memory(len(src.times), len(tgt.rest_vertices), input_path, tgt.prim_path, "target")
+    src = read_source(stage, source=source, frames=frames, exclude=target, rest_time=source_rest_time,
+                      target_size=(tgt.prim_path, len(tgt.rest_vertices)))
     if rig:
         from .usd.write import check_rig_target
 

@@ -256,6 +256,13 @@ def check_memory(n_frames: int, n_vertices: int, label, prim_path, what="source"
             label, prim_path)
 
 
+def _check_sizes(n_frames, n_points, label, path, target_size) -> None:
+    """check_memory for the source and, when known (``(prim path, vertex count)``), the target."""
+    check_memory(n_frames, n_points, label, path)
+    if target_size is not None:
+        check_memory(n_frames, int(target_size[1]), label, str(target_size[0]), "target")
+
+
 def check_joint_paths(joints, label, prim_path, what="skel:joints") -> None:
     """Refuse duplicated joint paths (UsdSkel would silently bind to one of them)."""
     seen = set()
@@ -388,7 +395,7 @@ def _related(a: str, b: str) -> bool:
 
 
 def read_source(stage, source: str | None = None, frames=None, exclude: str | None = None,
-                rest_time=None) -> SourceAnimation:
+                rest_time=None, target_size: tuple | None = None) -> SourceAnimation:
     """Read the animated source character.
 
     Parameters
@@ -407,6 +414,9 @@ def read_source(stage, source: str | None = None, frames=None, exclude: str | No
         Point caches only (``--source-rest-time``): the time code whose points are the rest
         mesh, or ``"default"`` for the authored default ``points``.  ``None`` →
         :func:`point_cache_rest`.
+    target_size : (prim path, vertex count), optional
+        The target the frames will be retargeted onto: its output's memory is checked
+        with the source's, once the frame count is known and before any frame is read.
 
     Returns
     -------
@@ -447,13 +457,13 @@ def read_source(stage, source: str | None = None, frames=None, exclude: str | No
         if rest_time is not None:
             raise bad_input("--source-rest-time applies to point-cache sources only; a skinned "
                             "source's rest is its bind pose", label, str(source))
-        return _read_skinned(stage, prim, frames, label)
+        return _read_skinned(stage, prim, frames, label, target_size)
     root = _skel_root_ancestor(prim)
     if root is not None:
         raise bad_input(
             f"is inside SkelRoot {root.GetPath()}; use --source {root.GetPath()}", label, str(source)
         )
-    return _read_point_cache(stage, prim, frames, label, rest_time)
+    return _read_point_cache(stage, prim, frames, label, rest_time, target_size)
 
 
 def point_cache_rest(stage, mesh_prims, override=None):
@@ -553,7 +563,7 @@ _SKIN_ATTRS = (
 )
 
 
-def _read_skinned(stage, prim, frames, label):
+def _read_skinned(stage, prim, frames, label, target_size=None):
     from pxr import Usd, UsdGeom, UsdSkel, Vt
 
     path = str(prim.GetPath())
@@ -612,7 +622,7 @@ def _read_skinned(stage, prim, frames, label):
     times = stage_mod.frame_times(stage, avail, frames)
     n_t = len(times)
     n_points = sum(len(UsdGeom.Mesh(m).GetPointsAttr().Get(t_rest) or []) for m in mesh_prims)
-    check_memory(n_t, n_points, label, path)
+    _check_sizes(n_t, n_points, label, path, target_size)
     tcs = [Usd.TimeCode(float(t)) for t in times]
 
     rigid_prims = [m for m in mesh_prims if str(m.GetPath()) not in skinned]
@@ -732,7 +742,7 @@ def _skeleton_info(skel_q, canon, skel_rest_l2w, world, tcs) -> Skeleton:
     return Skeleton(joint_names=names, parents=parents, bind_world=bind_world, world=joint_world)
 
 
-def _read_point_cache(stage, prim, frames, label, rest_override=None):
+def _read_point_cache(stage, prim, frames, label, rest_override=None, target_size=None):
     from pxr import Usd, UsdGeom
 
     path = str(prim.GetPath())
@@ -753,7 +763,7 @@ def _read_point_cache(stage, prim, frames, label, rest_override=None):
             "source has no animation (no time-sampled points or transforms)", label, path
         )
     times = stage_mod.frame_times(stage, avail, frames)
-    check_memory(len(times), sum(len(r[0]) for r in rests), label, path)
+    _check_sizes(len(times), sum(len(r[0]) for r in rests), label, path, target_size)
     tcs = [Usd.TimeCode(float(t)) for t in times]
     world = _world_matrices(mesh_prims, times)
     meshes_data, rest_chunks, frame_chunks = [], [], []
