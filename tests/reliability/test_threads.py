@@ -14,7 +14,8 @@ from corpus import good  # noqa: E402
 def test_hmc_points_identical_for_1_and_3_threads(tmp_path):
     import hmc_usd
 
-    s, _, _ = good(tmp_path, "multi", n_frames=4)
+    # Big enough (1,600 source vertices) for torch to split the sums over vertices between threads.
+    s, _, _ = good(tmp_path, "multi", n_frames=4, n_sides=40, n_rings=40)
     n0 = torch.get_num_threads()
     points = []
     try:
