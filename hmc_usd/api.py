@@ -24,6 +24,25 @@ from .errors import BadInputError, HmcError, bad_input
 from .structures import MethodOutput, SourceAnimation, TargetCharacter
 
 
+def _checked_arguments(fn):
+    """Unknown or missing keyword arguments are a BadInputError naming the function, not a TypeError;
+    the signature stays the function's own (``help()``, ``inspect.signature``)."""
+    import functools
+    import inspect
+
+    sig = inspect.signature(fn)
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            sig.bind(*args, **kwargs)
+        except TypeError as exc:
+            raise BadInputError(f"{fn.__qualname__}(): {exc}") from None
+        return fn(*args, **kwargs)
+
+    return wrapper
+
+
 @dataclass
 class Result:
     """A retargeted animation, ready to write as a USD layer.
@@ -90,6 +109,7 @@ class Result:
         """Points of frames ``start:stop`` only: (stop − start, V, 3) float64, canonical frame."""
         return self.output.frame_points(start, stop)
 
+    @_checked_arguments
     def write(self, path, *, rig: bool = False, top_k: int = 8, shot_path=None, rig_path=None,
               shot_rig_path=None, overwrite: bool = True) -> dict:
         """Write the result as a new layer of ``over``s (``.usdc`` or ``.usda``).
@@ -147,6 +167,7 @@ class Result:
         return out
 
 
+@_checked_arguments
 def retarget(
     stage,
     target: str,

@@ -185,6 +185,22 @@ def test_api_refuses_bad_arguments(tmp_path, kwargs, match):
         hmc_usd.retarget(s, **args)
 
 
+def test_api_unknown_keywords_are_bad_input_and_the_signature_is_real(tmp_path):
+    import inspect
+
+    import hmc_usd
+
+    s, _, _ = good(tmp_path)
+    with pytest.raises(BadInputError, match="retarget\\(\\): got an unexpected keyword argument 'frame'"):
+        hmc_usd.retarget(s, target="/World/Target", frame="1:2")
+    with pytest.raises(BadInputError, match="missing a required argument: 'target'"):
+        hmc_usd.retarget(s)
+    result = hmc_usd.retarget(s, target="/World/Target", method="rest-pose")
+    with pytest.raises(BadInputError, match="write\\(\\): got an unexpected keyword argument 'rigs'"):
+        result.write(tmp_path / "o.usdc", rigs=True)
+    assert "allow_missing_layers" in inspect.signature(hmc_usd.api.retarget).parameters
+
+
 @pytest.mark.parametrize("stage", [42, None, object(), b"shot.usda"])
 def test_api_refuses_a_non_stage(stage):
     import hmc_usd
