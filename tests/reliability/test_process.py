@@ -67,11 +67,13 @@ def _interrupt_during_write(s, out, sig, timeout=120):
 
 
 @pytest.mark.slow
-def test_sigterm_mid_write_exits_143_and_removes_temporaries(big_shot, tmp_path):
+@pytest.mark.parametrize("sig, code, line", [(signal.SIGTERM, 143, "hmc-usd: terminated"),
+                                             (signal.SIGINT, 130, "hmc-usd: interrupted")])
+def test_sigterm_and_sigint_mid_write_remove_temporaries(big_shot, tmp_path, sig, code, line):
     out = tmp_path / "o.usdc"
-    rc, err, _ = _interrupt_during_write(big_shot, out, signal.SIGTERM)
-    assert rc == 143, err
-    assert err.strip().splitlines()[-1] == "hmc-usd: terminated"
+    rc, err, _ = _interrupt_during_write(big_shot, out, sig)
+    assert rc == code, err
+    assert err.strip().splitlines()[-1] == line
     assert _temporaries(tmp_path) == [] and not out.exists() and not (tmp_path / "o.rig.usdc").exists()
 
 
@@ -87,6 +89,25 @@ def test_kill_9_leaves_temporaries_that_the_next_run_removes(big_shot, tmp_path)
 
     removed = remove_stale_temporaries(out) + remove_stale_temporaries(tmp_path / "o.rig.usdc")
     assert removed and _temporaries(tmp_path) == []
+
+
+def test_file_too_large_is_one_line_and_leaves_nothing(tmp_path):
+    """A write that hits the file size limit (as a full disk would): one line, exit 1, no temporaries."""
+    import resource
+
+    s, _, _ = good(tmp_path, n_frames=6)
+    out = tmp_path / "o.usdc"
+
+    def limit():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # write() then fails with EFBIG
+        resource.setrlimit(resource.RLIMIT_FSIZE, (1500, 1500))
+
+    proc = _cli(["retarget", s, "-t", "/World/Target", "-m", "rest-pose", "-o", out, "-q"], preexec_fn=limit)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 1, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "o.usdc: could not write the layer (file too large" in lines[0], err
+    assert not out.exists() and _temporaries(tmp_path) == []
 
 
 def test_stale_temporaries_of_a_dead_process_are_removed_by_the_next_run(tmp_path, capsys):
