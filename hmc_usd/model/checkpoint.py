@@ -83,7 +83,9 @@ def save_checkpoint(path, model: HMC, meta: dict | None = None, extra: dict | No
     }
     payload.update(extra or {})
     payload["content_sha256"] = content_digest(payload["config"], payload["state_dict"])
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    # The name cut so the temporary stays within 255 bytes for any legal checkpoint name.
+    fd, tmp = tempfile.mkstemp(prefix=path.name.encode()[:200].decode("utf-8", "ignore") + ".", suffix=".tmp",
+                               dir=path.parent)
     os.close(fd)
     try:
         # Through a buffer: torch names the archive records after the file, so saving

@@ -50,3 +50,10 @@ def test_provenance_records_the_weights_files_own_checksum(tmp_path, capsys):
     assert info["modelChecksum"] == sha256(ck)
     assert info["modelName"] == "tuned.pt"
     assert "hmc_default" not in json.dumps(info, default=str)
+
+
+def test_a_250_character_checkpoint_name_saves(tmp_path):
+    name = "c" * 247 + ".pt"
+    ck = tiny_checkpoint(tmp_path / name)
+    assert read_checkpoint(ck)["content_sha256"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]
