@@ -3,11 +3,12 @@
 torch splits a long reduction (a sum over vertices, the contraction of an
 ``einsum`` / matmul over them) between its intra-op threads, and each thread
 count adds the partial sums in another order: results differ in the last bits
-(4.8e-7 m on a real character between 1 and 16 threads), and the model amplifies
-them.  :func:`fixed_order` runs the enclosed ops on one thread, so they add in
-one order whatever ``torch.get_num_threads()`` is; the sums it guards are small
-(vertices × parts × 3), so the cost is a few percent of a retarget
-(BENCHMARKS.md "Thread-count determinism").
+(6e-8 m on RiggedFigure -> CesiumMan between 1 and 2 threads; 4.8e-7 m reported
+at higher counts), and the model carries them to the points.  :func:`fixed_order`
+runs the enclosed ops on one thread, so they add in one order whatever
+``torch.get_num_threads()`` is (BENCHMARKS.md "Thread-count determinism").  It
+guards inference only (autograd off, as ``retarget`` runs the model): training
+keeps every thread for these sums, its steps need no bit-reproducibility.
 """
 
 from __future__ import annotations
@@ -22,9 +23,12 @@ ENABLED = True
 
 @contextlib.contextmanager
 def fixed_order():
-    """Run the enclosed torch ops single-threaded (a fixed summation order), then restore the thread count."""
+    """Run the enclosed torch ops single-threaded (a fixed summation order), then restore the thread count.
+
+    A no-op while autograd records (training) or when torch already runs on one thread.
+    """
     n = torch.get_num_threads()
-    if n == 1 or not ENABLED:
+    if n == 1 or not ENABLED or torch.is_grad_enabled():
         yield
         return
     torch.set_num_threads(1)
