@@ -612,3 +612,21 @@ def _(d):
     s, src, _ = good(d)
     edit(src, lambda st: st.GetPrimAtPath(BODY).GetAttribute("points").Clear())
     return Case(retarget(s), ["shot.usda", BODY, "no points"])
+
+
+@case("duplicate_joint_rigged_target")
+def _(d):
+    from pxr import Vt
+    from usd_fixtures import make_point_cache_stage, make_skinned_stage
+
+    t = make_skinned_stage(d / "t.usda", n_frames=3)
+
+    def fn(stage):
+        attr = stage.GetPrimAtPath(SKEL).GetAttribute("joints")
+        joints = list(attr.Get())
+        joints[-1] = joints[0]
+        attr.Set(Vt.TokenArray(joints))
+    edit(t, fn)
+    s = shot(d, t, make_point_cache_stage(d / "s.usda", n_frames=4))
+    return Case(retarget(s, "--source", "/World/Cache", target="/World/Parent/Char"),
+                ["shot.usda", SKEL, "duplicate joint path 'J0'"])
