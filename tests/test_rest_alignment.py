@@ -78,7 +78,7 @@ def test_axis_angle_round_trip_near_zero_and_pi():
     for theta in (0.0, 1e-4, 0.7, 2.5, math.pi - 1e-7, math.pi):
         axis = rng.normal(size=3)
         axis /= np.linalg.norm(axis)
-        m = axis_angle_matrix(torch.tensor(axis), torch.tensor(theta))
+        m = axis_angle_matrix(torch.tensor(axis), torch.tensor(theta, dtype=torch.float64))
         np.testing.assert_allclose(m.numpy(), Rotation.from_rotvec(axis * theta).as_matrix(), atol=1e-9)
         a, t = matrix_axis_angle(m)
         np.testing.assert_allclose(axis_angle_matrix(a, t).numpy(), m.numpy(), atol=1e-6)
@@ -87,3 +87,11 @@ def test_axis_angle_round_trip_near_zero_and_pi():
 def test_shapes_are_checked():
     with pytest.raises(ValueError):
         rest_alignment(_t(REST), _t(REST[:5]), PARENTS)
+
+
+def test_short_bones_do_not_steer():
+    raised = _rotate_chain(REST, 3, Rotation.from_rotvec([0, 0, math.radians(40.0)]))
+    # bones 3 → 4 and 4 → 5 are ~0.16 long: ignored at min_length 0.2, so the arm inherits the chest's D
+    d = rest_alignment(_t(REST), _t(raised), PARENTS, min_length=0.2)[0].numpy()
+    np.testing.assert_allclose(d[3], d[1], atol=1e-9)
+    np.testing.assert_allclose(d[4], d[1], atol=1e-9)
