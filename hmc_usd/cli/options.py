@@ -1,10 +1,10 @@
 """Options and helpers shared by several commands.
 
 * ``--quiet``: ``retarget``, ``eval``, ``preview``; ``--json``: ``retarget``, ``eval``
-* ``--overwrite``: ``retarget``, ``coarsen``, ``preview`` (its own output check: images, not layers)
+* ``--overwrite``: ``retarget``, ``coarsen``, ``preview`` (its own output check: images, not layers);
+  :func:`check_output_path`: ``retarget``, ``coarsen``; :func:`check_distinct`: ``retarget``
 * ``--frames A:B[:step]``: ``retarget``
 * ``--allow-missing-layers``: ``retarget``
-* ``--overwrite``: ``retarget``, ``coarsen`` (and :func:`check_output_path`)
 * :func:`progress_bar`: a tqdm bar over frames on stderr (a terminal only), silent under ``--quiet``: ``retarget``.
 """
 
