@@ -20,9 +20,28 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import HmcError, bad_input
+from .errors import BadInputError, HmcError, bad_input
 from .geometry.skinning import DEFAULT_TOP_K
 from .structures import MethodOutput, SourceAnimation, TargetCharacter
+
+
+def _checked_arguments(fn):
+    """Unknown or missing keyword arguments are a BadInputError naming the function, not a TypeError;
+    the signature stays the function's own (``help()``, ``inspect.signature``)."""
+    import functools
+    import inspect
+
+    sig = inspect.signature(fn)
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            sig.bind(*args, **kwargs)
+        except TypeError as exc:
+            raise BadInputError(f"{fn.__qualname__}(): {exc}") from None
+        return fn(*args, **kwargs)
+
+    return wrapper
 
 
 @dataclass
@@ -91,8 +110,9 @@ class Result:
         """Points of frames ``start:stop`` only: (stop − start, V, 3) float64, canonical frame."""
         return self.output.frame_points(start, stop)
 
+    @_checked_arguments
     def write(self, path, *, rig: bool = False, top_k: int = DEFAULT_TOP_K, shot_path=None, rig_path=None,
-              shot_rig_path=None) -> dict:
+              shot_rig_path=None, overwrite: bool = True) -> dict:
         """Write the result as a new layer of ``over``s (``.usdc`` or ``.usda``).
 
         Parameters
@@ -110,10 +130,19 @@ class Result:
         shot_path : str or Path, optional
             Also write a shot layer sublayering ``[result, input]`` (and, with ``rig``,
             ``shot_rig_path``, default ``<shot stem>.rig<ext>``, sublayering ``[rig, input]``).
+        overwrite : bool
+            Replace existing files (default); False refuses an existing file and creates
+            each exclusively (of two concurrent writers of a new path, one fails).
 
         Returns
         -------
         dict with the written paths and a summary.
+
+        Raises
+        ------
+        BadInputError
+            An output directory that is missing or read-only (by its permission bits,
+            also for root), an existing file with ``overwrite=False``, bad suffixes.
         """
         from .usd.write import write_result
 
@@ -132,6 +161,7 @@ class Result:
             input_path=self.input_path,
             rig_path=str(rig_path) if rig_path else None,
             shot_rig_path=str(shot_rig_path) if shot_rig_path else None,
+            overwrite=overwrite,
         )
         self.timings["write"] = time.perf_counter() - t0
         for key, seconds in (out.get("timings") or {}).items():
@@ -139,6 +169,7 @@ class Result:
         return out
 
 
+@_checked_arguments
 def retarget(
     stage,
     target: str,
@@ -149,6 +180,7 @@ def retarget(
     progress=None,
     rig: bool = False,
     source_rest_time=None,
+    allow_missing_layers: bool = False,
 ) -> Result:
     """Retarget the source character's animation onto the unrigged ``target``.
 
@@ -174,29 +206,54 @@ def retarget(
         A point-cache source's rest: the time code whose points are its rest mesh, or
         ``"default"`` (its authored default ``points``).  Default: the authored default
         points when every mesh has them, else the first frame.
+    allow_missing_layers : bool
+        Go on when a sublayer, reference or payload of the stage failed to load
+        (by default that is a :class:`~hmc_usd.errors.BadInputError` naming it).
 
     Returns
     -------
     Result
+
+    Raises
+    ------
+    BadInputError
+        Unusable arguments (a ``stage`` that is neither a stage nor a path, non-finite
+        ``frames``, unknown ``method_options`` keywords or non-positive ``chunk`` /
+        ``influences`` / ``working_vertices``) and unusable input (one line naming the
+        file, the prim and the problem).
     """
     from .methods import get_method
     from .usd.read_source import read_source
     from .usd.read_target import read_target
     from .usd.stage import open_stage, parse_frames
 
+    from pxr import Usd
+
+    from .usd.stage import check_layers
+
     timings = {}
     t0 = time.perf_counter()
+    if not isinstance(stage, (str, Path, Usd.Stage)):
+        raise BadInputError(f"stage must be a Usd.Stage or a file path, not {type(stage).__name__}")
+    if not isinstance(target, str) or not target:
+        raise BadInputError(f"target must be a prim path string, not {target!r}")
+    if source is not None and not isinstance(source, str):
+        raise BadInputError(f"source must be a prim path string or None, not {source!r}")
+    _check_method_options(method, method_options)
     input_path = None
     if isinstance(stage, (str, Path)):
         input_path = str(stage)
-        stage = open_stage(input_path)
+        stage = open_stage(input_path, allow_missing_layers=allow_missing_layers)
     else:
         layer = stage.GetRootLayer()
         input_path = layer.realPath or None
+        check_layers(stage, input_path or layer.identifier, allow_missing_layers)
     if isinstance(frames, str):
         frames = parse_frames(frames)
-    src = read_source(stage, source=source, frames=frames, exclude=target, rest_time=source_rest_time)
+    # The target first: its size bounds the output, checked against memory before any source frame is read.
     tgt = read_target(stage, target)
+    src = read_source(stage, source=source, frames=frames, exclude=target, rest_time=source_rest_time,
+                      target_size=(tgt.prim_path, len(tgt.rest_vertices)))
     if rig:
         from .usd.write import check_rig_target
 
@@ -250,6 +307,40 @@ def retarget(
         stage=stage,
         input_path=input_path,
     )
+
+
+#: Method options that count something: positive integers.
+_COUNT_OPTIONS = ("chunk", "influences", "working_vertices")
+
+
+def _check_method_options(method, options) -> None:
+    """Refuse unknown or nonsensical method keywords before any work (BadInputError)."""
+    import importlib
+    import inspect
+
+    from .methods import DEFAULT_METHOD, METHODS
+
+    name = method or DEFAULT_METHOD
+    if name not in METHODS:
+        raise BadInputError(f"unknown method {name!r}; choose one of {', '.join(sorted(METHODS))}")
+    if options is None:
+        return
+    if not isinstance(options, dict):
+        raise BadInputError(f"method_options must be a dict, not {type(options).__name__}")
+    module, cls = METHODS[name].split(":")
+    init = getattr(importlib.import_module(module), cls).__init__
+    params = {} if init is object.__init__ else inspect.signature(init).parameters
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    known = sorted(k for k in params if k != "self" and params[k].kind is not inspect.Parameter.VAR_KEYWORD)
+    unknown = [k for k in options if k not in params] if not takes_any else []
+    if unknown:
+        raise BadInputError(f"method {name}: unknown option {unknown[0]!r}; "
+                            f"it takes {', '.join(known) if known else 'no options'}")
+    for key in _COUNT_OPTIONS:
+        if key in options and options[key] is not None:
+            value = options[key]
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
+                raise BadInputError(f"method {name}: {key} must be a positive integer, got {value!r}")
 
 
 def _check_output(out: MethodOutput, t_count: int, v_count: int, name: str) -> None:

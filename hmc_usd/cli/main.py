@@ -2,12 +2,21 @@
 
 Exit codes: 0 success, 1 failure (:class:`~hmc_usd.errors.HmcError`),
 2 bad input (:class:`~hmc_usd.errors.BadInputError` or a usage error).
-Errors are printed as one line on stderr: ``hmc-usd: error: <file>:<prim>: <problem>``.
+Errors are printed as one line on stderr: ``hmc-usd: error: <file>:<prim>: <problem>``
+(click's usage errors and USD's own diagnostics folded into it); SIGTERM exits 143
+like SIGINT's 130, temporaries removed.
+
+Logging (stdlib :mod:`logging`, logger ``hmc_usd``): status goes to stderr as
+``hmc-usd: info: …`` with the group's ``-v`` (INFO: steps and their timings) or
+``-vv`` (DEBUG), warnings always; ``--log-file PATH`` gets every record,
+timestamped, plus the error line.  A command's own output (its summary, ``--json``)
+stays on stdout and is not logging.
 """
 
 from __future__ import annotations
 
 import importlib
+import logging
 import sys
 
 import click
@@ -41,38 +50,217 @@ class LazyGroup(click.Group):
         return importlib.util.find_spec(module) is not None
 
 
+#: The package's logger; commands log status (steps, timings) here, never their output.
+LOGGER = "hmc_usd"
+
+
+class _ConsoleFormat(logging.Formatter):
+    def format(self, record):
+        text = f"hmc-usd: {record.levelname.lower()}: {record.getMessage()}"
+        return " ".join(text.split())  # one line per record
+
+
+class _NotFileOnly(logging.Filter):
+    def filter(self, record):
+        return not getattr(record, "file_only", False)
+
+
+class _Logging:
+    """stdlib logging for one CLI run: status on stderr (``hmc-usd: info: …``, warnings and above unless
+    ``-v`` / ``-vv``), everything (DEBUG, timestamped) in ``--log-file``; handlers removed afterwards."""
+
+    def __init__(self):
+        self.handlers = []
+        self.logger = logging.getLogger(LOGGER)
+        self._level = self.logger.level
+        self._propagate = self.logger.propagate
+
+    def configure(self, verbose: int, log_file) -> None:
+        self.close()
+        console = logging.StreamHandler(sys.stderr)
+        console.setLevel(logging.WARNING if verbose <= 0 else logging.INFO if verbose == 1 else logging.DEBUG)
+        console.setFormatter(_ConsoleFormat())
+        console.addFilter(_NotFileOnly())
+        self.handlers.append(console)
+        if log_file:
+            from ..errors import BadInputError
+
+            try:
+                handler = logging.FileHandler(log_file, encoding="utf-8")
+            except OSError as exc:
+                raise BadInputError(f"{log_file}: cannot write the log file ({exc.strerror})") from None
+            handler.setLevel(logging.DEBUG)
+            handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+            self.handlers.append(handler)
+        for h in self.handlers:
+            self.logger.addHandler(h)
+        self.logger.setLevel(logging.DEBUG)
+        self.logger.propagate = False
+
+    def close(self) -> None:
+        for h in self.handlers:
+            self.logger.removeHandler(h)
+            h.close()
+        self.handlers = []
+        self.logger.setLevel(self._level)
+        self.logger.propagate = self._propagate
+
+
+_LOGGING = _Logging()
+
+
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="hmc-usd")
-def cli():
+@click.option("-v", "--verbose", count=True,
+              help="Log status on stderr: -v steps and timings (INFO), -vv details (DEBUG).")
+@click.option("--log-file", type=click.Path(dir_okay=False), default=None,
+              help="Also write every log record (DEBUG, timestamped) and the error line, if any, to this file.")
+def cli(verbose, log_file):
     """Skeleton-free animation retargeting for USD stages (HMC)."""
+    _LOGGING.configure(verbose, log_file)
+
+
+class _UsdDiagnostics:
+    """Capture USD's diagnostics (``Tf.DiagnosticTrap``) for the whole command: never printed
+    by USD itself; folded into the one error line, or logged as warnings after a success."""
+
+    def __init__(self):
+        self.notes: list = []
+        self._trap = self._ctx = None
+
+    def __enter__(self):
+        try:
+            from pxr import Tf
+        except ImportError:  # pragma: no cover - usd-core is a dependency
+            return self
+        self._ctx = Tf.DiagnosticTrap()
+        self._trap = self._ctx.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        if self._trap is not None:
+            seen = set()
+            for d in list(self._trap.GetErrors()) + list(self._trap.GetWarnings()):
+                text = " ".join(str(d.commentary).split())
+                if text and text not in seen:
+                    seen.add(text)
+                    self.notes.append(text)
+            self._trap.Clear()
+            self._ctx.__exit__(None, None, None)
+            self._trap = self._ctx = None
+        return False
+
+    def fold(self, message: str) -> str:
+        """``message`` plus USD's first diagnostic it does not already say."""
+        extra = [n for n in self.notes if n not in message]
+        if not extra:
+            return message
+        note = extra[0] if len(extra[0]) <= 240 else extra[0][:237] + "..."
+        return f"{message} (USD: {note}{'; ...' if len(extra) > 1 else ''})"
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _usage_line(exc) -> str:
+    """A click usage error as one line: ``retarget: no such option '--x' (hmc-usd retarget --help)``."""
+    ctx = getattr(exc, "ctx", None)
+    path = ctx.command_path if ctx is not None else "hmc-usd"
+    return f"{_one_line(exc.format_message())} (see {path} --help)"
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so it unwinds like Ctrl-C (temporaries removed)."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+def _interruption(exc) -> BaseException | None:
+    """The KeyboardInterrupt behind ``exc`` (click wraps it in Abort), or None."""
+    while exc is not None:
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+        exc = exc.__cause__ or exc.__context__
+    return None
 
 
 def main(argv=None) -> int:
-    """Run the CLI, turning hmc-usd errors into one-line messages and exit codes."""
+    """Run the CLI, turning hmc-usd errors into one-line messages and exit codes.
+
+    Exit codes: 0, 1 (failure), 2 (bad input, usage), 130 (SIGINT), 143 (SIGTERM).
+    """
+    import signal
+    import threading
+
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        return _run(argv)
+    finally:
+        _LOGGING.close()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _run(argv) -> int:
+    import os
+
     from ..errors import HmcError
 
+    usd = _UsdDiagnostics()
+
+    log = logging.getLogger(LOGGER)
+
+    def error(text: str, code: int) -> int:
+        line = f"hmc-usd: error: {_one_line(usd.fold(_one_line(text)))}"
+        click.echo(line, err=True)
+        if _LOGGING.handlers:  # the log file gets the line too (the console has it already)
+            log.error("%s (exit %d)", line, code, extra={"file_only": True})
+        return code
+
     try:
-        cli.main(args=argv, prog_name="hmc-usd", standalone_mode=False)
+        with usd:
+            cli.main(args=argv, prog_name="hmc-usd", standalone_mode=False)
     except HmcError as exc:
-        click.echo(f"hmc-usd: error: {exc}", err=True)
-        return exc.exit_code
-    except (click.exceptions.Abort, KeyboardInterrupt):
+        return error(str(exc), exc.exit_code)
+    except (click.exceptions.Abort, KeyboardInterrupt) as exc:
+        if isinstance(_interruption(exc), Terminated):
+            click.echo("hmc-usd: terminated", err=True)
+            return 143
         click.echo("hmc-usd: interrupted", err=True)
         return 130
+    except click.UsageError as exc:
+        return error(_usage_line(exc), 2)
     except click.ClickException as exc:
-        exc.show()
-        return exc.exit_code
+        return error(exc.format_message(), exc.exit_code)
     except click.exceptions.Exit as exc:
         return exc.exit_code
+    except MemoryError:
+        return error("out of memory (choose fewer frames with --frames, or a smaller target)", 1)
+    except OSError as exc:  # the environment: disk full, permissions changed under us
+        if os.environ.get("HMC_USD_DEBUG"):
+            raise
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        return error(f"{where}{exc.strerror or exc}", 1)
     except Exception as exc:  # a bug of ours: one line, the traceback with HMC_USD_DEBUG=1
-        import os
-
         if os.environ.get("HMC_USD_DEBUG"):
             raise
         first = str(exc).splitlines()[0] if str(exc) else ""
-        click.echo(f"hmc-usd: internal error: {type(exc).__name__}: {first} (HMC_USD_DEBUG=1 shows the traceback)",
-                   err=True)
+        line = (_one_line(usd.fold(f"hmc-usd: internal error: {type(exc).__name__}: {first}"))
+                + " (HMC_USD_DEBUG=1 shows the traceback)")
+        click.echo(line, err=True)
+        if _LOGGING.handlers:
+            log.error("%s", line, exc_info=exc, extra={"file_only": True})
         return 1
+    for note in usd.notes:
+        if _LOGGING.handlers:
+            log.warning("USD: %s", note)
+        else:
+            click.echo(f"hmc-usd: warning: USD: {note}", err=True)
     return 0
 
 

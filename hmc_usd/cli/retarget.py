@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
 import click
 
 from ..geometry.skinning import DEFAULT_TOP_K
-from .options import check_output_path, emit, json_opt, overwrite_opt, progress_bar, quiet_opt
+from .options import allow_missing_layers_opt, check_distinct, check_output_path, emit, json_opt, overwrite_opt, progress_bar, quiet_opt
+
+
+#: How the timings of Result.timings are named in the INFO log (-v).
+_STEP_NAMES = {"read": "read stage, source and target", "load": "load method", "setup": "method setup",
+               "frames": "method per-frame work", "method": "method total", "write": "write layers",
+               "skin": "skin points (in write)", "export": "export files (in write)"}
 
 
 def _default_output(stage_path: Path) -> Path:
@@ -43,10 +50,11 @@ def _default_output(stage_path: Path) -> Path:
               help="Part influences kept per vertex in the primvars and the rig (the methods keep 8, so the "
                    "default rig reproduces the point cache).")
 @overwrite_opt
+@allow_missing_layers_opt
 @quiet_opt
 @json_opt
 def retarget_cmd(stage_path, target, source, frames, source_rest_time, method, weights, detail, output, rig, shot, top_k, overwrite,
-                 quiet, as_json):
+                 allow_missing_layers, quiet, as_json):
     """Retarget the animation in STAGE onto the unrigged target prim; write a new layer.
 
     \b
@@ -94,6 +102,10 @@ def retarget_cmd(stage_path, target, source, frames, source_rest_time, method, w
         check_output_path(_default_sibling(output, "rig"), overwrite, "rig layer")
         if shot:
             check_output_path(_default_sibling(shot, "rig"), overwrite, "rig shot layer")
+    from ..usd.write import _default_sibling
+
+    check_distinct({"result layer": output, "rig layer": _default_sibling(output, "rig") if rig else None,
+                    "shot layer": shot, "rig shot layer": _default_sibling(shot, "rig") if rig and shot else None})
     for p in filter(None, (output, shot)):
         if stage_path.exists() and p.resolve() == stage_path.resolve():
             from ..errors import BadInputError
@@ -103,8 +115,8 @@ def retarget_cmd(stage_path, target, source, frames, source_rest_time, method, w
     with progress_bar(None, f"retarget {target}", quiet or as_json) as update:
         result = retarget(str(stage_path), target=target, source=source, frames=frames,
                           method=method, method_options=options or None, progress=update, rig=rig,
-                          source_rest_time=source_rest_time)
-    written = result.write(output, rig=rig, top_k=top_k, shot_path=shot)
+                          source_rest_time=source_rest_time, allow_missing_layers=allow_missing_layers)
+    written = result.write(output, rig=rig, top_k=top_k, shot_path=shot, overwrite=overwrite)
     total = time.perf_counter() - t_start
 
     summary = {
@@ -135,4 +147,9 @@ def retarget_cmd(stage_path, target, source, frames, source_rest_time, method, w
         lines.append(f"rig layer: at most {written['rig_max_error']:.3g} m from the points"
                      + (" (hmc detail transfer; --no-detail makes them agree)"
                         if getattr(result.output, "detail", None) is not None else ""))
+    log = logging.getLogger(__name__)
+    for step in ("read", "load", "setup", "frames", "method", "write", "skin", "export"):
+        if step in result.timings:
+            log.info("%s: %.3f s", _STEP_NAMES.get(step, step), result.timings[step])
+    log.info("total: %.3f s", total)
     emit(summary, as_json, quiet, lines)

@@ -28,7 +28,7 @@ from ..errors import bad_input
 from ..structures import MeshRange, TargetCharacter
 from . import stage as stage_mod
 from .gf import gf_to_np
-from .read_source import _mesh_prims, check_finite, rest_mesh
+from .read_source import _mesh_prims, check_character, check_finite, check_joint_paths, rest_mesh
 
 
 def _instance_roots(prim) -> list:
@@ -43,7 +43,7 @@ def _instance_roots(prim) -> list:
     return roots[::-1]
 
 
-def _skel_bindings(meshes) -> dict:
+def _skel_bindings(meshes, label=None) -> dict:
     """UsdSkel skinning of the target's meshes: ``{mesh path: (skinning query, Skeleton prim)}``.
 
     Only meshes that UsdSkel would deform (joint influences or blend shapes,
@@ -65,10 +65,24 @@ def _skel_bindings(meshes) -> dict:
         cache.Populate(root, pred)
         for binding in cache.ComputeSkelBindings(root, pred):
             skel = binding.GetSkeleton().GetPrim()
+            check_joint_paths(binding.GetSkeleton().GetJointsAttr().Get(), label, str(skel.GetPath()),
+                              "the Skeleton's joints")
             for skin_q in binding.GetSkinningTargets():
                 if skin_q.HasJointInfluences() or skin_q.HasBlendShapes():
                     out[str(skin_q.GetPrim().GetPath())] = (skin_q, skel)
     return out
+
+
+def _check_invertible(matrix: np.ndarray, label, prim_path) -> None:
+    """Refuse a singular (zero-scale) or non-finite mesh transform: results are written
+    in the mesh's own space through its inverse."""
+    m = np.asarray(matrix[:3, :3], dtype=np.float64)
+    if not np.all(np.isfinite(matrix)):
+        raise bad_input("mesh transform contains NaN or inf", label, prim_path)
+    scale = np.abs(m).max()
+    if scale == 0 or abs(np.linalg.det(m)) <= 1e-12 * scale**3:
+        raise bad_input("mesh transform is singular (a zero scale); results cannot be written in its space",
+                        label, prim_path)
 
 
 def read_target(stage, target: str) -> TargetCharacter:
@@ -107,7 +121,7 @@ def read_target(stage, target: str) -> TargetCharacter:
     canon = stage_mod.canonical_matrix(stage)
     t_rest = stage_mod.rest_time(stage)
     xf_cache = UsdGeom.XformCache(t_rest)
-    skinned = _skel_bindings(meshes)
+    skinned = _skel_bindings(meshes, label)
 
     ranges, rest_chunks, face_chunks, roots = [], [], [], []
     start = fstart = 0
@@ -116,6 +130,7 @@ def read_target(stage, target: str) -> TargetCharacter:
         mesh = UsdGeom.Mesh(m)
         local, faces = rest_mesh(mesh, t_rest, label)
         local_to_c = canon @ gf_to_np(xf_cache.GetLocalToWorldTransform(m))
+        _check_invertible(local_to_c, label, mp)
         rest_to_c = local_to_c
         if mp in skinned:
             skin_q, skel = skinned[mp]
@@ -133,10 +148,13 @@ def read_target(stage, target: str) -> TargetCharacter:
             for r in _instance_roots(m):
                 if r not in roots:
                     roots.append(r)
+    rest = np.concatenate(rest_chunks)
+    faces = np.concatenate(face_chunks).astype(np.int64)
+    check_character(rest, faces, ranges, label, target)
     return TargetCharacter(
         prim_path=target,
-        rest_vertices=np.concatenate(rest_chunks),
-        faces=np.concatenate(face_chunks).astype(np.int64),
+        rest_vertices=rest,
+        faces=faces,
         meshes=ranges,
         instance_roots=roots,
     )
