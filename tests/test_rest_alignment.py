@@ -95,3 +95,52 @@ def test_short_bones_do_not_steer():
     d = rest_alignment(_t(REST), _t(raised), PARENTS, min_length=0.2)[0].numpy()
     np.testing.assert_allclose(d[3], d[1], atol=1e-9)
     np.testing.assert_allclose(d[4], d[1], atol=1e-9)
+
+
+def _tiny_model(K=1):
+    from hmc_usd.model.hmc import HMC, HMCConfig
+
+    torch.manual_seed(3)
+    cfg = HMCConfig(levels=K, widths=(8, 16, 16), hidden=16, code_dim=16, decoder_hidden=16, parts=6, part_embed=4,
+                    translation="fk", part_parents=(-1, 0), rest_align=True)
+    return HMC(cfg).eval()
+
+
+def test_repose_rest_skins_every_level_with_the_part_motions():
+    """Against a per-vertex loop: v' = Σ_h w_h G_{h mod P} v, with G rotating part 1 about its joint."""
+    from hmc_usd.model.graph_tensors import build_levels
+    from toy import toy_character
+
+    model = _tiny_model()
+    levels = build_levels([toy_character(((10, 9), (8, 7)), radius=0.15)])
+    with torch.no_grad():
+        enc = model.encode(levels)
+        joints = model.joints_on(levels, enc)
+        align = torch.eye(3).repeat(1, 2, 1, 1)
+        align[0, 1] = torch.as_tensor(Rotation.from_rotvec([0, 0, 0.6]).as_matrix(), dtype=torch.float32)
+        new, g = model.repose_rest(levels, enc, joints, align)
+    q = joints[0].double().numpy()
+    for k, lev in enumerate(levels):
+        hw = enc.handle_weights[k].double().numpy()
+        rest = lev.rest.double().numpy()
+        gs = g[0].double().numpy()
+        for i in range(0, len(rest), 7):
+            want = sum(hw[i, h] * (gs[h % 6, :3, :3] @ rest[i] + gs[h % 6, :3, 3]) for h in range(hw.shape[1]))
+            np.testing.assert_allclose(new.levels[k].rest[i].double().numpy(), want, atol=1e-5)
+    # part 1 turns about its own joint point; part 0 (the root) stays
+    np.testing.assert_allclose(g[0, 1, :3, :3].numpy() @ q[1] + g[0, 1, :3, 3].numpy(), q[1], atol=1e-5)
+    np.testing.assert_allclose(g[0, 0].numpy(), np.eye(4), atol=1e-7)
+
+
+def test_repose_by_identity_changes_nothing():
+    from hmc_usd.model.graph_tensors import build_levels
+    from toy import toy_character
+
+    model = _tiny_model()
+    levels = build_levels([toy_character(((10, 9), (8, 7)), radius=0.15)])
+    with torch.no_grad():
+        enc = model.encode(levels)
+        new, g = model.repose_rest(levels, enc, model.joints_on(levels, enc), torch.eye(3).repeat(1, 2, 1, 1))
+    for a, b in zip(enc.weights, new.weights):
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=0)
+    torch.testing.assert_close(g[0], torch.eye(4).repeat(6, 1, 1), atol=0, rtol=0)

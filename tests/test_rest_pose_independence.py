@@ -1,0 +1,71 @@
+"""The shipped model on a target delivered in another rest pose: the Walker (an A-pose rest) onto
+its own body re-delivered in a T-pose rest.  Ground truth: the Walker's own frames (same body,
+same motion); the arms must hang where the source's hang, not stay half raised."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _t_posed(ch):
+    """The Walker's bind mesh with both upper arms turned up to horizontal about the shoulders."""
+    from hmc_usd.geometry.skinning import lbs
+
+    names = [n.split("/")[-1] for n in ch.joint_names]
+    g = np.tile(np.eye(4), (len(names), 1, 1))
+    for side in ("Left", "Right"):
+        a, e = names.index(side + "Arm"), names.index(side + "ForeArm")
+        p, q = ch.bind[a][:3, 3], ch.bind[e][:3, 3]
+        d = (q - p) / np.linalg.norm(q - p)
+        r = Rotation.align_vectors([[np.sign(d[0]), 0.0, 0.0]], [d])[0].as_matrix()
+        m = np.eye(4)
+        m[:3, :3], m[:3, 3] = r, p - r @ p
+        sub = [a]
+        for j, par in enumerate(ch.parents):
+            if par in sub:
+                sub.append(j)
+        g[sub] = m @ g[sub]
+    return lbs(ch.rest_vertices, ch.weights, g[None])[0], names
+
+
+def _arm_error(ch, names, points):
+    """Median angle (deg) between the principal axes of each upper arm's core in the result and in the GT."""
+    out = []
+    for side in ("Left", "Right"):
+        sel = np.asarray(ch.weights[:, names.index(side + "Arm")].todense()).ravel() > 0.9
+        for t in range(len(points)):
+            a = points[t][sel] - points[t][sel].mean(0)
+            b = ch.frames[t][sel] - ch.frames[t][sel].mean(0)
+            ua, ub = np.linalg.svd(a, full_matrices=False)[2][0], np.linalg.svd(b, full_matrices=False)[2][0]
+            out.append(math.degrees(math.acos(min(1.0, abs(float(ua @ ub))))))
+    return float(np.median(out))
+
+
+@pytest.mark.slow
+def test_a_t_posed_target_takes_the_sources_arm_pose():
+    from hmc_usd.eval.skel_gt import load_skinned
+    from hmc_usd.methods.hmc import HMCMethod
+    from hmc_usd.usd.read_source import read_source
+    from hmc_usd.usd.stage import open_stage
+
+    stage = open_stage(str(REPO / "sample_stages" / "walk_to_tall.usda"))
+    times = np.arange(1.0, 121.0, 12.0)
+    ch = load_skinned(stage, "/World/Walker", times=times)
+    src = read_source(stage, frames="1:120:12")
+    target, names = _t_posed(ch)
+    h = float(np.ptp(ch.rest_vertices[:, 1]))
+    res = {}
+    for align in (True, False):
+        out = HMCMethod(rest_align=align, detail=False).retarget(src.rest_vertices, src.faces, src.frames,
+                                                                 target, src.faces)
+        res[align] = (float(np.linalg.norm(out.points - ch.frames, axis=-1).mean() / h), _arm_error(ch, names, out.points))
+    # measured 2026-12-18: PMD 0.024 / arm 10.7° aligned (before re-posing); 0.080 / 50.1° without
+    assert res[True][1] < 20.0 and res[False][1] > 35.0, res
+    assert res[True][0] < 0.6 * res[False][0], res
