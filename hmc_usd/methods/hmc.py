@@ -59,6 +59,28 @@ def _rest_template(parents):
     return torch.tensor(data["joints"], dtype=torch.float32)[None]
 
 
+def torso_parts(joints: np.ndarray, parents, up: float = 0.7) -> tuple:
+    """Tree parts whose bone points up in a rest (joints (J, 3), Y up): the spine, the neck, the head.
+
+    Rest alignment leaves them alone: the rest poses characters are delivered in differ in the
+    limbs (T, A, arms forward, legs apart, knees bent), while between two upright bodies the torso's
+    estimated joint points differ with body shape, not pose (a belly tilts the lower spine).
+    A part's bone is its joint point → the mean of its children's; a leaf follows its parent.
+    """
+    j = len(parents)
+    out = []
+    for p in range(j):
+        kids = [c for c in range(j) if parents[c] == p]
+        if not kids:
+            if parents[p] >= 0 and parents[p] in out:
+                out.append(p)
+            continue
+        b = joints[kids].mean(0) - joints[p]
+        if b[1] > up * np.linalg.norm(b):
+            out.append(p)
+    return tuple(out)
+
+
 def _from_rest(m, g):
     """Handle transforms (B, H, 4, 4) of a re-posed rest, made to act on the delivered rest: ``M_h G_part(h)``."""
     if g is None:
@@ -150,6 +172,9 @@ class HMCMethod(Method):
         except ValueError as exc:  # a bad override value
             raise BadInputError(f"hmc: {exc}") from None
         cfg = self.model.config
+        template = _rest_template(cfg.part_parents) if cfg.part_parents else None
+        if template is not None and not cfg.rest_fixed_parts:
+            cfg.rest_fixed_parts = torso_parts(template[0].numpy(), cfg.part_parents)
         if rest_align is None:
             cfg.rest_align = cfg.translation == "fk" and bool(cfg.part_parents)
         else:
@@ -288,7 +313,7 @@ class HMCMethod(Method):
             # the delivered rest's joints under the latest skinning (predicted on the latest re-posing)
             joints = self.model.joints_on(levels, cur)
             d = rest_alignment(template.expand_as(joints).to(joints.dtype), joints, cfg.part_parents, (lo, hi),
-                               min_length=cfg.rest_min_bone)
+                               min_length=cfg.rest_min_bone, fixed=cfg.rest_fixed_parts)
             if step == 0 and float(matrix_axis_angle(d)[1].max()) < math.radians(REPOSE_DEGREES):
                 return enc, None
             cur, g = self.model.repose_rest(levels, cur, joints, d)

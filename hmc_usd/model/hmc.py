@@ -133,6 +133,7 @@ class HMCConfig:
         (:meth:`HMC.rest_alignment`), so the two characters may be delivered in other rest poses.
     rest_dead_zone : (lo, hi) degrees: rest differences below lo are kept, above hi removed fully.
     rest_min_bone : bones shorter than this (unit height) do not steer the alignment.
+    rest_fixed_parts : tree parts the alignment leaves alone (the torso: see HMCMethod).
     """
 
     levels: int = 1
@@ -158,22 +159,24 @@ class HMCConfig:
     rest_align: bool = False
     rest_dead_zone: tuple = (5.0, 15.0)
     rest_min_bone: float = 0.08
+    rest_fixed_parts: tuple = ()
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["widths"] = list(self.widths)
         d["part_parents"] = [int(p) for p in self.part_parents]
         d["rest_dead_zone"] = [float(x) for x in self.rest_dead_zone]
+        d["rest_fixed_parts"] = [int(x) for x in self.rest_fixed_parts]
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "HMCConfig":
-        return config_from_dict(cls, d, "HMC", ("widths", "part_parents", "rest_dead_zone"))
+        return config_from_dict(cls, d, "HMC", ("widths", "part_parents", "rest_dead_zone", "rest_fixed_parts"))
 
 
 #: Model settings that carry no weights: a checkpoint trained with other values still fits.
 WEIGHTLESS = ("root_travel", "translation", "part_parents", "source_fit", "rotation_sharpness", "joint_source",
-              "rest_align", "rest_dead_zone", "rest_min_bone")
+              "rest_align", "rest_dead_zone", "rest_min_bone", "rest_fixed_parts")
 
 
 def weightless_fields(config: dict) -> tuple:
@@ -466,7 +469,7 @@ class HMC(nn.Module):
         jt = [j for j in target.joints if j is not None]
         lo, hi = (math.radians(float(x)) for x in cfg.rest_dead_zone)
         return rest_alignment(torch.stack(js).mean(0), torch.stack(jt).mean(0), cfg.part_parents, (lo, hi),
-                              min_length=cfg.rest_min_bone)
+                              min_length=cfg.rest_min_bone, fixed=cfg.rest_fixed_parts)
 
     def joints_on(self, levels: Sequence[GraphLevel], enc: CharacterEncoding) -> torch.Tensor:
         """Joint points (S, J, 3), averaged over the levels, of ``levels``' rest under ``enc``'s skinning

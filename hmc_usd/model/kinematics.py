@@ -172,7 +172,7 @@ def matrix_axis_angle(r: torch.Tensor, eps: float = 1e-9):
 
 
 def rest_alignment(source_joints: torch.Tensor, target_joints: torch.Tensor, parents: Sequence[int],
-                   dead_zone: tuple = (0.0, 0.0), min_length: float = 0.0) -> torch.Tensor:
+                   dead_zone: tuple = (0.0, 0.0), min_length: float = 0.0, fixed: Sequence[int] = ()) -> torch.Tensor:
     """World rotations ``D_j`` that turn each tree part of the target's rest onto the source's rest.
 
     A part's rest direction is its bone, joint point q_j → each child's joint point; with
@@ -184,6 +184,9 @@ def rest_alignment(source_joints: torch.Tensor, target_joints: torch.Tensor, par
     rest-relative rotation R_j (``R_j D_j``), the target's bone then points where the
     source's points at every frame: the two characters share the *pose*, whatever rest
     pose each was delivered in.
+
+    ``fixed``: parts that keep the identity (their children still align: a part's D is its
+    own bones' rotation, not its parent's).
 
     ``dead_zone = (lo, hi)`` radians: a rotation of angle θ is scaled to
     ``θ · smoothstep(θ; lo, hi)``, so rests that differ by less than ``lo`` (proportions,
@@ -205,6 +208,9 @@ def rest_alignment(source_joints: torch.Tensor, target_joints: torch.Tensor, par
     for j in range(J):
         inherit = out[parents[j]] if parents[j] >= 0 else eye
         kids = children[j]
+        if j in fixed:
+            out[j] = eye
+            continue
         if not kids:
             out[j] = inherit
             continue
