@@ -1,78 +1,19 @@
 """The HMC network: K+1 retargeting layers, coarsest first, hierarchical refinement (paper §3.3).
 
-Levels are indexed as in the paper: k = 0 is the finest (working) mesh, k = K
-the coarsest.  Each level has its own :class:`RetargetLayer` (separate
-skinning predictor / encoder / decoder, as the released configuration).
+- Levels: k = 0 is the finest (working) mesh, k = K the coarsest; each has its own :class:`RetargetLayer`.
+- Refinement (``refine=True``, eqs. 8–9): level k is one LBS of the handles ``[J^(k), J^(k+1..K)]``
+  with weights ``[(1 − r) W^(k), r · A_inv^(k) W^(k+1..K)]`` (r = 0.6): level 0 is an exact LBS rig.
+  Ablations share the code path: ``levels=0``, ``hr=False``, ``refine=False`` (w/o var is a loss setting).
+- Part translations (our addition): ``translation="fk"`` adds FK(target joints) − FK(source joints) over
+  ``part_parents`` with the same rotations; ``root_travel="hip"`` scales root travel by the ratio of the
+  roots' heights above each mesh's lowest point (clamped to [0.5, 2]).
+- Joint regressor (``joint_regressor=True``): a zero-initialised per-vertex head reweights each joint
+  point's overlap estimate (:func:`~hmc_usd.model.kinematics.joint_points`), the points FK runs through.
+- Rest alignment (``rest_align``): per-part world rotations turn the target's rest onto the source's
+  (:meth:`HMC.rest_alignment`), so the two may be delivered in other rest poses.
 
-Refinement (``refine=True``, the paper's approximate objective, eqs. 8–9):
-level k is deformed from its *own* rest vertices by one LBS with the
-concatenated handles ``J^(k..K) = [J^(k), J^(k+1..K)]`` and weights
-``W^(k..K) = [(1 − r) W^(k), r · A_inv^(k) W^(k+1..K)]`` (r = 0.6), so rows
-still sum to 1 and level 0 ends with P·(K+1) handles — exactly an LBS rig.
-
-Ablations, one code path:
-
-* ``levels=0`` — single level, the SfPT setting.
-* ``hr=False`` (w/o HR) — only the coarsest layer exists; each finer level's
-  output is the coarse result lifted by ``A_inv`` (``Ṽ^(k) = A_inv^(k) Ṽ^(k+1)``).
-* ``refine=False`` (w/o ref) — each level predicts on its own
-  (``LBS(V̄^(k), J^(k), W^(k))``) and the outputs are mixed in vertex space,
-  ``Ṽ^(k) = (1 − r) LBS_k + r · A_inv^(k) Ṽ^(k+1)``.
-* w/o var (fixed level weights) is a loss setting (losses.level_weights).
-
-Part translations (our additions; the paper is silent).  Measured on the
-validation pairs with the stage-1 weights (``benchmarks/error_decomposition.py``,
-BENCHMARKS.md): the decoders' rotations are near-perfect (PMD 0.47 ×10⁻² with
-ground-truth translations) but the translations they copy from the source
-carry nearly all of the error (5.68).  Two weightless settings fix most of it:
-
-* ``root_travel="hip"`` — the decoders copy displacements in the normalised
-  frame (unit height), i.e. root travel scales with total height.  Strides
-  scale with leg length (as in production retargeters and in our training
-  and test ground truth), so the root's travel is scaled by
-  ``ρ = h_T / h_S``, the ratio of the root's joint-point (or, without a part
-  tree, centroid) heights above each mesh's lowest point, clamped to [0.5, 2].
-  Parts outside the tree get the same travel correction.
-* ``translation="fk"`` with ``part_parents`` (the training rig's joint tree,
-  which the joint cross-entropy pins the parts to): the translation of every
-  tree part is the decoder's plus FK(target joints) − FK(source joints) with
-  the same rotations (:mod:`hmc_usd.model.kinematics`), so the target's own
-  proportions place its parts and S = T is unchanged.
-
-On the stage-1 weights: 5.68 → 4.39 (hip travel alone) → 2.85 (both); the
-stage-2 weights were then fine-tuned with both to 2.52.  FK then carried the
-error: through the overlap joint estimates (2.4 % of the height off the rig's
-joints) and the source rotations (Kabsch with blended weights, 11° off the
-joints' rotations).  Two more settings (stage 3):
-
-* ``joint_regressor=True`` — a small per-vertex head (a GCNStack per layer,
-  zero-initialised) reweights the overlap estimate of every joint point
-  (:func:`~hmc_usd.model.kinematics.joint_points`), trained against the rig's
-  bind joints (``TrainConfig.joint_l2``);
-* ``rotation_sharpness=p`` (weightless) — the source parts' rotations are
-  fitted with weights ``w^p`` (the rigid core of each part); centroids keep ``w``.
-
-* ``joint_source="coarsest"`` (weightless) — every level's FK runs through the coarsest
-  level's joint points instead of its own (part j is rig joint j at every level, and the
-  levels share coordinates).  On the stage-3 weights the fine level's own estimate was the
-  worse one: validation 2.35 with level 0's joints everywhere, 2.05 with level 1's, 2.09 as
-  trained (``benchmarks/val_settings.py --joints-from K``).  After stage 4 it no longer helps
-  (test ret. 1.75 / 2.27 against 1.71 / 2.18 on human / stylized, BENCHMARKS.md Quality).
-
-Stage 4 (``configs/hmc_joint_fit.json``) fits the joint heads alone, on rest meshes only, to
-:func:`~hmc_usd.model.losses.joint_pair_loss`: FK translations are FK(target joints) −
-FK(source joints) with the same rotations, so what moves the target's parts is the
-*difference* of the two characters' joint errors, not either error.  On the stage-3 weights,
-rig joints for both characters take validation 2.09 → 1.02, for either one alone only to
-about 2.0; the pair fit takes it to 1.86 (2.55 → 1.97 on 96 further validation pairs).
-
-Stage 3 trains the skinning predictor and the joint head only.  The pose
-encoder and decoder stay frozen at stage 2, because training them too made the
-decoder drift: real-set rec. went 0.31 → 0.47.  Validation goes 2.52 → 2.09,
-joint points 2.4 → 1.4 % of the height, source rotations 10.7° → 7.2°.
-p = 2 was chosen on validation: weights trained at p = 4 score 2.10 / 2.09 /
-2.14 at p = 1 / 2 / 4 (rec. 0.28 / 0.22 / 0.21), and sharper fits cost
-real-set ret.  BENCHMARKS.md "## Training", stage 3.
+How each setting was chosen and what it measures: ``hmc_usd/model/weights/MODEL_CARD.md`` (the
+training recipe) and BENCHMARKS.md (## Training, ## Error decomposition, ## Quality).
 
 Usage (target-side work once, per-frame work batched)::
 
