@@ -90,7 +90,7 @@ def main(argv=None) -> int:
             "ret. barely moves (a guess at why: the validation characters share one rig family, and what a "
             "source's own rig adds beyond the parts is then mostly not the target's). The test sets' effect is in `## Quality` (`hmc` against "
             "`hmc:detail=false`).\n\n"
-            "How σ was chosen, honestly: the first trials (session 7) were scored on the test sets "
+            "How σ was chosen: the first trials (2026-12-13, commit 0cc2d76) were scored on the test sets "
             "(no attenuation, then σ = 0.05, with an unconstrained nearest-point match, then the same-part "
             "match); that showed the need for attenuation and for the part constraint. The value "
             "shipped was then picked on these validation pairs only.\n\n"

@@ -53,7 +53,7 @@ def stage_table(runs: list, start: dict, stage: int = 2) -> list:
              "| run | " + " | ".join(f"step {s}" for s in [0, *steps]) + " | minutes |",
              "|---|" + "---:|" * (len(steps) + 2)]
     for r in runs:
-        # runs since session 5 log their initial weights as step 0 themselves
+        # runs of `hmc-usd train --init` log their initial weights as step 0; older runs take --start
         zero = 100 * r["val"][0] if 0 in r["val"] else start.get(r["name"])
         cells = [f"{zero:.2f}" if zero is not None else ""]
         cells += [f"{100 * r['val'][s]:.2f}" if s in r["val"] else "" for s in steps]

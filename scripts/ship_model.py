@@ -112,7 +112,7 @@ def main() -> int:
             "train_seconds": base_last["meta"].get("seconds"),
         }
         record["bases"].append(b)
-        # every other validation after step 0 (the initial weights' row, logged since session 5)
+        # every other validation after step 0 (the initial weights' row, logged by --init runs)
         base_rows = [r for r in csv.DictReader(open(base / "val.csv")) if int(r["step"]) > 0]
         base_lines += (
             f"- **{'Base training' if stage == 1 else 'Fine-tuning'} (stage {stage})**: `{b['command']}`; "
