@@ -250,7 +250,7 @@ def joint_pair_loss(predicted_s: torch.Tensor, joints_s: torch.Tensor,
     predicted_*, joints_* : (S, J, 3), normalised units (unit height); the two characters of a
     pair.  Our addition: FK translations are FK(target joints) − FK(source joints) with the same
     rotations (hmc.py), so an error both characters share cancels and only their difference
-    moves the target's parts.  Measured on the stage-3 weights' validation pairs: rig joints
+    moves the target's parts.  Measured (2026-12-13, commit 942954b) on the stage-3 weights' validation pairs: rig joints
     for both characters take PMD 2.09 → 1.02, for either one alone only to 2.0, and fitting
     the joint heads to :func:`joint_position_loss` lowered the joint error while PMD rose.
     """

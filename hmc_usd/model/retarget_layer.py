@@ -25,7 +25,7 @@ gradient (SVD gradients are unstable for degenerate parts).  With
 :func:`~hmc_usd.model.part_transforms.lbs_fit` (all parts at once): better
 reconstruction (rec. PMD 0.30 → 0.21 ×10⁻² on the validation characters with
 the stage-1 weights) but slightly worse retargeting (2.85 → 2.92 on val, 1.41 →
-1.65 on the real set), so the shipped model keeps Kabsch.
+1.65 on the real set; measured 2026-12-13, commit 9bc3d3f), so the shipped model keeps Kabsch.
 """
 
 from __future__ import annotations
