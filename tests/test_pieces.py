@@ -146,3 +146,17 @@ def test_bad_shapes_raise_value_error():
         welded_pieces(v[:, :2], f)
     with pytest.raises(ValueError):
         plan_pieces(v, f, np.ones((len(v), 3)) / 3, parts=2)
+
+
+def test_a_build_of_pieces_moves_every_piece_rigidly():
+    """No body piece: every piece of a stack of boxes is rigid, whatever its blended weights."""
+    boxes = [_box((0, 0.3 * i, 0), 0.25) for i in range(6)]
+    v, f = _join(boxes)
+    w = np.zeros((len(v), 2))
+    w[:, 1] = np.clip(v[:, 1] / 1.5, 0, 1)  # weights blend along the stack, inside every box too
+    w[:, 0] = 1 - w[:, 1]
+    plan = plan_pieces(v, f, w, parts=2)
+    assert len(plan.rigid) == 6
+    w2, m2 = apply_plan(w, _two_part_rig(0.8), plan)
+    np.testing.assert_allclose(piece_strain(v, lbs(v, w2.toarray(), m2), f), 0.0, atol=1e-12)
+    assert piece_strain(v, lbs(v, w, _two_part_rig(0.8)), f).max() > 0.01

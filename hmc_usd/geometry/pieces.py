@@ -86,16 +86,20 @@ def _diag(points: np.ndarray) -> float:
 
 
 def plan_pieces(vertices: np.ndarray, faces: np.ndarray, weights, parts: int, *,
-                dominance: float = 0.6, size: float = 0.5, max_share: float = 0.5) -> PiecePlan:
+                dominance: float = 0.6, size: float = 0.5, max_share: float = 0.5,
+                build_size: float = 0.5) -> PiecePlan:
     """Decide which welded pieces of a skinned mesh move rigidly.
 
     vertices (V, 3) rest; faces (F, 3); weights (V, H) dense or sparse, rows sum to 1; handle h
     belongs to part ``h % parts`` (the hierarchy's handles list every level's P parts in turn).
 
-    A piece is rigid when its main part holds at least ``dominance`` of its weight, or its
-    bounding-box diagonal is at most ``size`` × that of all vertices whose main part is the
-    same — unless it holds more than ``max_share`` of the mesh's vertices (a body in one piece
-    bends at its joints).  A mesh of one piece is left alone.
+    A mesh with a body piece (one holding more than ``max_share`` of the vertices) keeps the
+    body bending at its joints, and each other piece is rigid when its main part holds at least
+    ``dominance`` of its weight, or its bounding-box diagonal is at most ``size`` × that of all
+    vertices whose main part is the same (an eye, a bolt, a plate).  A mesh with no body piece
+    is a build of pieces (a robot, an armour set): each piece is rigid unless its diagonal
+    exceeds ``build_size`` × the mesh's height (a cable, a long cloth).  A mesh of one piece is
+    left alone.
     """
     v = np.asarray(vertices, dtype=np.float64)
     w = weights.toarray() if sp.issparse(weights) else np.asarray(weights, dtype=np.float64)
@@ -117,8 +121,12 @@ def plan_pieces(vertices: np.ndarray, faces: np.ndarray, weights, parts: int, *,
     bounds = np.r_[0, np.cumsum(counts)]
     piece_diag = np.array([_diag(v[order[bounds[i]:bounds[i + 1]]]) for i in range(n)])
     ratio = piece_diag / np.maximum(part_diag[main_p], 1e-12)
-    rigid = (dom >= dominance) | (ratio <= size)
-    rigid &= counts <= max_share * len(v)
+    body = counts > max_share * len(v)
+    if body.any():
+        rigid = ((dom >= dominance) | (ratio <= size)) & ~body
+    else:
+        height = float(np.ptp(v[:, 1])) if len(v) else 0.0
+        rigid = piece_diag <= build_size * max(height, 1e-12)
     if n <= 1:
         rigid[:] = False
     ids = np.flatnonzero(rigid)
