@@ -42,6 +42,9 @@ def _flag(value, name: str) -> bool:
 REPOSE_DEGREES = 20.0
 #: Re-posings: each starts again from the delivered rest with the skinning predicted on the last.
 REPOSE_STEPS = 2
+#: ... and is kept only when the re-posed mesh's own joint points are within this share of the
+#: first difference (and under REPOSE_DEGREES) from the template.
+REPOSE_CONVERGED = 0.5
 
 
 def _rest_template(parents):
@@ -57,6 +60,24 @@ def _rest_template(parents):
     if tuple(data["part_parents"]) != tuple(parents):
         return None
     return torch.tensor(data["joints"], dtype=torch.float32)[None]
+
+
+#: Builds of pieces: a limb and its mirror limb whose rests differ from the template by angles
+#: further apart than this are not trusted to tell the rest (see HMCMethod._canonical).
+MIRROR_DEGREES = 15.0
+
+
+def _mirror_parts(joints: np.ndarray, tol: float = 0.03) -> list:
+    """Pairs (j, k) of tree parts mirrored across x = 0 in a rest (joints (J, 3), unit height), both ways."""
+    out = []
+    flip = np.array([-1.0, 1.0, 1.0])
+    for j, q in enumerate(joints):
+        if abs(q[0]) < tol:
+            continue
+        k = int(np.argmin(np.linalg.norm(joints - q * flip, axis=1)))
+        if k != j and np.linalg.norm(joints[k] - q * flip) < tol:
+            out.append((j, k))
+    return out
 
 
 def torso_parts(joints: np.ndarray, parents, up: float = 0.7) -> tuple:
@@ -79,6 +100,26 @@ def torso_parts(joints: np.ndarray, parents, up: float = 0.7) -> tuple:
         if b[1] > up * np.linalg.norm(b):
             out.append(p)
     return tuple(out)
+
+
+def _down_parts(joints: np.ndarray, parents, down: float = 0.85) -> list:
+    """Tree parts whose bone points down in a rest (joints (J, 3), Y up): the legs."""
+    out = []
+    for p in range(len(parents)):
+        kids = [c for c in range(len(parents)) if parents[c] == p]
+        if kids:
+            b = joints[kids].mean(0) - joints[p]
+            if b[1] < -down * np.linalg.norm(b):
+                out.append(p)
+    return out
+
+
+def _is_build(mesh) -> bool:
+    """Whether a mesh is a build of pieces: several welded pieces and none with half its vertices."""
+    from ..geometry.pieces import welded_pieces
+
+    counts = np.bincount(welded_pieces(mesh.vertices, mesh.faces))
+    return len(counts) > 1 and counts.max() <= 0.5 * len(mesh.vertices)
 
 
 def _from_rest(m, g):
@@ -250,8 +291,8 @@ class HMCMethod(Method):
         weights = None
         chunks, src_chunks = [], []  # per chunk of frames: the target's and (detail) the source's own rig
         with torch.no_grad():
-            src, g_src = self._canonical(self.model.encode(s_levels))
-            tgt, g_tgt = self._canonical(self.model.encode(t_levels))
+            src, g_src = self._canonical(self.model.encode(s_levels), _is_build(s_full))
+            tgt, g_tgt = self._canonical(self.model.encode(t_levels), _is_build(t_full))
             t1 = time.perf_counter()
             for start in range(0, t_count, self.chunk):
                 block = s_norm.apply(frames[start:start + self.chunk])
@@ -294,7 +335,7 @@ class HMCMethod(Method):
         return MethodOutput(None, part_weights, transforms, info,
                             rest_vertices=np.asarray(target_rest, dtype=np.float64), detail=detail)
 
-    def _canonical(self, enc):
+    def _canonical(self, enc, build: bool = False):
         """``rest_align``: a character delivered in a rest far from the training one (beyond
         ``REPOSE_DEGREES`` on some part) is re-posed into the model's rest template and encoded
         again there (:meth:`hmc_usd.model.hmc.HMC.repose_rest`), so its skinning and joint points
@@ -309,16 +350,43 @@ class HMCMethod(Method):
         if template is None:
             return enc, None
         lo, hi = (math.radians(float(x)) for x in cfg.rest_dead_zone)
+        fixed = tuple(cfg.rest_fixed_parts)
+        if build:
+            # a build of pieces (boxes, plates): the network's joint points on it are rough, so a
+            # limb is trusted to tell its rest only where its mirror limb tells the same
+            j0 = self.model.joints_on(enc.levels, enc)
+            d0 = rest_alignment(template.expand_as(j0).to(j0.dtype), j0, cfg.part_parents,
+                                min_length=cfg.rest_min_bone, fixed=fixed)
+            theta = np.degrees(matrix_axis_angle(d0)[1][0].numpy())
+            odd = [j for j, k in _mirror_parts(template[0].numpy()) if abs(theta[j] - theta[k]) > MIRROR_DEGREES]
+            # and its legs are left as delivered: on boxes the hip joints come out wide on both sides
+            odd = sorted(set(odd) | set(_down_parts(template[0].numpy(), cfg.part_parents)))
+            fixed = tuple(sorted(set(fixed) | set(odd)))
+            enc.align_fixed = tuple(odd)
+
+        def off_template(joints):
+            d = rest_alignment(template.expand_as(joints).to(joints.dtype), joints, cfg.part_parents, (lo, hi),
+                               min_length=cfg.rest_min_bone, fixed=fixed)
+            return d, math.degrees(float(matrix_axis_angle(d)[1].max()))
+
         levels, cur, g = enc.levels, enc, None
         for step in range(REPOSE_STEPS):
             # the delivered rest's joints under the latest skinning (predicted on the latest re-posing)
-            joints = self.model.joints_on(levels, cur)
-            d = rest_alignment(template.expand_as(joints).to(joints.dtype), joints, cfg.part_parents, (lo, hi),
-                               min_length=cfg.rest_min_bone, fixed=cfg.rest_fixed_parts)
-            if step == 0 and float(matrix_axis_angle(d)[1].max()) < math.radians(REPOSE_DEGREES):
-                return enc, None
-            cur, g = self.model.repose_rest(levels, cur, joints, d)
-        return cur, g
+            d, angle = off_template(self.model.joints_on(levels, cur))
+            if step == 0:
+                if angle < REPOSE_DEGREES:
+                    return enc, None
+                first = angle
+            cur, g = self.model.repose_rest(levels, cur, self.model.joints_on(levels, cur), d)
+        # Accept the re-posing when the network, looking at the re-posed mesh, finds it in the
+        # template's rest; otherwise its joint points did not tell a rest pose (a boxy build, a
+        # creature): keep the delivered encoding and leave the pair's rests alone.
+        _, residual = off_template(self.model.joints_on(cur.levels, cur))
+        if residual < min(REPOSE_DEGREES, REPOSE_CONVERGED * first):
+            cur.align_fixed = enc.align_fixed
+            return cur, g
+        enc.rest_reliable = False
+        return enc, None
 
     def _detail(self, s_full, frames, s_norm, src_weights, src_transforms, t_full, t_weights, t_transforms, t_scale,
                 rigid=None):

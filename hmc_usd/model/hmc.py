@@ -157,6 +157,10 @@ class CharacterEncoding:
     root_height : (S,) rest height of the root (its joint point with a part tree, else part 0's
         centroid; coarsest level) above the segment's lowest vertex, detached.
     joints : per active level, rest joint points (S, J, 3) of the part tree, or None.
+    rest_reliable : False when the joint points are not trusted to tell the rest pose (a re-posing
+        into the rest template did not converge): ``rest_align`` then leaves the pair alone.
+    align_fixed : tree parts whose joint points are not trusted to tell their rest direction:
+        ``rest_align`` leaves them alone for any pair this character is in.
     """
 
     levels: list
@@ -166,6 +170,8 @@ class CharacterEncoding:
     handle_weights: list
     root_height: torch.Tensor | None = None
     joints: list | None = None
+    rest_reliable: bool = True
+    align_fixed: tuple = ()
 
 
 @dataclass
@@ -344,7 +350,8 @@ class HMC(nn.Module):
         if cfg.root_travel == "hip":
             rho = (target.root_height / source.root_height).clamp(0.5, 2.0)
         root, J = self._root(), len(cfg.part_parents)
-        align = self.rest_alignment(source, target) if cfg.rest_align else None
+        align = (self.rest_alignment(source, target)
+                 if cfg.rest_align and source.rest_reliable and target.rest_reliable else None)
         for k in range(K, -1, -1):
             lay = self.layer(k)
             if lay is None:
@@ -409,8 +416,9 @@ class HMC(nn.Module):
         js = [j for j in source.joints if j is not None]
         jt = [j for j in target.joints if j is not None]
         lo, hi = (math.radians(float(x)) for x in cfg.rest_dead_zone)
+        fixed = set(cfg.rest_fixed_parts) | set(source.align_fixed) | set(target.align_fixed)
         return rest_alignment(torch.stack(js).mean(0), torch.stack(jt).mean(0), cfg.part_parents, (lo, hi),
-                              min_length=cfg.rest_min_bone, fixed=cfg.rest_fixed_parts)
+                              min_length=cfg.rest_min_bone, fixed=tuple(sorted(fixed)))
 
     def joints_on(self, levels: Sequence[GraphLevel], enc: CharacterEncoding) -> torch.Tensor:
         """Joint points (S, J, 3), averaged over the levels, of ``levels``' rest under ``enc``'s skinning
