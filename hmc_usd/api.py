@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import HmcError, bad_input
+from .errors import BadInputError, HmcError, bad_input
 from .structures import MethodOutput, SourceAnimation, TargetCharacter
 
 
@@ -142,7 +142,7 @@ def retarget(
     target: str,
     source: str | None = None,
     frames=None,
-    method: str | None = None,
+    method=None,
     method_options: dict | None = None,
     progress=None,
     rig: bool = False,
@@ -159,8 +159,11 @@ def retarget(
         SkelRoot or point-cache prim; discovered when there is exactly one.
     frames : str or (start, end[, step]), optional
         Time codes to retarget, inclusive; default: the stage's range.
-    method : str, optional
+    method : str or Method, optional
         ``"hmc"``, ``"nn-transfer"``, ``"rest-pose"``; default :data:`hmc_usd.methods.DEFAULT_METHOD`.
+        An already built :class:`~hmc_usd.methods.base.Method` is used as is (``method_options``
+        must then be the options it was built with: they are recorded), which is how a
+        long-lived process keeps the weights and the characters' setups between calls.
     method_options : dict, optional
         Keyword arguments of the method's constructor.
     progress : callable(done, total), optional
@@ -172,11 +175,40 @@ def retarget(
     -------
     Result
     """
+    return retarget_many(stage, [target], source=source, frames=frames, method=method,
+                         method_options=method_options, progress=progress, rig=rig)[0]
+
+
+def retarget_many(
+    stage,
+    targets,
+    source: str | None = None,
+    frames=None,
+    method=None,
+    method_options: dict | None = None,
+    progress=None,
+    rig: bool = False,
+) -> list[Result]:
+    """Retarget one source animation onto several targets of the same stage.
+
+    The stage is opened, the source read and (hmc) encoded, and its pose codes
+    computed once for all targets; each :class:`Result` is the one
+    :func:`retarget` returns for that target alone (same layers, byte for byte).
+    Parameters as :func:`retarget`, with ``targets`` a sequence of prim paths;
+    ``progress(done, total)`` counts frames (the targets advance together).
+    """
     from .methods import get_method
-    from .usd.read_source import read_source
+    from .methods.base import Method
+    from .usd.read_source import _related, find_sources, read_source
     from .usd.read_target import read_target
     from .usd.stage import open_stage, parse_frames
 
+    targets = [str(t) for t in targets]
+    if not targets:
+        raise BadInputError("no target given")
+    if len(set(targets)) != len(targets):
+        dup = next(t for t in targets if targets.count(t) > 1)
+        raise bad_input("target given twice", None, dup)
     timings = {}
     t0 = time.perf_counter()
     input_path = None
@@ -186,16 +218,89 @@ def retarget(
     else:
         layer = stage.GetRootLayer()
         input_path = layer.realPath or None
+    request_frames, request_source = frames, source
     if isinstance(frames, str):
         frames = parse_frames(frames)
-    src = read_source(stage, source=source, frames=frames, exclude=target)
-    tgt = read_target(stage, target)
+    exclude = targets[0]
+    if source is None and len(targets) > 1:
+        # Discovery skips every target's own animation, as it skips the one target's.
+        found = [p for p in find_sources(stage) if not any(_related(p, t) for t in targets)]
+        if len(found) == 1:
+            source = found[0]
+    src = read_source(stage, source=source, frames=frames, exclude=exclude)
+    tgts = [read_target(stage, t) for t in targets]
+    for tgt in tgts:
+        _check_pair(stage, src, tgt, input_path, rig)
+    timings["read"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    m = method if isinstance(method, Method) else get_method(method, **(method_options or {}))
+    timings["load"] = time.perf_counter() - t0  # the method's imports and weights
+    outs = m.retarget_many(src.rest_vertices, src.faces, src.frames,
+                           [(t.rest_vertices, t.faces) for t in tgts], progress=progress)
+    timings["method"] = time.perf_counter() - t0
+    inputs = recorded_inputs(stage, input_path, m, method_options, source=request_source, frames=request_frames)
+    results = []
+    for tgt, out in zip(tgts, outs):
+        _check_output(out, len(src.times), len(tgt.rest_vertices), m.name)
+        info = dict(out.info or {})
+        mine = dict(timings)
+        # Timings vary run to run: reported, never recorded (the layers stay byte-deterministic).
+        for key, seconds in (info.pop("timings", None) or {}).items():
+            mine[str(key)] = float(seconds)
+
+        provenance = dict(m.describe())
+        provenance.update(info)
+        provenance.update(
+            {
+                "method": m.name,
+                "source": src.prim_path,
+                "target": tgt.prim_path,
+                "frameRange": [float(src.times[0]), float(src.times[-1])],
+                "frameCount": int(len(src.times)),
+                "inputs": dict(inputs, target=tgt.prim_path),
+            }
+        )
+        if input_path:
+            provenance["input"] = Path(input_path).name
+        results.append(Result(
+            output=out,
+            times=src.times,
+            target=tgt,
+            source=src,
+            method=m.name,
+            provenance=provenance,
+            timings=mine,
+            stage=stage,
+            input_path=input_path,
+        ))
+    return results
+
+
+def target_labels(targets) -> list[str]:
+    """A file-name-safe name per target prim path, distinct within ``targets``.
+
+    The prim's own name (``/World/Tall`` → ``Tall``); where two targets share it,
+    their whole paths (``World_A_Body``, ``World_B_Body``).
+    """
+    targets = [str(t) for t in targets]
+    leaf = [t.rstrip("/").rsplit("/", 1)[-1] or "root" for t in targets]
+    out = []
+    for t, name in zip(targets, leaf):
+        out.append(name if leaf.count(name) == 1 else t.strip("/").replace("/", "_") or "root")
+    if len(set(out)) != len(out):
+        raise BadInputError(f"targets {', '.join(targets)} do not have distinct names")
+    return out
+
+
+def _check_pair(stage, src, tgt, input_path, rig: bool) -> None:
+    """Refuse a target that is, holds or sits inside the source character (or cannot hold a rig)."""
     if rig:
         from .usd.write import check_rig_target
 
         check_rig_target(stage, tgt.prim_path, input_path)
     if src.prim_path == tgt.prim_path or tgt.prim_path.startswith(src.prim_path.rstrip("/") + "/"):
-        raise bad_input(f"target is (inside) the source character {src.prim_path}", input_path, target)
+        raise bad_input(f"target is (inside) the source character {src.prim_path}", input_path, tgt.prim_path)
     # A target above the source would get points authored over the source's own (skinned) meshes.
     src_meshes = {m.prim_path for m in src.meshes}
     shared = [m.prim_path for m in tgt.meshes if m.prim_path in src_meshes]
@@ -204,45 +309,61 @@ def retarget(
             f"target holds meshes of the source character {src.prim_path} "
             f"({shared[0]}{', …' if len(shared) > 1 else ''}); name a prim holding only the target",
             input_path,
-            target,
+            tgt.prim_path,
         )
-    timings["read"] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    m = get_method(method, **(method_options or {}))
-    timings["load"] = time.perf_counter() - t0  # the method's imports and weights
-    out = m.retarget(src.rest_vertices, src.faces, src.frames, tgt.rest_vertices, tgt.faces, progress=progress)
-    timings["method"] = time.perf_counter() - t0
-    _check_output(out, len(src.times), len(tgt.rest_vertices), m.name)
-    info = dict(out.info or {})
-    # Timings vary run to run: reported, never recorded (the layers stay byte-deterministic).
-    for key, seconds in (info.pop("timings", None) or {}).items():
-        timings[str(key)] = float(seconds)
 
-    provenance = dict(m.describe())
-    provenance.update(info)
-    provenance.update(
-        {
-            "method": m.name,
-            "source": src.prim_path,
-            "target": tgt.prim_path,
-            "frameRange": [float(src.times[0]), float(src.times[-1])],
-            "frameCount": int(len(src.times)),
-        }
-    )
+def stage_files_sha256(stage, input_path=None) -> str:
+    """Content hash of every file the stage is composed from (its used layers): hex SHA-256.
+
+    Order-independent (the sorted per-file digests are hashed), so the same
+    files give the same digest wherever they are; anonymous layers are skipped.
+    """
+    import hashlib
+
+    paths = {lyr.realPath for lyr in stage.GetUsedLayers() if lyr.realPath}
     if input_path:
-        provenance["input"] = Path(input_path).name
-    return Result(
-        output=out,
-        times=src.times,
-        target=tgt,
-        source=src,
-        method=m.name,
-        provenance=provenance,
-        timings=timings,
-        stage=stage,
-        input_path=input_path,
-    )
+        paths.add(str(Path(input_path).resolve()))
+    digests = sorted(_file_sha256(p) for p in {str(Path(p).resolve()) for p in paths})
+    return hashlib.sha256("\n".join(digests).encode()).hexdigest()
+
+
+def _file_sha256(path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def recorded_inputs(stage, input_path, method, method_options, *, source, frames) -> dict:
+    """What a result was made from, as recorded in ``customLayerData["hmcUsd"]["inputs"]``.
+
+    ``stageSha256`` (:func:`stage_files_sha256`), the method's name, its weights'
+    checksum (``weightsSha256``, empty for methods without weights), the requested
+    source (empty: discovered), frames (``"start:end:step"``, empty: the stage's
+    range) and method options (a checkpoint path is left out: ``weightsSha256``
+    names the weights); the caller adds ``target``.  ``hmc-usd batch --resume``
+    compares this record with a job's to decide whether its output is current.
+    """
+    import json
+
+    from .usd.stage import parse_frames
+
+    if isinstance(frames, str):
+        frames = parse_frames(frames)
+    desc = method.describe() if hasattr(method, "describe") else {}
+    options = {str(k): v for k, v in (method_options or {}).items() if k != "checkpoint"}
+    return {
+        "stageSha256": stage_files_sha256(stage, input_path),
+        "method": str(getattr(method, "name", method)),
+        "weightsSha256": str(desc.get("modelChecksum", "")),
+        "source": str(source or ""),
+        "frames": ":".join(f"{float(x):g}" for x in frames) if frames is not None else "",
+        "options": json.dumps(options, sort_keys=True, default=str),
+    }
 
 
 def _check_output(out: MethodOutput, t_count: int, v_count: int, name: str) -> None:

@@ -10,65 +10,30 @@ import click
 from .options import check_output_path, emit, json_opt, overwrite_opt, progress_bar, quiet_opt
 
 
-def _default_output(stage_path: Path) -> Path:
-    # Path.stem drops only the extension: shot.v002.usda -> shot.v002.hmc.usdc.
-    return stage_path.with_name(stage_path.stem + ".hmc.usdc")
+def _default_output(stage_path: Path, label: str | None = None) -> Path:
+    # Path.stem drops only the extension: shot.v002.usda -> shot.v002.hmc.usdc;
+    # with several targets each name carries its target's: shot.Tall.hmc.usdc.
+    return stage_path.with_name(stage_path.stem + (f".{label}" if label else "") + ".hmc.usdc")
 
 
-@click.command("retarget")
-@click.argument("stage_path", metavar="STAGE", type=click.Path(path_type=Path, dir_okay=False))
-@click.option("--target", "-t", required=True, help="Prim path of the unrigged target (every Mesh under it).")
-@click.option("--source", "-s", default=None, help="SkelRoot or point-cache prim of the source (auto when only one).")
-@click.option("--frames", default=None, metavar="A:B[:STEP]", help="Time codes to retarget (default: the stage's range).")
-@click.option("--method", "-m", default=None, help="hmc (default: the shipped weights), nn-transfer or rest-pose.")
-@click.option("--weights", type=click.Path(path_type=Path, dir_okay=False), default=None,
-              help="hmc only: a checkpoint from `hmc-usd train` (e.g. fine-tuned with --data) instead of the "
-                   "shipped weights.")
-@click.option("--detail/--no-detail", default=None,
-              help="hmc only (default on): add the source motion its part rig misses to the points "
-                   "(detail transfer); --no-detail writes the LBS rig alone, so points and --rig agree exactly.")
-@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), default=None,
-              help="Result layer (default: <stem>.hmc.usdc next to STAGE; .usda allowed).")
-@click.option("--rig", is_flag=True,
-              help="Also write the result as a UsdSkel rig in its own layer <out stem>.rig<ext> "
-                   "(and <shot stem>.rig<ext> with --shot); pick one layer per shot.")
-@click.option("--shot", type=click.Path(path_type=Path, dir_okay=False), default=None,
-              help="Also write a shot layer sublayering [result, STAGE].")
-@click.option("--top-k", default=8, show_default=True, type=click.IntRange(1, 16),
-              help="Part influences kept per vertex in the primvars and the rig (the methods keep 8, so the "
-                   "default rig reproduces the point cache).")
-@overwrite_opt
-@quiet_opt
-@json_opt
-def retarget_cmd(stage_path, target, source, frames, method, weights, detail, output, rig, shot, top_k, overwrite,
-                 quiet, as_json):
-    """Retarget the animation in STAGE onto the unrigged target prim; write a new layer.
+def _outputs(stage_path: Path, targets, output, shot):
+    """(output, shot) per target; with several targets -o / --shot must hold ``{target}``."""
+    from ..api import target_labels
+    from ..errors import BadInputError
 
-    \b
-    $ hmc-usd retarget shot.usda --target /World/Char
-    $ hmc-usd retarget shot.usda -t /World/Char --rig --shot shot_char.usda -o char.hmc.usdc
-    """
-    from ..api import retarget
-    from ..methods import DEFAULT_METHOD
+    if len(targets) == 1:
+        return [(output or _default_output(stage_path), shot)]
+    for opt, value in (("-o/--output", output), ("--shot", shot)):
+        if value is not None and "{target}" not in str(value):
+            raise BadInputError(f"{value}: with several --target, {opt} must contain {{target}} "
+                                f"(replaced by each target's name)")
+    labels = target_labels(targets)
+    return [(Path(str(output).replace("{target}", lab)) if output else _default_output(stage_path, lab),
+             Path(str(shot).replace("{target}", lab)) if shot else None) for lab in labels]
 
-    t_start = time.perf_counter()
-    method = method or DEFAULT_METHOD
-    options = {}
-    if weights is not None:
-        from ..errors import BadInputError
 
-        if method != "hmc":
-            raise BadInputError(f"--weights is for --method hmc, not {method}")
-        if not weights.is_file():
-            raise BadInputError(f"{weights}: no such checkpoint file")
-        options["checkpoint"] = str(weights)
-    if detail is not None:
-        from ..errors import BadInputError
-
-        if method != "hmc":
-            raise BadInputError(f"--detail / --no-detail are for --method hmc, not {method}")
-        options["detail"] = detail
-    output = output or _default_output(stage_path)
+def _check_paths(stage_path, output, shot, rig, overwrite):
+    """Refuse unusable or clashing output paths before any work."""
     check_output_path(output, overwrite, "output")
     if shot:
         check_output_path(shot, overwrite, "shot layer")
@@ -88,12 +53,98 @@ def retarget_cmd(stage_path, target, source, frames, method, weights, detail, ou
 
             raise BadInputError(f"{p}: refusing to overwrite the input stage")
 
-    with progress_bar(None, f"retarget {target}", quiet or as_json) as update:
-        result = retarget(str(stage_path), target=target, source=source, frames=frames,
-                          method=method, method_options=options or None, progress=update, rig=rig)
-    written = result.write(output, rig=rig, top_k=top_k, shot_path=shot)
-    total = time.perf_counter() - t_start
 
+@click.command("retarget")
+@click.argument("stage_path", metavar="STAGE", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("--target", "-t", "targets", required=True, multiple=True,
+              help="Prim path of the unrigged target (every Mesh under it).  Repeat it to retarget the same "
+                   "source onto several targets in one run (the source is read and encoded once).")
+@click.option("--source", "-s", default=None, help="SkelRoot or point-cache prim of the source (auto when only one).")
+@click.option("--frames", default=None, metavar="A:B[:STEP]", help="Time codes to retarget (default: the stage's range).")
+@click.option("--method", "-m", default=None, help="hmc (default: the shipped weights), nn-transfer or rest-pose.")
+@click.option("--weights", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="hmc only: a checkpoint from `hmc-usd train` (e.g. fine-tuned with --data) instead of the "
+                   "shipped weights.")
+@click.option("--detail/--no-detail", default=None,
+              help="hmc only (default on): add the source motion its part rig misses to the points "
+                   "(detail transfer); --no-detail writes the LBS rig alone, so points and --rig agree exactly.")
+@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Result layer (default: <stem>.hmc.usdc next to STAGE, with several targets "
+                   "<stem>.<target name>.hmc.usdc; .usda allowed).  With several targets it must contain {target}.")
+@click.option("--rig", is_flag=True,
+              help="Also write the result as a UsdSkel rig in its own layer <out stem>.rig<ext> "
+                   "(and <shot stem>.rig<ext> with --shot); pick one layer per shot.")
+@click.option("--shot", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Also write a shot layer sublayering [result, STAGE] (with several targets: contains {target}).")
+@click.option("--top-k", default=8, show_default=True, type=click.IntRange(1, 16),
+              help="Part influences kept per vertex in the primvars and the rig (the methods keep 8, so the "
+                   "default rig reproduces the point cache).")
+@overwrite_opt
+@quiet_opt
+@json_opt
+def retarget_cmd(stage_path, targets, source, frames, method, weights, detail, output, rig, shot, top_k, overwrite,
+                 quiet, as_json):
+    """Retarget the animation in STAGE onto the unrigged target prim; write a new layer.
+
+    \b
+    $ hmc-usd retarget shot.usda --target /World/Char
+    $ hmc-usd retarget shot.usda -t /World/Char --rig --shot shot_char.usda -o char.hmc.usdc
+    $ hmc-usd retarget shot.usda -t /World/Tall -t /World/Child -o out/{target}.hmc.usdc
+    """
+    from ..api import retarget, retarget_many
+    from ..methods import DEFAULT_METHOD
+
+    t_start = time.perf_counter()
+    method = method or DEFAULT_METHOD
+    options = {}
+    if weights is not None:
+        from ..errors import BadInputError
+
+        if method != "hmc":
+            raise BadInputError(f"--weights is for --method hmc, not {method}")
+        if not weights.is_file():
+            raise BadInputError(f"{weights}: no such checkpoint file")
+        options["checkpoint"] = str(weights)
+    if detail is not None:
+        from ..errors import BadInputError
+
+        if method != "hmc":
+            raise BadInputError(f"--detail / --no-detail are for --method hmc, not {method}")
+        options["detail"] = detail
+    plan = _outputs(stage_path, targets, output, shot)
+    seen = {}
+    for output, shot in plan:
+        _check_paths(stage_path, output, shot, rig, overwrite)
+        for p in filter(None, (output, shot)):
+            if p.resolve() in seen:
+                from ..errors import BadInputError
+
+                raise BadInputError(f"{p}: two targets would write the same file")
+            seen[p.resolve()] = True
+
+    label = targets[0] if len(targets) == 1 else f"{len(targets)} targets"
+    with progress_bar(None, f"retarget {label}", quiet or as_json) as update:
+        kwargs = dict(source=source, frames=frames, method=method, method_options=options or None,
+                      progress=update, rig=rig)
+        results = ([retarget(str(stage_path), targets[0], **kwargs)] if len(targets) == 1
+                   else retarget_many(str(stage_path), targets, **kwargs))
+    summaries, lines = [], []
+    for result, (output, shot) in zip(results, plan):
+        written = result.write(output, rig=rig, top_k=top_k, shot_path=shot)
+        summary, text = _summary(stage_path, output, shot, rig, weights, result, written,
+                                 time.perf_counter() - t_start)
+        summaries.append(summary)
+        lines += text
+    if len(plan) == 1:
+        emit(summaries[0], as_json, quiet, lines)
+        return
+    total = time.perf_counter() - t_start
+    emit({"input": str(stage_path), "results": summaries, "seconds": {"total": round(total, 4)}}, as_json, quiet,
+         lines + [f"{len(plan)} targets in {total:.2f} s"])
+
+
+def _summary(stage_path, output, shot, rig, weights, result, written, total):
+    """The JSON summary and the text lines of one written result."""
     summary = {
         "input": str(stage_path),
         "output": str(output),
@@ -122,4 +173,4 @@ def retarget_cmd(stage_path, target, source, frames, method, weights, detail, ou
         lines.append(f"rig layer: at most {written['rig_max_error']:.3g} m from the points"
                      + (" (hmc detail transfer; --no-detail makes them agree)"
                         if getattr(result.output, "detail", None) is not None else ""))
-    emit(summary, as_json, quiet, lines)
+    return summary, lines

@@ -50,6 +50,25 @@ class Method(ABC):
         MethodOutput with points (T, Vt, 3), part_weights (Vt, P), part_transforms (T, P, 4, 4).
         """
 
+    def retarget_many(self, source_rest, source_faces, source_frames, targets, progress: Progress | None = None) -> list:
+        """Retarget one motion onto several targets: one :class:`MethodOutput` per target.
+
+        ``targets`` is a sequence of ``(target_rest (Vt, 3), target_faces (Ft, 3))``.
+        Each output is the one :meth:`retarget` returns for that target alone; methods
+        that can share the source's work between targets (hmc: its encoding and pose
+        codes) override this.  ``progress(done, total)`` counts frames of all targets.
+        """
+        targets = list(targets)
+        t_count = len(source_frames)
+        outs = []
+        for i, (rest, faces) in enumerate(targets):
+            step = None
+            if progress:
+                def step(done, total, _i=i):
+                    progress(_i * t_count + done, len(targets) * t_count)
+            outs.append(self.retarget(source_rest, source_faces, source_frames, rest, faces, progress=step))
+        return outs
+
     def describe(self) -> dict:
         """Provenance for ``customLayerData`` (name plus method-specific keys)."""
         return {"method": self.name}

@@ -11,7 +11,10 @@ P·(K+1) handles (what ``--rig`` writes).  That LBS is left to
 and writes a chunk of frames at a time.  Detail transfer (on by default,
 ``detail``) adds, per chunk, the source motion that the source's own part rig
 misses (:mod:`hmc_usd.geometry.detail`); the source's pose codes are computed
-once per frame for both of its retargets (``HMC.source_work``).
+once per frame for both of its retargets (``HMC.source_work``), and for every
+target of :meth:`HMCMethod.retarget_many`.  Each character's frame-independent
+setup is cached on the instance (keyed by its rest mesh), so a long-lived
+method (a batch worker) pays a target's setup once.
 """
 
 from __future__ import annotations
@@ -166,58 +169,127 @@ class HMCMethod(Method):
                                      hier.graphs, hier.A_inv, hier.A)
         return norm, full, work, build_levels([data])
 
-    def retarget(self, source_rest, source_faces, source_frames, target_rest, target_faces, progress=None):
+    def _cached(self, kind: str, rest: np.ndarray, faces: np.ndarray, build):
+        """``build()`` once per character per method instance (a small LRU keyed by its mesh's bytes).
+
+        The frame-independent setup of a character (normalisation, working mesh,
+        hierarchy, encoding) depends only on its rest mesh and this method's settings,
+        so a long-lived instance (a batch worker) pays it once per target.
+        """
+        import hashlib
+        from collections import OrderedDict
+
+        rest = np.ascontiguousarray(rest, dtype=np.float64)
+        faces = np.ascontiguousarray(faces, dtype=np.int64)
+        h = hashlib.sha256()
+        for arr in (rest, faces):
+            h.update(str(arr.shape).encode())
+            h.update(arr.tobytes())
+        key = (kind, h.hexdigest())
+        cache = self.__dict__.setdefault("_setup_cache", OrderedDict())
+        if key in cache:
+            cache.move_to_end(key)
+            return cache[key]
+        value = build()
+        cache[key] = value
+        while len(cache) > self.cache_size:
+            cache.popitem(last=False)
+        return value
+
+    #: Characters' setups kept per instance (:meth:`_cached`).
+    cache_size = 8
+
+    def _source_setup(self, rest, faces):
+        """(norm, full, work, to_work, encoding) of a source character."""
         import torch
 
         from ..geometry.coarsen import map_to_surface
 
+        def build():
+            s_norm, s_full, s_work, s_levels = self._prepare(rest, faces)
+            # Source poses at working resolution: each working vertex follows its
+            # nearest point on the full source surface (displacement transfer).
+            to_work, _ = map_to_surface(s_work.mesh.vertices, s_full)
+            with torch.no_grad():
+                return s_norm, s_full, s_work, to_work, self.model.encode(s_levels)
+
+        return self._cached("source", rest, faces, build)
+
+    def _target_setup(self, rest, faces):
+        """(norm, full, work, encoding) of a target character."""
+        import torch
+
+        def build():
+            t_norm, t_full, t_work, t_levels = self._prepare(rest, faces)
+            with torch.no_grad():
+                return t_norm, t_full, t_work, self.model.encode(t_levels)
+
+        return self._cached("target", rest, faces, build)
+
+    def retarget(self, source_rest, source_faces, source_frames, target_rest, target_faces, progress=None):
+        return self.retarget_many(source_rest, source_faces, source_frames, [(target_rest, target_faces)],
+                                  progress=progress)[0]
+
+    def retarget_many(self, source_rest, source_faces, source_frames, targets, progress=None):
+        """One motion onto several targets; the source's work is done once.
+
+        The source's setup and, per chunk of frames, its pose codes
+        (``HMC.source_work``) and its self-retarget (detail) are shared; each
+        target's output is the one :meth:`retarget` gives for it alone.
+        ``progress(done, total)`` counts frames (all targets advance together).
+        """
+        import torch
+
         frames = np.asarray(source_frames, dtype=np.float64)
         t_count = len(frames)
+        targets = list(targets)
         t0 = time.perf_counter()
-        s_norm, s_full, s_work, s_levels = self._prepare(source_rest, source_faces)
-        t_norm, t_full, t_work, t_levels = self._prepare(target_rest, target_faces)
-        # Source poses at working resolution: each working vertex follows its
-        # nearest point on the full source surface (displacement transfer).
-        to_work, _ = map_to_surface(s_work.mesh.vertices, s_full)
+        s_norm, s_full, s_work, to_work, src = self._source_setup(source_rest, source_faces)
+        setups = [self._target_setup(rest, faces) for rest, faces in targets]
         work_rest = s_work.mesh.vertices
 
-        weights = None
-        chunks, src_chunks = [], []  # per chunk of frames: the target's and (detail) the source's own rig
+        weights = [None] * len(targets)
+        chunks = [[] for _ in targets]  # per target, per chunk of frames: the target's rig
+        src_chunks = []  # per chunk (detail): the source's own rig
         with torch.no_grad():
-            src = self.model.encode(s_levels)
-            tgt = self.model.encode(t_levels)
             t1 = time.perf_counter()
             for start in range(0, t_count, self.chunk):
                 block = s_norm.apply(frames[start:start + self.chunk])
                 disp = np.stack([to_work @ (f - s_full.vertices) for f in block])
                 pose = torch.as_tensor(work_rest[None] + disp, dtype=torch.float32)
                 work = self.model.source_work(src, pose)
-                out = self.model.retarget(src, pose, tgt, work=work)
-                w, m = out.final_handles()
-                if weights is None:
-                    weights = w.double().numpy()
-                chunks.append(m.double().numpy())
+                for i, (_, _, _, tgt) in enumerate(setups):
+                    w, m = self.model.retarget(src, pose, tgt, work=work).final_handles()
+                    if weights[i] is None:
+                        weights[i] = w.double().numpy()
+                    chunks[i].append(m.double().numpy())
                 if self.detail:
                     # the source onto itself: its own part rig, whose misses are the detail
                     src_chunks.append(self.model.retarget(src, pose, src, work=work).final_handles()[1].double().numpy())
                 if progress:
                     progress(min(start + self.chunk, t_count), t_count)
-        transforms = t_norm.invert_transforms(np.concatenate(chunks))
-        full_weights = sparsify_rows(t_work.lift @ weights, self.influences)
-        part_weights = np.asarray(full_weights.todense(), dtype=np.float32)
-        info = self.describe()
-        detail = None
-        if self.detail:
-            # the source's own handle weights are its encoding's (frame-independent)
-            src_weights = src.handle_weights[0].double().numpy()
-            detail = self._detail(s_full, frames, s_norm, s_work.lift @ src_weights, np.concatenate(src_chunks),
-                                  t_full, full_weights, np.concatenate(chunks), t_norm.scale)
-            info["detailMax"] = detail.magnitude()
-        info["timings"] = {"setup": t1 - t0, "frames": time.perf_counter() - t1}
-        # An exact rig on the full-resolution target: the points are
-        # lbs(target_rest, part_weights, transforms), skinned on demand (streamed).
-        return MethodOutput(None, part_weights, transforms, info,
-                            rest_vertices=np.asarray(target_rest, dtype=np.float64), detail=detail)
+        src_all = np.concatenate(src_chunks) if self.detail else None
+        src_weights = s_work.lift @ src.handle_weights[0].double().numpy() if self.detail else None
+        t2 = time.perf_counter()
+        outs = []
+        for (rest, _), (t_norm, t_full, t_work, _), w, ch in zip(targets, setups, weights, chunks):
+            rig = np.concatenate(ch)
+            transforms = t_norm.invert_transforms(rig)
+            full_weights = sparsify_rows(t_work.lift @ w, self.influences)
+            part_weights = np.asarray(full_weights.todense(), dtype=np.float32)
+            info = self.describe()
+            detail = None
+            if self.detail:
+                # the source's own handle weights are its encoding's (frame-independent)
+                detail = self._detail(s_full, frames, s_norm, src_weights, src_all, t_full, full_weights, rig,
+                                      t_norm.scale)
+                info["detailMax"] = detail.magnitude()
+            info["timings"] = {"setup": t1 - t0, "frames": time.perf_counter() - t1}
+            # An exact rig on the full-resolution target: the points are
+            # lbs(target_rest, part_weights, transforms), skinned on demand (streamed).
+            outs.append(MethodOutput(None, part_weights, transforms, info,
+                                     rest_vertices=np.asarray(rest, dtype=np.float64), detail=detail))
+        return outs
 
     def _detail(self, s_full, frames, s_norm, src_weights, src_transforms, t_full, t_weights, t_transforms, t_scale):
         """:class:`~hmc_usd.geometry.detail.DetailTransfer` from the source's self-retarget rig.
