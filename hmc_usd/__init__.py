@@ -38,6 +38,19 @@ def retarget(*args, **kwargs):
     return _retarget(*args, **kwargs)
 
 
+def batch(jobs, client=None, **kwargs):
+    """Run many retarget jobs on Dask; see :func:`hmc_usd.batching.batch`.
+
+    ``jobs``: a jobs file's path (TOML, schema in :mod:`hmc_usd.batching`), or a list of
+    :class:`~hmc_usd.batching.Job` or ``[[job]]``-style dicts; ``client``: an existing
+    ``distributed.Client`` (default: a LocalCluster on this machine, closed after).
+    Returns one :class:`~hmc_usd.batching.JobResult` per job, in order.
+    """
+    from importlib import import_module
+
+    return import_module(".batching", __name__).batch(jobs, client=client, **kwargs)
+
+
 def __getattr__(name):
     if name == "Result":
         from .api import Result
@@ -46,4 +59,4 @@ def __getattr__(name):
     raise AttributeError(name)
 
 
-__all__ = ["retarget", "Result", "__version__"]
+__all__ = ["retarget", "batch", "Result", "__version__"]

@@ -21,6 +21,7 @@ COMMANDS = {
     "train": "hmc_usd.cli.train:train_cmd",
     "eval": "hmc_usd.cli.eval:eval_cmd",
     "data": "hmc_usd.cli.data:data_cmd",
+    "batch": "hmc_usd.cli.batch:batch_cmd",
 }
 
 
