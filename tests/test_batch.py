@@ -196,6 +196,26 @@ def test_existing_outputs_need_overwrite_or_resume(tmp_path, capsys):
     assert (tmp_path / "s" / "walk.Slim.hmc.usdc").read_text() == "old"
 
 
+def test_a_worker_builds_the_method_and_each_setup_once(tmp_path, monkeypatch, one_thread):
+    from hmc_usd import batching
+    from hmc_usd.methods.hmc import HMCMethod
+
+    shots = [_shot(tmp_path / "s", f"shot_{k}", n_frames=3, bend=2 + k) for k in range(2)]
+    jobs = batching.expand_entries([{"stage": s, "targets": list(TARGETS),
+                                     "output": str(tmp_path / "o" / "{stem}.{target}.usdc")} for s in shots],
+                                   base=tmp_path)
+    monkeypatch.setattr(batching, "_METHODS", {})
+    built, prepared = [], []
+    init, prepare = HMCMethod.__init__, HMCMethod._prepare
+    monkeypatch.setattr(HMCMethod, "__init__", lambda self, *a, **k: (built.append(1), init(self, *a, **k))[1])
+    monkeypatch.setattr(HMCMethod, "_prepare", lambda self, r, f: (prepared.append(len(r)), prepare(self, r, f))[1])
+    results = [batching.run_job(job) for job in jobs]
+    assert [r.status for r in results] == ["done"] * 4, [r.error for r in results]
+    assert len(built) == 1
+    # both shots share the source's rest mesh: one source and two target setups for four jobs
+    assert sorted(prepared) == [24 * 40] + sorted(s * r for s, r, _, _ in TARGETS.values())
+
+
 # --------------------------------------------------------------------------- on Dask
 
 
@@ -298,8 +318,9 @@ targets = ["/World/Slim", "/World/Wide"]
     for r in summary["results"]:
         _valid(r["written"][0], r["job"]["target"], 6)
 
-    # the same `hmc-usd retarget` command writes the same bytes (torch on one thread, as on a worker)
-    first = summary["results"][0]
+    # the same `hmc-usd retarget` command writes the same bytes (torch on one thread, as on a worker);
+    # the last job ran after others onto its target on the same worker (cached setups)
+    first = summary["results"][-1]
     from hmc_usd.batching import load_jobs
 
     job = next(j for j in load_jobs(jobs) if j.output == first["job"]["output"])

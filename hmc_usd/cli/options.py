@@ -1,6 +1,7 @@
 """Options and helpers shared by several commands.
 
-* ``--quiet`` / ``--json``: ``retarget``, ``eval``
+* ``--quiet`` / ``--json``: ``retarget``, ``eval``, ``batch``
+* ``--overwrite``: ``retarget``, ``coarsen``, ``batch``
 * ``--frames A:B[:step]``: ``retarget``
 * :func:`progress_bar`: a tqdm bar over frames on stderr, silent under ``--quiet``.
 """
