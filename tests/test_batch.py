@@ -216,6 +216,16 @@ def test_a_worker_builds_the_method_and_each_setup_once(tmp_path, monkeypatch, o
     assert sorted(prepared) == [24 * 40] + sorted(s * r for s, r, _, _ in TARGETS.values())
 
 
+def test_without_dask_the_command_says_how_to_install_it(tmp_path, capsys, monkeypatch):
+    shot = _shot(tmp_path / "s", "walk", n_frames=3)
+    jobs = _jobs(tmp_path, f"[[job]]\nstage = '{shot}'\ntarget = '/World/Slim'\n")
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
+    rc, _, err = run(["batch", jobs, "-q"], capsys)
+    assert rc == 1 and len(err.strip().splitlines()) == 1 and 'pip install "hmc-usd[batch]"' in err
+    rc, _, err = run(["batch", jobs, "--dry-run"], capsys)  # planning needs no Dask
+    assert rc == 0, err
+
+
 # --------------------------------------------------------------------------- on Dask
 
 
