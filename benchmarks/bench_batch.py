@@ -188,10 +188,10 @@ def throughput(args) -> dict:
             cmd[cmd.index("-o") + 1] = str(tmp / "separate" / Path(job.output).name)
             commands.append(cmd + ["-q", "--overwrite"])
         load_before = os.getloadavg()
-        sep = run_separate(commands, args.workers)
-        print(f"separate: {sep['wall']:.1f} s", file=sys.stderr)
         bat = run_batch(jobs_file, args.workers)
         print(f"batch: {bat['wall']:.1f} s", file=sys.stderr)
+        sep = run_separate(commands, args.workers)
+        print(f"separate: {sep['wall']:.1f} s", file=sys.stderr)
         same = [_sha(job.output) == _sha(tmp / "separate" / Path(job.output).name) for job in jobs]
         return {
             "jobs": len(jobs), "shots": args.shots, "targets": len(prims), "target_vertices": vertex_counts,

@@ -27,13 +27,16 @@ jobs-file entry's ``name`` key, default ``job<N>``).  A bad file (TOML syntax,
 an unknown key, a glob matching nothing, two jobs writing one file) raises
 :class:`~hmc_usd.errors.BadInputError` with one line naming the file and entry.
 
-Running: :func:`run_jobs` submits one Dask task per job to a ``distributed``
-client (a ``LocalCluster`` by default).  Workers keep state between jobs:
-the method (torch, the weights) is built once per worker process and
+Running: :func:`run_jobs` submits Dask tasks to a ``distributed`` client (a
+``LocalCluster`` by default).  A task is the jobs of one stage and source
+(:func:`tasks`): one ``retarget_many``, so the stage is read and the source
+encoded and posed once for all its targets, as ``hmc-usd retarget`` does with
+several ``--target``.  Workers keep state between tasks: the method (torch, the
+weights) is built once per worker process and
 :class:`~hmc_usd.methods.hmc.HMCMethod` caches each character's setup
-(working mesh, hierarchy, skinning, encoding) by its rest mesh, so jobs
-onto one target are placed on one worker (:func:`placement`).  A job that
-fails is reported with its one-line error and the others go on; a job whose
+(working mesh, hierarchy, skinning, encoding) by its rest mesh, so tasks onto
+the same targets are placed on the same worker (:func:`placement`).  A job that
+fails is reported with its one-line error and the others go on; a task whose
 worker dies is rescheduled by Dask.  Outputs are written atomically (the
 writer's temporary-file-then-rename) and record what they were made from
 (``customLayerData["hmcUsd"]["inputs"]``, :func:`hmc_usd.api.recorded_inputs`),
@@ -422,6 +425,49 @@ def run_job(job: Job, overwrite: bool = True) -> JobResult:
                          seconds=time.perf_counter() - t0, worker=worker)
 
 
+def run_task(jobs, overwrite: bool = True) -> list[JobResult]:
+    """Run jobs of one stage and source (:func:`tasks`) in this process: one ``retarget_many``.
+
+    Each job writes the layers it would write alone (byte for byte).  When the shared
+    read or retarget fails, each job is run alone (:func:`run_job`), so every failure
+    is reported against its own job and the others still complete.
+    """
+    from .api import retarget_many
+    from .cli.options import check_output_path
+
+    jobs = list(jobs)
+    if len(jobs) == 1:
+        return [run_job(jobs[0], overwrite)]
+    t0 = time.perf_counter()
+    worker = _worker_address()
+    first = jobs[0]
+    try:
+        _one_thread()
+        for job in jobs:
+            for p in job.outputs():
+                Path(p).parent.mkdir(parents=True, exist_ok=True)
+                check_output_path(p, overwrite, "output")
+        results = retarget_many(first.stage, [j.target for j in jobs], source=first.source, frames=first.frames,
+                                method=_method(first), method_options=first.method_options or None, rig=first.rig)
+    except Exception:
+        return [run_job(job, overwrite) for job in jobs]
+    shared = (time.perf_counter() - t0) / len(jobs)
+    out = []
+    for job, result in zip(jobs, results):
+        t1 = time.perf_counter()
+        try:
+            written = result.write(job.output, rig=job.rig, top_k=job.top_k, shot_path=job.shot)
+            files = [str(written[k]) for k in ("result", "rig", "shot", "shot_rig") if written.get(k)]
+            out.append(JobResult(job, "done", written=files, seconds=shared + time.perf_counter() - t1,
+                                 worker=worker))
+        except Exception as exc:
+            first_line = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            error = first_line if isinstance(exc, HmcError) else f"internal error: {type(exc).__name__}: {first_line}"
+            out.append(JobResult(job, "failed", error=error, seconds=shared + time.perf_counter() - t1,
+                                 worker=worker))
+    return out
+
+
 def _worker_address():
     try:
         from distributed import get_worker
@@ -434,35 +480,59 @@ def _worker_address():
 # --------------------------------------------------------------------------- on the client
 
 
-def placement(jobs, workers) -> list:
-    """A preferred worker per job: jobs onto one target (and method) share a worker.
+def tasks(jobs, max_targets: int = 8) -> list[list[int]]:
+    """Jobs grouped into tasks: indices of jobs that share one stage read and one source's work.
 
-    Groups of jobs with the same (method, options, target prim) go, largest first,
-    to the worker with the fewest jobs so far, so each worker builds few target
-    setups and the load stays even; a group larger than a worker's fair share
-    (⌈jobs / workers⌉) is split into pieces of that size first.  Returns one
-    address per job (None without workers).
+    Jobs with the same stage, source, frames, method, options and ``rig`` run as one
+    :func:`run_task` (``retarget_many``: the source is read, encoded and its pose codes
+    computed once for all their targets), at most ``max_targets`` to a task.
+    """
+    by_key: dict = {}
+    for i, job in enumerate(jobs):
+        by_key.setdefault((job.stage, job.source, job.frames, job.method, job.options, job.rig), []).append(i)
+    out = []
+    for members in by_key.values():
+        out += [members[k:k + max_targets] for k in range(0, len(members), max(1, max_targets))]
+    return sorted(out, key=lambda m: m[0])
+
+
+def placement(jobs, groups, workers) -> list:
+    """A preferred worker per task: tasks onto the same targets (and method) share a worker.
+
+    Tasks with the same (method, options, targets) go, largest first, to the worker
+    with the fewest jobs so far, so each worker builds few target setups (they stay
+    cached there) while the load stays even: a run of such tasks larger than a
+    worker's fair share (⌈jobs / workers⌉) is split into pieces of that size first.
+    Returns one address per task (None without workers).
     """
     import math
 
     workers = list(workers)
     if not workers:
-        return [None] * len(jobs)
+        return [None] * len(groups)
     share = max(1, math.ceil(len(jobs) / len(workers)))
     by_key: dict = {}
-    for i, job in enumerate(jobs):
-        by_key.setdefault((job.method, job.options, job.target), []).append(i)
-    groups = {}
-    for key, members in by_key.items():
-        for k in range(0, len(members), share):
-            groups[(key, k)] = members[k:k + share]
+    for g, members in enumerate(groups):
+        first = jobs[members[0]]
+        key = (first.method, first.options, tuple(sorted(jobs[i].target for i in members)))
+        by_key.setdefault(key, []).append(g)
+    pieces = []
+    for gs in by_key.values():
+        piece, size = [], 0
+        for g in gs:
+            if piece and size + len(groups[g]) > share:
+                pieces.append(piece)
+                piece, size = [], 0
+            piece.append(g)
+            size += len(groups[g])
+        pieces.append(piece)
     load = {w: 0 for w in workers}
-    where = [None] * len(jobs)
-    for members in sorted(groups.values(), key=lambda m: (-len(m), m[0])):
+    where = [None] * len(groups)
+    for piece in sorted(pieces, key=lambda p: (-sum(len(groups[g]) for g in p), p[0])):
         w = min(workers, key=lambda a: (load[a], workers.index(a)))
-        for i in members:
-            where[i] = w
-        load[w] += len(members)
+        for g in piece:
+            where[g] = w
+        load[w] += sum(len(groups[g]) for g in piece)
     return where
 
 
@@ -488,7 +558,7 @@ def local_cluster(workers: int | None = None):
 
 
 def run_jobs(jobs, client=None, *, workers: int | None = None, retries: int = 2, resume: bool = False,
-             overwrite: bool = False, progress=None) -> list[JobResult]:
+             overwrite: bool = False, progress=None, max_targets: int = 8) -> list[JobResult]:
     """Run ``jobs`` on a Dask cluster; one :class:`JobResult` per job, in the jobs' order.
 
     Parameters
@@ -506,6 +576,8 @@ def run_jobs(jobs, client=None, *, workers: int | None = None, retries: int = 2,
         Replace existing outputs (implied for the stale outputs of ``resume``).
     progress : callable(JobResult), optional
         Called as each job finishes (or is skipped).
+    max_targets : int
+        Targets of one stage run together in one task (:func:`tasks`).
     """
     jobs = list(jobs)
     if not (overwrite or resume):
@@ -537,21 +609,28 @@ def run_jobs(jobs, client=None, *, workers: int | None = None, retries: int = 2,
     try:
         addrs = sorted(client.scheduler_info(n_workers=-1)["workers"]) if _takes_n_workers(client) \
             else sorted(client.scheduler_info()["workers"])
-        where = placement([jobs[i] for i in todo], addrs)
+        pending = [jobs[i] for i in todo]
+        groups = [[todo[k] for k in g] for g in tasks(pending, max_targets)]
+        where = placement(jobs, groups, addrs)
         futures = {}
-        for i, w in zip(todo, where):
-            fut = client.submit(run_job, jobs[i], overwrite or resume, key=f"hmc-usd-job-{i}-{os.getpid()}-{time.time_ns()}",
+        for members, w in zip(groups, where):
+            key = f"hmc-usd-jobs-{'-'.join(map(str, members))}-{os.getpid()}-{time.time_ns()}"
+            # overwrite=True: existing outputs were refused above unless overwrite / resume, so what a
+            # task finds is its own earlier attempt's (a worker lost mid-task)
+            fut = client.submit(run_task, [jobs[i] for i in members], True, key=key,
                                 workers=[w] if w else None, allow_other_workers=True, retries=retries, pure=False)
-            futures[fut] = i
+            futures[fut] = members
         for fut in as_completed(futures):
-            i = futures[fut]
+            members = futures[fut]
             try:
-                results[i] = fut.result()
+                done = fut.result()
             except Exception as exc:  # the task itself was lost (e.g. its workers kept dying)
                 first = str(exc).splitlines()[0] if str(exc) else ""
-                results[i] = JobResult(jobs[i], "failed", error=f"{type(exc).__name__}: {first}")
-            if progress:
-                progress(results[i])
+                done = [JobResult(jobs[i], "failed", error=f"{type(exc).__name__}: {first}") for i in members]
+            for i, res in zip(members, done):
+                results[i] = res
+                if progress:
+                    progress(res)
     finally:
         if own is not None:
             client.close()

@@ -157,11 +157,12 @@ rig = true
     assert plan["jobs"][0]["outputs"] == [str(tmp_path / "out" / "shot_a.Slim.hmc.usdc")]
     assert plan["jobs"][6]["outputs"] == [str(tmp_path / "out" / "extra.usda"), str(tmp_path / "out" / "extra.rig.usda")]
     assert "nn-transfer" in plan["jobs"][6]["command"] and "--rig" in plan["jobs"][6]["command"]
-    # jobs onto one target share a worker while the load stays even
-    workers = {p["job"]: p["worker"] for p in plan["jobs"][:6]}
-    assert len({workers[f"shot_{s}.usda:/World/Slim"] for s in "abc"}) == 1
-    assert len({workers[f"shot_{s}.usda:/World/Wide"] for s in "abc"}) == 1
-    assert len(set(workers.values())) == 2
+    # one task per shot (its targets share the source's work); the nn-transfer job is its own task;
+    # shots onto the same targets spread over both workers
+    task = [p["task"] for p in plan["jobs"]]
+    assert task[0] == task[1] and task[2] == task[3] and task[4] == task[5]
+    assert len(set(task)) == 4
+    assert len({p["worker"] for p in plan["jobs"][:6]}) == 2
     assert not (tmp_path / "out").exists(), "a dry run writes nothing"
 
 
@@ -365,8 +366,11 @@ def test_faults_bad_stage_and_killed_worker(tmp_path, cluster):
     shots = [_shot(tmp_path / "shots", f"shot_{k}", n_frames=8, bend=2 + k % 3) for k in range(5)]
     bad = tmp_path / "shots" / "broken.usda"
     bad.write_text("#usda 1.0\n(\n    startTimeCode = 1\n    endTimeCode = 8\n)\ndef Xform \"World\" {}\n")
-    entries = [{"stage": s, "target": "/World/Slim", "output": str(tmp_path / "out" / "{stem}.hmc.usdc")}
+    entries = [{"stage": s, "target": "/World/Slim", "output": str(tmp_path / "out" / "{stem}.{target}.hmc.usdc")}
                for s in shots + [str(bad)]]
+    # a task of two targets, one missing: the other still completes
+    entries[0] = dict(entries[0], targets=["/World/Slim", "/World/Missing"])
+    del entries[0]["target"]
     client = cluster.client
     state = {}
 
@@ -393,12 +397,17 @@ def test_faults_bad_stage_and_killed_worker(tmp_path, cluster):
     results = hmc_usd.batch(entries, client=client, retries=1, progress=progress)
     thread.join(timeout=5)
     assert state.get("killed"), "no worker was killed mid-batch"
-    by_stage = {Path(r.job.stage).name: r for r in results}
+    missing = [r for r in results if r.job.target == "/World/Missing"]
+    assert len(missing) == 1 and missing[0].status == "failed" and "/World/Missing" in missing[0].error
+    by_stage = {Path(r.job.stage).name: r for r in results if r.job.target == "/World/Slim"}
     failed = by_stage.pop("broken.usda")
     assert failed.status == "failed" and "broken.usda" in failed.error and "\n" not in failed.error
+    assert len(by_stage) == 5
     for name, r in by_stage.items():
         assert r.status == "done", (name, r.error)
         _valid(r.job.output, "/World/Slim", 8)
     # the job the killed worker held was rerun elsewhere and completed
-    held = [r for r in results if any(f"-job-{results.index(r)}-" in k for k in state["victim_keys"])]
+    held_jobs = {int(i) for k in state["victim_keys"] for i in k[len("hmc-usd-jobs-"):].split("-")[:-2]}
+    held = [results[i] for i in held_jobs if results[i].job.target == "/World/Slim"
+            and "broken" not in results[i].job.stage]
     assert held and all(r.status == "done" and r.worker != state["victim"] for r in held)

@@ -41,7 +41,7 @@ def batch_cmd(jobs_path, scheduler, workers, retries, resume, dry_run, overwrite
     $ hmc-usd batch jobs.toml --workers 2
     $ hmc-usd batch jobs.toml --scheduler tcp://farm:8786 --resume --json
     """
-    from ..batching import INSTALL_HINT, is_current, load_jobs, placement, run_jobs
+    from ..batching import INSTALL_HINT, is_current, load_jobs, placement, run_jobs, tasks
 
     t_start = time.perf_counter()
     jobs = load_jobs(jobs_path)
@@ -50,18 +50,24 @@ def batch_cmd(jobs_path, scheduler, workers, retries, resume, dry_run, overwrite
 
         raise BadInputError("--workers sizes the local cluster; it cannot be used with --scheduler")
     if dry_run:
-        where = placement(jobs, [f"worker {k}" for k in range(workers or _local_workers())]) if not scheduler \
-            else [None] * len(jobs)
+        groups = tasks(jobs)
+        places = placement(jobs, groups, [f"worker {k}" for k in range(workers or _local_workers())]) \
+            if not scheduler else [None] * len(groups)
+        where, task_of = [None] * len(jobs), [0] * len(jobs)
+        for t, (members, w) in enumerate(zip(groups, places)):
+            for i in members:
+                where[i], task_of[i] = w, t
         plan = []
-        for job, w in zip(jobs, where):
+        for job, w, t in zip(jobs, where, task_of):
             skip = resume and is_current(job)
             plan.append({"job": job.label, "entry": job.entry, "outputs": job.outputs(), "method": job.method,
-                         "frames": job.frames, "worker": w, "action": "skip (current)" if skip else "run",
+                         "frames": job.frames, "worker": w, "task": t,
+                         "action": "skip (current)" if skip else "run",
                          "command": job.command()})
         lines = [f"{len(jobs)} jobs from {jobs_path}" + (f" on {scheduler}" if scheduler else
                                                        f" on a local cluster of {workers or _local_workers()} workers")]
-        lines += [f"  {p['action']:>15}  {p['job']} -> {p['outputs'][0]}" + (f"  [{p['worker']}]" if p["worker"] else "")
-                  for p in plan]
+        lines += [f"  {p['action']:>15}  {p['job']} -> {p['outputs'][0]}  [task {p['task']}"
+                  + (f", {p['worker']}]" if p["worker"] else "]") for p in plan]
         emit({"jobs": plan, "count": len(jobs)}, as_json, False, lines)
         return
 
