@@ -20,6 +20,7 @@ start-up included), and whether every output pair is byte-identical.
 
     python benchmarks/bench_batch.py                 # 2 shots × 2 targets (5k, 10k), 20 frames
     python benchmarks/bench_batch.py --full --write  # 10 shots × 4 targets (5k-20k), 120 frames = 40 jobs
+    python benchmarks/bench_batch.py --full --sample 8 --write   # separate processes for 8 of the 40 only
 
 ``--memory``: one job of a 200k-vertex target × 1000 frames (the synthetic
 stage of ``bench_e2e.py``) in a one-worker LocalCluster; the worker's peak RSS
@@ -153,22 +154,36 @@ def run_separate(commands, parallel: int) -> dict:
     return {"wall": time.perf_counter() - t0, "job_seconds": seconds}
 
 
+def sample_jobs(n_jobs: int, k: int | None) -> list[int]:
+    """Indices of ``k`` jobs spread evenly over the list (all when k is None or ≥ n)."""
+    if not k or k >= n_jobs:
+        return list(range(n_jobs))
+    return sorted({int(round(x)) for x in np.linspace(0, n_jobs - 1, k)})
+
+
 def throughput(args) -> dict:
-    from hmc_usd.batching import load_jobs
+    import contextlib
 
     sizes = [5000, 10000, 15000, 20000][:args.targets] if args.sizes is None else \
         [int(s) for s in args.sizes.split(",")]
-    with tempfile.TemporaryDirectory(prefix="bench_batch_", dir=args.tmp) as tmp:
-        tmp = Path(tmp)
-        prims = write_targets(tmp / "targets.usdc", sizes)
-        vertex_counts = []
-        from pxr import Usd, UsdGeom
+    if args.dir:
+        Path(args.dir).mkdir(parents=True, exist_ok=True)
+        holder = contextlib.nullcontext(str(args.dir))
+    else:
+        holder = tempfile.TemporaryDirectory(prefix="bench_batch_", dir=args.tmp)
+    with holder as tmp:
+        return _throughput(Path(tmp), args, sizes)
 
-        st = Usd.Stage.Open(str(tmp / "targets.usdc"))
-        for p in prims:
-            vertex_counts.append(len(UsdGeom.Mesh(st.GetPrimAtPath(p + "/Body")).GetPointsAttr().Get()))
+
+def _throughput(tmp: Path, args, sizes) -> dict:
+    from pxr import Usd, UsdGeom
+
+    from hmc_usd.batching import load_jobs
+
+    jobs_file = tmp / "jobs.toml"
+    if not jobs_file.exists():
+        prims = write_targets(tmp / "targets.usdc", sizes)
         write_shots(tmp, args.shots, args.frames)
-        jobs_file = tmp / "jobs.toml"
         jobs_file.write_text(
             "[defaults]\n"
             f'frames = "1:{args.frames}"\n'
@@ -176,32 +191,46 @@ def throughput(args) -> dict:
             "[[job]]\n"
             'stage = "shot*.usda"\n'
             f"targets = {json.dumps(prims)}\n")
-        (tmp / "batch").mkdir()
-        (tmp / "separate").mkdir()
-        jobs = load_jobs(jobs_file)
-        print(f"{len(jobs)} jobs: {args.shots} shots x {len(prims)} targets ({', '.join(map(str, vertex_counts))} "
-              f"vertices), {args.frames} frames; {args.workers} workers", file=sys.stderr)
-        commands = []
-        for job in jobs:
-            cmd = job.command()
-            cmd[0] = str(BIN / "hmc-usd")
-            cmd[cmd.index("-o") + 1] = str(tmp / "separate" / Path(job.output).name)
-            commands.append(cmd + ["-q", "--overwrite"])
-        load_before = os.getloadavg()
+    jobs = load_jobs(jobs_file)
+    prims = list(dict.fromkeys(j.target for j in jobs))
+    st = Usd.Stage.Open(str(tmp / "targets.usdc"))
+    vertex_counts = [len(UsdGeom.Mesh(st.GetPrimAtPath(p + "/Body")).GetPointsAttr().Get()) for p in prims]
+    shots = len({j.stage for j in jobs})
+    frames = int(float(jobs[0].frames.split(":")[1]))
+    (tmp / "batch").mkdir(exist_ok=True)
+    (tmp / "separate").mkdir(exist_ok=True)
+    print(f"{len(jobs)} jobs: {shots} shots x {len(prims)} targets ({', '.join(map(str, vertex_counts))} "
+          f"vertices), {frames} frames; {args.workers} workers", file=sys.stderr)
+    load_before = os.getloadavg()
+    saved = Path(args.batch_json) if args.batch_json else None
+    if saved and saved.exists():
+        bat = json.loads(saved.read_text())
+        print(f"batch: {bat['wall']:.1f} s (from {saved})", file=sys.stderr)
+    else:
         bat = run_batch(jobs_file, args.workers)
+        bat = {"wall": bat["wall"], "job_seconds": bat["job_seconds"]}
         print(f"batch: {bat['wall']:.1f} s", file=sys.stderr)
-        sep = run_separate(commands, args.workers)
-        print(f"separate: {sep['wall']:.1f} s", file=sys.stderr)
-        same = [_sha(job.output) == _sha(tmp / "separate" / Path(job.output).name) for job in jobs]
-        return {
-            "jobs": len(jobs), "shots": args.shots, "targets": len(prims), "target_vertices": vertex_counts,
-            "frames": args.frames, "workers": args.workers,
-            "batch_wall": bat["wall"], "separate_wall": sep["wall"],
-            "batch_per_job": bat["wall"] / len(jobs), "separate_per_job": sep["wall"] / len(jobs),
-            "batch_job_median": statistics.median(bat["job_seconds"]),
-            "separate_job_median": statistics.median(sep["job_seconds"]),
-            "identical": int(sum(same)), "load_before": list(load_before), "load_after": list(os.getloadavg()),
-        }
+        if saved:
+            saved.write_text(json.dumps(bat))
+    picked = sample_jobs(len(jobs), args.sample)
+    commands = []
+    for i in picked:
+        cmd = jobs[i].command()
+        cmd[0] = str(BIN / "hmc-usd")
+        cmd[cmd.index("-o") + 1] = str(tmp / "separate" / Path(jobs[i].output).name)
+        commands.append(cmd + ["-q", "--overwrite"])
+    sep = run_separate(commands, args.workers)
+    print(f"separate ({len(picked)} jobs): {sep['wall']:.1f} s", file=sys.stderr)
+    same = [_sha(jobs[i].output) == _sha(tmp / "separate" / Path(jobs[i].output).name) for i in picked]
+    return {
+        "jobs": len(jobs), "shots": shots, "targets": len(prims), "target_vertices": vertex_counts,
+        "frames": frames, "workers": args.workers, "separate_jobs": len(picked),
+        "batch_wall": bat["wall"], "separate_wall": sep["wall"],
+        "batch_per_job": bat["wall"] / len(jobs), "separate_per_job": sep["wall"] / len(picked),
+        "batch_job_median": statistics.median(bat["job_seconds"]) if bat.get("job_seconds") else None,
+        "separate_job_median": statistics.median(sep["job_seconds"]),
+        "identical": int(sum(same)), "load_before": list(load_before), "load_after": list(os.getloadavg()),
+    }
 
 
 def memory(args) -> dict:
@@ -265,13 +294,18 @@ def markdown_throughput(r: dict) -> str:
         f"LocalCluster and as {r['jobs']} separate `hmc-usd retarget` processes {r['workers']} at a time "
         "(`OMP_NUM_THREADS=1` each, the workers' thread count).",
         "",
-        "| | wall, all jobs | wall per job | median job |",
-        "|---|---|---|---|",
-        f"| `hmc-usd batch` | {r['batch_wall']:.1f} s | {r['batch_per_job']:.2f} s | {r['batch_job_median']:.2f} s (on its worker) |",
-        f"| separate processes | {r['separate_wall']:.1f} s | {r['separate_per_job']:.2f} s | {r['separate_job_median']:.2f} s (process wall, start-up included) |",
+        "| | jobs run | wall | wall per job | median job |",
+        "|---|---|---|---|---|",
+        f"| `hmc-usd batch` | {r['jobs']} | {r['batch_wall']:.1f} s | {r['batch_per_job']:.2f} s | "
+        + (f"{r['batch_job_median']:.2f} s (on its worker) |" if r.get("batch_job_median") else "— |"),
+        f"| separate processes | {r['separate_jobs']} | {r['separate_wall']:.1f} s | {r['separate_per_job']:.2f} s | "
+        f"{r['separate_job_median']:.2f} s (process wall, start-up included) |",
         "",
-        f"Wall time per job: {ratio:.2f}× lower in batch (the issue asks ≥ 2.5×). "
-        f"Outputs byte-identical: {r['identical']} of {r['jobs']}. "
+        (f"The separate processes ran {r['separate_jobs']} of the {r['jobs']} jobs, spread evenly over the list "
+         "(`--sample`; a separate process's cost does not depend on how many others run, so its wall per job is "
+         "the same on a sample). " if r["separate_jobs"] < r["jobs"] else "")
+        + f"Wall time per job: {ratio:.2f}× lower in batch (the issue asks ≥ 2.5×). "
+        f"Outputs byte-identical: {r['identical']} of {r['separate_jobs']} compared. "
         f"One run each on a shared machine (load average {r['load_before'][0]:.1f} before, "
         f"{r['load_after'][0]:.1f} after: other work was running), so the figures are noisy.",
     ])
@@ -319,6 +353,11 @@ def main(argv=None) -> int:
     ap.add_argument("--memory-frames", type=int, default=1000)
     ap.add_argument("--memory-method", default="hmc")
     ap.add_argument("--tmp", default=None, help="folder for the temporary stages and outputs")
+    ap.add_argument("--dir", default=None, help="build (or reuse) the stages and outputs in this folder, kept")
+    ap.add_argument("--sample", type=int, default=None,
+                    help="run only this many of the jobs as separate processes (spread over the list)")
+    ap.add_argument("--batch-json", default=None,
+                    help="save the batch run's times here, or reuse them when the file exists (with --dir)")
     ap.add_argument("--write", action="store_true", help="replace the '## Batch' section of BENCHMARKS.md")
     args = ap.parse_args(argv)
     args.shots = args.shots or (10 if args.full else 2)
