@@ -35,8 +35,11 @@ BASE = {"errors", "_version"}
 
 #: layer → the layers it may import (besides BASE and itself).
 ALLOWED = {
-    "hmc_usd": {"api", "usd"},  # the package __init__: schema registration, a lazy hmc_usd.retarget
-    "cli": {"api", "training", "eval", "data", "methods", "usd", "model", "geometry", "structures", "render"},
+    "hmc_usd": {"api", "usd", "batching"},  # the package __init__: schema registration, a lazy hmc_usd.retarget
+    "cli": {"api", "training", "eval", "data", "methods", "usd", "model", "geometry", "structures", "render",
+            "batching"},
+    # batching: many retarget jobs on Dask, above the API
+    "batching": {"api", "methods", "usd", "geometry", "structures"},
     # eval: UsdSkel ground truth (skel_gt.load_skinned) reads a user library too
     "training": {"data", "eval", "model", "usd", "geometry", "structures"},
     "eval": {"api", "methods", "usd", "geometry", "structures", "render"},

@@ -31,6 +31,7 @@ COMMANDS = {
     "eval": "hmc_usd.cli.eval:eval_cmd",
     "data": "hmc_usd.cli.data:data_cmd",
     "preview": "hmc_usd.cli.preview:preview_cmd",
+    "batch": "hmc_usd.cli.batch:batch_cmd",
 }
 
 

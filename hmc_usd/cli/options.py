@@ -1,7 +1,7 @@
 """Options and helpers shared by several commands.
 
-* ``--quiet``: ``retarget``, ``eval``, ``preview``; ``--json``: ``retarget``, ``eval``
-* ``--overwrite``: ``retarget``, ``coarsen``, ``preview`` (its own output check: images, not layers);
+* ``--quiet``: ``retarget``, ``eval``, ``preview``, ``batch``; ``--json``: ``retarget``, ``eval``, ``batch``
+* ``--overwrite``: ``retarget``, ``coarsen``, ``batch``, ``preview`` (its own output check: images, not layers);
   :func:`check_output_path`: ``retarget``, ``coarsen``; :func:`check_distinct`: ``retarget``
 * ``--frames A:B[:step]``: ``retarget``
 * ``--allow-missing-layers``: ``retarget``
@@ -22,30 +22,7 @@ allow_missing_layers_opt = click.option(
     help="Go on when a sublayer, reference or payload of STAGE cannot be loaded (default: exit 2 naming it).")
 
 
-def check_output_path(path, overwrite: bool, what: str = "output") -> None:
-    """Refuse an output path before any work: bad suffix, existing file, missing or read-only directory.
-
-    The directory's permission bits are checked besides ``os.access``, which is
-    always true for root: a read-only folder (shared data) stays untouched.
-    """
-    import os
-    import stat
-    from pathlib import Path
-
-    from ..errors import BadInputError
-
-    path = Path(path)
-    if path.suffix.lower() not in (".usdc", ".usda", ".usd"):
-        raise BadInputError(f"{path}: {what} must end in .usdc, .usda or .usd")
-    if path.is_dir():
-        raise BadInputError(f"{path}: {what} is a directory")
-    if path.exists() and not overwrite:
-        raise BadInputError(f"{path}: {what} exists; pass --overwrite to replace it")
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise BadInputError(f"{path}: {what} directory {parent} does not exist")
-    if not os.access(parent, os.W_OK) or not parent.stat().st_mode & (stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH):
-        raise BadInputError(f"{path}: {what} directory {parent} is not writable")
+from ..usd.paths import check_output_path  # noqa: E402,F401  (shared by retarget, coarsen, batch)
 
 
 def check_distinct(paths: dict) -> None:
