@@ -75,10 +75,11 @@ def preview_cmd(output, split, samples, seed, cache_dir):
 @click.option("-o", "--output", type=click.Path(file_okay=False), default=None,
               help="Directory (default <repo>/.cache/testsets); gets one case set per --set (human/, stylized/, ...).")
 @click.option("--set", "sets", multiple=True,
-              type=click.Choice(["human", "stylized", "rest-pose", "rigid", "remesh"]),
+              type=click.Choice(["human", "stylized", "rest-pose", "rigid", "remesh", "creature"]),
               help="Which sets (repeatable; default human and stylized). rest-pose: random rest poses on both "
                    "sides; rigid: multi-piece rigid targets; remesh: re-tessellated targets "
-                   "(hmc_usd/data/variant_sets.py).")
+                   "(hmc_usd/data/variant_sets.py); creature: procedural quadrupeds and snakes "
+                   "(hmc_usd/data/creatures.py).")
 @click.option("--cases", "n_cases", type=int, default=None,
               help="Cases per set (default 12 for human/stylized, 8 for the others).")
 @click.option("--frames", "n_frames", type=int, default=None,
@@ -93,7 +94,7 @@ def export_cmd(output, sets, n_cases, n_frames, seed, cache_dir, quiet):
 
     out = Path(output) if output else default_testset_dir()
     sets = list(sets) or ["human", "stylized"]
-    plain = [s for s in sets if s not in SETS]
+    plain = [s for s in sets if s not in SETS and s != "creature"]
     if plain:
         for d in export_testsets(out, n_cases=n_cases or 12, n_frames=n_frames or 40, seed=seed, cache_dir=cache_dir,
                                  sets=plain):
@@ -103,6 +104,10 @@ def export_cmd(output, sets, n_cases, n_frames, seed, cache_dir, quiet):
             d = export_variant_set(out, s, n_cases=n_cases or 8, n_frames=n_frames or 30, seed=seed,
                                    cache_dir=cache_dir, progress=lambda m: _echo(m, quiet))
             click.echo(str(d))
+    if "creature" in sets:
+        from ..data.creatures import export_creature_set
+
+        click.echo(str(export_creature_set(out, n_frames=n_frames or 30, progress=lambda m: _echo(m, quiet))))
 
 
 @data_cmd.command("info")
