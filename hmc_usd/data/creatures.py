@@ -4,7 +4,7 @@ A creature is a joint tree with rest frames (translation only), a mesh of swept 
 (:func:`tube`) along paths through its joints, and smooth skin weights over its own tree:
 each tube segment is owned by one joint, and across every node of a path the weight passes
 from one segment's owner to the next's with a smoothstep of half-width ``blend`` (in units
-of the shorter neighbouring segment).  Posing is linear blend skinning with the joints' own
+of the shorter neighbouring segment, at least 3 cm).  Posing is linear blend skinning with the joints' own
 rotations (:func:`pose`), so the ground truth of a retarget between two creatures of one
 kind is exact: the target's own skinning with the same local joint rotations (root travel
 scaled by the root height).
@@ -94,7 +94,7 @@ def _frame(d, ref):
     return u, np.cross(d, u)
 
 
-def tube(nodes, radii, owners, n_joints, rings_per_unit=60.0, sides=16, blend=0.35, cap_rings=4):
+def tube(nodes, radii, owners, n_joints, rings_per_unit=60.0, sides=16, blend=0.35, cap_rings=4, min_blend=0.03):
     """A closed swept tube along a polyline with smooth skin weights.
 
     Parameters
@@ -106,7 +106,8 @@ def tube(nodes, radii, owners, n_joints, rings_per_unit=60.0, sides=16, blend=0.
     rings_per_unit : float, rings per metre of path (the tessellation density)
     sides : int, vertices per ring
     blend : float, half-width of the weight transition at a node, in units of the shorter
-        neighbouring segment
+        neighbouring segment, at least ``min_blend`` (metres; independent of the tessellation, so
+        a re-tessellation has the same skin weights as functions on the surface)
     cap_rings : int, rings of each hemispherical end cap
 
     Returns
@@ -187,10 +188,10 @@ def tube(nodes, radii, owners, n_joints, rings_per_unit=60.0, sides=16, blend=0.
         lo = np.ones(len(verts)) if i == 0 else None
         hi = np.ones(len(verts)) if i == len(seg) - 1 else None
         if lo is None:
-            h = blend * min(seg[i - 1], seg[i])
+            h = max(blend * min(seg[i - 1], seg[i]), min_blend)
             lo = _smoothstep((vs_param - (s_node[i] - h)) / (2 * h))
         if hi is None:
-            h = blend * min(seg[i], seg[i + 1])
+            h = max(blend * min(seg[i], seg[i + 1]), min_blend)
             hi = 1.0 - _smoothstep((vs_param - (s_node[i + 1] - h)) / (2 * h))
         seg_w[:, i] = lo * hi
     seg_w /= seg_w.sum(axis=1, keepdims=True)
