@@ -26,6 +26,7 @@ from ..errors import BadInputError
 from ..geometry.normalize import Normalization
 from ..structures import MethodOutput
 from .base import Method
+from .humanoid import with_fallback
 
 
 def _flag(value, name: str) -> bool:
@@ -102,6 +103,10 @@ class HMCMethod(Method):
         the target that is small against its part or dominated by one part (a robot plate, a
         bolt, an eye) moves rigidly with one blended transform — an extra handle of the rig —
         instead of stretching between parts.  A one-piece mesh is unchanged.
+    fallback : bool
+        Default True.  When the source or the target is not humanoid (the model's predicted
+        joint tree against a humanoid template, :mod:`hmc_usd.methods.humanoid`), the output is
+        ``nn-transfer``'s and ``info`` records ``fallback: "nn-transfer"`` with both scores.
     detail_sigma : float
         Attenuation scale of the detail in unit-height space: a target vertex whose matched
         source vertex is d away gets ``exp(−(d/σ)²)`` of it (0: no attenuation).  0.02,
@@ -113,7 +118,7 @@ class HMCMethod(Method):
     def __init__(self, checkpoint: str | None = None, working_vertices: int | None = None, chunk: int = 32,
                  influences: int = 8, densify=True, translation: str | None = None, root_travel: str | None = None,
                  rotation_sharpness: float | str | None = None, joint_source: str | None = None, detail=True, detail_sigma=0.02,
-                 rest_align=None, pieces=True):
+                 rest_align=None, pieces=True, fallback=True):
         from ..model.checkpoint import load_default, load_model
 
         overrides = {k: v for k, v in (("translation", translation), ("root_travel", root_travel),
@@ -146,6 +151,7 @@ class HMCMethod(Method):
         self.densify = _flag(densify, "densify")
         self.detail = _flag(detail, "detail")
         self.pieces = _flag(pieces, "pieces")
+        self.fallback = _flag(fallback, "fallback")
         try:
             self.detail_sigma = float(detail_sigma)
         except (TypeError, ValueError):
@@ -172,6 +178,7 @@ class HMCMethod(Method):
             "detail": self.detail,
             "detailSigma": self.detail_sigma,
             "pieces": self.pieces,
+            "humanoidFallback": self.fallback,
         }
 
     def _prepare(self, rest: np.ndarray, faces: np.ndarray):
@@ -189,6 +196,7 @@ class HMCMethod(Method):
                                      hier.graphs, hier.A_inv, hier.A)
         return norm, full, work, build_levels([data])
 
+    @with_fallback
     def retarget(self, source_rest, source_faces, source_frames, target_rest, target_faces, progress=None):
         import torch
 
