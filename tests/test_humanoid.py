@@ -40,6 +40,12 @@ class _Fake:
     fallback = True
     ran = False
 
+    def __init__(self, parents=None):
+        from types import SimpleNamespace
+
+        parents = humanoid.load_template()["part_parents"] if parents is None else parents
+        self.model = SimpleNamespace(config=SimpleNamespace(part_parents=tuple(parents)))
+
     @humanoid.with_fallback
     def retarget(self, source_rest, source_faces, source_frames, target_rest, target_faces, progress=None):
         from hmc_usd.structures import MethodOutput
@@ -87,6 +93,10 @@ def test_fallback_runs_nn_transfer_for_a_non_humanoid(monkeypatch):
     m = _Fake()
     m.fallback = False
     assert m.retarget(v, f, frames, v, f).info == {"method": "fake"}
+    # a model with another part tree is not checked
+    m = _Fake(parents=(-1, 0, 1))
+    out = m.retarget(v, f, frames, v, f)
+    assert m.ran and out.info["humanoidCheck"].startswith("skipped")
 
 
 def test_shipped_model_scores_creatures_out_and_a_training_human_in():

@@ -23,6 +23,8 @@ part tree, in the unit-height normalised frame), whether the character is humano
 :func:`with_fallback` wraps :meth:`HMCMethod.retarget <hmc_usd.methods.hmc.HMCMethod.retarget>`:
 when the method's ``fallback`` is on and the source or the target is not humanoid, the output
 is ``nn-transfer``'s, and its ``info`` records ``fallback: "nn-transfer"`` and both scores.
+A model whose part tree is not the template's (a toy or differently trained checkpoint) is
+not checked (``info["humanoidCheck"]`` says so).
 """
 
 from __future__ import annotations
@@ -102,6 +104,7 @@ def build_template(method, characters, path=None, threshold: float = THRESHOLD) 
     mean = np.mean([j - j[used].mean(axis=0) for j in joints], axis=0)
     spread = [template_distance(j, mean) for j in joints]
     t = {"format": "hmc-usd-humanoid-template", "version": 1, "model_sha256": method.meta.get("sha256", ""),
+         "part_parents": [int(p) for p in method.model.config.part_parents],
          "used": list(BODY_JOINTS), "threshold": float(threshold), "characters": names,
          "build_distance_max": float(max(spread)), "joints": np.round(mean, 5).tolist()}
     if path is not None:
@@ -120,6 +123,11 @@ def with_fallback(retarget):
         template = getattr(self, "_humanoid_template", None)
         if template is None:
             template = self._humanoid_template = load_template()
+        if [int(p) for p in self.model.config.part_parents] != list(template["part_parents"]):
+            # a model with another part tree (or none): the template says nothing about its joints
+            out = retarget(self, source_rest, source_faces, source_frames, target_rest, target_faces, progress)
+            out.info.update(fallback="none", humanoidCheck="skipped: the model's part tree is not the template's")
+            return out
         scores = {"source": humanoid_score(self, source_rest, source_faces, template),
                   "target": humanoid_score(self, target_rest, target_faces, template)}
         record = {"humanoidScore": {k: round(v["score"], 4) for k, v in scores.items()},
