@@ -45,6 +45,11 @@ class _Fake:
 
         parents = humanoid.load_template()["part_parents"] if parents is None else parents
         self.model = SimpleNamespace(config=SimpleNamespace(part_parents=tuple(parents)))
+        self.prepared = []
+
+    def _prepare(self, rest, faces):
+        self.prepared.append(len(rest))
+        return None
 
     @humanoid.with_fallback
     def retarget(self, source_rest, source_faces, source_frames, target_rest, target_faces, progress=None):
@@ -72,6 +77,8 @@ def test_fallback_runs_nn_transfer_for_a_non_humanoid(monkeypatch):
     calls = []
 
     def joints(method, rest, faces):
+        method._prepare(rest, faces)
+        method._prepare(rest, faces)  # the second call is served from the wrapper's cache
         calls.append(len(rest))
         return t["joints"] + (0.0 if len(calls) == 1 else np.random.default_rng(0).normal(0, 0.5, (31, 3)))
 
@@ -79,6 +86,8 @@ def test_fallback_runs_nn_transfer_for_a_non_humanoid(monkeypatch):
     m = _Fake()
     out = m.retarget(v, f, frames, v, f)
     assert not m.ran
+    assert m.prepared == [len(v)]  # source and target are the same arrays here: prepared once
+    assert "_prepare" not in vars(m)  # the cache is gone after the call
     assert out.info["fallback"] == "nn-transfer"
     assert out.info["fallbackReason"] == "target not humanoid"
     assert out.info["humanoidScore"]["source"] == 0.0 and out.info["humanoidScore"]["target"] > t["threshold"]

@@ -128,14 +128,27 @@ def with_fallback(retarget):
             out = retarget(self, source_rest, source_faces, source_frames, target_rest, target_faces, progress)
             out.info.update(fallback="none", humanoidCheck="skipped: the model's part tree is not the template's")
             return out
-        scores = {"source": humanoid_score(self, source_rest, source_faces, template),
-                  "target": humanoid_score(self, target_rest, target_faces, template)}
-        record = {"humanoidScore": {k: round(v["score"], 4) for k, v in scores.items()},
-                  "humanoidThreshold": scores["source"]["threshold"]}
-        if all(v["humanoid"] for v in scores.values()):
-            out = retarget(self, source_rest, source_faces, source_frames, target_rest, target_faces, progress)
-            out.info.update(record, fallback="none")
-            return out
+        # The scoring's working meshes and hierarchies are the retarget's: build each once.
+        prepared, prepare = {}, self._prepare
+
+        def cached(rest, faces):
+            key = (id(rest), id(faces))
+            if key not in prepared:
+                prepared[key] = prepare(rest, faces)
+            return prepared[key]
+
+        self._prepare = cached
+        try:
+            scores = {"source": humanoid_score(self, source_rest, source_faces, template),
+                      "target": humanoid_score(self, target_rest, target_faces, template)}
+            record = {"humanoidScore": {k: round(v["score"], 4) for k, v in scores.items()},
+                      "humanoidThreshold": scores["source"]["threshold"]}
+            if all(v["humanoid"] for v in scores.values()):
+                out = retarget(self, source_rest, source_faces, source_frames, target_rest, target_faces, progress)
+                out.info.update(record, fallback="none")
+                return out
+        finally:
+            del self._prepare  # back to the class's method
         from .nn_transfer import NNTransfer
 
         out = NNTransfer().retarget(source_rest, source_faces, source_frames, target_rest, target_faces, progress)
