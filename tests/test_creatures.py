@@ -114,3 +114,15 @@ def test_export_creature_set(tmp_path):
     rec = read_target(open_stage(str(d / man["cases"][1]["stage"])), "/World/Source_Target")
     assert len(rec.rest_vertices) != len(src.vertices)
     json.loads((d / "cases.json").read_text())
+
+
+def test_cli_export_testset_creature(tmp_path, capsys):
+    pytest.importorskip("pxr")
+    from hmc_usd.cli.main import main
+    from hmc_usd.eval.cases import load_manifest
+
+    assert main(["data", "export-testset", "--set", "creature", "--frames", "3", "-o", str(tmp_path), "-q"]) == 0
+    assert str(tmp_path / "creature") in capsys.readouterr().out
+    man = load_manifest(tmp_path / "creature")
+    assert all(c["frames"] == "1:3" for c in man["cases"])
+    assert not (tmp_path / "human").exists()  # only the set asked for
