@@ -186,6 +186,10 @@ class HMCMethod(Method):
         the target that is small against its part or dominated by one part (a robot plate, a
         bolt, an eye) moves rigidly with one blended transform — an extra handle of the rig —
         instead of stretching between parts.  A one-piece mesh is unchanged.
+    fallback : bool
+        Default True.  When the source or the target is not humanoid (the model's predicted
+        joint tree against a humanoid template, :mod:`hmc_usd.methods.humanoid`), the output is
+        ``nn-transfer``'s and ``info`` records ``fallback: "nn-transfer"`` with both scores.
     detail_sigma : float
         Attenuation scale of the detail in unit-height space: a target vertex whose matched
         source vertex is d away gets ``exp(−(d/σ)²)`` of it (0: no attenuation).  0.02,
@@ -197,7 +201,7 @@ class HMCMethod(Method):
     def __init__(self, checkpoint: str | None = None, working_vertices: int | None = None, chunk: int = 32,
                  influences: int = 8, densify=True, translation: str | None = None, root_travel: str | None = None,
                  rotation_sharpness: float | str | None = None, joint_source: str | None = None, detail=True, detail_sigma=0.02,
-                 rest_align=None, pieces=True):
+                 rest_align=None, pieces=True, fallback=True):
         from ..model.checkpoint import load_default, load_model
 
         overrides = {k: v for k, v in (("translation", translation), ("root_travel", root_travel),
@@ -233,6 +237,7 @@ class HMCMethod(Method):
         self.densify = _flag(densify, "densify")
         self.detail = _flag(detail, "detail")
         self.pieces = _flag(pieces, "pieces")
+        self.fallback = _flag(fallback, "fallback")
         try:
             self.detail_sigma = float(detail_sigma)
         except (TypeError, ValueError):
@@ -259,6 +264,7 @@ class HMCMethod(Method):
             "detail": self.detail,
             "detailSigma": self.detail_sigma,
             "pieces": self.pieces,
+            "humanoidFallback": self.fallback,
         }
 
     def _prepare(self, rest: np.ndarray, faces: np.ndarray):
@@ -340,6 +346,42 @@ class HMCMethod(Method):
                                   progress=progress)[0]
 
     def retarget_many(self, source_rest, source_faces, source_frames, targets, progress=None):
+        """One motion onto several targets; with ``fallback``, nn-transfer's output for a pair whose
+        source or target is not humanoid (:mod:`hmc_usd.methods.humanoid`), the rest as :meth:`_retarget_many`."""
+        from .humanoid import load_template
+
+        targets = list(targets)
+        template = load_template() if self.fallback else None
+        if template is None or [int(p) for p in self.model.config.part_parents] != list(template["part_parents"]):
+            outs = self._retarget_many(source_rest, source_faces, source_frames, targets, progress)
+            if self.fallback:
+                for out in outs:
+                    out.info.update(fallback="none", humanoidCheck="skipped: the model's part tree is not the template's")
+            return outs
+        from .humanoid import humanoid_score
+
+        src_score = humanoid_score(self, source_rest, source_faces, template)
+        scores = [humanoid_score(self, r, f, template) for r, f in targets]
+        keep = [i for i, t in enumerate(scores) if src_score["humanoid"] and t["humanoid"]]
+        outs = [None] * len(targets)
+        if keep:
+            for i, out in zip(keep, self._retarget_many(source_rest, source_faces, source_frames,
+                                                       [targets[i] for i in keep], progress)):
+                outs[i] = out
+        for i, (rest, faces) in enumerate(targets):
+            record = {"humanoidScore": {"source": round(src_score["score"], 4), "target": round(scores[i]["score"], 4)},
+                      "humanoidThreshold": src_score["threshold"]}
+            if outs[i] is not None:
+                outs[i].info.update(record, fallback="none")
+                continue
+            from .nn_transfer import NNTransfer
+
+            outs[i] = NNTransfer().retarget(source_rest, source_faces, source_frames, rest, faces, progress)
+            who = [k for k, v in (("source", src_score), ("target", scores[i])) if not v["humanoid"]]
+            outs[i].info.update(record, fallback="nn-transfer", fallbackReason=", ".join(who) + " not humanoid")
+        return outs
+
+    def _retarget_many(self, source_rest, source_faces, source_frames, targets, progress=None):
         """One motion onto several targets; the source's work is done once.
 
         The source's setup and, per chunk of frames, its pose codes
