@@ -309,8 +309,12 @@ class HMCMethod(Method):
             cache.popitem(last=False)
         return value
 
-    #: Characters' setups kept per instance (:meth:`_cached`).
-    cache_size = 8
+    #: Characters' setups kept per instance (:meth:`_cached`; up to three kinds per character).
+    cache_size = 24
+
+    def _prepared(self, rest, faces):
+        """:meth:`_prepare` once per character (cached): shared by its setups and its humanoid score."""
+        return self._cached("prepare", rest, faces, lambda: self._prepare(rest, faces))
 
     def _source_setup(self, rest, faces):
         """(norm, full, work, to_work, encoding, G) of a source character (G: :meth:`_canonical`)."""
@@ -319,7 +323,7 @@ class HMCMethod(Method):
         from ..geometry.coarsen import map_to_surface
 
         def build():
-            s_norm, s_full, s_work, s_levels = self._prepare(rest, faces)
+            s_norm, s_full, s_work, s_levels = self._prepared(rest, faces)
             # Source poses at working resolution: each working vertex follows its
             # nearest point on the full source surface (displacement transfer).
             to_work, _ = map_to_surface(s_work.mesh.vertices, s_full)
@@ -334,7 +338,7 @@ class HMCMethod(Method):
         import torch
 
         def build():
-            t_norm, t_full, t_work, t_levels = self._prepare(rest, faces)
+            t_norm, t_full, t_work, t_levels = self._prepared(rest, faces)
             with torch.no_grad():
                 enc, g = self._canonical(self.model.encode(t_levels), _is_build(t_full))
             return t_norm, t_full, t_work, enc, g
