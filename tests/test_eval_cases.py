@@ -183,7 +183,8 @@ def test_manifest_validation(case_dir, tmp_path, change, message):
         load_manifest(tmp_path)
 
 
-def test_cli_eval_json_markdown_figure_and_benchmarks(case_dir, tmp_path, capsys):
+def test_cli_eval_json_markdown_figure_and_benchmarks(case_dir, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(suite, "default_testset_root", lambda: tmp_path / "no_exported_sets")
     bench = tmp_path / "BENCHMARKS.md"
     bench.write_text("# Benchmarks\n\n## Speed\n\nkeep me\n\n## Quality\n\nold table\n\n## Memory\n\nkeep me too\n")
     out_json, png = tmp_path / "eval.json", tmp_path / "eval.png"
@@ -204,7 +205,8 @@ def test_cli_eval_json_markdown_figure_and_benchmarks(case_dir, tmp_path, capsys
     assert "Reproduce: `hmc-usd eval --methods rest-pose,nn-transfer,no-such-method" in text
 
 
-def test_cli_eval_without_any_task_is_bad_input(tmp_path, capsys):
+def test_cli_eval_without_any_task_is_bad_input(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(suite, "default_testset_root", lambda: tmp_path / "no_exported_sets")
     rc = main(["eval", "--methods", "rest-pose", "--sets", "human", "--data", str(tmp_path)])
     assert rc == 2
     assert "no evaluation tasks" in capsys.readouterr().err

@@ -119,19 +119,19 @@ class CharacterBank:
                                      *[ord(c) for c in name]])
         base = self.characters[name]
         if variant == "rest_pose":
-            from .rest_poses import random_rest_pose, with_rest_pose
+            from ..data.rest_poses import random_rest_pose, with_rest_pose
 
             ch = with_rest_pose(base, random_rest_pose(rng), suffix=f"{variant}{version}")
         elif variant == "rigid":
-            from .pieces import random_rigid
+            from ..data.pieces import random_rigid
 
             ch = random_rigid(base, rng, suffix=f"{variant}{version}")
         elif variant == "remesh":
             from hmc_usd.geometry.coarsen import working_mesh
             from hmc_usd.geometry.mesh import TriMesh
 
-            from .derive import carry_weights, derived
-            from .remesh import remesh
+            from ..data.derive import carry_weights, derived
+            from ..data.remesh import remesh
 
             recipe = TRAIN_REMESH[int(rng.integers(len(TRAIN_REMESH)))]
             r = remesh(base, recipe, rng, hierarchy=False)
@@ -215,7 +215,7 @@ class CharacterBank:
         ch = self.characters[name]
         hips = root_index(ch.joint_names)
         if ch.rest_delta is not None:  # delivered in another rest pose: the same joint rotations as the canonical
-            from .rest_poses import own_delta
+            from ..data.rest_poses import own_delta
 
             delta = own_delta(ch, delta)
         w = forward_world(delta, root, ch.bind_world, ch.parents, hips, hip_height(ch.bind_world, ch.joint_names))
