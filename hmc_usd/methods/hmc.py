@@ -179,8 +179,8 @@ class HMCMethod(Method):
         with the rotation that turns the target's rest bone onto the source's
         (:meth:`hmc_usd.model.hmc.HMC.rest_alignment`, through the predicted joint points), so
         the target takes the source's *pose* — where its arms, legs and head point — whatever
-        rest pose either was delivered in.  Rest differences under 5° are ignored, full from
-        15° (``HMCConfig.rest_dead_zone``).  Needs a model with ``translation="fk"``.
+        rest pose either was delivered in.  Rest differences under 10° are ignored, full from
+        25° (``HMCConfig.rest_dead_zone``).  Needs a model with ``translation="fk"``.
     pieces : bool
         Default True.  Piece-aware skinning (:mod:`hmc_usd.geometry.pieces`): a welded piece of
         the target that is small against its part or dominated by one part (a robot plate, a

@@ -98,7 +98,7 @@ class HMCConfig:
     joint_regressor: bool = False
     joint_source: str = "own"
     rest_align: bool = False
-    rest_dead_zone: tuple = (5.0, 15.0)
+    rest_dead_zone: tuple = (10.0, 25.0)
     rest_min_bone: float = 0.08
     rest_fixed_parts: tuple = ()
 
