@@ -19,6 +19,7 @@ method (a batch worker) pays a target's setup once.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 
@@ -316,6 +317,16 @@ class HMCMethod(Method):
         """:meth:`_prepare` once per character (cached): shared by its setups and its humanoid score."""
         return self._cached("prepare", rest, faces, lambda: self._prepare(rest, faces))
 
+    def _encoded(self, rest, faces):
+        """The model's encoding of a character as delivered (cached; never modified in place)."""
+        import torch
+
+        def build():
+            with torch.no_grad():
+                return self.model.encode(self._prepared(rest, faces)[3])
+
+        return self._cached("encoding", rest, faces, build)
+
     def _source_setup(self, rest, faces):
         """(norm, full, work, to_work, encoding, G) of a source character (G: :meth:`_canonical`)."""
         import torch
@@ -328,7 +339,7 @@ class HMCMethod(Method):
             # nearest point on the full source surface (displacement transfer).
             to_work, _ = map_to_surface(s_work.mesh.vertices, s_full)
             with torch.no_grad():
-                enc, g = self._canonical(self.model.encode(s_levels), _is_build(s_full))
+                enc, g = self._canonical(copy.copy(self._encoded(rest, faces)), _is_build(s_full))
             return s_norm, s_full, s_work, to_work, enc, g
 
         return self._cached("source", rest, faces, build)
@@ -340,7 +351,7 @@ class HMCMethod(Method):
         def build():
             t_norm, t_full, t_work, t_levels = self._prepared(rest, faces)
             with torch.no_grad():
-                enc, g = self._canonical(self.model.encode(t_levels), _is_build(t_full))
+                enc, g = self._canonical(copy.copy(self._encoded(rest, faces)), _is_build(t_full))
             return t_norm, t_full, t_work, enc, g
 
         return self._cached("target", rest, faces, build)
@@ -490,12 +501,13 @@ class HMCMethod(Method):
         levels, cur, g = enc.levels, enc, None
         for step in range(REPOSE_STEPS):
             # the delivered rest's joints under the latest skinning (predicted on the latest re-posing)
-            d, angle = off_template(self.model.joints_on(levels, cur))
+            joints = self.model.joints_on(levels, cur)
+            d, angle = off_template(joints)
             if step == 0:
                 if angle < REPOSE_DEGREES:
                     return enc, None
                 first = angle
-            cur, g = self.model.repose_rest(levels, cur, self.model.joints_on(levels, cur), d)
+            cur, g = self.model.repose_rest(levels, cur, joints, d)
         # Accept the re-posing when the network, looking at the re-posed mesh, finds it in the
         # template's rest; otherwise its joint points did not tell a rest pose (a boxy build, a
         # creature): keep the delivered encoding and leave the pair's rests alone.

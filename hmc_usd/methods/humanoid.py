@@ -50,10 +50,12 @@ def character_joints(method, rest, faces) -> np.ndarray:
     import torch
 
     def build():
-        prepare = getattr(method, "_prepared", method._prepare)
-        _, _, _, levels = prepare(rest, faces)
-        with torch.no_grad():
-            enc = method.model.encode(levels)
+        if hasattr(method, "_encoded"):
+            enc = method._encoded(rest, faces)
+        else:
+            _, _, _, levels = method._prepare(rest, faces)
+            with torch.no_grad():
+                enc = method.model.encode(levels)
         if not enc.joints or all(j is None for j in enc.joints):
             raise ValueError("the model has no part tree (part_parents): no joint points to score")
         return next(j for j in enc.joints if j is not None)[0].double().numpy()

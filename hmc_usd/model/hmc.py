@@ -172,6 +172,7 @@ class CharacterEncoding:
     joints: list | None = None
     rest_reliable: bool = True
     align_fixed: tuple = ()
+    joint_logits: list | None = None
 
 
 @dataclass
@@ -284,11 +285,13 @@ class HMC(nn.Module):
                 # w/o ref uses the same concatenation for its (approximate) rig.
                 hw[k] = torch.cat([(1 - cfg.r) * weights[k], cfg.r * lifted], dim=1)
         joints = [None] * (K + 1)
+        logits = [None] * (K + 1)
         if cfg.part_parents:
             for k in range(K + 1):
                 if weights[k] is not None:
+                    logits[k] = self.layer(k).joint_logits(levels[k])
                     joints[k] = joint_points(levels[k].rest, weights[k], levels[k], cfg.part_parents,
-                                             logits=self.layer(k).joint_logits(levels[k]))
+                                             logits=logits[k])
             if cfg.joint_source == "coarsest":
                 # part j is rig joint j at every level, and all levels share coordinates
                 joints = [joints[K] if j is not None else None for j in joints]
@@ -297,7 +300,7 @@ class HMC(nn.Module):
         root = self._root()
         top = joints[K][:, root] if joints[K] is not None else cents[K][:, root]
         root_height = (top[:, 1] - floor).detach().clamp_min(1e-3)
-        return CharacterEncoding(list(levels), weights, codes, cents, hw, root_height, joints)
+        return CharacterEncoding(list(levels), weights, codes, cents, hw, root_height, joints, joint_logits=logits)
 
     def _root(self) -> int:
         """The part whose motion is the root's: the first root of the part tree, else part 0."""
@@ -428,9 +431,11 @@ class HMC(nn.Module):
         for k, lev in enumerate(levels):
             if enc.weights[k] is None:
                 continue
-            lay = self.layer(k)
-            out.append(joint_points(lev.rest, enc.weights[k], lev, cfg.part_parents,
-                                    logits=lay.joint_logits(enc.levels[k])))
+            if lev is enc.levels[k] and enc.joints and enc.joints[k] is not None:
+                out.append(enc.joints[k])
+                continue
+            logits = enc.joint_logits[k] if enc.joint_logits else self.layer(k).joint_logits(enc.levels[k])
+            out.append(joint_points(lev.rest, enc.weights[k], lev, cfg.part_parents, logits=logits))
         return torch.stack(out).mean(0)
 
     def repose_rest(self, levels: Sequence[GraphLevel], enc: CharacterEncoding, joints: torch.Tensor,
