@@ -85,7 +85,8 @@ def _mirror_parts(joints: np.ndarray, tol: float = 0.03) -> list:
 
 
 def torso_parts(joints: np.ndarray, parents, up: float = 0.7) -> tuple:
-    """Tree parts whose bone points up in a rest (joints (J, 3), Y up): the spine, the neck, the head.
+    """Tree parts whose bone points up in a rest (joints (J, 3), Y up) — the spine, the neck, the head —
+    and those pointing sideways off them (the clavicles).
 
     Rest alignment leaves them alone: the rest poses characters are delivered in differ in the
     limbs (T, A, arms forward, legs apart, knees bent), while between two upright bodies the torso's
@@ -103,6 +104,8 @@ def torso_parts(joints: np.ndarray, parents, up: float = 0.7) -> tuple:
         b = joints[kids].mean(0) - joints[p]
         if b[1] > up * np.linalg.norm(b):
             out.append(p)
+        elif parents[p] in out and abs(b[0]) > up * np.linalg.norm(b):
+            out.append(p)  # the shoulder girdle: sideways off the chest, it moves with it in every rest
     return tuple(out)
 
 
