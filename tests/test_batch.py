@@ -382,9 +382,13 @@ def test_faults_bad_stage_and_killed_worker(tmp_path, cluster):
 
     def killer():
         deadline = time.time() + 300
-        while time.time() < deadline and "killed" not in state:
-            busy = {w: keys for w, keys in client.processing().items() if keys}
-            if len(busy) == 2 and state.get("done"):
+        while time.time() < deadline and "killed" not in state and "finished" not in state:
+            try:
+                busy = {w: keys for w, keys in client.processing().items() if keys}
+            except Exception:  # the client closed: the batch is over
+                return
+            # any worker holding a job will do: the other one must take the retry
+            if busy:
                 victim = sorted(busy)[0]
                 state["victim_keys"] = set(busy[victim])
                 state["victim"] = victim
@@ -395,6 +399,7 @@ def test_faults_bad_stage_and_killed_worker(tmp_path, cluster):
     thread = threading.Thread(target=killer, daemon=True)
     thread.start()
     results = hmc_usd.batch(entries, client=client, retries=1, progress=progress)
+    state["finished"] = True
     thread.join(timeout=5)
     assert state.get("killed"), "no worker was killed mid-batch"
     missing = [r for r in results if r.job.target == "/World/Missing"]
