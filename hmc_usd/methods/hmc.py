@@ -20,6 +20,7 @@ method (a batch worker) pays a target's setup once.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import time
 
@@ -51,9 +52,11 @@ REPOSE_STEPS = 2
 REPOSE_CONVERGED = 0.5
 
 
-def _rest_template(parents):
+@functools.lru_cache(maxsize=4)
+def _rest_template(parents: tuple):
     """The shipped model's rest template (``model/weights/rest_template.json``, written by
-    ``scripts/make_rest_template.py``): joint points (1, J, 3), or None for another part tree."""
+    ``scripts/make_rest_template.py``): joint points (1, J, 3), or None for another part tree.
+    Read once per process (shared: never modify the tensor)."""
     import json
     from pathlib import Path
 
@@ -225,7 +228,7 @@ class HMCMethod(Method):
         except ValueError as exc:  # a bad override value
             raise BadInputError(f"hmc: {exc}") from None
         cfg = self.model.config
-        template = _rest_template(cfg.part_parents) if cfg.part_parents else None
+        template = _rest_template(tuple(cfg.part_parents)) if cfg.part_parents else None
         if template is not None and not cfg.rest_fixed_parts:
             cfg.rest_fixed_parts = torso_parts(template[0].numpy(), cfg.part_parents)
         if rest_align is None:
@@ -478,7 +481,7 @@ class HMCMethod(Method):
         from ..model.kinematics import matrix_axis_angle, rest_alignment
 
         cfg = self.model.config
-        template = _rest_template(cfg.part_parents) if cfg.rest_align else None
+        template = _rest_template(tuple(cfg.part_parents)) if cfg.rest_align else None
         if template is None:
             return enc, None
         lo, hi = (math.radians(float(x)) for x in cfg.rest_dead_zone)

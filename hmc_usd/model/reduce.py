@@ -22,13 +22,10 @@ ENABLED = True
 
 
 @contextlib.contextmanager
-def fixed_order():
-    """Run the enclosed torch ops single-threaded (a fixed summation order), then restore the thread count.
-
-    A no-op while autograd records (training) or when torch already runs on one thread.
-    """
+def single_thread():
+    """Run the enclosed torch ops on one intra-op thread, then restore the thread count."""
     n = torch.get_num_threads()
-    if n == 1 or not ENABLED or torch.is_grad_enabled():
+    if n == 1:
         yield
         return
     torch.set_num_threads(1)
@@ -36,3 +33,16 @@ def fixed_order():
         yield
     finally:
         torch.set_num_threads(n)
+
+
+@contextlib.contextmanager
+def fixed_order():
+    """Run the enclosed torch ops single-threaded (a fixed summation order), then restore the thread count.
+
+    A no-op while autograd records (training).
+    """
+    if not ENABLED or torch.is_grad_enabled():
+        yield
+        return
+    with single_thread():
+        yield

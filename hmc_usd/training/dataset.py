@@ -23,7 +23,6 @@ See hmc_usd/data/README.md for the sample dict.
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +34,7 @@ from ..data.poses import (JointLimits, PoseBank, forward_world, hip_height, load
                           mirror_poses, random_poses, root_index)
 from ..geometry.normalize import Normalization
 from ..model.lbs import lbs
+from ..model.reduce import single_thread
 
 KINDS = ("paired", "self", "unpaired", "rest")
 #: Character variants RetargetSamples can draw (``variants=``): see :meth:`CharacterBank.variant`.
@@ -230,23 +230,9 @@ class CharacterBank:
             return lbs(self.rest[name], self.weights[name], g), g
 
 
-@contextlib.contextmanager
-def single_thread():
-    """Run tiny torch ops on one intra-op thread (restored after).
-
-    On a shared 2-core machine, 2 intra-op threads make each small LBS ~40×
-    slower (0.25 → 11 ms: the second thread waits for a busy core); measured in
-    benchmarks/bench_loader.py.
-    """
-    n = torch.get_num_threads()
-    if n == 1:
-        yield
-        return
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(n)
+# One intra-op thread for tiny torch ops (model.reduce.single_thread): on a shared 2-core machine,
+# 2 intra-op threads make each small LBS ~40x slower (0.25 -> 11 ms: the second thread waits for a
+# busy core); measured in benchmarks/bench_loader.py.
 
 
 class PoseSampler:
