@@ -60,6 +60,9 @@ class TrainConfig:
     kinds: tuple = ("paired", "self", "unpaired")  # training.dataset.KINDS; "rest" samples train the joint terms only
     kind_weights: tuple = (0.7, 0.15, 0.15)
     character_kinds: tuple = ("human", "stylized")
+    variants: tuple = ()  # training.dataset.VARIANTS drawn for sources and targets (training and validation)
+    variant_weights: tuple = ()  # probability of each variant per side; empty = 0.2 each
+    variant_versions: int = 8  # distinct versions per (character, variant), built on first use (~1 s each)
     val_every: int = 250
     val_samples: int = 24
     checkpoint_every: int = 50
@@ -73,11 +76,12 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
-        return config_from_dict(cls, d, "training", ("kinds", "kind_weights", "character_kinds", "freeze"))
+        return config_from_dict(cls, d, "training", ("kinds", "kind_weights", "character_kinds", "freeze",
+                                                         "variants", "variant_weights"))
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        for key in ("kinds", "kind_weights", "character_kinds", "freeze"):
+        for key in ("kinds", "kind_weights", "character_kinds", "freeze", "variants", "variant_weights"):
             d[key] = list(d[key])
         return d
 
@@ -179,13 +183,22 @@ def validate(model: HMC, bank, samples: list) -> float:
     return float(np.mean(errs)) if errs else float("nan")
 
 
+def _variant_args(cfg: TrainConfig) -> dict:
+    """RetargetSamples' variant keywords for ``cfg`` (none when it draws no variants)."""
+    if not cfg.variants:
+        return {}
+    return {"variants": tuple(cfg.variants), "variant_weights": tuple(cfg.variant_weights) or None,
+            "variant_versions": cfg.variant_versions}
+
+
 def validation_samples(cfg: TrainConfig, count: int | None = None):
     """The fixed paired validation samples ``hmc-usd train`` scores: ``(bank, samples)``."""
     from .dataset import RetargetSamples
 
     ds = RetargetSamples("val", seed=cfg.seed, kinds=("paired",), kind_weights=(1.0,),
                          character_kinds=cfg.character_kinds, poses_per_sample=cfg.poses_per_sample,
-                         target_vertices=cfg.working_vertices, skip_missing=cfg.skip_missing)
+                         target_vertices=cfg.working_vertices, skip_missing=cfg.skip_missing,
+                         **_variant_args(cfg))
     return ds.bank, ds.fixed(cfg.val_samples if count is None else count)
 
 
@@ -315,7 +328,7 @@ def _train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_se
 
         common = dict(kinds=cfg.kinds, kind_weights=cfg.kind_weights, character_kinds=cfg.character_kinds,
                       poses_per_sample=cfg.poses_per_sample, target_vertices=cfg.working_vertices,
-                      skip_missing=cfg.skip_missing)
+                      skip_missing=cfg.skip_missing, **_variant_args(cfg))
         dataset = RetargetSamples("train", seed=cfg.seed, **common)
         if val_set is None:
             val_bank, val_set = validation_samples(cfg)
