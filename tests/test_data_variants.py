@@ -102,3 +102,16 @@ def test_remesh_variant_is_a_working_mesh(bank):
         bank.variant(n, "voxel", 0)
     with pytest.raises(ValueError):
         _ds(bank, variants=("voxel",))
+
+
+def test_train_config_variants_reach_the_training_and_validation_samples():
+    from hmc_usd.training.loop import TrainConfig, _variant_args
+
+    cfg = TrainConfig.from_dict({"variants": ["rigid", "remesh"], "variant_weights": [0.3, 0.2],
+                                 "variant_versions": 2})
+    assert cfg.variants == ("rigid", "remesh") and cfg.variant_weights == (0.3, 0.2)
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg  # round-trips through config.json
+    assert _variant_args(cfg) == {"variants": ("rigid", "remesh"), "variant_weights": (0.3, 0.2),
+                                  "variant_versions": 2}
+    assert _variant_args(TrainConfig()) == {}  # no variants: RetargetSamples gets no new keywords
+    assert _variant_args(TrainConfig(variants=("rigid",)))["variant_weights"] is None  # its default, 0.2
