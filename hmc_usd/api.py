@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import BadInputError, HmcError, bad_input
+from .errors import BadInputError, HmcError, bad_input, user_data
 from .geometry.skinning import DEFAULT_TOP_K
 from .structures import MethodOutput, SourceAnimation, TargetCharacter
 
@@ -258,7 +258,7 @@ def retarget_many(
     from .usd.read_target import read_target
     from pxr import Usd
 
-    from .usd.stage import check_layers, open_stage, parse_frames
+    from .usd.stage import check_layers, open_stage, parse_frames, stage_label
 
     if isinstance(targets, str) or not all(isinstance(t, str) and t for t in targets):
         raise BadInputError(f"targets must be prim path strings, not {targets!r}")
@@ -305,8 +305,9 @@ def retarget_many(
     t0 = time.perf_counter()
     m = method if isinstance(method, Method) else get_method(method, **(method_options or {}))
     timings["load"] = time.perf_counter() - t0  # the method's imports and weights
-    outs = m.retarget_many(src.rest_vertices, src.faces, src.frames,
-                           [(t.rest_vertices, t.faces) for t in tgts], progress=progress)
+    with user_data(input_path or stage_label(stage), targets[0] if len(targets) == 1 else None):
+        outs = m.retarget_many(src.rest_vertices, src.faces, src.frames,
+                               [(t.rest_vertices, t.faces) for t in tgts], progress=progress)
     timings["method"] = time.perf_counter() - t0
     inputs = recorded_inputs(stage, input_path, m, method_options, source=request_source, frames=request_frames)
     results = []

@@ -4,9 +4,21 @@ The CLI maps them to exit codes: :class:`BadInputError` → 2 (the user's
 input is wrong), any other :class:`HmcError` → 1 (we failed).  Messages are
 one line and name the file, the prim and the problem, e.g.
 ``shot.usda:/World/Char: target has no Mesh prims``.
+
+Who raises what:
+
+* numeric code (``geometry/``, ``model/``) raises ``ValueError`` / ``TypeError``
+  as numpy and trimesh do: it knows neither files nor prims;
+* the boundary — ``usd/`` (readers, writers), ``methods/`` (their options),
+  ``api`` and the CLI — raises :class:`BadInputError` for what the user gave,
+  and turns a numeric ``ValueError`` / ``TypeError`` raised on the user's data
+  into one naming the file and prim (:func:`user_data`).
+  ``model/checkpoint.py`` reads the file ``--weights`` names, so it is a boundary too.
 """
 
 from __future__ import annotations
+
+import contextlib
 
 
 class HmcError(Exception):
@@ -31,3 +43,19 @@ def bad_input(problem: str, path: str | None = None, prim: str | None = None) ->
     """Build a :class:`BadInputError` whose message starts with ``file:prim:``."""
     loc = where(path, prim)
     return BadInputError(f"{loc}: {problem}" if loc else problem)
+
+
+@contextlib.contextmanager
+def user_data(path: str | None = None, prim: str | None = None):
+    """Numeric code run on the user's data: its ``ValueError`` / ``TypeError`` becomes a
+    :class:`BadInputError` whose message starts with ``file:prim:`` (exit code 2).
+
+    An :class:`HmcError` passes through unchanged.
+    """
+    try:
+        yield
+    except HmcError:
+        raise
+    except (ValueError, TypeError) as exc:
+        text = " ".join(str(exc).split()) or type(exc).__name__
+        raise bad_input(text, path, prim) from exc

@@ -8,7 +8,7 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hmc_usd.errors import BadInputError
+
 from hmc_usd.geometry.coarsen import build_hierarchy, decimate, working_mesh
 from hmc_usd.geometry.mesh import TriMesh
 from hmc_usd.geometry.proximity import closest_points
@@ -93,13 +93,13 @@ def test_levels_zero_and_bad_args():
     m = _multi_piece()
     h = build_hierarchy(m, levels=0)
     assert h.levels == 0 and len(h.graphs) == 1 and np.array_equal(h.lift(m.vertices), m.vertices)
-    with pytest.raises(BadInputError):
+    with pytest.raises(ValueError):
         build_hierarchy(m, ratio=0.0)
-    with pytest.raises(BadInputError):
+    with pytest.raises(ValueError):
         build_hierarchy(m, levels=-1)
-    with pytest.raises(BadInputError):
+    with pytest.raises(ValueError):
         build_hierarchy(TriMesh(np.zeros((3, 3)), np.zeros((0, 3), int)))
-    with pytest.raises(BadInputError, match="degenerate"):
+    with pytest.raises(ValueError, match="degenerate"):
         working_mesh(TriMesh(np.zeros((3, 3)), [[0, 1, 2]]))
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from hmc_usd.errors import BadInputError
+
 from hmc_usd.geometry.graph import graph_edges, mesh_graph, proximity_edges
 from hmc_usd.geometry.mesh import TriMesh
 
@@ -56,7 +56,7 @@ def test_symmetric_and_none():
     assert abs(s - s.T).max() < 1e-15
     a = mesh_graph(m, normalization="none")
     assert a.diagonal().sum() == 0 and set(np.unique(a.data)) == {1.0}
-    with pytest.raises(BadInputError):
+    with pytest.raises(ValueError):
         mesh_graph(m, normalization="max")
 
 

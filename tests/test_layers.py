@@ -207,6 +207,19 @@ def test_imports_run_down_the_layers():
     assert not bad, "\n".join(bad)
 
 
+#: Numeric modules that read a user's file, and so are a boundary of the exception policy (hmc_usd/errors.py).
+NUMERIC_BOUNDARIES = {"hmc_usd.model.checkpoint"}
+
+
+def test_numeric_code_raises_value_errors_not_hmc_errors():
+    """geometry/ and model/ raise ValueError / TypeError as numpy does; only the boundary knows files."""
+    edges = project_edges()
+    bad = [f"{where}: imports {name}" for mod, name, where in edges
+           if layer(mod) in ("geometry", "model") and mod not in NUMERIC_BOUNDARIES
+           and name.startswith("hmc_usd.errors")]
+    assert not bad, "\n".join(bad)
+
+
 def test_no_package_cycle():
     graph = layer_graph(project_edges())
     assert {"cli", "usd", "model", "data"} <= set(graph)

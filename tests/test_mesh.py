@@ -8,7 +8,7 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hmc_usd.errors import BadInputError
+
 from hmc_usd.geometry.mesh import TriMesh
 
 
@@ -81,7 +81,7 @@ def test_normalized_unit_height():
     ],
 )
 def test_bad_input(v, f, match):
-    with pytest.raises(BadInputError, match=match):
+    with pytest.raises(ValueError, match=match):
         TriMesh(v, f)
 
 

@@ -8,7 +8,7 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hmc_usd.errors import BadInputError
+
 from hmc_usd.geometry.proximity import (
     barycentric_matrix,
     closest_points,
@@ -120,13 +120,13 @@ def test_barycentric_matrix():
 
 def test_bad_inputs():
     v, f = _mixed_mesh()
-    with pytest.raises(BadInputError, match="faces"):
+    with pytest.raises(ValueError, match="faces"):
         closest_points(v, f[:0], v[:3])
-    with pytest.raises(BadInputError, match="outside"):
+    with pytest.raises(ValueError, match="outside"):
         closest_points(v, f + len(v), v[:3])
-    with pytest.raises(BadInputError, match="finite"):
+    with pytest.raises(ValueError, match="finite"):
         closest_points(v, f, np.full((1, 3), np.nan))
-    with pytest.raises(BadInputError, match="query"):
+    with pytest.raises(ValueError, match="query"):
         closest_points(v, f, v[:, :2])
     fi, b, p, d = closest_points(v, f, np.zeros((0, 3)))
     assert fi.shape == (0,) and b.shape == (0, 3)

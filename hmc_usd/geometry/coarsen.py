@@ -45,7 +45,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import BadInputError
 from .mesh import TriMesh
 from .proximity import barycentric_matrix, closest_points
 
@@ -133,9 +132,9 @@ def decimate(mesh: TriMesh, ratio: float, min_piece_faces: int = MIN_PIECE_FACES
     import fast_simplification
 
     if not 0.0 < ratio <= 1.0:
-        raise BadInputError(f"coarsening ratio must be in (0, 1], got {ratio}")
+        raise ValueError(f"coarsening ratio must be in (0, 1], got {ratio}")
     if mesh.n_faces == 0:
-        raise BadInputError("mesh has no faces; nothing to coarsen")
+        raise ValueError("mesh has no faces; nothing to coarsen")
     out_v, out_f, out_s, offset = [], [], [], 0
     for label, ids, faces in _split_pieces(mesh):
         pts = mesh.vertices[ids]
@@ -213,13 +212,13 @@ def working_mesh(mesh: TriMesh, target_vertices: int = 5000, snap: bool = False,
     WorkingMesh
     """
     if not isinstance(mesh, TriMesh):
-        raise BadInputError(f"working_mesh expects a TriMesh, got {type(mesh).__name__}")
+        raise TypeError(f"working_mesh expects a TriMesh, got {type(mesh).__name__}")
     if target_vertices < 3:
-        raise BadInputError(f"target_vertices must be >= 3, got {target_vertices}")
+        raise ValueError(f"target_vertices must be >= 3, got {target_vertices}")
     cleaned = mesh.clean()
     clean = cleaned.mesh
     if clean.n_faces == 0:
-        raise BadInputError("mesh has no non-degenerate faces; cannot build a working mesh")
+        raise ValueError("mesh has no non-degenerate faces; cannot build a working mesh")
     ratio = min(1.0, target_vertices / clean.n_vertices)
     work = decimate(clean, ratio) if ratio < 1.0 else clean
     if densify and ratio == 1.0:
@@ -338,19 +337,19 @@ def build_hierarchy(mesh: TriMesh, levels: int = 1, ratio: float = 0.6, eps: flo
     from .graph import mesh_graph
 
     if not isinstance(mesh, TriMesh):
-        raise BadInputError(f"build_hierarchy expects a TriMesh, got {type(mesh).__name__}")
+        raise TypeError(f"build_hierarchy expects a TriMesh, got {type(mesh).__name__}")
     levels = int(levels)
     if levels < 0:
-        raise BadInputError(f"levels must be >= 0, got {levels}")
+        raise ValueError(f"levels must be >= 0, got {levels}")
     if not 0.0 < ratio <= 1.0:
-        raise BadInputError(f"ratio must be in (0, 1], got {ratio}")
+        raise ValueError(f"ratio must be in (0, 1], got {ratio}")
     if mesh.n_faces == 0:
-        raise BadInputError("mesh has no faces; cannot build a hierarchy")
+        raise ValueError("mesh has no faces; cannot build a hierarchy")
     height = mesh.height
     meshes, a_maps, a_inv = [mesh], [], []
     fine_clean = mesh.clean().mesh
     if fine_clean.n_faces == 0:
-        raise BadInputError("mesh has only degenerate faces; cannot build a hierarchy")
+        raise ValueError("mesh has only degenerate faces; cannot build a hierarchy")
     sources = []
     for _ in range(levels):
         fine = meshes[-1]

@@ -21,7 +21,6 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from ..errors import BadInputError
 from .mesh import TriMesh
 
 __all__ = ["graph_edges", "mesh_graph", "proximity_edges"]
@@ -33,7 +32,7 @@ def proximity_edges(mesh: TriMesh, eps: float = 0.01, scale: float | None = None
     ``scale`` defaults to ``mesh.height``.  Sorted lexicographically.
     """
     if eps < 0:
-        raise BadInputError(f"eps must be >= 0, got {eps}")
+        raise ValueError(f"eps must be >= 0, got {eps}")
     scale = mesh.height if scale is None else float(scale)
     if eps == 0 or mesh.n_pieces < 2:
         return np.zeros((0, 2), dtype=np.int64)
@@ -83,9 +82,9 @@ def mesh_graph(mesh: TriMesh, eps: float = 0.01, scale: float | None = None,
     scipy.sparse.csr_matrix, shape (V, V), sorted indices.
     """
     if not isinstance(mesh, TriMesh):
-        raise BadInputError(f"mesh_graph expects a TriMesh, got {type(mesh).__name__}")
+        raise TypeError(f"mesh_graph expects a TriMesh, got {type(mesh).__name__}")
     if normalization not in ("mean", "symmetric", "none"):
-        raise BadInputError(f"normalization must be 'mean', 'symmetric' or 'none', got {normalization!r}")
+        raise ValueError(f"normalization must be 'mean', 'symmetric' or 'none', got {normalization!r}")
     n = mesh.n_vertices
     e = graph_edges(mesh, eps, scale)
     rows = np.concatenate([e[:, 0], e[:, 1]])

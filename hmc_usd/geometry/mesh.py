@@ -19,7 +19,6 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from ..errors import BadInputError
 from .normalize import Normalization
 
 __all__ = ["TriMesh", "CleanResult"]
@@ -45,7 +44,7 @@ class TriMesh:
 
     Raises
     ------
-    BadInputError
+    ValueError
         Wrong shapes, non-integer or out-of-range faces, or non-finite vertices.
     """
 
@@ -56,21 +55,21 @@ class TriMesh:
         v = np.array(self.vertices, dtype=np.float64, copy=True)
         f = np.asarray(self.faces)
         if v.ndim != 2 or v.shape[1] != 3:
-            raise BadInputError(f"vertices must have shape (V, 3), got {v.shape}")
+            raise ValueError(f"vertices must have shape (V, 3), got {v.shape}")
         if f.size == 0:
             f = np.zeros((0, 3), dtype=np.int64)
         if f.ndim != 2 or f.shape[1] != 3:
-            raise BadInputError(f"faces must have shape (F, 3) (triangles), got {f.shape}")
+            raise ValueError(f"faces must have shape (F, 3) (triangles), got {f.shape}")
         if not np.issubdtype(f.dtype, np.integer):
             if not np.all(np.isfinite(f)) or not np.all(f == np.round(f)):
-                raise BadInputError("faces must hold integer vertex indices")
+                raise ValueError("faces must hold integer vertex indices")
         f = np.array(f, dtype=np.int64, copy=True)
         if len(f) and (f.min() < 0 or f.max() >= len(v)):
-            raise BadInputError(
+            raise ValueError(
                 f"faces index vertices outside [0, {len(v)}): min {f.min()}, max {f.max()}"
             )
         if not np.all(np.isfinite(v)):
-            raise BadInputError("vertices contain NaN or inf")
+            raise ValueError("vertices contain NaN or inf")
         object.__setattr__(self, "vertices", _readonly(v))
         object.__setattr__(self, "faces", _readonly(f))
 
@@ -197,7 +196,7 @@ class TriMesh:
     def bounds(self) -> np.ndarray:
         """(2, 3) float64: ``[min, max]`` corners of the axis-aligned bounding box."""
         if self.n_vertices == 0:
-            raise BadInputError("mesh has no vertices; bounds are undefined")
+            raise ValueError("mesh has no vertices; bounds are undefined")
         return _readonly(np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)]))
 
     @property

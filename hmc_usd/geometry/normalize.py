@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import BadInputError
 
 
 @dataclass(frozen=True)
@@ -29,14 +28,14 @@ class Normalization:
         """Fit to rest vertices ``(V, 3)``; raises if the mesh has no height."""
         v = np.asarray(rest_vertices, dtype=np.float64)
         if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
-            raise BadInputError(f"rest vertices must have shape (V, 3) with V > 0, got {v.shape}")
+            raise ValueError(f"rest vertices must have shape (V, 3) with V > 0, got {v.shape}")
         lo, hi = v.min(axis=0), v.max(axis=0)
         scale = float(hi[1] - lo[1])
         if not np.isfinite(scale) or scale <= 1e-12 * max(1.0, float(np.abs(v).max())):
             # Flat along Y: fall back to the largest extent so the map stays invertible.
             scale = float((hi - lo).max())
         if not np.isfinite(scale) or scale <= 0:
-            raise BadInputError("mesh has zero extent; cannot normalise it")
+            raise ValueError("mesh has zero extent; cannot normalise it")
         return cls(center=(lo + hi) / 2.0, scale=scale)
 
     def apply(self, points: np.ndarray) -> np.ndarray:

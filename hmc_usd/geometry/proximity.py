@@ -17,7 +17,6 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import BadInputError
 
 __all__ = ["closest_points", "closest_points_brute", "point_triangle", "barycentric_matrix"]
 
@@ -27,21 +26,21 @@ def _check_inputs(vertices, faces, query):
     f = np.asarray(faces)
     q = np.asarray(query, dtype=np.float64)
     if v.ndim != 2 or v.shape[1] != 3:
-        raise BadInputError(f"vertices must have shape (V, 3), got {v.shape}")
+        raise ValueError(f"vertices must have shape (V, 3), got {v.shape}")
     if f.ndim != 2 or f.shape[1] != 3:
-        raise BadInputError(f"faces must have shape (F, 3), got {f.shape}")
+        raise ValueError(f"faces must have shape (F, 3), got {f.shape}")
     if len(f) == 0:
-        raise BadInputError("mesh has no faces; closest points are undefined")
+        raise ValueError("mesh has no faces; closest points are undefined")
     if not np.issubdtype(f.dtype, np.integer):
         if not np.all(np.asarray(f) == np.round(f)):
-            raise BadInputError("faces must hold integer vertex indices")
+            raise ValueError("faces must hold integer vertex indices")
     f = f.astype(np.int64)
     if f.min() < 0 or f.max() >= len(v):
-        raise BadInputError(f"faces index vertices outside [0, {len(v)}): min {f.min()}, max {f.max()}")
+        raise ValueError(f"faces index vertices outside [0, {len(v)}): min {f.min()}, max {f.max()}")
     if q.ndim != 2 or q.shape[1] != 3:
-        raise BadInputError(f"query must have shape (Q, 3), got {q.shape}")
+        raise ValueError(f"query must have shape (Q, 3), got {q.shape}")
     if not np.all(np.isfinite(v)) or not np.all(np.isfinite(q)):
-        raise BadInputError("vertices and query points must be finite (found NaN or inf)")
+        raise ValueError("vertices and query points must be finite (found NaN or inf)")
     return v, f, q
 
 
@@ -185,12 +184,12 @@ def barycentric_matrix(face_index, barycentric, faces, n_vertices: int) -> sp.cs
     b = np.asarray(barycentric, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     if b.shape != (len(fi), 3):
-        raise BadInputError(f"barycentric must have shape ({len(fi)}, 3), got {b.shape}")
+        raise ValueError(f"barycentric must have shape ({len(fi)}, 3), got {b.shape}")
     if len(fi) and (fi.min() < 0 or fi.max() >= len(f)):
-        raise BadInputError(f"face_index outside [0, {len(f)})")
+        raise ValueError(f"face_index outside [0, {len(f)})")
     s = b.sum(axis=1, keepdims=True)
     if np.any(~np.isfinite(b)) or np.any(s <= 0):
-        raise BadInputError("barycentric rows must be finite with a positive sum")
+        raise ValueError("barycentric rows must be finite with a positive sum")
     b = b / s
     cols = f[fi].reshape(-1)
     rows = np.repeat(np.arange(len(fi), dtype=np.int64), 3)

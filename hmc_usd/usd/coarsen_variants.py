@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import BadInputError, HmcError, bad_input
+from ..errors import BadInputError, HmcError, bad_input, user_data
 from .stage import stage_label
 from .write import _AtomicFiles
 
@@ -96,13 +96,14 @@ def write_coarsen_variants(stage, prim_path: str, out_path, levels: int = 3, rat
     if os.path.realpath(out_path) in used:
         raise bad_input("refusing to overwrite a layer of the input stage", str(out_path))
     target = read_target(stage, prim_path)
-    mesh = TriMesh(target.rest_vertices, target.faces)
-    if mesh.clean().mesh.n_faces == 0:
-        raise bad_input("target has only degenerate faces; nothing to coarsen", stage_label(stage), prim_path)
-    h = build_hierarchy(mesh, levels=levels, ratio=ratio, eps=eps)
-    lifted_pts = h.lift(h.meshes[-1].vertices)
-    lifted = TriMesh(lifted_pts, mesh.faces)
-    errors = lift_errors(mesh, lifted)
+    with user_data(stage_label(stage), prim_path):
+        mesh = TriMesh(target.rest_vertices, target.faces)
+        if mesh.clean().mesh.n_faces == 0:
+            raise bad_input("target has only degenerate faces; nothing to coarsen", stage_label(stage), prim_path)
+        h = build_hierarchy(mesh, levels=levels, ratio=ratio, eps=eps)
+        lifted_pts = h.lift(h.meshes[-1].vertices)
+        lifted = TriMesh(lifted_pts, mesh.faces)
+        errors = lift_errors(mesh, lifted)
 
     # Built in memory and exported to a temporary file renamed over the output: a
     # failure leaves any previous output as it was, and no layer open in this
