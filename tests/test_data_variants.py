@@ -112,6 +112,26 @@ def test_train_config_variants_reach_the_training_and_validation_samples():
     assert cfg.variants == ("rigid", "remesh") and cfg.variant_weights == (0.3, 0.2)
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg  # round-trips through config.json
     assert _variant_args(cfg) == {"variants": ("rigid", "remesh"), "variant_weights": (0.3, 0.2),
-                                  "variant_versions": 2}
+                                  "variant_versions": 2, "variant_kinds": None}
+    kinds = TrainConfig.from_dict({"variants": ["rest_pose"], "variant_kinds": {"rest_pose": ["rest"]}})
+    assert _variant_args(kinds)["variant_kinds"] == {"rest_pose": ("rest",)}
     assert _variant_args(TrainConfig()) == {}  # no variants: RetargetSamples gets no new keywords
     assert _variant_args(TrainConfig(variants=("rigid",)))["variant_weights"] is None  # its default, 0.2
+
+
+def test_variant_kinds_limit_where_a_variant_is_drawn(bank):
+    from hmc_usd.training.dataset import RetargetSamples
+
+    pb = _synthetic_pose_bank(bank[bank.names[0]].joint_names)
+    common = dict(bank=bank, pose_bank=pb, random_fraction=0.0, seed=5, kinds=("paired", "rest"),
+                  kind_weights=(0.5, 0.5), variants=("rest_pose",), variant_weights=(1.0,), variant_versions=1)
+    every = RetargetSamples("train", **common).fixed(12)
+    limited = RetargetSamples("train", variant_kinds={"rest_pose": ("rest",)}, **common).fixed(12)
+    assert {s["kind"] for s in every} == {"paired", "rest"}
+    for a, b in zip(every, limited):
+        assert a["kind"] == b["kind"]  # the same stream of kinds and pairs
+        assert "+rest_pose" in a["source"] and "+rest_pose" in a["target"]
+        assert ("+rest_pose" in b["source"]) == (b["kind"] == "rest")
+        assert b["source"].split("+")[0] == a["source"].split("+")[0]
+    with pytest.raises(ValueError, match="not drawn"):
+        RetargetSamples("train", variant_kinds={"rigid": ("rest",)}, **common)

@@ -321,6 +321,10 @@ class RetargetSamples(SampleBatches, torch.utils.data.IterableDataset):
         rest of the probability keeps the cached character); default 0.2 each.
     variant_versions : distinct versions per (character, variant), built on first use and kept
         in the bank (memory: ~0.5 MB each).
+    variant_kinds : ``{variant: sample kinds}`` limiting where a variant is drawn (default: every
+        kind); e.g. ``{"rest_pose": ("rest",)}`` trains skinning and joint points on other rests
+        without asking the pose decoders for a rest offset they cannot see (they transfer
+        rotations relative to each character's rest; inference re-poses the rests instead).
     """
 
     def __init__(self, split: str = "train", kinds=POSED_KINDS, kind_weights=(0.7, 0.15, 0.15),
@@ -328,7 +332,7 @@ class RetargetSamples(SampleBatches, torch.utils.data.IterableDataset):
                  random_fraction: float = 0.2, mirror_prob: float = 0.5, root_motion: str = "full", seed: int = 0,
                  cache_dir=None, target_vertices: int = DEFAULT_TARGET_VERTICES, bank: CharacterBank | None = None,
                  pose_bank: PoseBank | None = None, build: bool = False, skip_missing: bool = False,
-                 variants=(), variant_weights=None, variant_versions: int = 8):
+                 variants=(), variant_weights=None, variant_versions: int = 8, variant_kinds=None):
         super().__init__()
         self.variants = tuple(variants)
         bad = set(self.variants) - set(VARIANTS)
@@ -339,6 +343,11 @@ class RetargetSamples(SampleBatches, torch.utils.data.IterableDataset):
             raise ValueError("variant_weights: one non-negative probability per variant, summing to at most 1")
         self.variant_p = vw
         self.variant_versions = int(variant_versions)
+        self.variant_kinds = {str(k): tuple(v) for k, v in (variant_kinds or {}).items()}
+        if set(self.variant_kinds) - set(self.variants):
+            raise ValueError(f"variant_kinds names variants not drawn: {sorted(set(self.variant_kinds) - set(self.variants))}")
+        if any(set(v) - set(KINDS) for v in self.variant_kinds.values()):
+            raise ValueError(f"variant_kinds: unknown sample kinds; known: {KINDS}")
         if self.variant_versions < 1:
             raise ValueError("variant_versions must be ≥ 1")
         self.split = split
@@ -376,8 +385,8 @@ class RetargetSamples(SampleBatches, torch.utils.data.IterableDataset):
             j = int(rng.integers(len(self.names) - 1))
             tgt = self.names[j + (j >= i)]
         if self.variants:  # drawn only when asked, so samples without variants are unchanged
-            src = self._maybe_variant(src, rng)
-            tgt = src if kind == "self" else self._maybe_variant(tgt, rng)
+            src = self._maybe_variant(src, rng, kind)
+            tgt = src if kind == "self" else self._maybe_variant(tgt, rng, kind)
         b = self.bank
         out = {
             "kind": kind,
@@ -406,13 +415,16 @@ class RetargetSamples(SampleBatches, torch.utils.data.IterableDataset):
             out["target_posed"], out["target_transforms"] = b.pose(tgt, delta, root)
         return out
 
-    def _maybe_variant(self, name: str, rng: np.random.Generator) -> str:
+    def _maybe_variant(self, name: str, rng: np.random.Generator, kind: str) -> str:
         u = rng.random()
         edges = np.cumsum(self.variant_p)
         k = int(np.searchsorted(edges, u, side="right"))
         if k >= len(self.variants):
             return name
-        return self.bank.variant(name, self.variants[k], int(rng.integers(self.variant_versions)), self.seed)
+        version = int(rng.integers(self.variant_versions))  # drawn either way: the stream does not depend on kinds
+        if kind not in self.variant_kinds.get(self.variants[k], KINDS):
+            return name
+        return self.bank.variant(name, self.variants[k], version, self.seed)
 
     def __iter__(self):
         info = torch.utils.data.get_worker_info()

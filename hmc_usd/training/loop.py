@@ -63,6 +63,7 @@ class TrainConfig:
     variants: tuple = ()  # training.dataset.VARIANTS drawn for sources and targets (training and validation)
     variant_weights: tuple = ()  # probability of each variant per side; empty = 0.2 each
     variant_versions: int = 8  # distinct versions per (character, variant), built on first use (~1 s each)
+    variant_kinds: dict = field(default_factory=dict)  # {variant: [kinds]} where it is drawn; default every kind
     val_every: int = 250
     val_samples: int = 24
     checkpoint_every: int = 50
@@ -188,7 +189,8 @@ def _variant_args(cfg: TrainConfig) -> dict:
     if not cfg.variants:
         return {}
     return {"variants": tuple(cfg.variants), "variant_weights": tuple(cfg.variant_weights) or None,
-            "variant_versions": cfg.variant_versions}
+            "variant_versions": cfg.variant_versions,
+            "variant_kinds": {k: tuple(v) for k, v in cfg.variant_kinds.items()} or None}
 
 
 def validation_samples(cfg: TrainConfig, count: int | None = None):
