@@ -67,15 +67,15 @@ def chain(s: str, t: str, method: str, work: Path) -> dict:
     _stage(back, [REAL / f"{s}_target.usda", work / f"{s}_to_{t}_shot.usda"], REAL / f"{s}.usda")
     _run("retarget", back, "--target", f"/World/{s}_Target", "--source", f"/World/{t}_Target", "--method", method,
          "-o", work / f"{s}_cycle.hmc.usdc", "--shot", work / f"{s}_cycle_shot.usda", "--overwrite", "-q")
-    from hmc_usd.eval.skel_gt import load_skinned
     from hmc_usd.eval.tasks import reorder_to_target
+    from hmc_usd.usd.read_skel import read_skinned
     from hmc_usd.usd.read_target import read_target
 
     final = open_stage(str(work / f"{s}_cycle_shot.usda"))
     result = read_source(final, f"/World/{s}_Target")  # in S_Target's own mesh order
     via = read_source(final, f"/World/{t}_Target")
-    char = load_skinned(open_stage(str(REAL / f"{s}.usda")), f"/World/{s}", result.times)
-    gt = reorder_to_target(char.frames, char.mesh_names, char.mesh_ranges,
+    char = read_skinned(open_stage(str(REAL / f"{s}.usda")), f"/World/{s}", result.times)
+    gt = reorder_to_target(char.frames, [m.prim_path for m in char.meshes], [(m.start, m.count) for m in char.meshes],
                            read_target(open_stage(str(REAL / f"{s}_target.usda")), f"/World/{s}_Target"))
     h = float(np.ptp(result.rest_vertices[:, 1]))
     pmd = float(np.linalg.norm(result.frames - gt, axis=-1).mean() / h * 100)

@@ -12,6 +12,17 @@ USD layer converts at its boundary).
 Dimension names: V vertices, F triangles, T frames (time samples),
 J skeleton joints, P parts (the model's handles), K influences kept per
 vertex when writing.
+
+**One skinned character, two views.**  :class:`SkinnedCharacter` is the rig: a
+bind-pose mesh, its joints and their skinning weights (what the UsdSkel reader
+:func:`hmc_usd.usd.read_skel.read_skinned` returns, what the training data builds
+from Anny bodies, stylizes and reduces, what the evaluation's ground truth poses).
+:class:`SourceAnimation` is the same kind of character seen as *animation*, what
+the retargeting methods consume: every mesh of the source merged (unskinned ones
+too), blend shapes applied, per-frame points.  Its :class:`Skeleton` is the joint
+part of the rig (the fields of :class:`SkinnedCharacter` a source's joints need,
+no weights: no method reads them), read by the same UsdSkel code; a point-cache
+source has none.
 """
 
 from __future__ import annotations
@@ -52,9 +63,113 @@ class MeshRange:
     skel_bound: bool = False
 
 
+@dataclass(frozen=True, eq=False)
+class SkinnedCharacter:
+    """A skinned character: bind-pose mesh, joints and skinning weights (canonical frame, metres).
+
+    The one type for a rig, whatever made it: UsdSkel (:func:`hmc_usd.usd.read_skel.read_skinned`,
+    animated, with ``prim_path``, ``meshes``, ``times``, ``world`` and ``frames``), an Anny body
+    (:func:`hmc_usd.data.anny_chars.make_bodies`, with ``bone_tails`` and the phenotype in ``meta``)
+    or a stylized one (:func:`hmc_usd.data.stylize.stylize`, with accessory pieces).  The arrays
+    are held as given (no copy, no dtype change): the data builders move vertices and joints in
+    place (:func:`hmc_usd.data.stylize.ground`).
+
+    Attributes
+    ----------
+    rest_vertices : (V, 3) float64
+        Bind-pose vertices.
+    faces : (F, 3) int64
+        Triangles, right-handed (outward normals).
+    weights : (V, J) float64, dense ndarray or scipy.sparse CSR
+        Joint influences, rows sum to 1, columns in ``joint_names`` order.  The UsdSkel reader
+        gives CSR (a real rig has a few influences per vertex: CSR holds exactly what is
+        authored, and the evaluation's figures are computed from it); the synthetic rigs are
+        dense (stylization blends and indexes columns).
+        :func:`hmc_usd.geometry.skinning.lbs` takes either.
+    joint_names : list[str]
+        J joint names, parents before children: full UsdSkel paths (``"Hips/Spine"``) when
+        read from a stage, bone labels (``"Spine"``) for Anny bodies.
+    parents : (J,) int64
+        Parent index per joint, -1 for roots.
+    bind_world : (J, 4, 4) float64
+        Joint bind transforms (world, column-vector).
+    bone_tails : (J, 3) float64 or None
+        Rest bone tail points (Anny and stylized rigs).
+    piece_names : list[str]
+        The mesh pieces: ``"body"``, then one per accessory added.
+    piece_of_vertex : (V,) int64
+        Index into ``piece_names`` per vertex (zeros when not given).
+    meta : dict
+        Provenance, e.g. ``{"phenotype": {...}}`` of an Anny body.
+    prim_path : str
+        The SkelRoot it was read from ("" when not read from a stage).
+    meshes : list[MeshRange]
+        Mesh prims in merge order (``start``/``count``, ``face_start``/``face_count``,
+        ``local_to_canonical``: geomBindTransform, Skeleton to world, canonical).
+    times : (T,) float64 or None
+        USD time codes of ``world`` and ``frames``.
+    world : (T, J, 4, 4) float64 or None
+        Animated joint world transforms at ``times``.
+    frames : (T, V, 3) float64 or None
+        UsdSkel's own skinned points at ``times`` (the reference the evaluation compares with).
+    """
+
+    rest_vertices: np.ndarray
+    faces: np.ndarray
+    weights: object
+    joint_names: list
+    parents: np.ndarray
+    bind_world: np.ndarray
+    bone_tails: np.ndarray | None = None
+    piece_names: list = field(default_factory=lambda: ["body"])
+    piece_of_vertex: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+    prim_path: str = ""
+    meshes: list = field(default_factory=list)
+    times: np.ndarray | None = None
+    world: np.ndarray | None = None
+    frames: np.ndarray | None = None
+
+    def __post_init__(self):
+        v_count, j_count = len(self.rest_vertices), len(self.joint_names)
+        if np.shape(self.rest_vertices) != (v_count, 3):
+            raise ValueError(f"rest_vertices must be (V, 3), got {np.shape(self.rest_vertices)}")
+        if np.shape(self.faces)[1:] != (3,):
+            raise ValueError(f"faces must be (F, 3), got {np.shape(self.faces)}")
+        if tuple(self.weights.shape) != (v_count, j_count):
+            raise ValueError(f"weights must be (V, J) = ({v_count}, {j_count}), got {tuple(self.weights.shape)}")
+        if np.shape(self.parents) != (j_count,) or np.shape(self.bind_world) != (j_count, 4, 4):
+            raise ValueError(f"parents must be (J,) and bind_world (J, 4, 4) with J = {j_count}, got "
+                             f"{np.shape(self.parents)} and {np.shape(self.bind_world)}")
+        if self.piece_of_vertex is None:
+            object.__setattr__(self, "piece_of_vertex", np.zeros(v_count, np.int64))
+
+    @property
+    def bind(self) -> np.ndarray:
+        """``bind_world`` under the evaluation reader's old name (training/user_data.py reads it)."""
+        return self.bind_world
+
+    def height(self) -> float:
+        """Y extent of the bind-pose mesh (metres)."""
+        return float(np.ptp(self.rest_vertices[:, 1]))
+
+    def index(self, name: str) -> int:
+        """Index of joint ``name`` in ``joint_names``."""
+        return self.joint_names.index(name)
+
+    def rest_local(self) -> np.ndarray:
+        """(J, 4, 4) float64: bind transforms relative to the parent joint (UsdSkel ``restTransforms``)."""
+        out = self.bind_world.copy()
+        for j, p in enumerate(self.parents):
+            if p >= 0:
+                out[j] = np.linalg.inv(self.bind_world[p]) @ self.bind_world[j]
+        return out
+
+
 @dataclass(frozen=True)
 class Skeleton:
-    """Optional side information about a skinned source.
+    """The joints of a skinned source (:attr:`SourceAnimation.skeleton`): the joint fields of
+    :class:`SkinnedCharacter`, read by the same UsdSkel code (:mod:`hmc_usd.usd.read_skel`).
 
     Attributes
     ----------
@@ -76,7 +191,11 @@ class Skeleton:
 
 @dataclass(frozen=True)
 class SourceAnimation:
-    """A skinned or point-cached source character read from a stage.
+    """A skinned or point-cached source character read from a stage, as animation.
+
+    The view the retargeting methods consume (module docstring): every mesh merged, blend
+    shapes applied, posed points per frame; a skinned source's rig is a
+    :class:`SkinnedCharacter` (:func:`hmc_usd.usd.read_skel.read_skinned`).
 
     Attributes
     ----------

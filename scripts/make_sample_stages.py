@@ -36,7 +36,7 @@ sys.path.insert(0, str(REPO))
 
 from pxr import Sdf, Usd, UsdGeom  # noqa: E402
 
-from hmc_usd.data.anny_chars import PHENOTYPES, make_bodies, skin  # noqa: E402
+from hmc_usd.data.anny_chars import PHENOTYPES, joint_paths, make_bodies, skin  # noqa: E402
 from hmc_usd.data.bvh import read_bvh  # noqa: E402
 from hmc_usd.data.retarget_motion import bone_direction_error, motion_quality, retarget_clip  # noqa: E402
 from hmc_usd.usd.export_skel import export_skinned_character, export_static_mesh, set_stage_metadata  # noqa: E402
@@ -109,11 +109,12 @@ def main(argv=None) -> int:
     # The rigged, animated source.
     stage = _new_layer_stage(out / "assets" / "walker.usdc", start, end)
     export_skinned_character(
-        stage, "/World/Walker", walker.rest_vertices, walker.faces, walker.skin_weights, walker.joint_paths,
-        walker.bind_world, walker.rest_local, motion.local, times, k=4,
+        stage, "/World/Walker", walker.rest_vertices, walker.faces, walker.weights,
+        joint_paths(walker.joint_names, walker.parents),
+        walker.bind_world, walker.rest_local(), motion.local, times, k=4,
     )  # fmt: skip
     stage.GetPrimAtPath("/World/Walker").SetCustomDataByKey(
-        "hmc:phenotype", json.dumps(walker.phenotype)
+        "hmc:phenotype", json.dumps(walker.meta["phenotype"])
     )
     stage.GetRootLayer().customLayerData = info
     stage.Save()
@@ -124,8 +125,8 @@ def main(argv=None) -> int:
     for (prim, (phen, x)), body in zip(TARGETS.items(), targets):
         v, f = _decimate(body.rest_vertices, body.faces, TARGET_VERTEX_FRACTION)
         mesh = export_static_mesh(stage, f"/World/{prim}", v, f, translate=(x, 0.0, 0.0))
-        stage.GetPrimAtPath(f"/World/{prim}").SetCustomDataByKey("hmc:phenotype", json.dumps(body.phenotype))
-        target_sizes[prim] = (len(v), len(f), body.height)
+        stage.GetPrimAtPath(f"/World/{prim}").SetCustomDataByKey("hmc:phenotype", json.dumps(body.meta["phenotype"]))
+        target_sizes[prim] = (len(v), len(f), body.height())
         assert mesh
     stage.GetRootLayer().customLayerData = info
     stage.Save()
@@ -148,7 +149,7 @@ def main(argv=None) -> int:
         info,
     )  # fmt: skip
 
-    print(f"walker: {len(walker.rest_vertices)} vertices, {len(walker.faces)} triangles, height {walker.height:.2f} m")
+    print(f"walker: {len(walker.rest_vertices)} vertices, {len(walker.faces)} triangles, height {walker.height():.2f} m")
     for prim, (nv, nf, h) in target_sizes.items():
         print(f"{prim}: {nv} vertices, {nf} triangles, height {h:.2f} m")
     print(f"motion: {clip_name}, {len(times)} frames at {FPS:g} fps, root scale {motion.scale:.4f} m/unit")

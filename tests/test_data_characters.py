@@ -81,13 +81,14 @@ def test_build_is_deterministic(bank):
 @pytest.mark.slow
 def test_paired_ground_truth_equals_posing_the_target_rig(bank):
     """The loader's torch posing vs anny_chars.pose_world + skin (numpy LBS) on the cached rig."""
-    from hmc_usd.data.anny_chars import AnnyBody, pose_world, skin
+    from hmc_usd.data.anny_chars import pose_world, skin
+    from hmc_usd.structures import SkinnedCharacter
 
     delta, root = _poses()
     for name in (HUMAN, STYLIZED):
         ch = bank[name]
         posed, g = bank.pose(name, delta, root)
-        body = AnnyBody(ch.vertices.astype(np.float64), ch.faces, ch.weights.astype(np.float64), ch.joint_names,
+        body = SkinnedCharacter(ch.vertices.astype(np.float64), ch.faces, ch.weights.astype(np.float64), ch.joint_names,
                         ch.parents, ch.bind_world, ch.bind_world[:, :3, 3])
         hips = ch.joint_names.index("Hips")
         world = pose_world(body, delta @ ch.bind_world[:, :3, :3], ch.bind_world[hips, :3, 3] + root * ch.bind_world[hips, 1, 3])
@@ -98,20 +99,21 @@ def test_paired_ground_truth_equals_posing_the_target_rig(bank):
 @pytest.mark.slow
 def test_working_mesh_ground_truth_follows_the_full_resolution_rig():
     """Posing the working mesh ≈ posing the full Anny mesh (weights carried by the barycentric map)."""
-    from hmc_usd.data.anny_chars import AnnyBody, pose_world, skin
+    from hmc_usd.data.anny_chars import pose_world, skin
     from hmc_usd.data.characters import full_rig, reduce_rig
     from hmc_usd.geometry.coarsen import map_to_surface
     from hmc_usd.geometry.mesh import TriMesh
+    from hmc_usd.structures import SkinnedCharacter
 
     rig = full_rig("human", 3)
     ch = reduce_rig(rig, HUMAN, 1200)
     delta, root = _poses(2, 5)
     rot = delta @ rig.bind_world[:, :3, :3]
-    full_body = AnnyBody(rig.vertices, rig.faces, rig.weights, rig.joint_names, rig.parents, rig.bind_world, rig.tails)
-    work_body = AnnyBody(ch.vertices.astype(np.float64), ch.faces, ch.weights.astype(np.float64), ch.joint_names,
-                         ch.parents, ch.bind_world, rig.tails)
+    full_body = rig
+    work_body = SkinnedCharacter(ch.vertices.astype(np.float64), ch.faces, ch.weights.astype(np.float64),
+                                 ch.joint_names, ch.parents, ch.bind_world, rig.bone_tails)
     world = pose_world(full_body, rot, np.tile(rig.bind_world[0, :3, 3], (2, 1)))
-    bary, _ = map_to_surface(ch.vertices.astype(np.float64), TriMesh(rig.vertices, rig.faces))
+    bary, _ = map_to_surface(ch.vertices.astype(np.float64), TriMesh(rig.rest_vertices, rig.faces))
     full_posed = skin(full_body, world)
     work_posed = skin(work_body, world)
     for t in range(2):

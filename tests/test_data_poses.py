@@ -7,7 +7,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from hmc_usd.data.anny_chars import AnnyBody, pose_world
+from hmc_usd.data.anny_chars import pose_world
 from hmc_usd.data.poses import forward_world
 from hmc_usd.model.lbs import lbs as lbs_torch  # the torch LBS the sample streams pose with
 from hmc_usd.data.poses import (
@@ -21,8 +21,9 @@ from hmc_usd.data.poses import (
     pose_to_world,
     random_poses,
 )
-from hmc_usd.data.stylize import Rig, StyleParams, add_accessories, lathe, part_scale, proximity_weights, stylize, tube
+from hmc_usd.data.stylize import StyleParams, add_accessories, lathe, part_scale, proximity_weights, stylize, tube
 from hmc_usd.geometry.skinning import lbs, lbs_naive
+from hmc_usd.structures import SkinnedCharacter
 
 NAMES = ["Hips", "LeftUpLeg", "LeftLeg", "RightUpLeg", "RightLeg", "Spine1", "LeftArm", "RightArm", "Neck", "Head"]
 PARENTS = np.array([-1, 0, 1, 0, 3, 0, 5, 5, 5, 8])
@@ -47,7 +48,7 @@ def _bone_frame(head, tail):
     return np.stack([x, y, z], 1)
 
 
-def toy_rig() -> Rig:
+def toy_rig() -> SkinnedCharacter:
     """Boxes along each bone, weighted to it (with a little blending to the parent)."""
     j_count = len(NAMES)
     bind = np.tile(np.eye(4), (j_count, 1, 1))
@@ -69,12 +70,8 @@ def toy_rig() -> Rig:
         faces.append(f + sum(len(x) for x in verts))
         verts.append(v)
         weights.append(w)
-    return Rig(np.concatenate(verts), np.concatenate(faces), np.concatenate(weights), list(NAMES), PARENTS.copy(),
-               bind, TAILS.astype(float).copy())
-
-
-def as_body(rig: Rig) -> AnnyBody:
-    return AnnyBody(rig.vertices, rig.faces, rig.weights, rig.joint_names, rig.parents, rig.bind_world, rig.tails)
+    return SkinnedCharacter(np.concatenate(verts), np.concatenate(faces), np.concatenate(weights), list(NAMES),
+                            PARENTS.copy(), bind, TAILS.astype(float).copy())
 
 
 def random_delta(rng, n, j_count, max_deg=60.0):
@@ -100,7 +97,7 @@ def test_pose_world_matches_anny_pose_world():
     root = rng.normal(size=(3, 3)) * 0.1
     w = pose_to_world(delta, root, rig.bind_world, rig.parents, rig.joint_names)
     hip_h = rig.bind_world[0, 1, 3]
-    ref = pose_world(as_body(rig), delta @ rig.bind_world[:, :3, :3], rig.bind_world[0, :3, 3] + root * hip_h)
+    ref = pose_world(rig, delta @ rig.bind_world[:, :3, :3], rig.bind_world[0, :3, 3] + root * hip_h)
     np.testing.assert_allclose(w, ref, atol=1e-12)
     w2 = forward_world(delta, root, rig.bind_world, rig.parents, 0, hip_h)
     np.testing.assert_allclose(w2, ref, atol=1e-12)
@@ -121,8 +118,8 @@ def test_mirrored_poses_are_mirrored():
     heads = w[..., :3, 3] * np.array([-1, 1, 1])
     np.testing.assert_allclose(wm[:, perm][..., :3, 3], heads, atol=1e-12)
     # Skinned vertices too: the rig is symmetric, so the mirrored mesh is the mirror image.
-    v = lbs(rig.vertices, rig.weights, w @ np.linalg.inv(rig.bind_world))
-    vm = lbs(rig.vertices, rig.weights, wm @ np.linalg.inv(rig.bind_world))
+    v = lbs(rig.rest_vertices, rig.weights, w @ np.linalg.inv(rig.bind_world))
+    vm = lbs(rig.rest_vertices, rig.weights, wm @ np.linalg.inv(rig.bind_world))
     ref = v * np.array([-1, 1, 1])
     for t in range(4):
         d = np.linalg.norm(vm[t][:, None] - ref[t][None], axis=-1).min(1)
@@ -173,8 +170,8 @@ def test_part_scale_keeps_a_valid_rig():
     # A head vertex (weight 1 to Head) scales ×2 about the head joint.
     h = NAMES.index("Head")
     only_head = np.flatnonzero(rig.weights[:, h] == 1)
-    np.testing.assert_allclose(out.vertices[only_head] - out.bind_world[h, :3, 3],
-                               2 * (rig.vertices[only_head] - rig.bind_world[h, :3, 3]), atol=1e-12)
+    np.testing.assert_allclose(out.rest_vertices[only_head] - out.bind_world[h, :3, 3],
+                               2 * (rig.rest_vertices[only_head] - rig.bind_world[h, :3, 3]), atol=1e-12)
     # Posing the scaled rig at the bind pose gives its rest mesh back (bind is consistent).
     w = pose_to_world(np.tile(np.eye(3), (1, len(NAMES), 1, 1)), np.zeros((1, 3)), out.bind_world, out.parents, NAMES)
     np.testing.assert_allclose(w[0], out.bind_world, atol=1e-12)
@@ -186,7 +183,7 @@ def test_accessories_move_with_their_bones():
     # The toy has no body piece dominated by "Spine1" slabs etc.; use the rigid ones and the skirt.
     v_hat, f_hat = lathe([(0, 1.8), (0.15, 1.8), (0.1, 1.95), (0, 1.95)], 12)
     assert f_hat.max() < len(v_hat)
-    w_hat = proximity_weights(v_hat, rig.vertices, rig.weights, k=4)
+    w_hat = proximity_weights(v_hat, rig.rest_vertices, rig.weights, k=4)
     np.testing.assert_allclose(w_hat.sum(1), 1.0)
     out = add_accessories(rig, ["tail"], rng)
     assert out.piece_names == ["body", "tail"]
@@ -195,18 +192,18 @@ def test_accessories_move_with_their_bones():
     np.testing.assert_allclose(out.weights[tail, 0], 1.0)  # tail → Hips, rigidly
     delta = random_delta(rng, 2, len(NAMES))
     w = pose_to_world(delta, np.zeros((2, 3)), out.bind_world, out.parents, NAMES)
-    posed = lbs(out.vertices, out.weights, w @ np.linalg.inv(out.bind_world))
+    posed = lbs(out.rest_vertices, out.weights, w @ np.linalg.inv(out.bind_world))
     for t in range(2):
         g = w[t, 0] @ np.linalg.inv(out.bind_world[0])
-        np.testing.assert_allclose(posed[t][tail], out.vertices[tail] @ g[:3, :3].T + g[:3, 3], atol=1e-10)
+        np.testing.assert_allclose(posed[t][tail], out.rest_vertices[tail] @ g[:3, :3].T + g[:3, 3], atol=1e-10)
 
 
 def test_stylize_is_deterministic_and_grounded():
     rig = toy_rig()
     style = StyleParams(head=1.7, arm=0.8, leg=1.3, global_xyz=(1.1, 0.9, 1.0), accessories=("tail",), seed=5)
     a, b = stylize(rig, style), stylize(rig, style)
-    np.testing.assert_array_equal(a.vertices, b.vertices)
-    assert abs(a.vertices[:, 1].min()) < 1e-12
+    np.testing.assert_array_equal(a.rest_vertices, b.rest_vertices)
+    assert abs(a.rest_vertices[:, 1].min()) < 1e-12
     np.testing.assert_allclose(a.weights.sum(1), 1.0)
 
 

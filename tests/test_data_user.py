@@ -11,9 +11,10 @@ from pxr import Usd, UsdGeom
 
 from hmc_usd.data.anny_chars import joint_paths
 from hmc_usd.data.poses import pose_to_world
-from hmc_usd.data.stylize import part_scale
+from hmc_usd.data.stylize import ground, part_scale
 from hmc_usd.training.user_data import UserSamples
-from hmc_usd.eval.skel_gt import load_skinned, skin, world_rotation_transfer
+from hmc_usd.eval.skel_gt import skin, world_rotation_transfer
+from hmc_usd.usd.read_skel import read_skinned
 from hmc_usd.usd.export_skel import export_skinned_character, local_from_world, set_stage_metadata
 from hmc_usd.usd.stage import open_stage
 
@@ -26,7 +27,7 @@ def _write(path, rig, delta):
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.Xform.Define(stage, "/World")
     set_stage_metadata(stage, 30.0, 1, len(delta), "/World")
-    export_skinned_character(stage, "/World/Char", rig.vertices, rig.faces, rig.weights,
+    export_skinned_character(stage, "/World/Char", rig.rest_vertices, rig.faces, rig.weights,
                              joint_paths(rig.joint_names, rig.parents), rig.bind_world,
                              local_from_world(rig.parents, rig.bind_world[None])[0],
                              local_from_world(rig.parents, world), times, k=4)
@@ -38,7 +39,7 @@ def _big_headed(rig, factor):
     scales = np.ones((len(NAMES), 3))
     scales[NAMES.index("Head")] = factor
     out = part_scale(rig, scales)
-    out.ground()
+    ground(out)
     return out
 
 
@@ -49,13 +50,13 @@ def test_user_library_pairs_and_ground_truth(tmp_path):
     scales[NAMES.index("Head")] = 1.8
     scales[NAMES.index("LeftUpLeg"), 1] = scales[NAMES.index("RightUpLeg"), 1] = 1.3
     b = part_scale(a, scales)
-    b.ground()
+    ground(b)
     _write(tmp_path / "a.usda", a, random_delta(rng, 5, len(NAMES), 40))
     _write(tmp_path / "b.usda", b, random_delta(rng, 5, len(NAMES), 40))
     us = UserSamples(tmp_path, target_vertices=100_000, seed=1, densify=False)  # vertices stay as written
     assert sorted(us.bank.names) == ["a:/World/Char", "b:/World/Char"] and len(us.pairable) == 1
-    sa = load_skinned(open_stage(str(tmp_path / "a.usda")), "/World/Char")
-    sb = load_skinned(open_stage(str(tmp_path / "b.usda")), "/World/Char")
+    sa = read_skinned(open_stage(str(tmp_path / "a.usda")), "/World/Char")
+    sb = read_skinned(open_stage(str(tmp_path / "b.usda")), "/World/Char")
     ch = us.bank["a:/World/Char"]
     # Own animation reproduced (UsdSkel's skinned points), in a's normalised space.
     delta, root = us.motions[ch.name]
@@ -171,13 +172,13 @@ def test_low_poly_user_characters_get_the_inference_working_mesh(tmp_path):
     rng = np.random.default_rng(5)
     a = toy_rig()
     _write(tmp_path / "a.usda", a, random_delta(rng, 3, len(NAMES), 40))
-    target = 8 * len(a.vertices)  # a "low-poly" character for this working size
+    target = 8 * len(a.rest_vertices)  # a "low-poly" character for this working size
     us = UserSamples(tmp_path, target_vertices=target, seed=0)
     ch = us.bank[us.bank.names[0]]
     # the reference: what --method hmc builds for the same mesh (its default densify=True)
-    sa = load_skinned(open_stage(str(tmp_path / "a.usda")), "/World/Char")
+    sa = read_skinned(open_stage(str(tmp_path / "a.usda")), "/World/Char")
     ref = working_mesh(TriMesh(sa.rest_vertices, a.faces), target_vertices=target, densify=True).mesh
-    assert len(ch.vertices) == ref.n_vertices > 2 * len(a.vertices)
+    assert len(ch.vertices) == ref.n_vertices > 2 * len(a.rest_vertices)
     assert len(UserSamples(tmp_path, target_vertices=target, densify=False).bank[ch.name].vertices) < ref.n_vertices
 
 

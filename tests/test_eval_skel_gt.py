@@ -8,13 +8,13 @@ import scipy.sparse as sp
 from scipy.spatial.transform import Rotation
 
 from hmc_usd.eval.skel_gt import (
-    SkinnedCharacter,
     hip_height_ratio,
     match_joints,
     own_skinning,
     skin,
     world_rotation_transfer,
 )
+from hmc_usd.structures import MeshRange, SkinnedCharacter
 
 
 def _chain(bind_rot, world_rot_delta, t_count=4, root_shift=None):
@@ -45,9 +45,10 @@ def _chain(bind_rot, world_rot_delta, t_count=4, root_shift=None):
     w = np.exp(-((v[:, 1:2] - p_bind[None, :, 1]) ** 2) / 0.05)
     w /= w.sum(1, keepdims=True)
     char = SkinnedCharacter(
-        prim_path="/Chain", joint_names=["a", "a/b", "a/b/c"], parents=parents, bind=bind, world=world,
-        times=np.arange(t_count, dtype=float), rest_vertices=v, weights=sp.csr_matrix(w),
-        mesh_names=["/Chain/Body"], mesh_ranges=[(0, len(v))], frames=np.zeros((t_count, len(v), 3)),
+        rest_vertices=v, faces=np.zeros((0, 3), np.int64), weights=sp.csr_matrix(w),
+        joint_names=["a", "a/b", "a/b/c"], parents=parents, bind_world=bind, prim_path="/Chain",
+        meshes=[MeshRange("/Chain/Body", 0, len(v))], times=np.arange(t_count, dtype=float), world=world,
+        frames=np.zeros((t_count, len(v), 3)),
     )
     return char
 
@@ -75,7 +76,7 @@ def test_transfer_ignores_joint_axes():
         local = src.world[:, j, :3, :3] if par < 0 else (
             np.swapaxes(src.world[:, par, :3, :3], -1, -2) @ src.world[:, j, :3, :3])
         naive[:, j] = local if par < 0 else naive[:, par] @ local
-    naive_rot = naive @ np.linalg.inv(tgt.bind[:, :3, :3])[None]
+    naive_rot = naive @ np.linalg.inv(tgt.bind_world[:, :3, :3])[None]
     assert np.abs(naive_rot - world_rotation_transfer(src, tgt)[..., :3, :3]).max() > 0.1
 
 
@@ -102,7 +103,7 @@ def test_default_root_scale_is_the_hip_height_ratio():
     by_height = world_rotation_transfer(src, tgt, root_scale="height")
     np.testing.assert_allclose(by_height[:, 0, :3, 3], tgt.height() / src.height() * shift, atol=1e-12)
     # a root at the soles cannot give a hip height: fall back to the height ratio
-    src.bind[0, 1, 3] = floor_s
+    src.bind_world[0, 1, 3] = floor_s
     assert hip_height_ratio(src, tgt) == pytest.approx(tgt.height() / src.height())
 
 
@@ -118,11 +119,11 @@ def test_match_joints_by_name_then_order():
 def test_real_ground_truth_against_usdskel(shared_data):
     # Own skinning through numpy LBS equals UsdSkel's ComputeSkinnedPoints, and the
     # transfer onto the character itself reproduces its frames (bones barely stretch).
-    from hmc_usd.eval.skel_gt import load_skinned
+    from hmc_usd.usd.read_skel import read_skinned
     from hmc_usd.usd.stage import open_stage
 
     for name in ("CesiumMan", "RiggedFigure"):
-        c = load_skinned(open_stage(str(shared_data / "real" / f"{name}.usda")), f"/World/{name}")
+        c = read_skinned(open_stage(str(shared_data / "real" / f"{name}.usda")), f"/World/{name}")
         h = c.height()
         assert np.abs(skin(c, own_skinning(c)) - c.frames).max() / h < 1e-5
         assert np.abs(skin(c, world_rotation_transfer(c, c)) - c.frames).max() / h < 5e-3

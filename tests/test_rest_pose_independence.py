@@ -22,7 +22,7 @@ def _t_posed(ch):
     g = np.tile(np.eye(4), (len(names), 1, 1))
     for side in ("Left", "Right"):
         a, e = names.index(side + "Arm"), names.index(side + "ForeArm")
-        p, q = ch.bind[a][:3, 3], ch.bind[e][:3, 3]
+        p, q = ch.bind_world[a][:3, 3], ch.bind_world[e][:3, 3]
         d = (q - p) / np.linalg.norm(q - p)
         r = Rotation.align_vectors([[np.sign(d[0]), 0.0, 0.0]], [d])[0].as_matrix()
         m = np.eye(4)
@@ -50,14 +50,14 @@ def _arm_error(ch, names, points):
 
 @pytest.mark.slow
 def test_a_t_posed_target_takes_the_sources_arm_pose():
-    from hmc_usd.eval.skel_gt import load_skinned
     from hmc_usd.methods.hmc import HMCMethod
+    from hmc_usd.usd.read_skel import read_skinned
     from hmc_usd.usd.read_source import read_source
     from hmc_usd.usd.stage import open_stage
 
     stage = open_stage(str(REPO / "sample_stages" / "walk_to_tall.usda"))
     times = np.arange(1.0, 121.0, 12.0)
-    ch = load_skinned(stage, "/World/Walker", times=times)
+    ch = read_skinned(stage, "/World/Walker", times=times)
     src = read_source(stage, frames="1:120:12")
     target, names = _t_posed(ch)
     h = float(np.ptp(ch.rest_vertices[:, 1]))

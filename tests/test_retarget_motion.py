@@ -28,9 +28,9 @@ def test_bodies(bodies):
     man, child = bodies["average_man"], bodies["child"]
     assert man.rest_vertices.shape == (13718, 3) and man.faces.shape[1] == 3
     assert len(man.joint_names) == 31 and man.joint_names[0] == "Hips"
-    np.testing.assert_allclose(man.skin_weights.sum(1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(man.weights.sum(1), 1.0, atol=1e-12)
     assert abs(man.rest_vertices[:, 1].min()) < 1e-9  # soles on y = 0
-    assert child.height < 0.8 * man.height
+    assert child.height() < 0.8 * man.height()
     # Canonical frame: toes in front (+Z) of the heels, left side on +X.
     toe, foot = man.bind_world[man.index("LeftToeBase"), :3, 3], man.bind_world[man.index("LeftFoot"), :3, 3]
     assert toe[2] > foot[2] and toe[0] > 0
@@ -62,10 +62,10 @@ def test_cmu_walk_on_anny(bodies, shared_data):
         assert len(err) >= 18 and max(err.values()) < 1e-4, err
         q = motion_quality(body, motion)
         lo, med, hi = q["min_height_per_frame"]
-        assert abs(lo) < 1e-9 and med < 0.04 * body.height and hi < 0.05 * body.height
+        assert abs(lo) < 1e-9 and med < 0.04 * body.height() and hi < 0.05 * body.height()
         assert q["knee_hyperextension_deg"] < 5
-        assert q["hand_torso_min_dist"] > 0.1 * body.height
-        assert q["knee_gap_min_m"] > 0.05 * body.height
+        assert q["hand_torso_min_dist"] > 0.1 * body.height()
+        assert q["knee_gap_min_m"] > 0.05 * body.height()
         # Stride scales with the legs: the child travels less far.
         assert 1.5 < q["root_travel_m"] < 4.5
 

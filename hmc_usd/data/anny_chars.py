@@ -21,6 +21,8 @@ What we take from anny (0.6.2), found by reading its source:
 * Anny's frame is Z-up, metres, the body facing −Y with its left side on +X
   and the origin near the pelvis.  We convert to the canonical frame (Y-up,
   facing +Z, left on +X) and put the soles at y = 0.
+* A body is a :class:`~hmc_usd.structures.SkinnedCharacter` with dense ``weights``,
+  ``bone_tails`` and ``meta["phenotype"]`` (the phenotype dict, every key filled).
 * Posing: we do not use anny's pose parameterisations; a pose here is world
   joint transforms ``W`` (T, J, 4, 4) and skinning is plain LBS with
   ``W @ inv(bind_world)`` (:func:`pose_world`, :func:`skin`), the same thing
@@ -31,12 +33,12 @@ from __future__ import annotations
 
 import functools
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from hmc_usd.geometry.skinning import lbs
+from hmc_usd.structures import SkinnedCharacter
 
 RIG = "cmu_mb"
 
@@ -54,53 +56,6 @@ PHENOTYPES = {
     "stocky": dict(gender=0.0, age=0.85, muscle=0.8, weight=1.0, height=0.0, proportions=0.8),
     "child": dict(gender=0.6, age=0.25, muscle=0.4, weight=0.5, height=0.5, proportions=0.5),
 }
-
-
-@dataclass(frozen=True)
-class AnnyBody:
-    """One Anny body in the canonical frame (Y-up, metres, soles at y = 0).
-
-    Attributes
-    ----------
-    rest_vertices : (V, 3) float64
-    faces : (F, 3) int64, triangles, right-handed (outward normals)
-    skin_weights : (V, J) float64, rows sum to 1
-    joint_names : list[str], length J (anny bone labels, CMU names for cmu_mb)
-    parents : (J,) int64, -1 for the root, parents before children
-    bind_world : (J, 4, 4) float64, bone rest poses (rigid, column-vector)
-    bone_tails : (J, 3) float64, rest bone tail positions
-    phenotype : dict[str, float]
-    """
-
-    rest_vertices: np.ndarray
-    faces: np.ndarray
-    skin_weights: np.ndarray
-    joint_names: list
-    parents: np.ndarray
-    bind_world: np.ndarray
-    bone_tails: np.ndarray
-    phenotype: dict = field(default_factory=dict)
-
-    @property
-    def joint_paths(self) -> list:
-        """USD joint paths (``"Hips/LowerBack/Spine"``), length J."""
-        return joint_paths(self.joint_names, self.parents)
-
-    @property
-    def rest_local(self) -> np.ndarray:
-        """(J, 4, 4) float64: bind transforms relative to the parent joint."""
-        out = self.bind_world.copy()
-        for j, p in enumerate(self.parents):
-            if p >= 0:
-                out[j] = np.linalg.inv(self.bind_world[p]) @ self.bind_world[j]
-        return out
-
-    @property
-    def height(self) -> float:
-        return float(np.ptp(self.rest_vertices[:, 1]))
-
-    def index(self, name: str) -> int:
-        return self.joint_names.index(name)
 
 
 def joint_paths(names, parents) -> list:
@@ -153,7 +108,10 @@ def make_bodies(phenotypes: list, rig: str = RIG) -> list:
 
     Returns
     -------
-    list[AnnyBody]
+    list[SkinnedCharacter]
+        Canonical frame, soles at y = 0; dense ``weights`` (V, J) float64 rows summing to 1,
+        ``joint_names`` the anny bone labels (CMU names for cmu_mb), ``bind_world`` the bone
+        rest poses (rigid), ``bone_tails`` (J, 3), ``meta = {"phenotype": {...}}``.
     """
     import torch
 
@@ -190,21 +148,21 @@ def make_bodies(phenotypes: list, rig: str = RIG) -> list:
         bind[:, 1, 3] += lift
         tails[:, 1] += lift
         bodies.append(
-            AnnyBody(
+            SkinnedCharacter(
                 rest_vertices=v,
                 faces=faces,
-                skin_weights=dense,
+                weights=dense,
                 joint_names=list(model.bone_labels),
                 parents=parents,
                 bind_world=bind,
                 bone_tails=tails,
-                phenotype={k: float(ph.get(k, 0.5)) for k in labels},
+                meta={"phenotype": {k: float(ph.get(k, 0.5)) for k in labels}},
             )
         )
     return bodies
 
 
-def make_body(phenotype: dict | str | None = None, rig: str = RIG) -> AnnyBody:
+def make_body(phenotype: dict | str | None = None, rig: str = RIG) -> SkinnedCharacter:
     """One body; ``phenotype`` is a dict or a key of :data:`PHENOTYPES`."""
     if isinstance(phenotype, str):
         phenotype = PHENOTYPES[phenotype]
@@ -230,7 +188,7 @@ def sample_phenotypes(rng: np.random.Generator, n: int, child_fraction: float = 
     return out
 
 
-def pose_world(body: AnnyBody, world_rotations: np.ndarray, root_positions: np.ndarray) -> np.ndarray:
+def pose_world(body: SkinnedCharacter, world_rotations: np.ndarray, root_positions: np.ndarray) -> np.ndarray:
     """World joint transforms from per-joint world rotations (heads follow parents).
 
     Each joint keeps its rest offset from its parent's head, carried by the
@@ -261,6 +219,6 @@ def pose_world(body: AnnyBody, world_rotations: np.ndarray, root_positions: np.n
     return w
 
 
-def skin(body: AnnyBody, world: np.ndarray) -> np.ndarray:
+def skin(body: SkinnedCharacter, world: np.ndarray) -> np.ndarray:
     """LBS of the body for world joint transforms (T, J, 4, 4) → (T, V, 3)."""
-    return lbs(body.rest_vertices, body.skin_weights, np.asarray(world) @ np.linalg.inv(body.bind_world)[None])
+    return lbs(body.rest_vertices, body.weights, np.asarray(world) @ np.linalg.inv(body.bind_world)[None])

@@ -210,13 +210,14 @@ def style_for(seed: int):
 
 
 def full_rig(kind: str, seed: int, body=None):
-    """The full-resolution :class:`~hmc_usd.data.stylize.Rig` of a character (builds the Anny body if not given)."""
+    """The full-resolution rig (:class:`~hmc_usd.structures.SkinnedCharacter`) of a character
+    (builds the Anny body if not given)."""
     from .anny_chars import make_bodies
-    from .stylize import Rig, stylize
+    from .stylize import rounded, stylize
 
     if body is None:
         body = make_bodies([phenotype_for(kind, seed)])[0]
-    rig = Rig.from_body(body)
+    rig = rounded(body)
     if kind == "stylized":
         rig = stylize(rig, style_for(seed))
     return rig
@@ -224,7 +225,8 @@ def full_rig(kind: str, seed: int, body=None):
 
 def reduce_rig(rig, name: str, target_vertices: int = DEFAULT_TARGET_VERTICES, meta: dict | None = None,
                densify: bool = False) -> Character:
-    """Working-resolution :class:`Character` of a full-resolution rig (+ hierarchy, graphs).
+    """Working-resolution :class:`Character` of a full-resolution rig, a
+    :class:`~hmc_usd.structures.SkinnedCharacter` with dense weights (+ hierarchy, graphs).
 
     ``densify`` subdivides low-poly pieces as :func:`~hmc_usd.geometry.coarsen.working_mesh`
     does at inference (``--method hmc``'s default), so a user's low-poly character is
@@ -249,7 +251,7 @@ def reduce_rig(rig, name: str, target_vertices: int = DEFAULT_TARGET_VERTICES, m
         fmask = np.all(remap[rig.faces] >= 0, axis=1)
         # Rounded to 1 µm: BLAS / anny results differ by ulps with threads and batch
         # sizes, and QEM would amplify that into different working meshes.
-        full = TriMesh(np.round(rig.vertices[sel], 6), remap[rig.faces[fmask]])
+        full = TriMesh(np.round(rig.rest_vertices[sel], 6), remap[rig.faces[fmask]])
         work = working_mesh(full, budgets[p], densify=densify).mesh
         # Each working vertex as barycentric coordinates on its nearest full face → weights.
         bary, _ = map_to_surface(work.vertices, full)
@@ -266,7 +268,7 @@ def reduce_rig(rig, name: str, target_vertices: int = DEFAULT_TARGET_VERTICES, m
     piece = np.concatenate(piece)
     hier = build_hierarchy(work, levels=1, ratio=0.6)
     m = dict(meta or {})
-    m.update(target_vertices=int(target_vertices), format=FORMAT, full_vertices=int(len(rig.vertices)))
+    m.update(target_vertices=int(target_vertices), format=FORMAT, full_vertices=int(len(rig.rest_vertices)))
     return Character(
         name=name,
         vertices=work.vertices.astype(np.float32),

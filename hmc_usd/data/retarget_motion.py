@@ -29,8 +29,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hmc_usd.data.anny_chars import AnnyBody, pose_world, skin
+from hmc_usd.data.anny_chars import pose_world, skin
 from hmc_usd.data.bvh import BvhClip, clip_world, rest_world
+from hmc_usd.structures import SkinnedCharacter
 from hmc_usd.usd.export_skel import local_from_world
 
 # Anny cmu_mb joint → BVH joint, per BVH skeleton family.
@@ -123,7 +124,7 @@ def _leg_length(points: dict) -> float:
     )
 
 
-def aim_targets(body: AnnyBody, name_map: dict, clip: BvhClip) -> list:
+def aim_targets(body: SkinnedCharacter, name_map: dict, clip: BvhClip) -> list:
     """Per Anny joint, its nearest mapped descendant (breadth first, preferred
     names first), or None when there is none or it lies at zero distance in
     either rest pose: the bone direction used for the rest alignment."""
@@ -159,7 +160,7 @@ def aim_targets(body: AnnyBody, name_map: dict, clip: BvhClip) -> list:
     return out
 
 
-def bone_direction_error(clip: BvhClip, body: AnnyBody, motion: "RetargetedMotion") -> dict:
+def bone_direction_error(clip: BvhClip, body: SkinnedCharacter, motion: "RetargetedMotion") -> dict:
     """Worst angle (degrees) over the clip between each mapped Anny bone and
     its BVH bone (head → mapped child); ≈ 0 when the transfer is exact."""
     bvh = clip_world(clip, motion.source_frames)[..., :3, 3]
@@ -179,7 +180,7 @@ def bone_direction_error(clip: BvhClip, body: AnnyBody, motion: "RetargetedMotio
     return out
 
 
-def rest_alignment(clip: BvhClip, body: AnnyBody, name_map: dict) -> tuple[np.ndarray, np.ndarray]:
+def rest_alignment(clip: BvhClip, body: SkinnedCharacter, name_map: dict) -> tuple[np.ndarray, np.ndarray]:
     """Per-Anny-joint rest alignment rotations.
 
     Returns
@@ -216,7 +217,7 @@ def rest_alignment(clip: BvhClip, body: AnnyBody, name_map: dict) -> tuple[np.nd
 
 def retarget_clip(
     clip: BvhClip,
-    body: AnnyBody,
+    body: SkinnedCharacter,
     name_map: dict | None = None,
     fps: float = 30.0,
     start: float = 0.0,
@@ -228,7 +229,7 @@ def retarget_clip(
     Parameters
     ----------
     clip : BvhClip
-    body : AnnyBody
+    body : SkinnedCharacter
     name_map : Anny joint → BVH joint; detected from the BVH names if None
     fps : output frame rate (nearest source frame, no interpolation)
     start, duration : seconds of the clip to keep (None: to the end)
@@ -297,7 +298,7 @@ def _inherited_alignment(align, defined, parents, a) -> np.ndarray:
     return align[p] if p >= 0 else np.eye(3)
 
 
-def motion_quality(body: AnnyBody, motion: RetargetedMotion) -> dict:
+def motion_quality(body: SkinnedCharacter, motion: RetargetedMotion) -> dict:
     """Plausibility numbers of a retargeted clip (metres, degrees).
 
     * ``min_height_per_frame``: (lowest vertex per frame) min / median / max —
@@ -343,5 +344,5 @@ def motion_quality(body: AnnyBody, motion: RetargetedMotion) -> dict:
         "knee_gap_min_m": float(knee_gap),
         "hand_torso_min_dist": float(min(dists)),
         "root_travel_m": float(np.linalg.norm(pos[-1, 0, [0, 2]] - pos[0, 0, [0, 2]])),
-        "height_m": body.height,
+        "height_m": body.height(),
     }

@@ -1,9 +1,9 @@
 """Stylized characters (our stand-in for Mixamo): part scaling through the skeleton,
 global non-uniform scaling and accessories as separate skinned mesh pieces.
 
-Everything works on a full-resolution rig given as plain arrays (the fields of
-:class:`hmc_usd.data.anny_chars.AnnyBody`) in the canonical frame (Y-up,
-metres, facing +Z, left on +X, soles at y = 0).
+Everything works on a full-resolution rig, a :class:`~hmc_usd.structures.SkinnedCharacter`
+with dense weights and bone tails (an Anny body, :func:`rounded`), in the canonical frame
+(Y-up, metres, facing +Z, left on +X, soles at y = 0).
 
 Part scaling (SfPT's recipe: head ×0.5–3, arm length ×0.7–1, leg length
 ×0.5–1.5, log-uniform) is applied *through the skeleton* so the result is
@@ -28,12 +28,13 @@ body vertices, so they follow the bones they hang on.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from hmc_usd.geometry.skinning import lbs
+from hmc_usd.structures import SkinnedCharacter
 
 __all__ = [
     "ACCESSORIES",
@@ -41,9 +42,11 @@ __all__ = [
     "StyleParams",
     "add_accessories",
     "global_scale",
+    "ground",
     "lathe",
     "part_scale",
     "proximity_weights",
+    "rounded",
     "sample_style",
     "stylize",
     "tube",
@@ -52,59 +55,37 @@ __all__ = [
 ACCESSORIES = ("hat", "skirt", "cape", "ponytail", "tail", "backpack")
 
 
-@dataclass
-class Rig:
-    """A skinned character as arrays (canonical frame, metres).
+#: The old name of a rig here; a rig is a :class:`~hmc_usd.structures.SkinnedCharacter`
+#: (training/user_data.py still builds one under this name).
+Rig = SkinnedCharacter
 
-    vertices : (V, 3) float64; faces : (F, 3) int64; weights : (V, J) float64 (rows sum to 1);
-    joint_names : list[str] (J); parents : (J,) int64; bind_world : (J, 4, 4) float64 (rigid);
-    tails : (J, 3) float64 bone tail points; piece_names : list[str], one per accessory added
-    (the body is piece "body"); piece_of_vertex : (V,) int64 index into piece_names.
+
+def rounded(body: SkinnedCharacter) -> SkinnedCharacter:
+    """A copy of an Anny body (:func:`hmc_usd.data.anny_chars.make_bodies`) with positions rounded to 1 µm.
+
+    Anny's forward pass differs by ~1e-14 m with the batch size and thread
+    count; QEM decimation would amplify that into different working meshes.
+    Rounding makes the cache reproducible whatever the build batching.
     """
+    bind = np.array(body.bind_world, np.float64)
+    bind[:, :3, 3] = np.round(bind[:, :3, 3], 6)
+    return SkinnedCharacter(
+        rest_vertices=np.round(np.array(body.rest_vertices, np.float64), 6),
+        faces=np.array(body.faces, np.int64),
+        weights=np.array(body.weights, np.float64),
+        joint_names=list(body.joint_names),
+        parents=np.array(body.parents, np.int64),
+        bind_world=bind,
+        bone_tails=np.round(np.array(body.bone_tails, np.float64), 6),
+    )
 
-    vertices: np.ndarray
-    faces: np.ndarray
-    weights: np.ndarray
-    joint_names: list
-    parents: np.ndarray
-    bind_world: np.ndarray
-    tails: np.ndarray
-    piece_names: list = field(default_factory=lambda: ["body"])
-    piece_of_vertex: np.ndarray | None = None
 
-    def __post_init__(self):
-        if self.piece_of_vertex is None:
-            self.piece_of_vertex = np.zeros(len(self.vertices), np.int64)
-
-    @classmethod
-    def from_body(cls, body) -> "Rig":
-        """From an :class:`~hmc_usd.data.anny_chars.AnnyBody`, positions rounded to 1 µm.
-
-        Anny's forward pass differs by ~1e-14 m with the batch size and thread
-        count; QEM decimation would amplify that into different working meshes.
-        Rounding makes the cache reproducible whatever the build batching.
-        """
-        bind = np.array(body.bind_world, np.float64)
-        bind[:, :3, 3] = np.round(bind[:, :3, 3], 6)
-        return cls(
-            vertices=np.round(np.array(body.rest_vertices, np.float64), 6),
-            faces=np.array(body.faces, np.int64),
-            weights=np.array(body.skin_weights, np.float64),
-            joint_names=list(body.joint_names),
-            parents=np.array(body.parents, np.int64),
-            bind_world=bind,
-            tails=np.round(np.array(body.bone_tails, np.float64), 6),
-        )
-
-    def index(self, name: str) -> int:
-        return self.joint_names.index(name)
-
-    def ground(self) -> None:
-        """Put the lowest vertex at y = 0 (moves vertices, joints and tails)."""
-        lift = -float(self.vertices[:, 1].min())
-        self.vertices[:, 1] += lift
-        self.bind_world[:, 1, 3] += lift
-        self.tails[:, 1] += lift
+def ground(rig: SkinnedCharacter) -> None:
+    """Put the lowest vertex at y = 0, in place (moves vertices, joints and tails)."""
+    lift = -float(rig.rest_vertices[:, 1].min())
+    rig.rest_vertices[:, 1] += lift
+    rig.bind_world[:, 1, 3] += lift
+    rig.bone_tails[:, 1] += lift
 
 
 @dataclass(frozen=True)
@@ -158,7 +139,7 @@ def _side_names(base: str) -> list:
     return [f"Left{base}", f"Right{base}"]
 
 
-def joint_scales(rig: Rig, style: StyleParams) -> np.ndarray:
+def joint_scales(rig: SkinnedCharacter, style: StyleParams) -> np.ndarray:
     """Per-joint scale (J, 3) in the bone frame (x, y = along the bone, z) for ``style``."""
     s = np.ones((len(rig.joint_names), 3))
     names = {n: j for j, n in enumerate(rig.joint_names)}
@@ -179,17 +160,17 @@ def joint_scales(rig: Rig, style: StyleParams) -> np.ndarray:
     return s
 
 
-def part_scale(rig: Rig, scales: np.ndarray) -> Rig:
+def part_scale(rig: SkinnedCharacter, scales: np.ndarray) -> SkinnedCharacter:
     """Scale parts through the skeleton (see module docstring).
 
     Parameters
     ----------
-    rig : Rig
+    rig : SkinnedCharacter
     scales : (J, 3) float, per-joint scale along the bone frame's x, y (bone), z.
 
     Returns
     -------
-    Rig with moved vertices, heads and tails; same weights and bind rotations.
+    SkinnedCharacter with moved vertices, heads and tails; same weights and bind rotations.
     """
     scales = np.asarray(scales, np.float64)
     j_count = len(rig.parents)
@@ -205,21 +186,22 @@ def part_scale(rig: Rig, scales: np.ndarray) -> Rig:
         lin = rot[j] @ np.diag(scales[j]) @ rot[j].T
         t[j, :3, :3] = lin
         t[j, :3, 3] = new_heads[j] - lin @ heads[j]
-    verts = lbs(rig.vertices, rig.weights, t)
-    tails = np.einsum("jab,jb->ja", t[:, :3, :3], rig.tails) + t[:, :3, 3]
+    verts = lbs(rig.rest_vertices, rig.weights, t)
+    tails = np.einsum("jab,jb->ja", t[:, :3, :3], rig.bone_tails) + t[:, :3, 3]
     bind = rig.bind_world.copy()
     bind[:, :3, 3] = new_heads
-    return Rig(verts, rig.faces.copy(), rig.weights.copy(), list(rig.joint_names), rig.parents.copy(), bind, tails,
-               list(rig.piece_names), rig.piece_of_vertex.copy())
+    return SkinnedCharacter(verts, rig.faces.copy(), rig.weights.copy(), list(rig.joint_names), rig.parents.copy(),
+                            bind, tails, list(rig.piece_names), rig.piece_of_vertex.copy())
 
 
-def global_scale(rig: Rig, xyz) -> Rig:
+def global_scale(rig: SkinnedCharacter, xyz) -> SkinnedCharacter:
     """Non-uniform world scaling diag(xyz) of the mesh and the joint heads (rotations kept rigid)."""
     g = np.asarray(xyz, np.float64).reshape(3)
     bind = rig.bind_world.copy()
     bind[:, :3, 3] *= g
-    return Rig(rig.vertices * g, rig.faces.copy(), rig.weights.copy(), list(rig.joint_names), rig.parents.copy(),
-               bind, rig.tails * g, list(rig.piece_names), rig.piece_of_vertex.copy())
+    return SkinnedCharacter(rig.rest_vertices * g, rig.faces.copy(), rig.weights.copy(), list(rig.joint_names),
+                            rig.parents.copy(), bind, rig.bone_tails * g, list(rig.piece_names),
+                            rig.piece_of_vertex.copy())
 
 
 # ---------------------------------------------------------------- primitive meshes
@@ -350,30 +332,30 @@ def _one_hot(n: int, j: int, j_count: int) -> np.ndarray:
     return w
 
 
-def _part(rig: Rig, name: str, min_w: float = 0.5) -> np.ndarray:
+def _part(rig: SkinnedCharacter, name: str, min_w: float = 0.5) -> np.ndarray:
     """Body vertices dominated by joint ``name``."""
     body = rig.piece_of_vertex == 0
     sel = body & (rig.weights[:, rig.index(name)] > min_w)
-    return rig.vertices[sel]
+    return rig.rest_vertices[sel]
 
 
 _ARM_PREFIXES = ("LeftShoulder", "RightShoulder", "LeftArm", "RightArm", "LeftForeArm", "RightForeArm", "LeftHand",
                  "RightHand", "LeftFinger", "RightFinger", "LThumb", "RThumb")
 
 
-def _trunk_mask(rig: Rig) -> np.ndarray:
+def _trunk_mask(rig: SkinnedCharacter) -> np.ndarray:
     """(V,) bool: body vertices not on the arms (so skirts and capes never fit or follow the hands)."""
     arms = [j for j, n in enumerate(rig.joint_names) if n.startswith(_ARM_PREFIXES)]
     return (rig.piece_of_vertex == 0) & (rig.weights[:, arms].sum(1) < 0.01)
 
 
-def _slab(rig: Rig, y: float, half: float = 0.03, trunk: bool = False) -> np.ndarray:
+def _slab(rig: SkinnedCharacter, y: float, half: float = 0.03, trunk: bool = False) -> np.ndarray:
     mask = _trunk_mask(rig) if trunk else rig.piece_of_vertex == 0
-    body = rig.vertices[mask]
+    body = rig.rest_vertices[mask]
     return body[np.abs(body[:, 1] - y) < half]
 
 
-def _accessory(rig: Rig, kind: str, rng: np.random.Generator):
+def _accessory(rig: SkinnedCharacter, kind: str, rng: np.random.Generator):
     """(vertices, faces, weights) of one accessory fitted to ``rig``."""
     j_count = len(rig.joint_names)
     heads = rig.bind_world[:, :3, 3]
@@ -406,7 +388,7 @@ def _accessory(rig: Rig, kind: str, rng: np.random.Generator):
         prof = [(r, y) for r, y in zip(rs, ys)] + [(r - th, y) for r, y in zip(rs[::-1], ys[::-1])]
         v, f = lathe(prof, 32, (cx, cz))
         trunk = _trunk_mask(rig)
-        return v, f, proximity_weights(v, rig.vertices[trunk], rig.weights[trunk], k=16)
+        return v, f, proximity_weights(v, rig.rest_vertices[trunk], rig.weights[trunk], k=16)
     if kind == "cape":
         ys, yn = heads[rig.index("Spine1"), 1], heads[rig.index("Neck"), 1]
         top = yn - 0.02
@@ -418,7 +400,7 @@ def _accessory(rig: Rig, kind: str, rng: np.random.Generator):
         path = np.stack([np.zeros_like(ks), top + (bottom - top) * ks, zb - 0.12 * ks ** 1.5], 1)
         v, f = tube(path, half_w * (1 + 0.4 * ks), 14, flat=0.06, side=(1.0, 0.0, 0.0))
         trunk = _trunk_mask(rig)
-        return v, f, proximity_weights(v, rig.vertices[trunk], rig.weights[trunk], k=16)
+        return v, f, proximity_weights(v, rig.rest_vertices[trunk], rig.weights[trunk], k=16)
     if kind == "ponytail":
         hv = _part(rig, "Head")
         start = np.array([np.median(hv[:, 0]), hv[:, 1].max() - 0.35 * np.ptp(hv[:, 1]), hv[:, 2].min() + 0.01])
@@ -451,11 +433,11 @@ def _accessory(rig: Rig, kind: str, rng: np.random.Generator):
     raise ValueError(f"unknown accessory {kind!r}; known: {ACCESSORIES}")
 
 
-def add_accessories(rig: Rig, names, rng: np.random.Generator) -> Rig:
+def add_accessories(rig: SkinnedCharacter, names, rng: np.random.Generator) -> SkinnedCharacter:
     """Append accessory pieces (separate closed meshes with their own weights)."""
-    v, f, w = [rig.vertices], [rig.faces], [rig.weights]
+    v, f, w = [rig.rest_vertices], [rig.faces], [rig.weights]
     pieces, piece_of = list(rig.piece_names), [rig.piece_of_vertex]
-    n = len(rig.vertices)
+    n = len(rig.rest_vertices)
     for name in names:
         av, af, aw = _accessory(rig, name, rng)
         v.append(av)
@@ -464,15 +446,16 @@ def add_accessories(rig: Rig, names, rng: np.random.Generator) -> Rig:
         piece_of.append(np.full(len(av), len(pieces), np.int64))
         pieces.append(name)
         n += len(av)
-    return Rig(np.concatenate(v), np.concatenate(f), np.concatenate(w), list(rig.joint_names), rig.parents.copy(),
-               rig.bind_world.copy(), rig.tails.copy(), pieces, np.concatenate(piece_of))
+    return SkinnedCharacter(np.concatenate(v), np.concatenate(f), np.concatenate(w), list(rig.joint_names),
+                            rig.parents.copy(), rig.bind_world.copy(), rig.bone_tails.copy(), pieces,
+                            np.concatenate(piece_of))
 
 
-def stylize(rig: Rig, style: StyleParams) -> Rig:
+def stylize(rig: SkinnedCharacter, style: StyleParams) -> SkinnedCharacter:
     """Part scaling → accessories (fitted to the scaled body) → global scaling → ground."""
     out = part_scale(rig, joint_scales(rig, style))
-    out.ground()
+    ground(out)
     out = add_accessories(out, style.accessories, np.random.default_rng(style.seed))
     out = global_scale(out, style.global_xyz)
-    out.ground()
+    ground(out)
     return out

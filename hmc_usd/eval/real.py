@@ -49,11 +49,17 @@ def available_characters(real) -> list:
 
 @lru_cache(maxsize=16)
 def _skinned(path: str, prim: str, times: tuple):
+    from ..usd.read_skel import read_skinned
     from ..usd.stage import open_stage
-    from .skel_gt import load_skinned
 
     stage = open_stage(path)
-    return load_skinned(stage, prim, np.array(times) if times else None)
+    return read_skinned(stage, prim, np.array(times) if times else None)
+
+
+def _reorder(points, char, target):
+    """``points`` (T, V, 3) of ``char``'s merged meshes in ``target``'s vertex order."""
+    return reorder_to_target(points, [m.prim_path for m in char.meshes], [(m.start, m.count) for m in char.meshes],
+                             target)
 
 
 def _self_gt(real: Path, name: str):
@@ -61,7 +67,7 @@ def _self_gt(real: Path, name: str):
 
     def gt(times, target):
         char = _skinned(str(_files(real, name)[0]), f"/World/{name}", tuple(float(t) for t in times))
-        return reorder_to_target(char.frames, char.mesh_names, char.mesh_ranges, target)
+        return _reorder(char.frames, char, target)
 
     return gt
 
@@ -75,7 +81,7 @@ def _transfer_gt(real: Path, src: str, tgt: str, root_scale="hip"):
         s = _skinned(str(_files(real, src)[0]), f"/World/{src}", key)
         t = _skinned(str(_files(real, tgt)[0]), f"/World/{tgt}", key[:1])
         posed = skin(t, world_rotation_transfer(s, t, root_scale=root_scale))
-        return reorder_to_target(posed, t.mesh_names, t.mesh_ranges, target)
+        return _reorder(posed, t, target)
 
     return gt
 

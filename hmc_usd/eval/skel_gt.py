@@ -1,11 +1,12 @@
 """Ground truth from skeletons: UsdSkel characters posed with numpy LBS.
 
 Used by the evaluation on real data (:mod:`hmc_usd.eval.real`), independent
-of the retargeting pipeline's readers:
+of the retargeting pipeline's methods.  Characters are
+:class:`~hmc_usd.structures.SkinnedCharacter` rigs read through UsdSkel by
+:func:`hmc_usd.usd.read_skel.read_skinned` (weights, bind pose, joint world
+transforms, and UsdSkel's own skinned frames as a reference); this module only
+evaluates:
 
-* :func:`load_skinned` reads a SkelRoot's skeleton, skinning weights and rest
-  mesh through UsdSkel (``UsdSkel.Cache`` → ``SkinningQuery``), plus UsdSkel's
-  own skinned frames (``ComputeSkinnedPoints``) as a reference.
 * :func:`world_rotation_transfer` poses a *target* skeleton with a source's
   motion by world-space rotation changes relative to the bind pose:
   joint ``j`` of the target turns by ``ΔR_j(t) = R_world(t) · R_bind⁻¹`` of
@@ -22,187 +23,18 @@ Everything is in the canonical frame (Y-up, metres), 4×4 column-vector.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 
-from ..errors import bad_input
 from ..geometry.skinning import lbs
-
-
-@dataclass(frozen=True)
-class SkinnedCharacter:
-    """A UsdSkel character, merged over its skinned meshes, in the canonical frame.
-
-    Attributes
-    ----------
-    prim_path : str
-        The SkelRoot.
-    joint_names : list[str]
-        Skeleton joint paths (``"Hips/Spine"``), length J, parents before children.
-    parents : (J,) int64
-        Parent index per joint, -1 for roots.
-    bind : (J, 4, 4) float64
-        Joint bind transforms (canonical frame).
-    world : (T, J, 4, 4) float64
-        Animated joint world transforms (canonical frame) at ``times``.
-    times : (T,) float64
-        USD time codes.
-    rest_vertices : (V, 3) float64
-        Bind-pose mesh (geomBindTransform applied), canonical frame.
-    weights : (V, J) scipy.sparse.csr_matrix
-        Joint influences in skeleton joint order.
-    mesh_names : list[str]
-        Mesh prim paths in merge order; ``mesh_ranges[i] = (start, count)``.
-    mesh_ranges : list[tuple[int, int]]
-    frames : (T, V, 3) float64
-        UsdSkel's own skinned points at ``times`` (canonical frame): the reference.
-    """
-
-    prim_path: str
-    joint_names: list
-    parents: np.ndarray
-    bind: np.ndarray
-    world: np.ndarray
-    times: np.ndarray
-    rest_vertices: np.ndarray
-    weights: sp.csr_matrix
-    mesh_names: list
-    mesh_ranges: list
-    frames: np.ndarray
-
-    def height(self) -> float:
-        """Y extent of the bind-pose mesh (canonical units, metres)."""
-        return float(np.ptp(self.rest_vertices[:, 1]))
-
-
-def load_skinned(stage, skel_root: str, times=None) -> SkinnedCharacter:
-    """Read a skinned character through UsdSkel.
-
-    Parameters
-    ----------
-    stage : Usd.Stage
-    skel_root : str
-        Path of the SkelRoot prim (one skeleton bound).
-    times : (T,) float, optional
-        Time codes; default: the animation's joint-transform time samples.
-
-    Returns
-    -------
-    SkinnedCharacter
-
-    Raises
-    ------
-    BadInputError
-        When the prim is not a SkelRoot with exactly one animated skeleton, or
-        the skeleton moves rigidly over time (not supported here).
-    """
-    from pxr import Usd, UsdGeom, UsdSkel, Vt
-
-    from ..usd.gf import gf_array_to_np
-    from ..usd.stage import canonical_matrix, stage_label
-
-    label = stage_label(stage)
-    prim = stage.GetPrimAtPath(skel_root)
-    if not prim or not prim.IsA(UsdSkel.Root):
-        raise bad_input("not a SkelRoot", label, skel_root)
-    root = UsdSkel.Root(prim)
-    cache = UsdSkel.Cache()
-    pred = Usd.TraverseInstanceProxies()
-    cache.Populate(root, pred)
-    bindings = [b for b in cache.ComputeSkelBindings(root, pred) if b.GetSkinningTargets()]
-    if len(bindings) != 1:
-        raise bad_input(f"expected one bound skeleton, found {len(bindings)}", label, skel_root)
-    binding = bindings[0]
-    skel_q = cache.GetSkelQuery(binding.GetSkeleton())
-    anim_q = skel_q.GetAnimQuery()
-    if times is None:
-        times = anim_q.GetJointTransformTimeSamples() if anim_q else []
-        if len(times) == 0:
-            raise bad_input("skeleton has no animation", label, skel_root)
-    times = np.asarray(times, dtype=np.float64).reshape(-1)
-
-    skel_prim = binding.GetSkeleton().GetPrim()
-    xf = UsdGeom.Xformable(skel_prim)
-    if xf.TransformMightBeTimeVarying():
-        raise bad_input("animated skeleton transforms are not supported by the ground-truth builder", label,
-                        str(skel_prim.GetPath()))
-    # Canonical ← skeleton space (static, checked above).
-    to_c = canonical_matrix(stage) @ gf_array_to_np(xf.ComputeLocalToWorldTransform(Usd.TimeCode.Default()))[0]
-
-    topo = skel_q.GetTopology()
-    names = [str(j) for j in skel_q.GetJointOrder()]
-    parents = np.array([topo.GetParent(i) for i in range(len(names))], dtype=np.int64)
-    bind = to_c @ gf_array_to_np(binding.GetSkeleton().GetBindTransformsAttr().Get())
-    world = np.stack(
-        [to_c @ gf_array_to_np(skel_q.ComputeJointSkelTransforms(Usd.TimeCode(float(t)))) for t in times]
-    )
-
-    rest_chunks, w_blocks, frame_chunks, mesh_names, ranges = [], [], [], [], []
-    start = 0
-    for skin_q in binding.GetSkinningTargets():
-        mprim = skin_q.GetPrim()
-        if not mprim.IsA(UsdGeom.Mesh):
-            continue
-        mesh = UsdGeom.Mesh(mprim)
-        local = mesh.GetPointsAttr().Get(Usd.TimeCode.Default())
-        if local is None:
-            local = mesh.GetPointsAttr().Get(Usd.TimeCode(float(times[0])))
-        pts = np.array(local, dtype=np.float64)
-        n = len(pts)
-        gbt = gf_array_to_np(skin_q.GetGeomBindTransform())[0]
-        rest = pts @ (to_c @ gbt)[:3, :3].T + (to_c @ gbt)[:3, 3]
-
-        # Influences, mapped from the mesh's own joint order to the skeleton's.
-        idx, wts = skin_q.ComputeJointInfluences()
-        k = skin_q.GetNumInfluencesPerComponent()
-        idx = np.array(idx, dtype=np.int64).reshape(-1, k)
-        wts = np.array(wts, dtype=np.float64).reshape(-1, k)
-        if skin_q.IsRigidlyDeformed():
-            idx, wts = np.repeat(idx, n, axis=0), np.repeat(wts, n, axis=0)
-        mapper = skin_q.GetJointMapper()
-        if mapper is not None and not mapper.IsIdentity():
-            local_order = [str(j) for j in skin_q.GetJointOrder()]
-            lut = np.array([names.index(j) for j in local_order], dtype=np.int64)
-            idx = lut[idx]
-        w = sp.csr_matrix((wts.ravel(), (np.repeat(np.arange(n), k), idx.ravel())), shape=(n, len(names)))
-        w.sum_duplicates()
-
-        # UsdSkel's own skinning: the reference frames.
-        posed = np.empty((len(times), n, 3))
-        for i, t in enumerate(times):
-            tc = Usd.TimeCode(float(t))
-            buf = Vt.Vec3fArray(mesh.GetPointsAttr().Get(tc) or local)
-            skin_q.ComputeSkinnedPoints(skel_q.ComputeSkinningTransforms(tc), buf, tc)
-            posed[i] = np.array(buf, dtype=np.float64) @ to_c[:3, :3].T + to_c[:3, 3]
-
-        rest_chunks.append(rest)
-        w_blocks.append(w)
-        frame_chunks.append(posed)
-        mesh_names.append(str(mprim.GetPath()))
-        ranges.append((start, n))
-        start += n
-    if not rest_chunks:
-        raise bad_input("SkelRoot has no skinned Mesh prims", label, skel_root)
-    return SkinnedCharacter(
-        prim_path=str(skel_root),
-        joint_names=names,
-        parents=parents,
-        bind=bind,
-        world=world,
-        times=times,
-        rest_vertices=np.concatenate(rest_chunks),
-        weights=sp.vstack(w_blocks).tocsr(),
-        mesh_names=mesh_names,
-        mesh_ranges=ranges,
-        frames=np.concatenate(frame_chunks, axis=1),
-    )
+from ..structures import SkinnedCharacter
+# The reader's old name here (training/user_data.py imports it from this module).
+from ..usd.read_skel import read_skinned as load_skinned  # noqa: F401
 
 
 def own_skinning(char: SkinnedCharacter) -> np.ndarray:
     """The character's own skinning transforms ``world(t) · bind⁻¹``: (T, J, 4, 4)."""
-    return char.world @ np.linalg.inv(char.bind)[None]
+    return char.world @ np.linalg.inv(char.bind_world)[None]
 
 
 def skin(char: SkinnedCharacter, skinning: np.ndarray) -> np.ndarray:
@@ -271,8 +103,8 @@ def hip_height_ratio(source: SkinnedCharacter, target: SkinnedCharacter, joint_m
     if not roots:
         return fallback
     jt, js = roots[0], int(joint_map[roots[0]])
-    ht = target.bind[jt, 1, 3] - target.rest_vertices[:, 1].min()
-    hs = source.bind[js, 1, 3] - source.rest_vertices[:, 1].min()
+    ht = target.bind_world[jt, 1, 3] - target.rest_vertices[:, 1].min()
+    hs = source.bind_world[js, 1, 3] - source.rest_vertices[:, 1].min()
     if ht <= 0.05 * target.height() or hs <= 0.05 * source.height():
         return fallback
     return float(ht / hs)
@@ -313,8 +145,8 @@ def world_rotation_transfer(
     root_scale = float(root_scale)
     t_count = len(source.times)
     # World rotation change of every source joint relative to its bind pose.
-    d_src = _nearest_rotation(source.world[:, :, :3, :3] @ np.linalg.inv(source.bind[:, :3, :3])[None])
-    p_bind = target.bind[:, :3, 3]
+    d_src = _nearest_rotation(source.world[:, :, :3, :3] @ np.linalg.inv(source.bind_world[:, :3, :3])[None])
+    p_bind = target.bind_world[:, :3, 3]
     j_count = len(target.joint_names)
     rot = np.empty((t_count, j_count, 3, 3))
     pos = np.empty((t_count, j_count, 3))
@@ -330,7 +162,7 @@ def world_rotation_transfer(
         if par >= 0:
             pos[:, j] = pos[:, par] + rot[:, par] @ (p_bind[j] - p_bind[par])
         elif s >= 0 and source.parents[s] < 0:
-            pos[:, j] = p_bind[j] + root_scale * (source.world[:, s, :3, 3] - source.bind[s, :3, 3])
+            pos[:, j] = p_bind[j] + root_scale * (source.world[:, s, :3, 3] - source.bind_world[s, :3, 3])
         else:
             pos[:, j] = p_bind[j]
     out = np.zeros((t_count, j_count, 4, 4))

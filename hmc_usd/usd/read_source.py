@@ -7,6 +7,8 @@ Two kinds of source are understood:
   ``ComputeSkelBindings`` → ``SkinningQuery.ComputeSkinnedPoints``), with
   blend shapes applied first (``UsdSkel.BlendShapeQuery``), then moved from
   skeleton space to world by the Skeleton prim's local-to-world at each time.
+  The UsdSkel queries are those of :mod:`hmc_usd.usd.read_skel`, which also reads
+  the same character as a rig (:func:`~hmc_usd.usd.read_skel.read_skinned`).
   Meshes under the SkelRoot that are not skinned follow their own transform;
   a mesh with blend shapes but no joint influences is deformed by its blend
   shapes and then follows its own transform (what ``UsdSkel.BakeSkinning``
@@ -34,9 +36,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import bad_input
-from ..structures import MeshRange, Skeleton, SourceAnimation
+from ..structures import MeshRange, SourceAnimation
 from . import stage as stage_mod
-from .gf import gf_array_to_np, gf_to_np
+from .gf import gf_to_np
 
 __all__ = ["triangulate", "find_sources", "read_source", "mesh_topology"]
 
@@ -343,22 +345,11 @@ def _skel_root_ancestor(prim):
 
 
 def _animated_bindings(cache, root):
-    """Skel bindings of a SkelRoot whose skeleton has a SkelAnimation bound."""
-    from pxr import Usd
+    """Skel bindings of a SkelRoot whose skeleton has a SkelAnimation bound
+    (:func:`hmc_usd.usd.read_skel.animated_bindings`; cli/preview.py calls it by this name)."""
+    from .read_skel import animated_bindings
 
-    pred = Usd.TraverseInstanceProxies()
-    cache.Populate(root, pred)
-    out = []
-    for binding in cache.ComputeSkelBindings(root, pred):
-        skel = binding.GetSkeleton()
-        # UsdSkel drops a skeleton with duplicated joints (invalid topology) or binds one of them:
-        # refuse it by name rather than report "no animation" or skin to the wrong joint.
-        check_joint_paths(skel.GetJointsAttr().Get(), stage_mod.stage_label(root.GetPrim().GetStage()),
-                          str(skel.GetPrim().GetPath()), "the Skeleton's joints")
-        skel_q = cache.GetSkelQuery(skel)
-        if skel_q and skel_q.GetAnimQuery():
-            out.append((binding, skel_q))
-    return out
+    return animated_bindings(cache, root)
 
 
 def find_sources(stage) -> list:
@@ -458,7 +449,7 @@ def read_source(stage, source: str | None = None, frames=None, exclude: str | No
         if rest_time is not None:
             raise bad_input("--source-rest-time applies to point-cache sources only; a skinned "
                             "source's rest is its bind pose", label, str(source))
-        return _read_skinned(stage, prim, frames, label, target_size)
+        return _read_skinned_source(stage, prim, frames, label, target_size)
     root = _skel_root_ancestor(prim)
     if root is not None:
         raise bad_input(
@@ -564,17 +555,18 @@ _SKIN_ATTRS = (
 )
 
 
-def _read_skinned(stage, prim, frames, label, target_size=None):
+def _read_skinned_source(stage, prim, frames, label, target_size=None):
+    """The skinned branch of :func:`read_source`, on the UsdSkel code of :mod:`hmc_usd.usd.read_skel`."""
     from pxr import Usd, UsdGeom, UsdSkel, Vt
+
+    from . import read_skel
 
     path = str(prim.GetPath())
     cache = UsdSkel.Cache()
-    bindings = _animated_bindings(cache, UsdSkel.Root(prim))
+    bindings = read_skel.animated_bindings(cache, UsdSkel.Root(prim), label)
     if not bindings:
         raise bad_input("SkelRoot has no SkelAnimation bound to its skeleton (no animation)", label, path)
     for _, skel_q in bindings:
-        skel = skel_q.GetSkeleton()
-        check_joint_paths(skel.GetJointsAttr().Get(), label, str(skel.GetPrim().GetPath()), "the Skeleton's joints")
         anim = UsdSkel.Animation(skel_q.GetAnimQuery().GetPrim())
         if anim:
             check_joint_paths(anim.GetJointsAttr().Get(), label, str(anim.GetPrim().GetPath()),
@@ -652,33 +644,24 @@ def _read_skinned(stage, prim, frames, label, target_size=None):
         check_finite(rest_local, label, mp)
         faces, _ = mesh_topology(mesh, len(rest_local), t_rest, label)
         n = len(rest_local)
-        posed = np.empty((n_t, n, 3))
         if mp in skinned:
             skin_q, skel_q = skinned[mp]
             skel_key = str(skel_q.GetSkeleton().GetPrim().GetPath())
             xforms, bs_weights = per_skel[skel_key]
-            geom_bind = gf_to_np(skin_q.GetGeomBindTransform(t_rest))
-            local_to_c = canon @ skel_rest_l2w[skel_key] @ geom_bind
-            blend = _blend_shape_setup(skin_q, m)
-            varying = pts_attr.ValueMightBeTimeVarying()
-            base = None if varying else pts_attr.Get(t_rest)
-            for i, t in enumerate(tcs):
-                pts = Vt.Vec3fArray(pts_attr.Get(t) if varying else base)  # copy: deformed in place
-                if len(pts) != n:
-                    raise bad_input(f"point count changes over time ({len(pts)} != {n})", label, mp)
-                if blend is not None:
-                    blend(pts, bs_weights[i])
-                if not skin_q.ComputeSkinnedPoints(xforms[i], pts, t):
-                    raise bad_input(f"UsdSkel could not skin the mesh at time {times[i]:g}", label, mp)
-                posed[i] = np.asarray(pts, dtype=np.float64)
+            local_to_c, rest = read_skel.bind_pose(skin_q, rest_local, t_rest, canon @ skel_rest_l2w[skel_key])
+            base = pts_attr.Get(t_rest) if not pts_attr.ValueMightBeTimeVarying() else rest_local
+            posed = read_skel.skinned_frames(skin_q, pts_attr, base, tcs, xforms, label, mp,
+                                             read_skel.blend_shape_setup(skin_q, m), bs_weights)
             # skeleton space → world → canonical, all frames at once
             posed = _apply(canon @ world[skel_key], posed)
         else:
             local_to_c = canon @ _local_to_world(m, t_rest)
+            rest = _apply(local_to_c, rest_local)
             blend, bs_weights = None, None
+            posed = np.empty((n_t, n, 3))
             if mp in blend_only:
                 skin_q, skel_q = blend_only[mp]
-                blend = _blend_shape_setup(skin_q, m)
+                blend = read_skel.blend_shape_setup(skin_q, m)
                 bs_weights = per_skel[str(skel_q.GetSkeleton().GetPrim().GetPath())][1]
             for i, t in enumerate(tcs):
                 if blend is not None:
@@ -695,52 +678,13 @@ def _read_skinned(stage, prim, frames, label, target_size=None):
             posed = _apply(canon @ world[mp], posed)
         check_finite(posed, label, mp, "posed points")
         meshes_data.append((mp, local_to_c, faces))
-        rest_chunks.append(_apply(local_to_c, rest_local))
+        rest_chunks.append(rest)
         frame_chunks.append(posed)
 
-    skeleton = _skeleton_info(bindings[0][1], canon, skel_rest_l2w, world, tcs)
-    return _finish(meshes_data, stage, path, times, rest_chunks, frame_chunks, skeleton)
-
-
-def _blend_shape_setup(skin_q, mesh_prim):
-    """A function ``apply(points: Vt.Vec3fArray, anim_weights)`` deforming points
-    in place by the mesh's blend shapes, or None when it has none."""
-    from pxr import UsdSkel
-
-    if not skin_q.HasBlendShapes():
-        return None
-    bs_query = UsdSkel.BlendShapeQuery(UsdSkel.BindingAPI(mesh_prim))
-    if not bs_query or bs_query.GetNumBlendShapes() == 0:
-        return None
-    mapper = skin_q.GetBlendShapeMapper()
-    point_indices = bs_query.ComputeBlendShapePointIndices()
-    offsets = bs_query.ComputeSubShapePointOffsets()
-
-    def apply(points, anim_weights):
-        if anim_weights is None or len(anim_weights) == 0:
-            return
-        weights = mapper.Remap(anim_weights) if mapper is not None else anim_weights
-        sub_w, bs_idx, sub_idx = bs_query.ComputeSubShapeWeights(weights)
-        bs_query.ComputeDeformedPoints(sub_w, bs_idx, sub_idx, point_indices, offsets, points)
-
-    return apply
-
-
-def _skeleton_info(skel_q, canon, skel_rest_l2w, world, tcs) -> Skeleton:
-    """Joint names, parents, bind and per-frame transforms (canonical frame)."""
+    skel_q = bindings[0][1]
     key = str(skel_q.GetSkeleton().GetPrim().GetPath())
-    names = [str(j) for j in skel_q.GetJointOrder()]
-    parents = np.asarray(skel_q.GetTopology().GetParentIndices(), dtype=np.int64)
-    bind = skel_q.GetSkeleton().GetBindTransformsAttr().Get()
-    if bind is not None and len(bind) == len(names):
-        bind_world = canon @ skel_rest_l2w[key] @ gf_array_to_np(bind)
-    else:
-        bind_world = np.tile(canon @ skel_rest_l2w[key], (len(names), 1, 1))
-    per_frame = np.stack(
-        [gf_array_to_np(skel_q.ComputeJointSkelTransforms(t)) for t in tcs]
-    )  # (T, J, 4, 4), skeleton space
-    joint_world = (canon @ world[key])[:, None] @ per_frame
-    return Skeleton(joint_names=names, parents=parents, bind_world=bind_world, world=joint_world)
+    skeleton = read_skel.skeleton(skel_q, tcs, canon @ skel_rest_l2w[key], canon @ world[key])
+    return _finish(meshes_data, stage, path, times, rest_chunks, frame_chunks, skeleton)
 
 
 def _read_point_cache(stage, prim, frames, label, rest_override=None, target_size=None):
