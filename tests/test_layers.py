@@ -40,7 +40,7 @@ ALLOWED = {
             "batching"},
     # batching: many retarget jobs on Dask, above the API
     "batching": {"api", "methods", "usd", "geometry", "structures"},
-    # eval: UsdSkel ground truth (skel_gt.load_skinned) reads a user library too
+    # training: a user library is read as rigs by the UsdSkel reader (usd/read_skel.read_skinned)
     "training": {"data", "eval", "model", "usd", "geometry", "structures"},
     "eval": {"api", "methods", "usd", "geometry", "structures", "render"},
     "data": {"usd", "geometry", "structures", "render"},

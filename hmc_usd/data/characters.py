@@ -71,6 +71,10 @@ def parse_name(name: str) -> tuple[str, int]:
 class Character:
     """One cached character at working resolution (world metres, canonical frame).
 
+    A training record, not a second rig type: :func:`reduce_rig` builds it from a full-resolution
+    :class:`~hmc_usd.structures.SkinnedCharacter` (the rig reduced to the working mesh, in the
+    dtypes the npz stores) and adds the model's coarse level and graphs.
+
     Attributes
     ----------
     name : str

@@ -2,7 +2,8 @@
 
 * :mod:`.metrics` — :func:`pmd`, :func:`jitter`, :func:`jitter_ratio` (numpy only).
 * :mod:`.tasks` — :class:`~.tasks.Task` (ret./rec./cyc. through :func:`hmc_usd.api.retarget`).
-* :mod:`.real` — the ``real`` set on ``../shared/data/real``; :mod:`.skel_gt` builds its ground truth.
+* :mod:`.real` — the ``real`` set on ``../shared/data/real``; :mod:`.skel_gt` builds its ground truth
+  from rigs read by :func:`hmc_usd.usd.read_skel.read_skinned`.
 * :mod:`.cases` — the on-disk test-case format (``cases.json``) for the ``human``/``stylized`` sets.
 * :mod:`.suite` — methods × sets, tables, JSON, the ``## Quality`` section of BENCHMARKS.md.
 * :mod:`.figure` — the error-coloured PNG.

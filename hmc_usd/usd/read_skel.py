@@ -177,7 +177,7 @@ def skinned_frames(skin_q, points_attr, base, tcs, xforms, label, prim_path, ble
     return posed
 
 
-def joint_weights(skin_q, n: int, joint_names: list) -> "sp.csr_matrix":  # noqa: F821
+def joint_weights(skin_q, n: int, joint_names: list) -> "scipy.sparse.csr_matrix":
     """(N, J) float64 CSR influences of a skinned mesh, columns in the skeleton's joint order.
 
     Constant (rigid) influences are repeated for every point; the mesh's own ``skel:joints``
