@@ -112,6 +112,77 @@ class SourceAnimation:
 
 
 @dataclass(frozen=True)
+class AuthoredAttribute:
+    """An attribute the input authors on a prim (a value or time samples), as the writer blocks it.
+
+    Attributes
+    ----------
+    name : str
+        Property name (``"normals"``, ``"primvars:skel:jointIndices"``).
+    type_name : str
+        Its Sdf value type name as authored (``"normal3f[]"``, ``"int[]"``).
+    uniform : bool
+        Declared ``uniform`` (else varying).
+    """
+
+    name: str
+    type_name: str
+    uniform: bool = False
+
+
+@dataclass(frozen=True)
+class MeshWriteContext:
+    """What the input authors on one target Mesh that the written layers must switch off.
+
+    Attributes
+    ----------
+    stale_normals : tuple[AuthoredAttribute, ...]
+        Authored ``normals`` / ``primvars:normals``: they would not match the new points,
+        so both layers block them.
+    skinning_attributes, skinning_relationships : tuple[AuthoredAttribute, ...], tuple[str, ...]
+        The input's UsdSkel skinning the *points* layer clears (``skel_bound`` meshes only;
+        ``skel:skeleton`` is always among the relationships then, to stop an inherited one).
+    rig_stale_attributes, rig_stale_relationships : tuple[AuthoredAttribute, ...], tuple[str, ...]
+        What the *rig* layer still clears after authoring its own binding (blend shapes,
+        dual-quaternion blend weights).
+    """
+
+    stale_normals: tuple = ()
+    skinning_attributes: tuple = ()
+    skinning_relationships: tuple = ()
+    rig_stale_attributes: tuple = ()
+    rig_stale_relationships: tuple = ()
+
+
+@dataclass(frozen=True)
+class WriteContext:
+    """What the USD writer needs from the input stage, captured by the reader at the rest time.
+
+    The writer then never queries the live stage about the target (the stage could
+    have changed, and the reader's rest time is the one the rest vertices were read at).
+
+    Attributes
+    ----------
+    rest_time : float or None
+        The time code it was read at (:func:`hmc_usd.usd.stage.rest_time`; None: the
+        default time).
+    canonical_to_root : (4, 4) float64
+        Canonical frame → the target prim's local space at the rest time, column-vector:
+        the rig layer's skeleton space (``K`` in :mod:`hmc_usd.usd.rig_layer`).
+    can_hold_rig : bool
+        Whether the target prim can become a SkelRoot (it is neither a Mesh nor the
+        pseudo-root).
+    meshes : tuple[MeshWriteContext, ...]
+        One per ``TargetCharacter.meshes``, in that order.
+    """
+
+    rest_time: float | None
+    canonical_to_root: np.ndarray
+    can_hold_rig: bool
+    meshes: tuple = ()
+
+
+@dataclass(frozen=True)
 class TargetCharacter:
     """The unrigged target: every Mesh under the target prim merged.
 
@@ -127,6 +198,10 @@ class TargetCharacter:
         Per-mesh ranges and local→canonical transforms for writing back.
     instance_roots : list[str]
         Instanceable prims above target meshes (the writer un-instances them).
+    write_context : WriteContext or None
+        What the writer needs from the input stage, captured by
+        :func:`hmc_usd.usd.read_target.read_target`; None for a hand-made target (the
+        writer then captures it itself, with the same function, at the rest time).
     """
 
     prim_path: str
@@ -134,6 +209,7 @@ class TargetCharacter:
     faces: np.ndarray
     meshes: list
     instance_roots: list = field(default_factory=list)
+    write_context: WriteContext | None = None
 
 
 class MethodOutput:

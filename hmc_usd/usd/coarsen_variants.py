@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import BadInputError, HmcError, bad_input, user_data
 from .stage import stage_label
-from .write import _AtomicFiles
+from .atomic import AtomicFiles
 
 VARIANT_SET = "hmcCoarsen"
 
@@ -135,7 +135,7 @@ def write_coarsen_variants(stage, prim_path: str, out_path, levels: int = 3, rat
         err = np.linalg.norm(lifted_pts - mesh.vertices, axis=1)
         _define_mesh(out, str(path.AppendChild("Mesh")), lifted_pts, mesh.faces, {"hmc:liftError": err})
     vset.SetVariantSelection(f"level{len(h.meshes) - 1}")
-    with _AtomicFiles([out_path]) as files:
+    with AtomicFiles([out_path]) as files:
         if not out.GetRootLayer().Export(files.temps[0]):
             raise HmcError(f"{out_path}: USD failed to export the layer")
         files.commit()

@@ -27,3 +27,12 @@ def check_output_path(path, overwrite: bool, what: str = "output") -> None:
         raise BadInputError(f"{path}: {what} directory {parent} does not exist")
     if not os.access(parent, os.W_OK) or not parent.stat().st_mode & (stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH):
         raise BadInputError(f"{path}: {what} directory {parent} is not writable")
+
+
+def default_sibling(path, tag: str):
+    """``<stem>.<tag><suffix>`` next to ``path`` (``out.usdc`` → ``out.rig.usdc``): the default
+    name of the rig layer and of the rig shot layer."""
+    from pathlib import Path
+
+    path = Path(path)
+    return path.with_name(f"{path.stem}.{tag}{path.suffix}")

@@ -18,6 +18,13 @@ so the character would lie on its back).  Its ``MeshRange.skel_bound`` is set
 and its ``local_to_canonical`` is the mesh's own transform: the writer switches
 the input's skinning off on that mesh, after which that transform is what
 places the written points (otherwise UsdSkel would deform them a second time).
+
+**What the writer needs** from the input stage is captured here too, at the
+same rest time (:func:`read_write_context`, kept as
+``TargetCharacter.write_context``): the authored normals and UsdSkel
+properties the written layers must block, the canonical → target-root
+transform of the rig's skeleton space, and whether the target can become a
+SkelRoot.  The writer then never queries the live stage about the target.
 """
 
 from __future__ import annotations
@@ -25,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import bad_input
-from ..structures import MeshRange, TargetCharacter
+from ..structures import AuthoredAttribute, MeshRange, MeshWriteContext, TargetCharacter, WriteContext
 from . import stage as stage_mod
 from .gf import gf_to_np
 from .read_source import _mesh_prims, check_character, check_finite, check_joint_paths, rest_mesh
@@ -85,6 +92,106 @@ def _check_invertible(matrix: np.ndarray, label, prim_path) -> None:
                         label, prim_path)
 
 
+#: UsdSkel properties of an input mesh that make UsdSkel deform it (``skel:skeleton`` is
+#: inherited, so it is only cleared on the mesh itself).
+_SKIN_ATTRS = ("primvars:skel:jointIndices", "primvars:skel:jointWeights", "skel:joints", "skel:blendShapes")
+_SKIN_RELS = ("skel:skeleton", "skel:blendShapeTargets")
+#: What the rig layer must still clear after authoring its own binding (influences, skeleton,
+#: joint order, skinning method): the input's blend shapes would add shape, its dual-quaternion
+#: blend weights would mix into our linear blend.
+_RIG_STALE_ATTRS = ("skel:blendShapes", "primvars:skel:skinningBlendWeights")
+_RIG_STALE_RELS = ("skel:blendShapeTargets",)
+_NORMALS = ("normals", "primvars:normals")
+
+
+def _authored_attrs(prim, names) -> tuple:
+    """Those of ``names`` that ``prim`` authors (a value or time samples), as AuthoredAttribute."""
+    from pxr import Sdf
+
+    out = []
+    for name in names:
+        attr = prim.GetAttribute(name) if prim else None
+        if attr and (attr.HasAuthoredValue() or attr.GetNumTimeSamples() > 0):
+            out.append(AuthoredAttribute(name, str(attr.GetTypeName()),
+                                         attr.GetVariability() == Sdf.VariabilityUniform))
+    return tuple(out)
+
+
+def _authored_rels(prim, names) -> list:
+    return [name for name in names if (rel := prim.GetRelationship(name)) and rel.HasAuthoredTargets()]
+
+
+def _mesh_write_context(prim, skel_bound: bool) -> MeshWriteContext:
+    """The input's normals and skinning on one target mesh that the written layers switch off."""
+    if not prim:
+        return MeshWriteContext()
+    skin_attrs, skin_rels = (), ()
+    if skel_bound:
+        skin_attrs = _authored_attrs(prim, _SKIN_ATTRS)
+        rels = _authored_rels(prim, _SKIN_RELS)
+        if "skel:skeleton" not in rels:
+            rels.append("skel:skeleton")  # an empty list here also stops the one inherited from the SkelRoot
+        skin_rels = tuple(rels)
+    return MeshWriteContext(
+        stale_normals=_authored_attrs(prim, _NORMALS),
+        skinning_attributes=skin_attrs,
+        skinning_relationships=skin_rels,
+        rig_stale_attributes=_authored_attrs(prim, _RIG_STALE_ATTRS),
+        rig_stale_relationships=tuple(_authored_rels(prim, _RIG_STALE_RELS)),
+    )
+
+
+def can_hold_rig(prim) -> bool:
+    """Whether ``prim`` can become the rig's SkelRoot: it exists and is neither a Mesh nor the pseudo-root."""
+    from pxr import UsdGeom
+
+    return bool(prim) and not prim.IsA(UsdGeom.Mesh) and not prim.IsPseudoRoot()
+
+
+def read_write_context(stage, prim_path: str, meshes: list, time=None) -> WriteContext:
+    """Capture what the writer needs from ``stage`` about the target at ``prim_path``.
+
+    Parameters
+    ----------
+    stage : Usd.Stage
+    prim_path : str
+        The target prim.
+    meshes : list[MeshRange]
+        The target's meshes (``local_to_canonical`` read at ``time``).
+    time : Usd.TimeCode, optional
+        Default :func:`hmc_usd.usd.stage.rest_time`, the time the reader reads rest
+        points and transforms at.
+
+    Returns
+    -------
+    WriteContext
+        ``canonical_to_root`` (4, 4) float64 is ``(mesh → root) · (canonical → mesh)`` for
+        the first mesh, all at ``time`` (a target prim that is not Xformable counts as
+        world space, as the writer always did).
+    """
+    from pxr import UsdGeom
+
+    t = stage_mod.rest_time(stage) if time is None else time
+    xf_cache = UsdGeom.XformCache(t)
+
+    def world(path: str) -> np.ndarray:
+        prim = stage.GetPrimAtPath(path)
+        if not prim or not prim.IsA(UsdGeom.Xformable):
+            return np.eye(4)
+        return gf_to_np(xf_cache.GetLocalToWorldTransform(prim))
+
+    root = stage.GetPrimAtPath(prim_path)
+    m0 = meshes[0]
+    mesh_to_root = np.linalg.inv(world(prim_path)) @ world(m0.prim_path)
+    canon_to_root = mesh_to_root @ np.linalg.inv(np.asarray(m0.local_to_canonical, dtype=np.float64))
+    return WriteContext(
+        rest_time=None if t.IsDefault() else float(t.GetValue()),
+        canonical_to_root=canon_to_root,
+        can_hold_rig=can_hold_rig(root),
+        meshes=tuple(_mesh_write_context(stage.GetPrimAtPath(m.prim_path), m.skel_bound) for m in meshes),
+    )
+
+
 def read_target(stage, target: str) -> TargetCharacter:
     """Read and merge every Mesh at or under ``target``.
 
@@ -100,7 +207,8 @@ def read_target(stage, target: str) -> TargetCharacter:
         ``rest_vertices`` (V, 3) float64 canonical frame (bind pose for meshes
         UsdSkel skins), ``faces`` (F, 3) int64 fan-triangulated and
         right-handed, one MeshRange per mesh in traversal order,
-        ``instance_roots`` sorted by traversal order.
+        ``instance_roots`` sorted by traversal order, ``write_context``
+        (:func:`read_write_context`) at the rest time.
 
     Raises
     ------
@@ -157,4 +265,5 @@ def read_target(stage, target: str) -> TargetCharacter:
         faces=faces,
         meshes=ranges,
         instance_roots=roots,
+        write_context=read_write_context(stage, target, ranges, t_rest),
     )

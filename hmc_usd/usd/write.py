@@ -2,7 +2,7 @@
 
 Layers written by :func:`write_result`
 --------------------------------------
-``out_path`` (the *points* layer)
+``out_path`` (the *points* layer, :mod:`hmc_usd.usd.points_layer`)
     For every target Mesh (``TargetCharacter.meshes``) an ``over`` holding
     time-sampled ``points`` and ``extent`` per time code (mesh-local space),
     the top-k part skinning as ``primvars:hmc:partIndices`` /
@@ -12,7 +12,7 @@ Layers written by :func:`write_result`
     deformed topology; recomputing faceted/face-varying normals per frame
     would guess at the artist's hard edges), and ``instanceable = false`` on
     every instance root above a target mesh.
-``rig_path`` (``rig=True``; default ``<out stem>.rig<ext>``)
+``rig_path`` (``rig=True``; default ``<out stem>.rig<ext>``; :mod:`hmc_usd.usd.rig_layer`)
     The same animation as a UsdSkel rig: the target root retyped
     ``SkelRoot``; a ``Skeleton`` of P root joints (``part_000``…) whose
     bind/rest transforms sit at the part centroids; a ``SkelAnimation`` with
@@ -32,16 +32,14 @@ be local either, because skinning reads ``points(t)`` as its rest (double
 deformation).  One layer per output keeps points and skinning from ever
 deforming the same mesh; a shot picks one by sublayering it.
 
-The skeleton lives in the target root's space (no transform on the Skeleton
-prim, which is how DCCs such as Blender expect it): with K the canonical →
-root transform, joint j binds at ``K c_j`` (c_j the part centroid), its
-skinning transform is ``K M_j K^-1`` and each ``geomBindTransform`` is
-``K · local_to_canonical``.  K is a similarity whenever the root's world
-transform is (rotation, uniform scale, translation), so the conjugated part
-transforms stay rigid; otherwise the skeleton space falls back to the
-canonical frame itself (K carried as the Skeleton prim's transform).  Target
-transforms are assumed static (``MeshRange.local_to_canonical`` is applied
-at every frame).
+:func:`write_result` runs four steps: **plan** (check the inputs and every
+output path, compute the top-k influences and the metadata), **author** (the
+anonymous layers with everything but the streamed points), **stream** (the
+points a chunk of frames at a time) and **export** (:mod:`hmc_usd.usd.atomic`).
+What it needs to know about the target on the input stage (normals and
+skinning to block, the root transform) is the reader's
+:class:`~hmc_usd.structures.WriteContext`, captured at the rest time; the
+stage itself is read only for its metadata and layers.
 
 Every write is atomic (temporary file in the destination directory, then
 ``os.replace``) and deterministic: identical inputs give identical bytes, the
@@ -53,57 +51,34 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
-import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import BadInputError, HmcError, bad_input
 from ..geometry.skinning import DEFAULT_TOP_K, influence_matrix, top_k_influences
-from ..structures import MeshRange, MethodOutput, TargetCharacter
-from .gf import gf_to_np, np_to_gf, np_to_gf_array
-from .schema import PART_SKINNING_API
+from ..structures import MethodOutput, TargetCharacter, WriteContext
+from .atomic import AtomicFiles, export_layer
+from .paths import default_sibling
+from .points_layer import author_part_skinning, author_points, author_unskinned, points_specs
+from .read_target import can_hold_rig, read_write_context
+from .rig_layer import author_rig, author_root_extents
 from .stage import stage_label
 
-#: Name of the Skeleton prim created under the target root (rig layer).
-SKELETON_NAME = "HmcSkeleton"
-#: Name of the SkelAnimation prim, a child of the Skeleton.
-ANIMATION_NAME = "HmcAnimation"
 #: Key of our entry in the layers' ``customLayerData``.
 PROVENANCE_KEY = "hmcUsd"
+
+#: Old private name, still imported by ``cli/retarget.py`` and ``batching.py``.
+_default_sibling = default_sibling
 
 _EXTENSIONS = (".usda", ".usdc", ".usd")
 #: What each written layer is called in messages.
 _ROLE = {"result": "result layer", "rig": "rig layer", "shot": "shot layer", "shot_rig": "rig shot layer"}
 
 
-# --------------------------------------------------------------------------- numpy helpers
-
-
-def part_centroids(rest_vertices: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Weighted centroid of every part, ``c_j = W_j^T V / |W_j|_1``.
-
-    Parameters
-    ----------
-    rest_vertices : (V, 3) float
-    weights : (V, P) float
-
-    Returns
-    -------
-    centroids : (P, 3) float64; a part with no weight gets the mesh centroid.
-    """
-    v = np.asarray(rest_vertices, dtype=np.float64)
-    w = np.asarray(weights, dtype=np.float64)
-    mass = w.sum(axis=0)
-    c = (w.T @ v) / np.where(mass > 0.0, mass, 1.0)[:, None]
-    c[mass <= 0.0] = v.mean(axis=0)
-    return c
-
-
-def _apply(m: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """``m`` (4, 4) column-vector affine applied to points (..., 3)."""
-    return p @ m[:3, :3].T + m[:3, 3]
+# --------------------------------------------------------------------------- metadata and provenance
 
 
 def _timestamp(provenance: dict) -> str:
@@ -144,11 +119,63 @@ def _plain(value):
     return str(value)
 
 
+def _input_metadata(stage, times: np.ndarray) -> dict:
+    """Stage metadata copied into every written layer (read from the input's root layer)."""
+    from pxr import UsdGeom
+
+    root = stage.GetRootLayer()
+    meta = {
+        # Always authored: a sublayer whose timeCodesPerSecond differs from the root's is rescaled.
+        "timeCodesPerSecond": float(stage.GetTimeCodesPerSecond()),
+        "framesPerSecond": float(stage.GetFramesPerSecond()),
+        "upAxis": str(UsdGeom.GetStageUpAxis(stage)),
+        "metersPerUnit": float(UsdGeom.GetStageMetersPerUnit(stage)),
+    }
+    if root.HasStartTimeCode() or root.HasEndTimeCode():
+        meta["startTimeCode"] = float(root.startTimeCode)
+        meta["endTimeCode"] = float(root.endTimeCode)
+    else:
+        meta["startTimeCode"] = float(times[0])
+        meta["endTimeCode"] = float(times[-1])
+    meta["defaultPrim"] = root.defaultPrim or ""
+    return meta
+
+
+def _set_layer_metadata(layer, meta: dict, *, default_prim: bool) -> None:
+    layer.timeCodesPerSecond = meta["timeCodesPerSecond"]
+    layer.framesPerSecond = meta["framesPerSecond"]
+    layer.startTimeCode = meta["startTimeCode"]
+    layer.endTimeCode = meta["endTimeCode"]
+    layer.pseudoRoot.SetInfo("upAxis", meta["upAxis"])
+    layer.pseudoRoot.SetInfo("metersPerUnit", meta["metersPerUnit"])
+    if default_prim and meta["defaultPrim"]:
+        layer.defaultPrim = meta["defaultPrim"]
+
+
+def _shot_layer(layer, shot_path: Path, sublayers: list, meta: dict) -> None:
+    """``subLayers = sublayers`` (strongest first), as paths relative to the shot, and the metadata."""
+    # Lexical absolute paths, not resolve(): USD anchors a relative sublayer to the path
+    # the shot is opened by, so symlinked directories must not be resolved away.
+    paths = []
+    base = os.path.dirname(os.path.abspath(shot_path))
+    for p in sublayers:
+        p = os.path.abspath(p)
+        try:
+            paths.append(Path(os.path.relpath(p, base)).as_posix())
+        except ValueError:  # different drive (Windows)
+            paths.append(Path(p).as_posix())
+    layer.subLayerPaths = paths
+    _set_layer_metadata(layer, meta, default_prim=True)
+
+
 # --------------------------------------------------------------------------- checks
 
 
 def _check_inputs(target: TargetCharacter, output: MethodOutput, times: np.ndarray, top_k: int):
-    """Shapes and finiteness of everything but streamed points (checked per chunk as skinned)."""
+    """Shapes and finiteness of everything but streamed points (checked per chunk as skinned).
+
+    Returns ``times`` (T,), ``part_weights`` (V, P) and ``part_transforms`` (T, P, 4, 4), float64.
+    """
     times = np.asarray(times, dtype=np.float64)
     weights = np.asarray(output.part_weights, dtype=np.float64)
     xforms = np.asarray(output.part_transforms, dtype=np.float64)
@@ -187,384 +214,162 @@ def _check_inputs(target: TargetCharacter, output: MethodOutput, times: np.ndarr
     return times, weights, xforms
 
 
-def _check_out_path(path: str, what: str) -> Path:
+def _check_out_path(path, what: str) -> Path:
     p = Path(path)
     if p.suffix.lower() not in _EXTENSIONS:
         raise bad_input(f"{what} must end in {', '.join(_EXTENSIONS)}", path)
     return p
 
 
-def _export(layer, tmp: str, dst) -> None:
-    """``layer.Export(tmp)`` or one HmcError naming ``dst`` and why (disk full, file size limit)."""
-    from pxr import Tf
-
-    from .stage import tf_reasons
-
-    reasons = []
-    try:
-        ok = layer.Export(tmp)
-    except Tf.ErrorException as exc:
-        ok, reasons = False, [r for r in tf_reasons(str(exc)) if r]
-    if ok:
-        return
-    raise HmcError(f"{dst}: could not write the layer ({_write_failure(tmp, reasons)})")
+def _refuse_rig(stage, prim_path: str, input_path=None):
+    raise bad_input("a rig needs a target prim above its meshes (it becomes the SkelRoot)",
+                    stage_label(stage, input_path), prim_path)
 
 
-def _write_failure(tmp: str, reasons: list) -> str:
-    """Why writing ``tmp`` failed, in words: USD often says nothing (an empty ErrorException)."""
-    import resource
-
-    size = os.path.getsize(tmp) if os.path.exists(tmp) else 0
-    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
-    if limit != resource.RLIM_INFINITY and size >= limit * 0.5:
-        return f"file too large: the file size limit (ulimit -f) is {limit} bytes"
-    try:
-        st = os.statvfs(os.path.dirname(os.path.abspath(tmp)))
-        if st.f_bavail * st.f_frsize < max(size, 1 << 20):
-            return "no space left on the device"
-    except OSError:
-        pass
-    return reasons[0] if reasons else "USD failed to export it"
+def check_rig_target(stage, prim_path: str, input_path=None) -> None:
+    """Refuse a rig for a target that cannot become a SkelRoot (a Mesh itself, or the pseudo-root)."""
+    if not can_hold_rig(stage.GetPrimAtPath(prim_path)):
+        _refuse_rig(stage, prim_path, input_path)
 
 
-#: Longest file name most file systems allow (bytes).
-_NAME_MAX = 255
-#: Marker between a temporary file's parts: ``.<name>~hmc~<pid>~<random><suffix>``.
-_TMP_MARK = "~hmc~"
+# --------------------------------------------------------------------------- plan
 
 
-def _temp_prefix(dst: Path) -> str:
-    """``.<name>~hmc~`` for the temporaries of ``dst``: the name cut (plus a hash of it) so that a
-    temporary's whole name stays within 255 bytes even for a 250-byte destination name."""
-    import hashlib
+@dataclass
+class _Plan:
+    """Everything :func:`write_result` decided before authoring anything."""
 
-    name = dst.name
-    room = _NAME_MAX - len(dst.suffix.encode()) - 1 - len(_TMP_MARK) - 8 - 1 - 10  # pid, "~", random
-    if len(name.encode()) > room:
-        digest = hashlib.sha1(name.encode()).hexdigest()[:10]
-        name = name.encode()[: room - 11].decode("utf-8", "ignore") + "-" + digest
-    return f".{name}{_TMP_MARK}"
+    target: TargetCharacter
+    context: WriteContext
+    times: np.ndarray  # (T,) float64
+    weights: np.ndarray  # (V, P) float64
+    xforms: np.ndarray  # (T, P, 4, 4) float64, column-vector, canonical frame
+    indices: np.ndarray  # (V, K) int32, top-k part influences
+    kept: np.ndarray  # (V, K) float32, their renormalised weights
+    truncated: np.ndarray  # (V,) float64, weight mass dropped per vertex
+    targets: dict  # role ("result", "rig", "shot", "shot_rig") → Path, in export order
+    input_file: Path | None  # what the shot layers sublayer
+    meta: dict  # stage metadata copied into every layer (_input_metadata)
 
+    @property
+    def rig(self) -> bool:
+        return "rig" in self.targets
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # somebody else's live process
-        return True
-    return True
-
-
-def remove_stale_temporaries(dst) -> list:
-    """Delete the temporaries of ``dst`` left by runs that died (kill -9, power loss); returns them.
-
-    A temporary is ``.<name>~hmc~<pid>~<random><suffix>`` next to ``dst``; it is stale
-    when process ``pid`` no longer exists (or is this process, from an earlier write).
-    """
-    dst = Path(dst)
-    parent = dst.parent if str(dst.parent) else Path(".")
-    prefix = _temp_prefix(dst)
-    removed = []
-    try:
-        entries = os.listdir(parent)
-    except OSError:
-        return removed
-    for entry in entries:
-        if not (entry.startswith(prefix) and entry.endswith(dst.suffix)):
-            continue
-        pid_text = entry[len(prefix):].split("~", 1)[0]
-        if not pid_text.isdigit() or (int(pid_text) != os.getpid() and _pid_alive(int(pid_text))):
-            continue
-        try:
-            os.unlink(parent / entry)
-            removed.append(str(parent / entry))
-        except OSError:
-            pass
-    return removed
+    @property
+    def k(self) -> int:
+        return int(self.indices.shape[1])
 
 
-def _writable_dir(parent: Path) -> bool:
-    """Writable by ``os.access`` and by its permission bits (root passes ``os.access`` everywhere)."""
-    import stat
+def _plan(out_path, stage, target, output, times, *, rig, top_k, shot_path, input_path, rig_path,
+          shot_rig_path) -> _Plan:
+    """Check the inputs and every output path; top-k influences, write context and metadata."""
+    times, weights, xforms = _check_inputs(target, output, times, top_k)
+    context = target.write_context
+    if context is None:  # a hand-made target: capture it now, as the reader would have
+        context = read_write_context(stage, target.prim_path, target.meshes)
+    out = _check_out_path(out_path, "output layer")
+    targets = {"result": out}
+    input_file = None
+    if rig:
+        if not context.can_hold_rig:
+            _refuse_rig(stage, target.prim_path, input_path)
+        targets["rig"] = _check_out_path(rig_path or default_sibling(out, "rig"), "rig layer")
+    if shot_path:
+        shot = _check_out_path(shot_path, "shot layer")
+        targets["shot"] = shot
+        if rig:
+            targets["shot_rig"] = _check_out_path(shot_rig_path or default_sibling(shot, "rig"), "rig shot layer")
+        input_file = input_path or stage.GetRootLayer().realPath
+        if not input_file:
+            raise bad_input("a shot layer needs the input stage saved to a file",
+                            stage_label(stage, input_path), target.prim_path)
+        input_file = Path(input_file)
+    resolved = [os.path.realpath(p) for p in targets.values()]
+    seen = {}
+    for (key, p), r in zip(targets.items(), resolved):
+        if r in seen:
+            raise bad_input(f"the {_ROLE[key]} is also the {_ROLE[seen[r]]}; output paths must differ", str(p))
+        seen[r] = key
+    used = {os.path.realpath(lyr.realPath) for lyr in stage.GetUsedLayers() if lyr.realPath}
+    if input_path:
+        used.add(os.path.realpath(input_path))
+    for p, r in zip(targets.values(), resolved):
+        if r in used:
+            raise bad_input("refusing to overwrite a layer of the input stage", str(p))
 
-    return os.access(parent, os.W_OK) and bool(parent.stat().st_mode & (stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH))
-
-
-class _AtomicFiles:
-    """Temporary files next to each destination, moved onto them only on success.
-
-    ``overwrite=False`` commits create-exclusively (a hard link, which fails when the
-    destination exists): of two runs racing for one new path, one wins and the other
-    gets "exists", never a silent replace.  Temporaries are named after the process
-    (:func:`remove_stale_temporaries` deletes those of dead runs first) and removed on
-    any failure, SIGINT and SIGTERM included.
-    """
-
-    def __init__(self, paths, overwrite: bool = True):
-        self.paths = [Path(p) for p in paths]
-        self.temps: list[str] = []
-        self.overwrite = overwrite
-
-    def __enter__(self):
-        try:
-            for p in self.paths:
-                parent = p.parent if str(p.parent) else Path(".")
-                if not parent.is_dir():
-                    raise bad_input("output directory does not exist", str(parent))
-                if not _writable_dir(parent):
-                    raise bad_input("output directory is not writable", str(parent))
-                if not self.overwrite and (p.exists() or p.is_symlink()):
-                    raise bad_input("output exists; pass --overwrite to replace it", str(p))
-                remove_stale_temporaries(p)
-                try:
-                    fd, tmp = tempfile.mkstemp(dir=parent, prefix=f"{_temp_prefix(p)}{os.getpid()}~",
-                                               suffix=p.suffix)
-                except OSError as exc:
-                    raise bad_input(f"output directory is not writable ({exc.strerror})", str(parent)) from None
-                os.close(fd)
-                self.temps.append(tmp)
-        except BaseException:
-            self._cleanup()
-            raise
-        return self
-
-    def commit(self):
-        umask = os.umask(0)
-        os.umask(umask)
-        for tmp in self.temps:
-            # mkstemp creates 0600 files; give the result the usual permissions.
-            os.chmod(tmp, 0o666 & ~umask)
-        if self.overwrite:
-            for tmp, dst in zip(self.temps, self.paths):
-                os.replace(tmp, dst)
-            self.temps = []
-            return
-        done = []
-        try:
-            for tmp, dst in zip(self.temps, self.paths):
-                _create_exclusive(tmp, dst)
-                done.append(dst)
-        except BaseException:
-            for dst in done:  # ours: created a moment ago by this commit
-                try:
-                    os.unlink(dst)
-                except OSError:
-                    pass
-            raise
-        self._cleanup()
-
-    def _cleanup(self):
-        for tmp in self.temps:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-        self.temps = []
-
-    def __exit__(self, exc_type, exc, tb):
-        self._cleanup()
-        return False
+    meta = _input_metadata(stage, times)
+    k = min(int(top_k), weights.shape[1])
+    indices, kept, truncated = top_k_influences(weights, k)
+    return _Plan(target, context, times, weights, xforms, indices, kept, truncated, targets, input_file, meta)
 
 
-def _create_exclusive(tmp: str, dst: Path) -> None:
-    """Put ``tmp``'s content at ``dst`` only if ``dst`` does not exist (atomically where links work)."""
-    try:
-        os.link(tmp, dst)
-        return
-    except FileExistsError:
-        raise bad_input("output exists (written by another run meanwhile); pass --overwrite to replace it",
-                        str(dst)) from None
-    except OSError:  # no hard links here (some network / FUSE file systems): claim the name, then move
-        pass
-    try:
-        fd = os.open(dst, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-    except FileExistsError:
-        raise bad_input("output exists (written by another run meanwhile); pass --overwrite to replace it",
-                        str(dst)) from None
-    os.close(fd)
-    os.replace(tmp, dst)
+def _provenance(plan: _Plan, source_prim: str, provenance: dict) -> dict:
+    """``customLayerData["hmcUsd"]`` of the points and rig layers (``output`` added per layer)."""
+    from .._version import __version__
 
-
-# --------------------------------------------------------------------------- stage helpers
-
-
-def _input_metadata(stage, times: np.ndarray) -> dict:
-    """Stage metadata copied into every written layer (read from the input's root layer)."""
-    from pxr import UsdGeom
-
-    root = stage.GetRootLayer()
-    meta = {
-        # Always authored: a sublayer whose timeCodesPerSecond differs from the root's is rescaled.
-        "timeCodesPerSecond": float(stage.GetTimeCodesPerSecond()),
-        "framesPerSecond": float(stage.GetFramesPerSecond()),
-        "upAxis": str(UsdGeom.GetStageUpAxis(stage)),
-        "metersPerUnit": float(UsdGeom.GetStageMetersPerUnit(stage)),
+    times = plan.times
+    info = {
+        "version": __version__,
+        "sourcePrim": str(source_prim),
+        "targetPrim": str(plan.target.prim_path),
+        "frameRange": [float(times[0]), float(times[-1])],
+        "frameCount": int(len(times)),
+        "topK": plan.k,
+        "parts": int(plan.weights.shape[1]),
     }
-    if root.HasStartTimeCode() or root.HasEndTimeCode():
-        meta["startTimeCode"] = float(root.startTimeCode)
-        meta["endTimeCode"] = float(root.endTimeCode)
-    else:
-        meta["startTimeCode"] = float(times[0])
-        meta["endTimeCode"] = float(times[-1])
-    meta["defaultPrim"] = root.defaultPrim or ""
-    return meta
+    info.update({str(key): val for key, val in (provenance or {}).items()})
+    info["version"] = __version__
+    info["date"] = _timestamp(provenance or {})
+    info.setdefault("method", "unknown")
+    return info
 
 
-def _set_layer_metadata(layer, meta: dict, *, default_prim: bool) -> None:
-    layer.timeCodesPerSecond = meta["timeCodesPerSecond"]
-    layer.framesPerSecond = meta["framesPerSecond"]
-    layer.startTimeCode = meta["startTimeCode"]
-    layer.endTimeCode = meta["endTimeCode"]
-    layer.pseudoRoot.SetInfo("upAxis", meta["upAxis"])
-    layer.pseudoRoot.SetInfo("metersPerUnit", meta["metersPerUnit"])
-    if default_prim and meta["defaultPrim"]:
-        layer.defaultPrim = meta["defaultPrim"]
+# --------------------------------------------------------------------------- author
 
 
-def _world_col(stage, path: str, time: float) -> np.ndarray:
-    from pxr import Usd, UsdGeom
+@dataclass
+class _Layers:
+    """The anonymous layers being written and where :func:`_stream` adds its samples."""
 
-    prim = stage.GetPrimAtPath(path)
-    if not prim or not prim.IsA(UsdGeom.Xformable):
-        return np.eye(4)
-    return gf_to_np(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode(time)))
-
-
-def _authored_attrs(prim, names) -> list:
-    """(name, type, variability) of those of ``names`` that ``prim`` authors (a value or time samples)."""
-    out = []
-    for name in names:
-        attr = prim.GetAttribute(name) if prim else None
-        if attr and (attr.HasAuthoredValue() or attr.GetNumTimeSamples() > 0):
-            out.append((name, attr.GetTypeName(), attr.GetVariability()))
-    return out
+    by_role: dict  # role → Sdf.Layer, in the order of _Plan.targets
+    points_specs: list  # points_layer.points_specs of the points layer
+    root_extent: object = None  # rig layer: Sdf.Path of the SkelRoot's extent
 
 
-def _stale_normals(stage, mesh_path: str) -> list:
-    """(name, type, variability) of authored normals on the input mesh that would no longer match."""
-    return _authored_attrs(stage.GetPrimAtPath(mesh_path), ("normals", "primvars:normals"))
-
-
-#: UsdSkel properties of an input mesh that make UsdSkel deform it (``skel:skeleton`` is
-#: inherited, so it is only cleared on the mesh itself).
-_SKIN_ATTRS = ("primvars:skel:jointIndices", "primvars:skel:jointWeights", "skel:joints", "skel:blendShapes")
-_SKIN_RELS = ("skel:skeleton", "skel:blendShapeTargets")
-#: What the rig layer must still clear after authoring its own binding (influences, skeleton,
-#: joint order, skinning method): the input's blend shapes would add shape, its dual-quaternion
-#: blend weights would mix into our linear blend.
-_RIG_STALE_ATTRS = ("skel:blendShapes", "primvars:skel:skinningBlendWeights")
-_RIG_STALE_RELS = ("skel:blendShapeTargets",)
-
-
-def _stale_skinning(stage, mesh: MeshRange, rig: bool) -> tuple:
-    """(attributes as (name, type, variability), relationship names) of the input's skinning to clear on ``mesh``.
-
-    Points layer: everything on a ``skel_bound`` mesh (its points are final; skinning them
-    again would deform them twice).  Rig layer: what our own binding does not replace.
-    """
-    prim = stage.GetPrimAtPath(mesh.prim_path)
-    if not prim or not (rig or mesh.skel_bound):
-        return [], []
-    attr_names, rel_names = (_RIG_STALE_ATTRS, _RIG_STALE_RELS) if rig else (_SKIN_ATTRS, _SKIN_RELS)
-    attrs = _authored_attrs(prim, attr_names)
-    rels = [name for name in rel_names if (rel := prim.GetRelationship(name)) and rel.HasAuthoredTargets()]
-    if not rig and "skel:skeleton" not in rels:
-        rels.append("skel:skeleton")  # an empty list here also stops the one inherited from the SkelRoot
-    return attrs, rels
-
-
-def _author_unskinned(layer, stage, target, rig: bool) -> None:
-    """Block the input's stale skinning (:func:`_stale_skinning`) on every target mesh."""
+def _author(plan: _Plan, info: dict) -> _Layers:
+    """Every layer's specs and untimed values, the rig's animation and the shots (points come later)."""
     from pxr import Sdf
 
-    for m in target.meshes:
-        attrs, rels = _stale_skinning(stage, m, rig)
-        if not attrs and not rels:
-            continue
-        spec = Sdf.CreatePrimInLayer(layer, Sdf.Path(m.prim_path))
-        for name, vtype, variability in attrs:
-            Sdf.AttributeSpec(spec, name, vtype, variability).default = Sdf.ValueBlock()
-        for name in rels:
-            Sdf.RelationshipSpec(spec, name, False).targetPathList.ClearEditsAndMakeExplicit()
+    target, context, meta = plan.target, plan.context, plan.meta
+    layers = {"result": Sdf.Layer.CreateAnonymous(plan.targets["result"].suffix)}
+    result = layers["result"]
+    _set_layer_metadata(result, meta, default_prim=False)
+    result.customLayerData = {PROVENANCE_KEY: _plain(dict(info, output="points"))}
+    author_part_skinning(result, target, context, plan.indices, plan.kept)
+    author_unskinned(result, target, context, rig=False)
+    specs = points_specs(result, target)
+    root_extent = None
+    if plan.rig:
+        rig = layers["rig"] = Sdf.Layer.CreateAnonymous(plan.targets["rig"].suffix)
+        _set_layer_metadata(rig, meta, default_prim=False)
+        rig.customLayerData = {PROVENANCE_KEY: _plain(dict(info, output="rig"))}
+        author_part_skinning(rig, target, context, plan.indices, plan.kept)
+        root_extent = author_rig(rig, target, context.canonical_to_root, plan.weights, plan.xforms, plan.times,
+                                 plan.indices, plan.kept)
+        author_unskinned(rig, target, context, rig=True)
+    for key, first in (("shot", "result"), ("shot_rig", "rig")):
+        if key in plan.targets:
+            layers[key] = Sdf.Layer.CreateAnonymous(plan.targets[key].suffix)
+            _shot_layer(layers[key], plan.targets[key], [plan.targets[first], plan.input_file], meta)
+    # The points and rig layers' default prim: only when the layer has a spec for it.
+    for key in ("result", "rig"):
+        lyr = layers.get(key)
+        if lyr is not None and meta["defaultPrim"] and lyr.GetPrimAtPath("/" + meta["defaultPrim"]):
+            lyr.defaultPrim = meta["defaultPrim"]
+    return _Layers({key: layers[key] for key in plan.targets}, specs, root_extent)
 
 
-# --------------------------------------------------------------------------- layer authoring
-
-
-def _author_common(layer, stage, target, indices, kept, normals_by_mesh) -> None:
-    """Part-skinning primvars, the schema, normal blocks and un-instancing (both layers)."""
-    from pxr import Sdf, Vt
-
-    k = indices.shape[1]
-    for root in sorted(set(target.instance_roots)):
-        spec = Sdf.CreatePrimInLayer(layer, Sdf.Path(root))
-        spec.SetInfo("instanceable", False)
-    for m, stale in zip(target.meshes, normals_by_mesh):
-        spec = Sdf.CreatePrimInLayer(layer, Sdf.Path(m.prim_path))
-        spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=[PART_SKINNING_API]))
-        sl = slice(m.start, m.start + m.count)
-        _author_influences(spec, "primvars:hmc:partIndices", "primvars:hmc:partWeights", indices[sl], kept[sl], k)
-        for name, vtype, variability in stale:
-            Sdf.AttributeSpec(spec, name, vtype, variability).default = Sdf.ValueBlock()
-
-
-def _points_specs(layer, target) -> list:
-    """Create the time-sampled ``points`` / ``extent`` specs of every mesh (samples come later).
-
-    Returns
-    -------
-    list of (points path, extent path, canonical → mesh-local (4, 4) float64), one per mesh.
-    """
-    from pxr import Sdf
-
-    out = []
-    for m in target.meshes:
-        spec = Sdf.CreatePrimInLayer(layer, Sdf.Path(m.prim_path))
-        pts_attr = Sdf.AttributeSpec(spec, "points", Sdf.ValueTypeNames.Point3fArray)
-        ext_attr = Sdf.AttributeSpec(spec, "extent", Sdf.ValueTypeNames.Float3Array)
-        out.append((pts_attr.path, ext_attr.path, np.linalg.inv(np.asarray(m.local_to_canonical, dtype=np.float64))))
-    return out
-
-
-def _author_points(layer, specs, target, times: np.ndarray, points: np.ndarray) -> None:
-    """Time samples of mesh-local float32 points and extents for a chunk of frames.
-
-    ``times`` (Tc,) and ``points`` (Tc, V, 3) float64 canonical frame; one frame is
-    converted at a time so the float32 copies stay small.  Raises HmcError on
-    non-finite points.
-    """
-    from pxr import Vt
-
-    for (pts_path, ext_path, inv), m in zip(specs, target.meshes):
-        sl = slice(m.start, m.start + m.count)
-        identity = np.array_equal(inv, np.eye(4))
-        for t, frame in zip(times, points):
-            q = frame[sl] if identity else _apply(inv, frame[sl])
-            with np.errstate(over="ignore"):  # overflow becomes inf, refused just below
-                p = np.ascontiguousarray(q, dtype=np.float32)
-            ext = _extent(p)
-            # min/max propagate NaN and ±inf (also float32 overflow): a free finiteness check.
-            if not np.isfinite(ext).all():
-                raise HmcError(f"{m.prim_path}: points at time {float(t)} are non-finite")
-            layer.SetTimeSample(pts_path, float(t), Vt.Vec3fArray.FromNumpy(p))
-            layer.SetTimeSample(ext_path, float(t), Vt.Vec3fArray.FromNumpy(ext))
-
-
-def _extent(p: np.ndarray) -> np.ndarray:
-    """(2, 3) [min, max] of points (N, 3), same dtype.
-
-    ``p.min(axis=0)`` on (N, 3) runs a 3-wide inner loop (~0.5 ms per 20k points);
-    reducing (N/16, 48) blocks first is ~7× faster and exact (min/max do not round).
-    """
-    n = len(p) - len(p) % 16
-    lo = p[:n].reshape(-1, 48).min(axis=0).reshape(16, 3).min(axis=0) if n else None
-    hi = p[:n].reshape(-1, 48).max(axis=0).reshape(16, 3).max(axis=0) if n else None
-    if n < len(p):
-        rest_lo, rest_hi = p[n:].min(axis=0), p[n:].max(axis=0)
-        lo = rest_lo if lo is None else np.minimum(lo, rest_lo)
-        hi = rest_hi if hi is None else np.maximum(hi, rest_hi)
-    return np.stack([lo, hi])
+# --------------------------------------------------------------------------- stream
 
 
 #: Skinned values held per chunk of frames when streaming (T_chunk × V × 3 float64 ≈ 64 MB):
@@ -578,161 +383,55 @@ def _frame_chunks(t_count: int, v_count: int):
     return [(s, min(s + step, t_count)) for s in range(0, t_count, step)]
 
 
-def _rig_layer(layer, stage, target, weights, xforms, times, indices, kept):
-    """UsdSkel rig: SkelRoot, Skeleton (+SkelAnimation) in the canonical frame, mesh bindings.
+def _stream(plan: _Plan, output: MethodOutput, layers: _Layers) -> tuple[float, float]:
+    """Points (and the rig root's extents) a chunk of frames at a time.
 
-    Returns ``(root extent path, canonical → root (4, 4))``: the root's per-frame
-    extent needs the points, which :func:`write_result` authors chunk by chunk.
+    Only the layers' own float32 samples accumulate; a streamed output is skinned
+    here.  Returns (seconds spent skinning, the rig's max error in canonical units:
+    the distance between its top-k LBS and ``output``'s points; 0 without a rig).
     """
-    from pxr import Sdf, UsdSkel, Vt
-
-    root_path = Sdf.Path(target.prim_path)
-    p_count = weights.shape[1]
-    k = indices.shape[1]
-    rest = np.asarray(target.rest_vertices, dtype=np.float64)
-
-    # K: canonical → root space, (mesh → root) · (canonical → mesh); the same for every mesh.
-    m0 = target.meshes[0]
-    t0 = float(times[0])
-    mesh_to_root = np.linalg.inv(_world_col(stage, target.prim_path, t0)) @ _world_col(stage, m0.prim_path, t0)
-    canon_to_root = mesh_to_root @ np.linalg.inv(np.asarray(m0.local_to_canonical, dtype=np.float64))
-    if _is_similarity(canon_to_root):
-        skel_from_canon, skel_xform = canon_to_root, None
-    else:  # conjugating by K would shear the parts: skin in the canonical frame instead
-        skel_from_canon, skel_xform = np.eye(4), canon_to_root
-    canon_from_skel = np.linalg.inv(skel_from_canon)
-
-    root_spec = Sdf.CreatePrimInLayer(layer, root_path)
-    root_spec.typeName = "SkelRoot"
-    ext_attr = Sdf.AttributeSpec(root_spec, "extent", Sdf.ValueTypeNames.Float3Array)
-
-    joints = Vt.TokenArray([f"part_{j:03d}" for j in range(p_count)])
-    centroids = part_centroids(rest, weights)
-    bind = np.tile(np.eye(4), (p_count, 1, 1))
-    bind[:, :3, 3] = _apply(skel_from_canon, centroids)
-
-    skel_spec = Sdf.PrimSpec(root_spec, SKELETON_NAME, Sdf.SpecifierDef, "Skeleton")
-    skel_path = skel_spec.path
-    anim_spec = Sdf.PrimSpec(skel_spec, ANIMATION_NAME, Sdf.SpecifierDef, "SkelAnimation")
-    skel_spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=["SkelBindingAPI"]))
-    uniform = Sdf.VariabilityUniform
-    Sdf.AttributeSpec(skel_spec, "joints", Sdf.ValueTypeNames.TokenArray, uniform).default = joints
-    bind_vt = np_to_gf_array(bind)
-    Sdf.AttributeSpec(skel_spec, "bindTransforms", Sdf.ValueTypeNames.Matrix4dArray, uniform).default = bind_vt
-    Sdf.AttributeSpec(skel_spec, "restTransforms", Sdf.ValueTypeNames.Matrix4dArray, uniform).default = bind_vt
-    rel = Sdf.RelationshipSpec(skel_spec, "skel:animationSource", False)
-    rel.targetPathList.explicitItems = [anim_spec.path]
-    if skel_xform is not None:
-        Sdf.AttributeSpec(skel_spec, "xformOp:transform", Sdf.ValueTypeNames.Matrix4d).default = np_to_gf(skel_xform)
-        Sdf.AttributeSpec(skel_spec, "xformOpOrder", Sdf.ValueTypeNames.TokenArray, uniform).default = Vt.TokenArray(
-            ["xformOp:transform"]
-        )
-
-    # Joints are roots, so local = skeleton space: J_j(t) = K M_j(t) K^-1 · Bind_j, which
-    # makes the skinning transform J_j · Bind_j^-1 the part transform in skeleton space.
-    Sdf.AttributeSpec(anim_spec, "joints", Sdf.ValueTypeNames.TokenArray, uniform).default = joints
-    tr_attr = Sdf.AttributeSpec(anim_spec, "translations", Sdf.ValueTypeNames.Float3Array)
-    rot_attr = Sdf.AttributeSpec(anim_spec, "rotations", Sdf.ValueTypeNames.QuatfArray)
-    sc_attr = Sdf.AttributeSpec(anim_spec, "scales", Sdf.ValueTypeNames.Half3Array)
-    local = skel_from_canon @ xforms @ canon_from_skel @ bind[None]
-    for t, frame in zip(times, local):
-        decomposed = UsdSkel.DecomposeTransforms(np_to_gf_array(frame))
-        if not decomposed:
-            raise HmcError(f"part transforms at time {t} cannot be decomposed into translate/rotate/scale")
-        translations, rotations, scales = decomposed
-        layer.SetTimeSample(tr_attr.path, float(t), translations)
-        layer.SetTimeSample(rot_attr.path, float(t), rotations)
-        layer.SetTimeSample(sc_attr.path, float(t), scales)
-
-    for m in target.meshes:
-        spec = Sdf.CreatePrimInLayer(layer, Sdf.Path(m.prim_path))
-        # Prepended after _author_common's list op is replaced: keep both schemas.
-        spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=["SkelBindingAPI", PART_SKINNING_API]))
-        sl = slice(m.start, m.start + m.count)
-        l2c = np.asarray(m.local_to_canonical, dtype=np.float64)
-        rest_local = _apply(np.linalg.inv(l2c), rest[sl]).astype(np.float32)
-        # The rest points as the untimed value: skinning reads points(t) as its rest,
-        # and this also overrides any time samples the input may carry.
-        Sdf.AttributeSpec(spec, "points", Sdf.ValueTypeNames.Point3fArray).default = Vt.Vec3fArray.FromNumpy(rest_local)
-        Sdf.AttributeSpec(spec, "extent", Sdf.ValueTypeNames.Float3Array).default = Vt.Vec3fArray.FromNumpy(
-            np.stack([rest_local.min(axis=0), rest_local.max(axis=0)])
-        )
-        srel = Sdf.RelationshipSpec(spec, "skel:skeleton", False)
-        srel.targetPathList.explicitItems = [skel_path]
-        _author_influences(spec, "primvars:skel:jointIndices", "primvars:skel:jointWeights", indices[sl], kept[sl], k)
-        # Always authored: skel:joints and the skinning method are inherited, so an input's
-        # mesh-local joint order (on the mesh or any ancestor) would re-map our indices, and a
-        # dualQuaternion method would not be the linear blend the points layer shows.
-        Sdf.AttributeSpec(spec, "skel:joints", Sdf.ValueTypeNames.TokenArray, uniform).default = joints
-        Sdf.AttributeSpec(spec, "primvars:skel:skinningMethod", Sdf.ValueTypeNames.Token, uniform).default = "classicLinear"
-        Sdf.AttributeSpec(spec, "primvars:skel:geomBindTransform", Sdf.ValueTypeNames.Matrix4d).default = np_to_gf(
-            skel_from_canon @ l2c
-        )
-    return ext_attr.path, canon_to_root
+    target, times = plan.target, plan.times
+    v_count = len(target.rest_vertices)
+    result, rig = layers.by_role["result"], layers.by_role.get("rig")
+    if rig is not None:  # the rig's own LBS (top-k weights), streamed like the points
+        topk = MethodOutput(None, influence_matrix(plan.indices, plan.kept, plan.weights.shape[1]), plan.xforms,
+                            rest_vertices=target.rest_vertices)
+    skin, rig_err = 0.0, 0.0
+    for start, stop in _frame_chunks(len(times), v_count):
+        t0 = time.perf_counter()
+        pts = output.frame_points(start, stop)
+        skin += time.perf_counter() - t0
+        if pts.shape != (stop - start, v_count, 3):
+            raise HmcError(f"points of frames {start}..{stop - 1} have shape {pts.shape}")
+        author_points(result, layers.points_specs, target, times[start:stop], pts)
+        if rig is not None:
+            author_root_extents(rig, layers.root_extent, plan.context.canonical_to_root, times[start:stop], pts)
+            err = np.linalg.norm(topk.frame_points(start, stop) - pts, axis=-1).max()
+            rig_err = max(rig_err, float(err))
+    return skin, rig_err
 
 
-def _author_root_extents(layer, ext_path, canon_to_root, times, points) -> None:
-    """The SkelRoot's per-frame extent (root space) for a chunk (Tc,) times, (Tc, V, 3) points."""
-    from pxr import Vt
-
-    for t, p in zip(times, points):
-        ext = _extent(_apply(canon_to_root, p)).astype(np.float32)
-        layer.SetTimeSample(ext_path, float(t), Vt.Vec3fArray.FromNumpy(ext))
+# --------------------------------------------------------------------------- export
 
 
-def _is_similarity(m: np.ndarray, tol: float = 1e-9) -> bool:
-    """Whether the affine (4, 4) ``m`` is rotation × uniform scale (+ translation)."""
-    a = m[:3, :3]
-    gram = a.T @ a
-    s2 = np.trace(gram) / 3.0
-    return bool(s2 > 0.0 and np.abs(gram - s2 * np.eye(3)).max() <= tol * s2 and np.linalg.det(a) > 0.0)
+def _export(plan: _Plan, layers: _Layers, files: AtomicFiles) -> float:
+    """Export every layer to its temporary and commit them all; returns the seconds it took."""
+    from pxr import Sdf
 
-
-def _shot_layer(layer, shot_path: Path, sublayers: list, meta: dict) -> None:
-    # Lexical absolute paths, not resolve(): USD anchors a relative sublayer to the path
-    # the shot is opened by, so symlinked directories must not be resolved away.
-    paths = []
-    base = os.path.dirname(os.path.abspath(shot_path))
-    for p in sublayers:
-        p = os.path.abspath(p)
-        try:
-            paths.append(Path(os.path.relpath(p, base)).as_posix())
-        except ValueError:  # different drive (Windows)
-            paths.append(Path(p).as_posix())
-    layer.subLayerPaths = paths
-    _set_layer_metadata(layer, meta, default_prim=True)
-
-
-def _default_sibling(path: Path, tag: str) -> Path:
-    return path.with_name(f"{path.stem}.{tag}{path.suffix}")
-
-
-def _author_influences(spec, indices_name: str, weights_name: str, indices: np.ndarray, weights: np.ndarray,
-                       k: int) -> None:
-    """Author a top-k influence pair (int indices, float weights; vertex interpolation, elementSize k)."""
-    from pxr import Sdf, Vt
-
-    for name, vtype, values in (
-        (indices_name, Sdf.ValueTypeNames.IntArray, Vt.IntArray.FromNumpy(np.ascontiguousarray(indices.ravel()))),
-        (weights_name, Sdf.ValueTypeNames.FloatArray, Vt.FloatArray.FromNumpy(np.ascontiguousarray(weights.ravel()))),
-    ):
-        attr = Sdf.AttributeSpec(spec, name, vtype)
-        attr.SetInfo("interpolation", "vertex")
-        attr.SetInfo("elementSize", k)
-        attr.default = values
+    t0 = time.perf_counter()
+    for (key, lyr), tmp in zip(layers.by_role.items(), files.temps):
+        export_layer(lyr, tmp, plan.targets[key])
+    files.commit()
+    seconds = time.perf_counter() - t0
+    # A layer already open in this process at one of these paths would be stale.
+    for p in plan.targets.values():
+        lyr = Sdf.Layer.Find(str(p.resolve()))
+        if lyr is not None:
+            lyr.Reload(force=True)
+    return seconds
 
 
 # --------------------------------------------------------------------------- public API
-
-
-def check_rig_target(stage, prim_path: str, input_path=None) -> None:
-    """Refuse a rig for a target that cannot become a SkelRoot (a Mesh itself, or the pseudo-root)."""
-    from pxr import UsdGeom
-
-    prim = stage.GetPrimAtPath(prim_path)
-    if not prim or prim.IsA(UsdGeom.Mesh) or prim.IsPseudoRoot():
-        raise bad_input("a rig needs a target prim above its meshes (it becomes the SkelRoot)",
-                        stage_label(stage, input_path), prim_path)
 
 
 def write_result(
@@ -759,8 +458,11 @@ def write_result(
     out_path : str or Path
         The points layer (``.usdc`` recommended for point caches, or ``.usda``).
     stage : Usd.Stage
-        The input stage the target was read from (metadata, transforms, normals).
+        The input stage the target was read from (its metadata and layers; what the
+        writer needs about the target itself is ``target.write_context``).
     target : TargetCharacter
+        With ``write_context`` from the reader; a hand-made target without one gets it
+        captured from ``stage`` at the rest time (:func:`~hmc_usd.usd.read_target.read_write_context`).
     output : MethodOutput
         ``points`` (T, V, 3) float64 canonical frame; ``part_weights`` (V, P);
         ``part_transforms`` (T, P, 4, 4) column-vector, canonical frame.  A streamed
@@ -804,131 +506,28 @@ def write_result(
     HmcError
         Malformed ``output`` (shapes, non-finite values).
     """
-    from pxr import Sdf, UsdGeom
+    from pxr import Sdf
 
-    from .._version import __version__
-
-    times, weights, xforms = _check_inputs(target, output, times, top_k)
-    out = _check_out_path(out_path, "output layer")
-    targets = {"result": out}
-    if rig:
-        check_rig_target(stage, target.prim_path, input_path)
-        targets["rig"] = _check_out_path(rig_path or _default_sibling(out, "rig"), "rig layer")
-    if shot_path:
-        shot = _check_out_path(shot_path, "shot layer")
-        targets["shot"] = shot
-        if rig:
-            targets["shot_rig"] = _check_out_path(shot_rig_path or _default_sibling(shot, "rig"), "rig shot layer")
-        input_file = input_path or stage.GetRootLayer().realPath
-        if not input_file:
-            raise bad_input("a shot layer needs the input stage saved to a file",
-                            stage_label(stage, input_path), target.prim_path)
-        input_file = Path(input_file)
-    resolved = [os.path.realpath(p) for p in targets.values()]
-    seen = {}
-    for (key, p), r in zip(targets.items(), resolved):
-        if r in seen:
-            raise bad_input(f"the {_ROLE[key]} is also the {_ROLE[seen[r]]}; output paths must differ", str(p))
-        seen[r] = key
-    used = {os.path.realpath(lyr.realPath) for lyr in stage.GetUsedLayers() if lyr.realPath}
-    if input_path:
-        used.add(os.path.realpath(input_path))
-    for p, r in zip(targets.values(), resolved):
-        if r in used:
-            raise bad_input("refusing to overwrite a layer of the input stage", str(p))
-
-    meta = _input_metadata(stage, times)
-    k = min(int(top_k), weights.shape[1])
-    indices, kept, truncated = top_k_influences(weights, k)
-    normals = [_stale_normals(stage, m.prim_path) for m in target.meshes]
-    info = {
-        "version": __version__,
-        "sourcePrim": str(source_prim),
-        "targetPrim": str(target.prim_path),
-        "frameRange": [float(times[0]), float(times[-1])],
-        "frameCount": int(len(times)),
-        "topK": int(k),
-        "parts": int(weights.shape[1]),
-    }
-    info.update({str(key): val for key, val in (provenance or {}).items()})
-    info["version"] = __version__
-    info["date"] = _timestamp(provenance or {})
-    info.setdefault("method", "unknown")
-
-    layers = {}
-    timings = {"skin": 0.0}
-    rig_err = 0.0
-    with _AtomicFiles(targets.values(), overwrite=overwrite) as files:
-        result_layer = Sdf.Layer.CreateAnonymous(out.suffix)
-        rig_layer = Sdf.Layer.CreateAnonymous(targets["rig"].suffix) if rig else None
+    plan = _plan(out_path, stage, target, output, times, rig=rig, top_k=top_k, shot_path=shot_path,
+                 input_path=input_path, rig_path=rig_path, shot_rig_path=shot_rig_path)
+    info = _provenance(plan, source_prim, provenance)
+    with AtomicFiles(plan.targets.values(), overwrite=overwrite) as files:
         with Sdf.ChangeBlock():
-            _set_layer_metadata(result_layer, meta, default_prim=False)
-            result_layer.customLayerData = {PROVENANCE_KEY: _plain(dict(info, output="points"))}
-            _author_common(result_layer, stage, target, indices, kept, normals)
-            _author_unskinned(result_layer, stage, target, rig=False)
-            specs = _points_specs(result_layer, target)
-            if rig:
-                _set_layer_metadata(rig_layer, meta, default_prim=False)
-                rig_layer.customLayerData = {PROVENANCE_KEY: _plain(dict(info, output="rig"))}
-                _author_common(rig_layer, stage, target, indices, kept, normals)
-                root_ext, canon_to_root = _rig_layer(rig_layer, stage, target, weights, xforms, times, indices, kept)
-                _author_unskinned(rig_layer, stage, target, rig=True)
-                # The rig's own LBS (top-k weights), streamed like the points.
-                topk = MethodOutput(None, influence_matrix(indices, kept, weights.shape[1]), xforms,
-                                    rest_vertices=target.rest_vertices)
-            # Stream the points a chunk of frames at a time: only the layers' own
-            # float32 samples accumulate (a streamed output is skinned here).
-            for start, stop in _frame_chunks(len(times), len(target.rest_vertices)):
-                t0 = time.perf_counter()
-                pts = output.frame_points(start, stop)
-                timings["skin"] += time.perf_counter() - t0
-                if pts.shape != (stop - start, len(target.rest_vertices), 3):
-                    raise HmcError(f"points of frames {start}..{stop - 1} have shape {pts.shape}")
-                _author_points(result_layer, specs, target, times[start:stop], pts)
-                if rig:
-                    _author_root_extents(rig_layer, root_ext, canon_to_root, times[start:stop], pts)
-                    err = np.linalg.norm(topk.frame_points(start, stop) - pts, axis=-1).max()
-                    rig_err = max(rig_err, float(err))
-        layers["result"] = result_layer
-        if rig:
-            layers["rig"] = rig_layer
-        if shot_path:
-            for key, first in (("shot", "result"), ("shot_rig", "rig")):
-                if key in targets:
-                    lyr = Sdf.Layer.CreateAnonymous(targets[key].suffix)
-                    _shot_layer(lyr, targets[key], [targets[first], input_file], meta)
-                    layers[key] = lyr
-        # Keys of the root layers' default prim: only when the layer has a spec for it.
-        for key in ("result", "rig"):
-            lyr = layers.get(key)
-            if lyr is not None and meta["defaultPrim"] and lyr.GetPrimAtPath("/" + meta["defaultPrim"]):
-                lyr.defaultPrim = meta["defaultPrim"]
-        t0 = time.perf_counter()
-        for (key, lyr), tmp in zip(layers.items(), files.temps):
-            _export(lyr, tmp, targets[key])
-        files.commit()
-        timings["export"] = time.perf_counter() - t0
+            layers = _author(plan, info)
+            skin, rig_err = _stream(plan, output, layers)
+        export = _export(plan, layers, files)
 
-    # A layer already open in this process at one of these paths would be stale.
-    for p in targets.values():
-        lyr = Sdf.Layer.Find(str(p.resolve()))
-        if lyr is not None:
-            lyr.Reload(force=True)
-
-    summary = {
-        "result": str(out.resolve()),
-        "rig": str(targets["rig"].resolve()) if "rig" in targets else None,
-        "shot": str(targets["shot"].resolve()) if "shot" in targets else None,
-        "shot_rig": str(targets["shot_rig"].resolve()) if "shot_rig" in targets else None,
-        "frames": int(len(times)),
+    summary = {role: str(plan.targets[role].resolve()) if role in plan.targets else None
+               for role in ("result", "rig", "shot", "shot_rig")}
+    summary.update({
+        "frames": int(len(plan.times)),
         "meshes": len(target.meshes),
         "vertices": int(len(target.rest_vertices)),
-        "parts": int(weights.shape[1]),
-        "top_k": int(k),
-        "truncated_weight_max": float(truncated.max()),
-    }
-    if rig:
+        "parts": int(plan.weights.shape[1]),
+        "top_k": plan.k,
+        "truncated_weight_max": float(plan.truncated.max()),
+    })
+    if plan.rig:
         summary["rig_max_error"] = float(rig_err)
-    summary["timings"] = timings
+    summary["timings"] = {"skin": skin, "export": export}
     return summary
-

@@ -96,7 +96,7 @@ def test_kill_9_leaves_temporaries_that_the_next_run_removes(big_shot, tmp_path)
     assert _temporaries(tmp_path), "kill -9 cannot clean up; the next run must"
     assert not out.exists()
     # The next run (here in process, same output) removes the dead run's temporaries.
-    from hmc_usd.usd.write import remove_stale_temporaries
+    from hmc_usd.usd.atomic import remove_stale_temporaries
 
     removed = remove_stale_temporaries(out) + remove_stale_temporaries(tmp_path / "o.rig.usdc")
     assert removed and _temporaries(tmp_path) == []
@@ -151,11 +151,11 @@ def test_two_concurrent_runs_on_one_new_output_one_wins(tmp_path):
 
 
 def test_create_exclusive_commit_refuses_a_file_written_meanwhile(tmp_path):
-    from hmc_usd.usd.write import _AtomicFiles
+    from hmc_usd.usd.atomic import AtomicFiles
 
     dst = tmp_path / "o.usdc"
     with pytest.raises(BadInputError, match="exists"):
-        with _AtomicFiles([dst], overwrite=False) as files:
+        with AtomicFiles([dst], overwrite=False) as files:
             Path(files.temps[0]).write_bytes(b"mine")
             dst.write_bytes(b"the other run's")  # another run won the race
             files.commit()
@@ -170,9 +170,9 @@ def test_a_250_character_output_name_works(tmp_path, capsys):
     assert main(["retarget", s, "-t", "/World/Target", "-m", "rest-pose", "-o", str(out), "-q"]) == 0, \
         capsys.readouterr().err
     assert out.is_file() and _temporaries(tmp_path) == []
-    from hmc_usd.usd.write import _temp_prefix
+    from hmc_usd.usd.atomic import temp_prefix
 
-    assert len((_temp_prefix(out) + "4194304~abcdefgh.usdc").encode()) <= 255
+    assert len((temp_prefix(out) + "4194304~abcdefgh.usdc").encode()) <= 255
 
 
 def test_result_write_refuses_a_read_only_directory(tmp_path):

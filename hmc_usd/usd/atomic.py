@@ -1,0 +1,213 @@
+"""Atomic output files: a temporary next to each destination, moved onto it only on success.
+
+A temporary of ``dst`` is ``.<name>~hmc~<pid>~<random><suffix>`` in ``dst``'s
+directory (:func:`temp_prefix` keeps the whole name within 255 bytes).  Runs that
+died (kill -9, power loss) leave theirs behind; the next write to the same
+destination deletes them (:func:`remove_stale_temporaries`).  Used by every
+writer of layers: :func:`hmc_usd.usd.write.write_result` and
+:func:`hmc_usd.usd.coarsen_variants.write_coarsen_variants`.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+from ..errors import HmcError, bad_input
+
+#: Longest file name most file systems allow (bytes).
+NAME_MAX = 255
+#: Marker between a temporary file's parts: ``.<name>~hmc~<pid>~<random><suffix>``.
+TMP_MARK = "~hmc~"
+
+
+def temp_prefix(dst: Path) -> str:
+    """``.<name>~hmc~`` for the temporaries of ``dst``: the name cut (plus a hash of it) so that a
+    temporary's whole name stays within 255 bytes even for a 250-byte destination name."""
+    import hashlib
+
+    dst = Path(dst)
+    name = dst.name
+    room = NAME_MAX - len(dst.suffix.encode()) - 1 - len(TMP_MARK) - 8 - 1 - 10  # pid, "~", random
+    if len(name.encode()) > room:
+        digest = hashlib.sha1(name.encode()).hexdigest()[:10]
+        name = name.encode()[: room - 11].decode("utf-8", "ignore") + "-" + digest
+    return f".{name}{TMP_MARK}"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # somebody else's live process
+        return True
+    return True
+
+
+def remove_stale_temporaries(dst) -> list:
+    """Delete the temporaries of ``dst`` left by runs that died (kill -9, power loss); returns them.
+
+    A temporary is ``.<name>~hmc~<pid>~<random><suffix>`` next to ``dst``; it is stale
+    when process ``pid`` no longer exists (or is this process, from an earlier write).
+    """
+    dst = Path(dst)
+    parent = dst.parent if str(dst.parent) else Path(".")
+    prefix = temp_prefix(dst)
+    removed = []
+    try:
+        entries = os.listdir(parent)
+    except OSError:
+        return removed
+    for entry in entries:
+        if not (entry.startswith(prefix) and entry.endswith(dst.suffix)):
+            continue
+        pid_text = entry[len(prefix):].split("~", 1)[0]
+        if not pid_text.isdigit() or (int(pid_text) != os.getpid() and _pid_alive(int(pid_text))):
+            continue
+        try:
+            os.unlink(parent / entry)
+            removed.append(str(parent / entry))
+        except OSError:
+            pass
+    return removed
+
+
+def writable_dir(parent: Path) -> bool:
+    """Writable by ``os.access`` and by its permission bits (root passes ``os.access`` everywhere)."""
+    import stat
+
+    return os.access(parent, os.W_OK) and bool(parent.stat().st_mode & (stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH))
+
+
+class AtomicFiles:
+    """Temporary files next to each destination, moved onto them only on success.
+
+    ``overwrite=False`` commits create-exclusively (a hard link, which fails when the
+    destination exists): of two runs racing for one new path, one wins and the other
+    gets "exists", never a silent replace.  Temporaries are named after the process
+    (:func:`remove_stale_temporaries` deletes those of dead runs first) and removed on
+    any failure, SIGINT and SIGTERM included.
+
+    Use as ``with AtomicFiles(paths) as files:``, write ``files.temps[i]`` (one per
+    path, same order), then ``files.commit()``; leaving the block without a commit
+    removes every temporary.
+    """
+
+    def __init__(self, paths, overwrite: bool = True):
+        self.paths = [Path(p) for p in paths]
+        self.temps: list[str] = []
+        self.overwrite = overwrite
+
+    def __enter__(self):
+        try:
+            for p in self.paths:
+                parent = p.parent if str(p.parent) else Path(".")
+                if not parent.is_dir():
+                    raise bad_input("output directory does not exist", str(parent))
+                if not writable_dir(parent):
+                    raise bad_input("output directory is not writable", str(parent))
+                if not self.overwrite and (p.exists() or p.is_symlink()):
+                    raise bad_input("output exists; pass --overwrite to replace it", str(p))
+                remove_stale_temporaries(p)
+                try:
+                    fd, tmp = tempfile.mkstemp(dir=parent, prefix=f"{temp_prefix(p)}{os.getpid()}~",
+                                               suffix=p.suffix)
+                except OSError as exc:
+                    raise bad_input(f"output directory is not writable ({exc.strerror})", str(parent)) from None
+                os.close(fd)
+                self.temps.append(tmp)
+        except BaseException:
+            self._cleanup()
+            raise
+        return self
+
+    def commit(self):
+        umask = os.umask(0)
+        os.umask(umask)
+        for tmp in self.temps:
+            # mkstemp creates 0600 files; give the result the usual permissions.
+            os.chmod(tmp, 0o666 & ~umask)
+        if self.overwrite:
+            for tmp, dst in zip(self.temps, self.paths):
+                os.replace(tmp, dst)
+            self.temps = []
+            return
+        done = []
+        try:
+            for tmp, dst in zip(self.temps, self.paths):
+                create_exclusive(tmp, dst)
+                done.append(dst)
+        except BaseException:
+            for dst in done:  # ours: created a moment ago by this commit
+                try:
+                    os.unlink(dst)
+                except OSError:
+                    pass
+            raise
+        self._cleanup()
+
+    def _cleanup(self):
+        for tmp in self.temps:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+        self.temps = []
+
+    def __exit__(self, exc_type, exc, tb):
+        self._cleanup()
+        return False
+
+
+def create_exclusive(tmp: str, dst: Path) -> None:
+    """Put ``tmp``'s content at ``dst`` only if ``dst`` does not exist (atomically where links work)."""
+    try:
+        os.link(tmp, dst)
+        return
+    except FileExistsError:
+        raise bad_input("output exists (written by another run meanwhile); pass --overwrite to replace it",
+                        str(dst)) from None
+    except OSError:  # no hard links here (some network / FUSE file systems): claim the name, then move
+        pass
+    try:
+        fd = os.open(dst, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    except FileExistsError:
+        raise bad_input("output exists (written by another run meanwhile); pass --overwrite to replace it",
+                        str(dst)) from None
+    os.close(fd)
+    os.replace(tmp, dst)
+
+
+def export_layer(layer, tmp: str, dst) -> None:
+    """``layer.Export(tmp)`` or one HmcError naming ``dst`` and why (disk full, file size limit)."""
+    from pxr import Tf
+
+    from .stage import tf_reasons
+
+    reasons = []
+    try:
+        ok = layer.Export(tmp)
+    except Tf.ErrorException as exc:
+        ok, reasons = False, [r for r in tf_reasons(str(exc)) if r]
+    if ok:
+        return
+    raise HmcError(f"{dst}: could not write the layer ({write_failure(tmp, reasons)})")
+
+
+def write_failure(tmp: str, reasons: list) -> str:
+    """Why writing ``tmp`` failed, in words: USD often says nothing (an empty ErrorException)."""
+    import resource
+
+    size = os.path.getsize(tmp) if os.path.exists(tmp) else 0
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if limit != resource.RLIM_INFINITY and size >= limit * 0.5:
+        return f"file too large: the file size limit (ulimit -f) is {limit} bytes"
+    try:
+        st = os.statvfs(os.path.dirname(os.path.abspath(tmp)))
+        if st.f_bavail * st.f_frsize < max(size, 1 << 20):
+            return "no space left on the device"
+    except OSError:
+        pass
+    return reasons[0] if reasons else "USD failed to export it"
