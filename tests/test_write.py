@@ -391,6 +391,84 @@ def test_rig_reproduces_points(tmp_path, p_count, root_scale):
     assert abs(info["rig_max_error"] - worst) < float_tol
 
 
+@pytest.mark.parametrize("animated", ["root", "mesh"])
+def test_rig_skeleton_space_is_read_at_the_rest_time(tmp_path, animated):
+    """The rig's canonical → root transform K comes from the reader, at the rest time.
+
+    Frames 5..10 of a stage whose range starts at 1 (the rest time).  An animated root
+    cancels out of K (the mesh moves with it); an animated *mesh* transform does not:
+    the writer used to compute K at ``times[0]`` (5) against ``local_to_canonical``
+    read at 1, so the whole rig was off by the mesh's motion between the two.
+    """
+    from hmc_usd.usd.read_target import read_target
+
+    path = build_input(tmp_path / "input.usda")
+    layer = Sdf.Layer.FindOrOpen(str(path))
+    stage = Usd.Stage.Open(layer)
+    prim = stage.GetPrimAtPath(TARGET if animated == "root" else BODY)
+    op = UsdGeom.Xformable(prim).GetOrderedXformOps()[0]  # the first translate
+    start = op.Get()
+    for t in (1.0, 10.0):
+        op.Set(start + Gf.Vec3d(0.0, 40.0 * (t - 1.0) / 9.0, 0.0), Usd.TimeCode(t))
+    layer.Save()
+    stage = Usd.Stage.Open(str(path))
+    target = read_target(stage, TARGET)
+    times = TIMES[4:]
+    rng = np.random.default_rng(1)
+    rest = target.rest_vertices
+    centres = rest[rng.choice(len(rest), 3, replace=False)]
+    w = np.exp(-((rest[:, None, :] - centres[None]) ** 2).sum(-1) / 0.3 ** 2)
+    w = (w / w.sum(1, keepdims=True)).astype(np.float32)
+    xforms = random_rigid(rng, centres, len(times), angle=20.0, shift=0.05)
+    output = MethodOutput(lbs(rest, w, xforms), w, xforms)
+    info = write_result(str(tmp_path / "out.usdc"), stage, target, output, times, source_prim="/S", provenance={},
+                        rig=True, shot_path=str(tmp_path / "shot.usda"))
+    shot = Usd.Stage.Open(info["shot_rig"])
+    u = _canonical_from_world("Z", 0.01)
+    size = float(np.ptp(rest, axis=0).max())
+    for ti, t in enumerate(times):
+        # K · K⁻¹ from the skeleton's world at t: with the root animated the skeleton moves
+        # with it, so compare in the root's rest-time frame.
+        skinned = skinned_canonical(shot, t, u)
+        root_t = np.array(UsdGeom.Xformable(shot.GetPrimAtPath(TARGET)).ComputeLocalToWorldTransform(t))
+        root_1 = np.array(UsdGeom.Xformable(shot.GetPrimAtPath(TARGET)).ComputeLocalToWorldTransform(1.0))
+        back = np.linalg.inv(root_t) @ root_1  # row-vector: undo the root's motion since the rest time
+        for m in target.meshes:
+            got = skinned[m.prim_path]
+            world = (got - u[:3, 3]) @ np.linalg.inv(u[:3, :3]).T
+            world = world @ back[:3, :3] + back[3, :3]
+            got = world @ u[:3, :3].T + u[:3, 3]
+            err = np.abs(got - output.points[ti, m.start : m.start + m.count]).max()
+            assert err < 1e-5 * size, (animated, t, m.prim_path, err)
+
+
+def test_write_context_is_captured_by_the_reader(tmp_path):
+    """read_target captures what the writer needs (normals to block, K, rig-ability) at the rest
+    time; the writer then uses that, not the live stage."""
+    from hmc_usd.structures import AuthoredAttribute
+    from hmc_usd.usd.read_target import read_target
+
+    stage = Usd.Stage.Open(str(build_input(tmp_path / "input.usda")))
+    target = read_target(stage, TARGET)
+    ctx = target.write_context
+    assert ctx.rest_time == 1.0 and ctx.can_hold_rig and len(ctx.meshes) == len(target.meshes) == 2
+    body, prop = ctx.meshes
+    assert body.stale_normals == (AuthoredAttribute("normals", "normal3f[]", False),) and prop.stale_normals == ()
+    assert body.skinning_relationships == () and prop.rig_stale_attributes == ()
+    root_world = np.array(UsdGeom.Xformable(stage.GetPrimAtPath(TARGET)).ComputeLocalToWorldTransform(1.0)).T
+    np.testing.assert_allclose(ctx.canonical_to_root, np.linalg.inv(_canonical_from_world("Z", 0.01) @ root_world),
+                               atol=1e-12)
+    assert not read_target(stage, BODY).write_context.can_hold_rig
+    # The live stage loses its normals after the read: the written layer still blocks them.
+    stage.GetPrimAtPath(BODY).RemoveProperty("normals")
+    n, v, t = len(target.rest_vertices), target.rest_vertices, np.tile(np.eye(4), (2, 1, 1, 1))
+    out = MethodOutput(np.stack([v, v]), np.ones((n, 1), np.float32), t)
+    info = write_result(str(tmp_path / "o.usda"), stage, target, out, TIMES[:2], source_prim="/S", provenance={})
+    written = Sdf.Layer.FindOrOpen(info["result"])
+    spec = written.GetAttributeAtPath(BODY + ".normals")
+    assert spec is not None and spec.default == Sdf.ValueBlock()
+
+
 def test_validation_clean(case, tmp_path):
     info = write_case(case, tmp_path / "out.usdc", rig=True, shot_path=str(tmp_path / "shot.usda"))
     base = validation_errors(Usd.Stage.Open(str(case.input_path)))
