@@ -168,7 +168,8 @@ class WriteContext:
         default time).
     canonical_to_root : (4, 4) float64
         Canonical frame → the target prim's local space at the rest time, column-vector:
-        the rig layer's skeleton space (``K`` in :mod:`hmc_usd.usd.rig_layer`).
+        the rig layer's skeleton space (``K`` in :mod:`hmc_usd.usd.rig_layer`).  None when
+        that transform is singular.
     can_hold_rig : bool
         Whether the target prim can become a SkelRoot (it is neither a Mesh nor the
         pseudo-root).
@@ -177,7 +178,7 @@ class WriteContext:
     """
 
     rest_time: float | None
-    canonical_to_root: np.ndarray
+    canonical_to_root: np.ndarray | None
     can_hold_rig: bool
     meshes: tuple = ()
 

@@ -491,6 +491,28 @@ def test_rig_refused_for_mesh_target(case, tmp_path):
     write_result(str(tmp_path / "o.usdc"), case.stage, mesh_target, out, case.times, source_prim="/S", provenance={})
 
 
+def test_rig_refused_for_a_singular_target_transform(tmp_path):
+    """A zero-scaled target prim above a mesh that resets the xform stack: the points layer
+    is written, a rig (whose skeleton would live in that space) is refused in one line."""
+    from hmc_usd.usd.read_target import read_target
+
+    stage = Usd.Stage.CreateNew(str(tmp_path / "in.usda"))
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(2)
+    UsdGeom.Xform.Define(stage, "/Char").AddScaleOp().Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    mesh = _mesh(stage, "/Char/Body", *_box(1.0))
+    mesh.SetResetXformStack(True)
+    stage.GetRootLayer().Save()
+    target = read_target(stage, "/Char")
+    assert target.write_context.canonical_to_root is None and target.write_context.can_hold_rig
+    v = target.rest_vertices
+    out = MethodOutput(np.stack([v, v]), np.ones((len(v), 1), np.float32), np.tile(np.eye(4), (2, 1, 1, 1)))
+    kw = dict(source_prim="/S", provenance={})
+    with pytest.raises(BadInputError, match="invertible"):
+        write_result(str(tmp_path / "o.usda"), stage, target, out, np.array([1.0, 2.0]), rig=True, **kw)
+    write_result(str(tmp_path / "o.usda"), stage, target, out, np.array([1.0, 2.0]), **kw)
+
+
 # --------------------------------------------------------------------------- safety
 
 

@@ -167,7 +167,8 @@ def read_write_context(stage, prim_path: str, meshes: list, time=None) -> WriteC
     WriteContext
         ``canonical_to_root`` (4, 4) float64 is ``(mesh → root) · (canonical → mesh)`` for
         the first mesh, all at ``time`` (a target prim that is not Xformable counts as
-        world space, as the writer always did).
+        world space, as the writer always did); None when the target prim's transform
+        is singular (no rig can be written in its space).
     """
     from pxr import UsdGeom
 
@@ -182,8 +183,11 @@ def read_write_context(stage, prim_path: str, meshes: list, time=None) -> WriteC
 
     root = stage.GetPrimAtPath(prim_path)
     m0 = meshes[0]
-    mesh_to_root = np.linalg.inv(world(prim_path)) @ world(m0.prim_path)
-    canon_to_root = mesh_to_root @ np.linalg.inv(np.asarray(m0.local_to_canonical, dtype=np.float64))
+    try:
+        mesh_to_root = np.linalg.inv(world(prim_path)) @ world(m0.prim_path)
+        canon_to_root = mesh_to_root @ np.linalg.inv(np.asarray(m0.local_to_canonical, dtype=np.float64))
+    except np.linalg.LinAlgError:  # a zero-scaled root above a mesh that resets the xform stack
+        canon_to_root = None
     return WriteContext(
         rest_time=None if t.IsDefault() else float(t.GetValue()),
         canonical_to_root=canon_to_root,

@@ -273,6 +273,9 @@ def _plan(out_path, stage, target, output, times, *, rig, top_k, shot_path, inpu
     if rig:
         if not context.can_hold_rig:
             _refuse_rig(stage, target.prim_path, input_path)
+        if context.canonical_to_root is None:
+            raise bad_input("a rig needs an invertible target prim transform (the skeleton lives in its space)",
+                            stage_label(stage, input_path), target.prim_path)
         targets["rig"] = _check_out_path(rig_path or default_sibling(out, "rig"), "rig layer")
     if shot_path:
         shot = _check_out_path(shot_path, "shot layer")
