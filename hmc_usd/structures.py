@@ -144,11 +144,6 @@ class SkinnedCharacter:
         if self.piece_of_vertex is None:
             object.__setattr__(self, "piece_of_vertex", np.zeros(v_count, np.int64))
 
-    @property
-    def bind(self) -> np.ndarray:
-        """``bind_world`` under the evaluation reader's old name (training/user_data.py reads it)."""
-        return self.bind_world
-
     def height(self) -> float:
         """Y extent of the bind-pose mesh (metres)."""
         return float(np.ptp(self.rest_vertices[:, 1]))

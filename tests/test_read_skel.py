@@ -40,7 +40,6 @@ def test_sample_walker_rig_equals_the_source_reader():
     assert sp.issparse(rig.weights) and rig.weights.shape == (v_count, j_count)
     np.testing.assert_allclose(np.asarray(rig.weights.sum(1)).ravel(), 1.0, atol=1e-6)
     assert rig.world.shape == (len(rig.times), j_count, 4, 4) and rig.frames.shape == (len(rig.times), v_count, 3)
-    assert rig.bind is rig.bind_world  # the evaluation reader's old name
 
 
 def test_real_rigs_equal_the_source_reader(shared_data):

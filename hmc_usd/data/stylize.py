@@ -38,7 +38,6 @@ from hmc_usd.structures import SkinnedCharacter
 
 __all__ = [
     "ACCESSORIES",
-    "Rig",
     "StyleParams",
     "add_accessories",
     "global_scale",
@@ -53,11 +52,6 @@ __all__ = [
 ]
 
 ACCESSORIES = ("hat", "skirt", "cape", "ponytail", "tail", "backpack")
-
-
-#: The old name of a rig here; a rig is a :class:`~hmc_usd.structures.SkinnedCharacter`
-#: (training/user_data.py still builds one under this name).
-Rig = SkinnedCharacter
 
 
 def rounded(body: SkinnedCharacter) -> SkinnedCharacter:

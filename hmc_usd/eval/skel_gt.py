@@ -29,7 +29,6 @@ import numpy as np
 from ..geometry.skinning import lbs
 from ..structures import SkinnedCharacter
 # The reader's old name here (training/user_data.py imports it from this module).
-from ..usd.read_skel import read_skinned as load_skinned  # noqa: F401
 
 
 def own_skinning(char: SkinnedCharacter) -> np.ndarray:

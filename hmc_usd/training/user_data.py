@@ -2,7 +2,7 @@
 
 :func:`load_user_characters` reads every animated SkelRoot in a directory of
 USD files (``*.usd``, ``*.usda``, ``*.usdc``; ``*_target.*`` files are
-skipped) through :func:`hmc_usd.eval.skel_gt.load_skinned` (UsdSkel's own
+skipped) through :func:`hmc_usd.usd.read_skel.read_skinned` (UsdSkel's own
 weights, bind and animated joints, canonical frame), reduces each to working
 resolution (weights carried by the barycentric map, hierarchy and graphs
 built once) and turns its animation into poses (world-rotation changes
@@ -56,8 +56,8 @@ def load_user_characters(directory, target_vertices: int = DEFAULT_TARGET_VERTIC
     """
     from pxr import UsdSkel
 
-    from ..data.stylize import Rig
-    from ..eval.skel_gt import load_skinned
+    from ..structures import SkinnedCharacter
+    from ..usd.read_skel import read_skinned
     from ..usd.read_source import find_sources, read_source
     from ..usd.stage import open_stage
 
@@ -68,9 +68,9 @@ def load_user_characters(directory, target_vertices: int = DEFAULT_TARGET_VERTIC
         for prim_path in find_sources(stage):
             if not stage.GetPrimAtPath(prim_path).IsA(UsdSkel.Root):
                 continue
-            sk = load_skinned(stage, prim_path)
+            sk = read_skinned(stage, prim_path)
             src = read_source(stage, source=prim_path, frames=None)
-            # read_source's merged mesh order may differ from load_skinned's: match rest vertices.
+            # read_source's merged mesh order may differ from read_skinned's: match rest vertices.
             from scipy.spatial import cKDTree
 
             d, idx = cKDTree(sk.rest_vertices).query(src.rest_vertices)
@@ -84,8 +84,9 @@ def load_user_characters(directory, target_vertices: int = DEFAULT_TARGET_VERTIC
                 dup = sorted({n for n in names if names.count(n) > 1})
                 if dup:
                     raise ValueError(f"{path}:{prim_path}: the joint map gives two joints the name {dup[0]!r}")
-            rig = Rig(src.rest_vertices.copy(), src.faces.copy(), weights, names, np.asarray(sk.parents, np.int64),
-                      sk.bind.copy(), sk.bind[:, :3, 3].copy())
+            rig = SkinnedCharacter(src.rest_vertices.copy(), src.faces.copy(), weights, names,
+                                   np.asarray(sk.parents, np.int64), sk.bind_world.copy(),
+                                   bone_tails=sk.bind_world[:, :3, 3].copy())
             ch = reduce_rig(rig, f"{path.stem}:{prim_path}", target_vertices, densify=densify,
                             meta={"file": str(path), "prim": prim_path,
                                   "times": [float(t) for t in sk.times]})
@@ -93,7 +94,7 @@ def load_user_characters(directory, target_vertices: int = DEFAULT_TARGET_VERTIC
             u, _, vt = np.linalg.svd(sk.world[..., :3, :3])
             world = sk.world.copy()
             world[..., :3, :3] = u @ vt
-            delta, root = motion_to_pose(world, sk.bind, names)
+            delta, root = motion_to_pose(world, sk.bind_world, names)
             out.append((ch, delta, root))
     return out
 
