@@ -5,7 +5,7 @@ A **jobs file** is TOML (read with the standard library's ``tomllib``)::
     # every key of [defaults] may also be set per job
     [defaults]
     method = "hmc"                 # hmc (default) | nn-transfer | rest-pose
-    frames = "1:120"               # A:B[:step] time codes; default: each stage's range
+    frames = "1:120"               # --frames syntax (1:120, 1:120x2); default: each stage's range
     output = "out/{stem}.{target}.hmc.usdc"   # default: {dir}/{stem}.{target}.hmc.usdc
     rig = false                    # also write <output stem>.rig<ext>
     shot = "out/{stem}.{target}.shot.usda"    # optional shot layer [result, stage]

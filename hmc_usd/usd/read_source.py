@@ -253,7 +253,7 @@ def check_memory(n_frames: int, n_vertices: int, label, prim_path, what="source"
     if have is not None and need > have:
         raise bad_input(
             f"{n_frames} frames x {n_vertices} {what} vertices need about {need / 2**30:.1f} GiB, "
-            f"only {have / 2**30:.1f} GiB is available; choose fewer frames with --frames A:B[:step]",
+            f"only {have / 2**30:.1f} GiB is available; choose fewer frames with --frames A:BxSTEP",
             label, prim_path)
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import re
+from typing import NamedTuple
 
 import numpy as np
 
@@ -175,32 +176,80 @@ def rest_time(stage):
 
 
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+#: ``A``, ``A:B`` or ``A:B:STEP`` (hmc-usd's older spelling; whitespace allowed around the numbers).
 _FRAMES_RE = re.compile(rf"^\s*({_NUM})\s*(?::\s*({_NUM})\s*(?::\s*({_NUM})\s*)?)?$")
+#: ``A:BxSTEP``: USD's frame spec with a stride (``UsdUtils.TimeCodeRange``, as in usdrecord ``--frames``).
+_USD_STRIDE_RE = re.compile(rf"^\s*({_NUM})\s*:\s*({_NUM})\s*x\s*({_NUM})\s*$")
+
+#: The ``--frames`` syntax, for help texts and messages.
+FRAMES_SYNTAX = "A, A:B, A:BxSTEP (USD frame spec) or A:B:STEP"
 
 
-def parse_frames(spec: str) -> tuple[float, float, float]:
-    """Parse ``"A:B[:step]"`` (inclusive; a single ``"A"`` means ``A:A``).
+class FrameRange(NamedTuple):
+    """A parsed ``--frames`` range: ``start`` to ``end`` inclusive, every ``step``.
 
-    Returns
-    -------
-    (start, end, step) : tuple of float
+    ``stepped`` says whether the spec gave the step (``A:BxSTEP`` / ``A:B:STEP``)
+    rather than the default 1 (``hmc-usd preview`` spreads ``--count`` frames over a bare ``A:B``).
+    """
+
+    start: float
+    end: float
+    step: float
+    stepped: bool
+
+
+def parse_frame_range(spec: str) -> FrameRange:
+    """Parse a ``--frames`` time range: USD's frame-spec syntax or hmc-usd's older ``A:B:STEP``.
+
+    * ``10``: one time code;
+    * ``1:5``: 1 to 5, end included, step 1 (1 2 3 4 5);
+    * ``1:10x2``: USD's stride ``x`` (1 3 5 7 9); ``0:1x0.25`` steps between frames;
+    * ``1:10:2``: hmc-usd's older spelling of ``1:10x2``, still accepted.
+
+    The numbers are parsed by USD (``UsdUtils.TimeCodeRange.CreateFromFrameSpec``)
+    once the text has the frame-spec grammar (checked first: USD crashes on some
+    malformed specs, e.g. ``"1:"``).  Ranges run forward: USD's reversed ``101:1``
+    (stride -1) is refused, since the time samples a range reads have no order.
 
     Raises
     ------
     BadInputError
-        Malformed text, ``B < A`` or ``step <= 0``.
+        Malformed text (naming it), a non-finite number, ``B < A`` or ``STEP <= 0``.
     """
-    m = _FRAMES_RE.match(str(spec))
+    text = str(spec)
+    m = _USD_STRIDE_RE.match(text) or _FRAMES_RE.match(text)
     if not m:
-        raise bad_input(f"--frames must be A:B or A:B:step (time codes), got {spec!r}")
+        raise bad_input(f"--frames must be {FRAMES_SYNTAX} (time codes, end included), got {spec!r}")
     start = float(m.group(1))
     end = float(m.group(2)) if m.group(2) is not None else start
     step = float(m.group(3)) if m.group(3) is not None else 1.0
+    if not np.isfinite([start, end, step]).all():
+        raise bad_input(f"--frames must be finite time codes, got {spec!r}")
     if end < start:
-        raise bad_input(f"--frames end {end:g} is before start {start:g} in {spec!r}")
+        raise bad_input(f"--frames end {end:g} is before start {start:g} in {spec!r} "
+                        f"(ranges run forward: {end:g}:{start:g})")
     if step <= 0:
         raise bad_input(f"--frames step must be > 0, got {step:g} in {spec!r}")
-    return start, end, step
+    from pxr import Tf, UsdUtils
+
+    usd_spec = f"{start!r}:{end!r}x{step!r}"  # the older A:B:STEP in USD's grammar
+    try:
+        rng = UsdUtils.TimeCodeRange.CreateFromFrameSpec(usd_spec)
+    except Tf.ErrorException as exc:  # pragma: no cover - the checks above leave USD nothing to refuse
+        raise bad_input(f"--frames {spec!r}: USD refuses it ({' '.join(str(exc).split())})") from None
+    return FrameRange(float(rng.startTimeCode.GetValue()), float(rng.endTimeCode.GetValue()), float(rng.stride),
+                      m.group(3) is not None)
+
+
+def parse_frames(spec: str) -> tuple[float, float, float]:
+    """Parse a ``--frames`` range (:func:`parse_frame_range`) into ``(start, end, step)``, end included."""
+    r = parse_frame_range(spec)
+    return r.start, r.end, r.step
+
+
+def frame_list(spec: str) -> np.ndarray:
+    """The time codes of a ``--frames`` range, ``(T,) float64`` increasing: ``"1:10x3"`` → 1, 4, 7, 10."""
+    return _arange_inclusive(*parse_frames(spec))
 
 
 def _arange_inclusive(start: float, end: float, step: float) -> np.ndarray:
