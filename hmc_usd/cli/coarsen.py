@@ -5,12 +5,11 @@ Imports pxr, numpy and scipy only (no torch).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import click
 
-from .options import check_output_path, overwrite_opt
+from .options import check_output_path, emit, json_opt, output_opt, overwrite_opt, quiet_opt
 
 
 @click.command("coarsen")
@@ -20,11 +19,12 @@ from .options import check_output_path, overwrite_opt
               help="Number of coarsening steps K.")
 @click.option("--ratio", "-r", type=click.FloatRange(0.0, 1.0, min_open=True), default=0.6, show_default=True,
               help="Fraction of faces kept per level.")
-@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
-              help="Output layer (.usda / .usdc / .usd).")
+@output_opt(type=click.Path(path_type=Path, dir_okay=False), required=True,
+            help="Output layer (.usda / .usdc / .usd).")
 @overwrite_opt
-@click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout.")
-def coarsen_cmd(stage_path, prim, levels, ratio, output, overwrite, as_json):
+@quiet_opt
+@json_opt
+def coarsen_cmd(stage_path, prim, levels, ratio, output, overwrite, quiet, as_json):
     """Coarsen PRIM of STAGE K times and write level0..levelK and the lifted-back mesh as variants.
 
     The output holds a copy of PRIM (canonical frame: Y-up, metres) with the
@@ -42,12 +42,8 @@ def coarsen_cmd(stage_path, prim, levels, ratio, output, overwrite, as_json):
     check_output_path(output, overwrite)
 
     summary = write_coarsen_variants(open_stage(stage_path), prim, output, levels=levels, ratio=ratio)
-    if as_json:
-        click.echo(json.dumps(summary, indent=2, sort_keys=True))
-    else:
-        click.echo(
-            f"{summary['prim']}: vertices per level {' -> '.join(map(str, summary['vertices']))}; "
-            f"lifted-back Chamfer {summary['chamfer_pct_height']:.3f}% / Hausdorff "
-            f"{summary['hausdorff_pct_height']:.3f}% of height; wrote {summary['output']} "
-            f"(variant set hmcCoarsen: {', '.join(summary['variants'])})"
-        )
+    emit(summary, as_json, quiet, [
+        f"{summary['prim']}: vertices per level {' -> '.join(map(str, summary['vertices']))}; "
+        f"lifted-back Chamfer {summary['chamfer_pct_height']:.3f}% / Hausdorff "
+        f"{summary['hausdorff_pct_height']:.3f}% of height; wrote {summary['output']} "
+        f"(variant set hmcCoarsen: {', '.join(summary['variants'])})"])

@@ -12,6 +12,18 @@ from pathlib import Path
 
 import click
 
+from .options import AliasOption, output_opt, quiet_option
+
+#: ``--cache DIR``, shared by every ``data`` subcommand.
+cache_opt = click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None,
+                         help="Cache directory (default $HMC_DATA_DIR or <repo>/.cache/hmc_data).")
+#: ``--seed N``: ``data preview``, ``data export-testset``.
+seed_opt = click.option("--seed", type=int, default=0, show_default=True,
+                        help="Random seed of the characters, poses and motions drawn (same seed, same output).")
+#: ``--split``: ``data preview`` (one split); ``data build`` takes it repeatable.
+_SPLITS = click.Choice(["train", "val", "test"])
+_quiet_opt = quiet_option("No progress lines on stderr (the paths written still print on stdout).")
+
 
 def _echo(msg: str, quiet: bool = False) -> None:
     if not quiet:
@@ -24,17 +36,16 @@ def data_cmd():
 
 
 @data_cmd.command("build")
-@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None,
-              help="Cache directory (default $HMC_DATA_DIR or <repo>/.cache/hmc_data).")
+@cache_opt
 @click.option("--vertices", "target_vertices", type=int, default=2500, show_default=True,
               help="Working-mesh size per character.")
-@click.option("--split", "splits_", multiple=True, type=click.Choice(["train", "val", "test"]),
+@click.option("--split", "splits_", multiple=True, type=_SPLITS,
               help="Only these splits (repeatable; default all).")
 @click.option("--kind", "kinds", multiple=True, type=click.Choice(["human", "stylized"]),
               help="Only these character kinds (repeatable; default both).")
 @click.option("--limit", type=int, default=None, help="At most this many characters per split and kind.")
 @click.option("--no-poses", is_flag=True, help="Skip the pose bank.")
-@click.option("-q", "--quiet", is_flag=True)
+@quiet_option("No progress lines on stderr.")
 def build_cmd(cache_dir, target_vertices, splits_, kinds, limit, no_poses, quiet):
     """Build the character cache and the pose bank (only what is missing)."""
     from ..data import splits
@@ -58,11 +69,12 @@ def build_cmd(cache_dir, target_vertices, splits_, kinds, limit, no_poses, quiet
 
 
 @data_cmd.command("preview")
-@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="PNG contact sheet.")
-@click.option("--split", default="train", type=click.Choice(["train", "val", "test"]), show_default=True)
-@click.option("-n", "--samples", type=int, default=8, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None)
+@output_opt(type=click.Path(dir_okay=False), required=True, help="PNG contact sheet.")
+@click.option("--split", default="train", type=_SPLITS, show_default=True, help="Split the samples are drawn from.")
+@click.option("-n", "--samples", type=click.IntRange(1, None), default=8, show_default=True,
+              help="Paired samples drawn (a row each).")
+@seed_opt
+@cache_opt
 def preview_cmd(output, split, samples, seed, cache_dir):
     """Contact sheet of random paired samples: source pose, target rest, target ground truth."""
     from ..data.preview import contact_sheet
@@ -74,8 +86,8 @@ def preview_cmd(output, split, samples, seed, cache_dir):
 
 
 @data_cmd.command("export-testset")
-@click.option("-o", "--output", type=click.Path(file_okay=False), default=None,
-              help="Directory (default <repo>/.cache/testsets); gets one case set per --set (human/, stylized/, ...).")
+@output_opt(type=click.Path(file_okay=False), default=None,
+            help="Directory (default <repo>/.cache/testsets); gets one case set per --set (human/, stylized/, ...).")
 @click.option("--set", "sets", multiple=True,
               type=click.Choice(["human", "stylized", "rest-pose", "rigid", "remesh", "creature"]),
               help="Which sets (repeatable; default human and stylized). rest-pose: random rest poses on both "
@@ -84,11 +96,11 @@ def preview_cmd(output, split, samples, seed, cache_dir):
                    "(hmc_usd/data/creatures.py).")
 @click.option("--cases", "n_cases", type=int, default=None,
               help="Cases per set (default 12 for human/stylized, 8 for the others).")
-@click.option("--frames", "n_frames", type=int, default=None,
-              help="Frames per case (default 40 for human/stylized, 30 for the others).")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None)
-@click.option("-q", "--quiet", is_flag=True)
+@click.option("--frame-count", "n_frames", cls=AliasOption, aliases=("--frames",), type=click.IntRange(1, None),
+              default=None, help="Frames per case (default 40 for human/stylized, 30 for the others).")
+@seed_opt
+@cache_opt
+@_quiet_opt
 def export_cmd(output, sets, n_cases, n_frames, seed, cache_dir, quiet):
     """Write the test split as USD case sets (manifest format of hmc_usd.eval.cases)."""
     from ..data.testset import default_testset_dir, export_testsets
@@ -113,7 +125,7 @@ def export_cmd(output, sets, n_cases, n_frames, seed, cache_dir, quiet):
 
 
 @data_cmd.command("info")
-@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None)
+@cache_opt
 def info_cmd(cache_dir):
     """Counts per split (characters present in the cache, clips, frames)."""
     from ..data.splits import split_summary

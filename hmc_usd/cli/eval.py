@@ -7,14 +7,45 @@ from pathlib import Path
 
 import click
 
-from .options import quiet_opt
+from .options import frames_opt, json_opt, output_opt, quiet_option
+
+
+class _EvalCommand(click.Command):
+    """``hmc-usd eval``, which also reads the older ``--json PATH`` (now ``-o/--output PATH``).
+
+    ``--json`` is a flag (the report on stdout); eval takes no arguments, so a ``--json``
+    followed by a path (or ``-``) can only be the older spelling: it is rewritten, with a warning.
+    """
+
+    def parse_args(self, ctx, args):
+        import logging
+
+        out, k = [], 0
+        while k < len(args):
+            a = args[k]
+            if a == "--":
+                out += args[k:]
+                break
+            value = None
+            if a.startswith("--json="):
+                value = a.split("=", 1)[1]
+            elif a == "--json" and k + 1 < len(args) and (args[k + 1] == "-" or not args[k + 1].startswith("-")):
+                value, k = args[k + 1], k + 1
+            if value is None:
+                out.append(a)
+            else:
+                logging.getLogger("hmc_usd").warning(
+                    "--json PATH is deprecated; use -o/--output PATH (--json alone prints the report on stdout)")
+                out += ["--json"] if value == "-" else ["--output", value]
+            k += 1
+        return super().parse_args(ctx, out)
 
 
 def _split(value):
     return [v.strip() for v in value.split(",") if v.strip()]
 
 
-def _command(methods, sets, kinds, data_root, case_dirs, frames, json_out, figure, bench) -> str:
+def _command(methods, sets, kinds, data_root, case_dirs, frames, output, figure, bench) -> str:
     """The canonical command line that reproduces this run (recorded in reports)."""
     args = ["hmc-usd", "eval", "--methods", ",".join(methods), "--sets", ",".join(sets)]
     if list(kinds) != ["ret", "rec", "cyc"]:
@@ -25,8 +56,8 @@ def _command(methods, sets, kinds, data_root, case_dirs, frames, json_out, figur
         args += ["--cases", str(d)]
     if frames:
         args += ["--frames", frames]
-    if json_out:
-        args += ["--json", str(json_out)]
+    if output:
+        args += ["-o", str(output)]
     if figure:
         args += ["--figure", str(figure)]
     if bench:
@@ -34,7 +65,7 @@ def _command(methods, sets, kinds, data_root, case_dirs, frames, json_out, figur
     return " ".join(shlex.quote(a) for a in args)
 
 
-@click.command("eval")
+@click.command("eval", cls=_EvalCommand)
 @click.option("--methods", default="hmc,nn-transfer,rest-pose", show_default=True,
               help="Comma-separated methods, each NAME or NAME:key=value:... (constructor options, "
                    "e.g. hmc:checkpoint=runs/x/best.pt:densify=false); unavailable ones are skipped with a note.")
@@ -47,9 +78,10 @@ def _command(methods, sets, kinds, data_root, case_dirs, frames, json_out, figur
               help="Shared data folder (default: $HMC_SHARED_DATA or ../shared/data).")
 @click.option("--cases", "case_dirs", multiple=True, type=click.Path(path_type=Path, file_okay=False),
               help="Extra test-case directory with a cases.json manifest (repeatable).")
-@click.option("--frames", default=None, metavar="A:B[:STEP]", help="Frame selection for the real set.")
-@click.option("--json", "json_out", type=click.Path(path_type=Path, dir_okay=False), default=None,
-              help="Write the full JSON report here ('-' for stdout).")
+@frames_opt("Time codes of the real set's animations (default: each stage's range).")
+@output_opt(type=click.Path(path_type=Path, dir_okay=False), default=None,
+            help="Write the full JSON report to this file ('-': stdout, as --json).")
+@json_opt
 @click.option("--markdown", is_flag=True, help="Also print the per-task table.")
 @click.option("--figure", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Write a PNG: a few frames, GT vs each method, coloured by error.")
@@ -57,13 +89,15 @@ def _command(methods, sets, kinds, data_root, case_dirs, frames, json_out, figur
               type=click.Path(path_type=Path, dir_okay=False),
               help="Rewrite the '## Quality' section of BENCHMARKS.md (or the given file).")
 @click.option("--legend", multiple=True, help="A line about the table's rows for --update-benchmarks (repeatable).")
-@quiet_opt
-def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, json_out, markdown, figure, bench, legend, quiet):
+@quiet_option("No per-run progress, tables or notes on stderr/stdout (errors and --json output still print).")
+def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, output, as_json, markdown, figure, bench, legend,
+             quiet):
     """Score methods by PMD (×10⁻²) on ret./rec./cyc. tasks of the test sets.
 
     \b
     $ hmc-usd eval --methods nn-transfer,rest-pose --sets real
-    $ hmc-usd eval --json eval.json --figure eval.png --update-benchmarks
+    $ hmc-usd eval -o eval.json --figure eval.png --update-benchmarks
+    $ hmc-usd eval --methods rest-pose --sets real --json | jq .table
     """
     from ..errors import BadInputError
     from ..eval import suite
@@ -76,7 +110,9 @@ def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, json_out, markd
     method_list, set_list = _split(methods), _split(sets)
     if not method_list:
         raise BadInputError("--methods: give at least one method")
-    command = _command(method_list, set_list, kinds, data_root, case_dirs, frames, json_out, figure, bench)
+    to_stdout = as_json or (output is not None and str(output) == "-")
+    output = None if output is not None and str(output) == "-" else output
+    command = _command(method_list, set_list, kinds, data_root, case_dirs, frames, output, figure, bench)
     tasks, notes = suite.collect_tasks(set_list, data_root, case_dirs, kinds=kinds, frames=frames)
     if not tasks:
         for n in notes:
@@ -94,11 +130,11 @@ def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, json_out, markd
         raise HmcError("every evaluation run failed (see the notes above)")
 
     report = suite.to_json(records, notes, command)
-    if json_out is not None and str(json_out) == "-":
+    if output is not None:
+        suite.write_json(output, report)
+    if to_stdout:
         click.echo(__import__("json").dumps(report, indent=2, sort_keys=True))
     else:
-        if json_out is not None:
-            suite.write_json(json_out, report)
         if not quiet:
             click.echo("PMD ×10⁻² (lower is better)")
             click.echo(suite.markdown_table(records, method_list))

@@ -9,10 +9,12 @@ import json
 
 import click
 
+from .options import json_opt
+
 
 @click.command("info")
 @click.argument("stage_path", metavar="STAGE", type=click.Path(dir_okay=False))
-@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
+@json_opt
 def info_cmd(stage_path, as_json):
     """Summarise STAGE: skinned characters, point caches, meshes, frames, units.
 

@@ -11,6 +11,10 @@ Logging (stdlib :mod:`logging`, logger ``hmc_usd``): status goes to stderr as
 ``-vv`` (DEBUG), warnings always; ``--log-file PATH`` gets every record,
 timestamped, plus the error line.  A command's own output (its summary, ``--json``)
 stays on stdout and is not logging.
+
+Vocabulary shared by the commands (``-q/--quiet``, ``--json`` a flag, ``-o/--output``,
+``--overwrite``, ``--frames`` a time range) is defined once in :mod:`hmc_usd.cli.options`,
+whose docstring lists the commands using each and the hidden older spellings.
 """
 
 from __future__ import annotations
@@ -36,19 +40,53 @@ COMMANDS = {
 
 
 class LazyGroup(click.Group):
+    """Every command of :data:`COMMANDS`, its module imported when the command runs (or ``--help`` lists it).
+
+    A command whose module cannot be imported (missing from the install, or failing on its own
+    imports) fails loudly: running it is a one-line error naming the module and the cause (exit 1),
+    and ``hmc-usd --help`` still lists it, marked unavailable, instead of dropping it.
+    """
+
     def list_commands(self, ctx):
-        return [name for name in COMMANDS if self._importable(name)]
+        return list(COMMANDS)
 
     def get_command(self, ctx, name):
-        if name not in COMMANDS or not self._importable(name):
+        if name not in COMMANDS:
             return None
         module, attr = COMMANDS[name].split(":")
-        return getattr(importlib.import_module(module), attr)
+        try:
+            command = getattr(importlib.import_module(module), attr)
+        except ImportError as exc:
+            from ..errors import HmcError
 
-    @staticmethod
-    def _importable(name):
-        module = COMMANDS[name].split(":")[0]
-        return importlib.util.find_spec(module) is not None
+            missing = getattr(exc, "name", None)
+            cause = (f"its module {module} is missing" if missing == module
+                     else f"importing {module} failed ({type(exc).__name__}: {_one_line(exc)})")
+            raise HmcError(f"command {name!r} is unavailable: {cause}; reinstall hmc-usd "
+                           "(pip install --force-reinstall hmc-usd, or pip install -e . in a checkout)") from exc
+        except AttributeError as exc:
+            from ..errors import HmcError
+
+            raise HmcError(f"command {name!r} is unavailable: {module} has no {attr}; reinstall hmc-usd") from exc
+        return command
+
+    def format_commands(self, ctx, formatter):
+        """The command list of ``--help``; a command that cannot be imported is listed as unavailable."""
+        from ..errors import HmcError
+
+        rows = []
+        for name in self.list_commands(ctx):
+            try:
+                cmd = self.get_command(ctx, name)
+            except HmcError as exc:
+                rows.append((name, f"(unavailable: {str(exc).split(': ', 1)[-1]})"))
+                continue
+            if cmd is None or cmd.hidden:
+                continue
+            rows.append((name, cmd.get_short_help_str(limit=formatter.width - 6 - max(len(n) for n in COMMANDS))))
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
 
 
 #: The package's logger; commands log status (steps, timings) here, never their output.

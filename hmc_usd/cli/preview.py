@@ -23,7 +23,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .options import overwrite_opt, quiet_opt
+from .options import frames_opt, output_opt, overwrite_opt, quiet_opt
 
 #: Most frames a preview draws (a contact sheet of more is unreadable).
 MAX_FRAMES = 60
@@ -104,27 +104,27 @@ def _time_range(stage, prims) -> tuple[float, float] | None:
 def choose_times(stage, prims, frames: str | None, count: int) -> np.ndarray:
     """Time codes to draw.
 
-    ``frames``: ``None`` (``count`` spread over the range), ``"A:B"`` (``count`` spread over A..B),
-    ``"A:B:step"`` (every step), or ``"t1,t2,..."``.  Integer ranges give integer time codes.
+    ``frames`` (``--frames``, :func:`~hmc_usd.cli.options.parse_frame_spec`): ``None`` (``count``
+    spread over the range), a range without a step ``"A:B"`` (``count`` spread over A..B), a
+    stepped range ``"A:BxSTEP"`` / ``"A:B:STEP"`` (every STEP), or a list ``"t1,t2,..."``.
+    Integer ranges give integer time codes.
     """
     from ..errors import bad_input
-    from ..usd.stage import parse_frames, stage_label
+    from ..usd.stage import stage_label
+    from .options import parse_frame_spec
 
     label = stage_label(stage)
-    if frames is not None and "," in frames:
-        try:
-            times = np.array([float(x) for x in frames.split(",") if x.strip()])
-        except ValueError:
-            raise bad_input(f"--frames must be A:B, A:B:step or t1,t2,... (time codes), got {frames!r}") from None
+    spec = parse_frame_spec(frames, lists=True) if frames is not None else None
+    if isinstance(spec, np.ndarray):
+        times = spec
     else:
         rng = _time_range(stage, prims)
-        if frames is None:
+        if spec is None:
             if rng is None:
                 return np.array([0.0])
             lo, hi, step = rng[0], rng[1], None
         else:
-            lo, hi, step = parse_frames(frames)
-            step = step if frames.count(":") == 2 else None  # A:B spreads --count frames
+            lo, hi, step = spec.start, spec.end, spec.step if spec.stepped else None  # A:B spreads --count
         if step is not None:
             times = lo + step * np.arange(int(np.floor((hi - lo) / step + 1e-9)) + 1)
         else:
@@ -199,15 +199,14 @@ def _short(path: str) -> str:
 
 @click.command("preview")
 @click.argument("stage_path", metavar="STAGE_OR_SHOT", type=click.Path(path_type=Path, dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(path_type=Path, dir_okay=False),
-              help="out.png (contact sheet: a column per frame) or out.gif (one picture per frame).")
+@output_opt(required=True, type=click.Path(path_type=Path, dir_okay=False),
+            help="out.png (contact sheet: a column per frame) or out.gif (one picture per frame).")
 @click.option("--source", "-s", "sources", multiple=True,
               help="Source prim (repeatable; default: the provenance's source, else the stage's animated sources).")
 @click.option("--target", "-t", "targets", multiple=True,
               help="Target prim (repeatable; default: the provenance's target, else every point cache).")
-@click.option("--frames", default=None, metavar="A:B[:STEP]|T1,T2,...",
-              help="Time codes: a range (--count frames spread over it; every STEP with one), or a list. "
-                   "Default: --count frames spread over the stage's range.")
+@frames_opt("Time codes to draw: a range (--count frames spread over A:B, every STEP with one) or a list "
+            "(default: --count frames spread over the stage's range).", lists=True)
 @click.option("--count", default=6, show_default=True, type=click.IntRange(1, MAX_FRAMES),
               help="Frames spread over the range.")
 @click.option("--ground-truth", "ground_truth", default=None, metavar="LAYER[:PRIM]",
@@ -226,7 +225,7 @@ def preview_cmd(stage_path, output, sources, targets, frames, count, ground_trut
     \b
     $ hmc-usd retarget shot.usda -t /World/Char --shot shot_char.usda
     $ hmc-usd preview shot_char.usda -o char.png
-    $ hmc-usd preview shot_char.usda -o char.gif --frames 1:120:4
+    $ hmc-usd preview shot_char.usda -o char.gif --frames 1:120x4
     $ hmc-usd preview shot_char.usda -o err.png --ground-truth gt.usda:/World/Char
     """
     from ..errors import bad_input

@@ -9,8 +9,8 @@ from pathlib import Path
 import click
 
 from ..geometry.skinning import DEFAULT_TOP_K
-from .options import (allow_missing_layers_opt, check_distinct, check_output_path, emit, json_opt, overwrite_opt,
-                      progress_bar, quiet_opt)
+from .options import (allow_missing_layers_opt, check_distinct, check_output_path, emit, frames_opt, json_opt,
+                      output_opt, overwrite_opt, progress_bar, quiet_opt)
 
 #: How the timings of Result.timings are named in the INFO log (-v).
 _STEP_NAMES = {"read": "read stage, source and target", "load": "load method", "setup": "method setup",
@@ -72,7 +72,7 @@ def _check_paths(stage_path, output, shot, rig, overwrite):
               help="Prim path of the unrigged target (every Mesh under it).  Repeat it to retarget the same "
                    "source onto several targets in one run (the source is read and encoded once).")
 @click.option("--source", "-s", default=None, help="SkelRoot or point-cache prim of the source (auto when only one).")
-@click.option("--frames", default=None, metavar="A:B[:STEP]", help="Time codes to retarget (default: the stage's range).")
+@frames_opt("Time codes to retarget (default: the stage's range).")
 @click.option("--source-rest-time", default=None, metavar="TIME|default",
               help="Point-cache sources: the time code whose points are the source's rest, or 'default' "
                    "(its authored default points). Default: the authored default points when every mesh has "
@@ -84,9 +84,9 @@ def _check_paths(stage_path, output, shot, rig, overwrite):
 @click.option("--detail/--no-detail", default=None,
               help="hmc only (default on): add the source motion its part rig misses to the points "
                    "(detail transfer); --no-detail writes the LBS rig alone, so points and --rig agree exactly.")
-@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), default=None,
-              help="Result layer (default: <stem>.hmc.usdc next to STAGE, with several targets "
-                   "<stem>.<target name>.hmc.usdc; .usda allowed).  With several targets it must contain {target}.")
+@output_opt(type=click.Path(path_type=Path, dir_okay=False), default=None,
+            help="Result layer (default: <stem>.hmc.usdc next to STAGE, with several targets "
+                 "<stem>.<target name>.hmc.usdc; .usda allowed).  With several targets it must contain {target}.")
 @click.option("--rig", is_flag=True,
               help="Also write the result as a UsdSkel rig in its own layer <out stem>.rig<ext> "
                    "(and <shot stem>.rig<ext> with --shot); pick one layer per shot.")

@@ -7,13 +7,15 @@ from pathlib import Path
 
 import click
 
+from .options import output_opt, quiet_option
+
 
 @click.command("train")
 @click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
               help="Training config JSON (TrainConfig fields); default: the shipped default config.")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
-              help="Run directory: checkpoints, logs, plots.")
-@click.option("--resume", is_flag=True, help="Continue from OUT/last.pt.")
+@output_opt(type=click.Path(file_okay=False, path_type=Path), required=True, aliases=("--out",),
+            help="Run directory: checkpoints, logs, plots.")
+@click.option("--resume", is_flag=True, help="Continue from OUTPUT/last.pt.")
 @click.option("--steps", type=int, default=None, help="Override the number of steps.")
 @click.option("--max-minutes", type=float, default=None, help="Stop (checkpointed) after this much wall time.")
 @click.option("--threads", type=int, default=None, help="torch CPU threads.")
@@ -31,20 +33,21 @@ import click
 @click.option("--joint-map", "joint_map_path", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               default=None, help="With --data: a JSON object renaming joints ({\"mixamorig:Hips\": \"Hips\", ...}) "
                                  "so that rigs sharing a skeleton under other names are paired.")
-@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
-def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_path, data_dir, holdout, mix_base,
+@quiet_option("No progress bar (the final JSON summary still prints).")
+def train_cmd(config_path, output, resume, steps, max_minutes, threads, init_path, data_dir, holdout, mix_base,
               joint_map_path, quiet):
     """Train HMC on the cached Anny/CMU data (build it first with `hmc-usd data build`).
 
     \b
-    $ hmc-usd train --config configs/hmc_default.json --out runs/hmc_default
-    $ hmc-usd train --config configs/hmc_default.json --out runs/hmc_default --resume
-    $ hmc-usd train --config configs/fine_tune_user.json --out runs/mine \\
+    $ hmc-usd train --config configs/hmc_default.json -o runs/hmc_default
+    $ hmc-usd train --config configs/hmc_default.json -o runs/hmc_default --resume
+    $ hmc-usd train --config configs/fine_tune_user.json -o runs/mine \\
         --init hmc_usd/model/weights/hmc_default.pt --data studio_chars/ --mix-base 0.5
     """
     from ..errors import BadInputError
     from ..training.loop import TrainConfig, train
 
+    out_dir = output
     if config_path:
         try:
             cfg = TrainConfig.from_dict(json.loads(config_path.read_text()))
@@ -129,7 +132,7 @@ def _mixed(user, cfg, fraction: float):
 
 def _record_user_data(out_dir: Path, data_dir: Path, dataset, mix_base: float = 0.0, resume: bool = False,
                       joint_map_path: Path | None = None) -> None:
-    """``OUT/data.json``: the library and each character's training / held-out time codes,
+    """``OUTPUT/data.json``: the library and each character's training / held-out time codes,
     so a run can be evaluated on exactly the frames it never trained on.  A resumed run must
     keep the split it started with (else its held-out frames would have been trained on)."""
     from ..errors import BadInputError
