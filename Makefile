@@ -63,10 +63,10 @@ testsets: data
 # --resume continues it and --init is ignored.
 # Ship with scripts/ship_model.py runs/hmc_joint_fit --base runs/hmc_default --base runs/hmc_fk --base runs/hmc_joints.
 train: data
-	$(BIN)/hmc-usd train --config configs/hmc_default.json --out runs/hmc_default --resume
-	$(BIN)/hmc-usd train --config configs/hmc_fk.json --out runs/hmc_fk --init runs/hmc_default/best.pt --resume
-	$(BIN)/hmc-usd train --config configs/hmc_joints.json --out runs/hmc_joints --init runs/hmc_fk/best.pt --resume
-	$(BIN)/hmc-usd train --config configs/hmc_joint_fit.json --out runs/hmc_joint_fit --init runs/hmc_joints/best.pt --resume
+	$(BIN)/hmc-usd train --config configs/hmc_default.json -o runs/hmc_default --resume
+	$(BIN)/hmc-usd train --config configs/hmc_fk.json -o runs/hmc_fk --init runs/hmc_default/best.pt --resume
+	$(BIN)/hmc-usd train --config configs/hmc_joints.json -o runs/hmc_joints --init runs/hmc_fk/best.pt --resume
+	$(BIN)/hmc-usd train --config configs/hmc_joint_fit.json -o runs/hmc_joint_fit --init runs/hmc_joints/best.pt --resume
 
 # The paper's ablations under stages 2-3 of the shipped recipe (measured 2026-12-13, two at a time on 2 cores:
 # w/o ref and w/o var about 50 min each, w/o HR 18, w/o HR at K = 2 24): each starts from
@@ -77,21 +77,21 @@ ABLATIONS = wo_hr wo_ref wo_var wo_hr_k2
 ablations: data
 	@test -f runs/hmc_default/best.pt || { echo "make ablations: runs/hmc_default/best.pt is missing (run make train's stage 1 first)" >&2; exit 2; }
 	for a in $(ABLATIONS); do \
-		$(BIN)/hmc-usd train --config configs/ablation_$${a}_fk.json --out runs/ablation_$${a}_fk \
+		$(BIN)/hmc-usd train --config configs/ablation_$${a}_fk.json -o runs/ablation_$${a}_fk \
 			--init runs/hmc_default/best.pt --resume && \
-		$(BIN)/hmc-usd train --config configs/ablation_$${a}_joints.json --out runs/ablation_$${a}_joints \
+		$(BIN)/hmc-usd train --config configs/ablation_$${a}_joints.json -o runs/ablation_$${a}_joints \
 			--init runs/ablation_$${a}_fk/best.pt --resume || exit 1; \
 	done
-	$(BIN)/hmc-usd train --config configs/ablation_wo_hr_joint_fit.json --out runs/ablation_wo_hr_joint_fit \
+	$(BIN)/hmc-usd train --config configs/ablation_wo_hr_joint_fit.json -o runs/ablation_wo_hr_joint_fit \
 		--init runs/ablation_wo_hr_joints/best.pt --resume
 
 # The single-level model (K = 0, the SfPT setting) through the same four stages (stage 1 about as long
 # as make train's, then about 20 + 13 + 14 min), the reference for the hierarchy's gain (BENCHMARKS.md ## Training).
 single-level: data
-	$(BIN)/hmc-usd train --config configs/single_level.json --out runs/single_level --resume
-	$(BIN)/hmc-usd train --config configs/single_level_fk.json --out runs/single_level_fk --init runs/single_level/best.pt --resume
-	$(BIN)/hmc-usd train --config configs/single_level_joints.json --out runs/single_level_joints --init runs/single_level_fk/best.pt --resume
-	$(BIN)/hmc-usd train --config configs/single_level_joint_fit.json --out runs/single_level_joint_fit --init runs/single_level_joints/best.pt --resume
+	$(BIN)/hmc-usd train --config configs/single_level.json -o runs/single_level --resume
+	$(BIN)/hmc-usd train --config configs/single_level_fk.json -o runs/single_level_fk --init runs/single_level/best.pt --resume
+	$(BIN)/hmc-usd train --config configs/single_level_joints.json -o runs/single_level_joints --init runs/single_level_fk/best.pt --resume
+	$(BIN)/hmc-usd train --config configs/single_level_joint_fit.json -o runs/single_level_joint_fit --init runs/single_level_joints/best.pt --resume
 
 # Fine-tuning the shipped weights on the real characters (BENCHMARKS.md "Fine-tuning on your own
 # characters"): on all three, and on all but CesiumMan (a character the run never saw), each on the
@@ -106,12 +106,12 @@ finetune-real: data
 	@test -f .cache/testsets/human/cases.json || { echo "make finetune-real: .cache/testsets/human is missing (run make testsets)" >&2; exit 2; }
 	mkdir -p runs/lib_no_cesium
 	ln -sf $(abspath $(REAL))/RiggedFigure.usda $(abspath $(REAL))/RiggedSimple.usda runs/lib_no_cesium/
-	$(FT) --data $(REAL) --out runs/ft_real_all
-	$(FT) --data $(REAL) --out runs/ft_real_all_mix --mix-base 0.5
-	$(FT) --data runs/lib_no_cesium --out runs/ft_real_loo_all
-	$(FT) --data runs/lib_no_cesium --out runs/ft_real_loo_all_mix --mix-base 0.5
+	$(FT) --data $(REAL) -o runs/ft_real_all
+	$(FT) --data $(REAL) -o runs/ft_real_all_mix --mix-base 0.5
+	$(FT) --data runs/lib_no_cesium -o runs/ft_real_loo_all
+	$(FT) --data runs/lib_no_cesium -o runs/ft_real_loo_all_mix --mix-base 0.5
 	$(BIN)/python scripts/joint_map_by_order.py $(REAL)/CesiumMan.usda $(REAL)/RiggedFigure.usda -o runs/cesium_to_figure.json
-	$(FT) --data $(REAL) --out runs/ft_real_pairs_mix --mix-base 0.5 --joint-map runs/cesium_to_figure.json
+	$(FT) --data $(REAL) -o runs/ft_real_pairs_mix --mix-base 0.5 --joint-map runs/cesium_to_figure.json
 	$(BIN)/python benchmarks/fine_tune_real.py runs/ft_real_all runs/ft_real_all_mix runs/ft_real_loo_all \
 		runs/ft_real_loo_all_mix runs/ft_real_pairs_mix --human --data-root $(dir $(abspath $(REAL))) --update-benchmarks --make $(FT_NOTES)
 
@@ -124,7 +124,7 @@ EVAL_LEGEND = --legend "Methods: \`hmc\` is the shipped model (stage 4: the stag
 eval: env
 	$(BIN)/hmc-usd eval --methods "$(EVAL_METHODS)" --sets real,human,stylized,real-height \
 		--cases .cache/testsets/human --cases .cache/testsets/stylized \
-		--json benchmarks/quality.json --figure benchmarks/quality.png --update-benchmarks $(EVAL_LEGEND)
+		-o benchmarks/quality.json --figure benchmarks/quality.png --update-benchmarks $(EVAL_LEGEND)
 
 # The same tables in about half the time on 2 cores: two method groups in parallel, then
 # scripts/merge_eval.py (the records do not depend on which methods ran together).
@@ -133,8 +133,8 @@ EVAL_METHODS_B ?= hmc:checkpoint=runs/hmc_joints/best.pt,hmc:checkpoint=runs/sin
 EVAL_ARGS = --sets real,human,stylized,real-height --cases .cache/testsets/human --cases .cache/testsets/stylized
 eval-parallel: env
 	mkdir -p runs
-	$(BIN)/hmc-usd eval --methods "$(EVAL_METHODS_A)" $(EVAL_ARGS) --json runs/eval_A.json --figure benchmarks/quality.png -q & \
-	$(BIN)/hmc-usd eval --methods "$(EVAL_METHODS_B)" $(EVAL_ARGS) --json runs/eval_B.json -q; wait
+	$(BIN)/hmc-usd eval --methods "$(EVAL_METHODS_A)" $(EVAL_ARGS) -o runs/eval_A.json --figure benchmarks/quality.png -q & \
+	$(BIN)/hmc-usd eval --methods "$(EVAL_METHODS_B)" $(EVAL_ARGS) -o runs/eval_B.json -q; wait
 	$(BIN)/python scripts/merge_eval.py runs/eval_A.json runs/eval_B.json --methods "$(EVAL_METHODS)" \
 		--json benchmarks/quality.json --figure benchmarks/quality.png --update-benchmarks BENCHMARKS.md $(EVAL_LEGEND)
 

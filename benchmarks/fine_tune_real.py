@@ -1,6 +1,6 @@
 """Does ``hmc-usd train --data`` help on real characters?  Scored on frames the runs never saw.
 
-    hmc-usd train --config configs/fine_tune_user.json --out runs/ft_real \\
+    hmc-usd train --config configs/fine_tune_user.json -o runs/ft_real \\
         --init hmc_usd/model/weights/hmc_default.pt --data ../shared/data/real
     python benchmarks/fine_tune_real.py runs/ft_real [runs/other ...] [--update-benchmarks]
 

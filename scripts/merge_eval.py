@@ -1,4 +1,4 @@
-"""Merge `hmc-usd eval --json` reports run in parallel (one method group per core) into one.
+"""Merge `hmc-usd eval -o` reports run in parallel (one method group per core) into one.
 
     python scripts/merge_eval.py runs/eval_A.json runs/eval_B.json --json benchmarks/quality.json \
         --methods "$EVAL_METHODS" --figure benchmarks/quality.png \
@@ -51,7 +51,7 @@ def main(argv=None) -> int:
         ap.error(f"no records for {', '.join(missing)}")
     command = args.command or (
         "hmc-usd eval --methods " + ",".join(methods) + " --sets real,human,stylized,real-height "
-        "--cases .cache/testsets/human --cases .cache/testsets/stylized --json " + str(args.json)
+        "--cases .cache/testsets/human --cases .cache/testsets/stylized -o " + str(args.json)
         + (f" --figure {args.figure}" if args.figure else "") + " --update-benchmarks"
     )
     suite.write_json(args.json, suite.to_json(records, notes, command))

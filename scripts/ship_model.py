@@ -91,7 +91,7 @@ def main() -> int:
         "final_step": last["meta"].get("step"),
         "train_seconds": last["meta"].get("seconds"),
         "train_config": train_cfg,
-        "command": args.command or f"hmc-usd train --config <config> --out {args.run}",
+        "command": args.command or f"hmc-usd train --config <config> -o {args.run}",
         "shipped_settings": shipped_settings,
         "torch": meta.get("torch"),
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
@@ -106,7 +106,7 @@ def main() -> int:
         base_best = read_checkpoint(base / "best.pt")
         base_cfg = json.loads((base / "config.json").read_text())
         b = {
-            "run": str(base), "command": command or f"hmc-usd train --out {base}",
+            "run": str(base), "command": command or f"hmc-usd train -o {base}",
             "train_config": base_cfg, "best_step": base_best["meta"].get("step"),
             "best_val_pmd": base_best["meta"].get("val_pmd"), "final_step": base_last["meta"].get("step"),
             "train_seconds": base_last["meta"].get("seconds"),

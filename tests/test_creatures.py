@@ -121,7 +121,7 @@ def test_cli_export_testset_creature(tmp_path, capsys):
     from hmc_usd.cli.main import main
     from hmc_usd.eval.cases import load_manifest
 
-    assert main(["data", "export-testset", "--set", "creature", "--frames", "3", "-o", str(tmp_path), "-q"]) == 0
+    assert main(["data", "export-testset", "--set", "creature", "--frame-count", "3", "-o", str(tmp_path), "-q"]) == 0
     assert str(tmp_path / "creature") in capsys.readouterr().out
     man = load_manifest(tmp_path / "creature")
     assert all(c["frames"] == "1:3" for c in man["cases"])

@@ -101,7 +101,7 @@ def test_train_cli_fine_tunes_on_a_user_library(tmp_path, capsys):
     cfg = tmp_path / "tiny.json"
     cfg.write_text(json.dumps(tiny))
     out = tmp_path / "run"
-    assert main(["train", "--config", str(cfg), "--out", str(out), "--data", str(lib), "-q"]) == 0
+    assert main(["train", "--config", str(cfg), "-o", str(out), "--data", str(lib), "-q"]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["step"] == 2 and np.isfinite(summary["best_val_pmd"])
     assert json.loads((out / "config.json").read_text())["joint_ce"] == 0.0  # user rigs: no part j <-> joint j
@@ -111,24 +111,24 @@ def test_train_cli_fine_tunes_on_a_user_library(tmp_path, capsys):
     assert all(c["train_times"] == [1.0, 2.0, 3.0] and c["holdout_times"] == [4.0]
                for c in record["characters"].values())
     # a resumed run keeps its split: another --holdout is refused, the same one continues
-    code = main(["train", "--config", str(cfg), "--out", str(out), "--data", str(lib), "--holdout", "0.5",
+    code = main(["train", "--config", str(cfg), "-o", str(out), "--data", str(lib), "--holdout", "0.5",
                  "--resume", "--steps", "3", "-q"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "another split" in err[0]
-    assert main(["train", "--config", str(cfg), "--out", str(out), "--data", str(lib), "--resume", "--steps", "3",
+    assert main(["train", "--config", str(cfg), "-o", str(out), "--data", str(lib), "--resume", "--steps", "3",
                  "-q"]) == 0
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["step"] == 3
     # library options without a library are refused
-    assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "r1"), "--holdout", "0.3", "-q"]) == 2
+    assert main(["train", "--config", str(cfg), "-o", str(tmp_path / "r1"), "--holdout", "0.3", "-q"]) == 2
     assert "needs --data" in capsys.readouterr().err
     # --holdout 0: validation can only use training frames, and says so
-    assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "r0"), "--data", str(lib), "--holdout", "0",
+    assert main(["train", "--config", str(cfg), "-o", str(tmp_path / "r0"), "--data", str(lib), "--holdout", "0",
                  "-q"]) == 0
     assert "validation uses training frames" in capsys.readouterr().err
     # an empty folder is a one-line error naming it
     empty = tmp_path / "empty"
     empty.mkdir()
-    assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "r2"), "--data", str(empty), "-q"]) == 2
+    assert main(["train", "--config", str(cfg), "-o", str(tmp_path / "r2"), "--data", str(empty), "-q"]) == 2
     assert "empty" in capsys.readouterr().err
 
 
@@ -221,14 +221,14 @@ def test_mix_base_without_the_base_data_is_a_one_line_error(tmp_path, monkeypatc
     lib.mkdir()
     _write(lib / "a.usda", toy_rig(), random_delta(rng, 4, len(NAMES), 40))
     monkeypatch.setenv("HMC_DATA_DIR", str(tmp_path / "no_cache"))
-    code = main(["train", "--out", str(tmp_path / "run"), "--data", str(lib), "--mix-base", "0.5", "-q"])
+    code = main(["train", "-o", str(tmp_path / "run"), "--data", str(lib), "--mix-base", "0.5", "-q"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "--mix-base needs the base training data" in err[0]
-    code = main(["train", "--out", str(tmp_path / "run"), "--mix-base", "0.5", "-q"])
+    code = main(["train", "-o", str(tmp_path / "run"), "--mix-base", "0.5", "-q"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "needs --data" in err[0]
     fit = Path(__file__).resolve().parents[1] / "configs" / "hmc_joint_fit.json"  # 'rest' samples: training rig only
-    code = main(["train", "--config", str(fit), "--out", str(tmp_path / "run"), "--data", str(lib), "-q"])
+    code = main(["train", "--config", str(fit), "-o", str(tmp_path / "run"), "--data", str(lib), "-q"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "'rest' samples" in err[0] and "hmc_joint_fit.json" in err[0]
 
@@ -262,7 +262,7 @@ def test_joint_map_pairs_rigs_that_name_the_same_skeleton_differently(tmp_path, 
         UserSamples(tmp_path / "renamed", joint_map={"rig_Head": "rig_Hips"}, **kw)
     bad = tmp_path / "map.json"
     bad.write_text(json.dumps(["Hips"]))
-    code = main(["train", "--out", str(tmp_path / "run"), "--data", str(tmp_path / "renamed"), "--joint-map", str(bad),
+    code = main(["train", "-o", str(tmp_path / "run"), "--data", str(tmp_path / "renamed"), "--joint-map", str(bad),
                  "-q"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "map.json" in err[0] and "JSON object" in err[0]

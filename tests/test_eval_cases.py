@@ -190,7 +190,7 @@ def test_cli_eval_json_markdown_figure_and_benchmarks(case_dir, tmp_path, capsys
     out_json, png = tmp_path / "eval.json", tmp_path / "eval.png"
     rc = main(["eval", "--methods", "rest-pose,nn-transfer,no-such-method", "--sets", "human",
                "--data", str(tmp_path / "nodata"), "--cases", str(case_dir["dir"]),
-               "--json", str(out_json), "--markdown", "--figure", str(png), f"--update-benchmarks={bench}"])
+               "-o", str(out_json), "--markdown", "--figure", str(png), f"--update-benchmarks={bench}"])
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     assert "| method | toy ret. | toy rec. | toy cyc. | jitter ratio |" in captured.out

@@ -1,6 +1,6 @@
 """Training loop of HMC (paper §3.4): seeded, resumable, logged, validated.
 
-``hmc-usd train --config CONFIG.json --out DIR`` runs :func:`train`.  DIR gets
+``hmc-usd train --config CONFIG.json -o DIR`` runs :func:`train`.  DIR gets
 
 * ``last.pt`` — model + optimizer + step, written every ``checkpoint_every`` steps
   (atomically; ``--resume`` continues from it),

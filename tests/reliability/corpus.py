@@ -476,7 +476,7 @@ def _(d):
     import json
 
     (d / "cfg.json").write_text(json.dumps({"bogus_key": 1}))
-    return Case(["train", "--config", str(d / "cfg.json"), "--out", str(d / "run")],
+    return Case(["train", "--config", str(d / "cfg.json"), "-o", str(d / "run")],
                 ["cfg.json", "bad training config", "bogus_key"])
 
 
