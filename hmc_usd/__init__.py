@@ -35,13 +35,6 @@ def _register_schemas() -> None:
 _register_schemas()
 
 
-def retarget(*args, **kwargs):
-    """Retarget a stage's source animation onto an unrigged target; see :func:`hmc_usd.api.retarget`."""
-    from .api import retarget as _retarget
-
-    return _retarget(*args, **kwargs)
-
-
 def batch(jobs, client=None, **kwargs):
     """Run many retarget jobs on Dask; see :func:`hmc_usd.batching.batch`.
 
@@ -56,11 +49,13 @@ def batch(jobs, client=None, **kwargs):
 
 
 def __getattr__(name):
-    if name == "Result":
-        from .api import Result
+    # retarget and Result are hmc_usd.api's own (so help(hmc_usd.retarget) shows the real signature and
+    # docstring), imported on first use: the api brings scipy (about 1 s), which `import hmc_usd` need not.
+    if name in ("retarget", "Result"):
+        from . import api
 
-        return Result
-    raise AttributeError(name)
+        return getattr(api, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 __all__ = ["retarget", "batch", "Result", "__version__"]

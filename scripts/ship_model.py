@@ -188,8 +188,8 @@ The default weights of `hmc-usd retarget --method hmc` (the CLI's and API's defa
 Trained only on humanoids (Anny bodies and their stylized variants) in CMU motions, on a
 CPU budget of about two hours — far less than the paper's 125k GPU iterations. Expect it to
 be weaker on non-humanoid characters; compare with `--method nn-transfer` on your own shots.
-To fit your own characters, fine-tune on them: `hmc-usd train --config configs/fine_tune_user.json
---init hmc_usd/model/weights/hmc_default.pt --data DIR --mix-base 0.5` (README, "Fine-tuning on
+To fit your own characters, fine-tune on them: `hmc-usd train --config fine_tune_user
+--init default --data DIR --mix-base 0.5` (README, "Fine-tuning on
 your own characters"; measured in BENCHMARKS.md, "Fine-tuning on your own characters").
 {fk_limit}
 """

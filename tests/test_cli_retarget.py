@@ -244,6 +244,32 @@ def test_weights_option_uses_the_given_checkpoint(good_shot, tmp_path, capsys):
         assert rc == 2 and msg in err and len(err.strip().splitlines()) == 1 and not o.exists()
 
 
+def test_weights_from_the_environment(good_shot, tmp_path, capsys, monkeypatch):
+    """$HMC_USD_WEIGHTS stands in for --weights (hmc only: the other methods ignore it)."""
+    torch = pytest.importorskip("torch")
+    from hmc_usd.model.checkpoint import save_checkpoint
+    from hmc_usd.model.hmc import HMC, HMCConfig
+
+    torch.manual_seed(0)
+    ckpt = tmp_path / "mine.pt"
+    save_checkpoint(ckpt, HMC(HMCConfig(levels=0, parts=6, code_dim=16, widths=(16, 16, 16), hidden=32,
+                                        decoder_hidden=32, part_embed=4)),
+                    meta={"working_vertices": 300, "ratio": 0.6, "eps": 0.01, "name": "mine"})
+    shot, _ = good_shot
+    monkeypatch.setenv("HMC_USD_WEIGHTS", str(ckpt))
+    rc, stdout, err = run(["retarget", shot, "-t", "/World/Target", "-o", tmp_path / "a.usdc", "--json"], capsys)
+    assert rc == 0, err
+    assert json.loads(stdout)["parts"] == 6 and json.loads(stdout)["weights"] == str(ckpt)
+    rc, stdout, err = run(["retarget", shot, "-t", "/World/Target", "-o", tmp_path / "b.usdc", "-m", "nn-transfer",
+                           "--json"], capsys)
+    assert rc == 0, err
+    assert json.loads(stdout)["weights"] is None
+    monkeypatch.setenv("HMC_USD_WEIGHTS", str(tmp_path / "nope.pt"))
+    o = tmp_path / "x.usdc"
+    rc, _, err = run(["retarget", shot, "-t", "/World/Target", "-o", o], capsys)
+    assert rc == 2 and "no such checkpoint file ($HMC_USD_WEIGHTS)" in err and not o.exists()
+
+
 def test_detail_option(good_shot, tmp_path, capsys):
     """hmc's detail transfer is on by default and recorded; --no-detail makes points and rig agree."""
     pytest.importorskip("torch")

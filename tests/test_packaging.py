@@ -35,10 +35,18 @@ def packaging_problems(package_dir: Path, listed: set, mapped=("hmc_usd.schemas"
     return out
 
 
+def mapped_packages(pyproject: Path) -> tuple:
+    """Packages that ``package-dir`` installs from another folder (schemas/, configs/)."""
+    dirs = tomllib.loads(pyproject.read_text())["tool"]["setuptools"]["package-dir"]
+    return tuple(name for name, folder in dirs.items() if folder != name.replace(".", "/"))
+
+
 def test_every_package_is_listed_in_pyproject():
     listed = listed_packages(REPO / "pyproject.toml")
-    assert packaging_problems(REPO / "hmc_usd", listed) == []
-    assert "hmc_usd.schemas" in listed
+    mapped = mapped_packages(REPO / "pyproject.toml")
+    assert set(mapped) == {"hmc_usd.schemas", "hmc_usd.configs"}
+    assert packaging_problems(REPO / "hmc_usd", listed, mapped) == []
+    assert {"hmc_usd.schemas", "hmc_usd.configs"} <= listed
 
 
 def test_a_missing_package_is_caught(tmp_path):
@@ -89,3 +97,68 @@ def test_methods_registry_names_importable_modules():
         if importlib.util.find_spec(module) is None:
             continue  # a method still being built is simply not offered
         assert hasattr(importlib.import_module(module), spec.split(":")[1]), name
+
+
+def test_license_is_an_spdx_expression_with_its_file():
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    assert project["license"] == "Apache-2.0"
+    assert project["license-files"] == ["LICENSE"]
+    text = (REPO / "LICENSE").read_text()
+    assert "Apache License" in text and "Version 2.0, January 2004" in text
+
+
+def test_retarget_is_the_api_function_and_import_stays_light():
+    """help(hmc_usd.retarget) shows the real signature and docstring; `import hmc_usd` still
+    does not import the api (scipy) until hmc_usd.retarget is first used."""
+    import inspect
+
+    import hmc_usd
+    import hmc_usd.api
+
+    assert hmc_usd.retarget is hmc_usd.api.retarget and hmc_usd.Result is hmc_usd.api.Result
+    assert list(inspect.signature(hmc_usd.retarget).parameters)[:3] == ["stage", "target", "source"]
+    assert "Parameters" in hmc_usd.retarget.__doc__
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        hmc_usd.nope  # noqa: B018
+    code = ("import sys, hmc_usd; assert 'hmc_usd.api' not in sys.modules; hmc_usd.retarget; "
+            "assert 'hmc_usd.api' in sys.modules")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+def test_config_names_and_init_default(tmp_path, monkeypatch):
+    """`hmc-usd train --config NAME` / `--init default` resolve without the repository's paths."""
+    from hmc_usd.cli.train import resolve_config, resolve_init, shipped_configs
+    from hmc_usd.errors import BadInputError
+    from hmc_usd.model import checkpoint
+
+    monkeypatch.chdir(tmp_path)  # not the repository: names, not paths
+    want = (REPO / "configs" / "fine_tune_user.json").resolve()
+    for value in ("fine_tune_user", "fine_tune_user.json", "configs/fine_tune_user.json"):
+        assert resolve_config(value).resolve() == want, value
+    assert {"fine_tune_user", "hmc_default", "hmc_joint_fit"} <= set(shipped_configs())
+    own = tmp_path / "fine_tune_user.json"  # an existing file wins over the shipped name
+    own.write_text("{}")
+    assert resolve_config("fine_tune_user.json") == Path("fine_tune_user.json")
+    with pytest.raises(BadInputError, match="nor a shipped config .*fine_tune_user"):
+        resolve_config("nope")
+    with pytest.raises(BadInputError, match="nor a shipped config"):
+        resolve_config("elsewhere/hmc_default.json")  # a path that is not there stays a path
+    assert resolve_init("default") == checkpoint.default_paths()[0]
+    with pytest.raises(BadInputError, match="no such checkpoint file"):
+        resolve_init("nope.pt")
+    weights, record = tmp_path / "w.pt", tmp_path / "w.json"
+    weights.write_bytes(b"not the shipped weights")
+    record.write_text('{"sha256": "0"}')
+    monkeypatch.setattr(checkpoint, "default_paths", lambda: (weights, record))
+    with pytest.raises(BadInputError, match="does not match its recorded SHA-256"):
+        resolve_init("default")
+
+
+def test_loss_plot_is_skipped_without_matplotlib(tmp_path, monkeypatch):
+    from hmc_usd.training.loop import _plot
+
+    (tmp_path / "log.csv").write_text("step,total\n1,0.5\n2,0.4\n")
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
+    _plot(tmp_path)
+    assert not (tmp_path / "loss.png").exists()

@@ -63,3 +63,15 @@ def test_committed_files_match_regeneration(tmp_path):
     subprocess.run([sys.executable, str(REPO / "scripts" / "regen_schema.py"), str(tmp_path)], check=True, capture_output=True)
     for name in ("generatedSchema.usda", "plugInfo.json"):
         assert (tmp_path / name).read_text() == (REPO / "schemas" / name).read_text(), f"schemas/{name} is stale: run scripts/regen_schema.py"
+
+
+def test_late_registration_is_reported():
+    """A stage opened before `import hmc_usd` freezes USD's schema registry: the schema cannot
+    register then, and the import says so (with the fix) instead of failing later in ApplyAPI."""
+    code = ("from pxr import Usd; Usd.Stage.CreateInMemory().DefinePrim('/A', 'Mesh'); import hmc_usd")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "HmcPartSkinningAPI is not registered" in r.stderr and "PXR_PLUGINPATH_NAME=" in r.stderr
+    r = subprocess.run([sys.executable, "-c", "import hmc_usd; from pxr import Usd; Usd.Stage.CreateInMemory()"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0 and "not registered" not in r.stderr, r.stderr

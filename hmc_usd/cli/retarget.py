@@ -79,8 +79,9 @@ def _check_paths(stage_path, output, shot, rig, overwrite):
                    "them (as a layer written by hmc-usd does), else the first frame.")
 @click.option("--method", "-m", default=None, help="hmc (default: the shipped weights), nn-transfer or rest-pose.")
 @click.option("--weights", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              envvar="HMC_USD_WEIGHTS", show_envvar=True,
               help="hmc only: a checkpoint from `hmc-usd train` (e.g. fine-tuned with --data) instead of the "
-                   "shipped weights.")
+                   "shipped weights (the variable is ignored by the other methods).")
 @click.option("--detail/--no-detail", default=None,
               help="hmc only (default on): add the source motion its part rig misses to the points "
                    "(detail transfer); --no-detail writes the LBS rig alone, so points and --rig agree exactly.")
@@ -114,13 +115,16 @@ def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, 
     t_start = time.perf_counter()
     method = method or DEFAULT_METHOD
     options = {}
+    from_env = click.get_current_context().get_parameter_source("weights") == click.core.ParameterSource.ENVIRONMENT
+    if weights is not None and from_env and method != "hmc":
+        weights = None  # $HMC_USD_WEIGHTS names hmc's weights; another method has none
     if weights is not None:
         from ..errors import BadInputError
 
         if method != "hmc":
             raise BadInputError(f"--weights is for --method hmc, not {method}")
         if not weights.is_file():
-            raise BadInputError(f"{weights}: no such checkpoint file")
+            raise BadInputError(f"{weights}: no such checkpoint file" + (" ($HMC_USD_WEIGHTS)" if from_env else ""))
         options["checkpoint"] = str(weights)
     if detail is not None:
         from ..errors import BadInputError

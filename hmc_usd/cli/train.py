@@ -9,16 +9,18 @@ import click
 
 
 @click.command("train")
-@click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
-              help="Training config JSON (TrainConfig fields); default: the shipped default config.")
+@click.option("--config", "config_path", default=None, metavar="FILE|NAME",
+              help="Training config JSON (TrainConfig fields), or the name of one shipped with the package "
+                   "(e.g. fine_tune_user: configs/fine_tune_user.json); default: the shipped default config.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Run directory: checkpoints, logs, plots.")
 @click.option("--resume", is_flag=True, help="Continue from OUT/last.pt.")
 @click.option("--steps", type=int, default=None, help="Override the number of steps.")
 @click.option("--max-minutes", type=float, default=None, help="Stop (checkpointed) after this much wall time.")
 @click.option("--threads", type=int, default=None, help="torch CPU threads.")
-@click.option("--init", "init_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
-              help="Start from these weights (fine-tuning), e.g. the shipped default.")
+@click.option("--init", "init_path", default=None, metavar="FILE|default",
+              help="Start from these weights (fine-tuning); 'default': the shipped weights (checked against "
+                   "their recorded SHA-256).")
 @click.option("--data", "data_dir", type=click.Path(exists=True, file_okay=False, path_type=Path), default=None,
               help="Fine-tune on your own animated UsdSkel characters in this folder (paired by joint names; "
                    "see hmc_usd/training/user_data.py) instead of the Anny/CMU cache; use with --init.")
@@ -39,19 +41,24 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
     \b
     $ hmc-usd train --config configs/hmc_default.json --out runs/hmc_default
     $ hmc-usd train --config configs/hmc_default.json --out runs/hmc_default --resume
-    $ hmc-usd train --config configs/fine_tune_user.json --out runs/mine \\
-        --init hmc_usd/model/weights/hmc_default.pt --data studio_chars/ --mix-base 0.5
+    $ hmc-usd train --config fine_tune_user --init default --out runs/mine \\
+        --data studio_chars/ --mix-base 0.5
+
+    A --config NAME is one of the package's configs (the repository's configs/, installed with it).
     """
     from ..errors import BadInputError
     from ..training.loop import TrainConfig, train
 
     if config_path:
+        config_path = resolve_config(config_path)
         try:
             cfg = TrainConfig.from_dict(json.loads(config_path.read_text()))
         except (ValueError, TypeError, AttributeError) as exc:  # bad JSON, unknown key, wrong value type
             raise BadInputError(f"{config_path}: bad training config ({exc})") from None
     else:
         cfg = TrainConfig()
+    if init_path is not None:  # before any data is read
+        init_path = resolve_init(init_path)
     if steps is not None:
         cfg.steps = steps
     if max_minutes is not None:
@@ -99,6 +106,54 @@ def train_cmd(config_path, out_dir, resume, steps, max_minutes, threads, init_pa
     click.echo(json.dumps(summary))
 
 
+def config_dirs() -> list[Path]:
+    """Where ``--config NAME`` looks: the configs installed in the package (``hmc_usd/configs``,
+    mapped from the repository's ``configs/`` in a wheel), then a checkout's ``configs/``."""
+    package = Path(__file__).resolve().parents[1]
+    return [d for d in (package / "configs", package.parent / "configs") if d.is_dir()]
+
+
+def shipped_configs() -> list[str]:
+    """Names of the configs ``--config NAME`` accepts, sorted."""
+    return sorted({p.stem for d in config_dirs() for p in d.glob("*.json")})
+
+
+def resolve_config(value: str) -> Path:
+    """``--config``: an existing file, else the name of a shipped config (with or without ``.json``)."""
+    from ..errors import BadInputError
+
+    path = Path(value)
+    if path.is_file():
+        return path
+    if path.exists():
+        raise BadInputError(f"--config {value}: not a file")
+    name = path.name.removesuffix(".json")
+    if path.parent == Path(".") or path.parent.name == "configs":  # a bare name, or configs/NAME.json
+        for d in config_dirs():
+            if (d / f"{name}.json").is_file():
+                return d / f"{name}.json"
+    raise BadInputError(f"--config {value}: no such file, nor a shipped config "
+                        f"(one of: {', '.join(shipped_configs()) or 'none installed'})")
+
+
+def resolve_init(value: str) -> Path:
+    """``--init``: an existing checkpoint file, or ``default`` (the shipped weights, checksum verified)."""
+    from ..errors import BadInputError
+    from ..model.checkpoint import default_paths, sha256
+
+    if value.strip().lower() == "default" and not Path(value).is_file():
+        weights, record = default_paths()
+        if not (weights.is_file() and record.is_file()):
+            raise BadInputError(f"--init default: the shipped weights are not installed ({weights})")
+        if sha256(weights) != json.loads(record.read_text())["sha256"]:
+            raise BadInputError(f"--init default: {weights} does not match its recorded SHA-256 ({record})")
+        return weights
+    path = Path(value)
+    if not path.is_file():
+        raise BadInputError(f"--init {value}: no such checkpoint file (or 'default' for the shipped weights)")
+    return path
+
+
 def _read_joint_map(path: Path) -> dict:
     """``--joint-map``: a JSON object of joint name → shared name (one-line error otherwise)."""
     from ..errors import BadInputError
@@ -123,7 +178,10 @@ def _mixed(user, cfg, fraction: float):
                                character_kinds=cfg.character_kinds, poses_per_sample=cfg.poses_per_sample,
                                target_vertices=cfg.working_vertices, skip_missing=True)
     except (FileNotFoundError, ValueError) as exc:
-        raise BadInputError(f"--mix-base needs the base training data (build it with `make data`): {exc}") from None
+        from ..data.characters import default_cache_dir
+
+        raise BadInputError(f"--mix-base needs the base training data in {default_cache_dir()} (build it with "
+                            f"`make data`, or `hmc-usd data build` with $HMC_DATA_DIR set): {exc}") from None
     return MixedSamples(user, base, fraction, seed=cfg.seed)
 
 

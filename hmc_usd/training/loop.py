@@ -203,7 +203,11 @@ def validation_samples(cfg: TrainConfig, count: int | None = None):
 
 
 def _plot(out_dir: Path) -> None:
-    import matplotlib
+    """``OUT/loss.png`` from the logs; skipped when matplotlib is not installed (the logs are the record)."""
+    try:
+        import matplotlib
+    except ImportError:
+        return
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from importlib import resources
 
 _registered = False
@@ -20,7 +21,14 @@ def register() -> None:
     global _registered
     if _registered:
         return
-    from pxr import Plug
+    from pxr import Plug, Usd
 
     Plug.Registry().RegisterPlugins(plugin_dir())
     _registered = True
+    if Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(PART_SKINNING_API) is None:
+        # USD builds its schema registry once, at the first stage opened (or schema looked up); a
+        # plugin registered after that is not seen in this process.  The layers hmc-usd writes are
+        # unaffected (apiSchemas is authored directly); HasAPI / the schema's properties are.
+        logging.getLogger(__name__).warning(
+            "%s is not registered with USD: a stage was opened before `import hmc_usd`; import it first, "
+            "or set PXR_PLUGINPATH_NAME=%s", PART_SKINNING_API, plugin_dir())
