@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 TORCH_PIN ?= torch==2.13.0
 DEMO_OUT ?= out/demo
 
-.PHONY: env blender-env demo test test-fast bench eval eval-parallel data testsets train ablations single-level finetune-real clean
+.PHONY: env blender-env demo test test-fast check-wheel bench eval eval-parallel data testsets train ablations single-level finetune-real clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -40,6 +40,15 @@ test: env blender-env
 
 test-fast: env
 	$(BIN)/python -m pytest -q -m "not slow and not blender"
+
+# A plain (non-editable) install, end to end (scripts/check_wheel_install.sh; 8-16 min on 2 shared cores,
+# most of it installing torch and the dependencies; CHECK_REUSE_VENV=1 CHECK_DIR=... reruns in about 4):
+# builds the wheel, installs it and torch into a new venv outside the repository, and from another
+# folder runs hmc-usd --help, retarget on a sample stage and the README's fine-tuning command on
+# $(REAL) (--steps $(CHECK_STEPS); --mix-base 0.5 when .cache/hmc_data is there).
+CHECK_STEPS ?= 20
+check-wheel:
+	PY=$(PY) TORCH_PIN=$(TORCH_PIN) REAL=$(REAL) CHECK_STEPS=$(CHECK_STEPS) scripts/check_wheel_install.sh
 
 bench: env
 	$(BIN)/python benchmarks/bench_io.py
