@@ -155,6 +155,7 @@ def read_frames(stage, path: str, times) -> tuple[np.ndarray, np.ndarray, str]:
 
     from ..errors import bad_input
     from ..usd import read_source as rs
+    from ..usd.read_skel import animated_bindings
     from ..usd.read_target import read_target
     from ..usd.stage import stage_label
 
@@ -163,7 +164,7 @@ def read_frames(stage, path: str, times) -> tuple[np.ndarray, np.ndarray, str]:
     if prim is None or not prim.IsValid():
         raise bad_input("prim not found", label, str(path))
     root = prim if prim.IsA(UsdSkel.Root) else rs._skel_root_ancestor(prim)
-    if root is not None and rs._animated_bindings(UsdSkel.Cache(), UsdSkel.Root(root)):
+    if root is not None and animated_bindings(UsdSkel.Cache(), UsdSkel.Root(root)):
         how = "skinned"
         read = lambda t: rs.read_source(stage, str(root.GetPath()), frames=(t, t))  # noqa: E731
     else:

@@ -344,14 +344,6 @@ def _skel_root_ancestor(prim):
 # --------------------------------------------------------------------------- discovery
 
 
-def _animated_bindings(cache, root):
-    """Skel bindings of a SkelRoot whose skeleton has a SkelAnimation bound
-    (:func:`hmc_usd.usd.read_skel.animated_bindings`; cli/preview.py calls it by this name)."""
-    from .read_skel import animated_bindings
-
-    return animated_bindings(cache, root)
-
-
 def find_sources(stage) -> list:
     """Paths of the animated characters on the stage.
 
@@ -364,12 +356,14 @@ def find_sources(stage) -> list:
     """
     from pxr import Usd, UsdGeom, UsdSkel
 
+    from .read_skel import animated_bindings
+
     cache = UsdSkel.Cache()
     found = []
     it = iter(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()))
     for prim in it:
         if prim.IsA(UsdSkel.Root):
-            if _animated_bindings(cache, UsdSkel.Root(prim)):
+            if animated_bindings(cache, UsdSkel.Root(prim)):
                 found.append(str(prim.GetPath()))
             it.PruneChildren()  # meshes in a SkelRoot belong to it
         elif prim.IsA(UsdGeom.Mesh) and UsdGeom.Mesh(prim).GetPointsAttr().ValueMightBeTimeVarying():

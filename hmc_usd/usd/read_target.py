@@ -56,7 +56,9 @@ def _skel_bindings(meshes, label=None) -> dict:
     Only meshes that UsdSkel would deform (joint influences or blend shapes,
     under a SkelRoot, bound to a Skeleton) are listed.
     """
-    from pxr import Usd, UsdSkel
+    from pxr import UsdSkel
+
+    from .read_skel import skel_bindings
 
     roots = {}
     for m in meshes:
@@ -67,13 +69,9 @@ def _skel_bindings(meshes, label=None) -> dict:
     if not roots:
         return out
     cache = UsdSkel.Cache()
-    pred = Usd.TraverseInstanceProxies()
     for root in roots.values():
-        cache.Populate(root, pred)
-        for binding in cache.ComputeSkelBindings(root, pred):
+        for binding, _ in skel_bindings(cache, root, label):
             skel = binding.GetSkeleton().GetPrim()
-            check_joint_paths(binding.GetSkeleton().GetJointsAttr().Get(), label, str(skel.GetPath()),
-                              "the Skeleton's joints")
             for skin_q in binding.GetSkinningTargets():
                 if skin_q.HasJointInfluences() or skin_q.HasBlendShapes():
                     out[str(skin_q.GetPrim().GetPath())] = (skin_q, skel)
