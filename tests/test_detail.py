@@ -14,6 +14,7 @@ from hmc_usd.geometry.detail import (
     part_correspondence,
     quaternions,
     rotate,
+    row_argmax,
     source_detail,
 )
 from hmc_usd.geometry.skinning import lbs
@@ -148,3 +149,51 @@ def test_detail_needs_a_streamed_output():
         MethodOutput(lbs(rest, w, m), w, m, detail=lambda a, b: 0)
     with pytest.raises(ValueError, match="frames"):
         DetailTransfer(np.zeros((len(rest), 2, 3)), np.arange(len(rest)), np.ones(len(rest)), w, m, 1.0)
+
+
+def test_row_argmax_is_scipys_argmax_side_effect_included():
+    """The vectorised row argmax against scipy's (a Python loop over rows): ties, empty, all-zero,
+    negative and NaN rows, unsorted indices, duplicates; and the same in-place sort of the input's
+    indices (later sparse products accumulate in that order)."""
+    rng = np.random.default_rng(3)
+    for trial in range(200):
+        v, h = int(rng.integers(1, 40)), int(rng.integers(1, 10))
+        d = rng.random((v, h))
+        d[rng.random((v, h)) < rng.random()] = 0.0
+        if trial % 3 == 0:
+            d[rng.random((v, h)) < 0.3] *= -1.0
+        if trial % 5 == 0:
+            d = np.round(d, 1)  # ties
+        if trial % 7 == 0:
+            d[rng.integers(v), rng.integers(h)] = np.nan
+        coo = sp.coo_matrix(d)
+        perm = rng.permutation(coo.nnz)  # rows' entries out of column order
+        rows, cols, vals = coo.row[perm], coo.col[perm], coo.data[perm]
+        if trial % 4 == 0 and len(perm):  # a duplicate entry
+            rows, cols, vals = np.r_[rows, rows[0]], np.r_[cols, cols[0]], np.r_[vals, 0.25]
+        order = np.argsort(rows, kind="stable")
+        indptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=v))]
+        mats = [sp.csr_matrix((vals[order], cols[order], indptr), shape=(v, h)) for _ in range(2)]
+        want = np.asarray(mats[0].argmax(axis=1)).ravel()
+        got = row_argmax(mats[1])
+        assert got.dtype == np.int64 and np.array_equal(got, want), trial
+        assert np.array_equal(mats[0].indices, mats[1].indices) and np.array_equal(mats[0].indptr, mats[1].indptr)
+        assert np.array_equal(mats[0].data, mats[1].data, equal_nan=True)
+    assert np.array_equal(row_argmax(np.array([[0.1, 0.7, 0.7], [0.5, 0.2, 0.3]])), [1, 0])
+
+
+def test_source_detail_row_by_row_whatever_other_rows():
+    """Each row of source_detail is the same bits whichever other rows are asked for: the targets of
+    one source share one pass over the union of their rows (HMCMethod._source_detail)."""
+    from hmc_usd.geometry.skinning import top_k_rows
+
+    rng = np.random.default_rng(11)
+    rest, w, m = _rig(rng, v_count=3000, h=12, t_count=6)
+    w = top_k_rows(w, 4)  # stored in top-k order, as the method's are
+    frames = lbs(rest, w, m) + 0.01 * rng.normal(size=(len(m), len(rest), 3))
+    a = np.unique(rng.integers(0, len(rest), 700))
+    b = np.unique(rng.integers(0, len(rest), 1900))
+    union = np.union1d(a, b)
+    both = source_detail(rest, frames, w, m, union)
+    for rows in (a, b):
+        assert np.array_equal(both[np.searchsorted(union, rows)], source_detail(rest, frames, w, m, rows))

@@ -90,6 +90,33 @@ def test_detail_transfer_on_top_of_the_rig(tmp_path):
         HMCMethod(checkpoint=str(path), detail="maybe")
 
 
+
+def test_several_targets_and_cached_setups_give_each_targets_own_output(tmp_path):
+    """retarget_many onto two targets, and again on the same instance (every setup, final rig and
+    detail match served from its cache), gives bit for bit what a fresh instance gives each target
+    alone: what a batch worker writes is what ``hmc-usd retarget`` writes."""
+    from hmc_usd.methods.hmc import HMCMethod
+
+    path, _ = _tiny_checkpoint(tmp_path, 1)
+    s_rest, s_faces = _character(3)
+    targets = [(_character(4, (0.5, 1.6, 0.3))[0] + [2.0, 0.0, 0.0], _character(4)[1]),
+               _character(3, (0.3, 1.2, 0.4))]
+    rng = np.random.default_rng(1)
+    shots = [s_rest[None] + 0.02 * rng.normal(size=(5,) + s_rest.shape) for _ in range(2)]
+    worker = HMCMethod(checkpoint=str(path), chunk=2)
+    for frames in shots:
+        many = worker.retarget_many(s_rest, s_faces, frames, targets)
+        for (t_rest, t_faces), got in zip(targets, many):
+            alone = HMCMethod(checkpoint=str(path), chunk=2).retarget(s_rest, s_faces, frames, t_rest, t_faces)
+            assert np.array_equal(got.part_weights, alone.part_weights)
+            assert np.array_equal(got.part_transforms, alone.part_transforms)
+            assert np.array_equal(got.points, alone.points)
+            assert got.info["detailMax"] == alone.info["detailMax"]
+    hits = {kind: n for kind, (n, _) in worker.cache_stats.items()}
+    misses = {kind: n for kind, (_, n) in worker.cache_stats.items()}
+    assert misses["target"] == misses["rig"] == misses["detail-match"] == 2 and misses["source"] == 1
+    assert hits["target"] == hits["rig"] == hits["detail-match"] == 2 and hits["source-rig"] == 1
+
 def test_checkpoint_round_trip_and_tamper_refused(tmp_path):
     path, digest = _tiny_checkpoint(tmp_path)
     model, meta = load_model(path, expected_sha256=digest)

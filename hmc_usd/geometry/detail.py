@@ -67,7 +67,7 @@ def blended_quaternions(weights, quats: np.ndarray, dominant: np.ndarray | None 
     w = sp.csr_matrix(weights, dtype=np.float64)
     t_count, h = q.shape[:2]
     v_count = w.shape[0]
-    dom = np.asarray(w.argmax(axis=1)).ravel() if dominant is None else np.asarray(dominant)
+    dom = row_argmax(w) if dominant is None else np.asarray(dominant)
     # sign[t, d, j]: handle j turned into handle d's hemisphere.  Vertices sharing a dominant
     # handle share their signs: sorted by it, each group is one sparse product over all frames.
     sign = np.where(np.einsum("tdk,tjk->tdj", q, q) < 0, -1.0, 1.0)
@@ -85,6 +85,38 @@ def blended_quaternions(weights, quats: np.ndarray, dominant: np.ndarray | None 
     out /= np.where(bad, 1.0, norm)[..., None]
     out[bad] = [1.0, 0.0, 0.0, 0.0]
     return out if vertex_major else out.transpose(1, 0, 2)
+
+
+def row_argmax(weights) -> np.ndarray:
+    """(V,) int64 column of each row's largest entry of a sparse (or dense) (V, H) matrix.
+
+    The same result as ``np.asarray(weights.argmax(axis=1)).ravel()`` of scipy — the first
+    largest stored entry in column order, implicit zeros counted — and the same side effect
+    (scipy's sorts a CSR input's indices in place, ``sum_duplicates``, which later sparse
+    products then accumulate in), without scipy's Python loop over rows (~50 ms per 10k
+    rows here).  Rows whose largest entry is not positive (or NaN) take scipy's rule row by row.
+    """
+    if not sp.issparse(weights):
+        return np.asarray(np.argmax(np.asarray(weights), axis=1)).ravel().astype(np.int64)
+    mat = weights.tocsr()
+    mat.sum_duplicates()
+    v_count, line = mat.shape
+    out = np.zeros(v_count, dtype=np.int64)
+    indptr, data = mat.indptr, mat.data
+    counts = np.diff(indptr)
+    rows = np.flatnonzero(counts)
+    if not len(rows):
+        return out
+    starts = indptr[rows]
+    top = np.maximum.reduceat(data, starts)
+    at = np.where(data == np.repeat(top, counts[rows]), np.arange(len(data)), len(data))
+    first = np.minimum.reduceat(at, starts)
+    fast = (first < len(data)) & ((top > 0) | (counts[rows] == line))
+    out[rows[fast]] = mat.indices[first[fast]]
+    slow = rows[~fast]
+    if len(slow):
+        out[slow] = np.asarray(mat[slow].argmax(axis=1)).ravel()
+    return out
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -126,7 +158,7 @@ def dominant_parts(weights, parts: int) -> np.ndarray:
     w = sp.csr_matrix(weights)
     h = w.shape[1]
     fold = sp.csr_matrix((np.ones(h), (np.arange(h), np.arange(h) % parts)), shape=(h, parts))
-    return np.asarray((w @ fold).argmax(axis=1)).ravel().astype(np.int64)
+    return row_argmax(w @ fold)
 
 
 def part_correspondence(target_vertices, target_parts, source_vertices, source_parts):
@@ -225,7 +257,7 @@ class DetailTransfer:
         self.active = np.flatnonzero(self.gain != 0)
         w = sp.csr_matrix(weights)[self.active]
         self._active_weights = w
-        self.dominant = np.asarray(w.argmax(axis=1)).ravel()
+        self.dominant = row_argmax(w)
 
     def __call__(self, start: int, stop: int) -> np.ndarray:
         out = np.zeros((stop - start, len(self.gain), 3))

@@ -289,35 +289,46 @@ class HMCMethod(Method):
                                      hier.graphs, hier.A_inv, hier.A)
         return norm, full, work, build_levels([data])
 
-    def _cached(self, kind: str, rest: np.ndarray, faces: np.ndarray, build):
+    @staticmethod
+    def _digest(rest: np.ndarray, faces: np.ndarray) -> str:
+        """SHA-256 of a character's rest mesh (its vertices as float64, faces as int64): its cache key."""
+        import hashlib
+
+        h = hashlib.sha256()
+        for arr in (np.ascontiguousarray(rest, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64)):
+            h.update(str(arr.shape).encode())
+            h.update(arr.tobytes())
+        return h.hexdigest()
+
+    def _cached(self, kind: str, rest: np.ndarray, faces: np.ndarray, build, other: str = ""):
         """``build()`` once per character per method instance (a small LRU keyed by its mesh's bytes).
 
         The frame-independent setup of a character (normalisation, working mesh,
-        hierarchy, encoding) depends only on its rest mesh and this method's settings,
-        so a long-lived instance (a batch worker) pays it once per target.
+        hierarchy, encoding, its final-rig weights) depends only on its rest mesh and
+        this method's settings, so a long-lived instance (a batch worker) pays it once
+        per target.  ``other``: the digest (:meth:`_digest`) of a second character the
+        value also depends on (a (source, target) pair's detail matching).
         """
-        import hashlib
         from collections import OrderedDict
 
-        rest = np.ascontiguousarray(rest, dtype=np.float64)
-        faces = np.ascontiguousarray(faces, dtype=np.int64)
-        h = hashlib.sha256()
-        for arr in (rest, faces):
-            h.update(str(arr.shape).encode())
-            h.update(arr.tobytes())
-        key = (kind, h.hexdigest())
+        key = (kind, self._digest(rest, faces), other)
         cache = self.__dict__.setdefault("_setup_cache", OrderedDict())
+        stats = self.__dict__.setdefault("cache_stats", {})
         if key in cache:
             cache.move_to_end(key)
+            stats[kind] = (stats.get(kind, (0, 0))[0] + 1, stats.get(kind, (0, 0))[1])
             return cache[key]
+        stats[kind] = (stats.get(kind, (0, 0))[0], stats.get(kind, (0, 0))[1] + 1)
         value = build()
         cache[key] = value
         while len(cache) > self.cache_size:
             cache.popitem(last=False)
         return value
 
-    #: Characters' setups kept per instance (:meth:`_cached`; up to three kinds per character).
-    cache_size = 24
+    #: Cached setups kept per instance (:meth:`_cached`): up to five kinds per target
+    #: (prepare, encoding, joints, target, rig), five per source and one per (source, target)
+    #: pair, so a task's 8 targets of one source fit.
+    cache_size = 64
 
     def _prepared(self, rest, faces):
         """:meth:`_prepare` once per character (cached): shared by its setups and its humanoid score."""
@@ -381,13 +392,18 @@ class HMCMethod(Method):
             return outs
         from .humanoid import humanoid_score
 
+        t0 = time.perf_counter()
         src_score = humanoid_score(self, source_rest, source_faces, template)
         scores = [humanoid_score(self, r, f, template) for r, f in targets]
+        checked = time.perf_counter() - t0  # the characters' encodings, shared with their setups (cached)
         keep = [i for i, t in enumerate(scores) if src_score["humanoid"] and t["humanoid"]]
         outs = [None] * len(targets)
         if keep:
             for i, out in zip(keep, self._retarget_many(source_rest, source_faces, source_frames,
                                                        [targets[i] for i in keep], progress)):
+                timings = out.info.setdefault("timings", {})
+                timings["setup"] = timings.get("setup", 0.0) + checked
+                timings["humanoid"] = checked
                 outs[i] = out
         for i, (rest, faces) in enumerate(targets):
             record = {"humanoidScore": {"source": round(src_score["score"], 4), "target": round(scores[i]["score"], 4)},
@@ -441,34 +457,123 @@ class HMCMethod(Method):
                     src_chunks.append(_from_rest(m_src, g_src).double().numpy())
                 if progress:
                     progress(min(start + self.chunk, t_count), t_count)
+        t2 = time.perf_counter()
         src_all = np.concatenate(src_chunks) if self.detail else None
-        src_weights = s_work.lift @ src.handle_weights[0].double().numpy() if self.detail else None
+        rigs = [self._target_rig(rest, faces, t_work, w)
+                for (rest, faces), (_, _, t_work, _, _), w in zip(targets, setups, weights)]
+        local = None
+        if self.detail:
+            # the source's side of the detail (its frames against its own rig) once for every
+            # target: over the union of the source vertices the targets take detail from
+            src_rig = self._source_rig(source_rest, source_faces, s_work, src)
+            s_key = self._digest(source_rest, source_faces)
+            matches = [self._detail_match(rest, faces, s_key, s_full, src_rig, t_full, rig)
+                       for (rest, faces), (_, t_full, _, _, _), rig in zip(targets, setups, rigs)]
+            union = np.unique(np.concatenate([m[0] for m in matches])) if matches else np.zeros(0, np.int64)
+            local = self._source_detail(s_full, frames, s_norm, src_rig[0], src_all, union)
         outs = []
-        for (rest, faces), (t_norm, t_full, t_work, _, _), w, ch in zip(targets, setups, weights, chunks):
-            rig = np.concatenate(ch)
-            transforms = t_norm.invert_transforms(rig)
-            full_weights = top_k_rows(t_work.lift @ w, self.influences)
+        for k, ((rest, faces), (t_norm, t_full, t_work, _, _), ch, rig) in enumerate(zip(targets, setups, chunks, rigs)):
+            full_weights, plan, _ = rig
+            ch = np.concatenate(ch)  # (T, H, 4, 4) in the normalised frame
+            transforms = t_norm.invert_transforms(ch)
             info = self.describe()
-            rig_weights, plan = full_weights, None
+            rig_weights = full_weights
             if self.pieces:
-                from ..geometry.pieces import apply_plan, plan_pieces
+                from ..geometry.pieces import apply_plan
 
-                plan = plan_pieces(rest, faces, full_weights, self.model.config.parts)
                 rig_weights, transforms = apply_plan(full_weights, transforms, plan)
                 info["rigidPieces"] = int(len(plan.rigid))
             part_weights = np.asarray(rig_weights.todense(), dtype=np.float32)
             detail = None
             if self.detail:
-                # the source's own handle weights are its encoding's (frame-independent)
-                detail = self._detail(s_full, frames, s_norm, src_weights, src_all, t_full, full_weights, rig,
-                                      t_norm.scale, rigid=None if plan is None else plan.rigid_vertices)
+                from ..geometry.detail import DetailTransfer
+
+                rows, full_index, gain, dist = matches[k]
+                own = local[np.searchsorted(union, rows)] if len(rows) else local[:0]
+                detail = DetailTransfer(own, full_index, gain, full_weights, ch, t_norm.scale,
+                                        distance=dist)
                 info["detailMax"] = detail.magnitude()
-            info["timings"] = {"setup": t1 - t0, "frames": time.perf_counter() - t1}
+            info["timings"] = {"setup": t1 - t0, "frames": t2 - t1, "rig": time.perf_counter() - t2}
             # An exact rig on the full-resolution target: the points are
             # lbs(target_rest, part_weights, transforms), skinned on demand (streamed).
             outs.append(MethodOutput(None, part_weights, transforms, info,
                                      rest_vertices=np.asarray(rest, dtype=np.float64), detail=detail))
         return outs
+
+    def _target_rig(self, rest, faces, t_work, w):
+        """(full_weights, plan, dominant) of a target (cached): its final rig's frame-independent part.
+
+        ``w`` (working mesh, H) float64: the level-0 handle weights of its encoding (they depend on
+        nothing else); ``full_weights`` their top-``influences`` lift to the full mesh (CSR),
+        ``plan`` its rigid pieces (``pieces``), ``dominant`` each vertex's part (``detail``).
+        Never modified in place by their users (a cached value is shared by every job onto the target).
+        """
+        def build():
+            from ..geometry.detail import dominant_parts
+            from ..geometry.pieces import plan_pieces
+
+            full_weights = top_k_rows(t_work.lift @ w, self.influences)
+            parts = self.model.config.parts
+            plan = plan_pieces(rest, faces, full_weights, parts) if self.pieces else None
+            dominant = dominant_parts(full_weights, parts) if self.detail else None
+            return full_weights, plan, dominant
+
+        return self._cached("rig", rest, faces, build)
+
+    def _source_rig(self, rest, faces, s_work, src):
+        """(weights, dominant) of a source's own rig (cached): its encoding's handle weights lifted to the
+        full mesh, top-``influences`` (CSR), and each vertex's part."""
+        def build():
+            from ..geometry.detail import dominant_parts
+
+            src_w = top_k_rows(s_work.lift @ src.handle_weights[0].double().numpy(), self.influences)
+            return src_w, dominant_parts(src_w, self.model.config.parts)
+
+        return self._cached("source-rig", rest, faces, build)
+
+    def _detail_match(self, rest, faces, source_key, s_full, src_rig, t_full, rig):
+        """(rows, index, gain, distance) of a (source, target) pair's detail (cached per pair).
+
+        Each target vertex's matched source vertex (:func:`~hmc_usd.geometry.detail.part_correspondence`,
+        both in unit-height space) and its attenuation ``exp(−(d/σ)²)`` (0 on a rigid piece, and below
+        1e-6); ``rows`` are the source vertices some target vertex takes detail from (sorted) and
+        ``index`` each target vertex's row among them.
+        """
+        def build():
+            from ..geometry.detail import part_correspondence
+
+            _, plan, t_dominant = rig
+            index, dist = part_correspondence(t_full.vertices, t_dominant, s_full.vertices, src_rig[1])
+            gain = np.exp(-(dist / self.detail_sigma) ** 2) if self.detail_sigma > 0 else np.ones(len(dist))
+            if plan is not None:
+                gain = np.where(plan.rigid_vertices, 0.0, gain)  # a rigid piece takes no per-vertex detail
+            # Only the source vertices some target vertex takes detail from (most, across
+            # characters of other shapes, get none).
+            keep = gain > 1e-6
+            rows, index = np.unique(index[keep], return_inverse=True)
+            full_index = np.zeros(len(gain), dtype=np.int64)
+            full_index[keep] = index
+            gain = np.where(keep, gain, 0.0)  # DetailTransfer skips vertices of gain 0
+            return rows, full_index, gain, dist
+
+        return self._cached("detail-match", rest, faces, build, other=source_key)
+
+    def _source_detail(self, s_full, frames, s_norm, src_w, src_transforms, rows):
+        """:func:`~hmc_usd.geometry.detail.source_detail` of source vertices ``rows``: (R, T, 3) float32.
+
+        What the source's own part rig misses, a chunk of frames at a time: the held detail is
+        (used vertices, T, 3) float32, never a float64 copy of every frame.  Row by row the same
+        values whichever other rows are asked for (every step is per vertex), so the targets of one
+        source share one pass over the union of their rows.
+        """
+        from ..geometry.detail import source_detail
+
+        local = np.empty((len(rows), len(frames), 3), dtype=np.float32)
+        for a in range(0, len(frames) if len(rows) else 0, self.chunk):
+            b = min(a + self.chunk, len(frames))
+            local[:, a:b] = source_detail(s_full.vertices, s_norm.apply(frames[a:b]), src_w, src_transforms[a:b],
+                                          rows)
+        return local
 
     def _canonical(self, enc, build: bool = False):
         """``rest_align``: a character delivered in a rest far from the training one (beyond
@@ -523,34 +628,3 @@ class HMCMethod(Method):
             return cur, g
         enc.rest_reliable = False
         return enc, None
-
-    def _detail(self, s_full, frames, s_norm, src_weights, src_transforms, t_full, t_weights, t_transforms, t_scale,
-                rigid=None):
-        """:class:`~hmc_usd.geometry.detail.DetailTransfer` from the source's self-retarget rig.
-
-        Both characters in unit-height space (``*_full.vertices`` are normalised); the
-        target rig's transforms there give the rotations that re-pose the detail.
-        """
-        from ..geometry.detail import DetailTransfer, dominant_parts, part_correspondence, source_detail
-
-        parts = self.model.config.parts
-        src_w = top_k_rows(src_weights, self.influences)
-        index, dist = part_correspondence(t_full.vertices, dominant_parts(t_weights, parts),
-                                          s_full.vertices, dominant_parts(src_w, parts))
-        gain = np.exp(-(dist / self.detail_sigma) ** 2) if self.detail_sigma > 0 else np.ones(len(dist))
-        if rigid is not None:
-            gain = np.where(rigid, 0.0, gain)  # a rigid piece takes no per-vertex detail
-        # Only the source vertices some target vertex takes detail from (most, across
-        # characters of other shapes, get none), a chunk of frames at a time: the held
-        # detail is (used vertices, T, 3) float32, never a float64 copy of every frame.
-        keep = gain > 1e-6
-        rows, index = np.unique(index[keep], return_inverse=True)
-        full_index = np.zeros(len(gain), dtype=np.int64)
-        full_index[keep] = index
-        gain = np.where(keep, gain, 0.0)  # DetailTransfer skips vertices of gain 0
-        local = np.empty((len(rows), len(frames), 3), dtype=np.float32)
-        for a in range(0, len(frames) if len(rows) else 0, self.chunk):
-            b = min(a + self.chunk, len(frames))
-            local[:, a:b] = source_detail(s_full.vertices, s_norm.apply(frames[a:b]), src_w, src_transforms[a:b],
-                                          rows)
-        return DetailTransfer(local, full_index, gain, t_weights, t_transforms, t_scale, distance=dist)
