@@ -412,7 +412,8 @@ def recorded_inputs(stage, input_path, method, method_options, *, source, frames
     """What a result was made from, as recorded in ``customLayerData["hmcUsd"]["inputs"]``.
 
     ``stageSha256`` (:func:`stage_files_sha256`), the method's name, its weights'
-    checksum (``weightsSha256``, empty for methods without weights), the requested
+    checksum (``weightsSha256``, empty for methods without weights; ``DEFAULT+BUILDS`` when the
+    builds head is loaded), the requested
     source (empty: discovered), frames (``"start:end:step"``, empty: the stage's
     range) and method options (a checkpoint path is left out: ``weightsSha256``
     names the weights); the caller adds ``target``.  ``hmc-usd batch --resume``
@@ -429,7 +430,8 @@ def recorded_inputs(stage, input_path, method, method_options, *, source, frames
     return {
         "stageSha256": stage_files_sha256(stage, input_path),
         "method": str(getattr(method, "name", method)),
-        "weightsSha256": str(desc.get("modelChecksum", "")),
+        "weightsSha256": "+".join(str(c) for c in (desc.get("modelChecksum", ""), desc.get("buildsModelChecksum", ""))
+                                  if c),
         "source": str(source or ""),
         "frames": ":".join(f"{float(x):g}" for x in frames) if frames is not None else "",
         "options": json.dumps(options, sort_keys=True, default=str),

@@ -330,6 +330,17 @@ def expected_weights_sha256(job: Job) -> str:
     return json.loads(record.read_text())["sha256"]
 
 
+def expected_builds_sha256(job: Job) -> str:
+    """The builds head's checksum a job's result records (``HMCMethod(builds=...)``; empty when unused)."""
+    opts = job.method_options
+    if job.method != "hmc" or "checkpoint" in opts or str(opts.get("builds", True)).lower() in ("0", "false", "no", "off"):
+        return ""
+    from importlib import resources
+
+    record = Path(str(resources.files("hmc_usd.model"))) / "weights" / "hmc_builds.json"
+    return json.loads(record.read_text())["sha256"] if record.is_file() else ""
+
+
 def is_current(job: Job) -> bool:
     """Whether every output of ``job`` exists and its result layer records this job's inputs.
 
@@ -360,7 +371,9 @@ def is_current(job: Job) -> bool:
 
         @staticmethod
         def describe():
-            return {"modelChecksum": expected_weights_sha256(job)} if job.method == "hmc" else {}
+            if job.method != "hmc":
+                return {}
+            return {"modelChecksum": expected_weights_sha256(job), "buildsModelChecksum": expected_builds_sha256(job)}
 
     try:
         stage = open_stage(job.stage)

@@ -58,7 +58,8 @@ def test_wheel_carries_configs_weights_schema_and_licence(wheel):
     assert {n.removeprefix("hmc_usd/configs/") for n in names if n.startswith("hmc_usd/configs/")} \
         == configs | {"README.md"}
     assert "fine_tune_user.json" in configs
-    for name in ("hmc_default.pt", "hmc_default.json", "MODEL_CARD.md", "rest_template.json", "humanoid_template.json"):
+    for name in ("hmc_default.pt", "hmc_default.json", "hmc_builds.pt", "hmc_builds.json", "MODEL_CARD.md",
+                 "rest_template.json", "humanoid_template.json"):
         assert f"hmc_usd/model/weights/{name}" in names, name
     for name in ("plugInfo.json", "generatedSchema.usda", "schema.usda"):
         assert f"hmc_usd/schemas/{name}" in names, name

@@ -197,6 +197,12 @@ class HMCMethod(Method):
         Default True.  When the source or the target is not humanoid (the model's predicted
         joint tree against a humanoid template, :mod:`hmc_usd.methods.humanoid`), the output is
         ``nn-transfer``'s and ``info`` records ``fallback: "nn-transfer"`` with both scores.
+    builds : bool
+        Default True, with the shipped weights only.  A character that is a build of pieces
+        (several welded pieces, none with half its vertices: a robot, armour) gets its skinning
+        and joint points from the shipped builds head (``weights/hmc_builds.pt``: the skinning and
+        joint heads fine-tuned on rigid multi-piece characters, ``configs/hmc_mix.json``; the pose
+        encoders and decoders are the default model's), every other character from the default.
     detail_sigma : float
         Attenuation scale of the detail in unit-height space: a target vertex whose matched
         source vertex is d away gets ``exp(−(d/σ)²)`` of it (0: no attenuation).  0.02,
@@ -208,7 +214,7 @@ class HMCMethod(Method):
     def __init__(self, checkpoint: str | None = None, working_vertices: int | None = None, chunk: int = 32,
                  influences: int = 8, densify=True, translation: str | None = None, root_travel: str | None = None,
                  rotation_sharpness: float | str | None = None, joint_source: str | None = None, detail=True, detail_sigma=0.02,
-                 rest_align=None, pieces=True, fallback=True):
+                 rest_align=None, pieces=True, fallback=True, builds=True):
         from ..model.checkpoint import load_default, load_model
 
         overrides = {k: v for k, v in (("translation", translation), ("root_travel", root_travel),
@@ -245,6 +251,13 @@ class HMCMethod(Method):
         self.detail = _flag(detail, "detail")
         self.pieces = _flag(pieces, "pieces")
         self.fallback = _flag(fallback, "fallback")
+        self.builds = _flag(builds, "builds") and not checkpoint
+        head = None
+        if self.builds:
+            from ..model.checkpoint import builds_head
+
+            head = builds_head(self.model)
+        self.builds_model, self.builds_meta = head if head is not None else (None, {})
         try:
             self.detail_sigma = float(detail_sigma)
         except (TypeError, ValueError):
@@ -272,6 +285,7 @@ class HMCMethod(Method):
             "detailSigma": self.detail_sigma,
             "pieces": self.pieces,
             "humanoidFallback": self.fallback,
+            "buildsModelChecksum": self.builds_meta.get("sha256", ""),
         }
 
     def _prepare(self, rest: np.ndarray, faces: np.ndarray):
@@ -334,13 +348,21 @@ class HMCMethod(Method):
         """:meth:`_prepare` once per character (cached): shared by its setups and its humanoid score."""
         return self._cached("prepare", rest, faces, lambda: self._prepare(rest, faces))
 
+    def _is_build(self, rest, faces) -> bool:
+        """Whether a character is a build of pieces (:func:`_is_build` of its normalised mesh; cached)."""
+        return self._cached("build", rest, faces, lambda: _is_build(self._prepared(rest, faces)[1]))
+
+    def _model_for(self, build: bool):
+        """The network that skins a character and finds its joints: the builds head for a build."""
+        return self.builds_model if build and self.builds_model is not None else self.model
+
     def _encoded(self, rest, faces):
         """The model's encoding of a character as delivered (cached; never modified in place)."""
         import torch
 
         def build():
             with torch.no_grad():
-                return self.model.encode(self._prepared(rest, faces)[3])
+                return self._model_for(self._is_build(rest, faces)).encode(self._prepared(rest, faces)[3])
 
         return self._cached("encoding", rest, faces, build)
 
@@ -356,7 +378,7 @@ class HMCMethod(Method):
             # nearest point on the full source surface (displacement transfer).
             to_work, _ = map_to_surface(s_work.mesh.vertices, s_full)
             with torch.no_grad():
-                enc, g = self._canonical(copy.copy(self._encoded(rest, faces)), _is_build(s_full))
+                enc, g = self._canonical(copy.copy(self._encoded(rest, faces)), self._is_build(rest, faces))
             return s_norm, s_full, s_work, to_work, enc, g
 
         return self._cached("source", rest, faces, build)
@@ -368,7 +390,7 @@ class HMCMethod(Method):
         def build():
             t_norm, t_full, t_work, t_levels = self._prepared(rest, faces)
             with torch.no_grad():
-                enc, g = self._canonical(copy.copy(self._encoded(rest, faces)), _is_build(t_full))
+                enc, g = self._canonical(copy.copy(self._encoded(rest, faces)), self._is_build(rest, faces))
             return t_norm, t_full, t_work, enc, g
 
         return self._cached("target", rest, faces, build)
@@ -586,6 +608,7 @@ class HMCMethod(Method):
         from ..model.kinematics import matrix_axis_angle, rest_alignment
 
         cfg = self.model.config
+        model = self._model_for(build)
         template = _rest_template(tuple(cfg.part_parents)) if cfg.rest_align else None
         if template is None:
             return enc, None
@@ -594,7 +617,7 @@ class HMCMethod(Method):
         if build:
             # a build of pieces (boxes, plates): the network's joint points on it are rough, so a
             # limb is trusted to tell its rest only where its mirror limb tells the same
-            j0 = self.model.joints_on(enc.levels, enc)
+            j0 = model.joints_on(enc.levels, enc)
             d0 = rest_alignment(template.expand_as(j0).to(j0.dtype), j0, cfg.part_parents,
                                 min_length=cfg.rest_min_bone, fixed=fixed)
             theta = np.degrees(matrix_axis_angle(d0)[1][0].numpy())
@@ -612,17 +635,17 @@ class HMCMethod(Method):
         levels, cur, g = enc.levels, enc, None
         for step in range(REPOSE_STEPS):
             # the delivered rest's joints under the latest skinning (predicted on the latest re-posing)
-            joints = self.model.joints_on(levels, cur)
+            joints = model.joints_on(levels, cur)
             d, angle = off_template(joints)
             if step == 0:
                 if angle < REPOSE_DEGREES:
                     return enc, None
                 first = angle
-            cur, g = self.model.repose_rest(levels, cur, joints, d)
+            cur, g = model.repose_rest(levels, cur, joints, d)
         # Accept the re-posing when the network, looking at the re-posed mesh, finds it in the
         # template's rest; otherwise its joint points did not tell a rest pose (a boxy build, a
         # creature): keep the delivered encoding and leave the pair's rests alone.
-        _, residual = off_template(self.model.joints_on(cur.levels, cur))
+        _, residual = off_template(model.joints_on(cur.levels, cur))
         if residual < min(REPOSE_DEGREES, REPOSE_CONVERGED * first):
             cur.align_fixed = enc.align_fixed
             return cur, g

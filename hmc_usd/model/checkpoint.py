@@ -237,3 +237,45 @@ def load_default(overrides: dict | None = None) -> tuple[HMC, dict]:
         raise HmcError(f"{weights}: the default HMC weights are not installed")
     info = json.loads(record.read_text())
     return load_model(weights, expected_sha256=info["sha256"], overrides=overrides)
+
+
+#: The shipped skinning and joint heads for builds of pieces (weights/hmc_builds.pt).
+BUILDS_NAME = "hmc_builds"
+#: Sub-networks of every layer that the builds head replaces; the others must equal the model's.
+BUILDS_PARTS = ("skin", "joint_head")
+
+
+def builds_head(model: HMC) -> tuple[HMC, dict] | None:
+    """``model`` with the shipped builds head: its ``skin`` and ``joint_head`` sub-networks
+    fine-tuned on rigid multi-piece characters (``configs/hmc_mix.json``), the pose encoders and
+    decoders left as they are.  Returns ``(model copy, meta)``, or None when the head is not
+    installed or was trained from other weights than ``model``'s (its other tensors differ).
+
+    The copy shares ``model.config``, so settings changed on one hold for both.
+    """
+    import copy
+
+    import torch
+
+    d = default_paths()[0].parent
+    weights, record = d / f"{BUILDS_NAME}.pt", d / f"{BUILDS_NAME}.json"
+    if not (weights.is_file() and record.is_file()):
+        return None
+    info = json.loads(record.read_text())
+    payload = read_checkpoint(weights, expected_sha256=info["sha256"])
+    state, mine = payload["state_dict"], model.state_dict()
+    if set(state) != set(mine):
+        return None
+    for key, value in state.items():
+        part = key.split(".")[2] if key.startswith("layers.") else None
+        if part not in BUILDS_PARTS and not torch.equal(value, mine[key]):
+            return None
+    head = copy.deepcopy(model)
+    head.load_state_dict({k: v for k, v in state.items() if k.startswith("layers.") and k.split(".")[2] in BUILDS_PARTS},
+                         strict=False)
+    head.config = model.config
+    head.eval()
+    meta = dict(payload.get("meta", {}))
+    meta["sha256"] = info["sha256"]
+    meta["file"] = str(weights)
+    return head, meta

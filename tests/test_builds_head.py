@@ -1,0 +1,72 @@
+"""The shipped builds head: skinning and joint heads for builds of pieces, beside the default model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+torch = pytest.importorskip("torch")
+
+from hmc_usd.model.checkpoint import BUILDS_PARTS, builds_head, load_default  # noqa: E402
+
+
+def _sphere():
+    m = trimesh.creation.icosphere(subdivisions=3)
+    return np.asarray(m.vertices) * (0.4, 1.0, 0.3), np.asarray(m.faces, dtype=np.int64)
+
+
+def _build():
+    """Eight separate boxes stacked into a figure: a build of pieces (none with half the vertices)."""
+    verts, faces = [], []
+    for i in range(8):
+        b = trimesh.creation.box(extents=(0.3, 0.2, 0.2))
+        b = b.subdivide().subdivide()
+        verts.append(np.asarray(b.vertices) + (0.35 * (i % 2), 0.22 * (i // 2), 0.0))
+        faces.append(np.asarray(b.faces) + sum(len(v) for v in verts[:-1]))
+    return np.concatenate(verts), np.concatenate(faces).astype(np.int64)
+
+
+def test_the_shipped_head_replaces_only_skinning_and_joint_heads():
+    model, _ = load_default()
+    got = builds_head(model)
+    assert got is not None, "hmc_builds.pt missing or trained from other weights than hmc_default.pt"
+    head, meta = got
+    assert head.config is model.config and meta["sha256"]
+    mine, theirs = model.state_dict(), head.state_dict()
+    changed = {k.split(".")[2] for k in mine if not torch.equal(mine[k], theirs[k])}
+    assert changed == set(BUILDS_PARTS)
+
+
+def test_a_head_from_other_weights_is_not_used():
+    model, _ = load_default()
+    with torch.no_grad():
+        next(p for n, p in model.named_parameters() if ".dec." in n).add_(1e-3)  # other decoder weights
+    assert builds_head(model) is None
+
+
+def test_builds_get_the_head_and_other_characters_the_default():
+    from hmc_usd.methods.hmc import HMCMethod
+
+    m = HMCMethod()
+    assert m.builds_model is not None and m.describe()["buildsModelChecksum"]
+    build, smooth = _build(), _sphere()
+    assert m._is_build(*build) and not m._is_build(*smooth)
+    assert m._model_for(m._is_build(*build)) is m.builds_model
+    assert m._model_for(m._is_build(*smooth)) is m.model
+    # the build's skinning is the head's, the smooth character's the default model's
+    lv_b, lv_s = m._prepared(*build)[3], m._prepared(*smooth)[3]
+    with torch.no_grad():
+        assert torch.equal(m._encoded(*build).weights[0], m.builds_model.encode(lv_b).weights[0])
+        assert not torch.equal(m._encoded(*build).weights[0], m.model.encode(lv_b).weights[0])
+        assert torch.equal(m._encoded(*smooth).weights[0], m.model.encode(lv_s).weights[0])
+
+
+def test_builds_off_and_other_checkpoints_use_one_network(tmp_path):
+    from hmc_usd.methods.hmc import HMCMethod
+    from hmc_usd.model.checkpoint import default_paths
+
+    off = HMCMethod(builds=False)
+    assert off.builds_model is None and off.describe()["buildsModelChecksum"] == ""
+    other = HMCMethod(checkpoint=str(default_paths()[0]))  # a checkpoint of the user's: no head of ours
+    assert other.builds_model is None
