@@ -241,3 +241,33 @@ def test_real_characters_lift_back(shared_data, name):
     w = working_mesh(m, target_vertices=500)
     _check_map(w.lift, m.n_vertices, w.mesh.n_vertices)
     assert np.all(w.distance / height < 0.05)
+
+
+def _flat_ring(rings=10, segments=20, height=0.017, radius=0.225):
+    """An open cylinder far wider than tall: a plate of sliver triangles (QEM's flip test stalls on it)."""
+    y = np.linspace(0.0, height, rings)
+    a = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    v = np.stack([np.repeat(radius * np.cos(a)[None], rings, 0), np.repeat(y[:, None], segments, 1),
+                  np.repeat(radius * np.sin(a)[None], rings, 0)], -1).reshape(-1, 3)
+    f = []
+    for r in range(rings - 1):
+        for s in range(segments):
+            i, j = r * segments + s, r * segments + (s + 1) % segments
+            f += [[i, j, i + segments], [j, j + segments, i + segments]]
+    return TriMesh(v, np.asarray(f))
+
+
+def test_thin_pieces_are_decimated_too():
+    ring = _flat_ring()
+    coarse = decimate(ring, 0.3)
+    target = round(ring.n_faces * 0.3)
+    assert coarse.n_faces <= 1.5 * target  # plain QEM leaves all 360 faces here
+    # the coarse ring stays on the plate: within its height of the original surface
+    from hmc_usd.geometry.proximity import closest_points
+
+    d = closest_points(ring.vertices, ring.faces, coarse.vertices)[3]
+    assert d.max() < 0.017
+    # twenty of them (a stack of plates) reach the working size asked for
+    plates = TriMesh(np.concatenate([ring.vertices + (0, 0.02 * i, 0) for i in range(20)]),
+                     np.concatenate([ring.faces + ring.n_vertices * i for i in range(20)]))
+    assert working_mesh(plates, target_vertices=1200).mesh.n_vertices <= 1.5 * 1200

@@ -104,6 +104,10 @@ def _split_pieces(mesh: TriMesh):
         yield p, ids, faces
 
 
+#: A piece QEM leaves with more than this times its face target counts as stalled (see :func:`decimate`).
+STALLED = 1.5
+
+
 def decimate(mesh: TriMesh, ratio: float, min_piece_faces: int = MIN_PIECE_FACES,
              agg: float = 7.0, return_source: bool = False):
     """QEM-decimate each connected piece to ``ratio`` of its faces; no piece is dropped.
@@ -119,6 +123,10 @@ def decimate(mesh: TriMesh, ratio: float, min_piece_faces: int = MIN_PIECE_FACES
         decimated only down to it (and kept as they are if already smaller).
     agg : float
         fast-simplification's aggressiveness (7 is its default).
+
+    A piece QEM cannot reduce (more than :data:`STALLED` × its target left: thin plates and
+    rings of sliver triangles, whose collapses its flip test refuses) is decimated again
+    stretched to its bounding cube and mapped back.
 
     Returns
     -------
@@ -145,6 +153,17 @@ def decimate(mesh: TriMesh, ratio: float, min_piece_faces: int = MIN_PIECE_FACES
                 p, f = fast_simplification.simplify(
                     pts, faces.astype(np.int32), target_count=target, agg=agg
                 )
+                if len(f) > STALLED * target:
+                    # QEM stalled: on a thin piece (a plate, a ring) of sliver triangles its flip test
+                    # refuses every collapse.  Decimate the piece stretched to its bounding cube and
+                    # map the result back (affine maps keep planes planar).
+                    lo, ext = pts.min(0), np.ptp(pts, 0)
+                    stretch = ext.max() / np.maximum(ext, 1e-3 * ext.max()) if ext.max() > 0 else np.ones(3)
+                    p2, f2 = fast_simplification.simplify(
+                        (pts - lo) * stretch, faces.astype(np.int32), target_count=target, agg=agg
+                    )
+                    if len(f2) < len(f):
+                        p, f = p2 / stretch + lo, f2
             cand = TriMesh(p, f).clean(merge_duplicates=False).mesh
             # QEM may collapse a thin piece to nothing: then keep the piece as it is.
             if cand.n_faces > 0 and cand.n_vertices >= 3:
