@@ -255,11 +255,11 @@ def working_mesh(mesh: TriMesh, target_vertices: int = 5000, snap: bool = False,
 
 
 def _densify(mesh: TriMesh, target_vertices: int) -> TriMesh:
-    import trimesh.remesh
-
     v, f = mesh.vertices, mesh.faces
     # Midpoint subdivision: V' = V + E ≈ 4V on a closed surface.
     while 4 * len(v) <= target_vertices:
+        import trimesh.remesh  # here: trimesh's import (~1 s) is paid only by a mesh that needs it
+
         v, f = trimesh.remesh.subdivide(v, f)
     return TriMesh(np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)) if len(v) != mesh.n_vertices else mesh
 
