@@ -192,6 +192,19 @@ To fit your own characters, fine-tune on them: `hmc-usd train --config fine_tune
 --init default --data DIR --mix-base 0.5` (README, "Fine-tuning on
 your own characters"; measured in BENCHMARKS.md, "Fine-tuning on your own characters").
 {fk_limit}
+Every training character is in one A-pose rest, of one welded piece, at about 2,500 working
+vertices. At inference `HMCMethod` makes up for the first two without retraining: a character
+delivered in another rest is re-posed into the model's rest template before its skinning is
+predicted (`rest_template.json`, `rest_align`), and welded pieces that should not bend move
+rigidly (`pieces`); a character the joint template does not take for a humanoid falls back to
+nn-transfer (`humanoid_template.json`, `fallback`). What they do on the rest-pose, rigid and
+remesh test sets is in BENCHMARKS.md, "Real-character test sets". These weights were not
+retrained on such characters; beside them ships a *builds head* (`hmc_builds.pt`, its record
+`hmc_builds.json`, written by `scripts/ship_builds_head.py`): the skinning and joint heads of
+these weights fine-tuned for 1,000 steps on the training characters mixed with rigid builds,
+re-tessellations and (for the joint terms only) other rest poses (`configs/hmc_mix.json`; pose
+encoders and decoders frozen, so they are these weights'). `HMCMethod` uses it for characters
+that are builds of pieces and these weights' heads for every other character (`builds`).
 """
     (WEIGHTS / "MODEL_CARD.md").write_text(card)
     print(json.dumps({"sha256": digest, "size_mb": size_mb, "best_val_pmd": meta.get("val_pmd")}))
