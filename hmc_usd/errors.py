@@ -11,8 +11,8 @@ Who raises what:
   as numpy and trimesh do: it knows neither files nor prims;
 * the boundary — ``usd/`` (readers, writers), ``methods/`` (their options),
   ``api`` and the CLI — raises :class:`BadInputError` for what the user gave,
-  and turns a numeric ``ValueError`` / ``TypeError`` raised on the user's data
-  into one naming the file and prim (:func:`user_data`).
+  and turns a numeric ``ValueError`` raised on the user's data into one naming
+  the file and prim (:func:`user_data`; a ``TypeError`` stays a bug of ours).
   ``model/checkpoint.py`` reads the file ``--weights`` names, so it is a boundary too.
 """
 
@@ -47,7 +47,7 @@ def bad_input(problem: str, path: str | None = None, prim: str | None = None) ->
 
 @contextlib.contextmanager
 def user_data(path: str | None = None, prim: str | None = None):
-    """Numeric code run on the user's data: its ``ValueError`` / ``TypeError`` becomes a
+    """Numeric code run on the user's data: its ``ValueError`` becomes a
     :class:`BadInputError` whose message starts with ``file:prim:`` (exit code 2).
 
     An :class:`HmcError` passes through unchanged.
@@ -56,6 +56,6 @@ def user_data(path: str | None = None, prim: str | None = None):
         yield
     except HmcError:
         raise
-    except (ValueError, TypeError) as exc:
+    except ValueError as exc:  # a TypeError is a bug of ours (a wrong type passed inward), not bad input
         text = " ".join(str(exc).split()) or type(exc).__name__
         raise bad_input(text, path, prim) from exc

@@ -63,10 +63,30 @@ def test_builds_get_the_head_and_other_characters_the_default():
 
 
 def test_builds_off_and_other_checkpoints_use_one_network(tmp_path):
+    from hmc_usd.errors import BadInputError
     from hmc_usd.methods.hmc import HMCMethod
-    from hmc_usd.model.checkpoint import default_paths
+    from hmc_usd.model.checkpoint import default_paths, save_checkpoint
 
     off = HMCMethod(builds=False)
     assert off.builds_model is None and off.describe()["buildsModelChecksum"] == ""
-    other = HMCMethod(checkpoint=str(default_paths()[0]))  # a checkpoint of the user's: no head of ours
-    assert other.builds_model is None
+    # the shipped file named as a checkpoint is the shipped weights: the head goes with it
+    assert HMCMethod(checkpoint=str(default_paths()[0])).builds_model is not None
+    model, _ = load_default()
+    with torch.no_grad():
+        next(p for n, p in model.named_parameters() if ".skin." in n).add_(1e-3)  # a fine-tune of the user's
+    mine = tmp_path / "mine.pt"
+    save_checkpoint(mine, model, meta={"working_vertices": 2500, "ratio": 0.6, "eps": 0.01})
+    assert HMCMethod(checkpoint=str(mine)).builds_model is None  # its own heads are never replaced
+    with pytest.raises(BadInputError, match="builds needs the shipped weights"):
+        HMCMethod(checkpoint=str(mine), builds=True)
+
+
+def test_batch_resume_expects_the_checksums_the_method_records(tmp_path):
+    from hmc_usd.batching import Job, expected_builds_sha256
+    from hmc_usd.methods.hmc import HMCMethod
+
+    def job(**opts):
+        return Job(stage="s.usda", target="/T", method="hmc", options=tuple(opts.items()), output=str(tmp_path / "o.usdc"))
+
+    for opts in ({}, {"builds": False}, {"builds": "false"}, {"builds": 0}):
+        assert expected_builds_sha256(job(**opts)) == HMCMethod(**opts).describe()["buildsModelChecksum"], opts

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -105,7 +106,11 @@ def train_cmd(config_path, output, resume, steps, max_minutes, threads, init_pat
         cfg.joint_l2 = 0.0
         cfg.joint_pair = 0.0
         _record_user_data(out_dir, data_dir, user, mix_base, resume, joint_map_path)
-    summary = train(cfg, out_dir, resume=resume, progress=not quiet, init=init_path, dataset=dataset, val_set=val)
+    from ..errors import user_data
+
+    # the user's library is built into hierarchies lazily, inside training: its numeric errors name it
+    with user_data(str(data_dir)) if data_dir is not None else contextlib.nullcontext():
+        summary = train(cfg, out_dir, resume=resume, progress=not quiet, init=init_path, dataset=dataset, val_set=val)
     click.echo(json.dumps(summary))
 
 

@@ -198,7 +198,8 @@ class HMCMethod(Method):
         joint tree against a humanoid template, :mod:`hmc_usd.methods.humanoid`), the output is
         ``nn-transfer``'s and ``info`` records ``fallback: "nn-transfer"`` with both scores.
     builds : bool
-        Default True, with the shipped weights only.  A character that is a build of pieces
+        Default: on with the shipped weights, off with another checkpoint (true with another
+        checkpoint is refused).  A character that is a build of pieces
         (several welded pieces, none with half its vertices: a robot, armour) gets its skinning
         and joint points from the shipped builds head (``weights/hmc_builds.pt``: the skinning and
         joint heads fine-tuned on rigid multi-piece characters, ``configs/hmc_mix.json``; the pose
@@ -214,7 +215,7 @@ class HMCMethod(Method):
     def __init__(self, checkpoint: str | None = None, working_vertices: int | None = None, chunk: int = 32,
                  influences: int = 8, densify=True, translation: str | None = None, root_travel: str | None = None,
                  rotation_sharpness: float | str | None = None, joint_source: str | None = None, detail=True, detail_sigma=0.02,
-                 rest_align=None, pieces=True, fallback=True, builds=True):
+                 rest_align=None, pieces=True, fallback=True, builds=None):
         from ..model.checkpoint import load_default, load_model
 
         overrides = {k: v for k, v in (("translation", translation), ("root_travel", root_travel),
@@ -251,12 +252,16 @@ class HMCMethod(Method):
         self.detail = _flag(detail, "detail")
         self.pieces = _flag(pieces, "pieces")
         self.fallback = _flag(fallback, "fallback")
-        self.builds = _flag(builds, "builds") and not checkpoint
-        head = None
-        if self.builds:
-            from ..model.checkpoint import builds_head
+        from ..model.checkpoint import builds_head, default_sha256
 
-            head = builds_head(self.model)
+        # The head was fine-tuned from the shipped weights: it goes with them only (a checkpoint
+        # file that is the shipped one counts as the shipped weights).
+        shipped = not checkpoint or self.meta.get("sha256") == default_sha256()
+        if builds is not None and _flag(builds, "builds") and not shipped:
+            raise BadInputError("hmc: builds needs the shipped weights (the builds head was fine-tuned from "
+                                "them); with your own checkpoint leave builds out or set it false")
+        self.builds = shipped and (builds is None or _flag(builds, "builds"))
+        head = builds_head(self.model) if self.builds else None
         self.builds_model, self.builds_meta = head if head is not None else (None, {})
         try:
             self.detail_sigma = float(detail_sigma)

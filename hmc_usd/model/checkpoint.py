@@ -230,6 +230,19 @@ def default_paths() -> tuple[Path, Path]:
     return d / f"{DEFAULT_NAME}.pt", d / f"{DEFAULT_NAME}.json"
 
 
+def default_sha256() -> str:
+    """The shipped default weights' recorded SHA-256 (empty when they are not installed)."""
+    record = default_paths()[1]
+    return json.loads(record.read_text())["sha256"] if record.is_file() else ""
+
+
+def builds_sha256() -> str:
+    """The shipped builds head's recorded SHA-256 (empty when it is not installed)."""
+    d = default_paths()[0].parent
+    weights, record = d / f"{BUILDS_NAME}.pt", d / f"{BUILDS_NAME}.json"
+    return json.loads(record.read_text())["sha256"] if weights.is_file() and record.is_file() else ""
+
+
 def load_default(overrides: dict | None = None) -> tuple[HMC, dict]:
     """The shipped default model, checked against its recorded checksum (``overrides``: see load_model)."""
     weights, record = default_paths()
