@@ -219,9 +219,10 @@ def test_rig_on_a_mesh_target_is_refused_before_computing(good_shot, tmp_path, c
     assert not called and not (tmp_path / "r.usdc").exists()
 
 
-def test_weights_option_uses_the_given_checkpoint(good_shot, tmp_path, capsys):
+def _tiny_checkpoint(tmp_path):
+    """A 6-part untrained checkpoint of the user's (``tmp_path/mine.pt``)."""
     torch = pytest.importorskip("torch")
-    from hmc_usd.model.checkpoint import save_checkpoint, sha256
+    from hmc_usd.model.checkpoint import save_checkpoint
     from hmc_usd.model.hmc import HMC, HMCConfig
 
     torch.manual_seed(0)
@@ -229,6 +230,13 @@ def test_weights_option_uses_the_given_checkpoint(good_shot, tmp_path, capsys):
     save_checkpoint(ckpt, HMC(HMCConfig(levels=0, parts=6, code_dim=16, widths=(16, 16, 16), hidden=32,
                                         decoder_hidden=32, part_embed=4)),
                     meta={"working_vertices": 300, "ratio": 0.6, "eps": 0.01, "name": "mine"})
+    return ckpt
+
+
+def test_weights_option_uses_the_given_checkpoint(good_shot, tmp_path, capsys):
+    from hmc_usd.model.checkpoint import sha256
+
+    ckpt = _tiny_checkpoint(tmp_path)
     shot, _ = good_shot
     out = tmp_path / "mine.hmc.usdc"
     rc, stdout, err = run(["retarget", shot, "-t", "/World/Target", "-o", out, "--weights", ckpt, "--json"], capsys)
@@ -246,15 +254,7 @@ def test_weights_option_uses_the_given_checkpoint(good_shot, tmp_path, capsys):
 
 def test_weights_from_the_environment(good_shot, tmp_path, capsys, monkeypatch):
     """$HMC_USD_WEIGHTS stands in for --weights (hmc only: the other methods ignore it)."""
-    torch = pytest.importorskip("torch")
-    from hmc_usd.model.checkpoint import save_checkpoint
-    from hmc_usd.model.hmc import HMC, HMCConfig
-
-    torch.manual_seed(0)
-    ckpt = tmp_path / "mine.pt"
-    save_checkpoint(ckpt, HMC(HMCConfig(levels=0, parts=6, code_dim=16, widths=(16, 16, 16), hidden=32,
-                                        decoder_hidden=32, part_embed=4)),
-                    meta={"working_vertices": 300, "ratio": 0.6, "eps": 0.01, "name": "mine"})
+    ckpt = _tiny_checkpoint(tmp_path)
     shot, _ = good_shot
     monkeypatch.setenv("HMC_USD_WEIGHTS", str(ckpt))
     rc, stdout, err = run(["retarget", shot, "-t", "/World/Target", "-o", tmp_path / "a.usdc", "--json"], capsys)
