@@ -224,6 +224,12 @@ def _state_problem(exc) -> str:
     return " ".join(text.split())[:200]
 
 
+def builds_paths() -> tuple[Path, Path]:
+    """(weights, record) of the shipped builds head, beside the default model."""
+    d = default_paths()[0].parent
+    return d / f"{BUILDS_NAME}.pt", d / f"{BUILDS_NAME}.json"
+
+
 def default_paths() -> tuple[Path, Path]:
     """(weights, record) of the shipped default model inside the installed package."""
     d = Path(str(resources.files("hmc_usd.model"))) / "weights"
@@ -238,8 +244,7 @@ def default_sha256() -> str:
 
 def builds_sha256() -> str:
     """The shipped builds head's recorded SHA-256 (empty when it is not installed)."""
-    d = default_paths()[0].parent
-    weights, record = d / f"{BUILDS_NAME}.pt", d / f"{BUILDS_NAME}.json"
+    weights, record = builds_paths()
     return json.loads(record.read_text())["sha256"] if weights.is_file() and record.is_file() else ""
 
 
@@ -270,12 +275,10 @@ def builds_head(model: HMC) -> tuple[HMC, dict] | None:
 
     import torch
 
-    d = default_paths()[0].parent
-    weights, record = d / f"{BUILDS_NAME}.pt", d / f"{BUILDS_NAME}.json"
-    if not (weights.is_file() and record.is_file()):
+    weights, digest = builds_paths()[0], builds_sha256()
+    if not digest:
         return None
-    info = json.loads(record.read_text())
-    payload = read_checkpoint(weights, expected_sha256=info["sha256"])
+    payload = read_checkpoint(weights, expected_sha256=digest)
     state, mine = payload["state_dict"], model.state_dict()
     if set(state) != set(mine):
         return None
@@ -289,6 +292,6 @@ def builds_head(model: HMC) -> tuple[HMC, dict] | None:
     head.config = model.config
     head.eval()
     meta = dict(payload.get("meta", {}))
-    meta["sha256"] = info["sha256"]
+    meta["sha256"] = digest
     meta["file"] = str(weights)
     return head, meta

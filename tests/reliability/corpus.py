@@ -88,6 +88,18 @@ def set_points(stage, prim, fn, time=None):
 
 
 TGT = "/World/Target/Body"
+
+
+def dense_target(stage):
+    """Edit for :func:`edit`: the target mesh becomes a 40,000-vertex prism (200 sides × 200 rings)."""
+    from pxr import UsdGeom, Vt
+    from usd_fixtures import prism_mesh
+
+    pts, counts, indices = prism_mesh(200, 200)
+    m = UsdGeom.Mesh(stage.GetPrimAtPath(TGT))
+    m.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
+    m.GetFaceVertexCountsAttr().Set(Vt.IntArray(counts.tolist()))
+    m.GetFaceVertexIndicesAttr().Set(Vt.IntArray(indices.tolist()))
 SKEL = "/World/Parent/Char/Skel"
 ANIM = "/World/Parent/Char/Skel/Anim"
 BODY = "/World/Parent/Char/Geom/Body"
@@ -411,20 +423,10 @@ def _huge_frames(kind):
             tgt = make_target_stage(d / "tgt.usda")
             n_vertices, prim = 3000, "/World/Parent/Char"
         else:
-            from pxr import UsdGeom, Vt
-
-            from usd_fixtures import prism_mesh
-
             src = make_skinned_stage(d / "src.usda", n_frames=4)
             tgt = make_target_stage(d / "tgt.usda")
 
-            def bigger(stage):  # a 40k-vertex target, a small source
-                pts, counts, indices = prism_mesh(200, 200)
-                m = UsdGeom.Mesh(stage.GetPrimAtPath(TGT))
-                m.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
-                m.GetFaceVertexCountsAttr().Set(Vt.IntArray(counts.tolist()))
-                m.GetFaceVertexIndicesAttr().Set(Vt.IntArray(indices.tolist()))
-            edit(tgt, bigger)
+            edit(tgt, dense_target)  # a 40k-vertex target, a small source
             n_vertices, prim = 40000, "/World/Target"
         s = shot(d, tgt, src)
         frames = 2 * have // (n_vertices * BYTES_PER_FRAME_VERTEX[kind]) + 1

@@ -9,10 +9,9 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from corpus import TGT, edit, good, shot
+from corpus import dense_target, edit, good, shot
 from hmc_usd.cli.main import main
 from hmc_usd.errors import BadInputError
 
@@ -33,20 +32,9 @@ def _temporaries(d):
 @pytest.fixture(scope="module")
 def big_shot(tmp_path_factory):
     """A 40k-vertex target and 120 frames: writing takes long enough to be interrupted."""
-    from pxr import UsdGeom, Vt
-
-    from usd_fixtures import prism_mesh
-
     d = tmp_path_factory.mktemp("big")
     s, _, tgt = good(d, n_frames=120)
-
-    def bigger(stage):
-        pts, counts, indices = prism_mesh(200, 200)
-        m = UsdGeom.Mesh(stage.GetPrimAtPath(TGT))
-        m.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
-        m.GetFaceVertexCountsAttr().Set(Vt.IntArray(counts.tolist()))
-        m.GetFaceVertexIndicesAttr().Set(Vt.IntArray(indices.tolist()))
-    edit(tgt, bigger)
+    edit(tgt, dense_target)
     return s
 
 
