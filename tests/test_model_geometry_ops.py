@@ -168,3 +168,54 @@ def test_build_levels_packs_and_checks_shapes():
         build_levels([[LevelData(chars[0][0].vertices, chars[0][0].faces, chars[0][0].graph, a_inv=sp.csr_matrix((50, 3)))] + chars[0][1:]])
     with pytest.raises(ValueError, match="levels"):
         build_levels([chars[0], chars[1][:1]])
+
+
+def _stack_naive(stack, x, level):
+    """GCNStack as written in the paper's figure: the MLP over [conv outputs, broadcast global max]."""
+    feats, h = [], x
+    for conv, norm in zip(stack.convs, stack.norms):
+        h = torch.relu(norm(conv(h, level.adj)))
+        feats.append(h)
+    feats.append(level.broadcast(level.segment_max(h)))
+    return stack.mlp(torch.cat(feats, dim=-1))
+
+
+def _pool_naive(codes, weights, level, eps=1e-8):
+    """Part codes by a loop over segments and parts: sum_n w_nj E_n / (sum_n w_nj + eps)."""
+    b, _, d = codes.shape
+    out = torch.zeros(b, level.n_segments, weights.shape[1], d, dtype=torch.float64)
+    for s in range(level.n_segments):
+        rows = slice(int(level.offsets[s]), int(level.offsets[s + 1]))
+        for j in range(weights.shape[1]):
+            w = weights[rows, j].double()
+            out[:, s, j] = (w[None, :, None] * codes[:, rows].double()).sum(1) / (w.sum() + eps)
+    return out
+
+
+@pytest.mark.parametrize("packed", [1, 3])
+@pytest.mark.parametrize("batch", [1, 4])
+@pytest.mark.parametrize("grad", [False, True])
+def test_encoder_pooled_before_its_last_layer_matches_pooling_its_output(packed, batch, grad):
+    from hmc_usd.model.retarget_layer import GCNStack, RetargetLayer, pool_parts, vertex_features
+
+    torch.manual_seed(packed + batch)
+    level = build_levels([toy_character([(10 + i, 9)]) for i in range(packed)])[0]
+    layer = RetargetLayer(parts=5, code_dim=12, widths=(8, 16, 16), hidden=16, decoder_hidden=16, part_embed=4)
+    with torch.no_grad():  # a trained-looking bias and a part with no weight at all
+        for p in layer.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    weights = torch.softmax(torch.randn(level.n_vertices, 5), dim=-1)
+    weights[:, 4] = 0.0
+    poses = level.rest[None] + 0.05 * torch.randn(batch, level.n_vertices, 3)
+    with torch.set_grad_enabled(grad):
+        feats = vertex_features(poses, level)
+        stack: GCNStack = layer.enc
+        assert torch.allclose(stack(feats, level), _stack_naive(stack, feats, level), atol=1e-5)
+        got = layer.encode(level, poses, weights)
+        want = _pool_naive(_stack_naive(stack, feats, level), weights, level)
+        assert got.shape == (batch, packed, 5, 12)
+        assert torch.allclose(got.double(), want, atol=1e-5)
+        assert torch.allclose(pool_parts(stack(feats, level).transpose(0, 1), weights, level).double(), want, atol=1e-5)
+    if grad:
+        got.sum().backward()
+        assert all(p.grad is not None for p in stack.parameters())

@@ -445,3 +445,30 @@ def test_source_work_shared_between_targets_gives_the_same_result():
             a = model.retarget(src, pose, target).levels[0]
             b = model.retarget(src, pose, target, work=work).levels[0]
             assert torch.equal(a.vertices, b.vertices) and torch.equal(a.handle_transforms, b.handle_transforms)
+
+
+@pytest.mark.parametrize("rest_align", [False, True])
+def test_rig_only_retarget_with_a_precomputed_alignment_gives_the_same_rig(rest_align):
+    """retarget(align=pair_alignment(...), vertices=False) is the plain retarget's rig, without the vertices."""
+    torch.manual_seed(1)
+    model = HMC(HMCConfig(levels=1, translation="fk", part_parents=TREE, joint_regressor=True,
+                          rest_align=rest_align, **TINY)).eval()
+    src_levels, tgt_levels = _pair(1)
+    pose = torch.stack([_bent(src_levels, 0.4), _bent(src_levels, -0.2)])
+    with torch.no_grad():
+        src, tgt = model.encode(src_levels), model.encode(tgt_levels)
+        align = model.pair_alignment(src, tgt)
+        assert (align is None) != rest_align
+        full = model.retarget(src, pose, tgt)
+        rig = model.retarget(src, pose, tgt, align=align, vertices=False)
+        for a, b in zip(full.final_handles(), rig.final_handles()):
+            assert torch.equal(a, b)
+        assert all(lev.vertices is None for lev in rig.levels)
+        assert all(lev.vertices is not None for lev in full.levels)
+        if rest_align:  # another alignment (30° about z) changes the rig: the argument is used
+            c, s = np.cos(np.pi / 6), np.sin(np.pi / 6)
+            turn = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=align.dtype)
+            other = model.retarget(src, pose, tgt, align=turn.expand_as(align).clone(), vertices=False)
+            assert not torch.equal(other.final_handles()[1], full.final_handles()[1])
+        with pytest.raises(ValueError, match="align"):
+            model.retarget(src, pose, tgt, align="never")

@@ -39,14 +39,66 @@ def quaternions(rotations: np.ndarray) -> np.ndarray:
     return q.reshape(r.shape[:-2] + (4,))
 
 
-def blended_quaternions(weights, quats: np.ndarray, dominant: np.ndarray | None = None,
-                        vertex_major: bool = False) -> np.ndarray:
-    """Per-vertex blend of handle rotations.
+class QuaternionBlend:
+    """Per-vertex blends of handle rotations for fixed weights, any number of frames.
 
     Each vertex blends its handles' quaternions after turning each into the hemisphere
     of its dominant handle's (q and −q are the same rotation; blending them would cancel),
     as dual-quaternion skinning does; that also makes the blend commute with a rotation
-    applied to every handle.
+    applied to every handle.  Vertices sharing a dominant handle share their signs, so
+    once sorted by it (done here, once) each group is one sparse product over all frames.
+
+    Parameters
+    ----------
+    weights : (V, H) array or scipy sparse matrix
+        Skinning weights, rows summing to 1.
+    dominant : (V,) int, optional
+        Each vertex's largest-weight handle (computed when not given).
+
+    Attributes
+    ----------
+    order : (V,) int64
+        The vertices in grouped order (the row order of ``__call__(..., grouped=True)``).
+    """
+
+    def __init__(self, weights, dominant=None):
+        w = sp.csr_matrix(weights, dtype=np.float64)
+        self.shape = w.shape
+        dom = row_argmax(w) if dominant is None else np.asarray(dominant)
+        self.order = np.argsort(dom, kind="stable")
+        self._weights = w[self.order]
+        groups, starts = np.unique(dom[self.order], return_index=True)
+        self._groups = list(zip(groups, starts, np.r_[starts[1:], len(dom)]))
+
+    def __call__(self, quats: np.ndarray, grouped: bool = False) -> np.ndarray:
+        """quats (T, H, 4) unit handle quaternions (w, x, y, z), from :func:`quaternions` →
+        (V, T, 4) float64 unit quaternions, vertex-major (identity where the blend cancels out);
+        rows in :attr:`order` when ``grouped``, else in vertex order."""
+        q = np.asarray(quats, dtype=np.float64)
+        t_count, h = q.shape[:2]
+        if h != self.shape[1]:
+            raise ValueError(f"quats must be (T, {self.shape[1]}, 4), got {q.shape}")
+        # sign[t, d, j]: handle j turned into handle d's hemisphere.
+        sign = np.where(np.einsum("tdk,tjk->tdj", q, q) < 0, -1.0, 1.0)
+        out = np.empty((self.shape[0], t_count * 4))
+        for d, a, b in self._groups:
+            rhs = (sign[:, d, :, None] * q).transpose(1, 0, 2).reshape(h, t_count * 4)
+            out[a:b] = self._weights[a:b] @ rhs
+        out = out.reshape(-1, t_count, 4)
+        norm = np.sqrt(np.einsum("vtk,vtk->vt", out, out))
+        bad = norm <= 1e-12
+        out /= np.where(bad, 1.0, norm)[..., None]
+        out[bad] = [1.0, 0.0, 0.0, 0.0]
+        if grouped:
+            return out
+        back = np.empty_like(out)
+        back[self.order] = out
+        return back
+
+
+def blended_quaternions(weights, quats: np.ndarray, dominant: np.ndarray | None = None,
+                        vertex_major: bool = False) -> np.ndarray:
+    """Per-vertex blend of handle rotations (:class:`QuaternionBlend`, for one call).
 
     Parameters
     ----------
@@ -63,27 +115,7 @@ def blended_quaternions(weights, quats: np.ndarray, dominant: np.ndarray | None 
     -------
     (T, V, 4) float64 unit quaternions (identity where the blend cancels out).
     """
-    q = np.asarray(quats, dtype=np.float64)
-    w = sp.csr_matrix(weights, dtype=np.float64)
-    t_count, h = q.shape[:2]
-    v_count = w.shape[0]
-    dom = row_argmax(w) if dominant is None else np.asarray(dominant)
-    # sign[t, d, j]: handle j turned into handle d's hemisphere.  Vertices sharing a dominant
-    # handle share their signs: sorted by it, each group is one sparse product over all frames.
-    sign = np.where(np.einsum("tdk,tjk->tdj", q, q) < 0, -1.0, 1.0)
-    order = np.argsort(dom, kind="stable")
-    ws = w[order]
-    groups, starts = np.unique(dom[order], return_index=True)
-    ends = np.r_[starts[1:], v_count]
-    out = np.empty((v_count, t_count * 4))
-    for d, a, b in zip(groups, starts, ends):
-        rhs = (sign[:, d, :, None] * q).transpose(1, 0, 2).reshape(h, t_count * 4)
-        out[a:b] = ws[a:b] @ rhs
-    out = out[np.argsort(order)].reshape(v_count, t_count, 4)
-    norm = np.sqrt(np.einsum("vtk,vtk->vt", out, out))
-    bad = norm <= 1e-12
-    out /= np.where(bad, 1.0, norm)[..., None]
-    out[bad] = [1.0, 0.0, 0.0, 0.0]
+    out = QuaternionBlend(weights, dominant)(quats)
     return out if vertex_major else out.transpose(1, 0, 2)
 
 
@@ -130,12 +162,13 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 _BLOCK = 16384
 
 
-def rotate(q: np.ndarray, v: np.ndarray, inverse: bool = False) -> np.ndarray:
+def rotate(q: np.ndarray, v: np.ndarray, inverse: bool = False, dtype=np.float64) -> np.ndarray:
     """Rotate vectors ``v (..., 3)`` by unit quaternions ``q (..., 4)`` (w, x, y, z); by q⁻¹ if ``inverse``.
 
-    Leading axes broadcast; returns float64 of the broadcast shape.
+    Leading axes broadcast; returns ``dtype`` (float64 or float32, the precision it computes in)
+    of the broadcast shape.
     """
-    q, v = np.asarray(q, dtype=np.float64), np.asarray(v, dtype=np.float64)
+    q, v = np.asarray(q, dtype=dtype), np.asarray(v, dtype=dtype)
     shape = np.broadcast_shapes(q.shape[:-1], v.shape[:-1])
     qf = np.ascontiguousarray(np.broadcast_to(q, shape + (4,))).reshape(-1, 4)
     vf = np.ascontiguousarray(np.broadcast_to(v, shape + (3,))).reshape(-1, 3)
@@ -144,8 +177,13 @@ def rotate(q: np.ndarray, v: np.ndarray, inverse: bool = False) -> np.ndarray:
         w, u, x = qf[a:a + _BLOCK, :1], qf[a:a + _BLOCK, 1:], vf[a:a + _BLOCK]
         if inverse:
             u = -u
-        t = 2.0 * _cross(u, x)
-        out[a:a + _BLOCK] = x + w * t + _cross(u, t)
+        t = _cross(u, x)
+        t *= 2.0
+        r = _cross(u, t)
+        t *= w
+        r += t
+        r += x
+        out[a:a + _BLOCK] = r
     return out.reshape(shape + (3,))
 
 
@@ -255,20 +293,22 @@ class DetailTransfer:
         # Only vertices with a non-zero gain are re-posed (across characters of other shapes
         # most are faded to exactly 0).
         self.active = np.flatnonzero(self.gain != 0)
-        w = sp.csr_matrix(weights)[self.active]
-        self._active_weights = w
-        self.dominant = row_argmax(w)
+        self._blend = QuaternionBlend(sp.csr_matrix(weights)[self.active])
+        # The active vertices in the blend's grouped order: its rows need no reordering.
+        self._vertices = self.active[self._blend.order]
+        self._rows = self.index[self._vertices]
+        self._factor = (self.gain[self._vertices] * self.scale).astype(np.float32)[:, None, None]
 
     def __call__(self, start: int, stop: int) -> np.ndarray:
         out = np.zeros((stop - start, len(self.gain), 3))
         if not len(self.active):
             return out
-        # vertex-major throughout (the blend's own layout): one transpose at the end
-        q = blended_quaternions(self._active_weights, quaternions(self.transforms[start:stop, :, :3, :3]),
-                                self.dominant, vertex_major=True)
-        d = rotate(q, self.local[self.index[self.active], start:stop])
-        d *= (self.gain[self.active] * self.scale)[:, None, None]
-        out[:, self.active] = d.transpose(1, 0, 2)
+        # vertex-major throughout (the blend's own layout): one transpose at the end.  The
+        # offsets are small (their float32 rounding is ~1e-7 of the offset), so they turn in float32.
+        q = self._blend(quaternions(self.transforms[start:stop, :, :3, :3]), grouped=True)
+        d = rotate(q, self.local[self._rows, start:stop], dtype=np.float32)
+        d *= self._factor
+        out[:, self._vertices] = d.transpose(1, 0, 2)
         return out
 
     def magnitude(self) -> float:

@@ -467,6 +467,8 @@ class HMCMethod(Method):
         chunks = [[] for _ in targets]  # per target, per chunk of frames: the target's rig
         src_chunks = []  # per chunk (detail): the source's own rig
         with torch.no_grad():
+            aligns = [self.model.pair_alignment(src, tgt) for _, _, _, tgt, _ in setups]  # rests only: once
+            self_align = self.model.pair_alignment(src, src) if self.detail else None
             t1 = time.perf_counter()
             for start in range(0, t_count, self.chunk):
                 block = s_norm.apply(frames[start:start + self.chunk])
@@ -474,13 +476,15 @@ class HMCMethod(Method):
                 pose = torch.as_tensor(work_rest[None] + disp, dtype=torch.float32)
                 work = self.model.source_work(src, pose)
                 for i, (_, _, _, tgt, g_tgt) in enumerate(setups):
-                    w, m = self.model.retarget(src, pose, tgt, work=work).final_handles()
+                    w, m = self.model.retarget(src, pose, tgt, work=work, align=aligns[i],
+                                               vertices=False).final_handles()
                     if weights[i] is None:
                         weights[i] = w.double().numpy()
                     chunks[i].append(_from_rest(m, g_tgt).double().numpy())
                 if self.detail:
                     # the source onto itself: its own part rig, whose misses are the detail
-                    m_src = self.model.retarget(src, pose, src, work=work).final_handles()[1]
+                    m_src = self.model.retarget(src, pose, src, work=work, align=self_align,
+                                                vertices=False).final_handles()[1]
                     src_chunks.append(_from_rest(m_src, g_src).double().numpy())
                 if progress:
                     progress(min(start + self.chunk, t_count), t_count)

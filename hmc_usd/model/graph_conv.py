@@ -36,11 +36,20 @@ class MeanGraphConv(nn.Module):
 
     def forward(self, x: torch.Tensor, adj: SparseOp) -> torch.Tensor:
         """x : (B, N, c_in) → (B, N, c_out)."""
+        return self.vertex_major(x.transpose(0, 1).contiguous(), adj).transpose(0, 1)
+
+    def vertex_major(self, x: torch.Tensor, adj: SparseOp) -> torch.Tensor:
+        """x : (N, B, c_in) → (N, B, c_out), the layout the model runs in.
+
+        Vertex-major, the B poses fold into the sparse product's columns without a copy
+        (``(N, B·C)`` is a view) and every linear layer acts on the contiguous last axis.
+        """
+        n, b = x.shape[:2]
         if self.c_out < self.c_in:
-            nbr = adj @ self.nbr_lin(x)
+            nbr = (adj @ self.nbr_lin(x).reshape(n, -1)).reshape(n, b, self.c_out)
         else:
-            nbr = self.nbr_lin(adj @ x)
-        return self.self_lin(x) + nbr
+            nbr = self.nbr_lin((adj @ x.reshape(n, -1)).reshape(n, b, self.c_in))
+        return self.self_lin(x).add_(nbr)  # in place: no layer keeps the sum for its backward
 
 
 def mean_graph_conv_naive(x: torch.Tensor, neighbours: list, w_self, b, w_nbr) -> torch.Tensor:

@@ -215,20 +215,26 @@ class GraphLevel:
         onehot = torch.nn.functional.one_hot(self.seg_id, self.n_segments).to(w.dtype)  # (N, S)
         return (onehot[:, :, None] * w[:, None, :]).reshape(w.shape[0], -1)
 
-    def segment_max(self, x: torch.Tensor) -> torch.Tensor:
-        """Per-segment max over vertices: ``(B, N, C)`` → ``(B, S, C)``."""
+    def segment_max(self, x: torch.Tensor, dim: int = 1) -> torch.Tensor:
+        """Per-segment max over vertices: ``(B, N, C)`` → ``(B, S, C)`` (vertices on ``dim``;
+        ``dim=0``: vertex-major ``(N, B, C)`` → ``(S, B, C)``)."""
         if self.n_segments == 1:
-            return x.amax(dim=1, keepdim=True)
-        b, n, c = x.shape
-        index = self.seg_id.view(1, n, 1).expand(b, n, c)
-        out = x.new_full((b, self.n_segments, c), float("-inf"))
-        return out.scatter_reduce(1, index, x, reduce="amax", include_self=True)
+            return x.amax(dim=dim, keepdim=True)
+        shape = [1] * x.dim()
+        shape[dim] = x.shape[dim]
+        index = self.seg_id.view(shape).expand(x.shape)
+        size = list(x.shape)
+        size[dim] = self.n_segments
+        out = x.new_full(size, float("-inf"))
+        return out.scatter_reduce(dim, index, x, reduce="amax", include_self=True)
 
-    def broadcast(self, per_segment: torch.Tensor) -> torch.Tensor:
-        """``(B, S, C)`` → ``(B, N, C)``: each vertex gets its segment's row."""
+    def broadcast(self, per_segment: torch.Tensor, dim: int = 1) -> torch.Tensor:
+        """``(B, S, C)`` → ``(B, N, C)``: each vertex gets its segment's row (segments on ``dim``)."""
         if self.n_segments == 1:
-            return per_segment.expand(-1, self.n_vertices, -1)
-        return per_segment.index_select(1, self.seg_id)
+            size = list(per_segment.shape)
+            size[dim] = self.n_vertices
+            return per_segment.expand(size)
+        return per_segment.index_select(dim, self.seg_id)
 
     def restrict(self, pose: torch.Tensor, coarse_rest: torch.Tensor) -> torch.Tensor:
         """Carry a pose ``(B, N, 3)`` to the next coarser level: ``rest_c + A (pose − rest)``.

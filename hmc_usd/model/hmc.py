@@ -333,12 +333,18 @@ class HMC(nn.Module):
                 work[k] = (lay.encode(source.levels[k], poses[k], ws),) + tuple(lay.source_motion(source.levels[k], poses[k], ws))
         return work
 
-    def retarget(self, source: CharacterEncoding, pose, target: CharacterEncoding, work: list | None = None) -> HMCOutput:
+    def retarget(self, source: CharacterEncoding, pose, target: CharacterEncoding, work: list | None = None,
+                 align="auto", vertices: bool = True) -> HMCOutput:
         """Retarget B source poses onto the target.
 
         source, target : from :meth:`encode` (same number of packed segments S).
         pose : (B, N0_src, 3) source poses at the finest level, or a list of (B, N_k_src, 3) per level.
         work : :meth:`source_work` of the same source and poses, if already computed.
+        align : :meth:`pair_alignment` of the same pair, if already computed (it depends on
+            the two rests only, so a caller retargeting chunks of frames computes it once).
+        vertices : False skips each level's skinned vertices (``LevelOutput.vertices`` is None)
+            where no other level needs them (``hr`` and ``refine``, the default): a caller that
+            only wants the rig (:meth:`HMCOutput.final_handles`) saves an LBS per level.
         """
         cfg = self.config
         K = cfg.levels
@@ -353,8 +359,11 @@ class HMC(nn.Module):
         if cfg.root_travel == "hip":
             rho = (target.root_height / source.root_height).clamp(0.5, 2.0)
         root, J = self._root(), len(cfg.part_parents)
-        align = (self.rest_alignment(source, target)
-                 if cfg.rest_align and source.rest_reliable and target.rest_reliable else None)
+        if isinstance(align, str):
+            if align != "auto":
+                raise ValueError(f"align must be a tensor, None or 'auto', got {align!r}")
+            align = self.pair_alignment(source, target)
+        skin = vertices or not (cfg.hr and cfg.refine)
         for k in range(K, -1, -1):
             lay = self.layer(k)
             if lay is None:
@@ -390,14 +399,14 @@ class HMC(nn.Module):
                 r = t = m = cen = posed_c = None
             if k == K:
                 handles = m
-                verts = lbs(lev.rest, target.handle_weights[k], handles, lev)
+                verts = lbs(lev.rest, target.handle_weights[k], handles, lev) if skin else None
             elif not cfg.hr:
                 handles = outs[k + 1].handle_transforms
                 verts = lev.a_inv @ outs[k + 1].vertices
             else:
                 handles = torch.cat([m, outs[k + 1].handle_transforms], dim=2)
                 if cfg.refine:
-                    verts = lbs(lev.rest, target.handle_weights[k], handles, lev)
+                    verts = lbs(lev.rest, target.handle_weights[k], handles, lev) if skin else None
                 else:
                     verts = (1 - cfg.r) * lbs(lev.rest, target.weights[k], m, lev) + cfg.r * (lev.a_inv @ outs[k + 1].vertices)
             outs[k] = LevelOutput(
@@ -406,6 +415,13 @@ class HMC(nn.Module):
                 handle_weights=target.handle_weights[k], handle_transforms=handles,
             )
         return HMCOutput(outs)
+
+    def pair_alignment(self, source: CharacterEncoding, target: CharacterEncoding) -> torch.Tensor | None:
+        """What :meth:`retarget` composes on the decoded rotations for this pair: :meth:`rest_alignment`
+        when ``rest_align`` is on and both rests are reliable, else None."""
+        if self.config.rest_align and source.rest_reliable and target.rest_reliable:
+            return self.rest_alignment(source, target)
+        return None
 
     def rest_alignment(self, source: CharacterEncoding, target: CharacterEncoding) -> torch.Tensor:
         """``rest_align``: per tree part, the rotation (S, J, 3, 3) that turns the target's rest

@@ -7,7 +7,7 @@ centre at the origin, unit height) and the unit vertex normal — 6 values.
   layers (LayerNorm, ReLU), their outputs concatenated with a per-character
   global max-pool of the last one, then a per-vertex MLP.
 * Skinning predictor: GCNStack → softmax over P parts → ``W (N, P)``.
-* Pose encoder: GCNStack → per-vertex code ``E (B, N, D)``, pooled per part
+* Pose encoder: GCNStack → per-vertex code ``E (N, B, D)``, pooled per part
   with the skinning, ``code_j = W_j^T E / |W_j|_1`` → ``(B, S, P, D)``.
 * Pose decoder: one MLP shared by all parts (plus a learned part embedding)
   from ``[code(S pose) − code(S rest), code(T rest), source part motion]`` to a
@@ -31,6 +31,7 @@ the stage-1 weights) but slightly worse retargeting (2.85 → 2.92 on val, 1.41 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from .graph_conv import MeanGraphConv
@@ -77,21 +78,46 @@ class GCNStack(nn.Module):
 
     def forward(self, x: torch.Tensor, level: GraphLevel) -> torch.Tensor:
         """x : (B, N, c_in) → (B, N, c_out)."""
+        return self.mlp[2](self.hidden(x.transpose(0, 1).contiguous(), level)).transpose(0, 1)
+
+    def hidden(self, x: torch.Tensor, level: GraphLevel) -> torch.Tensor:
+        """Vertex-major x : (N, B, c_in) → (N, B, hidden): the MLP's first layer and ReLU (its last
+        layer is linear, so a pooled output can be pooled before it, :func:`pool_parts`).
+
+        The first layer's input ``[conv outputs, global max]`` is split by its weight's columns:
+        the global max is the same for every vertex of a segment, so its share is computed once
+        per segment and broadcast (the same maths as the layer over the concatenation).
+        """
         feats = []
         h = x
         for conv, norm in zip(self.convs, self.norms):
-            h = torch.relu(norm(conv(h, level.adj)))
+            h = norm(conv.vertex_major(h, level.adj)).relu_()  # in place: LayerNorm keeps its input, not its output
             feats.append(h)
-        feats.append(level.broadcast(level.segment_max(h)))
-        return self.mlp(torch.cat(feats, dim=-1))
+        first = self.mlp[0]
+        n_local = first.in_features - h.shape[-1]
+        local = F.linear(torch.cat(feats, dim=-1), first.weight[:, :n_local])
+        glob = F.linear(level.segment_max(h, dim=0), first.weight[:, n_local:], first.bias)  # (S, B, hidden)
+        return local.add_(level.broadcast(glob, dim=0)).relu_()
 
 
-def pool_parts(codes: torch.Tensor, weights: torch.Tensor, level: GraphLevel, eps: float = 1e-8) -> torch.Tensor:
-    """Part codes ``W_j^T E / |W_j|_1`` per segment: codes (B, N, D), weights (N, P) → (B, S, P, D)."""
+def pool_parts(codes: torch.Tensor, weights: torch.Tensor, level: GraphLevel, eps: float = 1e-8,
+               linear: nn.Linear | None = None) -> torch.Tensor:
+    """Part codes ``W_j^T E / |W_j|_1`` per segment: vertex-major codes (N, B, D), weights (N, P) → (B, S, P, D).
+
+    With ``linear``, the codes are ``E = linear(codes)`` and the pooling runs before it
+    (pooling is linear: ``W_j^T (H A + b) / |W_j|_1 = (W_j^T H / |W_j|_1) A + b |W_j|_1 / |W_j|_1``),
+    so the layer runs on S·P rows instead of N; the result is that of pooling ``linear(codes)``.
+    """
+    n, b, d = codes.shape
     ws = level.segment_weights(weights)  # (N, S*P)
     with fixed_order():  # a sum over vertices: the same bits for any thread count
-        pooled = torch.einsum("nq,bnd->bqd", ws, codes) / (ws.sum(0)[:, None] + eps)
-    return pooled.reshape(codes.shape[0], level.n_segments, weights.shape[1], codes.shape[-1])
+        total = ws.sum(0)[:, None]
+        pooled = (ws.T @ codes.reshape(n, b * d)).reshape(-1, b, d).transpose(0, 1) / (total + eps)
+    if linear is not None:
+        pooled = F.linear(pooled, linear.weight)
+        if linear.bias is not None:
+            pooled = pooled + linear.bias * (total / (total + eps))
+    return pooled.reshape(b, level.n_segments, weights.shape[1], pooled.shape[-1])
 
 
 class PoseDecoder(nn.Module):
@@ -160,7 +186,8 @@ class RetargetLayer(nn.Module):
 
     def encode(self, level: GraphLevel, vertices: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
         """Part codes of poses ``vertices (B, N, 3)`` pooled with ``weights (N, P)`` → (B, S, P, D)."""
-        return pool_parts(self.enc(vertex_features(vertices, level), level), weights, level)
+        feats = vertex_features(vertices, level).transpose(0, 1).contiguous()  # vertex-major (N, B, 6)
+        return pool_parts(self.enc.hidden(feats, level), weights, level, linear=self.enc.mlp[2])
 
     def source_motion(self, level: GraphLevel, pose: torch.Tensor, weights: torch.Tensor):
         """Measured source part motion (no grad): R_S (B, S, P, 3, 3), t_S (B, S, P, 3), features (B, S, P, 9)."""
