@@ -31,12 +31,23 @@ from .skinning import Skinning
 
 
 def quaternions(rotations: np.ndarray) -> np.ndarray:
-    """Unit quaternions ``(..., 4)`` as (w, x, y, z), w ≥ 0, of rotation matrices ``(..., 3, 3)``."""
-    r = np.asarray(rotations, dtype=np.float64)
-    xyzw = Rotation.from_matrix(r.reshape(-1, 3, 3)).as_quat()
+    """Unit quaternions ``(..., 4)`` as (w, x, y, z), w ≥ 0, of rotation matrices ``(..., 3, 3)``.
+
+    The matrices must be rotations up to float rounding (the model's part rotations are):
+    they are converted directly (Markley's method), without scipy's orthogonalisation by an
+    SVD per matrix (``assume_valid``, scipy ≥ 1.16; older versions have no such step), and
+    the quaternions normalised.
+    """
+    r = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
+    try:
+        rot = Rotation.from_matrix(r, assume_valid=True)
+    except TypeError:  # scipy < 1.16: no orthogonalisation to skip
+        rot = Rotation.from_matrix(r)
+    xyzw = rot.as_quat()
+    xyzw /= np.linalg.norm(xyzw, axis=1, keepdims=True)
     q = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
     q[q[:, 0] < 0] *= -1.0  # a canonical sign (blending aligns signs per vertex)
-    return q.reshape(r.shape[:-2] + (4,))
+    return q.reshape(np.shape(rotations)[:-2] + (4,))
 
 
 class QuaternionBlend:
