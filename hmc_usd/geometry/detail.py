@@ -65,6 +65,8 @@ class QuaternionBlend:
         Skinning weights, rows summing to 1.
     dominant : (V,) int, optional
         Each vertex's largest-weight handle (computed when not given).
+    dtype : float64 or float32
+        The precision of the blend and of the quaternions returned.
 
     Attributes
     ----------
@@ -72,32 +74,35 @@ class QuaternionBlend:
         The vertices in grouped order (the row order of ``__call__(..., grouped=True)``).
     """
 
-    def __init__(self, weights, dominant=None):
+    def __init__(self, weights, dominant=None, dtype=np.float64):
         w = sp.csr_matrix(weights, dtype=np.float64)
         self.shape = w.shape
+        self.dtype = np.dtype(dtype)
         dom = row_argmax(w) if dominant is None else np.asarray(dominant)
         self.order = np.argsort(dom, kind="stable")
-        self._weights = w[self.order]
+        self._weights = w[self.order].astype(self.dtype)
         groups, starts = np.unique(dom[self.order], return_index=True)
         self._groups = list(zip(groups, starts, np.r_[starts[1:], len(dom)]))
 
     def __call__(self, quats: np.ndarray, grouped: bool = False) -> np.ndarray:
         """quats (T, H, 4) unit handle quaternions (w, x, y, z), from :func:`quaternions` →
-        (V, T, 4) float64 unit quaternions, vertex-major (identity where the blend cancels out);
-        rows in :attr:`order` when ``grouped``, else in vertex order."""
+        (V, T, 4) unit quaternions of :attr:`dtype`, vertex-major (identity where the blend
+        cancels out); rows in :attr:`order` when ``grouped``, else in vertex order."""
         q = np.asarray(quats, dtype=np.float64)
         t_count, h = q.shape[:2]
         if h != self.shape[1]:
             raise ValueError(f"quats must be (T, {self.shape[1]}, 4), got {q.shape}")
         # sign[t, d, j]: handle j turned into handle d's hemisphere.
         sign = np.where(np.einsum("tdk,tjk->tdj", q, q) < 0, -1.0, 1.0)
-        out = np.empty((self.shape[0], t_count * 4))
+        q = q.astype(self.dtype)
+        sign = sign.astype(self.dtype)
+        out = np.empty((self.shape[0], t_count * 4), dtype=self.dtype)
         for d, a, b in self._groups:
             rhs = (sign[:, d, :, None] * q).transpose(1, 0, 2).reshape(h, t_count * 4)
             out[a:b] = self._weights[a:b] @ rhs
         out = out.reshape(-1, t_count, 4)
         norm = np.sqrt(np.einsum("vtk,vtk->vt", out, out))
-        bad = norm <= 1e-12
+        bad = norm <= (1e-12 if self.dtype == np.float64 else 1e-6)
         out /= np.where(bad, 1.0, norm)[..., None]
         out[bad] = [1.0, 0.0, 0.0, 0.0]
         if grouped:
@@ -304,7 +309,7 @@ class DetailTransfer:
         # Only vertices with a non-zero gain are re-posed (across characters of other shapes
         # most are faded to exactly 0).
         self.active = np.flatnonzero(self.gain != 0)
-        self._blend = QuaternionBlend(sp.csr_matrix(weights)[self.active])
+        self._blend = QuaternionBlend(sp.csr_matrix(weights)[self.active], dtype=np.float32)
         # The active vertices in the blend's grouped order: its rows need no reordering.
         self._vertices = self.active[self._blend.order]
         self._rows = self.index[self._vertices]

@@ -20,7 +20,9 @@ from .schema import PART_SKINNING_API
 
 def apply_affine(m: np.ndarray, p: np.ndarray) -> np.ndarray:
     """``m`` (4, 4) column-vector affine applied to points (..., 3)."""
-    return p @ m[:3, :3].T + m[:3, 3]
+    out = p @ m[:3, :3].T
+    out += m[:3, 3]  # in place: one temporary less per frame
+    return out
 
 
 def extent(p: np.ndarray) -> np.ndarray:
