@@ -329,7 +329,10 @@ def test_rest_samples_fit_the_joint_heads_to_the_pair_term(tmp_path):
         data.bank.rigs[name].bind_world[:, 1, 3] -= 0.2
     pair_shift = joint_height(moved_pair) - joint_height(tmp_path / "b" / "last.pt")
     l2_shift = joint_height(moved_l2) - joint_height(fit("c", **l2))
-    assert abs(pair_shift) < 0.03 and l2_shift > 0.1, (pair_shift, l2_shift)
+    # The pair loss is flat along a shift common to both characters, so there Adam's steps are its
+    # rounding noise normalised to the learning rate: the pair fit wanders (0.01-0.08 here between
+    # float-rounding variants of the same network) but does not follow the rigs as the absolute fit does.
+    assert l2_shift > 0.15 and abs(pair_shift) < 0.5 * l2_shift, (pair_shift, l2_shift)
     with pytest.raises(ValueError, match="none of the joint terms reaches a trained sub-network"):
         fit("d", freeze=("skin", "joint_head"))
     with pytest.raises(ValueError, match="'rest' samples train only the joint terms"):
