@@ -197,3 +197,20 @@ def test_source_detail_row_by_row_whatever_other_rows():
     both = source_detail(rest, frames, w, m, union)
     for rows in (a, b):
         assert np.array_equal(both[np.searchsorted(union, rows)], source_detail(rest, frames, w, m, rows))
+
+
+def test_quaternions_convert_rotations_directly_and_anything_else_as_scipy_does():
+    from scipy.spatial.transform import Rotation
+
+    r = Rotation.random(50, random_state=3).as_matrix()
+    want = Rotation.from_matrix(r).as_quat()[:, [3, 0, 1, 2]]
+    want[want[:, 0] < 0] *= -1
+    np.testing.assert_allclose(quaternions(r.astype(np.float32).astype(np.float64)), want, atol=1e-6)
+    # a scaled or sheared matrix is not taken for a rotation: scipy's orthogonalisation still applies
+    bent = r.copy()
+    bent[:10] *= 1.3
+    bent[10:20, :, 0] += 0.2
+    ref = Rotation.from_matrix(bent[:20]).as_quat()[:, [3, 0, 1, 2]]
+    ref[ref[:, 0] < 0] *= -1
+    np.testing.assert_allclose(quaternions(bent)[:20], ref, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(quaternions(bent), axis=-1), 1.0, atol=1e-12)

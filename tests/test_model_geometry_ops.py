@@ -171,10 +171,11 @@ def test_build_levels_packs_and_checks_shapes():
 
 
 def _stack_naive(stack, x, level):
-    """GCNStack as written in the paper's figure: the MLP over [conv outputs, broadcast global max]."""
+    """GCNStack as written in the paper's figure, batch-major: each conv as ``x W_self + (A x) W_nbr``,
+    then the MLP over [conv outputs, broadcast global max]."""
     feats, h = [], x
     for conv, norm in zip(stack.convs, stack.norms):
-        h = torch.relu(norm(conv(h, level.adj)))
+        h = torch.relu(norm(conv.self_lin(h) + conv.nbr_lin(level.adj @ h)))
         feats.append(h)
     feats.append(level.broadcast(level.segment_max(h)))
     return stack.mlp(torch.cat(feats, dim=-1))
@@ -192,30 +193,45 @@ def _pool_naive(codes, weights, level, eps=1e-8):
     return out
 
 
+@pytest.mark.parametrize("widths", [(8, 16, 16), (32, 16, 8)])  # widening and narrowing convs
 @pytest.mark.parametrize("packed", [1, 3])
 @pytest.mark.parametrize("batch", [1, 4])
-@pytest.mark.parametrize("grad", [False, True])
-def test_encoder_pooled_before_its_last_layer_matches_pooling_its_output(packed, batch, grad):
-    from hmc_usd.model.retarget_layer import GCNStack, RetargetLayer, pool_parts, vertex_features
+def test_encoder_pooled_before_its_last_layer_matches_pooling_its_output(widths, packed, batch):
+    """The pose encoder (vertex-major, global max per segment, pooled before its last layer) against
+    the paper's form, in float64: the codes and their gradients to the weights, poses and parameters."""
+    from hmc_usd.model.graph_tensors import SparseOp
+    from hmc_usd.model.retarget_layer import RetargetLayer, pool_parts, vertex_features
 
     torch.manual_seed(packed + batch)
     level = build_levels([toy_character([(10 + i, 9)]) for i in range(packed)])[0]
-    layer = RetargetLayer(parts=5, code_dim=12, widths=(8, 16, 16), hidden=16, decoder_hidden=16, part_embed=4)
-    with torch.no_grad():  # a trained-looking bias and a part with no weight at all
+    level.rest = level.rest.double()
+    level.adj = SparseOp(level.adj.scipy, torch.float64)
+    layer = RetargetLayer(parts=5, code_dim=12, widths=widths, hidden=16, decoder_hidden=16, part_embed=4).double()
+    with torch.no_grad():  # a trained-looking bias
         for p in layer.parameters():
             p.add_(0.3 * torch.randn_like(p))
-    weights = torch.softmax(torch.randn(level.n_vertices, 5), dim=-1)
-    weights[:, 4] = 0.0
-    poses = level.rest[None] + 0.05 * torch.randn(batch, level.n_vertices, 3)
-    with torch.set_grad_enabled(grad):
+    logits = torch.randn(level.n_vertices, 5, dtype=torch.float64, requires_grad=True)
+    poses = (level.rest[None] + 0.05 * torch.randn(batch, level.n_vertices, 3, dtype=torch.float64)).requires_grad_()
+    probe = torch.randn(batch, packed, 5, 12, dtype=torch.float64)
+
+    def run(fast: bool):
+        for t in [logits, poses, *layer.enc.parameters()]:
+            t.grad = None
+        weights = torch.softmax(logits, -1) * torch.tensor([1.0, 1, 1, 1, 0])  # part 4 has no weight at all
+        if fast:
+            codes = layer.encode(level, poses, weights)
+        else:
+            codes = _pool_naive(_stack_naive(layer.enc, vertex_features(poses, level), level), weights, level)
+        (codes * probe).sum().backward()
+        return [codes.detach(), logits.grad, poses.grad] + [p.grad for p in layer.enc.parameters()]
+
+    got, want = run(True), run(False)
+    assert got[0].shape == (batch, packed, 5, 12)
+    for a, b in zip(got, want):
+        assert torch.allclose(a, b, atol=1e-10, rtol=1e-9)
+    with torch.no_grad():  # the batch-major forward and pooling an already-computed output agree too
         feats = vertex_features(poses, level)
-        stack: GCNStack = layer.enc
-        assert torch.allclose(stack(feats, level), _stack_naive(stack, feats, level), atol=1e-5)
-        got = layer.encode(level, poses, weights)
-        want = _pool_naive(_stack_naive(stack, feats, level), weights, level)
-        assert got.shape == (batch, packed, 5, 12)
-        assert torch.allclose(got.double(), want, atol=1e-5)
-        assert torch.allclose(pool_parts(stack(feats, level).transpose(0, 1), weights, level).double(), want, atol=1e-5)
-    if grad:
-        got.sum().backward()
-        assert all(p.grad is not None for p in stack.parameters())
+        out = layer.enc(feats, level)
+        assert torch.allclose(out, _stack_naive(layer.enc, feats, level), atol=1e-10)
+        pooled = pool_parts(out.transpose(0, 1), torch.softmax(logits, -1), level)
+        assert torch.allclose(pooled, _pool_naive(out, torch.softmax(logits, -1), level), atol=1e-10)

@@ -30,20 +30,30 @@ from scipy.spatial.transform import Rotation
 from .skinning import Skinning
 
 
+#: Largest |R Rᵀ − I| entry of a matrix :func:`quaternions` converts without orthogonalising it.
+_ROTATION_TOL = 1e-4
+
+
 def quaternions(rotations: np.ndarray) -> np.ndarray:
     """Unit quaternions ``(..., 4)`` as (w, x, y, z), w ≥ 0, of rotation matrices ``(..., 3, 3)``.
 
-    The matrices must be rotations up to float rounding (the model's part rotations are):
-    they are converted directly (Markley's method), without scipy's orthogonalisation by an
-    SVD per matrix (``assume_valid``, scipy ≥ 1.16; older versions have no such step), and
-    the quaternions normalised.
+    Rotations up to float rounding (the model's part rotations are: orthonormal within
+    :data:`_ROTATION_TOL`, determinant > 0) are converted directly (Markley's method), without
+    scipy's orthogonalisation by an SVD per matrix (``assume_valid``, scipy ≥ 1.16; older
+    versions have no such step); any other matrix takes scipy's full path.  The quaternions are
+    normalised.
     """
     r = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
-    try:
-        rot = Rotation.from_matrix(r, assume_valid=True)
-    except TypeError:  # scipy < 1.16: no orthogonalisation to skip
-        rot = Rotation.from_matrix(r)
-    xyzw = rot.as_quat()
+    gram = np.einsum("nij,nkj->nik", r, r) - np.eye(3)
+    valid = (np.abs(gram).reshape(len(r), 9).max(axis=1) <= _ROTATION_TOL) & (np.linalg.det(r) > 0)
+    xyzw = np.empty((len(r), 4))
+    if valid.any():
+        try:
+            xyzw[valid] = Rotation.from_matrix(r[valid], assume_valid=True).as_quat()
+        except TypeError:  # scipy < 1.16: no orthogonalisation to skip
+            xyzw[valid] = Rotation.from_matrix(r[valid]).as_quat()
+    if not valid.all():
+        xyzw[~valid] = Rotation.from_matrix(r[~valid]).as_quat()
     xyzw /= np.linalg.norm(xyzw, axis=1, keepdims=True)
     q = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
     q[q[:, 0] < 0] *= -1.0  # a canonical sign (blending aligns signs per vertex)

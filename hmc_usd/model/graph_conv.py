@@ -35,7 +35,9 @@ class MeanGraphConv(nn.Module):
         self.nbr_lin = nn.Linear(c_in, c_out, bias=False)
 
     def forward(self, x: torch.Tensor, adj: SparseOp) -> torch.Tensor:
-        """x : (B, N, c_in) → (B, N, c_out)."""
+        """x : (B, N, c_in) → (B, N, c_out) (a transposed view of :meth:`vertex_major`'s result)."""
+        if x.dim() != 3:
+            raise ValueError(f"expected (B, N, C), got {tuple(x.shape)}")
         return self.vertex_major(x.transpose(0, 1).contiguous(), adj).transpose(0, 1)
 
     def vertex_major(self, x: torch.Tensor, adj: SparseOp) -> torch.Tensor:

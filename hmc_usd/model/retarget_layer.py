@@ -77,7 +77,7 @@ class GCNStack(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(sum(widths) + widths[-1], hidden), nn.ReLU(), nn.Linear(hidden, c_out))
 
     def forward(self, x: torch.Tensor, level: GraphLevel) -> torch.Tensor:
-        """x : (B, N, c_in) → (B, N, c_out)."""
+        """x : (B, N, c_in) → (B, N, c_out) (a transposed view of the vertex-major result)."""
         return self.mlp[2](self.hidden(x.transpose(0, 1).contiguous(), level)).transpose(0, 1)
 
     def hidden(self, x: torch.Tensor, level: GraphLevel) -> torch.Tensor:
@@ -110,13 +110,13 @@ def pool_parts(codes: torch.Tensor, weights: torch.Tensor, level: GraphLevel, ep
     """
     n, b, d = codes.shape
     ws = level.segment_weights(weights)  # (N, S*P)
-    with fixed_order():  # a sum over vertices: the same bits for any thread count
+    with fixed_order():  # a sum over vertices: the same bits for any thread count (the layer on S·P rows too)
         total = ws.sum(0)[:, None]
         pooled = (ws.T @ codes.reshape(n, b * d)).reshape(-1, b, d).transpose(0, 1) / (total + eps)
-    if linear is not None:
-        pooled = F.linear(pooled, linear.weight)
-        if linear.bias is not None:
-            pooled = pooled + linear.bias * (total / (total + eps))
+        if linear is not None:
+            pooled = F.linear(pooled, linear.weight)
+            if linear.bias is not None:
+                pooled = pooled + linear.bias * (total / (total + eps))
     return pooled.reshape(b, level.n_segments, weights.shape[1], pooled.shape[-1])
 
 
