@@ -319,36 +319,18 @@ def expected_weights_sha256(job: Job) -> str:
     """The weights' checksum a job's result records (empty for methods without weights); no torch."""
     if job.method != "hmc":
         return ""
-    opts = job.method_options
-    if "checkpoint" in opts:
-        from .api import _file_sha256
+    from .methods.hmc import recorded_checksums
 
-        return _file_sha256(opts["checkpoint"])
-    from importlib import resources
-
-    record = Path(str(resources.files("hmc_usd.model"))) / "weights" / "hmc_default.json"
-    return json.loads(record.read_text())["sha256"]
+    return recorded_checksums(job.method_options)[0]
 
 
 def expected_builds_sha256(job: Job) -> str:
     """The builds head's checksum a job's result records (``HMCMethod(builds=...)``; empty when unused); no torch."""
     if job.method != "hmc":
         return ""
-    from importlib import resources
+    from .methods.hmc import recorded_checksums
 
-    from .methods.hmc import _flag
-
-    opts = job.method_options
-    weights = Path(str(resources.files("hmc_usd.model"))) / "weights"
-    default = json.loads((weights / "hmc_default.json").read_text())["sha256"]
-    if "checkpoint" in opts and expected_weights_sha256(job) != default:
-        return ""  # the head goes with the shipped weights only
-    if opts.get("builds") is not None and not _flag(opts["builds"], "builds"):
-        return ""
-    record = weights / "hmc_builds.json"
-    if not (record.is_file() and (weights / "hmc_builds.pt").is_file()):
-        return ""
-    return json.loads(record.read_text())["sha256"]
+    return recorded_checksums(job.method_options)[1]
 
 
 def is_current(job: Job) -> bool:

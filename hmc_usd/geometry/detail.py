@@ -256,31 +256,48 @@ def part_correspondence(target_vertices, target_parts, source_vertices, source_p
     return index, dist
 
 
-def source_detail(rest_vertices, frames, weights, transforms, rows=None) -> np.ndarray:
-    """What the source's own part rig misses, in each vertex's blended part frame.
+class SourceDetail:
+    """What the source's own part rig misses, in each vertex's blended part frame, any chunk of frames.
 
     Parameters
     ----------
-    rest_vertices : (V, 3) float, frames : (T, V, 3) float
-        The source's rest mesh and its frames (or a chunk of them).
-    weights : (V, H) array or sparse, transforms : (T, H, 4, 4) float
-        The source's part rig (the model retargeting the source onto itself).
+    rest_vertices : (V, 3) float
+        The source's rest mesh.
+    weights : (V, H) array or sparse
+        The source's part rig weights (the model retargeting the source onto itself).
     rows : (R,) int, optional
         Only these source vertices (the ones some target vertex is matched to).
 
-    Returns
-    -------
+    The rig's skinning and its quaternion blend are set up once; calling it with the
+    frames ``(T, V, 3)`` and the rig's transforms ``(T, H, 4, 4)`` of a chunk returns
     (R, T, 3) float32 ``R̄ᵀ (frames − LBS)``, vertex-major, in the units of the inputs.
     """
-    v = np.asarray(rest_vertices, dtype=np.float64)
-    w = sp.csr_matrix(weights, dtype=np.float64)
-    f = np.asarray(frames)
-    if rows is not None:
-        v, w, f = v[rows], w[rows], f[:, rows]
-    m = np.asarray(transforms, dtype=np.float64)
-    residual = (f - Skinning(v, w)(m)).transpose(1, 0, 2)
-    blend = blended_quaternions(w, quaternions(m[..., :3, :3]), vertex_major=True)
-    return rotate(blend, residual, inverse=True).astype(np.float32)
+
+    def __init__(self, rest_vertices, weights, rows=None):
+        v = np.asarray(rest_vertices, dtype=np.float64)
+        w = sp.csr_matrix(weights, dtype=np.float64)
+        self.rows = None if rows is None else np.asarray(rows)
+        if self.rows is not None:
+            v, w = v[self.rows], w[self.rows]
+        self._skinning = Skinning(v, w)
+        self._blend = QuaternionBlend(w)
+
+    def __call__(self, frames, transforms) -> np.ndarray:
+        f = np.asarray(frames)
+        if self.rows is not None:
+            f = f[:, self.rows]
+        m = np.asarray(transforms, dtype=np.float64)
+        residual = (f - self._skinning(m)).transpose(1, 0, 2)
+        return rotate(self._blend(quaternions(m[..., :3, :3])), residual, inverse=True).astype(np.float32)
+
+
+def source_detail(rest_vertices, frames, weights, transforms, rows=None) -> np.ndarray:
+    """:class:`SourceDetail` of these frames: (R, T, 3) float32 (parameters as there).
+
+    frames : (T, V, 3) float and transforms : (T, H, 4, 4) float, the source's frames (or a
+    chunk of them) and its part rig's transforms.
+    """
+    return SourceDetail(rest_vertices, weights, rows)(frames, transforms)
 
 
 class DetailTransfer:

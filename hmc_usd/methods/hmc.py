@@ -132,6 +132,20 @@ def _is_build(mesh) -> bool:
     return len(counts) > 1 and counts.max() <= 0.5 * len(mesh.vertices)
 
 
+def recorded_checksums(options: dict) -> tuple[str, str]:
+    """(weights, builds head) SHA-256 that an ``hmc`` result made with these method options
+    records (``modelChecksum``, ``buildsModelChecksum``; empty when unused), without loading
+    the weights or importing torch: the batch client compares them with a layer's record.
+    The head goes with the shipped weights only (a checkpoint file equal to them counts)."""
+    from ..model.records import builds_sha256, default_sha256, sha256
+
+    default = default_sha256()
+    weights = sha256(options["checkpoint"]) if options.get("checkpoint") else default
+    builds = options.get("builds")
+    use = weights == default and (builds is None or _flag(builds, "builds"))
+    return weights, builds_sha256() if use else ""
+
+
 def _from_rest(m, g):
     """Handle transforms (B, H, 4, 4) of a re-posed rest, made to act on the delivered rest: ``M_h G_part(h)``."""
     if g is None:
@@ -333,11 +347,12 @@ class HMCMethod(Method):
         key = (kind, self._digest(rest, faces), other)
         cache = self.__dict__.setdefault("_setup_cache", OrderedDict())
         stats = self.__dict__.setdefault("cache_stats", {})
+        hits, misses = stats.get(kind, (0, 0))
         if key in cache:
             cache.move_to_end(key)
-            stats[kind] = (stats.get(kind, (0, 0))[0] + 1, stats.get(kind, (0, 0))[1])
+            stats[kind] = (hits + 1, misses)
             return cache[key]
-        stats[kind] = (stats.get(kind, (0, 0))[0], stats.get(kind, (0, 0))[1] + 1)
+        stats[kind] = (hits, misses + 1)
         value = build()
         cache[key] = value
         while len(cache) > self.cache_size:
@@ -590,20 +605,22 @@ class HMCMethod(Method):
         return self._cached("detail-match", rest, faces, build, other=source_key)
 
     def _source_detail(self, s_full, frames, s_norm, src_w, src_transforms, rows):
-        """:func:`~hmc_usd.geometry.detail.source_detail` of source vertices ``rows``: (R, T, 3) float32.
+        """:class:`~hmc_usd.geometry.detail.SourceDetail` of source vertices ``rows``: (R, T, 3) float32.
 
         What the source's own part rig misses, a chunk of frames at a time: the held detail is
         (used vertices, T, 3) float32, never a float64 copy of every frame.  Row by row the same
         values whichever other rows are asked for (every step is per vertex), so the targets of one
         source share one pass over the union of their rows.
         """
-        from ..geometry.detail import source_detail
+        from ..geometry.detail import SourceDetail
 
         local = np.empty((len(rows), len(frames), 3), dtype=np.float32)
-        for a in range(0, len(frames) if len(rows) else 0, self.chunk):
+        if not len(rows):
+            return local
+        detail = SourceDetail(s_full.vertices, src_w, rows)  # its skinning and blend set up once
+        for a in range(0, len(frames), self.chunk):
             b = min(a + self.chunk, len(frames))
-            local[:, a:b] = source_detail(s_full.vertices, s_norm.apply(frames[a:b]), src_w, src_transforms[a:b],
-                                          rows)
+            local[:, a:b] = detail(s_norm.apply(frames[a:b]), src_transforms[a:b])
         return local
 
     def _canonical(self, enc, build: bool = False):

@@ -30,25 +30,18 @@ import json
 import os
 import re
 import tempfile
-from importlib import resources
 from pathlib import Path
 
 import torch
 
 from ..errors import BadInputError, HmcError
 from .hmc import HMC, HMCConfig, weightless_fields
+# the shipped weights' files and checksums (torch-free, so that the batch client need not import torch)
+from .records import (  # noqa: F401
+    BUILDS_NAME, DEFAULT_NAME, builds_paths, builds_sha256, default_paths, default_sha256, sha256,
+)
 
 FORMAT = "hmc-usd/1"
-DEFAULT_NAME = "hmc_default"
-
-
-def sha256(path) -> str:
-    """Hex SHA-256 of a file."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def content_digest(config: dict, state_dict: dict) -> str:
@@ -224,30 +217,6 @@ def _state_problem(exc) -> str:
     return " ".join(text.split())[:200]
 
 
-def builds_paths() -> tuple[Path, Path]:
-    """(weights, record) of the shipped builds head, beside the default model."""
-    d = default_paths()[0].parent
-    return d / f"{BUILDS_NAME}.pt", d / f"{BUILDS_NAME}.json"
-
-
-def default_paths() -> tuple[Path, Path]:
-    """(weights, record) of the shipped default model inside the installed package."""
-    d = Path(str(resources.files("hmc_usd.model"))) / "weights"
-    return d / f"{DEFAULT_NAME}.pt", d / f"{DEFAULT_NAME}.json"
-
-
-def default_sha256() -> str:
-    """The shipped default weights' recorded SHA-256 (empty when they are not installed)."""
-    record = default_paths()[1]
-    return json.loads(record.read_text())["sha256"] if record.is_file() else ""
-
-
-def builds_sha256() -> str:
-    """The shipped builds head's recorded SHA-256 (empty when it is not installed)."""
-    weights, record = builds_paths()
-    return json.loads(record.read_text())["sha256"] if weights.is_file() and record.is_file() else ""
-
-
 def load_default(overrides: dict | None = None) -> tuple[HMC, dict]:
     """The shipped default model, checked against its recorded checksum (``overrides``: see load_model)."""
     weights, record = default_paths()
@@ -257,8 +226,6 @@ def load_default(overrides: dict | None = None) -> tuple[HMC, dict]:
     return load_model(weights, expected_sha256=info["sha256"], overrides=overrides)
 
 
-#: The shipped skinning and joint heads for builds of pieces (weights/hmc_builds.pt).
-BUILDS_NAME = "hmc_builds"
 #: Sub-networks of every layer that the builds head replaces; the others must equal the model's.
 BUILDS_PARTS = ("skin", "joint_head")
 
