@@ -206,10 +206,10 @@ def parse_frame_range(spec: str) -> FrameRange:
     * ``1:10x2``: USD's stride ``x`` (1 3 5 7 9); ``0:1x0.25`` steps between frames;
     * ``1:10:2``: hmc-usd's older spelling of ``1:10x2``, still accepted.
 
-    The numbers are parsed by USD (``UsdUtils.TimeCodeRange.CreateFromFrameSpec``)
-    once the text has the frame-spec grammar (checked first: USD crashes on some
-    malformed specs, e.g. ``"1:"``).  Ranges run forward: USD's reversed ``101:1``
-    (stride -1) is refused, since the time samples a range reads have no order.
+    The grammar is USD's (``UsdUtils.TimeCodeRange.CreateFromFrameSpec``, whose time codes
+    :func:`frame_list` reproduces), checked here by pattern: USD crashes on some malformed
+    specs, e.g. ``"1:"``.  Ranges run forward: USD's reversed ``101:1`` (stride -1) is
+    refused, since the time samples a range reads have no order.
 
     Raises
     ------
@@ -230,15 +230,7 @@ def parse_frame_range(spec: str) -> FrameRange:
                         f"(ranges run forward: {end:g}:{start:g})")
     if step <= 0:
         raise bad_input(f"--frames step must be > 0, got {step:g} in {spec!r}")
-    from pxr import Tf, UsdUtils
-
-    usd_spec = f"{start!r}:{end!r}x{step!r}"  # the older A:B:STEP in USD's grammar
-    try:
-        rng = UsdUtils.TimeCodeRange.CreateFromFrameSpec(usd_spec)
-    except Tf.ErrorException as exc:  # pragma: no cover - the checks above leave USD nothing to refuse
-        raise bad_input(f"--frames {spec!r}: USD refuses it ({' '.join(str(exc).split())})") from None
-    return FrameRange(float(rng.startTimeCode.GetValue()), float(rng.endTimeCode.GetValue()), float(rng.stride),
-                      m.group(3) is not None)
+    return FrameRange(start, end, step, m.group(3) is not None)
 
 
 def parse_frames(spec: str) -> tuple[float, float, float]:
