@@ -149,8 +149,6 @@ def check_distinct(paths: dict) -> None:
         seen[real] = role
 
 
-
-
 @contextlib.contextmanager
 def progress_bar(total: int | None, desc: str, quiet: bool):
     """Yield ``update(done, total)`` feeding a tqdm bar on stderr.
