@@ -412,8 +412,8 @@ def recorded_inputs(stage, input_path, method, method_options, *, source, frames
     """What a result was made from, as recorded in ``customLayerData["hmcUsd"]["inputs"]``.
 
     ``stageSha256`` (:func:`stage_files_sha256`), the method's name, its weights'
-    checksum (``weightsSha256``, empty for methods without weights; ``DEFAULT+BUILDS`` when the
-    builds head is loaded), the requested
+    checksum (``weightsSha256``, empty for methods without weights; ``DEFAULT+BUILDS+REST`` with
+    the shipped heads loaded), the requested
     source (empty: discovered), frames (``"start:end:step"``, empty: the stage's
     range) and method options (a checkpoint path is left out: ``weightsSha256``
     names the weights); the caller adds ``target``.  ``hmc-usd batch --resume``
@@ -430,8 +430,8 @@ def recorded_inputs(stage, input_path, method, method_options, *, source, frames
     return {
         "stageSha256": stage_files_sha256(stage, input_path),
         "method": str(getattr(method, "name", method)),
-        "weightsSha256": "+".join(str(c) for c in (desc.get("modelChecksum", ""), desc.get("buildsModelChecksum", ""))
-                                  if c),
+        "weightsSha256": "+".join(str(desc[k]) for k in ("modelChecksum", "buildsModelChecksum", "restModelChecksum")
+                                  if desc.get(k)),
         "source": str(source or ""),
         "frames": ":".join(f"{float(x):g}" for x in frames) if frames is not None else "",
         "options": json.dumps(options, sort_keys=True, default=str),

@@ -315,22 +315,14 @@ def _resolve(p: str, base: Path) -> str:
 # --------------------------------------------------------------------------- resume
 
 
-def expected_weights_sha256(job: Job) -> str:
-    """The weights' checksum a job's result records (empty for methods without weights); no torch."""
+def expected_checksums(job: Job) -> dict:
+    """The weights' and heads' checksums a job's result records (:func:`hmc_usd.methods.hmc.recorded_checksums`;
+    none for methods without weights); no torch."""
     if job.method != "hmc":
-        return ""
+        return {}
     from .methods.hmc import recorded_checksums
 
-    return recorded_checksums(job.method_options)[0]
-
-
-def expected_builds_sha256(job: Job) -> str:
-    """The builds head's checksum a job's result records (``HMCMethod(builds=...)``; empty when unused); no torch."""
-    if job.method != "hmc":
-        return ""
-    from .methods.hmc import recorded_checksums
-
-    return recorded_checksums(job.method_options)[1]
+    return recorded_checksums(job.method_options)
 
 
 def is_current(job: Job) -> bool:
@@ -363,9 +355,7 @@ def is_current(job: Job) -> bool:
 
         @staticmethod
         def describe():
-            if job.method != "hmc":
-                return {}
-            return {"modelChecksum": expected_weights_sha256(job), "buildsModelChecksum": expected_builds_sha256(job)}
+            return expected_checksums(job)
 
     try:
         stage = open_stage(job.stage)

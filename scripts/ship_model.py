@@ -200,7 +200,7 @@ rigidly (`pieces`); a character the joint template does not take for a humanoid 
 nn-transfer (`humanoid_template.json`, `fallback`). What they do on the rest-pose, rigid and
 remesh test sets is in BENCHMARKS.md, "Real-character test sets". These weights were not
 retrained on such characters; beside them ships a *builds head* (`hmc_builds.pt`, its record
-`hmc_builds.json`, written by `scripts/ship_builds_head.py`): the skinning and joint heads of
+`hmc_builds.json`, written by `scripts/ship_head.py builds`): the skinning and joint heads of
 these weights fine-tuned for 1,000 steps on the training characters mixed with rigid builds,
 re-tessellations and (for the joint terms only) other rest poses (`configs/hmc_mix.json`; pose
 encoders and decoders frozen, so they are these weights'). `HMCMethod` uses it for characters

@@ -1,4 +1,4 @@
-"""The shipped builds head: skinning and joint heads for builds of pieces, beside the default model."""
+"""The shipped heads: skinning and joint heads for builds of pieces and for re-posing rests, beside the default model."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import trimesh
 
 torch = pytest.importorskip("torch")
 
-from hmc_usd.model.checkpoint import BUILDS_PARTS, builds_head, load_default  # noqa: E402
+from hmc_usd.model.checkpoint import HEAD_PARTS, HEADS, load_default, load_head  # noqa: E402
 
 
 def _sphere():
@@ -27,22 +27,30 @@ def _build():
     return np.concatenate(verts), np.concatenate(faces).astype(np.int64)
 
 
-def test_the_shipped_head_replaces_only_skinning_and_joint_heads():
+@pytest.mark.parametrize("kind", sorted(HEADS))
+def test_the_shipped_head_replaces_only_skinning_and_joint_heads(kind):
     model, _ = load_default()
-    got = builds_head(model)
-    assert got is not None, "hmc_builds.pt missing or trained from other weights than hmc_default.pt"
+    got = load_head(model, kind)
+    assert got is not None, f"{HEADS[kind]}.pt missing or trained from other weights than hmc_default.pt"
     head, meta = got
     assert head.config is model.config and meta["sha256"]
     mine, theirs = model.state_dict(), head.state_dict()
     changed = {k.split(".")[2] for k in mine if not torch.equal(mine[k], theirs[k])}
-    assert changed == set(BUILDS_PARTS)
+    assert changed == set(HEAD_PARTS)
 
 
-def test_a_head_from_other_weights_is_not_used():
+@pytest.mark.parametrize("kind", sorted(HEADS))
+def test_a_head_from_other_weights_is_not_used(kind):
     model, _ = load_default()
     with torch.no_grad():
         next(p for n, p in model.named_parameters() if ".dec." in n).add_(1e-3)  # other decoder weights
-    assert builds_head(model) is None
+    assert load_head(model, kind) is None
+
+
+def test_an_unknown_head_is_refused():
+    model, _ = load_default()
+    with pytest.raises(ValueError, match="unknown head"):
+        load_head(model, "quadrupeds")
 
 
 def test_builds_get_the_head_and_other_characters_the_default():
@@ -67,26 +75,36 @@ def test_builds_off_and_other_checkpoints_use_one_network(tmp_path):
     from hmc_usd.methods.hmc import HMCMethod
     from hmc_usd.model.checkpoint import default_paths, save_checkpoint
 
-    off = HMCMethod(builds=False)
+    off = HMCMethod(builds=False, rest_head=False)
     assert off.builds_model is None and off.describe()["buildsModelChecksum"] == ""
-    # the shipped file named as a checkpoint is the shipped weights: the head goes with it
-    assert HMCMethod(checkpoint=str(default_paths()[0])).builds_model is not None
+    assert off.rest_model is None and off.describe()["restModelChecksum"] == ""
+    # the shipped file named as a checkpoint is the shipped weights: the heads go with it
+    named = HMCMethod(checkpoint=str(default_paths()[0]))
+    assert named.builds_model is not None and named.rest_model is not None
+    # the rest head re-poses rests: without rest_align it has nothing to do
+    assert HMCMethod(rest_align=False).rest_model is None
     model, _ = load_default()
     with torch.no_grad():
         next(p for n, p in model.named_parameters() if ".skin." in n).add_(1e-3)  # a fine-tune of the user's
     mine = tmp_path / "mine.pt"
     save_checkpoint(mine, model, meta={"working_vertices": 2500, "ratio": 0.6, "eps": 0.01})
-    assert HMCMethod(checkpoint=str(mine)).builds_model is None  # its own heads are never replaced
+    theirs = HMCMethod(checkpoint=str(mine))
+    assert theirs.builds_model is None and theirs.rest_model is None  # its own heads are never replaced
     with pytest.raises(BadInputError, match="builds needs the shipped weights"):
         HMCMethod(checkpoint=str(mine), builds=True)
+    with pytest.raises(BadInputError, match="rest_head needs the shipped weights"):
+        HMCMethod(checkpoint=str(mine), rest_head="true")
 
 
 def test_batch_resume_expects_the_checksums_the_method_records(tmp_path):
-    from hmc_usd.batching import Job, expected_builds_sha256
+    from hmc_usd.batching import Job, expected_checksums
     from hmc_usd.methods.hmc import HMCMethod
 
     def job(**opts):
         return Job(stage="s.usda", target="/T", method="hmc", options=tuple(opts.items()), output=str(tmp_path / "o.usdc"))
 
-    for opts in ({}, {"builds": False}, {"builds": "false"}, {"builds": 0}):
-        assert expected_builds_sha256(job(**opts)) == HMCMethod(**opts).describe()["buildsModelChecksum"], opts
+    keys = ("modelChecksum", "buildsModelChecksum", "restModelChecksum")
+    for opts in ({}, {"builds": False}, {"builds": "false"}, {"builds": 0}, {"rest_head": "no"},
+                 {"builds": "0", "rest_head": False}, {"rest_align": "false"}, {"translation": "decoder"}):
+        desc = HMCMethod(**opts).describe()
+        assert expected_checksums(job(**opts)) == {k: desc[k] for k in keys}, opts

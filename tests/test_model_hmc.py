@@ -127,6 +127,24 @@ def test_target_encoding_reused_and_frames_batched():
     torch.testing.assert_close(whole, parts, atol=1e-5, rtol=0)
 
 
+@pytest.mark.parametrize("cfg", [dict(levels=1), dict(levels=1, hr=False), dict(levels=0)])
+def test_an_encoding_without_codes_gets_the_same_codes_later(cfg):
+    """encode(codes=False) then with_codes is encode: the same skinning, joints and codes, bit for bit."""
+    torch.manual_seed(2)
+    src, _ = _pair(cfg["levels"])
+    model = HMC(HMCConfig(**cfg, **TINY)).eval()
+    with torch.no_grad():
+        full, bare = model.encode(src), model.encode(src, codes=False)
+        assert all(c is None for c in bare.rest_codes)
+        model.with_codes(bare)
+    for a, b in zip(full.rest_codes, bare.rest_codes):
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert torch.equal(a, b)
+    for a, b in zip(full.weights, bare.weights):
+        assert (a is None and b is None) or torch.equal(a, b)
+
+
 def test_untrained_model_copies_source_part_motion():
     """Zero-initialised decoder + source residual: a rigid source motion transfers exactly."""
     torch.manual_seed(2)

@@ -69,3 +69,44 @@ def test_a_t_posed_target_takes_the_sources_arm_pose():
     # measured 2026-12-18: PMD 0.024 / arm 10.7° aligned (before re-posing); 0.080 / 50.1° without
     assert res[True][1] < 20.0 and res[False][1] > 35.0, res
     assert res[True][0] < 0.6 * res[False][0], res
+
+
+def _delivered_in(ch, preset: str):
+    """The Walker's bind mesh re-posed into a rest preset of :mod:`hmc_usd.data.rest_poses` (its own skinning)."""
+    import types
+
+    from hmc_usd.data.poses import pose_to_world
+    from hmc_usd.data.rest_poses import PRESETS, rest_delta
+    from hmc_usd.geometry.skinning import lbs
+
+    names = [n.split("/")[-1] for n in ch.joint_names]
+    rig = types.SimpleNamespace(joint_names=names, bind_world=np.asarray(ch.bind_world), parents=list(ch.parents))
+    world = pose_to_world(rest_delta(rig, PRESETS[preset])[None], np.zeros((1, 3)), rig.bind_world, rig.parents, names)[0]
+    return lbs(ch.rest_vertices, ch.weights, (world @ np.linalg.inv(rig.bind_world))[None])[0], names
+
+
+@pytest.mark.slow
+def test_an_arms_forward_target_is_re_posed_through_the_rest_head():
+    """Arms straight forward: the default heads skin the arms as the head's and their re-posing does
+    not converge, so without the rest head the rest is not trusted and the arms stay forward."""
+    from hmc_usd.methods.hmc import HMCMethod
+    from hmc_usd.usd.read_skel import read_skinned
+    from hmc_usd.usd.read_source import read_source
+    from hmc_usd.usd.stage import open_stage
+
+    stage = open_stage(str(REPO / "sample_stages" / "walk_to_tall.usda"))
+    ch = read_skinned(stage, "/World/Walker", times=np.arange(1.0, 121.0, 12.0))
+    src = read_source(stage, frames="1:120:12")
+    target, names = _delivered_in(ch, "arms_forward")
+    h = float(np.ptp(ch.rest_vertices[:, 1]))
+    res = {}
+    for head in (True, False):
+        out = HMCMethod(detail=False, rest_head=head).retarget(src.rest_vertices, src.faces, src.frames,
+                                                               target, src.faces)
+        res[head] = (float(np.linalg.norm(out.points - ch.frames, axis=-1).mean() / h),
+                     _arm_error(ch, names, out.points), out.info["sourceRest"], out.info["targetRest"])
+    # measured 2026-12-18: PMD 0.011 / arm 3.1° with the rest head; 0.123 / 84.4° without
+    assert res[True][2:] == ("as delivered", "re-posed (rest head)"), res
+    assert res[False][2:] == ("as delivered", "not trusted"), res
+    assert res[True][1] < 15.0 and res[False][1] > 45.0, res
+    assert res[True][0] < 0.3 * res[False][0], res

@@ -132,18 +132,40 @@ def _is_build(mesh) -> bool:
     return len(counts) > 1 and counts.max() <= 0.5 * len(mesh.vertices)
 
 
-def recorded_checksums(options: dict) -> tuple[str, str]:
-    """(weights, builds head) SHA-256 that an ``hmc`` result made with these method options
-    records (``modelChecksum``, ``buildsModelChecksum``; empty when unused), without loading
-    the weights or importing torch: the batch client compares them with a layer's record.
-    The head goes with the shipped weights only (a checkpoint file equal to them counts)."""
-    from ..model.records import builds_sha256, default_sha256, sha256
+#: The shipped heads (:data:`hmc_usd.model.records.HEADS`): (kind, the method option that turns
+#: it off, the key of its checksum in :meth:`HMCMethod.describe`).
+HEAD_OPTIONS = (("builds", "builds", "buildsModelChecksum"), ("rest", "rest_head", "restModelChecksum"))
+
+
+def recorded_checksums(options: dict) -> dict:
+    """The checksums an ``hmc`` result made with these method options records, as
+    :meth:`HMCMethod.describe` has them: ``modelChecksum`` (the weights' SHA-256),
+    ``buildsModelChecksum`` and ``restModelChecksum`` (the shipped heads', empty when unused);
+    without loading the weights or importing torch: the batch client compares them with a
+    layer's record.  The heads go with the shipped weights only (a checkpoint file equal to
+    them counts)."""
+    from ..model.records import default_sha256, head_sha256, sha256
 
     default = default_sha256()
     weights = sha256(options["checkpoint"]) if options.get("checkpoint") else default
-    builds = options.get("builds")
-    use = weights == default and (builds is None or _flag(builds, "builds"))
-    return weights, builds_sha256() if use else ""
+    out = {"modelChecksum": weights}
+    # the rest head re-poses rests for rest_align, on by default with the shipped (FK) weights
+    align = options.get("rest_align")
+    aligned = options.get("translation", "fk") == "fk" if align is None else _flag(align, "rest_align")
+    for kind, option, key in HEAD_OPTIONS:
+        flag = options.get(option)
+        use = weights == default and (flag is None or _flag(flag, option)) and (kind != "rest" or aligned)
+        out[key] = head_sha256(kind) if use else ""
+    return out
+
+
+def _rest_note(enc) -> str:
+    """How a character's rest was read (``info`` ``sourceRest`` / ``targetRest``): "as delivered",
+    "re-posed (default heads)" / "(builds head)" / "(rest head)", or "not trusted" (a re-posing that did not
+    converge: ``rest_align`` then leaves the pair's rests alone)."""
+    if enc.reposed:
+        return f"re-posed ({enc.reposed})"
+    return "as delivered" if enc.rest_reliable else "not trusted"
 
 
 def _from_rest(m, g):
@@ -218,6 +240,15 @@ class HMCMethod(Method):
         and joint points from the shipped builds head (``weights/hmc_builds.pt``: the skinning and
         joint heads fine-tuned on rigid multi-piece characters, ``configs/hmc_mix.json``; the pose
         encoders and decoders are the default model's), every other character from the default.
+    rest_head : bool
+        Default: on with the shipped weights and ``rest_align``, off otherwise (true with another
+        checkpoint is refused).  When re-posing a character into the rest template through the
+        default heads' joint points does not converge (their skinning is wrong on a rest far from
+        the training one, e.g. arms straight forward), it is tried once more from the joint points
+        of the shipped rest head (``weights/hmc_rest.pt``: the skinning and joint heads fine-tuned
+        on characters delivered in random rest poses, ``configs/hmc_rest.json``), each re-posing
+        skinned by it; the re-posed mesh is then skinned by the default heads, and checked, as before.  A character whose first re-posing
+        converges, or that needs none, never meets the rest head; builds of pieces neither.
     detail_sigma : float
         Attenuation scale of the detail in unit-height space: a target vertex whose matched
         source vertex is d away gets ``exp(−(d/σ)²)`` of it (0: no attenuation).  0.02,
@@ -229,7 +260,7 @@ class HMCMethod(Method):
     def __init__(self, checkpoint: str | None = None, working_vertices: int | None = None, chunk: int = 32,
                  influences: int = 8, densify=True, translation: str | None = None, root_travel: str | None = None,
                  rotation_sharpness: float | str | None = None, joint_source: str | None = None, detail=True, detail_sigma=0.02,
-                 rest_align=None, pieces=True, fallback=True, builds=None):
+                 rest_align=None, pieces=True, fallback=True, builds=None, rest_head=None):
         from ..model.checkpoint import load_default, load_model
 
         overrides = {k: v for k, v in (("translation", translation), ("root_travel", root_travel),
@@ -266,17 +297,21 @@ class HMCMethod(Method):
         self.detail = _flag(detail, "detail")
         self.pieces = _flag(pieces, "pieces")
         self.fallback = _flag(fallback, "fallback")
-        from ..model.checkpoint import builds_head, default_sha256
+        from ..model.checkpoint import default_sha256, load_head
 
-        # The head was fine-tuned from the shipped weights: it goes with them only (a checkpoint
+        # The heads were fine-tuned from the shipped weights: they go with them only (a checkpoint
         # file that is the shipped one counts as the shipped weights).
         shipped = not checkpoint or self.meta.get("sha256") == default_sha256()
-        if builds is not None and _flag(builds, "builds") and not shipped:
-            raise BadInputError("hmc: builds needs the shipped weights (the builds head was fine-tuned from "
-                                "them); with your own checkpoint leave builds out or set it false")
+        for option, value in (("builds", builds), ("rest_head", rest_head)):
+            if value is not None and _flag(value, option) and not shipped:
+                raise BadInputError(f"hmc: {option} needs the shipped weights (the head was fine-tuned from "
+                                    f"them); with your own checkpoint leave {option} out or set it false")
         self.builds = shipped and (builds is None or _flag(builds, "builds"))
-        head = builds_head(self.model) if self.builds else None
+        head = load_head(self.model, "builds") if self.builds else None
         self.builds_model, self.builds_meta = head if head is not None else (None, {})
+        self.rest_head = shipped and cfg.rest_align and (rest_head is None or _flag(rest_head, "rest_head"))
+        head = load_head(self.model, "rest") if self.rest_head else None
+        self.rest_model, self.rest_meta = head if head is not None else (None, {})
         try:
             self.detail_sigma = float(detail_sigma)
         except (TypeError, ValueError):
@@ -305,6 +340,7 @@ class HMCMethod(Method):
             "pieces": self.pieces,
             "humanoidFallback": self.fallback,
             "buildsModelChecksum": self.builds_meta.get("sha256", ""),
+            "restModelChecksum": self.rest_meta.get("sha256", ""),
         }
 
     def _prepare(self, rest: np.ndarray, faces: np.ndarray):
@@ -523,6 +559,7 @@ class HMCMethod(Method):
             ch = np.concatenate(ch)  # (T, H, 4, 4) in the normalised frame
             transforms = t_norm.invert_transforms(ch)
             info = self.describe()
+            info["sourceRest"], info["targetRest"] = _rest_note(src), _rest_note(setups[k][3])
             rig_weights = full_weights
             if self.pieces:
                 from ..geometry.pieces import apply_plan
@@ -627,8 +664,11 @@ class HMCMethod(Method):
         """``rest_align``: a character delivered in a rest far from the training one (beyond
         ``REPOSE_DEGREES`` on some part) is re-posed into the model's rest template and encoded
         again there (:meth:`hmc_usd.model.hmc.HMC.repose_rest`), so its skinning and joint points
-        are predicted on a pose the network was trained on.  Returns ``(encoding, G)``; G
-        (1, P, 4, 4) maps the delivered rest onto the re-posed one (None when not re-posed)."""
+        are predicted on a pose the network was trained on.  The re-posing starts from the joint
+        points of the character's heads (the default or the builds head); when it does not
+        converge, once more from the rest head's (``rest_head``).  Returns ``(encoding, G)``; G
+        (1, P, 4, 4) maps the delivered rest onto the re-posed one (None when not re-posed).
+        ``encoding.reposed`` says which heads told the rest (:func:`_rest_note`)."""
         import torch
 
         from ..model.kinematics import matrix_axis_angle, rest_alignment
@@ -658,22 +698,43 @@ class HMCMethod(Method):
                                min_length=cfg.rest_min_bone, fixed=fixed)
             return d, math.degrees(float(matrix_axis_angle(d)[1].max()))
 
-        levels, cur, g = enc.levels, enc, None
-        for step in range(REPOSE_STEPS):
-            # the delivered rest's joints under the latest skinning (predicted on the latest re-posing)
-            joints = model.joints_on(levels, cur)
-            d, angle = off_template(joints)
-            if step == 0:
-                if angle < REPOSE_DEGREES:
-                    return enc, None
-                first = angle
-            cur, g = model.repose_rest(levels, cur, joints, d)
-        # Accept the re-posing when the network, looking at the re-posed mesh, finds it in the
-        # template's rest; otherwise its joint points did not tell a rest pose (a boxy build, a
-        # creature): keep the delivered encoding and leave the pair's rests alone.
-        _, residual = off_template(model.joints_on(cur.levels, cur))
-        if residual < min(REPOSE_DEGREES, REPOSE_CONVERGED * first):
-            cur.align_fixed = enc.align_fixed
-            return cur, g
+        def repose(head):
+            """REPOSE_STEPS re-posings of the delivered rest through ``head``'s joint points, each
+            from the skinning ``head`` predicts on the last one; the result encoded by the
+            character's own heads.  Returns (encoding, G, residual°: the template's distance from
+            the re-posed mesh's joint points, own heads), or None when ``head`` finds no part
+            of the delivered rest REPOSE_DEGREES off the template."""
+            levels, g = enc.levels, None
+            cur = enc if head is model else head.encode(levels, codes=False)
+            for step in range(REPOSE_STEPS):
+                # the delivered rest's joints under the latest skinning (predicted on the latest re-posing)
+                joints = head.joints_on(levels, cur)
+                d, angle = off_template(joints)
+                if step == 0 and angle < REPOSE_DEGREES:
+                    return None
+                cur, g = head.repose_rest(levels, cur, joints, d, codes=False)  # codes once accepted
+            if head is not model:
+                cur = model.encode(cur.levels, codes=False)
+            return cur, g, off_template(model.joints_on(cur.levels, cur))[1]
+
+        first = off_template(model.joints_on(enc.levels, enc))[1]
+        if first < REPOSE_DEGREES:
+            return enc, None
+        tries = [(model, "builds head" if model is self.builds_model else "default heads")]
+        if self.rest_model is not None and not build:
+            # the rest head, when the default heads' joint points do not bring the rest home
+            tries.append((self.rest_model, "rest head"))
+        for head, label in tries:
+            got = repose(head)
+            if got is None:  # the rest head finds the delivered rest in the template's: no second opinion
+                break
+            cur, g, residual = got
+            # Accept the re-posing when the network, looking at the re-posed mesh, finds it in the
+            # template's rest; otherwise its joint points did not tell a rest pose (a boxy build, a
+            # creature): keep the delivered encoding and leave the pair's rests alone.
+            if residual < min(REPOSE_DEGREES, REPOSE_CONVERGED * first):
+                cur.align_fixed = enc.align_fixed
+                cur.reposed = label
+                return model.with_codes(cur), g
         enc.rest_reliable = False
         return enc, None

@@ -38,7 +38,7 @@ from ..errors import BadInputError, HmcError
 from .hmc import HMC, HMCConfig, weightless_fields
 # the shipped weights' files and checksums (torch-free, so that the batch client need not import torch)
 from .records import (  # noqa: F401
-    BUILDS_NAME, DEFAULT_NAME, builds_paths, builds_sha256, default_paths, default_sha256, sha256,
+    DEFAULT_NAME, HEADS, default_paths, default_sha256, head_paths, head_sha256, sha256,
 )
 
 FORMAT = "hmc-usd/1"
@@ -226,15 +226,17 @@ def load_default(overrides: dict | None = None) -> tuple[HMC, dict]:
     return load_model(weights, expected_sha256=info["sha256"], overrides=overrides)
 
 
-#: Sub-networks of every layer that the builds head replaces; the others must equal the model's.
-BUILDS_PARTS = ("skin", "joint_head")
+#: Sub-networks of every layer that a fine-tuned head (:data:`HEADS`) replaces; the others must equal the model's.
+HEAD_PARTS = ("skin", "joint_head")
 
 
-def builds_head(model: HMC) -> tuple[HMC, dict] | None:
-    """``model`` with the shipped builds head: its ``skin`` and ``joint_head`` sub-networks
-    fine-tuned on rigid multi-piece characters (``configs/hmc_mix.json``), the pose encoders and
-    decoders left as they are.  Returns ``(model copy, meta)``, or None when the head is not
-    installed or was trained from other weights than ``model``'s (its other tensors differ).
+def load_head(model: HMC, kind: str) -> tuple[HMC, dict] | None:
+    """``model`` with the shipped head ``kind`` (a key of :data:`HEADS`): its ``skin`` and
+    ``joint_head`` sub-networks fine-tuned from the shipped weights (``builds``: on rigid
+    multi-piece characters, ``configs/hmc_mix.json``; ``rest``: on characters delivered in random
+    rest poses, ``configs/hmc_rest.json``), the pose encoders and decoders left as they are.
+    Returns ``(model copy, meta)``, or None when the head is not installed or was trained from
+    other weights than ``model``'s (its other tensors differ).
 
     The copy shares ``model.config``, so settings changed on one hold for both.
     """
@@ -242,7 +244,7 @@ def builds_head(model: HMC) -> tuple[HMC, dict] | None:
 
     import torch
 
-    weights, digest = builds_paths()[0], builds_sha256()
+    weights, digest = head_paths(kind)[0], head_sha256(kind)
     if not digest:
         return None
     payload = read_checkpoint(weights, expected_sha256=digest)
@@ -251,10 +253,10 @@ def builds_head(model: HMC) -> tuple[HMC, dict] | None:
         return None
     for key, value in state.items():
         part = key.split(".")[2] if key.startswith("layers.") else None
-        if part not in BUILDS_PARTS and not torch.equal(value, mine[key]):
+        if part not in HEAD_PARTS and not torch.equal(value, mine[key]):
             return None
     head = copy.deepcopy(model)
-    head.load_state_dict({k: v for k, v in state.items() if k.startswith("layers.") and k.split(".")[2] in BUILDS_PARTS},
+    head.load_state_dict({k: v for k, v in state.items() if k.startswith("layers.") and k.split(".")[2] in HEAD_PARTS},
                          strict=False)
     head.config = model.config
     head.eval()

@@ -161,6 +161,8 @@ class CharacterEncoding:
         into the rest template did not converge): ``rest_align`` then leaves the pair alone.
     align_fixed : tree parts whose joint points are not trusted to tell their rest direction:
         ``rest_align`` leaves them alone for any pair this character is in.
+    reposed : set by the caller that re-posed the character into another rest
+        (:meth:`HMC.repose_rest`): what told the rest (a label for provenance); "" when not re-posed.
     """
 
     levels: list
@@ -173,6 +175,7 @@ class CharacterEncoding:
     rest_reliable: bool = True
     align_fixed: tuple = ()
     joint_logits: list | None = None
+    reposed: str = ""
 
 
 @dataclass
@@ -261,19 +264,21 @@ class HMC(nn.Module):
         if len(levels) != self.n_levels:
             raise ValueError(f"model has {self.n_levels} levels (K={self.config.levels}), hierarchy has {len(levels)}")
 
-    def encode(self, levels: Sequence[GraphLevel]) -> CharacterEncoding:
-        """Rest-pose work for a character: skinning, rest codes, centroids and the per-level handle weights."""
+    def encode(self, levels: Sequence[GraphLevel], codes: bool = True) -> CharacterEncoding:
+        """Rest-pose work for a character: skinning, rest codes, centroids and the per-level handle weights.
+
+        ``codes=False`` leaves the rest codes out (``rest_codes`` all None; :meth:`with_codes` adds
+        them): what re-posing a rest needs is the skinning and joint points only."""
         self._check_levels(levels)
         cfg = self.config
         K = cfg.levels
-        weights, codes, cents = [None] * (K + 1), [None] * (K + 1), [None] * (K + 1)
+        weights, cents = [None] * (K + 1), [None] * (K + 1)
         for k in range(K, -1, -1):
             lay = self.layer(k)
             if lay is None:
                 continue
             w = lay.skinning(levels[k])
             weights[k] = w
-            codes[k] = lay.encode(levels[k], levels[k].rest[None], w)
             cents[k] = lay.centroids(levels[k], w)
         hw = [None] * (K + 1)
         hw[K] = weights[K]
@@ -300,7 +305,16 @@ class HMC(nn.Module):
         root = self._root()
         top = joints[K][:, root] if joints[K] is not None else cents[K][:, root]
         root_height = (top[:, 1] - floor).detach().clamp_min(1e-3)
-        return CharacterEncoding(list(levels), weights, codes, cents, hw, root_height, joints, joint_logits=logits)
+        enc = CharacterEncoding(list(levels), weights, [None] * (K + 1), cents, hw, root_height, joints,
+                                joint_logits=logits)
+        return self.with_codes(enc) if codes else enc
+
+    def with_codes(self, enc: CharacterEncoding) -> CharacterEncoding:
+        """``enc`` with its rest codes (in place; see :meth:`encode`): each level's pose code of its rest."""
+        for k, w in enumerate(enc.weights):
+            if w is not None and enc.rest_codes[k] is None:
+                enc.rest_codes[k] = self.layer(k).encode(enc.levels[k], enc.levels[k].rest[None], w)
+        return enc
 
     def _root(self) -> int:
         """The part whose motion is the root's: the first root of the part tree, else part 0."""
@@ -455,7 +469,7 @@ class HMC(nn.Module):
         return torch.stack(out).mean(0)
 
     def repose_rest(self, levels: Sequence[GraphLevel], enc: CharacterEncoding, joints: torch.Tensor,
-                    align: torch.Tensor):
+                    align: torch.Tensor, codes: bool = True):
         """A character re-posed into another rest, and encoded again there.
 
         ``levels``: the character as delivered; ``enc``: an encoding whose skinning to re-pose it
@@ -465,8 +479,8 @@ class HMC(nn.Module):
         Each part's rigid motion ``G_j: x ↦ D_j (x − q_j) + q'_j`` turns it about its joint point,
         whose new place follows from its parent's (``q'_root = q_root``, ``q'_j = q'_p + D_p (q_j − q_p)``).
         Every level's rest is skinned with ``enc``'s handle weights and those motions, and
-        :meth:`encode` runs on the re-posed levels, so skinning, codes and joint points are
-        predicted on a rest the network knows.  Returns ``(encoding, G)`` with G (S, P, 4, 4): a
+        :meth:`encode` runs on the re-posed levels (``codes`` passed on), so skinning, codes and
+        joint points are predicted on a rest the network knows.  Returns ``(encoding, G)`` with G (S, P, 4, 4): a
         handle of part j of the new encoding maps the *delivered* rest through ``M_h G_j``.
         """
         import copy
@@ -489,7 +503,7 @@ class HMC(nn.Module):
             new = copy.copy(lev)
             new.rest = lbs(lev.rest, hw, g.repeat(1, reps, 1, 1)[None], lev)[0].to(lev.rest.dtype)
             new_levels.append(new)
-        return self.encode(new_levels), g
+        return self.encode(new_levels, codes=codes), g
 
     def forward(self, source_levels, pose, target_levels) -> HMCOutput:
         """Encode both characters and retarget (training path)."""

@@ -1,8 +1,8 @@
 """The shipped weights' files and recorded checksums, without torch.
 
 ``hmc_usd/model/weights/`` holds the default model (``hmc_default.pt`` and its record
-``hmc_default.json``) and the builds head (``hmc_builds.pt`` / ``hmc_builds.json``); each
-record's ``sha256`` is its file's.  Importing this module costs no torch import, so the batch
+``hmc_default.json``) and the fine-tuned heads of :data:`HEADS` (``hmc_builds.pt`` /
+``hmc_builds.json``, ``hmc_rest.pt`` / ``hmc_rest.json``); each record's ``sha256`` is its file's.  Importing this module costs no torch import, so the batch
 client (:mod:`hmc_usd.batching`) and the provenance (:mod:`hmc_usd.api`) read them here;
 :mod:`.checkpoint` loads and verifies the weights.
 """
@@ -16,8 +16,11 @@ from pathlib import Path
 
 #: The shipped default model (weights/hmc_default.pt).
 DEFAULT_NAME = "hmc_default"
-#: The shipped skinning and joint heads for builds of pieces (weights/hmc_builds.pt).
-BUILDS_NAME = "hmc_builds"
+#: The shipped fine-tuned heads — skinning and joint heads used beside the default model's pose
+#: networks (:func:`hmc_usd.model.checkpoint.load_head`) — by kind: file stem in weights/.
+#: ``builds``: builds of pieces (``configs/hmc_mix.json``); ``rest``: the joint points that re-pose
+#: a character delivered in a rest the default heads cannot read (``configs/hmc_rest.json``).
+HEADS = {"builds": "hmc_builds", "rest": "hmc_rest"}
 
 
 def sha256(path) -> str:
@@ -35,10 +38,12 @@ def default_paths() -> tuple[Path, Path]:
     return d / f"{DEFAULT_NAME}.pt", d / f"{DEFAULT_NAME}.json"
 
 
-def builds_paths() -> tuple[Path, Path]:
-    """(weights, record) of the shipped builds head, beside the default model."""
+def head_paths(kind: str) -> tuple[Path, Path]:
+    """(weights, record) of the shipped head ``kind`` (a key of :data:`HEADS`), beside the default model."""
+    if kind not in HEADS:
+        raise ValueError(f"unknown head {kind!r}; known: {', '.join(HEADS)}")
     d = default_paths()[0].parent
-    return d / f"{BUILDS_NAME}.pt", d / f"{BUILDS_NAME}.json"
+    return d / f"{HEADS[kind]}.pt", d / f"{HEADS[kind]}.json"
 
 
 def default_sha256() -> str:
@@ -47,7 +52,7 @@ def default_sha256() -> str:
     return json.loads(record.read_text())["sha256"] if record.is_file() else ""
 
 
-def builds_sha256() -> str:
-    """The shipped builds head's recorded SHA-256 (empty when it is not installed)."""
-    weights, record = builds_paths()
+def head_sha256(kind: str) -> str:
+    """The shipped head ``kind``'s recorded SHA-256 (empty when it is not installed)."""
+    weights, record = head_paths(kind)
     return json.loads(record.read_text())["sha256"] if weights.is_file() and record.is_file() else ""
