@@ -204,7 +204,11 @@ retrained on such characters; beside them ships a *builds head* (`hmc_builds.pt`
 these weights fine-tuned for 1,000 steps on the training characters mixed with rigid builds,
 re-tessellations and (for the joint terms only) other rest poses (`configs/hmc_mix.json`; pose
 encoders and decoders frozen, so they are these weights'). `HMCMethod` uses it for characters
-that are builds of pieces and these weights' heads for every other character (`builds`).
+that are builds of pieces and these weights' heads for every other character (`builds`). A
+*rest head* (`hmc_rest.pt` / `hmc_rest.json`, `scripts/ship_head.py rest`) is the same two heads
+fine-tuned for 1,500 steps on rest meshes delivered in random rest poses (`configs/hmc_rest.json`);
+`HMCMethod` asks it only where re-posing a character through these weights' joint points does
+not converge (arms straight forward), and skins the re-posed mesh with these weights (`rest_head`).
 """
     (WEIGHTS / "MODEL_CARD.md").write_text(card)
     print(json.dumps({"sha256": digest, "size_mb": size_mb, "best_val_pmd": meta.get("val_pmd")}))

@@ -110,3 +110,38 @@ def test_an_arms_forward_target_is_re_posed_through_the_rest_head():
     assert res[False][2:] == ("as delivered", "not trusted"), res
     assert res[True][1] < 15.0 and res[False][1] > 45.0, res
     assert res[True][0] < 0.3 * res[False][0], res
+
+
+@pytest.mark.slow
+def test_retarget_says_how_it_read_each_rest(tmp_path, capsys):
+    """`hmc-usd retarget` reports each character's rest: as delivered, re-posed (and by which heads), or not trusted."""
+    import json
+
+    from pxr import Sdf, Usd
+
+    from hmc_usd.cli.main import main
+    from hmc_usd.usd.export_skel import export_static_mesh, set_stage_metadata
+    from hmc_usd.usd.read_skel import read_skinned
+    from hmc_usd.usd.stage import open_stage
+
+    walker = REPO / "sample_stages" / "assets" / "walker.usdc"
+    ch = read_skinned(open_stage(str(REPO / "sample_stages" / "walk_to_tall.usda")), "/World/Walker", times=[1.0])
+    target, _ = _delivered_in(ch, "arms_forward")
+    forward = Usd.Stage.CreateNew(str(tmp_path / "forward.usda"))
+    set_stage_metadata(forward, 30.0, 1.0, 120.0)
+    export_static_mesh(forward, "/World/Forward", target, ch.faces, translate=(1.5, 0.0, 0.0))
+    forward.Save()
+    shot = Sdf.Layer.CreateNew(str(tmp_path / "shot.usda"))
+    shot.subLayerPaths = ["forward.usda", str(walker)]
+    for key, value in (("startTimeCode", 1.0), ("endTimeCode", 120.0), ("timeCodesPerSecond", 30.0),
+                       ("upAxis", "Y"), ("metersPerUnit", 1.0)):
+        shot.pseudoRoot.SetInfo(key, value)
+    shot.Save()
+    args = ["retarget", str(tmp_path / "shot.usda"), "-t", "/World/Forward", "--frames", "1:4", "--overwrite",
+            "-o", str(tmp_path / "out.usdc")]
+    assert main(args + ["--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["rest"] == {"source": "as delivered", "target": "re-posed (rest head)"}, summary
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "rest: source as delivered, target re-posed (rest head)" in out, out

@@ -204,6 +204,18 @@ def _summary(stage_path, output, shot, rig, weights, result, written, total):
         f"{len(result.times)} frames x {result.vertex_count} vertices in {total:.2f} s",
         "wrote " + ", ".join(str(written[k]) for k in ("result", "rig", "shot", "shot_rig") if written.get(k)),
     ]
+    # what hmc did differently from a plain retarget, said where a TD reads it
+    info = dict(getattr(result.output, "info", None) or {})
+    if info.get("fallback") not in (None, "none"):
+        summary["fallback"] = str(info["fallback"])
+        lines.append(f"fell back to {info['fallback']}: {info.get('fallbackReason', 'not humanoid')}")
+    rests = {who: str(info[key]) for who, key in (("source", "sourceRest"), ("target", "targetRest")) if key in info}
+    if rests:
+        summary["rest"] = rests
+        if any(v != "as delivered" for v in rests.values()):
+            lines.append("rest: " + ", ".join(f"{who} {v}" for who, v in rests.items())
+                         + (" (a rest that is not trusted is not aligned: its arms may keep their rest's angle)"
+                            if "not trusted" in rests.values() else ""))
     if rig and isinstance(written, dict) and "rig_max_error" in written:
         # The rig holds top-k LBS only; the points may carry more (hmc's detail transfer).
         lines.append(f"rig layer: at most {written['rig_max_error']:.3g} m from the points"
