@@ -143,7 +143,9 @@ def run_once(stage: Path, out: Path, method: str, runner: str = "cli") -> dict:
     if runner == "api":
         cmd = [sys.executable, __file__, "--child", str(stage), str(out), method]
     else:
-        exe = shutil.which("hmc-usd")
+        # the console script of this interpreter's environment (what a user runs), else on PATH
+        local = Path(sys.executable).parent / "hmc-usd"
+        exe = str(local) if local.is_file() else shutil.which("hmc-usd")
         cmd = ([exe] if exe else [sys.executable, "-m", "hmc_usd.cli.main"]) + [
             "retarget", str(stage), "--target", "/World/Target", "--source", "/World/Source",
             "--method", method, "-o", str(out), "--overwrite", "--json", "-q", *EXTRA_ARGS]

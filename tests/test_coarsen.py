@@ -271,3 +271,76 @@ def test_thin_pieces_are_decimated_too():
     plates = TriMesh(np.concatenate([ring.vertices + (0, 0.02 * i, 0) for i in range(20)]),
                      np.concatenate([ring.faces + ring.n_vertices * i for i in range(20)]))
     assert working_mesh(plates, target_vertices=1200).mesh.n_vertices <= 1.5 * 1200
+
+
+def _aspect_loop(points, faces):
+    """The slow twin of median_aspect: per triangle, its longest edge over the altitude onto that edge."""
+    out = []
+    for f in faces:
+        p = points[f]
+        edges = [(p[(k + 1) % 3] - p[k], p[(k + 2) % 3]) for k in range(3)]
+        best = None
+        for e, apex in edges:
+            length = float(np.linalg.norm(e))
+            if best is None or length > best[0]:
+                # the apex's distance from the edge's line
+                start = p[[k for k in range(3) if np.array_equal(p[(k + 1) % 3] - p[k], e)][0]]
+                t = np.dot(apex - start, e) / length ** 2
+                best = (length, float(np.linalg.norm(apex - (start + t * e))))
+        out.append(best[0] / best[1] if best[1] > 0 else np.inf)
+    return float(np.median(out))
+
+
+@pytest.mark.parametrize("shape", ["equilateral", "ring", "sphere", "noisy"])
+def test_median_aspect_against_a_loop(shape):
+    from hmc_usd.geometry.coarsen import median_aspect
+
+    rng = np.random.default_rng(3)
+    if shape == "equilateral":
+        m = TriMesh(np.array([[0.0, 0, 0], [1, 0, 0], [0.5, np.sqrt(3) / 2, 0]]), np.array([[0, 1, 2]]))
+    elif shape == "ring":
+        m = _flat_ring()
+    elif shape == "sphere":
+        s = trimesh.creation.icosphere(subdivisions=2)
+        m = TriMesh(np.asarray(s.vertices), np.asarray(s.faces))
+    else:
+        s = trimesh.creation.icosphere(subdivisions=1)
+        m = TriMesh(np.asarray(s.vertices) + rng.normal(0, 0.05, (len(s.vertices), 3)), np.asarray(s.faces))
+    got = median_aspect(m.vertices, m.faces)
+    assert got == pytest.approx(_aspect_loop(m.vertices, m.faces), rel=1e-9)
+    if shape == "equilateral":
+        assert got == pytest.approx(2 / np.sqrt(3))
+
+
+def test_a_strip_of_slivers_is_decimated_stretched_first(monkeypatch):
+    """A piece of slivers skips the plain QEM that would stall on it, and gets what the stretched QEM gives
+    after it; a piece of good triangles gets the plain QEM's result, as before."""
+    import fast_simplification
+
+    from hmc_usd.geometry import coarsen
+
+    ring = _flat_ring(segments=60, height=0.004)
+    pts = np.array(ring.vertices)  # writable: fast-simplification refuses read-only arrays
+    assert coarsen.median_aspect(ring.vertices, ring.faces) > coarsen.SLIVER_ASPECT
+    calls = []
+    real = fast_simplification.simplify
+    monkeypatch.setattr(fast_simplification, "simplify", lambda *a, **k: calls.append(np.ptp(a[0], 0)) or real(*a, **k))
+    coarse = decimate(ring, 0.3)
+    assert len(calls) == 1, "a sliver strip needs no plain attempt"
+    assert calls[0].min() > 0.99 * calls[0].max()  # the stretched piece: a cube
+    assert coarse.n_faces <= 1.5 * round(ring.n_faces * 0.3)
+    # the stretched result is the one the plain-then-stretched order ended with
+    target = max(int(round(ring.n_faces * 0.3)), coarsen.MIN_PIECE_FACES)
+    plain = real(pts, ring.faces.astype(np.int32), target_count=target, agg=7.0)
+    assert len(plain[1]) > coarsen.STALLED * target  # it stalls
+    ext = np.ptp(pts, 0)
+    p, f = coarsen._qem(pts, ring.faces, target, 7.0, ext.max() / np.maximum(ext, 1e-3 * ext.max()))
+    expect = TriMesh(p, f).clean(merge_duplicates=False).mesh
+    np.testing.assert_array_equal(coarse.vertices, expect.vertices)
+    np.testing.assert_array_equal(coarse.faces, expect.faces)
+    # good triangles: one plain attempt (an ellipsoid three times longer than wide, not stretched)
+    calls.clear()
+    s = trimesh.creation.icosphere(subdivisions=3)
+    egg = TriMesh(np.asarray(s.vertices) * (3.0, 1.0, 1.0), np.asarray(s.faces))
+    decimate(egg, 0.3)
+    assert len(calls) == 1 and calls[0].max() == pytest.approx(3 * calls[0].min())

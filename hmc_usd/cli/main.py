@@ -303,5 +303,28 @@ def _run(argv) -> int:
     return 0
 
 
+def entry() -> None:
+    """The ``hmc-usd`` console script: :func:`main`, then a quick exit with its code.
+
+    Once a command is done (its outputs written atomically, its log file closed), a process
+    that imported torch still spends about 0.5-0.7 s tearing the interpreter down: finalising
+    every module and object and running the extensions' destructors (BENCHMARKS.md, ## Speed).
+    The exit handlers still run — logging's flush, multiprocessing's worker clean-up, temporary
+    files — and the standard streams are flushed; then the process ends with ``os._exit``.
+    ``python -m hmc_usd.cli.main`` ends the same way; callers of :func:`main` (tests, embedding
+    code) keep the ordinary return."""
+    import atexit
+    import os
+
+    code = main()
+    atexit._run_exitfuncs()  # what a normal exit would run first (then skipped by os._exit)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (`hmc-usd ... | head`), a closed stream
+            pass
+    os._exit(int(code or 0))
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry()

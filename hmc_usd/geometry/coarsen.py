@@ -106,6 +106,34 @@ def _split_pieces(mesh: TriMesh):
 
 #: A piece QEM leaves with more than this times its face target counts as stalled (see :func:`decimate`).
 STALLED = 1.5
+#: A piece whose median triangle aspect (longest edge over the altitude onto it) exceeds this is a
+#: strip of slivers, on which QEM stalls (see :func:`decimate`): it is decimated stretched first.
+#: Pieces of the test sets' characters stay under 21; the rings of ``benchmarks/bench_e2e.py`` are 170-190.
+SLIVER_ASPECT = 50.0
+
+
+def median_aspect(points: np.ndarray, faces: np.ndarray) -> float:
+    """Median over faces of the longest edge over the altitude onto it (1.15 for an equilateral
+    triangle; large for slivers): points (V, 3), faces (F, 3) → float; inf for an all-degenerate piece."""
+    a, b, c = (points[faces[:, k]] for k in range(3))
+    longest = np.max(np.stack([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
+                               np.linalg.norm(a - c, axis=1)]), axis=0)
+    twice_area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        aspect = np.where(twice_area > 0, longest ** 2 / twice_area, np.inf)
+    return float(np.median(aspect))
+
+
+def _qem(points, faces, target: int, agg: float, stretch=None):
+    """fast-simplification's QEM of one piece, optionally in the piece stretched by ``stretch`` (3,)
+    about its lowest corner and mapped back (affine maps keep planes planar)."""
+    import fast_simplification
+
+    if stretch is None:
+        return fast_simplification.simplify(points, faces.astype(np.int32), target_count=target, agg=agg)
+    lo = points.min(0)
+    p, f = fast_simplification.simplify((points - lo) * stretch, faces.astype(np.int32), target_count=target, agg=agg)
+    return p / stretch + lo, f
 
 
 def decimate(mesh: TriMesh, ratio: float, min_piece_faces: int = MIN_PIECE_FACES,
@@ -126,7 +154,8 @@ def decimate(mesh: TriMesh, ratio: float, min_piece_faces: int = MIN_PIECE_FACES
 
     A piece QEM cannot reduce (more than :data:`STALLED` × its target left: thin plates and
     rings of sliver triangles, whose collapses its flip test refuses) is decimated again
-    stretched to its bounding cube and mapped back.
+    stretched to its bounding cube and mapped back; a piece of slivers (:func:`median_aspect`
+    over :data:`SLIVER_ASPECT`) stretched first, then as it is if that stalls too.
 
     Returns
     -------
@@ -137,8 +166,6 @@ def decimate(mesh: TriMesh, ratio: float, min_piece_faces: int = MIN_PIECE_FACES
     source : (F', ) int64, only with ``return_source``
         The input piece (``mesh.pieces`` label) each coarse face came from.
     """
-    import fast_simplification
-
     if not 0.0 < ratio <= 1.0:
         raise ValueError(f"coarsening ratio must be in (0, 1], got {ratio}")
     if mesh.n_faces == 0:
@@ -149,21 +176,19 @@ def decimate(mesh: TriMesh, ratio: float, min_piece_faces: int = MIN_PIECE_FACES
         target = max(int(round(len(faces) * ratio)), min_piece_faces)
         piece = None
         if target < len(faces):
+            # QEM stalls on a thin piece (a plate, a ring) of sliver triangles: its flip test refuses
+            # every collapse.  Such a piece is decimated again stretched to its bounding cube and
+            # mapped back; a strip of slivers is decimated stretched first (a stalled QEM spends
+            # its hundred passes for nothing: 4.6 ms against 0.15 a piece of bench_e2e's rings).
+            ext = np.ptp(pts, 0)
+            stretch = ext.max() / np.maximum(ext, 1e-3 * ext.max()) if ext.max() > 0 else np.ones(3)
+            order = (stretch, None) if median_aspect(pts, faces) > SLIVER_ASPECT else (None, stretch)
             with _QEM_LOCK:
-                p, f = fast_simplification.simplify(
-                    pts, faces.astype(np.int32), target_count=target, agg=agg
-                )
+                p, f = _qem(pts, faces, target, agg, order[0])
                 if len(f) > STALLED * target:
-                    # QEM stalled: on a thin piece (a plate, a ring) of sliver triangles its flip test
-                    # refuses every collapse.  Decimate the piece stretched to its bounding cube and
-                    # map the result back (affine maps keep planes planar).
-                    lo, ext = pts.min(0), np.ptp(pts, 0)
-                    stretch = ext.max() / np.maximum(ext, 1e-3 * ext.max()) if ext.max() > 0 else np.ones(3)
-                    p2, f2 = fast_simplification.simplify(
-                        (pts - lo) * stretch, faces.astype(np.int32), target_count=target, agg=agg
-                    )
+                    p2, f2 = _qem(pts, faces, target, agg, order[1])
                     if len(f2) < len(f):
-                        p, f = p2 / stretch + lo, f2
+                        p, f = p2, f2
             cand = TriMesh(p, f).clean(merge_duplicates=False).mesh
             # QEM may collapse a thin piece to nothing: then keep the piece as it is.
             if cand.n_faces > 0 and cand.n_vertices >= 3:
