@@ -18,12 +18,23 @@ J skeleton joints, P parts (handles), K influences kept per vertex, B batch.
 
 Importing the package registers the ``HmcPartSkinningAPI`` codeless schema
 with USD's plugin registry; it must happen before the first stage is opened
-in the process (``import hmc_usd`` first).
+in the process (``import hmc_usd`` first).  It also asks MKL, torch's CPU BLAS,
+for results that do not depend on the thread count (``MKL_CBWR=AUTO,STRICT``
+unless ``MKL_CBWR`` is set; MKL reads it at its first call, so this holds when
+nothing in the process multiplied matrices through torch before; see
+:mod:`hmc_usd.model.reduce`).
 """
 
 from __future__ import annotations
 
+import os
+
 from ._version import __version__
+
+# MKL's strict conditional numerical reproducibility: a matrix product gives the same bits for any
+# number of threads (without it, on an AMD EPYC, 3 threads change a 1600x128 @ 128x40 sgemm by 2e-5;
+# at 1 and 2 threads it is bit-identical with or without).  Read once, at MKL's first call.
+os.environ.setdefault("MKL_CBWR", "AUTO,STRICT")
 
 
 def _register_schemas() -> None:

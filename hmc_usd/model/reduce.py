@@ -9,6 +9,12 @@ runs the enclosed ops on one thread, so they add in one order whatever
 ``torch.get_num_threads()`` is (BENCHMARKS.md "Thread-count determinism").  It
 guards inference only (autograd off, as ``retarget`` runs the model): training
 keeps every thread for these sums, its steps need no bit-reproducibility.
+
+Dense matrix products are MKL's: on some CPUs its sgemm splits the work
+differently at some thread counts (an AMD EPYC: 3 and 4 threads against 1 and 2).
+``import hmc_usd`` sets ``MKL_CBWR=AUTO,STRICT`` (MKL's strict reproducibility
+mode, unless the variable is set) before torch's first product, which makes
+them thread-count independent too.
 """
 
 from __future__ import annotations
