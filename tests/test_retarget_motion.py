@@ -37,9 +37,10 @@ def test_bodies(bodies):
     # Outward-facing triangles: positive enclosed volume.
     v, f = man.rest_vertices, man.faces
     assert np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])).sum() > 0
-    # Deterministic.
+    # Deterministic: built alone it is the same body as built in a batch of four, up to the rounding
+    # of matrix products whose kernels depend on the batch's shape (2e-16 m on an AMD EPYC).
     again = make_bodies([PHENOTYPES["average_man"]])[0]
-    np.testing.assert_array_equal(again.rest_vertices, man.rest_vertices)
+    np.testing.assert_allclose(again.rest_vertices, man.rest_vertices, rtol=0, atol=1e-12)
 
 
 def test_bind_pose_round_trip(bodies):

@@ -72,7 +72,7 @@ def test_wheel_carries_configs_weights_schema_and_licence(wheel):
     meta = wheel.read(f"{info}/METADATA").decode()
     assert "License-Expression: Apache-2.0" in meta.splitlines()
     assert b"Apache License" in wheel.read(f"{info}/licenses/LICENSE")
-    assert "hmc-usd = hmc_usd.cli.main:main" in wheel.read(f"{info}/entry_points.txt").decode()
+    assert "hmc-usd = hmc_usd.cli.main:entry" in wheel.read(f"{info}/entry_points.txt").decode()
 
 
 def test_wheel_carries_every_module(wheel):
