@@ -160,3 +160,69 @@ def test_a_build_of_pieces_moves_every_piece_rigidly():
     w2, m2 = apply_plan(w, _two_part_rig(0.8), plan)
     np.testing.assert_allclose(piece_strain(v, lbs(v, w2.toarray(), m2), f), 0.0, atol=1e-12)
     assert piece_strain(v, lbs(v, w, _two_part_rig(0.8)), f).max() > 0.01
+
+
+def _tie_loop(v, f, w, ratio):
+    """The slow twin of tie_short_edges: a union-find over the short edges, then each group's mean row."""
+    edges = [(a, b) for tri in f for a, b in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0]))]
+    lengths = [float(np.linalg.norm(v[a] - v[b])) for a, b in edges]
+    limit = ratio * float(np.median([x for x in lengths if x > 0]))
+    parent = list(range(len(v)))
+
+    def find(i):
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    for (a, b), x in zip(edges, lengths):
+        if x < limit:
+            parent[find(a)] = find(b)
+    out = np.array(w, dtype=np.float64)
+    roots = np.array([find(i) for i in range(len(v))])
+    for r in set(roots.tolist()):
+        members = np.flatnonzero(roots == r)
+        if len(members) > 1:
+            out[members] = np.asarray(w)[members].mean(0)
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("squeeze", [0.0, 0.001, 0.3])
+def test_tie_short_edges_matches_a_union_find(seed, squeeze):
+    """Boxes whose corners are pulled towards a neighbour (``squeeze``: 0 = onto it, a zero-length edge)."""
+    from hmc_usd.geometry.pieces import TIE_EDGE, tie_short_edges
+
+    rng = np.random.default_rng(seed)
+    v, f = _join([_box((0, 0, 0), 1.0), _box((3, 0, 0), 0.5), _box((0.25, 2, 0), 0.7)])
+    v = v.copy()
+    for a, b in f[rng.choice(len(f), 4, replace=False)][:, :2]:
+        v[a] = v[b] + squeeze * (v[a] - v[b])  # the edge a-b shrinks to `squeeze` of its length
+    w = rng.random((len(v), 5))
+    got = tie_short_edges(v, f, w)
+    np.testing.assert_allclose(got, _tie_loop(v, f, w, TIE_EDGE), rtol=0, atol=1e-15)
+    untouched = np.all(got == w, axis=1)
+    if squeeze == 0.3:
+        assert untouched.all()  # nothing is that short: every row the same bits
+    else:
+        assert not untouched.all()
+    with pytest.raises(ValueError):
+        tie_short_edges(v, f, w[:-1])
+
+
+def test_two_ends_of_a_sliver_move_together():
+    """A box corner 0.1 mm from its neighbour, the two lifted onto different parts: tied, LBS keeps them together."""
+    from hmc_usd.geometry.pieces import tie_short_edges
+
+    v, f = _box((0, 0, 0), 1.0)
+    v = v.copy()
+    a, b = f[0][:2]
+    v[a] = v[b] + 1e-4 * (v[a] - v[b])
+    w = np.zeros((len(v), 2))
+    w[:, 0] = 1.0
+    w[a] = (0.0, 1.0)
+    m = np.tile(np.eye(4), (1, 2, 1, 1))
+    m[0, 1, :3, 3] = (0.0, 0.5, 0.0)  # part 1 moves up
+    before = lbs(v, sp.csr_matrix(w), m)[0]
+    after = lbs(v, sp.csr_matrix(tie_short_edges(v, f, w)), m)[0]
+    assert np.linalg.norm(before[a] - before[b]) > 0.4
+    assert np.linalg.norm(after[a] - after[b]) < 1e-3

@@ -10,6 +10,10 @@ is projected onto the nearest rigid motion (polar decomposition of its linear pa
 where the blend takes the piece's centroid).  Each such piece becomes one extra handle with
 weight 1 on all its vertices, so the output is still exactly an LBS rig (points = rig layer).
 
+Inside a piece, :func:`tie_short_edges` gives the two ends of a near-degenerate edge (far
+shorter than the mesh's typical edge: a sliver at a fingertip of a low-poly mesh) one weight
+row, so the rig cannot tear them apart.
+
 Piece strain (what this removes) is :func:`piece_strain`: per welded piece, the RMS relative
 change of its edge lengths against the rest.
 
@@ -24,7 +28,11 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-__all__ = ["welded_pieces", "PiecePlan", "plan_pieces", "rigid_blend", "apply_plan", "piece_strain"]
+__all__ = ["welded_pieces", "tie_short_edges", "PiecePlan", "plan_pieces", "rigid_blend", "apply_plan",
+           "piece_strain"]
+
+#: :func:`tie_short_edges`: an edge shorter than this times the mesh's median edge length ties its ends.
+TIE_EDGE = 0.02
 
 
 def welded_pieces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -79,6 +87,45 @@ class PiecePlan:
     def rigid_vertices(self) -> np.ndarray:
         """(V,) bool: vertices of the rigid pieces."""
         return np.isin(self.labels, self.rigid)
+
+
+def tie_short_edges(vertices: np.ndarray, faces: np.ndarray, weights: np.ndarray,
+                    ratio: float = TIE_EDGE) -> np.ndarray:
+    """Weights (V, H) with the vertices joined by short edges sharing one row: their mean.
+
+    vertices (V, 3), faces (F, 3), weights (V, H) dense.  Vertices joined through edges shorter
+    than ``ratio`` × the median edge length (of the edges longer than 0) form groups; every
+    vertex of a group of two or more gets the group's mean weight row, every other row is
+    returned as it is (the same bits).  Two ends of such an edge are one point at the mesh's
+    resolution: weights lifted from a coarser mesh by closest points can still give them
+    different parts (two fingers touching at a low-poly fingertip), and LBS then pulls the
+    edge 100× its length (4.5 cm from 0.25 mm on a 1.3 m character).  Raises ValueError when
+    the shapes do not match.
+    """
+    vertices, faces, w = np.asarray(vertices, np.float64), np.asarray(faces, np.int64), np.asarray(weights)
+    if w.ndim != 2 or len(w) != len(vertices):
+        raise ValueError(f"weights must be ({len(vertices)}, H), got {w.shape}")
+    if faces.size == 0:
+        return w
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    length = np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1)
+    positive = length[length > 0]
+    if positive.size == 0:
+        return w
+    short = e[length < ratio * float(np.median(positive))]
+    if short.size == 0:
+        return w
+    n = len(vertices)
+    graph = sp.coo_matrix((np.ones(len(short)), (short[:, 0], short[:, 1])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    size = np.bincount(label)
+    tied = np.flatnonzero(size[label] > 1)
+    out = w.copy()
+    groups, inverse = np.unique(label[tied], return_inverse=True)
+    sums = np.zeros((len(groups), w.shape[1]), dtype=np.float64)
+    np.add.at(sums, inverse, w[tied])
+    out[tied] = (sums / size[groups][:, None])[inverse]
+    return out
 
 
 def _diag(points: np.ndarray) -> float:

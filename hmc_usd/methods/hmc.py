@@ -593,9 +593,9 @@ class HMCMethod(Method):
         """
         def build():
             from ..geometry.detail import dominant_parts
-            from ..geometry.pieces import plan_pieces
+            from ..geometry.pieces import plan_pieces, tie_short_edges
 
-            full_weights = top_k_rows(t_work.lift @ w, self.influences)
+            full_weights = top_k_rows(tie_short_edges(rest, faces, t_work.lift @ w), self.influences)
             parts = self.model.config.parts
             plan = plan_pieces(rest, faces, full_weights, parts) if self.pieces else None
             dominant = dominant_parts(full_weights, parts) if self.detail else None
