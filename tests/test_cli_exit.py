@@ -26,12 +26,15 @@ def test_exit_codes_and_the_error_line():
 
 
 def test_streams_log_files_and_exit_handlers_are_flushed(tmp_path):
-    log, mark = tmp_path / "run.log", tmp_path / "atexit.txt"
-    extra = f"import atexit; atexit.register(lambda: open({str(mark)!r}, 'w').write('ran'))\n"
+    log, mark, late = tmp_path / "run.log", tmp_path / "atexit.txt", tmp_path / "thread.txt"
+    extra = (f"import atexit; atexit.register(lambda: open({str(mark)!r}, 'w').write('ran'))\n"
+             "import threading, time\n"  # a non-daemon thread still writing when the command returns
+             f"threading.Thread(target=lambda: (time.sleep(1.0), open({str(late)!r}, 'w').write('done'))).start()\n")
     done = _entry("--log-file", log, "retarget", STAGE, "-t", "/World/Tall", "--frames", "1:3", "-m", "rest-pose",
                   "-o", tmp_path / "out.usdc", "--json", extra=extra)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["frame_count"] == 3  # the whole JSON document reached the pipe
     assert mark.read_text() == "ran"
+    assert late.read_text() == "done"  # waited for, as an ordinary exit waits
     assert "total:" in log.read_text()  # the log file's last record
     assert (tmp_path / "out.usdc").is_file()

@@ -181,7 +181,8 @@ def _tie_loop(v, f, w, ratio):
     roots = np.array([find(i) for i in range(len(v))])
     for r in set(roots.tolist()):
         members = np.flatnonzero(roots == r)
-        if len(members) > 1:
+        extent = float(np.linalg.norm(v[members].max(0) - v[members].min(0)))
+        if len(members) > 1 and extent < limit:
             out[members] = np.asarray(w)[members].mean(0)
     return out
 
@@ -226,3 +227,23 @@ def test_two_ends_of_a_sliver_move_together():
     after = lbs(v, sp.csr_matrix(tie_short_edges(v, f, w)), m)[0]
     assert np.linalg.norm(before[a] - before[b]) > 0.4
     assert np.linalg.norm(after[a] - after[b]) < 1e-3
+
+
+def test_a_long_chain_of_short_edges_is_not_tied():
+    """A finely tessellated strap (every edge 1/100 of the mesh's median edge, 0.6 units long) keeps its weights."""
+    from hmc_usd.geometry.pieces import TIE_EDGE, tie_short_edges
+
+    box_v, box_f = _box((0, 0, 0), 1.0)
+    parts = [(box_v + (0, 0, 2 * i), box_f) for i in range(20)]  # enough coarse edges to set the median
+    x = np.linspace(0.0, 0.6, 61)
+    strap_v = np.concatenate([np.stack([x, np.zeros_like(x), np.zeros_like(x)], 1),
+                              np.stack([x, np.full_like(x, 0.01), np.zeros_like(x)], 1)])
+    n = len(x)
+    strap_f = np.array([t for i in range(n - 1) for t in ((i, i + 1, n + i), (i + 1, n + i + 1, n + i))])
+    v, f = _join(parts + [(strap_v + (5, 0, 0), strap_f)])
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    length = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
+    strap = e[:, 0] >= 20 * len(box_v)
+    assert np.all(length[strap] < TIE_EDGE * np.median(length))  # every strap edge counts as short
+    w = np.random.default_rng(0).random((len(v), 3))
+    np.testing.assert_array_equal(tie_short_edges(v, f, w), w)

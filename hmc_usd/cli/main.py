@@ -308,16 +308,26 @@ def entry() -> None:
 
     Once a command is done (its outputs written atomically, its log file closed), a process
     that imported torch still spends about 0.5-0.7 s tearing the interpreter down: finalising
-    every module and object and running the extensions' destructors (BENCHMARKS.md, ## Speed).
-    The exit handlers still run — logging's flush, multiprocessing's worker clean-up, temporary
-    files — and the standard streams are flushed; then the process ends with ``os._exit``.
+    every module and object and running the extensions' destructors (BENCHMARKS.md,
+    "Real-character test sets", the Speed paragraph).
+    What a normal exit does before that still runs — waiting for non-daemon threads, the exit
+    handlers (logging's flush, multiprocessing's worker clean-up, temporary files) — and the
+    standard streams are flushed; then the process ends with ``os._exit``.
     ``python -m hmc_usd.cli.main`` ends the same way; callers of :func:`main` (tests, embedding
     code) keep the ordinary return."""
     import atexit
     import os
+    import threading
 
     code = main()
-    atexit._run_exitfuncs()  # what a normal exit would run first (then skipped by os._exit)
+    shutdown = getattr(threading, "_shutdown", None)
+    run_exit_functions = getattr(atexit, "_run_exitfuncs", None)
+    if shutdown is None or run_exit_functions is None:  # another Python: exit the ordinary way
+        sys.exit(code)
+    # What a normal exit runs, in its order: wait for non-daemon threads (thread pools are told
+    # to finish first), then the exit handlers; only the interpreter's teardown is skipped.
+    shutdown()
+    run_exit_functions()
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()

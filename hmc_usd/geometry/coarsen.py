@@ -179,7 +179,8 @@ def decimate(mesh: TriMesh, ratio: float, min_piece_faces: int = MIN_PIECE_FACES
             # QEM stalls on a thin piece (a plate, a ring) of sliver triangles: its flip test refuses
             # every collapse.  Such a piece is decimated again stretched to its bounding cube and
             # mapped back; a strip of slivers is decimated stretched first (a stalled QEM spends
-            # its hundred passes for nothing: 4.6 ms against 0.15 a piece of bench_e2e's rings).
+            # its hundred passes for nothing: 4.6 ms against 0.15 a piece of bench_e2e's rings),
+            # so a sliver piece that plain QEM could have reduced gets the stretched result too.
             ext = np.ptp(pts, 0)
             stretch = ext.max() / np.maximum(ext, 1e-3 * ext.max()) if ext.max() > 0 else np.ones(3)
             order = (stretch, None) if median_aspect(pts, faces) > SLIVER_ASPECT else (None, stretch)

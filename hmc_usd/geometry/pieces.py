@@ -95,8 +95,10 @@ def tie_short_edges(vertices: np.ndarray, faces: np.ndarray, weights: np.ndarray
 
     vertices (V, 3), faces (F, 3), weights (V, H) dense.  Vertices joined through edges shorter
     than ``ratio`` × the median edge length (of the edges longer than 0) form groups; every
-    vertex of a group of two or more gets the group's mean weight row, every other row is
-    returned as it is (the same bits).  Two ends of such an edge are one point at the mesh's
+    vertex of a group of two or more whose bounding box is itself that short (its diagonal
+    under ``ratio`` × the median: one point at the mesh's resolution) gets the group's mean
+    weight row; every other row is returned as it is (the same bits).  A long chain of short
+    edges (a densely tessellated strap across a joint) is therefore left to bend.  Two ends of such an edge are one point at the mesh's
     resolution: weights lifted from a coarser mesh by closest points can still give them
     different parts (two fingers touching at a low-poly fingertip), and LBS then pulls the
     edge 100× its length (4.5 cm from 0.25 mm on a 1.3 m character).  Raises ValueError when
@@ -112,14 +114,22 @@ def tie_short_edges(vertices: np.ndarray, faces: np.ndarray, weights: np.ndarray
     positive = length[length > 0]
     if positive.size == 0:
         return w
-    short = e[length < ratio * float(np.median(positive))]
+    limit = ratio * float(np.median(positive))
+    short = e[length < limit]
     if short.size == 0:
         return w
     n = len(vertices)
     graph = sp.coo_matrix((np.ones(len(short)), (short[:, 0], short[:, 1])), shape=(n, n))
     _, label = connected_components(graph, directed=False)
     size = np.bincount(label)
-    tied = np.flatnonzero(size[label] > 1)
+    lo = np.full((len(size), 3), np.inf)
+    hi = np.full((len(size), 3), -np.inf)
+    np.minimum.at(lo, label, vertices)
+    np.maximum.at(hi, label, vertices)
+    small = np.linalg.norm(hi - lo, axis=1) < limit
+    tied = np.flatnonzero((size[label] > 1) & small[label])
+    if tied.size == 0:
+        return w
     out = w.copy()
     groups, inverse = np.unique(label[tied], return_inverse=True)
     sums = np.zeros((len(groups), w.shape[1]), dtype=np.float64)

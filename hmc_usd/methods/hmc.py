@@ -151,7 +151,7 @@ def recorded_checksums(options: dict) -> dict:
     out = {"modelChecksum": weights}
     # the rest head re-poses rests for rest_align, on by default with the shipped (FK) weights
     align = options.get("rest_align")
-    aligned = options.get("translation", "fk") == "fk" if align is None else _flag(align, "rest_align")
+    aligned = (options.get("translation") or "fk") == "fk" if align is None else _flag(align, "rest_align")
     for kind, option, key in HEAD_OPTIONS:
         flag = options.get(option)
         use = weights == default and (flag is None or _flag(flag, option)) and (kind != "rest" or aligned)
