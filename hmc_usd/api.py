@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._checksum import file_sha256
 from .errors import BadInputError, HmcError, bad_input, user_data
 from .geometry.skinning import DEFAULT_TOP_K
 from .structures import MethodOutput, SourceAnimation, TargetCharacter
@@ -394,18 +395,8 @@ def stage_files_sha256(stage, input_path=None) -> str:
     paths = {lyr.realPath for lyr in stage.GetUsedLayers() if lyr.realPath}
     if input_path:
         paths.add(str(Path(input_path).resolve()))
-    digests = sorted(_file_sha256(p) for p in {str(Path(p).resolve()) for p in paths})
+    digests = sorted(file_sha256(p) for p in {str(Path(p).resolve()) for p in paths})
     return hashlib.sha256("\n".join(digests).encode()).hexdigest()
-
-
-def _file_sha256(path) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def recorded_inputs(stage, input_path, method, method_options, *, source, frames) -> dict:

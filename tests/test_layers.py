@@ -31,7 +31,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "hmc_usd"
 
 #: Importable by every layer.
-BASE = {"errors", "_version"}
+BASE = {"errors", "_version", "_checksum"}
 
 #: layer → the layers it may import (besides BASE and itself).
 ALLOWED = {
@@ -54,6 +54,7 @@ ALLOWED = {
     "geometry": set(),
     "errors": set(),
     "_version": set(),
+    "_checksum": set(),
 }
 
 #: layer → third-party top-level packages it must never import.
@@ -63,6 +64,7 @@ FORBIDDEN = {
     "geometry": {"pxr", "torch"},
     "structures": {"pxr", "torch"},
     "errors": {"pxr", "torch"},
+    "_checksum": {"pxr", "torch"},
     "api": {"torch"},  # the method brings torch when it needs it
 }
 

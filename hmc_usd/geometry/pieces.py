@@ -97,12 +97,11 @@ def tie_short_edges(vertices: np.ndarray, faces: np.ndarray, weights: np.ndarray
     than ``ratio`` × the median edge length (of the edges longer than 0) form groups; every
     vertex of a group of two or more whose bounding box is itself that short (its diagonal
     under ``ratio`` × the median: one point at the mesh's resolution) gets the group's mean
-    weight row; every other row is returned as it is (the same bits).  A long chain of short
-    edges (a densely tessellated strap across a joint) is therefore left to bend.  Two ends of such an edge are one point at the mesh's
-    resolution: weights lifted from a coarser mesh by closest points can still give them
-    different parts (two fingers touching at a low-poly fingertip), and LBS then pulls the
-    edge 100× its length (4.5 cm from 0.25 mm on a 1.3 m character).  Raises ValueError when
-    the shapes do not match.
+    weight row; every other row is returned as it is (the same bits), so a long chain of short
+    edges (a densely tessellated strap across a joint) is left to bend.  Weights lifted from a
+    coarser mesh by closest points can give such one-point groups different parts (two fingers
+    touching at a low-poly fingertip), and LBS then pulls the edge 100× its length (4.5 cm from
+    0.25 mm on a 1.3 m character).  Raises ValueError when the shapes do not match.
     """
     vertices, faces, w = np.asarray(vertices, np.float64), np.asarray(faces, np.int64), np.asarray(weights)
     if w.ndim != 2 or len(w) != len(vertices):

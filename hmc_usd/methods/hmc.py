@@ -247,8 +247,9 @@ class HMCMethod(Method):
         the training one, e.g. arms straight forward), it is tried once more from the joint points
         of the shipped rest head (``weights/hmc_rest.pt``: the skinning and joint heads fine-tuned
         on characters delivered in random rest poses, ``configs/hmc_rest.json``), each re-posing
-        skinned by it; the re-posed mesh is then skinned by the default heads, and checked, as before.  A character whose first re-posing
-        converges, or that needs none, never meets the rest head; builds of pieces neither.
+        skinned by it; the re-posed mesh is then skinned by the default heads, and checked, as
+        before.  A character whose first re-posing converges, or that needs none, never meets
+        the rest head; builds of pieces neither.
     detail_sigma : float
         Attenuation scale of the detail in unit-height space: a target vertex whose matched
         source vertex is d away gets ``exp(−(d/σ)²)`` of it (0: no attenuation).  0.02,

@@ -2,17 +2,19 @@
 
 ``hmc_usd/model/weights/`` holds the default model (``hmc_default.pt`` and its record
 ``hmc_default.json``) and the fine-tuned heads of :data:`HEADS` (``hmc_builds.pt`` /
-``hmc_builds.json``, ``hmc_rest.pt`` / ``hmc_rest.json``); each record's ``sha256`` is its file's.  Importing this module costs no torch import, so the batch
-client (:mod:`hmc_usd.batching`) and the provenance (:mod:`hmc_usd.api`) read them here;
-:mod:`.checkpoint` loads and verifies the weights.
+``hmc_builds.json``, ``hmc_rest.pt`` / ``hmc_rest.json``); each record's ``sha256`` is its
+file's.  Importing this module costs no torch import, so the checksums a result records can be
+computed without torch (:func:`hmc_usd.methods.hmc.recorded_checksums`, which the batch client
+calls); :mod:`.checkpoint` loads and verifies the weights.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 from importlib import resources
 from pathlib import Path
+
+from .._checksum import file_sha256 as sha256  # noqa: F401  (the weights' checksum: a file's)
 
 #: The shipped default model (weights/hmc_default.pt).
 DEFAULT_NAME = "hmc_default"
@@ -21,15 +23,6 @@ DEFAULT_NAME = "hmc_default"
 #: ``builds``: builds of pieces (``configs/hmc_mix.json``); ``rest``: the joint points that re-pose
 #: a character delivered in a rest the default heads cannot read (``configs/hmc_rest.json``).
 HEADS = {"builds": "hmc_builds", "rest": "hmc_rest"}
-
-
-def sha256(path) -> str:
-    """Hex SHA-256 of a file."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def default_paths() -> tuple[Path, Path]:
