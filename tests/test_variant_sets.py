@@ -154,3 +154,24 @@ def test_cli_export_and_bad_manifest(cache, tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert "human_999" in err and "missing from the cache" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x" / "rigid").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("set_name", ["rest-pose", "remesh"])
+def test_variant_cases_draw_what_the_export_wrote(sets, cache, set_name, monkeypatch):
+    """variant_cases (what benchmarks/joint_oracle.py scores) is the exported set's draw, in memory."""
+    from hmc_usd.data import variant_sets
+    from hmc_usd.data.rest_poses import posed_vertices
+    from hmc_usd.eval.cases import case_tasks, load_manifest
+
+    d, names = cache
+    monkeypatch.setattr(variant_sets, "pool", lambda kind: list(names))
+    (case,) = variant_sets.variant_cases(set_name, n_cases=1, n_frames=8, cache_dir=d)
+    man = load_manifest(sets[set_name])
+    assert man["cases"][0]["stage"] == f"{case.base}.usda"
+    ret = case_tasks(sets[set_name])[0]
+    tc = ret.target_character()
+    gt = ret.ground_truth(np.arange(1, 9, dtype=np.float64), tc)
+    mine = posed_vertices(case.target, case.delta, case.root) + np.asarray(variant_sets.TARGET_OFFSET)
+    assert case.delta.shape == (8, 31, 3, 3) and gt.shape == mine.shape
+    assert np.abs(gt - mine).max() < 1e-4  # float32 points in the layer

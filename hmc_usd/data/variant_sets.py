@@ -199,14 +199,33 @@ def _variant_cases(set_name: str, n_cases: int, rng: np.random.Generator, load):
             raise ValueError(f"unknown variant set {set_name!r}; known: {', '.join(SETS)}")
 
 
-def export_variant_set(output, set_name: str, n_cases: int = 8, n_frames: int = 30, seed: int = 0, cache_dir=None,
-                       target_vertices: int = DEFAULT_TARGET_VERTICES, progress=None) -> Path:
-    """Write ``output/<set_name>`` (replacing it when complete); returns the directory."""
+@dataclasses.dataclass
+class VariantCase:
+    """One drawn case of a variant set: its characters and motion (what :func:`write_variant_case` writes).
+
+    ``delta`` (T, J, 3, 3) and ``root`` (T, 3) are the clip's poses on the shared rig
+    (:mod:`hmc_usd.data.poses`); ``clip`` the pose bank's clip name; ``what`` a short description.
+    """
+
+    index: int
+    base: str
+    clip: str
+    source: object
+    target: object
+    rec_target: object
+    delta: np.ndarray
+    root: np.ndarray
+    what: str
+
+
+def variant_cases(set_name: str, n_cases: int = 8, n_frames: int = 30, seed: int = 0, cache_dir=None,
+                  target_vertices: int = DEFAULT_TARGET_VERTICES):
+    """Yield the cases of a variant set as :func:`export_variant_set` draws them (:class:`VariantCase`),
+    in memory: the same seed gives the same characters, clips and frames as the exported set."""
     from .poses import load_pose_bank
 
     if set_name not in SETS:
         raise ValueError(f"unknown variant set {set_name!r}; known: {', '.join(SETS)}")
-    output = Path(output)
     cdir = character_dir(cache_dir, target_vertices)
     bank = load_pose_bank(Path(cache_dir) / "poses" / "v1_30fps.npz" if cache_dir else None, build=False)
     test_clips = _splits.clips("test", bank.clips)
@@ -220,6 +239,22 @@ def export_variant_set(output, set_name: str, n_cases: int = 8, n_frames: int = 
         return cache[n]
 
     rng = np.random.default_rng([int(seed), SET_CODE[set_name]])
+    for i, (src, tgt, rec, what) in enumerate(_variant_cases(set_name, n_cases, rng, load)):
+        clip = test_clips[i % len(test_clips)]
+        rows = bank.clip_frames(clip)
+        start = int(rng.integers(max(1, len(rows) - n_frames + 1)))
+        rows = rows[start: start + n_frames]
+        base = f"{i:02d}_{src.name}__{clip.split('/')[1]}__{tgt.name}".replace("+", "-")
+        yield VariantCase(i, base, clip, src, tgt, rec, bank.delta[rows].astype(np.float64),
+                          bank.root[rows].astype(np.float64), what)
+
+
+def export_variant_set(output, set_name: str, n_cases: int = 8, n_frames: int = 30, seed: int = 0, cache_dir=None,
+                       target_vertices: int = DEFAULT_TARGET_VERTICES, progress=None) -> Path:
+    """Write ``output/<set_name>`` (replacing it when complete); returns the directory."""
+    if set_name not in SETS:
+        raise ValueError(f"unknown variant set {set_name!r}; known: {', '.join(SETS)}")
+    output = Path(output)
     final = output / set_name
     work = output / f".{set_name}.tmp{os.getpid()}"
     if work.exists():
@@ -227,15 +262,10 @@ def export_variant_set(output, set_name: str, n_cases: int = 8, n_frames: int = 
     work.mkdir(parents=True)
     cases = []
     try:
-        for i, (src, tgt, rec, what) in enumerate(_variant_cases(set_name, n_cases, rng, load)):
-            clip = test_clips[i % len(test_clips)]
-            rows = bank.clip_frames(clip)
-            start = int(rng.integers(max(1, len(rows) - n_frames + 1)))
-            rows = rows[start: start + n_frames]
-            base = f"{i:02d}_{src.name}__{clip.split('/')[1]}__{tgt.name}".replace("+", "-")
-            r = write_variant_case(work, base, src, tgt, rec, bank.delta[rows].astype(np.float64),
-                                   bank.root[rows].astype(np.float64))
-            frames = f"1:{len(rows)}"
+        for c in variant_cases(set_name, n_cases, n_frames, seed, cache_dir, target_vertices):
+            i, base, clip, src, tgt, rec, what = c.index, c.base, c.clip, c.source, c.target, c.rec_target, c.what
+            r = write_variant_case(work, base, src, tgt, rec, c.delta, c.root)
+            frames = f"1:{len(c.delta)}"
             label = f"{i:02d} {src.name}[{clip}]"
             common = {"stage": r["stage"], "source": "/World/Source", "frames": frames, "joints": r["facts"],
                       "description": what}
