@@ -63,6 +63,8 @@ def test_shared_spellings(path, cmd):
             assert {"-q", "--quiet"} <= opts and p.is_flag, f"{path}: -q/--quiet is a flag"
         if "--frames" in opts:
             assert p.metavar.startswith("A:B"), f"{path}: --frames is a time range"
+        if "--cases" in opts:
+            assert isinstance(p.type, click.Path), f"{path}: --cases is a case directory (counts: --case-count)"
 
 
 def test_help_hides_aliases():
@@ -179,6 +181,16 @@ def test_export_testset_frames_alias():
     export = data.get_command(None, "export-testset")
     assert _params(export, ["--frame-count", "3"])["n_frames"] == 3
     assert _params(export, ["--frames", "4"])["n_frames"] == 4
+
+
+def test_export_testset_cases_alias(caplog):
+    export = cli.get_command(None, "data").get_command(None, "export-testset")
+    assert _params(export, ["--case-count", "3"])["n_cases"] == 3
+    with caplog.at_level("WARNING", logger="hmc_usd"):
+        assert _params(export, ["--cases", "4"])["n_cases"] == 4
+    assert "--cases is deprecated; use --case-count" in caplog.text
+    result = CliRunner().invoke(cli, ["data", "export-testset", "--help"])
+    assert "--case-count" in result.output and "--cases " not in result.output
 
 
 def test_eval_command_line_records_output():

@@ -139,7 +139,7 @@ def test_cli_export_and_bad_manifest(cache, tmp_path, monkeypatch, capsys):
 
     d, names = cache
     monkeypatch.setattr(variant_sets, "pool", lambda kind: list(names))
-    assert main(["data", "export-testset", "--set", "rigid", "--cases", "1", "--frame-count", "4", "--cache", str(d),
+    assert main(["data", "export-testset", "--set", "rigid", "--case-count", "1", "--frame-count", "4", "--cache", str(d),
                  "-o", str(tmp_path), "-q"]) == 0
     man = load_manifest(tmp_path / "rigid")
     assert len(man["cases"]) == 3 and man["cases"][0]["frames"] == "1:4"
@@ -149,7 +149,7 @@ def test_cli_export_and_bad_manifest(cache, tmp_path, monkeypatch, capsys):
         load_manifest(tmp_path / "rigid")
     monkeypatch.setattr(variant_sets, "pool", lambda kind: ["human_9999", "human_9998"])
     capsys.readouterr()
-    assert main(["data", "export-testset", "--set", "rigid", "--cases", "1", "--cache", str(d),
+    assert main(["data", "export-testset", "--set", "rigid", "--case-count", "1", "--cache", str(d),
                  "-o", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert "human_999" in err and "missing from the cache" in err and len(err.strip().splitlines()) == 1

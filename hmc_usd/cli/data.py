@@ -94,8 +94,8 @@ def preview_cmd(output, split, samples, seed, cache_dir):
                    "sides; rigid: multi-piece rigid targets; remesh: re-tessellated targets "
                    "(hmc_usd/data/variant_sets.py); creature: procedural quadrupeds and snakes "
                    "(hmc_usd/data/creatures.py).")
-@click.option("--cases", "n_cases", type=int, default=None,
-              help="Cases per set (default 12 for human/stylized, 8 for the others).")
+@click.option("--case-count", "n_cases", cls=AliasOption, aliases=("--cases",), type=click.IntRange(1, None),
+              default=None, help="Cases per set (default 12 for human/stylized, 8 for the others).")
 @click.option("--frame-count", "n_frames", cls=AliasOption, aliases=("--frames",), type=click.IntRange(1, None),
               default=None, help="Frames per case (default 40 for human/stylized, 30 for the others).")
 @seed_opt

@@ -16,6 +16,8 @@ Options, and the commands that use each:
   ``eval`` (the real set); ``preview`` also takes a list ``T1,T2,...``.  ``data export-testset`` counts
   frames with ``--frame-count`` (hidden alias ``--frames N``).
 * ``--allow-missing-layers`` (:data:`allow_missing_layers_opt`): ``retarget``
+* ``--cases DIR``, a test-case directory (:mod:`hmc_usd.eval.cases`): ``eval``.  ``data export-testset``
+  counts cases with ``--case-count`` (hidden alias ``--cases N``).
 
 Helpers: :func:`check_output_path`: ``retarget``, ``coarsen``; :func:`check_distinct`: ``retarget``;
 :func:`progress_bar` (a tqdm bar over frames on stderr, a terminal only, silent under ``--quiet``):
@@ -23,7 +25,7 @@ Helpers: :func:`check_output_path`: ``retarget``, ``coarsen``; :func:`check_dist
 
 Older spellings kept as hidden aliases (parsed, left out of ``--help``, a warning when used):
 ``train --out DIR`` (``-o/--output``), ``eval --json PATH`` (``-o/--output PATH``; ``--json -`` is
-``--json``), ``data export-testset --frames N`` (``--frame-count``).
+``--json``), ``data export-testset --frames N`` (``--frame-count``) and ``--cases N`` (``--case-count``).
 """
 
 from __future__ import annotations
