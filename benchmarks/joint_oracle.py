@@ -52,8 +52,8 @@ from hmc_usd.eval.metrics import mesh_height, pmd  # noqa: E402
 from hmc_usd.eval.report import replace_section  # noqa: E402
 from hmc_usd.methods.hmc import HMCMethod  # noqa: E402
 
-DEFAULT_VARIANTS = ("model", "true", "true-root", "true-legs", "true-spine", "true-arms", "true-source",
-                    "true-target", "noise-0.3", "noise-0.6", "bias")
+DEFAULT_VARIANTS = ("model", "true", "true-root", "true-legs", "true-hips", "true-knees", "true-feet", "true-spine",
+                    "true-arms", "true-source", "true-target", "noise-0.3", "noise-0.6", "bias")
 #: Joint groups of the shared rig (part j is rig joint j; CMU names, hmc_usd.data.poses).
 GROUPS = {
     "root": ("Hips",),
