@@ -74,18 +74,13 @@ def true_joints(ch, norm, count: int) -> np.ndarray:
     return norm.apply(np.asarray(ch.bind_world, np.float64)[:count, :3, 3])
 
 
-def _floor(enc) -> float:
-    """The coarsest level's lowest rest point (what the model measures the root height from)."""
-    lev = enc.levels[-1]
-    return float(lev.rest[:, 1].min())
-
-
 class JointSwap(HMCMethod):
     """The shipped ``hmc`` method whose encodings' joint points a callback replaces.
 
     ``swap(side, digest, enc, norm, case) -> (list of (J, 3) per level, or None to keep them)``;
-    ``side`` is "source" or "target", ``case`` the :attr:`case` being retargeted.  The cached setups stay as the base class built them;
-    each call hands back a copy of the encoding with the new joints and root height.
+    ``side`` is "source" or "target", ``case`` the :attr:`case` being retargeted.  The cached
+    setups stay as the base class built them; each call hands back a copy of the encoding with
+    the new joints and root height.
     """
 
     swap = None
@@ -96,14 +91,14 @@ class JointSwap(HMCMethod):
         new = self.swap(side, self._digest(rest, faces), enc, norm, self.case) if self.swap else None
         if new is None:
             return setup
-        enc = copy.copy(enc)
         root = self.model._root()
-        joints = []
-        for j, q in zip(enc.joints, new):
-            joints.append(None if j is None else torch.as_tensor(q, dtype=j.dtype)[None])
+        joints = [None if j is None else torch.as_tensor(q, dtype=j.dtype)[None] for j, q in zip(enc.joints, new)]
+        # the root height is the coarsest joint points' root above the floor (HMC.encode): move it
+        # by as much as the root joint moved
+        old, top = ([j for j in js if j is not None][-1][:, root, 1] for js in (enc.joints, joints))
+        enc = copy.copy(enc)
         enc.joints = joints
-        top = [j for j in joints if j is not None][-1][:, root]
-        enc.root_height = (top[:, 1] - _floor(enc)).clamp_min(1e-3)
+        enc.root_height = (enc.root_height + (top - old)).clamp_min(1e-3)
         return setup[:-2] + (enc, setup[-1])
 
     def _source_setup(self, rest, faces):
@@ -171,6 +166,8 @@ def make_swap(variant: str, chars: dict, names: list, bias=None):
 def run(set_name: str, seed: int, variants, calibration: int, cache_dir, progress=print) -> dict:
     """{variant: (per-case PMD ×10⁻² list, per-case PMD after the constant offset list)}, case labels."""
     method = JointSwap()
+    # first: it empties the setup cache, which the cases' setups below then fill for their runs
+    bias = calibration_bias(method, calibration, cache_dir) if "bias" in variants else None
     cases, labels, chars = [], [], {}
     for c in variant_cases(set_name, seed=seed, cache_dir=cache_dir):
         src, tgt = c.source, c.target
@@ -183,7 +180,6 @@ def run(set_name: str, seed: int, variants, calibration: int, cache_dir, progres
         gt = posed_vertices(tgt, c.delta, c.root)
         cases.append((c, s_rest, t_rest, posed_vertices(src, c.delta, c.root), gt))
         labels.append(f"{c.index:02d} {src.name}→{tgt.name}")
-    bias = calibration_bias(method, calibration, cache_dir) if "bias" in variants else None
     names = list(cases[0][0].source.joint_names) if cases else []
     out = {}
     for v in variants:
