@@ -10,7 +10,9 @@ writer of layers: :func:`hmc_usd.usd.write.write_result` and
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import tempfile
 from pathlib import Path
 
@@ -81,6 +83,50 @@ def writable_dir(parent: Path) -> bool:
     return os.access(parent, os.W_OK) and bool(parent.stat().st_mode & (stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH))
 
 
+#: Signals held back while the set of temporaries or of outputs is half-changed.
+_DEFERRED = {signal.SIGINT, signal.SIGTERM}
+
+
+@contextlib.contextmanager
+def signals_deferred():
+    """Hold SIGINT and SIGTERM back for the block; one that arrived meanwhile goes to the handler
+    that was in place (which raises, or ends the process) as the block ends, so a creation and its
+    bookkeeping, or a commit's moves, are never cut in half.
+
+    Done with Python handlers, not a thread's signal mask: the process's other threads (USD's,
+    torch's) would take a masked signal and the main thread would still raise.  Outside the main
+    thread, where Python delivers no signal anyway, it does nothing.
+    """
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+
+    def hold(signum, frame):
+        caught.append(signum)
+
+    previous = {}
+    try:
+        for sig in _DEFERRED:
+            handler = signal.getsignal(sig)
+            if handler is not None:  # None: installed outside Python, cannot be put back; left alone
+                previous[sig] = handler
+                signal.signal(sig, hold)
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if caught:
+            sig = caught[0]
+            handler = previous[sig]
+            if callable(handler):
+                handler(sig, None)
+            elif handler == signal.SIG_DFL:
+                signal.raise_signal(sig)
+
+
 class AtomicFiles:
     """Temporary files next to each destination, moved onto them only on success.
 
@@ -88,7 +134,9 @@ class AtomicFiles:
     destination exists): of two runs racing for one new path, one wins and the other
     gets "exists", never a silent replace.  Temporaries are named after the process
     (:func:`remove_stale_temporaries` deletes those of dead runs first) and removed on
-    any failure, SIGINT and SIGTERM included.
+    any failure, SIGINT and SIGTERM included: those are held back (:func:`signals_deferred`)
+    while a temporary is created and recorded and while the commit moves the files, so an
+    interruption leaves either every output or none, and no temporary.
 
     Use as ``with AtomicFiles(paths) as files:``, write ``files.temps[i]`` (one per
     path, same order), then ``files.commit()``; leaving the block without a commit
@@ -111,19 +159,26 @@ class AtomicFiles:
                 if not self.overwrite and (p.exists() or p.is_symlink()):
                     raise bad_input("output exists; pass --overwrite to replace it", str(p))
                 remove_stale_temporaries(p)
-                try:
-                    fd, tmp = tempfile.mkstemp(dir=parent, prefix=f"{temp_prefix(p)}{os.getpid()}~",
-                                               suffix=p.suffix)
-                except OSError as exc:
-                    raise bad_input(f"output directory is not writable ({exc.strerror})", str(parent)) from None
-                os.close(fd)
-                self.temps.append(tmp)
+                with signals_deferred():  # created and recorded, or neither
+                    try:
+                        fd, tmp = tempfile.mkstemp(dir=parent, prefix=f"{temp_prefix(p)}{os.getpid()}~",
+                                                   suffix=p.suffix)
+                    except OSError as exc:
+                        raise bad_input(f"output directory is not writable ({exc.strerror})",
+                                        str(parent)) from None
+                    os.close(fd)
+                    self.temps.append(tmp)
         except BaseException:
             self._cleanup()
             raise
         return self
 
     def commit(self):
+        """Move every temporary onto its destination: all of them, or (on failure) none."""
+        with signals_deferred():
+            self._commit()
+
+    def _commit(self):
         umask = os.umask(0)
         os.umask(umask)
         for tmp in self.temps:
@@ -149,12 +204,13 @@ class AtomicFiles:
         self._cleanup()
 
     def _cleanup(self):
-        for tmp in self.temps:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-        self.temps = []
+        with signals_deferred():  # a second Ctrl-C does not cut the cleanup short
+            for tmp in self.temps:
+                try:
+                    os.unlink(tmp)
+                except OSError:
+                    pass
+            self.temps = []
 
     def __exit__(self, exc_type, exc, tb):
         self._cleanup()

@@ -58,20 +58,23 @@ def _interrupt_during_write(s, out, sig, timeout=120):
 @pytest.mark.parametrize("sig, code, line", [(signal.SIGTERM, 143, "hmc-usd: terminated"),
                                              (signal.SIGINT, 130, "hmc-usd: interrupted")])
 def test_sigterm_and_sigint_mid_write_remove_temporaries(big_shot, tmp_path, sig, code, line):
-    # A signal that lands after the last write lets the run finish (a complete output, exit 0):
-    # retry until one lands mid-write, which must exit ``code`` and leave nothing behind.
+    # Whenever the signal lands: no temporary, and both outputs or neither.  One that lands after
+    # the commit leaves both (exit 0, or ``code`` if it beat the exit); retry until one lands
+    # mid-write, which must exit ``code`` and leave nothing behind.
     for attempt in range(4):
         d = tmp_path / f"try{attempt}"
         d.mkdir()
         out = d / "o.usdc"
         rc, err, _ = _interrupt_during_write(big_shot, out, sig)
         assert _temporaries(d) == [], err
-        if rc == 0:
-            assert out.exists() and (d / "o.rig.usdc").exists()
+        written = [out.exists(), (d / "o.rig.usdc").exists()]
+        assert written in ([True, True], [False, False]), err
+        assert rc in (0, code), err
+        if rc == code:
+            assert err.strip().splitlines()[-1] == line
+        if written == [True, True]:
             continue
         assert rc == code, err
-        assert err.strip().splitlines()[-1] == line
-        assert not out.exists() and not (d / "o.rig.usdc").exists()
         return
     pytest.fail("the signal never landed mid-write in 4 runs: make the fixture bigger")
 
