@@ -38,9 +38,17 @@ def big_shot(tmp_path_factory):
     return s
 
 
+def _default_signals():
+    # A runner started in the background (``cmd &`` without job control) ignores SIGINT, and its
+    # children inherit that: give the CLI the default disposition, as a terminal's Ctrl-C finds it.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def _interrupt_during_write(s, out, sig, timeout=120):
     """Start a run, wait for its first temporary file, send ``sig``; returns (rc, stderr, temps seen)."""
-    proc = _cli(["retarget", s, "-t", "/World/Target", "-m", "rest-pose", "-o", out, "--rig", "-q"])
+    proc = _cli(["retarget", s, "-t", "/World/Target", "-m", "rest-pose", "-o", out, "--rig", "-q"],
+                preexec_fn=_default_signals)
     deadline = time.monotonic() + timeout
     seen = []
     while time.monotonic() < deadline and proc.poll() is None:
