@@ -101,11 +101,11 @@ class JointSwap(HMCMethod):
         enc.root_height = (enc.root_height + (top - old)).clamp_min(1e-3)
         return setup[:-2] + (enc, setup[-1])
 
-    def _source_setup(self, rest, faces):
-        return self._patched(super()._source_setup(rest, faces), rest, faces, "source")
+    def _source_setup(self, rest, faces, build=None):
+        return self._patched(super()._source_setup(rest, faces, build), rest, faces, "source")
 
-    def _target_setup(self, rest, faces):
-        return self._patched(super()._target_setup(rest, faces), rest, faces, "target")
+    def _target_setup(self, rest, faces, build=None):
+        return self._patched(super()._target_setup(rest, faces, build), rest, faces, "target")
 
 
 def calibration_bias(method: HMCMethod, count: int, cache_dir) -> list:

@@ -6,7 +6,9 @@
 
 ``--base`` (repeatable, in training order): the run was fine-tuned
 (``hmc-usd train --init``) from the last base's best checkpoint, that one from
-the one before; the card records every stage.
+the one before; the card records every stage.  ``--from-shipped``: the run was
+fine-tuned from the shipped weights themselves (``--init hmc_usd/model/weights/hmc_default.pt``);
+their record and card's stages are kept and this run becomes the next stage.
 
 Writes ``hmc_usd/model/weights/hmc_default.pt`` (weights only, no optimizer
 state), ``hmc_default.json`` (its SHA-256 and how it was trained) and
@@ -41,6 +43,28 @@ def _val_pmd(path, overrides: dict) -> float:
         return validate(model.eval(), bank, val)
 
 
+def _shipped_stages():
+    """(bases, card lines) of the shipped weights as the stages before a run fine-tuned from them.
+
+    The shipped record's bases, then the shipped run itself; the card's stage lines as written,
+    then its validation table as one "validation PMD by step" line, as for any base.
+    """
+    import re
+
+    old = json.loads((WEIGHTS / "hmc_default.json").read_text())
+    card = (WEIGHTS / "MODEL_CARD.md").read_text()
+    start, end = card.index("- **Base training (stage 1)**"), card.index("- **Validation PMD**")
+    stage = len(old.get("bases", [])) + 1
+    rows = re.findall(r"^\| (\d+) \| \d+ \| ([0-9.]+) \|$", card[end:], flags=re.M)
+    lines = card[start:end].rstrip("\n") + "\n"
+    lines += (f"  Stage-{stage} validation PMD by step: "
+              + ", ".join(f"{step}: {float(v):.2f}" for step, v in rows if int(step) > 0)
+              + f"; shipped as SHA-256 `{old['sha256'][:8]}…`, which stage {stage + 1} starts from.\n")
+    base = {k: old.get(k) for k in ("command", "train_config", "best_step", "best_val_pmd", "final_step",
+                                    "train_seconds", "sha256", "checkpoint", "choice")}
+    return list(old.get("bases", [])) + [base], lines
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path)
@@ -50,11 +74,16 @@ def main() -> int:
     ap.add_argument("--base", type=Path, action="append", default=[],
                     help="a run this one descends from (repeatable, first stage first)")
     ap.add_argument("--base-command", action="append", default=[], help="how each base run was started (recorded)")
+    ap.add_argument("--from-shipped", action="store_true",
+                    help="the run was fine-tuned from the shipped weights: keep their stages, add this one")
     ap.add_argument("--choice", default=None, help="why this checkpoint, when it is not best.pt (recorded)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="ship with another weightless setting (chosen on validation; recorded)")
     args = ap.parse_args()
 
+    if args.from_shipped and args.base:
+        ap.error("--from-shipped keeps the shipped weights' stages; do not name --base runs too")
+    previous = _shipped_stages() if args.from_shipped else None
     payload = read_checkpoint(args.run / args.checkpoint)
     last = read_checkpoint(args.run / "last.pt")
     try:
@@ -98,6 +127,8 @@ def main() -> int:
     }
     base_lines = ""
     record["bases"] = []
+    if previous is not None:
+        record["bases"], base_lines = previous
     if len(args.base_command) > len(args.base):
         ap.error("more --base-command than --base")
     commands = args.base_command + [None] * (len(args.base) - len(args.base_command))
@@ -174,7 +205,7 @@ The default weights of `hmc-usd retarget --method hmc` (the CLI's and API's defa
   accessories) at ~2,500 working vertices, posed with CMU motion clips (train clips only),
   random poses within joint limits, mirroring; paired / self / unpaired (cycle) samples{rest_note}.
   See `hmc_usd/data/README.md`.
-{base_lines}- **{f"Fine-tuning (stage {len(args.base) + 1})" if args.base else "Training"}**: `{record['command']}`; config `{json.dumps(train_cfg)}`.
+{base_lines}- **{f"Fine-tuning (stage {len(record['bases']) + 1})" if record['bases'] else "Training"}**: `{record['command']}`; config `{json.dumps(train_cfg)}`.
   {record['final_step']} steps, {float(record['train_seconds'] or 0) / 60:.0f} min of training on a
   2-core CPU ({record['machine']}, torch {record['torch']}, 1 thread). {ckpt_line}{shipped_note}
 - **Validation PMD** (level 0, unit height, fixed 24 paired val samples):

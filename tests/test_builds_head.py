@@ -108,3 +108,29 @@ def test_batch_resume_expects_the_checksums_the_method_records(tmp_path):
                  {"builds": "0", "rest_head": False}, {"rest_align": "false"}, {"translation": "decoder"}):
         desc = HMCMethod(**opts).describe()
         assert expected_checksums(job(**opts)) == {k: desc[k] for k in keys}, opts
+
+
+def test_both_characters_of_a_pair_take_the_builds_head_when_either_is_a_build():
+    from hmc_usd.methods.hmc import HMCMethod
+
+    m = HMCMethod(fallback=False)
+    build, smooth = _build(), _sphere()
+    frames = np.stack([smooth[0], smooth[0] + (0.02, 0.0, 0.0), smooth[0] * (1.0, 1.05, 1.0)])
+    outs = m.retarget_many(smooth[0], smooth[1], frames, [build, smooth, build])
+    assert [o.info["heads"] for o in outs] == ["builds head", "default heads", "builds head"]
+    # the smooth source, paired with the build, is encoded by the builds head; alone by the default
+    lv = m._prepared(*smooth)[3]
+    with torch.no_grad():
+        assert torch.equal(m._encoded(*smooth, True).weights[0], m.builds_model.encode(lv).weights[0])
+        assert torch.equal(m._encoded(*smooth).weights[0], m.model.encode(lv).weights[0])
+    # grouping by heads changes nothing per pair: each output is what retarget gives for it alone
+    for out, target in zip(outs, [build, smooth, build]):
+        alone = HMCMethod(fallback=False).retarget(smooth[0], smooth[1], frames, *target)
+        assert alone.info["heads"] == out.info["heads"]
+        np.testing.assert_array_equal(out.part_transforms, alone.part_transforms)
+        np.testing.assert_array_equal(out.part_weights, alone.part_weights)
+    # a build source takes the builds head onto a smooth target too
+    assert m.retarget(build[0], build[1], np.stack([build[0]] * 2), *smooth).info["heads"] == "builds head"
+    # without a builds head every pair takes the default heads
+    off = HMCMethod(fallback=False, builds=False)
+    assert off.retarget(smooth[0], smooth[1], frames, *build).info["heads"] == "default heads"

@@ -240,6 +240,11 @@ class HMCMethod(Method):
         and joint points from the shipped builds head (``weights/hmc_builds.pt``: the skinning and
         joint heads fine-tuned on rigid multi-piece characters, ``configs/hmc_mix.json``; the pose
         encoders and decoders are the default model's), every other character from the default.
+        Both characters of a pair take the same heads: when the source or the target is a build,
+        both are skinned and given joint points by the builds head, since FK translations cancel
+        only the joint errors the two characters share (``info["heads"]`` says which).  On the
+        rigid sets (a smooth source onto a build) ret. 5.26 → 5.21 and 4.89 → 4.60 (seeds 0, 1)
+        against the builds head on the build alone.
     rest_head : bool
         Default: on with the shipped weights and ``rest_align``, off otherwise (true with another
         checkpoint is refused).  When re-posing a character into the rest template through the
@@ -413,44 +418,65 @@ class HMCMethod(Method):
         """The network that skins a character and finds its joints: the builds head for a build."""
         return self.builds_model if build and self.builds_model is not None else self.model
 
-    def _encoded(self, rest, faces):
-        """The model's encoding of a character as delivered (cached; never modified in place)."""
+    def _heads(self, rest, faces, build=None) -> bool:
+        """Whether the builds head skins this character: ``build``, or (None) whether it is a build;
+        False when no builds head is loaded."""
+        if self.builds_model is None:
+            return False
+        return bool(self._is_build(rest, faces) if build is None else build)
+
+    @staticmethod
+    def _kind(kind: str, build: bool) -> str:
+        """A cache kind of a setup that depends on which heads skinned the character."""
+        return f"{kind}:builds" if build else kind
+
+    def _encoded(self, rest, faces, build=None):
+        """The model's encoding of a character as delivered (cached; never modified in place);
+        ``build``: by the builds head (None: when the character is a build, :meth:`_heads`)."""
         import torch
 
-        def build():
+        build = self._heads(rest, faces, build)
+
+        def encode():
             with torch.no_grad():
-                return self._model_for(self._is_build(rest, faces)).encode(self._prepared(rest, faces)[3])
+                return self._model_for(build).encode(self._prepared(rest, faces)[3])
 
-        return self._cached("encoding", rest, faces, build)
+        return self._cached(self._kind("encoding", build), rest, faces, encode)
 
-    def _source_setup(self, rest, faces):
-        """(norm, full, work, to_work, encoding, G) of a source character (G: :meth:`_canonical`)."""
+    def _source_setup(self, rest, faces, build=None):
+        """(norm, full, work, to_work, encoding, G) of a source character (G: :meth:`_canonical`;
+        ``build`` as :meth:`_encoded`)."""
         import torch
 
         from ..geometry.coarsen import map_to_surface
 
-        def build():
+        build = self._heads(rest, faces, build)
+
+        def setup():
             s_norm, s_full, s_work, s_levels = self._prepared(rest, faces)
             # Source poses at working resolution: each working vertex follows its
             # nearest point on the full source surface (displacement transfer).
             to_work, _ = map_to_surface(s_work.mesh.vertices, s_full)
             with torch.no_grad():
-                enc, g = self._canonical(copy.copy(self._encoded(rest, faces)), self._is_build(rest, faces))
+                enc, g = self._canonical(copy.copy(self._encoded(rest, faces, build)), build)
             return s_norm, s_full, s_work, to_work, enc, g
 
-        return self._cached("source", rest, faces, build)
+        return self._cached(self._kind("source", build), rest, faces, setup)
 
-    def _target_setup(self, rest, faces):
-        """(norm, full, work, encoding, G) of a target character (G: :meth:`_canonical`)."""
+    def _target_setup(self, rest, faces, build=None):
+        """(norm, full, work, encoding, G) of a target character (G: :meth:`_canonical`; ``build``
+        as :meth:`_encoded`)."""
         import torch
 
-        def build():
+        build = self._heads(rest, faces, build)
+
+        def setup():
             t_norm, t_full, t_work, t_levels = self._prepared(rest, faces)
             with torch.no_grad():
-                enc, g = self._canonical(copy.copy(self._encoded(rest, faces)), self._is_build(rest, faces))
+                enc, g = self._canonical(copy.copy(self._encoded(rest, faces, build)), build)
             return t_norm, t_full, t_work, enc, g
 
-        return self._cached("target", rest, faces, build)
+        return self._cached(self._kind("target", build), rest, faces, setup)
 
     def retarget(self, source_rest, source_faces, source_frames, target_rest, target_faces, progress=None):
         return self.retarget_many(source_rest, source_faces, source_frames, [(target_rest, target_faces)],
@@ -498,21 +524,42 @@ class HMCMethod(Method):
         return outs
 
     def _retarget_many(self, source_rest, source_faces, source_frames, targets, progress=None):
-        """One motion onto several targets; the source's work is done once.
+        """One motion onto several targets; the source's work is done once per heads.
 
-        The source's setup and, per chunk of frames, its pose codes
-        (``HMC.source_work``) and its self-retarget (detail) are shared; each
-        target's output is the one :meth:`retarget` gives for it alone.
-        ``progress(done, total)`` counts frames (all targets advance together).
+        Both characters of a pair take the same heads (the builds head when either is a build):
+        the targets are grouped by the heads their pair takes, and within a group the source's
+        setup and, per chunk of frames, its pose codes (``HMC.source_work``) and its
+        self-retarget (detail) are shared; each target's output is the one :meth:`retarget`
+        gives for it alone.  ``progress(done, total)`` counts frames (all targets of a group
+        advance together; the groups one after another).
         """
+        targets = list(targets)
+        source_build = self._heads(source_rest, source_faces)
+        heads = [source_build or self._heads(rest, faces) for rest, faces in targets]
+        groups = [b for b in (False, True) if b in heads]
+        t_count = len(source_frames)
+        outs = [None] * len(targets)
+        for g, build in enumerate(groups):
+            ids = [i for i, b in enumerate(heads) if b == build]
+            report = None
+            if progress:
+                def report(done, total, _g=g):
+                    progress(_g * t_count + done, len(groups) * total)
+            for i, out in zip(ids, self._retarget_group(source_rest, source_faces, source_frames,
+                                                        [targets[i] for i in ids], build, report)):
+                out.info["heads"] = "builds head" if build else "default heads"
+                outs[i] = out
+        return outs
+
+    def _retarget_group(self, source_rest, source_faces, source_frames, targets, build, progress=None):
+        """:meth:`_retarget_many` for targets whose pairs all take the same heads (``build``)."""
         import torch
 
         frames = np.asarray(source_frames, dtype=np.float64)
         t_count = len(frames)
-        targets = list(targets)
         t0 = time.perf_counter()
-        s_norm, s_full, s_work, to_work, src, g_src = self._source_setup(source_rest, source_faces)
-        setups = [self._target_setup(rest, faces) for rest, faces in targets]
+        s_norm, s_full, s_work, to_work, src, g_src = self._source_setup(source_rest, source_faces, build)
+        setups = [self._target_setup(rest, faces, build) for rest, faces in targets]
         work_rest = s_work.mesh.vertices
 
         weights = [None] * len(targets)
@@ -542,15 +589,15 @@ class HMCMethod(Method):
                     progress(min(start + self.chunk, t_count), t_count)
         t2 = time.perf_counter()
         src_all = np.concatenate(src_chunks) if self.detail else None
-        rigs = [self._target_rig(rest, faces, t_work, w)
+        rigs = [self._target_rig(rest, faces, t_work, w, build)
                 for (rest, faces), (_, _, t_work, _, _), w in zip(targets, setups, weights)]
         local = None
         if self.detail:
             # the source's side of the detail (its frames against its own rig) once for every
             # target: over the union of the source vertices the targets take detail from
-            src_rig = self._source_rig(source_rest, source_faces, s_work, src)
+            src_rig = self._source_rig(source_rest, source_faces, s_work, src, build)
             s_key = self._digest(source_rest, source_faces)
-            matches = [self._detail_match(rest, faces, s_key, s_full, src_rig, t_full, rig)
+            matches = [self._detail_match(rest, faces, s_key, s_full, src_rig, t_full, rig, build)
                        for (rest, faces), (_, t_full, _, _, _), rig in zip(targets, setups, rigs)]
             union = np.unique(np.concatenate([m[0] for m in matches])) if matches else np.zeros(0, np.int64)
             local = self._source_detail(s_full, frames, s_norm, src_rig[0], src_all, union)
@@ -584,13 +631,15 @@ class HMCMethod(Method):
                                      rest_vertices=np.asarray(rest, dtype=np.float64), detail=detail))
         return outs
 
-    def _target_rig(self, rest, faces, t_work, w):
+    def _target_rig(self, rest, faces, t_work, w, heads: bool = False):
         """(full_weights, plan, dominant) of a target (cached): its final rig's frame-independent part.
 
         ``w`` (working mesh, H) float64: the level-0 handle weights of its encoding (they depend on
         nothing else); ``full_weights`` their top-``influences`` lift to the full mesh (CSR),
         ``plan`` its rigid pieces (``pieces``), ``dominant`` each vertex's part (``detail``).
         Never modified in place by their users (a cached value is shared by every job onto the target).
+        ``heads``: whether the builds head skinned the target (part of the cache key, as for each
+        per-character setup that follows from the encoding).
         """
         def build():
             from ..geometry.detail import dominant_parts
@@ -602,9 +651,9 @@ class HMCMethod(Method):
             dominant = dominant_parts(full_weights, parts) if self.detail else None
             return full_weights, plan, dominant
 
-        return self._cached("rig", rest, faces, build)
+        return self._cached(self._kind("rig", heads), rest, faces, build)
 
-    def _source_rig(self, rest, faces, s_work, src):
+    def _source_rig(self, rest, faces, s_work, src, heads: bool = False):
         """(weights, dominant) of a source's own rig (cached): its encoding's handle weights lifted to the
         full mesh, top-``influences`` (CSR), and each vertex's part."""
         def build():
@@ -613,9 +662,9 @@ class HMCMethod(Method):
             src_w = top_k_rows(s_work.lift @ src.handle_weights[0].double().numpy(), self.influences)
             return src_w, dominant_parts(src_w, self.model.config.parts)
 
-        return self._cached("source-rig", rest, faces, build)
+        return self._cached(self._kind("source-rig", heads), rest, faces, build)
 
-    def _detail_match(self, rest, faces, source_key, s_full, src_rig, t_full, rig):
+    def _detail_match(self, rest, faces, source_key, s_full, src_rig, t_full, rig, heads: bool = False):
         """(rows, index, gain, distance) of a (source, target) pair's detail (cached per pair).
 
         Each target vertex's matched source vertex (:func:`~hmc_usd.geometry.detail.part_correspondence`,
@@ -640,7 +689,7 @@ class HMCMethod(Method):
             gain = np.where(keep, gain, 0.0)  # DetailTransfer skips vertices of gain 0
             return rows, full_index, gain, dist
 
-        return self._cached("detail-match", rest, faces, build, other=source_key)
+        return self._cached(self._kind("detail-match", heads), rest, faces, build, other=source_key)
 
     def _source_detail(self, s_full, frames, s_norm, src_w, src_transforms, rows):
         """:class:`~hmc_usd.geometry.detail.SourceDetail` of source vertices ``rows``: (R, T, 3) float32.
