@@ -64,18 +64,21 @@ data: env
 testsets: data
 	$(BIN)/hmc-usd data export-testset -o .cache/testsets
 
-# Trains the default model in four stages (about 60 + 30 + 20 + 25 min on 2 CPU cores): stage 1 with
-# the decoders' own translations, stage 2 fine-tunes its best checkpoint with FK translations and
+# Trains the default model in five stages (about 60 + 30 + 20 + 25 + 16 min on 2 CPU cores): stage 1
+# with the decoders' own translations, stage 2 fine-tunes its best checkpoint with FK translations and
 # hip-height root travel, stage 3 adds the joint regressor and sharpened source rotations, stage 4
-# fits the joint heads alone to the pair term on rest meshes (configs/README.md).  Each stage
-# assumes the one before ran all its steps (check runs/*/val.csv); once a stage's last.pt exists,
-# --resume continues it and --init is ignored.
-# Ship with scripts/ship_model.py runs/hmc_joint_fit --base runs/hmc_default --base runs/hmc_fk --base runs/hmc_joints.
+# fits the joint heads alone to the pair term on rest meshes, stage 5 does the same with half the
+# characters re-tessellated (configs/README.md).  Each stage assumes the one before ran all its
+# steps (check runs/*/val.csv); once a stage's last.pt exists, --resume continues it and --init is
+# ignored.  Ship with scripts/ship_model.py runs/hmc_tess_fit --checkpoint last.pt --base runs/hmc_default
+# --base runs/hmc_fk --base runs/hmc_joints --base runs/hmc_joint_fit (the shipped weights were
+# shipped a stage at a time: stage 4's last.pt, then stage 5 with --from-shipped).
 train: data
 	$(BIN)/hmc-usd train --config configs/hmc_default.json -o runs/hmc_default --resume
 	$(BIN)/hmc-usd train --config configs/hmc_fk.json -o runs/hmc_fk --init runs/hmc_default/best.pt --resume
 	$(BIN)/hmc-usd train --config configs/hmc_joints.json -o runs/hmc_joints --init runs/hmc_fk/best.pt --resume
 	$(BIN)/hmc-usd train --config configs/hmc_joint_fit.json -o runs/hmc_joint_fit --init runs/hmc_joints/best.pt --resume
+	$(BIN)/hmc-usd train --config configs/hmc_tess_fit.json -o runs/hmc_tess_fit --init runs/hmc_joint_fit/last.pt --resume
 
 # The paper's ablations under stages 2-3 of the shipped recipe (measured 2026-12-13, two at a time on 2 cores:
 # w/o ref and w/o var about 50 min each, w/o HR 18, w/o HR at K = 2 24): each starts from

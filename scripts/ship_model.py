@@ -224,18 +224,22 @@ To fit your own characters, fine-tune on them: `hmc-usd train --config fine_tune
 your own characters"; measured in BENCHMARKS.md, "Fine-tuning on your own characters").
 {fk_limit}
 Every training character is in one A-pose rest, of one welded piece, at about 2,500 working
-vertices. At inference `HMCMethod` makes up for the first two without retraining: a character
+vertices; only the joint heads' last stage also sees them re-tessellated (low-poly, glTF facets,
+hard-edge splits, slide-and-project: `configs/hmc_tess_fit.json`), so that the joint errors of two
+characters of different tessellations still agree. At inference `HMCMethod` makes up for the
+first two without retraining: a character
 delivered in another rest is re-posed into the model's rest template before its skinning is
 predicted (`rest_template.json`, `rest_align`), and welded pieces that should not bend move
 rigidly (`pieces`); a character the joint template does not take for a humanoid falls back to
 nn-transfer (`humanoid_template.json`, `fallback`). What they do on the rest-pose, rigid and
 remesh test sets is in BENCHMARKS.md, "Real-character test sets". These weights were not
-retrained on such characters; beside them ships a *builds head* (`hmc_builds.pt`, its record
+retrained on rests or builds; beside them ships a *builds head* (`hmc_builds.pt`, its record
 `hmc_builds.json`, written by `scripts/ship_head.py builds`): the skinning and joint heads of
-these weights fine-tuned for 1,000 steps on the training characters mixed with rigid builds,
+the stage-4 weights fine-tuned for 1,000 steps on the training characters mixed with rigid builds,
 re-tessellations and (for the joint terms only) other rest poses (`configs/hmc_mix.json`; pose
 encoders and decoders frozen, so they are these weights'). `HMCMethod` uses it for characters
-that are builds of pieces and these weights' heads for every other character (`builds`). A
+that are builds of pieces, and for the other character of a pair with a build, and these
+weights' heads for every other pair (`builds`). A
 *rest head* (`hmc_rest.pt` / `hmc_rest.json`, `scripts/ship_head.py rest`) is the same two heads
 fine-tuned for 1,500 steps on rest meshes delivered in random rest poses (`configs/hmc_rest.json`);
 `HMCMethod` asks it only where re-posing a character through these weights' joint points does
