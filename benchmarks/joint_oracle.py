@@ -172,7 +172,9 @@ def run(set_name: str, seed: int, variants, calibration: int, cache_dir, progres
     for c in variant_cases(set_name, seed=seed, cache_dir=cache_dir):
         src, tgt = c.source, c.target
         s_rest, t_rest = src.vertices.astype(np.float64), tgt.vertices.astype(np.float64)
-        if method._source_setup(s_rest, src.faces)[-1] is not None or method._target_setup(t_rest, tgt.faces)[-1] is not None:
+        heads = method._heads(s_rest, src.faces) or method._heads(t_rest, tgt.faces)  # the pair's, as retarget
+        if (method._source_setup(s_rest, src.faces, heads)[-1] is not None
+                or method._target_setup(t_rest, tgt.faces, heads)[-1] is not None):
             progress(f"case {c.index:02d}: a rest the method re-poses; skipped")
             continue
         chars[method._digest(s_rest, src.faces)] = src

@@ -93,3 +93,20 @@ def test_signals_deferred_delivers_the_signal_as_the_block_ends(sig):
         os.kill(os.getpid(), sig)
         for _ in range(1000):  # the handler runs at the next bytecode boundary
             pass
+
+
+def test_an_ignored_signal_stays_ignored_and_does_not_hide_another():
+    def handler(signum, frame):
+        raise Landed(signum)
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN), signal.signal(signal.SIGTERM, handler)
+    try:
+        with pytest.raises(Landed) as got:
+            with signals_deferred():
+                os.kill(os.getpid(), signal.SIGINT)  # ignored (a background job's Ctrl-C)
+                os.kill(os.getpid(), signal.SIGTERM)
+        assert got.value.args == (signal.SIGTERM,)
+        assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous[0])
+        signal.signal(signal.SIGTERM, previous[1])

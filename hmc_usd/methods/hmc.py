@@ -402,9 +402,10 @@ class HMCMethod(Method):
         return value
 
     #: Cached setups kept per instance (:meth:`_cached`): up to five kinds per target
-    #: (prepare, encoding, joints, target, rig), five per source and one per (source, target)
-    #: pair, so a task's 8 targets of one source fit.
-    cache_size = 64
+    #: (prepare, encoding, joints, target, rig) and five per source, each of a character paired
+    #: with a build again under the builds head (:meth:`_heads`), and one per (source, target)
+    #: pair, so a task's 8 targets of one source fit even when the source is a build.
+    cache_size = 96
 
     def _prepared(self, rest, faces):
         """:meth:`_prepare` once per character (cached): shared by its setups and its humanoid score."""
@@ -500,7 +501,9 @@ class HMCMethod(Method):
         t0 = time.perf_counter()
         src_score = humanoid_score(self, source_rest, source_faces, template)
         scores = [humanoid_score(self, r, f, template) for r, f in targets]
-        checked = time.perf_counter() - t0  # the characters' encodings, shared with their setups (cached)
+        # the characters' encodings by their own heads, shared with their setups (cached) unless the
+        # pair takes the builds head for a character that is not a build
+        checked = time.perf_counter() - t0
         keep = [i for i, t in enumerate(scores) if src_score["humanoid"] and t["humanoid"]]
         outs = [None] * len(targets)
         if keep:
@@ -520,7 +523,8 @@ class HMCMethod(Method):
 
             outs[i] = NNTransfer().retarget(source_rest, source_faces, source_frames, rest, faces, progress)
             who = [k for k, v in (("source", src_score), ("target", scores[i])) if not v["humanoid"]]
-            outs[i].info.update(record, fallback="nn-transfer", fallbackReason=", ".join(who) + " not humanoid")
+            outs[i].info.update(record, fallback="nn-transfer", fallbackReason=", ".join(who) + " not humanoid",
+                                heads="none (nn-transfer)")
         return outs
 
     def _retarget_many(self, source_rest, source_faces, source_frames, targets, progress=None):
@@ -718,7 +722,10 @@ class HMCMethod(Method):
         points of the character's heads (the default or the builds head); when it does not
         converge, once more from the rest head's (``rest_head``).  Returns ``(encoding, G)``; G
         (1, P, 4, 4) maps the delivered rest onto the re-posed one (None when not re-posed).
-        ``encoding.reposed`` says which heads told the rest (:func:`_rest_note`)."""
+        ``encoding.reposed`` says which heads told the rest (:func:`_rest_note`).  ``build``: the
+        character's pair takes the builds head (:meth:`_heads`), and the rules for builds below
+        (mirror limbs, legs as delivered, no rest head) hold for it, a build or not: that is how
+        the figures of the rigid sets were measured."""
         import torch
 
         from ..model.kinematics import matrix_axis_angle, rest_alignment

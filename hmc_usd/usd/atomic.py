@@ -95,7 +95,10 @@ def signals_deferred():
 
     Done with Python handlers, not a thread's signal mask: the process's other threads (USD's,
     torch's) would take a masked signal and the main thread would still raise.  Outside the main
-    thread, where Python delivers no signal anyway, it does nothing.
+    thread, where Python delivers no signal anyway, it does nothing; an ignored signal stays
+    ignored.  The promise of no temporary left holds where the handler raises (the CLI's, Python's
+    SIGINT); under ``SIG_DFL`` (a library caller's SIGTERM) the process ends at once, and the next
+    write removes what it left (:func:`remove_stale_temporaries`).
     """
     import threading
 
@@ -111,7 +114,8 @@ def signals_deferred():
     try:
         for sig in _DEFERRED:
             handler = signal.getsignal(sig)
-            if handler is not None:  # None: installed outside Python, cannot be put back; left alone
+            # None: installed outside Python, cannot be put back; SIG_IGN: nothing to hold back
+            if handler is not None and handler != signal.SIG_IGN:
                 previous[sig] = handler
                 signal.signal(sig, hold)
         yield
