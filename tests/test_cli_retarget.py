@@ -288,3 +288,19 @@ def test_detail_option(good_shot, tmp_path, capsys):
     o = tmp_path / "x.usdc"
     rc, _, err = run(["retarget", shot, "-t", "/World/Target", "-o", o, "-m", "nn-transfer", "--no-detail"], capsys)
     assert rc == 2 and "--detail / --no-detail are for --method hmc" in err and not o.exists()
+
+
+@pytest.mark.parametrize("heads, said", [("builds head", True), ("default heads", False), (None, False)])
+def test_summary_says_when_the_builds_head_skinned_the_pair(heads, said):
+    from types import SimpleNamespace
+
+    from hmc_usd.cli.retarget import _summary
+
+    info = {"heads": heads} if heads else {}
+    result = SimpleNamespace(source=SimpleNamespace(prim_path="/World/Source"),
+                             target=SimpleNamespace(prim_path="/World/Robot", meshes=[0]), method="hmc",
+                             times=np.arange(1.0, 4.0), vertex_count=10, part_weights=np.zeros((10, 40)),
+                             timings={}, output=SimpleNamespace(info=info, detail=None))
+    summary, lines = _summary("shot.usda", "out.usdc", None, False, None, result, {"result": "out.usdc"}, 1.0)
+    assert any("builds head" in line for line in lines) is said, lines
+    assert (summary.get("heads") == "builds head") is said

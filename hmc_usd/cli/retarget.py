@@ -216,6 +216,9 @@ def _summary(stage_path, output, shot, rig, weights, result, written, total):
             lines.append("rest: " + ", ".join(f"{who} {v}" for who, v in rests.items())
                          + (" (a rest that is not trusted is not aligned: its arms may keep their rest's angle)"
                             if "not trusted" in rests.values() else ""))
+    if info.get("heads") == "builds head":
+        summary["heads"] = "builds head"
+        lines.append("skinned by the builds head (a build of pieces in the pair; both characters take it)")
     if rig and isinstance(written, dict) and "rig_max_error" in written:
         # The rig holds top-k LBS only; the points may carry more (hmc's detail transfer).
         lines.append(f"rig layer: at most {written['rig_max_error']:.3g} m from the points"
