@@ -541,14 +541,13 @@ class HMCMethod(Method):
         source_build = self._heads(source_rest, source_faces)
         heads = [source_build or self._heads(rest, faces) for rest, faces in targets]
         groups = [b for b in (False, True) if b in heads]
-        t_count = len(source_frames)
         outs = [None] * len(targets)
         for g, build in enumerate(groups):
             ids = [i for i, b in enumerate(heads) if b == build]
             report = None
             if progress:
                 def report(done, total, _g=g):
-                    progress(_g * t_count + done, len(groups) * total)
+                    progress(_g * total + done, len(groups) * total)
             for i, out in zip(ids, self._retarget_group(source_rest, source_faces, source_frames,
                                                         [targets[i] for i in ids], build, report)):
                 out.info["heads"] = "builds head" if build else "default heads"

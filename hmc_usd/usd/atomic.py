@@ -178,7 +178,10 @@ class AtomicFiles:
         return self
 
     def commit(self):
-        """Move every temporary onto its destination: all of them, or (on failure) none."""
+        """Move every temporary onto its destination, SIGINT / SIGTERM held back until all have moved.
+
+        Without ``overwrite`` a failed move undoes the earlier ones; with it, a move that fails
+        (a destination that became a directory) leaves the earlier destinations replaced."""
         with signals_deferred():
             self._commit()
 
