@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 TORCH_PIN ?= torch==2.13.0
 DEMO_OUT ?= out/demo
 
-.PHONY: env blender-env demo test test-fast check-wheel bench eval eval-parallel data testsets train ablations single-level finetune-real clean
+.PHONY: env blender-env demo test test-fast check-wheel bench eval eval-parallel data testsets train refinement ablations single-level finetune-real clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -79,6 +79,13 @@ train: data
 	$(BIN)/hmc-usd train --config configs/hmc_joints.json -o runs/hmc_joints --init runs/hmc_fk/best.pt --resume
 	$(BIN)/hmc-usd train --config configs/hmc_joint_fit.json -o runs/hmc_joint_fit --init runs/hmc_joints/best.pt --resume
 	$(BIN)/hmc-usd train --config configs/hmc_tess_fit.json -o runs/hmc_tess_fit --init runs/hmc_joint_fit/last.pt --resume
+
+# The joint refinements of the shipped weights (hmc_usd/model/joint_refinement.py; about 3 min each on
+# 2 CPU cores): ridge maps from a character's shape to its joint errors, fitted on the training
+# characters encoded by the shipped default heads (and builds head). Run after shipping new weights.
+refinement: data
+	PYTHONPATH=. $(BIN)/python scripts/fit_joint_refinement.py --heads default
+	PYTHONPATH=. $(BIN)/python scripts/fit_joint_refinement.py --heads builds
 
 # The paper's ablations under stages 2-3 of the shipped recipe (measured 2026-12-13, two at a time on 2 cores:
 # w/o ref and w/o var about 50 min each, w/o HR 18, w/o HR at K = 2 24): each starts from

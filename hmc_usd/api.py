@@ -421,7 +421,8 @@ def recorded_inputs(stage, input_path, method, method_options, *, source, frames
     return {
         "stageSha256": stage_files_sha256(stage, input_path),
         "method": str(getattr(method, "name", method)),
-        "weightsSha256": "+".join(str(desc[k]) for k in ("modelChecksum", "buildsModelChecksum", "restModelChecksum")
+        "weightsSha256": "+".join(str(desc[k]) for k in ("modelChecksum", "buildsModelChecksum", "restModelChecksum",
+                                                            "jointRefinementChecksum")
                                   if desc.get(k)),
         "source": str(source or ""),
         "frames": ":".join(f"{float(x):g}" for x in frames) if frames is not None else "",

@@ -244,6 +244,15 @@ weights' heads for every other pair (`builds`). A
 fine-tuned for 1,500 steps on rest meshes delivered in random rest poses (`configs/hmc_rest.json`);
 `HMCMethod` asks it only where re-posing a character through these weights' joint points does
 not converge (arms straight forward), and skins the re-posed mesh with these weights (`rest_head`).
+
+Beside the weights ship two *joint refinements* (`joint_refinement.npz` for these weights' heads,
+`joint_refinement_builds.npz` for the builds head; `scripts/fit_joint_refinement.py`, `make
+refinement`): ridge maps from a character's shape (its joint points, each part's thickness about
+its bone, its width and depth) onto its joint errors, fitted on the training characters in their
+own and three other tessellations (builds: and one build cut from each). `HMCMethod` refines both
+characters of a pair with them, or neither (a re-posed character, a rest further from the
+template, a shape outside the fit's range: `joint_refinement`, `info["jointRefinement"]`). They
+are numbers fitted to these weights: re-fit them after shipping new weights.
 """
     (WEIGHTS / "MODEL_CARD.md").write_text(card)
     print(json.dumps({"sha256": digest, "size_mb": size_mb, "best_val_pmd": meta.get("val_pmd")}))

@@ -103,9 +103,10 @@ def test_batch_resume_expects_the_checksums_the_method_records(tmp_path):
     def job(**opts):
         return Job(stage="s.usda", target="/T", method="hmc", options=tuple(opts.items()), output=str(tmp_path / "o.usdc"))
 
-    keys = ("modelChecksum", "buildsModelChecksum", "restModelChecksum")
+    keys = ("modelChecksum", "buildsModelChecksum", "restModelChecksum", "jointRefinementChecksum")
     for opts in ({}, {"builds": False}, {"builds": "false"}, {"builds": 0}, {"rest_head": "no"},
-                 {"builds": "0", "rest_head": False}, {"rest_align": "false"}, {"translation": "decoder"}):
+                 {"builds": "0", "rest_head": False}, {"rest_align": "false"}, {"translation": "decoder"},
+                 {"joint_refinement": "false"}, {"joint_refinement": True}):
         desc = HMCMethod(**opts).describe()
         assert expected_checksums(job(**opts)) == {k: desc[k] for k in keys}, opts
 

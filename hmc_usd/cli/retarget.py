@@ -219,6 +219,11 @@ def _summary(stage_path, output, shot, rig, weights, result, written, total):
     if info.get("heads") == "builds head":
         summary["heads"] = "builds head"
         lines.append("skinned by the builds head (a build of pieces in the pair; both characters take it)")
+    refinement = info.get("jointRefinement")
+    if refinement is not None:
+        summary["jointRefinement"] = str(refinement)
+        if refinement.startswith("not used"):
+            lines.append(f"joint points as the heads give them (refinement {refinement})")
     if rig and isinstance(written, dict) and "rig_max_error" in written:
         # The rig holds top-k LBS only; the points may carry more (hmc's detail transfer).
         lines.append(f"rig layer: at most {written['rig_max_error']:.3g} m from the points"

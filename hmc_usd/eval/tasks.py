@@ -79,6 +79,9 @@ class Prediction:
         The final target's rest mesh (for the height and the figure).
     seconds : float
         Wall time of the retargeting (read + method, both legs for cyc.).
+    info : dict
+        What the method says it did, per leg (:data:`INFO_KEYS` of its ``info``: a fallback,
+        the heads, the joint refinement, how each rest was read); one dict per leg.
     """
 
     points: np.ndarray
@@ -86,6 +89,16 @@ class Prediction:
     target_rest: np.ndarray
     target_faces: np.ndarray
     seconds: float
+    info: list = field(default_factory=list)
+
+
+#: The keys of a method's ``info`` an evaluation record keeps (``method_info``, per leg).
+INFO_KEYS = ("fallback", "heads", "jointRefinement", "sourceRest", "targetRest")
+
+
+def _info(out) -> dict:
+    info = getattr(out, "info", None) or {}
+    return {k: str(info[k]) for k in INFO_KEYS if k in info}
 
 
 @dataclass
@@ -142,13 +155,14 @@ class Task:
                          method=method, method_options=method_options)
         if self.via is None:
             return Prediction(first.points, first.times, first.target.rest_vertices, first.target.faces,
-                              time.perf_counter() - t0)
+                              time.perf_counter() - t0, [_info(first.output)])
         back = read_target(stage, self.target)
         m = get_method(method, **(method_options or {}))
         out = m.retarget(first.target.rest_vertices, first.target.faces, first.points,
                          back.rest_vertices, back.faces)
         _check_output(out, len(first.times), len(back.rest_vertices), m.name)
-        return Prediction(out.points, first.times, back.rest_vertices, back.faces, time.perf_counter() - t0)
+        return Prediction(out.points, first.times, back.rest_vertices, back.faces, time.perf_counter() - t0,
+                          [_info(first.output), _info(out)])
 
     def target_character(self):
         """The final target as the reader sees it (for the ground truth's vertex order)."""
@@ -190,6 +204,7 @@ class Task:
             "vertices": int(pred.points.shape[1]),
             "height": h,
             "seconds": round(pred.seconds, 4),
+            "method_info": pred.info,
             "_pred": pred.points,
             "_gt": gt,
             "_rest": pred.target_rest,

@@ -140,11 +140,12 @@ HEAD_OPTIONS = (("builds", "builds", "buildsModelChecksum"), ("rest", "rest_head
 def recorded_checksums(options: dict) -> dict:
     """The checksums an ``hmc`` result made with these method options records, as
     :meth:`HMCMethod.describe` has them: ``modelChecksum`` (the weights' SHA-256),
-    ``buildsModelChecksum`` and ``restModelChecksum`` (the shipped heads', empty when unused);
+    ``buildsModelChecksum`` and ``restModelChecksum`` (the shipped heads', empty when unused),
+    ``jointRefinementChecksum`` (the shipped joint refinement's, likewise);
     without loading the weights or importing torch: the batch client compares them with a
     layer's record.  The heads go with the shipped weights only (a checkpoint file equal to
     them counts)."""
-    from ..model.records import default_sha256, head_sha256, sha256
+    from ..model.records import default_sha256, head_sha256, refinement_sha256, sha256
 
     default = default_sha256()
     weights = sha256(options["checkpoint"]) if options.get("checkpoint") else default
@@ -156,6 +157,10 @@ def recorded_checksums(options: dict) -> dict:
         flag = options.get(option)
         use = weights == default and (flag is None or _flag(flag, option)) and (kind != "rest" or aligned)
         out[key] = head_sha256(kind) if use else ""
+    flag = options.get("joint_refinement")
+    use = weights == default and (flag is None or _flag(flag, "joint_refinement"))
+    refinements = ["default"] + (["builds"] if out["buildsModelChecksum"] else [])
+    out["jointRefinementChecksum"] = "+".join(filter(None, (refinement_sha256(h) for h in refinements))) if use else ""
     return out
 
 
@@ -255,6 +260,15 @@ class HMCMethod(Method):
         skinned by it; the re-posed mesh is then skinned by the default heads, and checked, as
         before.  A character whose first re-posing converges, or that needs none, never meets
         the rest head; builds of pieces neither.
+    joint_refinement : bool
+        Default: on with the shipped weights (true with another checkpoint is refused).  Every
+        level's joint points are corrected by a ridge map from the character's shape (its joint
+        points, the thickness of each part about its bone, its width and depth) onto the joint
+        errors of the training characters in their own and other tessellations
+        (:mod:`hmc_usd.model.joint_refinement`, ``weights/joint_refinement.npz``, fitted by
+        ``scripts/fit_joint_refinement.py``); both characters of a pair or neither (not with the
+        builds head, not for a character outside the fit's range); ``info["jointRefinement"]``
+        says which.
     detail_sigma : float
         Attenuation scale of the detail in unit-height space: a target vertex whose matched
         source vertex is d away gets ``exp(−(d/σ)²)`` of it (0: no attenuation).  0.02,
@@ -266,7 +280,8 @@ class HMCMethod(Method):
     def __init__(self, checkpoint: str | None = None, working_vertices: int | None = None, chunk: int = 32,
                  influences: int = 8, densify=True, translation: str | None = None, root_travel: str | None = None,
                  rotation_sharpness: float | str | None = None, joint_source: str | None = None, detail=True, detail_sigma=0.02,
-                 rest_align=None, pieces=True, fallback=True, builds=None, rest_head=None):
+                 rest_align=None, pieces=True, fallback=True, builds=None, rest_head=None,
+                 joint_refinement=None):
         from ..model.checkpoint import load_default, load_model
 
         overrides = {k: v for k, v in (("translation", translation), ("root_travel", root_travel),
@@ -318,6 +333,16 @@ class HMCMethod(Method):
         self.rest_head = shipped and cfg.rest_align and (rest_head is None or _flag(rest_head, "rest_head"))
         head = load_head(self.model, "rest") if self.rest_head else None
         self.rest_model, self.rest_meta = head if head is not None else (None, {})
+        self.joint_refinement = self.builds_refinement = None
+        if joint_refinement is not None and _flag(joint_refinement, "joint_refinement") and not shipped:
+            raise BadInputError("hmc: joint_refinement needs the shipped weights (it was fitted on their joint "
+                                "points); with your own checkpoint leave joint_refinement out or set it false")
+        if shipped and (joint_refinement is None or _flag(joint_refinement, "joint_refinement")):
+            from ..model.joint_refinement import load_default_refinement
+
+            self.joint_refinement = load_default_refinement(self.model.config.part_parents)
+            if self.builds_model is not None:
+                self.builds_refinement = load_default_refinement(self.model.config.part_parents, "builds")
         try:
             self.detail_sigma = float(detail_sigma)
         except (TypeError, ValueError):
@@ -347,6 +372,8 @@ class HMCMethod(Method):
             "humanoidFallback": self.fallback,
             "buildsModelChecksum": self.builds_meta.get("sha256", ""),
             "restModelChecksum": self.rest_meta.get("sha256", ""),
+            "jointRefinementChecksum": "+".join(r.meta.get("sha256", "") for r in (self.joint_refinement,
+                                                                                 self.builds_refinement) if r),
         }
 
     def _prepare(self, rest: np.ndarray, faces: np.ndarray):
@@ -564,12 +591,14 @@ class HMCMethod(Method):
         s_norm, s_full, s_work, to_work, src, g_src = self._source_setup(source_rest, source_faces, build)
         setups = [self._target_setup(rest, faces, build) for rest, faces in targets]
         work_rest = s_work.mesh.vertices
+        # each pair's two encodings: both with refined joint points, or both as the heads give them
+        pairs, notes = self._refined_pairs(source_rest, source_faces, src, targets, setups, build)
 
         weights = [None] * len(targets)
         chunks = [[] for _ in targets]  # per target, per chunk of frames: the target's rig
         src_chunks = []  # per chunk (detail): the source's own rig
         with torch.no_grad():
-            aligns = [self.model.pair_alignment(src, tgt) for _, _, _, tgt, _ in setups]  # rests only: once
+            aligns = [self.model.pair_alignment(s, t) for s, t in pairs]  # rests only: once
             self_align = self.model.pair_alignment(src, src) if self.detail else None
             t1 = time.perf_counter()
             for start in range(0, t_count, self.chunk):
@@ -577,8 +606,8 @@ class HMCMethod(Method):
                 disp = np.stack([to_work @ (f - s_full.vertices) for f in block])
                 pose = torch.as_tensor(work_rest[None] + disp, dtype=torch.float32)
                 work = self.model.source_work(src, pose)
-                for i, (_, _, _, tgt, g_tgt) in enumerate(setups):
-                    w, m = self.model.retarget(src, pose, tgt, work=work, align=aligns[i],
+                for i, (_, _, _, _, g_tgt) in enumerate(setups):
+                    w, m = self.model.retarget(pairs[i][0], pose, pairs[i][1], work=work, align=aligns[i],
                                                vertices=False).final_handles()
                     if weights[i] is None:
                         weights[i] = w.double().numpy()
@@ -611,6 +640,8 @@ class HMCMethod(Method):
             transforms = t_norm.invert_transforms(ch)
             info = self.describe()
             info["sourceRest"], info["targetRest"] = _rest_note(src), _rest_note(setups[k][3])
+            if self.joint_refinement is not None:
+                info["jointRefinement"] = notes[k]
             rig_weights = full_weights
             if self.pieces:
                 from ..geometry.pieces import apply_plan
@@ -633,6 +664,87 @@ class HMCMethod(Method):
             outs.append(MethodOutput(None, part_weights, transforms, info,
                                      rest_vertices=np.asarray(rest, dtype=np.float64), detail=detail))
         return outs
+
+    def _refined(self, rest, faces, enc, build: bool):
+        """(encoding with refined joint points, or None outside the fit's range) of a character (cached).
+
+        Every level's joint points move by the refinement's corrections
+        (:class:`~hmc_usd.model.joint_refinement.JointRefinement`).  The root height, whose ratio
+        between the two characters scales the root travel, stays the heads': in a ratio their
+        shared error cancels, as it does in FK (on the remesh sets refining it too scored 1.44 /
+        1.75 against 1.42 / 1.74, seeds 0 / 1)."""
+        def build_():
+            import torch
+
+            from ..model.joint_refinement import encoding_descriptor
+
+            ref = self.builds_refinement if build else self.joint_refinement
+            # fitted on characters delivered in the training rest: not for a re-posed one (its
+            # re-posed mesh's joint points are not a delivered rest's), nor for one in another rest
+            if enc.reposed or not enc.rest_reliable or self._rest_degrees(enc, build) > ref.max_rest_degrees:
+                return None
+            d = encoding_descriptor(enc, self.model.config.part_parents)
+            if not ref.fits(d):
+                return None
+            corr = ref.corrections(d)
+            levels = [k for k, j in enumerate(enc.joints) if j is not None]
+            if len(levels) != len(corr):
+                return None
+            joints = list(enc.joints)
+            for c, k in zip(corr, levels):
+                joints[k] = enc.joints[k] + torch.as_tensor(c, dtype=enc.joints[k].dtype)[None]
+            out = copy.copy(enc)
+            out.joints = joints
+            return out
+
+        return self._cached(self._kind("refined", build), rest, faces, build_)
+
+    def _rest_degrees(self, enc, build: bool = False) -> float:
+        """The largest angle (degrees) between a tree part's rest and the rest template's, through the
+        encoding's coarsest joint points (no dead zone; the torso parts as ``rest_align`` leaves
+        them; 0 without a template)."""
+        import torch
+
+        from ..model.kinematics import matrix_axis_angle, rest_alignment
+
+        cfg = self.model.config
+        template = _rest_template(tuple(cfg.part_parents)) if cfg.part_parents else None
+        joints = [j for j in (enc.joints or []) if j is not None]
+        if template is None or not joints:
+            return 0.0
+        fixed = tuple(cfg.rest_fixed_parts) + tuple(enc.align_fixed)
+        with torch.no_grad():
+            d = rest_alignment(template.expand_as(joints[-1]).to(joints[-1].dtype), joints[-1], cfg.part_parents,
+                               min_length=cfg.rest_min_bone, fixed=fixed)
+        return math.degrees(float(matrix_axis_angle(d)[1].max()))
+
+    def _refined_pairs(self, source_rest, source_faces, src, targets, setups, build):
+        """Each pair's (source, target) encodings and its ``info["jointRefinement"]`` note.
+
+        FK translations cancel the joint errors two characters share; refined joint points share
+        little (the refinement takes the heads' common error away as well), so a pair is refined on
+        both sides or on neither: neither when ``joint_refinement`` is off, or when either character
+        is outside the fit's range: re-posed, delivered in a rest further from the template than
+        any fitted on, or of a shape the map would extrapolate (:meth:`JointRefinement.fits`: a
+        creature, a rig of other proportions).  A pair that takes the builds head is refined by the builds head's refinement
+        (fitted on its joint points), when one is installed."""
+        plain = [(src, t[3]) for t in setups]
+        if self.joint_refinement is None:
+            return plain, ["off"] * len(setups)
+        if build and self.builds_refinement is None:
+            return plain, ["not used: builds head"] * len(setups)
+        s_ref = self._refined(source_rest, source_faces, src, build)
+        pairs, notes = [], []
+        for (rest, faces), setup in zip(targets, setups):
+            t_ref = self._refined(rest, faces, setup[3], build)
+            if s_ref is None or t_ref is None:
+                who = "source" if s_ref is None else "target"
+                pairs.append((src, setup[3]))
+                notes.append(f"not used: the {who} is outside its range")
+            else:
+                pairs.append((s_ref, t_ref))
+                notes.append("refined")
+        return pairs, notes
 
     def _target_rig(self, rest, faces, t_work, w, heads: bool = False):
         """(full_weights, plan, dominant) of a target (cached): its final rig's frame-independent part.

@@ -49,3 +49,18 @@ def head_sha256(kind: str) -> str:
     """The shipped head ``kind``'s recorded SHA-256 (empty when it is not installed)."""
     weights, record = head_paths(kind)
     return json.loads(record.read_text())["sha256"] if weights.is_file() and record.is_file() else ""
+
+
+def refinement_path(heads: str = "default") -> Path:
+    """The shipped joint refinement of the ``heads`` ("default" or "builds") of the default model
+    (:mod:`hmc_usd.model.joint_refinement`), beside it."""
+    if heads not in ("default", "builds"):
+        raise ValueError(f"heads must be 'default' or 'builds', got {heads!r}")
+    stem = "joint_refinement" if heads == "default" else "joint_refinement_builds"
+    return default_paths()[0].parent / f"{stem}.npz"
+
+
+def refinement_sha256(heads: str = "default") -> str:
+    """The SHA-256 of a shipped joint refinement (empty when it is not installed)."""
+    path = refinement_path(heads)
+    return sha256(path) if path.is_file() else ""
