@@ -168,8 +168,8 @@ def test_the_shipped_refinement_brings_the_walkers_joints_nearer_its_rig():
     rest, faces = ch.rest_vertices, ch.faces
     norm, _, _, enc, g = m._target_setup(rest, faces)
     assert g is None
-    ref = m._refined(rest, faces, enc, False)
-    assert ref is not None
+    ref, why = m._refined(rest, faces, enc, False)
+    assert ref is not None and why == ""
     names = [n.split("/")[-1] for n in ch.joint_names]  # the part tree's order: part j is joint j
     true = norm.apply(np.asarray(ch.bind_world)[:, :3, 3])
     knees = [names.index("LeftLeg"), names.index("RightLeg")]
@@ -200,7 +200,7 @@ def test_a_pair_is_refined_on_both_sides_or_neither(monkeypatch):
     base = HMCMethod._refined
 
     def outside(self, r, f, enc, build):
-        return None if r is other else base(self, r, f, enc, build)
+        return (None, "is outside its range") if r is other else base(self, r, f, enc, build)
 
     monkeypatch.setattr(HMCMethod, "_refined", outside)
     one = HMCMethod(fallback=False, detail=False).retarget(rest, faces, frames, other, faces)

@@ -105,6 +105,9 @@ def test_an_arms_forward_target_is_re_posed_through_the_rest_head():
                                                                target, src.faces)
         res[head] = (float(np.linalg.norm(out.points - ch.frames, axis=-1).mean() / h),
                      _arm_error(ch, names, out.points), out.info["sourceRest"], out.info["targetRest"])
+        # the joint refinement was fitted on delivered rests: a pair with a re-posed or untrusted rest is not refined
+        assert out.info["jointRefinement"] == ("not used: the target was re-posed" if head
+                                               else "not used: the target is in another rest"), out.info
     # measured 2026-12-18: PMD 0.011 / arm 3.1° with the rest head; 0.123 / 84.4° without
     assert res[True][2:] == ("as delivered", "re-posed (rest head)"), res
     assert res[False][2:] == ("as delivered", "not trusted"), res

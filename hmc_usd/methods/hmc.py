@@ -666,13 +666,15 @@ class HMCMethod(Method):
         return outs
 
     def _refined(self, rest, faces, enc, build: bool):
-        """(encoding with refined joint points, or None outside the fit's range) of a character (cached).
+        """(encoding with refined joint points or None, why not: "" when refined) of a character (cached).
 
         Every level's joint points move by the refinement's corrections
         (:class:`~hmc_usd.model.joint_refinement.JointRefinement`).  The root height, whose ratio
-        between the two characters scales the root travel, stays the heads': in a ratio their
-        shared error cancels, as it does in FK (on the remesh sets refining it too scored 1.44 /
-        1.75 against 1.42 / 1.74, seeds 0 / 1)."""
+        between the two characters scales the root travel, stays the default heads': in a ratio
+        their shared error cancels, as it does in FK (on the remesh sets refining it too scored
+        1.44 / 1.75 against 1.42 / 1.74, seeds 0 / 1).  With the builds head (a smooth character
+        and a build, whose heights the head gets wrong in different ways) it moves by as much as
+        the coarsest level's root joint rose (rigid sets 4.56 / 3.32 against 4.53 / 4.25)."""
         def build_():
             import torch
 
@@ -681,21 +683,23 @@ class HMCMethod(Method):
             ref = self.builds_refinement if build else self.joint_refinement
             # fitted on characters delivered in the training rest: not for a re-posed one (its
             # re-posed mesh's joint points are not a delivered rest's), nor for one in another rest
-            if enc.reposed or not enc.rest_reliable or self._rest_degrees(enc, build) > ref.max_rest_degrees:
-                return None
+            if enc.reposed:
+                return None, "was re-posed"
+            if not enc.rest_reliable or self._rest_degrees(enc, build) > ref.max_rest_degrees:
+                return None, "is in another rest"
             d = encoding_descriptor(enc, self.model.config.part_parents)
-            if not ref.fits(d):
-                return None
-            corr = ref.corrections(d)
             levels = [k for k, j in enumerate(enc.joints) if j is not None]
-            if len(levels) != len(corr):
-                return None
+            if not ref.fits(d) or len(levels) != len(ref.coef):
+                return None, "is outside its range"
+            corr = ref.corrections(d)
             joints = list(enc.joints)
             for c, k in zip(corr, levels):
                 joints[k] = enc.joints[k] + torch.as_tensor(c, dtype=enc.joints[k].dtype)[None]
             out = copy.copy(enc)
             out.joints = joints
-            return out
+            if build:
+                out.root_height = (enc.root_height + float(corr[-1][self.model._root(), 1])).clamp_min(1e-3)
+            return out, ""
 
         return self._cached(self._kind("refined", build), rest, faces, build_)
 
@@ -733,14 +737,14 @@ class HMCMethod(Method):
             return plain, ["off"] * len(setups)
         if build and self.builds_refinement is None:
             return plain, ["not used: builds head"] * len(setups)
-        s_ref = self._refined(source_rest, source_faces, src, build)
+        s_ref, s_why = self._refined(source_rest, source_faces, src, build)
         pairs, notes = [], []
         for (rest, faces), setup in zip(targets, setups):
-            t_ref = self._refined(rest, faces, setup[3], build)
+            t_ref, t_why = self._refined(rest, faces, setup[3], build)
             if s_ref is None or t_ref is None:
-                who = "source" if s_ref is None else "target"
+                who, why = ("source", s_why) if s_ref is None else ("target", t_why)
                 pairs.append((src, setup[3]))
-                notes.append(f"not used: the {who} is outside its range")
+                notes.append(f"not used: the {who} {why}")
             else:
                 pairs.append((s_ref, t_ref))
                 notes.append("refined")
