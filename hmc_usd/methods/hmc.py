@@ -428,11 +428,11 @@ class HMCMethod(Method):
             cache.popitem(last=False)
         return value
 
-    #: Cached setups kept per instance (:meth:`_cached`): up to five kinds per target
-    #: (prepare, encoding, joints, target, rig) and five per source, each of a character paired
-    #: with a build again under the builds head (:meth:`_heads`), and one per (source, target)
-    #: pair, so a task's 8 targets of one source fit even when the source is a build.
-    cache_size = 96
+    #: Cached setups kept per instance (:meth:`_cached`): up to six kinds per target
+    #: (prepare, encoding, joints, target, rig, refined) and six per source, each of a character
+    #: paired with a build again under the builds head (:meth:`_heads`), and one per (source,
+    #: target) pair, so a task's 8 targets of one source fit even when the source is a build.
+    cache_size = 112
 
     def _prepared(self, rest, faces):
         """:meth:`_prepare` once per character (cached): shared by its setups and its humanoid score."""
