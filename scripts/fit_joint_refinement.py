@@ -28,7 +28,7 @@ sys.path.insert(0, str(REPO))
 
 from hmc_usd.data import splits  # noqa: E402
 from hmc_usd.data.characters import character_dir, load_character  # noqa: E402
-from hmc_usd.model.joint_refinement import refinement_file  # noqa: E402
+from hmc_usd.model.records import refinement_path  # noqa: E402
 from hmc_usd.training import joint_refinement as jr  # noqa: E402
 
 #: Joint groups reported (part j is rig joint j of the shipped part tree).
@@ -70,11 +70,14 @@ def main(argv=None) -> int:
     x, y, labels, degrees = jr.collect(method, train, args.variants, args.seed, args.heads,
                               progress=lambda i, n: print(f"\r{i}/{n} training characters", end="", flush=True))
     print()
-    commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
-                            text=True).stdout.strip()
+    def git(*a):
+        return subprocess.run(["git", "-C", str(REPO), *a], capture_output=True, text=True).stdout.strip()
+
+    commit = git("rev-parse", "--short", "HEAD") + ("+" if git("status", "--porcelain", "--untracked-files=no") else "")
     meta = {"what": "ridge map from a character's shape descriptor to its joint errors (unit heights)",
             "model_sha256": method.meta.get("sha256", ""), "characters": "training split, " + str(len(train)),
-            "recipes": list(jr.RECIPES), "commit": commit, "date": datetime.date.today().isoformat()}
+            "versions": list(jr.RECIPES) if args.heads == "default" else "random builds (data.pieces.random_rigid)",
+            "commit": commit, "date": datetime.date.today().isoformat()}
     ref = jr.fit_ridge(x, y, method.model.config.part_parents, args.lam, rest_degrees=degrees, meta=dict(
         meta, samples=len(labels), variants=args.variants, seed=args.seed, lam=args.lam, heads=args.heads))
     fit_s = time.perf_counter() - t0
@@ -85,7 +88,7 @@ def main(argv=None) -> int:
     outside = int(sum(not ref.fits(d) for d in xt))
     ref.meta.update(wall_s=round(fit_s, 1), test_errors={"heads": before, "heads less their mean error": debiased,
                                                          "refined": after}, test_outside=outside)
-    output = args.output or refinement_file(args.heads)
+    output = args.output or refinement_path(args.heads)
     ref.save(output)
     print(f"wrote {output} ({len(labels)} samples, {fit_s:.0f} s)")
     for name, s in (("heads", before), ("heads less their mean error", debiased), ("refined", after)):

@@ -194,7 +194,7 @@ def test_a_pair_is_refined_on_both_sides_or_neither(monkeypatch):
     assert [o.info["jointRefinement"] for o in outs] == ["refined", "refined"]
     off = HMCMethod(fallback=False, detail=False, joint_refinement=False)
     plain = off.retarget(rest, faces, frames, other, faces)
-    assert plain.info.get("jointRefinement") is None and off.describe()["jointRefinementChecksum"] == ""
+    assert plain.info["jointRefinement"] == "off" and off.describe()["jointRefinementChecksum"] == ""
     assert not np.allclose(outs[0].part_transforms, plain.part_transforms)
     # the target outside the fit's range: neither side is refined, the output is the unrefined one
     base = HMCMethod._refined
@@ -221,3 +221,19 @@ def test_refinement_goes_with_the_shipped_weights_only(tmp_path):
     assert HMCMethod(checkpoint=str(mine)).joint_refinement is None
     with pytest.raises(BadInputError, match="joint_refinement needs the shipped weights"):
         HMCMethod(checkpoint=str(mine), joint_refinement="true")
+
+
+def test_a_refinement_fitted_on_other_weights_is_not_loaded(tmp_path, monkeypatch):
+    """Re-shipped weights with the old refinement beside them: it was fitted to other joint points."""
+    from hmc_usd.model import joint_refinement as jr
+    from hmc_usd.model import records
+    from hmc_usd.model.records import default_sha256, refinement_path
+
+    shipped = JointRefinement.load(refinement_path("default"))
+    assert shipped.meta["model_sha256"] == default_sha256()
+    parents = shipped.parents
+    assert jr.load_default_refinement(parents, "default", default_sha256()) is not None
+    assert jr.load_default_refinement(parents, "default", "0" * 64) is None
+    assert jr.load_default_refinement(parents[:-1], "default") is None  # another part tree
+    monkeypatch.setattr(records, "refinement_path", lambda heads="default": tmp_path / "absent.npz")
+    assert jr.load_default_refinement(parents, "default") is None

@@ -145,6 +145,8 @@ def test_retarget_says_how_it_read_each_rest(tmp_path, capsys):
     assert main(args + ["--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["rest"] == {"source": "as delivered", "target": "re-posed (rest head)"}, summary
+    assert summary["jointRefinement"] == "not used: the target was re-posed", summary
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "rest: source as delivered, target re-posed (rest head)" in out, out
+    assert "joint points not refined (the target was re-posed)" in out, out

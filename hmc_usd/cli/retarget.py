@@ -222,8 +222,9 @@ def _summary(stage_path, output, shot, rig, weights, result, written, total):
     refinement = info.get("jointRefinement")
     if refinement is not None:
         summary["jointRefinement"] = str(refinement)
-        if refinement.startswith("not used"):
-            lines.append(f"joint points as the heads give them (refinement {refinement})")
+        if refinement.startswith("not used: "):
+            # the refinement (shipped weights) corrects joint points on characters like the training ones
+            lines.append(f"joint points not refined ({refinement[len('not used: '):]}): as the network predicts them")
     if rig and isinstance(written, dict) and "rig_max_error" in written:
         # The rig holds top-k LBS only; the points may carry more (hmc's detail transfer).
         lines.append(f"rig layer: at most {written['rig_max_error']:.3g} m from the points"

@@ -340,9 +340,10 @@ class HMCMethod(Method):
         if shipped and (joint_refinement is None or _flag(joint_refinement, "joint_refinement")):
             from ..model.joint_refinement import load_default_refinement
 
-            self.joint_refinement = load_default_refinement(self.model.config.part_parents)
+            parents, weights = self.model.config.part_parents, self.meta.get("sha256")
+            self.joint_refinement = load_default_refinement(parents, "default", weights)
             if self.builds_model is not None:
-                self.builds_refinement = load_default_refinement(self.model.config.part_parents, "builds")
+                self.builds_refinement = load_default_refinement(parents, "builds", weights)
         try:
             self.detail_sigma = float(detail_sigma)
         except (TypeError, ValueError):
@@ -640,8 +641,7 @@ class HMCMethod(Method):
             transforms = t_norm.invert_transforms(ch)
             info = self.describe()
             info["sourceRest"], info["targetRest"] = _rest_note(src), _rest_note(setups[k][3])
-            if self.joint_refinement is not None:
-                info["jointRefinement"] = notes[k]
+            info["jointRefinement"] = notes[k]
             rig_weights = full_weights
             if self.pieces:
                 from ..geometry.pieces import apply_plan
@@ -668,13 +668,17 @@ class HMCMethod(Method):
     def _refined(self, rest, faces, enc, build: bool):
         """(encoding with refined joint points or None, why not: "" when refined) of a character (cached).
 
+        ``enc`` must be the character's own setup encoding under these heads (``_source_setup`` /
+        ``_target_setup``, which agree): the cache is keyed by the mesh and the heads, not by ``enc``.
+
         Every level's joint points move by the refinement's corrections
         (:class:`~hmc_usd.model.joint_refinement.JointRefinement`).  The root height, whose ratio
         between the two characters scales the root travel, stays the default heads': in a ratio
-        their shared error cancels, as it does in FK (on the remesh sets refining it too scored
-        1.44 / 1.75 against 1.42 / 1.74, seeds 0 / 1).  With the builds head (a smooth character
-        and a build, whose heights the head gets wrong in different ways) it moves by as much as
-        the coarsest level's root joint rose (rigid sets 4.56 / 3.32 against 4.53 / 4.25)."""
+        their shared error cancels, as it does in FK (remesh seeds 0 / 1, before the range checks:
+        refining it too scored 1.44 / 1.75 against 1.42 / 1.74).  With the builds head (a smooth
+        character and a build, whose heights the head gets wrong in different ways) it moves by as
+        much as the coarsest level's root joint rose (rigid seeds 0 / 1, with the range checks:
+        4.81 / 4.21 against 4.53 / 4.25)."""
         def build_():
             import torch
 
@@ -685,7 +689,7 @@ class HMCMethod(Method):
             # re-posed mesh's joint points are not a delivered rest's), nor for one in another rest
             if enc.reposed:
                 return None, "was re-posed"
-            if not enc.rest_reliable or self._rest_degrees(enc, build) > ref.max_rest_degrees:
+            if not enc.rest_reliable or self._rest_degrees(enc) > ref.max_rest_degrees:
                 return None, "is in another rest"
             d = encoding_descriptor(enc, self.model.config.part_parents)
             levels = [k for k, j in enumerate(enc.joints) if j is not None]
@@ -703,7 +707,7 @@ class HMCMethod(Method):
 
         return self._cached(self._kind("refined", build), rest, faces, build_)
 
-    def _rest_degrees(self, enc, build: bool = False) -> float:
+    def _rest_degrees(self, enc) -> float:
         """The largest angle (degrees) between a tree part's rest and the rest template's, through the
         encoding's coarsest joint points (no dead zone; the torso parts as ``rest_align`` leaves
         them; 0 without a template)."""

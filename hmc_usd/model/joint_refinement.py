@@ -27,25 +27,21 @@ from typing import Sequence
 
 import numpy as np
 
-def refinement_file(heads: str = "default") -> Path:
-    """The shipped refinement of the shipped model's ``heads`` ("default" or "builds"):
-    ``weights/joint_refinement.npz`` / ``weights/joint_refinement_builds.npz``
-    (``scripts/fit_joint_refinement.py`` writes them)."""
-    from .records import refinement_path
+def load_default_refinement(parents: Sequence[int], heads: str = "default",
+                            model_sha256: str | None = None) -> "JointRefinement | None":
+    """The shipped refinement of ``heads`` ("default" or "builds"), its ``meta["sha256"]`` the
+    file's; None when it is not installed, was fitted for another part tree, or (``model_sha256``
+    given) on other weights than these: a refinement is fitted to one set of weights' joint points
+    (``scripts/fit_joint_refinement.py`` re-fits it)."""
+    from .records import refinement_path, refinement_sha256
 
-    return refinement_path(heads)
-
-
-def load_default_refinement(parents: Sequence[int], heads: str = "default") -> "JointRefinement | None":
-    """The shipped refinement of ``heads``, its ``meta["sha256"]`` the file's; None when it is not
-    installed or was fitted for another part tree."""
-    from .records import refinement_sha256
-
-    path = refinement_file(heads)
+    path = refinement_path(heads)
     if not path.is_file():
         return None
     ref = JointRefinement.load(path)
     if ref.parents != tuple(int(p) for p in parents):
+        return None
+    if model_sha256 is not None and ref.meta.get("model_sha256") != model_sha256:
         return None
     ref.meta["sha256"] = refinement_sha256(heads)
     return ref

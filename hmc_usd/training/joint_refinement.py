@@ -5,16 +5,17 @@ the training recipes (:func:`hmc_usd.data.remesh.remesh`: low-poly, glTF facets,
 splits, slide-and-project; the test sets' ``dense`` is not among them), is encoded by the
 method as ``retarget`` encodes a target (default heads; for the builds head's refinement, the
 character and builds of pieces cut from it, encoded by the builds head); its descriptor and the error of each
-level's joint points against its rig's joint heads (normalised frame) are collected, and a ridge
-regression is fitted.  Characters the method re-poses are left out (their joint points are not
-the bind pose's).
+level's joint points against its rig's joint heads (normalised frame) are collected for a ridge
+regression (:func:`~hmc_usd.model.joint_refinement.fit_ridge`; ``scripts/fit_joint_refinement.py``).
+Characters the method re-poses or does not trust to tell their rest are left out, as
+:meth:`hmc_usd.methods.hmc.HMCMethod` leaves them unrefined.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..model.joint_refinement import JointRefinement, encoding_descriptor, fit_ridge
+from ..model.joint_refinement import JointRefinement, encoding_descriptor
 
 #: The re-tessellations a character is also fitted in (the training recipes of :mod:`hmc_usd.data.remesh`).
 RECIPES = ("lowpoly", "lowpoly_facets", "hard_edges", "slide")
@@ -46,25 +47,17 @@ def collect(method, characters, variants: int = 1, seed: int = 0, heads: str = "
             rest = ch.vertices.astype(np.float64)
             setup = method._target_setup(rest, ch.faces, build)
             norm, enc, g = setup[0], setup[-2], setup[-1]
-            if g is not None:
+            if g is not None or not enc.rest_reliable:  # as HMCMethod._refined: delivered, trusted rests only
                 continue
             true = norm.apply(np.asarray(ch.bind_world, np.float64)[:len(parents), :3, 3])
             xs.append(encoding_descriptor(enc, parents))
             ys.append(np.stack([true - j[0].double().numpy() for j in enc.joints if j is not None]))
             labels.append(f"{ch0.name}:{tag}")
-            degrees.append(method._rest_degrees(enc, build))
+            degrees.append(method._rest_degrees(enc))
         method.__dict__.get("_setup_cache", {}).clear()
         if progress:
             progress(i + 1, len(characters))
     return np.stack(xs), np.stack(ys), labels, np.asarray(degrees)
-
-
-def fit(method, characters, variants: int = 1, seed: int = 0, lam: float = 1.0, max_z: float = 6.0,
-        heads: str = "default", meta: dict | None = None, progress=None) -> JointRefinement:
-    """Collect (:func:`collect`) and fit (:func:`~hmc_usd.model.joint_refinement.fit_ridge`)."""
-    x, y, labels, degrees = collect(method, characters, variants, seed, heads, progress)
-    meta = dict(meta or {}, samples=len(labels), variants=int(variants), seed=int(seed), lam=float(lam), heads=heads)
-    return fit_ridge(x, y, method.model.config.part_parents, lam, max_z, degrees, meta)
 
 
 def joint_errors(refinement: JointRefinement | None, x: np.ndarray, y: np.ndarray) -> np.ndarray:
