@@ -28,6 +28,7 @@ sys.path.insert(0, str(REPO))
 
 from hmc_usd.data import splits  # noqa: E402
 from hmc_usd.data.characters import character_dir, load_character  # noqa: E402
+from hmc_usd.model.joint_refinement import fit_ridge  # noqa: E402
 from hmc_usd.model.records import refinement_path  # noqa: E402
 from hmc_usd.training import joint_refinement as jr  # noqa: E402
 
@@ -78,7 +79,7 @@ def main(argv=None) -> int:
             "model_sha256": method.meta.get("sha256", ""), "characters": "training split, " + str(len(train)),
             "versions": list(jr.RECIPES) if args.heads == "default" else "random builds (data.pieces.random_rigid)",
             "commit": commit, "date": datetime.date.today().isoformat()}
-    ref = jr.fit_ridge(x, y, method.model.config.part_parents, args.lam, rest_degrees=degrees, meta=dict(
+    ref = fit_ridge(x, y, method.model.config.part_parents, args.lam, rest_degrees=degrees, meta=dict(
         meta, samples=len(labels), variants=args.variants, seed=args.seed, lam=args.lam, heads=args.heads))
     fit_s = time.perf_counter() - t0
     xt, yt, _, _ = jr.collect(method, load("test"), 1, args.seed + 1, args.heads)

@@ -237,3 +237,25 @@ def test_a_refinement_fitted_on_other_weights_is_not_loaded(tmp_path, monkeypatc
     assert jr.load_default_refinement(parents[:-1], "default") is None  # another part tree
     monkeypatch.setattr(records, "refinement_path", lambda heads="default": tmp_path / "absent.npz")
     assert jr.load_default_refinement(parents, "default") is None
+
+
+def test_the_fit_script_writes_a_refinement_the_method_loads(tmp_path, monkeypatch):
+    """scripts/fit_joint_refinement.py end to end on a few characters of the data cache (skipped without it)."""
+    import importlib.util
+
+    from hmc_usd.data import splits
+    from hmc_usd.data.characters import character_dir
+
+    cache = REPO / ".cache" / "hmc_data"
+    names = {s: splits.characters(s)[:3] for s in ("train", "test")}
+    if not all((character_dir(cache) / f"{n}.npz").is_file() for v in names.values() for n in v):
+        pytest.skip("no data cache (hmc-usd data build)")
+    spec = importlib.util.spec_from_file_location("fit_joint_refinement", REPO / "scripts" / "fit_joint_refinement.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    monkeypatch.setattr(script.splits, "characters", lambda split: names[split])
+    out = tmp_path / "r.npz"
+    assert script.main(["--variants", "1", "--lam", "1.0", "--cache-dir", str(cache), "-o", str(out)]) == 0
+    ref = JointRefinement.load(out)
+    assert ref.meta["samples"] == 6 and ref.meta["heads"] == "default" and ref.meta["test_errors"]["refined"]["mean"] > 0
+    assert ref.coef.shape[0] == 2 and np.isfinite(ref.reach).all() and 0 < ref.max_rest_degrees < 90
