@@ -677,7 +677,7 @@ class HMCMethod(Method):
         their shared error cancels, as it does in FK (remesh seeds 0 / 1, before the range checks:
         refining it too scored 1.44 / 1.75 against 1.42 / 1.74).  With the builds head (a smooth
         character and a build, whose heights the head gets wrong in different ways) it moves by as
-        much as the coarsest level's root joint rose (rigid seeds 0 / 1, with the range checks:
+        much as the coarsest level's root joint rose (rigid seeds 0 / 1, the first fit with the range checks:
         4.81 / 4.21 against 4.53 / 4.25)."""
         def build_():
             import torch
@@ -734,8 +734,8 @@ class HMCMethod(Method):
         both sides or on neither: neither when ``joint_refinement`` is off, or when either character
         is outside the fit's range: re-posed, delivered in a rest further from the template than
         any fitted on, or of a shape the map would extrapolate (:meth:`JointRefinement.fits`: a
-        creature, a rig of other proportions).  A pair that takes the builds head is refined by the builds head's refinement
-        (fitted on its joint points), when one is installed."""
+        creature, a rig of other proportions).  A pair that takes the builds head is refined by
+        the builds head's refinement (fitted on its joint points), when one is installed."""
         plain = [(src, t[3]) for t in setups]
         if self.joint_refinement is None:
             return plain, ["off"] * len(setups)
