@@ -164,6 +164,17 @@ def recorded_checksums(options: dict) -> dict:
     return out
 
 
+def _off_template(template, joints, cfg, fixed, dead_zone=(0.0, 0.0)):
+    """(D, degrees): the rotations (S, J, 3, 3) that turn the rest told by ``joints`` (S, J, 3) onto
+    the rest ``template`` (1, J, 3) (:func:`~hmc_usd.model.kinematics.rest_alignment`, bones of at
+    least ``cfg.rest_min_bone``, the ``fixed`` parts left alone), and the largest of their angles."""
+    from ..model.kinematics import matrix_axis_angle, rest_alignment
+
+    d = rest_alignment(template.expand_as(joints).to(joints.dtype), joints, cfg.part_parents, dead_zone,
+                       min_length=cfg.rest_min_bone, fixed=fixed)
+    return d, math.degrees(float(matrix_axis_angle(d)[1].max()))
+
+
 def _rest_note(enc) -> str:
     """How a character's rest was read (``info`` ``sourceRest`` / ``targetRest``): "as delivered",
     "re-posed (default heads)" / "(builds head)" / "(rest head)", or "not trusted" (a re-posing that did not
@@ -713,18 +724,13 @@ class HMCMethod(Method):
         them; 0 without a template)."""
         import torch
 
-        from ..model.kinematics import matrix_axis_angle, rest_alignment
-
         cfg = self.model.config
         template = _rest_template(tuple(cfg.part_parents)) if cfg.part_parents else None
         joints = [j for j in (enc.joints or []) if j is not None]
         if template is None or not joints:
             return 0.0
-        fixed = tuple(cfg.rest_fixed_parts) + tuple(enc.align_fixed)
         with torch.no_grad():
-            d = rest_alignment(template.expand_as(joints[-1]).to(joints[-1].dtype), joints[-1], cfg.part_parents,
-                               min_length=cfg.rest_min_bone, fixed=fixed)
-        return math.degrees(float(matrix_axis_angle(d)[1].max()))
+            return _off_template(template, joints[-1], cfg, tuple(cfg.rest_fixed_parts) + tuple(enc.align_fixed))[1]
 
     def _refined_pairs(self, source_rest, source_faces, src, targets, setups, build):
         """Each pair's (source, target) encodings and its ``info["jointRefinement"]`` note.
@@ -870,9 +876,7 @@ class HMCMethod(Method):
             enc.align_fixed = tuple(odd)
 
         def off_template(joints):
-            d = rest_alignment(template.expand_as(joints).to(joints.dtype), joints, cfg.part_parents, (lo, hi),
-                               min_length=cfg.rest_min_bone, fixed=fixed)
-            return d, math.degrees(float(matrix_axis_angle(d)[1].max()))
+            return _off_template(template, joints, cfg, fixed, (lo, hi))
 
         def repose(head):
             """REPOSE_STEPS re-posings of the delivered rest through ``head``'s joint points, each

@@ -74,7 +74,9 @@ def part_thickness(rest: np.ndarray, faces: np.ndarray, labels: np.ndarray, join
         raise ValueError(f"rest must be (N, 3), got {v.shape}")
     if len(labels) != len(v):
         raise ValueError(f"labels must have one entry per vertex ({len(v)}), got {len(labels)}")
-    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    from ..geometry.mesh import TriMesh
+
+    area = TriMesh(v, f).face_areas
     va = np.zeros(len(v))
     np.add.at(va, f.ravel(), np.repeat(area / 3.0, 3))
     out = []
