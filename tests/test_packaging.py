@@ -20,18 +20,24 @@ def packaging_problems(package_dir: Path, listed: set, mapped=("hmc_usd.schemas"
 
     Every folder under ``package_dir`` holding a ``.py`` file is a package the wheel must carry:
     it needs an ``__init__.py`` (setuptools skips namespace folders) and its dotted name in the
-    list (an explicit list installs nothing else).  A listed name must exist, except those
-    ``mapped`` by ``package-dir`` from elsewhere.
+    list (an explicit list installs nothing else).  A folder of data files only (the shipped
+    weights) must be listed too: setuptools installs an unlisted one through its parent's
+    package data, with ~40 lines of "importable package absent from `packages`" warnings on
+    every build.  A listed name must exist, except those ``mapped`` by ``package-dir`` from
+    elsewhere.
     """
     root = package_dir.parent
-    found = {
+    folders = [package_dir, *sorted(p for p in package_dir.rglob("*") if p.is_dir() and "__pycache__" not in p.parts)]
+    found = {".".join(d.relative_to(root).parts): d for d in folders if any(d.glob("*.py"))}
+    data = {
         ".".join(d.relative_to(root).parts): d
-        for d in [package_dir, *sorted(p for p in package_dir.rglob("*") if p.is_dir())]
-        if "__pycache__" not in d.parts and any(d.glob("*.py"))
+        for d in folders
+        if not any(d.glob("*.py")) and any(f.is_file() for f in d.iterdir())
     }
     out = [f"{name}: no __init__.py" for name, d in found.items() if not (d / "__init__.py").is_file()]
     out += [f"{name}: not in pyproject's packages" for name in sorted(set(found) - listed)]
-    out += [f"{name}: listed, but no such package" for name in sorted(listed - set(found) - set(mapped))]
+    out += [f"{name}: data folder not in pyproject's packages" for name in sorted(set(data) - listed)]
+    out += [f"{name}: listed, but no such package" for name in sorted(listed - set(found) - set(data) - set(mapped))]
     return out
 
 
@@ -54,11 +60,12 @@ def test_a_missing_package_is_caught(tmp_path):
     for d in ("", "usd", "training", "model", "model/nested"):
         (pkg / d).mkdir(parents=True, exist_ok=True)
         (pkg / d / "__init__.py").write_text("")
-    (pkg / "model" / "weights").mkdir()  # data only: not a package
+    (pkg / "model" / "weights").mkdir()  # data only: listed, or setuptools warns on every build
     (pkg / "model" / "weights" / "w.json").write_text("{}")
     (pkg / "loose").mkdir()
     (pkg / "loose" / "m.py").write_text("")  # a module folder without __init__.py
-    full = {"hmc_usd", "hmc_usd.usd", "hmc_usd.training", "hmc_usd.model", "hmc_usd.model.nested", "hmc_usd.loose"}
+    full = {"hmc_usd", "hmc_usd.usd", "hmc_usd.training", "hmc_usd.model", "hmc_usd.model.nested", "hmc_usd.loose",
+            "hmc_usd.model.weights"}
     assert packaging_problems(pkg, full) == ["hmc_usd.loose: no __init__.py"]
     (pkg / "loose" / "__init__.py").write_text("")
     assert packaging_problems(pkg, full) == []
@@ -66,11 +73,30 @@ def test_a_missing_package_is_caught(tmp_path):
     assert packaging_problems(pkg, full - {"hmc_usd.model.nested"}) == [
         "hmc_usd.model.nested: not in pyproject's packages"]
     assert packaging_problems(pkg, full | {"hmc_usd.gone"}) == ["hmc_usd.gone: listed, but no such package"]
+    assert packaging_problems(pkg, full - {"hmc_usd.model.weights"}) == [
+        "hmc_usd.model.weights: data folder not in pyproject's packages"]
 
 
 @pytest.mark.parametrize("module", ["hmc_usd.training.loop", "hmc_usd.geometry.skinning", "hmc_usd.usd.gf"])
 def test_moved_modules_are_in_listed_packages(module):
     assert module.rsplit(".", 1)[0] in listed_packages(REPO / "pyproject.toml")
+
+
+def test_weights_are_package_data_of_their_own_package():
+    """The shipped weights install as hmc_usd.model.weights' data (no setuptools warning)."""
+    tool = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert "hmc_usd.model.weights" in tool["packages"]
+    patterns = tool["package-data"]["hmc_usd.model.weights"]
+    weights = REPO / "hmc_usd" / "model" / "weights"
+    shipped = {f.name for f in weights.iterdir() if f.is_file()}
+    covered = {f.name for pattern in patterns for f in weights.glob(pattern)}
+    assert shipped == covered, sorted(shipped - covered)
+    assert not any(p.startswith("weights/") for p in tool["package-data"].get("hmc_usd.model", []))
+
+
+def test_dependencies_carry_the_gltf_reader():
+    deps = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["dependencies"]
+    assert any(d.replace(" ", "").startswith("pygltflib>=") for d in deps), deps
 
 
 def test_schema_package_resolves_to_schemas_dir():
