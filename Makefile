@@ -4,27 +4,36 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 # torch's CPU wheel is pinned here, not in pyproject (an unpinned resolve
-# downloads a multi-GB CUDA build).
+# downloads a multi-GB CUDA build), and installed from PyTorch's CPU wheel index alone
+# (TORCH_INDEX; point it at a mirror, or TORCH_INDEX= to skip it): where that index cannot be
+# reached, scripts/install_torch.sh falls back to the default index in one line (here: the local
+# CPU wheel, found either way; the failed attempt costs under a second).
 TORCH_PIN ?= torch==2.13.0
+TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
+TORCH_ENV = TORCH_PIN=$(TORCH_PIN) TORCH_INDEX=$(TORCH_INDEX)
 DEMO_OUT ?= out/demo
 
-.PHONY: env blender-env demo test test-fast check-wheel bench eval eval-parallel data testsets train refinement ablations single-level finetune-real clean
+.PHONY: env blender-env demo test test-blender test-fast check-wheel check-newcomer bench eval eval-parallel data testsets train refinement ablations single-level finetune-real clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q $(TORCH_PIN)
+	$(TORCH_ENV) scripts/install_torch.sh $(BIN)/pip
 	$(BIN)/pip install -q -e '.[dev]'
 	touch $@
 
 env: $(BIN)/.installed
 
-# Blender as a Python module, the real-client test's own environment (bpy
-# brings numpy 1.26 and needs Python 3.11, so it cannot share .venv).
+# Blender as a Python module, the real-client test's own environment (tests/test_blender_client.py):
+# bpy==4.5.15 has wheels for Python 3.11 only (BLENDER_PY), is about 950 MB and brings numpy 1.26,
+# so it cannot share .venv.  A failed install leaves nothing behind.
 BLENDER_VENV ?= .venv-blender
+BLENDER_PY ?= python3.11
+BPY_PIN ?= bpy==4.5.15
 $(BLENDER_VENV)/bin/.installed:
-	$(PY) -m venv $(BLENDER_VENV)
-	$(BLENDER_VENV)/bin/pip install -q bpy==4.5.15
+	rm -rf $(BLENDER_VENV)
+	$(BLENDER_PY) -m venv $(BLENDER_VENV)
+	$(BLENDER_VENV)/bin/pip install -q $(BPY_PIN) || { rm -rf $(BLENDER_VENV); exit 1; }
 	touch $@
 
 blender-env: $(BLENDER_VENV)/bin/.installed
@@ -35,8 +44,22 @@ demo: env
 		-o $(DEMO_OUT)/walk_to_tall.hmc.usdc --shot $(DEMO_OUT)/walk_to_tall_shot.usda --rig --overwrite
 	$(BIN)/hmc-usd info $(DEMO_OUT)/walk_to_tall_shot.usda
 
-test: env blender-env
-	$(BIN)/python -m pytest -q
+# Everything but the Blender client test (which has its own step, test-blender).
+test: env
+	$(BIN)/python -m pytest -q -m "not blender"
+
+# The Blender client test: builds .venv-blender (once; about 2 min here, most of it
+# downloading bpy), then imports written shots with Blender's USD importer (about 30 s).
+# Where bpy cannot be installed (no Python 3.11, no network) it says so and skips, exit 0;
+# BLENDER_REQUIRED=1 (CI) makes that an error.
+test-blender: env
+	@if $(MAKE) --no-print-directory blender-env; then \
+		$(BIN)/python -m pytest -q -m blender tests/test_blender_client.py; \
+	elif [ -n "$(BLENDER_REQUIRED)" ]; then \
+		echo "make test-blender: $(BPY_PIN) could not be installed with $(BLENDER_PY) (BLENDER_REQUIRED is set)" >&2; exit 1; \
+	else \
+		echo "make test-blender: skipped: $(BPY_PIN) could not be installed with $(BLENDER_PY) (it needs Python 3.11 and the network: BLENDER_PY=/path/to/python3.11)" >&2; \
+	fi
 
 test-fast: env
 	$(BIN)/python -m pytest -q -m "not slow and not blender"
@@ -48,7 +71,7 @@ test-fast: env
 # $(REAL) (--steps $(CHECK_STEPS); --mix-base 0.5 when .cache/hmc_data is there).
 CHECK_STEPS ?= 20
 check-wheel:
-	PY=$(PY) TORCH_PIN=$(TORCH_PIN) REAL=$(REAL) CHECK_STEPS=$(CHECK_STEPS) scripts/check_wheel_install.sh
+	PY=$(PY) $(TORCH_ENV) REAL=$(REAL) CHECK_STEPS=$(CHECK_STEPS) scripts/check_wheel_install.sh
 
 bench: env
 	$(BIN)/python benchmarks/bench_io.py

@@ -42,7 +42,7 @@ if [ -n "$REUSE" ]; then
     "$BIN/pip" install -q --force-reinstall --no-deps "$WHEEL"
 else
     step "$TORCH_PIN, then the wheel (not editable)"
-    "$BIN/pip" install -q "$TORCH_PIN"
+    "$REPO/scripts/install_torch.sh" "$BIN/pip"  # TORCH_PIN from TORCH_INDEX (CPU), else the default index
     "$BIN/pip" install -q "$WHEEL"
 fi
 

@@ -1,5 +1,9 @@
 """Blender as a real consumer of the written layers (needs the separate ``.venv-blender``).
 
+Its own step: ``make test-blender`` builds ``.venv-blender`` (bpy==4.5.15, Python 3.11 only,
+about 950 MB) and runs this file; ``make test`` leaves it out, and without that environment
+every test here skips.
+
 Writes a result with :func:`hmc_usd.usd.write.write_result`, imports the shot
 with Blender's own USD importer (``scripts/blender_check.py`` under
 ``.venv-blender/bin/python``), evaluates the depsgraph and compares Blender's
@@ -26,6 +30,7 @@ from test_write import build_case, write_case
 
 REPO = Path(__file__).resolve().parents[1]
 BLENDER_PY = REPO / ".venv-blender" / "bin" / "python"
+BLENDER_READY = REPO / ".venv-blender" / "bin" / ".installed"  # written once bpy is installed
 SCRIPT = REPO / "scripts" / "blender_check.py"
 CANONICAL_FROM_BLENDER = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
 FRAMES = [1, 4, 10]
@@ -33,9 +38,9 @@ FRAMES = [1, 4, 10]
 pytestmark = [
     pytest.mark.blender,
     pytest.mark.skipif(
-        not BLENDER_PY.exists(),
-        reason=f"Blender environment missing: {BLENDER_PY} (python3.11 -m venv .venv-blender && "
-        ".venv-blender/bin/pip install bpy==4.5.15)",
+        not (BLENDER_PY.exists() and BLENDER_READY.exists()),
+        reason=f"Blender environment missing: {BLENDER_READY.parent.parent} (make test-blender builds it: "
+        "bpy==4.5.15, Python 3.11 only)",
     ),
 ]
 
