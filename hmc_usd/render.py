@@ -25,7 +25,6 @@ Conventions
 from __future__ import annotations
 
 import os
-import tempfile
 import textwrap
 from pathlib import Path
 
@@ -349,21 +348,9 @@ def _panels(rows, errs, views, panel_height, vmax):
 
 def _atomic_save(output: Path, save) -> None:
     """Call ``save(tmp_path)`` on a temporary file next to ``output``, then rename it over ``output``."""
-    parent = output.parent if str(output.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(dir=parent, prefix=f".{output.name}.", suffix=output.suffix)
-    os.close(fd)
-    try:
-        save(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, output)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    from .atomic_io import write_atomically
+
+    write_atomically(output, save)
 
 
 def fs_of(panel_height: int) -> float:

@@ -1,4 +1,4 @@
-"""Tests of hmc_usd.usd.atomic: a signal that lands inside a creation or a commit cuts neither.
+"""Tests of hmc_usd.atomic_io (re-exported by hmc_usd.usd.atomic): a signal that lands inside a creation or a commit cuts neither.
 
 The signal is sent by the process to itself at the worst moment (right after a temporary's
 file exists but before it is recorded; between a commit's two moves); the handler raises an
@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from hmc_usd.usd import atomic
-from hmc_usd.usd.atomic import AtomicFiles, signals_deferred
+from hmc_usd import atomic_io as atomic
+from hmc_usd.atomic_io import AtomicFiles, signals_deferred, write_atomically
 
 
 class Landed(Exception):
@@ -110,3 +110,45 @@ def test_an_ignored_signal_stays_ignored_and_does_not_hide_another():
     finally:
         signal.signal(signal.SIGINT, previous[0])
         signal.signal(signal.SIGTERM, previous[1])
+
+
+def test_write_atomically_replaces_only_on_success(tmp_path):
+    dst = tmp_path / "weights.pt"
+    dst.write_bytes(b"old")
+
+    def fail(tmp):
+        Path(tmp).write_bytes(b"half")
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError):
+        write_atomically(dst, fail)
+    assert dst.read_bytes() == b"old" and _temporaries(tmp_path) == []
+    write_atomically(dst, lambda tmp: Path(tmp).write_bytes(b"new"))
+    assert dst.read_bytes() == b"new" and _temporaries(tmp_path) == []
+    umask = os.umask(0)
+    os.umask(umask)
+    assert dst.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_write_atomically_without_overwrite_refuses_an_existing_file(tmp_path):
+    from hmc_usd.errors import BadInputError
+
+    dst = tmp_path / "bank.npz"
+    write_atomically(dst, lambda tmp: Path(tmp).write_bytes(b"first"), overwrite=False)
+    with pytest.raises(BadInputError, match="output exists"):
+        write_atomically(dst, lambda tmp: Path(tmp).write_bytes(b"second"), overwrite=False)
+    assert dst.read_bytes() == b"first" and _temporaries(tmp_path) == []
+
+
+def test_no_other_module_writes_files_atomically_on_its_own():
+    """One implementation: nobody else makes a temporary file (mkstemp, ``<name>.tmp<pid>``) to move onto a
+    destination (folders built aside and moved whole, the test sets', are another matter)."""
+    import re
+
+    package = Path(atomic.__file__).parent
+    own = []
+    for path in package.rglob("*.py"):
+        text = path.read_text()
+        if path.name != "atomic_io.py" and re.search(r"os\.replace\(", text) and re.search(r"mkstemp|with_suffix\(f\"\.tmp", text):
+            own.append(str(path.relative_to(package)))
+    assert own == []

@@ -31,7 +31,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "hmc_usd"
 
 #: Importable by every layer.
-BASE = {"errors", "_version", "_checksum"}
+BASE = {"errors", "_version", "_checksum", "atomic_io"}
 
 #: layer → the layers it may import (besides BASE and itself).
 ALLOWED = {
@@ -55,6 +55,8 @@ ALLOWED = {
     "errors": set(),
     "_version": set(),
     "_checksum": set(),
+    # atomic_io: the one atomic file writer (layers, pictures, checkpoints, caches), so importable by all
+    "atomic_io": set(),
 }
 
 #: layer → third-party top-level packages it must never import.
@@ -65,6 +67,7 @@ FORBIDDEN = {
     "structures": {"pxr", "torch"},
     "errors": {"pxr", "torch"},
     "_checksum": {"pxr", "torch"},
+    "atomic_io": {"pxr", "torch"},
     "api": {"torch"},  # the method brings torch when it needs it
 }
 

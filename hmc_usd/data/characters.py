@@ -143,6 +143,17 @@ def _get_csr(z, key: str) -> sp.csr_matrix:
     )
 
 
+def write_npz(path, arrays: dict) -> None:
+    """``np.savez_compressed`` of ``arrays`` to ``path``, atomically (:func:`hmc_usd.atomic_io.write_atomically`)."""
+    from ..atomic_io import write_atomically
+
+    def save(tmp):
+        with open(tmp, "wb") as fh:  # a file object: numpy adds no ".npz" to the temporary's name
+            np.savez_compressed(fh, **arrays)
+
+    write_atomically(path, save)
+
+
 def save_character(ch: Character, path) -> None:
     """Write ``ch`` as a compressed npz (atomic rename)."""
     d = dict(
@@ -167,9 +178,7 @@ def save_character(ch: Character, path) -> None:
         _put_csr(d, f"A_inv{k}", b)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
-    np.savez_compressed(tmp, **d)
-    os.replace(tmp, path)
+    write_npz(path, d)
 
 
 def load_character(path) -> Character:

@@ -26,7 +26,6 @@ and stored as ``<cache>/poses/v{FORMAT}_{fps}fps.npz``.  Clip families:
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -246,11 +245,12 @@ def build_pose_bank(clips=None, fps: float = 30.0, motions_dir=MOTIONS_DIR, prog
 def save_pose_bank(bank: PoseBank, path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
-    np.savez_compressed(tmp, delta=bank.delta, root=bank.root, clip=bank.clip, frame=bank.frame,
-                        clips=np.asarray(bank.clips), joint_names=np.asarray(bank.joint_names),
-                        fps=np.asarray(bank.fps), info=np.asarray(json.dumps(bank.info, sort_keys=True)))
-    os.replace(tmp, path)
+    arrays = dict(delta=bank.delta, root=bank.root, clip=bank.clip, frame=bank.frame,
+                  clips=np.asarray(bank.clips), joint_names=np.asarray(bank.joint_names),
+                  fps=np.asarray(bank.fps), info=np.asarray(json.dumps(bank.info, sort_keys=True)))
+    from .characters import write_npz
+
+    write_npz(path, arrays)
 
 
 def load_pose_bank(path=None, build: bool = True, fps: float = 30.0) -> PoseBank:

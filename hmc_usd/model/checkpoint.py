@@ -27,13 +27,13 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
 import re
-import tempfile
+import warnings
 from pathlib import Path
 
 import torch
 
+from ..atomic_io import write_atomically
 from ..errors import BadInputError, HmcError
 from .hmc import HMC, HMCConfig, weightless_fields
 # the shipped weights' files and checksums (torch-free, so that the batch client need not import torch)
@@ -76,24 +76,11 @@ def save_checkpoint(path, model: HMC, meta: dict | None = None, extra: dict | No
     }
     payload.update(extra or {})
     payload["content_sha256"] = content_digest(payload["config"], payload["state_dict"])
-    # The name cut so the temporary stays within 255 bytes for any legal checkpoint name.
-    fd, tmp = tempfile.mkstemp(prefix=path.name.encode()[:200].decode("utf-8", "ignore") + ".", suffix=".tmp",
-                               dir=path.parent)
-    os.close(fd)
-    try:
-        # Through a buffer: torch names the archive records after the file, so saving
-        # to the random temporary name would make the bytes (and checksum) differ per save.
-        buf = io.BytesIO()
-        torch.save(payload, buf)
-        with open(tmp, "wb") as fh:
-            fh.write(buf.getvalue())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a checkpoint is an ordinary file
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    # Through a buffer: torch names the archive records after the file, so saving
+    # to the random temporary name would make the bytes (and checksum) differ per save.
+    buf = io.BytesIO()
+    torch.save(payload, buf)
+    write_atomically(path, lambda tmp: Path(tmp).write_bytes(buf.getvalue()))
     return sha256(path)
 
 
@@ -119,7 +106,9 @@ def read_checkpoint(path, expected_sha256: str | None = None) -> dict:
             raise HmcError(f"{path}: checksum mismatch (expected {expected_sha256[:12]}…, got {got[:12]}…); "
                            "the weights are corrupt or were modified")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch warns (2 lines) about a pickle protocol it will then refuse
+            warnings.simplefilter("ignore")
+            payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for a bad file
         raise BadInputError(f"{path}: not a loadable hmc-usd checkpoint ({_load_reason(exc)})") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
@@ -147,7 +136,7 @@ def read_checkpoint(path, expected_sha256: str | None = None) -> dict:
 def _load_reason(exc) -> str:
     """torch.load's failure in a few words: its multi-paragraph ``weights_only`` text folded to one clause."""
     text = " ".join(str(exc).split())
-    m = re.search(r"Unsupported global: GLOBAL (\S+)", text)
+    m = re.search(r"Unsupported global: GLOBAL (\S+)", text) or re.search(r"unsupported GLOBAL (\S+)", text)
     if m:
         return f"it holds pickled objects, which are never run: {m.group(1).rstrip('.,')}"
     m = re.search(r"WeightsUnpickler error: (.+?)\.?(?= Check the documentation|\. |$)", text)

@@ -43,7 +43,8 @@ from ..errors import bad_input
 from ..structures import MeshRange, Skeleton, SkinnedCharacter
 from . import stage as stage_mod
 from .gf import gf_array_to_np, gf_to_np
-from .read_source import _apply, check_finite, check_joint_paths, mesh_topology
+from .meshes import apply_transform as _apply
+from .meshes import check_finite, check_joint_paths, mesh_topology
 
 __all__ = ["read_skinned", "skel_bindings", "animated_bindings", "skeleton"]
 

@@ -29,6 +29,11 @@ skeleton has not moved), and it does not depend on the selected frames.
 Blend shapes are not applied to the rest mesh.  ``MeshRange.local_to_canonical``
 is the transform that maps the mesh's authored points to ``rest_vertices``
 (``C · L2W_skel · geomBind`` for skinned meshes, ``C · L2W_mesh`` otherwise).
+
+Here: discovery (:func:`find_sources`), the point-cache and skinned readers and the point-cache
+rest (:func:`point_cache_rest`).  The mesh-reading kit they share with the target and rig readers
+(topology, points, checks, transforms) is :mod:`hmc_usd.usd.meshes`; the memory policy (refuse a
+job that cannot fit before reading its frames) is :mod:`hmc_usd.usd.memory`.
 """
 
 from __future__ import annotations
@@ -37,308 +42,20 @@ import numpy as np
 
 from ..errors import bad_input
 from ..structures import MeshRange, SourceAnimation
+from . import read_skel
 from . import stage as stage_mod
-from .gf import gf_to_np
+from .memory import check_sizes as _check_sizes
+from .meshes import apply_transform as _apply
+from .meshes import check_character, check_finite, check_joint_paths, mesh_topology, points_at, rest_mesh
+from .meshes import mesh_prims as _mesh_prims
+from .meshes import skel_root_ancestor as _skel_root_ancestor
+from .meshes import triangulate  # noqa: F401  (public here before hmc_usd.usd.meshes held it)
+from .meshes import local_to_world as _local_to_world
+from .meshes import world_matrices as _world_matrices
+from .meshes import xform_time_samples as _xform_time_samples
 
-__all__ = ["triangulate", "find_sources", "read_source", "mesh_topology"]
+__all__ = ["find_sources", "read_source", "point_cache_rest", "triangulate", "mesh_topology"]
 
-
-# --------------------------------------------------------------------------- topology
-
-
-def triangulate(face_vertex_counts, face_vertex_indices, left_handed: bool = False):
-    """Fan-triangulate polygons.
-
-    Polygon ``(v0, v1, …, vn-1)`` becomes ``(v0, vi, vi+1)`` for i = 1 … n−2.
-    Faces with fewer than 3 vertices produce no triangle.
-
-    Parameters
-    ----------
-    face_vertex_counts : (P,) int
-        Vertices per polygon.
-    face_vertex_indices : (sum(counts),) int
-        Concatenated polygon vertex indices.
-    left_handed : bool
-        ``orientation = "leftHanded"``: the winding is flipped so the result
-        is right-handed (counter-clockwise = outward normal).
-
-    Returns
-    -------
-    faces : (F, 3) int64
-    tri_to_face : (F,) int64
-        Index of the source polygon of each triangle.
-
-    Raises
-    ------
-    ValueError
-        Negative counts, or counts that do not add up to the index count.
-    """
-    counts = np.asarray(face_vertex_counts, dtype=np.int64).ravel()
-    indices = np.asarray(face_vertex_indices, dtype=np.int64).ravel()
-    if np.any(counts < 0):
-        raise ValueError("faceVertexCounts has negative entries")
-    if counts.sum() != indices.size:
-        raise ValueError(
-            f"faceVertexCounts sum to {int(counts.sum())} but there are {indices.size} faceVertexIndices"
-        )
-    offsets = np.cumsum(counts) - counts  # first index of each polygon
-    n_tri = np.maximum(counts - 2, 0)
-    tri_to_face = np.repeat(np.arange(counts.size, dtype=np.int64), n_tri)
-    # k = 0 … n−3 inside each polygon
-    k = np.arange(tri_to_face.size, dtype=np.int64) - np.repeat(np.cumsum(n_tri) - n_tri, n_tri)
-    base = offsets[tri_to_face]
-    second, third = (2, 1) if left_handed else (1, 2)
-    faces = np.stack(
-        [indices[base], indices[base + k + second], indices[base + k + third]], axis=1
-    )
-    return faces.reshape(-1, 3), tri_to_face
-
-
-def mesh_topology(mesh, n_points: int, time, label: str | None = None):
-    """Triangles of a UsdGeom.Mesh, validated against its point count.
-
-    Parameters
-    ----------
-    mesh : UsdGeom.Mesh
-    n_points : int
-    time : Usd.TimeCode
-    label : str, optional
-        File name for error messages.
-
-    Returns
-    -------
-    faces : (F, 3) int64  (local vertex indices, right-handed, holes dropped)
-    tri_to_face : (F,) int64
-    """
-    path = str(mesh.GetPath())
-    counts = mesh.GetFaceVertexCountsAttr().Get(time)
-    indices = mesh.GetFaceVertexIndicesAttr().Get(time)
-    counts = np.asarray(counts if counts is not None else [], dtype=np.int64)
-    indices = np.asarray(indices if indices is not None else [], dtype=np.int64)
-    left = mesh.GetOrientationAttr().Get(time) == "leftHanded"
-    try:
-        faces, tri_to_face = triangulate(counts, indices, left_handed=left)
-    except ValueError as exc:
-        raise bad_input(f"invalid mesh topology: {exc}", label, path) from None
-    holes = mesh.GetHoleIndicesAttr().Get(time)
-    if holes is not None and len(holes):
-        keep = ~np.isin(tri_to_face, np.asarray(holes, dtype=np.int64))
-        faces, tri_to_face = faces[keep], tri_to_face[keep]
-    if faces.size and faces.min() < 0:
-        raise bad_input(f"faceVertexIndices has a negative index ({int(faces.min())})", label, path)
-    if faces.size and faces.max() >= n_points:
-        raise bad_input(
-            f"faceVertexIndices out of range [0, {n_points}) (max {int(faces.max())})", label, path
-        )
-    if len(faces) == 0:
-        raise bad_input("mesh has no faces (empty mesh)", label, path)
-    return faces, tri_to_face
-
-
-def points_at(attr, time):
-    """``points`` at ``time`` as (N, 3) float64; falls back to the earliest sample
-    when nothing is authored at the default time. ``None`` when unauthored."""
-    from pxr import Usd
-
-    value = attr.Get(time)
-    if value is None and time.IsDefault():
-        value = attr.Get(Usd.TimeCode.EarliestTime())
-    if value is None:
-        return None
-    return np.asarray(value, dtype=np.float64).reshape(-1, 3)
-
-
-def check_finite(points: np.ndarray, label, prim_path, what="points") -> None:
-    """Refuse NaN/inf positions with a message naming the prim."""
-    if not np.all(np.isfinite(points)):
-        raise bad_input(f"{what} contain NaN or inf", label, prim_path)
-
-
-
-#: Points farther than this many times the character's median extent from its
-#: median point are bad input (a stray 3.4e38, a unit mix-up of 10^6), not motion.
-MAX_EXTENT_RATIO = 1e6
-
-
-def _mesh_of_vertex(ranges, vertex: int) -> str | None:
-    for r in ranges:
-        if r.start <= vertex < r.start + r.count:
-            return r.prim_path
-    return None
-
-
-def check_character(rest: np.ndarray, faces: np.ndarray, ranges, label, prim_path, frames=None) -> None:
-    """Refuse a character whose geometry cannot be retargeted, naming the prim.
-
-    Parameters
-    ----------
-    rest : (V, 3) float64, canonical frame
-    faces : (F, 3) int64
-    ranges : list of MeshRange (to name the mesh holding an offending vertex)
-    frames : (T, V, 3) float64, optional
-        Posed points, held to the same bound as the rest points.
-
-    Raises
-    ------
-    BadInputError
-        Zero extent (every point at one place), no face of non-zero area, or a point
-        farther than :data:`MAX_EXTENT_RATIO` × the median extent (the median distance
-        of the vertices from their median point) from that median point.
-    """
-    center = np.median(rest, axis=0)
-    dist = np.linalg.norm(rest - center, axis=1)
-    if not np.any(rest != rest[:1]):
-        raise bad_input("mesh has zero extent (every point is at the same place)", label, prim_path)
-    scale = float(np.median(dist))
-    if scale <= 0.0:  # more than half the points coincide: the spread of the rest
-        scale = float(np.median(dist[dist > 0]))
-    limit = MAX_EXTENT_RATIO * scale
-    for what, pts in (("points", rest), ("posed points", frames)):
-        if pts is None:
-            continue
-        pts = pts.reshape(-1, len(rest), 3)
-        # Cheap first (two contiguous reductions): every coordinate is within
-        # ``a`` of the centre's, so every point within sqrt(3) a of it.
-        a = max(float(pts.max()) - float(center.min()), float(center.max()) - float(pts.min()))
-        if np.sqrt(3.0) * a <= limit:
-            continue
-        d = np.zeros(len(rest))
-        for frame in pts:
-            np.maximum(d, np.linalg.norm(frame - center, axis=-1), out=d)  # NaN propagates
-        if np.all(d <= limit):
-            continue
-        v = int(np.argmax(np.where(np.isfinite(d), d, np.inf)))
-        raise bad_input(
-            f"{what} of vertex {v - _range_start(ranges, v)} are absurdly far ({d[v]:.3g} m) from the "
-            f"character (over {MAX_EXTENT_RATIO:g} x its median extent {scale:.3g} m): bad input, not motion",
-            label, _mesh_of_vertex(ranges, v) or prim_path)
-    e1 = rest[faces[:, 1]] - rest[faces[:, 0]]
-    e2 = rest[faces[:, 2]] - rest[faces[:, 0]]
-    area2 = np.linalg.norm(np.cross(e1, e2), axis=1)
-    if not np.any(area2 > 1e-12 * max(scale, 1e-300) ** 2):
-        raise bad_input("mesh has no non-degenerate faces (every triangle has zero area)", label, prim_path)
-
-
-def _range_start(ranges, vertex: int) -> int:
-    for r in ranges:
-        if r.start <= vertex < r.start + r.count:
-            return r.start
-    return 0
-
-
-#: Bytes per (frame, vertex) a retarget holds at its peak, per side: the source's
-#: frames (float64 xyz), their normalised copy and the model's float32 input; the
-#: target's float32 layer samples and their float64 chunk while exported.
-BYTES_PER_FRAME_VERTEX = {"source": 3 * (8 + 8 + 4 + 4), "target": 3 * (4 + 8)}
-
-
-def available_memory() -> int | None:
-    """Bytes the process may still allocate: ``MemAvailable`` (Linux), else None (unknown)."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return None
-
-
-def check_memory(n_frames: int, n_vertices: int, label, prim_path, what="source") -> None:
-    """Refuse a frames × vertices job that cannot fit in memory, before allocating it.
-
-    ``what`` is ``"source"`` or ``"target"`` (:data:`BYTES_PER_FRAME_VERTEX`).
-    Raises BadInputError naming the sizes and how to choose fewer frames.
-    """
-    need = int(n_frames) * int(n_vertices) * BYTES_PER_FRAME_VERTEX[what]
-    have = available_memory()
-    if have is not None and need > have:
-        raise bad_input(
-            f"{n_frames} frames x {n_vertices} {what} vertices need about {need / 2**30:.1f} GiB, "
-            f"only {have / 2**30:.1f} GiB is available; choose fewer frames with --frames A:BxSTEP",
-            label, prim_path)
-
-
-def _check_sizes(n_frames, n_points, label, path, target_size) -> None:
-    """check_memory for the source and, when known (``(prim path, vertex count)``), the target."""
-    check_memory(n_frames, n_points, label, path)
-    if target_size is not None:
-        check_memory(n_frames, int(target_size[1]), label, str(target_size[0]), "target")
-
-
-def check_joint_paths(joints, label, prim_path, what="skel:joints") -> None:
-    """Refuse duplicated joint paths (UsdSkel would silently bind to one of them)."""
-    seen = set()
-    for j in joints or []:
-        j = str(j)
-        if j in seen:
-            raise bad_input(f"duplicate joint path {j!r} in {what}", label, prim_path)
-        seen.add(j)
-
-
-def rest_mesh(mesh, time, label):
-    """A Mesh's authored points at ``time`` and its triangles, validated.
-
-    Returns ``(points (N, 3) float64, faces (F, 3) int64)``; an empty mesh or
-    non-finite points raise :class:`BadInputError` naming the prim.
-    """
-    mp = str(mesh.GetPath())
-    points = points_at(mesh.GetPointsAttr(), time)
-    if points is None or len(points) == 0:
-        raise bad_input("mesh has no points (empty mesh)", label, mp)
-    check_finite(points, label, mp)
-    faces, _ = mesh_topology(mesh, len(points), time, label)
-    return points, faces
-
-def _apply(matrices: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Column-vector transforms: (4, 4) @ (N, 3) or (T, 4, 4) @ (T, N, 3).
-
-    May return ``points`` itself when the transform is the identity.
-    """
-    m = np.asarray(matrices, dtype=np.float64)
-    if m.ndim == 3 and np.all(m == m[:1]):  # static transform: one big matmul
-        m = m[0]
-    if m.ndim == 2:
-        if np.array_equal(m, np.eye(4)):
-            return points
-        return points @ m[:3, :3].T + m[:3, 3]
-    out = np.matmul(points, m[:, :3, :3].transpose(0, 2, 1))
-    out += m[:, None, :3, 3]
-    return out
-
-
-def _xform_time_samples(prim) -> list:
-    """Time samples of the transforms of ``prim`` and all its ancestors."""
-    from pxr import UsdGeom
-
-    times = []
-    p = prim
-    while p and not p.IsPseudoRoot():
-        xf = UsdGeom.Xformable(p)
-        if xf:
-            times.extend(xf.GetTimeSamples())
-        p = p.GetParent()
-    return times
-
-
-def _mesh_prims(prim):
-    """Every Mesh at or under ``prim`` (instance proxies included), in traversal order."""
-    from pxr import Usd, UsdGeom
-
-    return [
-        p for p in Usd.PrimRange(prim, Usd.TraverseInstanceProxies()) if p.IsA(UsdGeom.Mesh)
-    ]
-
-
-def _skel_root_ancestor(prim):
-    from pxr import UsdSkel
-
-    p = prim
-    while p and not p.IsPseudoRoot():
-        if p.IsA(UsdSkel.Root):
-            return p
-        p = p.GetParent()
-    return None
 
 
 # --------------------------------------------------------------------------- discovery
@@ -356,14 +73,12 @@ def find_sources(stage) -> list:
     """
     from pxr import Usd, UsdGeom, UsdSkel
 
-    from .read_skel import animated_bindings
-
     cache = UsdSkel.Cache()
     found = []
     it = iter(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()))
     for prim in it:
         if prim.IsA(UsdSkel.Root):
-            if animated_bindings(cache, UsdSkel.Root(prim)):
+            if read_skel.animated_bindings(cache, UsdSkel.Root(prim)):
                 found.append(str(prim.GetPath()))
             it.PruneChildren()  # meshes in a SkelRoot belong to it
         elif prim.IsA(UsdGeom.Mesh) and UsdGeom.Mesh(prim).GetPointsAttr().ValueMightBeTimeVarying():
@@ -523,25 +238,6 @@ def _finish(meshes_data, stage, prim_path, times, rest_chunks, frame_chunks, ske
     )
 
 
-def _world_matrices(prims, times) -> dict:
-    """Local-to-world (column-vector, (T, 4, 4)) of each prim at each time."""
-    from pxr import Usd, UsdGeom
-
-    cache = UsdGeom.XformCache()
-    out = {str(p.GetPath()): np.empty((len(times), 4, 4)) for p in prims}
-    for i, t in enumerate(times):
-        cache.SetTime(Usd.TimeCode(float(t)))
-        for p in prims:
-            out[str(p.GetPath())][i] = gf_to_np(cache.GetLocalToWorldTransform(p))
-    return out
-
-
-def _local_to_world(prim, time) -> np.ndarray:
-    from pxr import UsdGeom
-
-    return gf_to_np(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time))
-
-
 _SKIN_ATTRS = (
     "primvars:skel:jointIndices",
     "primvars:skel:jointWeights",
@@ -552,8 +248,6 @@ _SKIN_ATTRS = (
 def _read_skinned_source(stage, prim, frames, label, target_size=None):
     """The skinned branch of :func:`read_source`, on the UsdSkel code of :mod:`hmc_usd.usd.read_skel`."""
     from pxr import Usd, UsdGeom, UsdSkel, Vt
-
-    from . import read_skel
 
     path = str(prim.GetPath())
     cache = UsdSkel.Cache()

@@ -35,7 +35,8 @@ from ..errors import bad_input
 from ..structures import AuthoredAttribute, MeshRange, MeshWriteContext, TargetCharacter, WriteContext
 from . import stage as stage_mod
 from .gf import gf_to_np
-from .read_source import _mesh_prims, check_character, check_finite, check_joint_paths, rest_mesh
+from .meshes import check_character, check_finite, check_joint_paths, rest_mesh
+from .meshes import mesh_prims as _mesh_prims
 
 
 def _instance_roots(prim) -> list:

@@ -49,7 +49,6 @@ honours ``SOURCE_DATE_EPOCH`` (or a ``"date"`` entry in ``provenance``).
 
 from __future__ import annotations
 
-import datetime as _dt
 import os
 import time
 from dataclasses import dataclass
@@ -61,14 +60,14 @@ from ..errors import BadInputError, HmcError, bad_input
 from ..geometry.skinning import DEFAULT_TOP_K, influence_matrix, top_k_influences
 from ..structures import MethodOutput, TargetCharacter, WriteContext
 from .atomic import AtomicFiles, export_layer
+from .layer_meta import PROVENANCE_KEY, _input_metadata, _plain, _set_layer_metadata, _shot_layer, layer_ref
+from .layer_meta import provenance_record as _provenance
 from .paths import default_sibling
 from .points_layer import author_part_skinning, author_points, author_unskinned, points_specs
 from .read_target import can_hold_rig, read_write_context
 from .rig_layer import author_rig, author_root_extents
 from .stage import stage_label
 
-#: Key of our entry in the layers' ``customLayerData``.
-PROVENANCE_KEY = "hmcUsd"
 
 #: Old private name, still imported by ``cli/retarget.py`` and ``batching.py``.
 _default_sibling = default_sibling
@@ -76,96 +75,6 @@ _default_sibling = default_sibling
 _EXTENSIONS = (".usda", ".usdc", ".usd")
 #: What each written layer is called in messages.
 _ROLE = {"result": "result layer", "rig": "rig layer", "shot": "shot layer", "shot_rig": "rig shot layer"}
-
-
-# --------------------------------------------------------------------------- metadata and provenance
-
-
-def _timestamp(provenance: dict) -> str:
-    if "date" in provenance:
-        return str(provenance["date"])
-    epoch = os.environ.get("SOURCE_DATE_EPOCH")
-    when = (
-        _dt.datetime.fromtimestamp(int(epoch), _dt.timezone.utc)
-        if epoch
-        else _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0)
-    )
-    return when.strftime("%Y-%m-%dT%H:%M:%SZ")
-
-
-def _plain(value):
-    """Provenance value → something a VtDictionary holds (lists become Vt arrays)."""
-    from pxr import Vt
-
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        return float(value)
-    if isinstance(value, str):
-        return value
-    if isinstance(value, (list, tuple, np.ndarray)):
-        items = list(np.asarray(value).ravel()) if isinstance(value, np.ndarray) else list(value)
-        if items and all(isinstance(x, (bool, np.bool_)) for x in items):
-            return Vt.BoolArray([bool(x) for x in items])
-        if items and all(isinstance(x, (int, np.integer)) and not isinstance(x, bool) for x in items):
-            return Vt.Int64Array([int(x) for x in items])
-        if items and all(isinstance(x, (int, float, np.integer, np.floating)) for x in items):
-            return Vt.DoubleArray([float(x) for x in items])
-        return Vt.StringArray([str(x) for x in items])
-    return str(value)
-
-
-def _input_metadata(stage, times: np.ndarray) -> dict:
-    """Stage metadata copied into every written layer (read from the input's root layer)."""
-    from pxr import UsdGeom
-
-    root = stage.GetRootLayer()
-    meta = {
-        # Always authored: a sublayer whose timeCodesPerSecond differs from the root's is rescaled.
-        "timeCodesPerSecond": float(stage.GetTimeCodesPerSecond()),
-        "framesPerSecond": float(stage.GetFramesPerSecond()),
-        "upAxis": str(UsdGeom.GetStageUpAxis(stage)),
-        "metersPerUnit": float(UsdGeom.GetStageMetersPerUnit(stage)),
-    }
-    if root.HasStartTimeCode() or root.HasEndTimeCode():
-        meta["startTimeCode"] = float(root.startTimeCode)
-        meta["endTimeCode"] = float(root.endTimeCode)
-    else:
-        meta["startTimeCode"] = float(times[0])
-        meta["endTimeCode"] = float(times[-1])
-    meta["defaultPrim"] = root.defaultPrim or ""
-    return meta
-
-
-def _set_layer_metadata(layer, meta: dict, *, default_prim: bool) -> None:
-    layer.timeCodesPerSecond = meta["timeCodesPerSecond"]
-    layer.framesPerSecond = meta["framesPerSecond"]
-    layer.startTimeCode = meta["startTimeCode"]
-    layer.endTimeCode = meta["endTimeCode"]
-    layer.pseudoRoot.SetInfo("upAxis", meta["upAxis"])
-    layer.pseudoRoot.SetInfo("metersPerUnit", meta["metersPerUnit"])
-    if default_prim and meta["defaultPrim"]:
-        layer.defaultPrim = meta["defaultPrim"]
-
-
-def _shot_layer(layer, shot_path: Path, sublayers: list, meta: dict) -> None:
-    """``subLayers = sublayers`` (strongest first), as paths relative to the shot, and the metadata."""
-    # Lexical absolute paths, not resolve(): USD anchors a relative sublayer to the path
-    # the shot is opened by, so symlinked directories must not be resolved away.
-    paths = []
-    base = os.path.dirname(os.path.abspath(shot_path))
-    for p in sublayers:
-        p = os.path.abspath(p)
-        try:
-            paths.append(Path(os.path.relpath(p, base)).as_posix())
-        except ValueError:  # different drive (Windows)
-            paths.append(Path(p).as_posix())
-    layer.subLayerPaths = paths
-    _set_layer_metadata(layer, meta, default_prim=True)
 
 
 # --------------------------------------------------------------------------- checks
@@ -250,6 +159,12 @@ class _Plan:
     targets: dict  # role ("result", "rig", "shot", "shot_rig") → Path, in export order
     input_file: Path | None  # what the shot layers sublayer
     meta: dict  # stage metadata copied into every layer (_input_metadata)
+    input_ref: str | None = None  # the input's file, recorded in the points and rig layers (inputPath)
+    absolute: bool = False  # shot sublayers and inputPath as absolute paths
+
+    def recorded_input(self, role: str) -> dict:
+        """``{"inputPath": …}`` for the layer of ``role``: where its input is, from its own folder."""
+        return {"inputPath": layer_ref(self.input_ref, self.targets[role], self.absolute)} if self.input_ref else {}
 
     @property
     def rig(self) -> bool:
@@ -261,7 +176,7 @@ class _Plan:
 
 
 def _plan(out_path, stage, target, output, times, *, rig, top_k, shot_path, input_path, rig_path,
-          shot_rig_path) -> _Plan:
+          shot_rig_path, absolute_paths=False) -> _Plan:
     """Check the inputs and every output path; top-k influences, write context and metadata."""
     times, weights, xforms = _check_inputs(target, output, times, top_k)
     context = target.write_context
@@ -303,28 +218,9 @@ def _plan(out_path, stage, target, output, times, *, rig, top_k, shot_path, inpu
     meta = _input_metadata(stage, times)
     k = min(int(top_k), weights.shape[1])
     indices, kept, truncated = top_k_influences(weights, k)
-    return _Plan(target, context, times, weights, xforms, indices, kept, truncated, targets, input_file, meta)
-
-
-def _provenance(plan: _Plan, source_prim: str, provenance: dict) -> dict:
-    """``customLayerData["hmcUsd"]`` of the points and rig layers (``output`` added per layer)."""
-    from .._version import __version__
-
-    times = plan.times
-    info = {
-        "version": __version__,
-        "sourcePrim": str(source_prim),
-        "targetPrim": str(plan.target.prim_path),
-        "frameRange": [float(times[0]), float(times[-1])],
-        "frameCount": int(len(times)),
-        "topK": plan.k,
-        "parts": int(plan.weights.shape[1]),
-    }
-    info.update({str(key): val for key, val in (provenance or {}).items()})
-    info["version"] = __version__
-    info["date"] = _timestamp(provenance or {})
-    info.setdefault("method", "unknown")
-    return info
+    input_ref = input_path or stage.GetRootLayer().realPath or None
+    return _Plan(target, context, times, weights, xforms, indices, kept, truncated, targets, input_file, meta,
+                 str(input_ref) if input_ref else None, bool(absolute_paths))
 
 
 # --------------------------------------------------------------------------- author
@@ -347,7 +243,7 @@ def _author(plan: _Plan, info: dict) -> _Layers:
     layers = {"result": Sdf.Layer.CreateAnonymous(plan.targets["result"].suffix)}
     result = layers["result"]
     _set_layer_metadata(result, meta, default_prim=False)
-    result.customLayerData = {PROVENANCE_KEY: _plain(dict(info, output="points"))}
+    result.customLayerData = {PROVENANCE_KEY: _plain(dict(info, output="points", **plan.recorded_input("result")))}
     author_part_skinning(result, target, context, plan.indices, plan.kept)
     author_unskinned(result, target, context, rig=False)
     specs = points_specs(result, target)
@@ -355,7 +251,7 @@ def _author(plan: _Plan, info: dict) -> _Layers:
     if plan.rig:
         rig = layers["rig"] = Sdf.Layer.CreateAnonymous(plan.targets["rig"].suffix)
         _set_layer_metadata(rig, meta, default_prim=False)
-        rig.customLayerData = {PROVENANCE_KEY: _plain(dict(info, output="rig"))}
+        rig.customLayerData = {PROVENANCE_KEY: _plain(dict(info, output="rig", **plan.recorded_input("rig")))}
         author_part_skinning(rig, target, context, plan.indices, plan.kept)
         root_extent = author_rig(rig, target, context.canonical_to_root, plan.weights, plan.xforms, plan.times,
                                  plan.indices, plan.kept)
@@ -363,7 +259,8 @@ def _author(plan: _Plan, info: dict) -> _Layers:
     for key, first in (("shot", "result"), ("shot_rig", "rig")):
         if key in plan.targets:
             layers[key] = Sdf.Layer.CreateAnonymous(plan.targets[key].suffix)
-            _shot_layer(layers[key], plan.targets[key], [plan.targets[first], plan.input_file], meta)
+            _shot_layer(layers[key], plan.targets[key], [plan.targets[first], plan.input_file], meta,
+                        plan.absolute)
     # The points and rig layers' default prim: only when the layer has a spec for it.
     for key in ("result", "rig"):
         lyr = layers.get(key)
@@ -453,6 +350,7 @@ def write_result(
     rig_path=None,
     shot_rig_path=None,
     overwrite: bool = True,
+    absolute_paths: bool = False,
 ) -> dict:
     """Write a retarget result next to (never into) the input stage.
 
@@ -484,7 +382,7 @@ def write_result(
         Part influences kept per vertex (primvars and rig); clipped to P.  Default
         :data:`~hmc_usd.geometry.skinning.DEFAULT_TOP_K`.
     shot_path : str or Path, optional
-        Also write a shot layer sublayering ``[out_path, input]`` (relative paths).
+        Also write a shot layer sublayering ``[out_path, input]`` (relative paths unless ``absolute_paths``).
     input_path : str or Path, optional
         The input file for the shot layer; default the stage's root layer.
     rig_path, shot_rig_path : str or Path, optional
@@ -492,6 +390,9 @@ def write_result(
     overwrite : bool
         Replace existing files (default); False creates each file exclusively and
         raises BadInputError when one exists (also when another run wrote it meanwhile).
+    absolute_paths : bool
+        The shot layers' sublayers and the recorded input (``customLayerData["hmcUsd"]["inputPath"]``)
+        as absolute paths; default relative to each layer's folder.
 
     Returns
     -------
@@ -512,7 +413,7 @@ def write_result(
     from pxr import Sdf
 
     plan = _plan(out_path, stage, target, output, times, rig=rig, top_k=top_k, shot_path=shot_path,
-                 input_path=input_path, rig_path=rig_path, shot_rig_path=shot_rig_path)
+                 input_path=input_path, rig_path=rig_path, shot_rig_path=shot_rig_path, absolute_paths=absolute_paths)
     info = _provenance(plan, source_prim, provenance)
     with AtomicFiles(plan.targets.values(), overwrite=overwrite) as files:
         with Sdf.ChangeBlock():

@@ -414,7 +414,7 @@ def _(d):
 
 def _huge_frames(kind):
     def build(d):
-        from hmc_usd.usd.read_source import BYTES_PER_FRAME_VERTEX, available_memory
+        from hmc_usd.usd.memory import BYTES_PER_FRAME_VERTEX, available_memory
         from usd_fixtures import make_skinned_stage, make_target_stage
 
         have = available_memory() or 2**40
