@@ -50,25 +50,29 @@ def train_cmd(config_path, output, resume, steps, max_minutes, threads, init_pat
     A --config NAME is one of the package's configs (the repository's configs/, installed with it).
     """
     from ..errors import BadInputError
-    from ..training.loop import TrainConfig, train
+    from ..training.loop import TrainConfig, check_init, check_resume, train
 
     out_dir = output
     if config_path:
         config_path = resolve_config(config_path)
-        try:
-            cfg = TrainConfig.from_dict(json.loads(config_path.read_text()))
-        except (ValueError, TypeError, AttributeError) as exc:  # bad JSON, unknown key, wrong value type
-            raise BadInputError(f"{config_path}: bad training config ({exc})") from None
+        cfg = read_config(config_path)
     else:
         cfg = TrainConfig()
-    if init_path is not None:  # before any data is read
-        init_path = resolve_init(init_path)
     if steps is not None:
         cfg.steps = steps
     if max_minutes is not None:
         cfg.max_minutes = max_minutes
     if threads is not None:
         cfg.threads = threads
+    _check_model_config(cfg, config_path)
+    # The checkpoints are checked before any data is read or anything written: a refused one leaves no
+    # run folder, and its problem is not blamed on the library.
+    if init_path is not None:
+        init_path = resolve_init(init_path)
+        if not (resume and (out_dir / "last.pt").is_file()):  # a resumed run continues from last.pt instead
+            check_init(cfg, init_path)
+    if resume:
+        check_resume(cfg, out_dir)
     dataset = val = None
     if data_dir is None:
         given = [o for o in ("holdout", "mix_base", "joint_map_path")
@@ -112,6 +116,37 @@ def train_cmd(config_path, output, resume, steps, max_minutes, threads, init_pat
     with user_data(str(data_dir)) if data_dir is not None else contextlib.nullcontext():
         summary = train(cfg, out_dir, resume=resume, progress=not quiet, init=init_path, dataset=dataset, val_set=val)
     click.echo(json.dumps(summary))
+
+
+def read_config(path: Path):
+    """A ``--config`` file as a :class:`~hmc_usd.training.loop.TrainConfig`; anything unusable (unreadable,
+    not JSON, nested too deeply to parse, unknown keys, wrong value types) is one BadInputError naming it."""
+    from ..errors import BadInputError
+    from ..training.loop import TrainConfig
+
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise BadInputError(f"{path}: cannot read the training config ({getattr(exc, 'strerror', None) or exc})") \
+            from None
+    try:
+        return TrainConfig.from_dict(json.loads(text))
+    except RecursionError:  # json's parser recurses per level: a hostile file nests thousands deep
+        raise BadInputError(f"{path}: bad training config (nested too deeply to parse)") from None
+    except (ValueError, TypeError, AttributeError) as exc:  # bad JSON, unknown key, wrong value type
+        raise BadInputError(f"{path}: bad training config ({' '.join(str(exc).split())[:300]})") from None
+
+
+def _check_model_config(cfg, config_path) -> None:
+    """The config's ``model`` section builds a model (else one line naming the config, not the library)."""
+    from ..errors import BadInputError
+    from ..model.hmc import HMC, HMCConfig
+
+    try:
+        HMC(HMCConfig.from_dict(cfg.model))  # the values are checked where the network is built
+    except (ValueError, TypeError, AttributeError, RecursionError) as exc:
+        name = config_path or "the default training config"
+        raise BadInputError(f"{name}: bad model config ({' '.join(str(exc).split())[:300]})") from None
 
 
 def config_dirs() -> list[Path]:
@@ -166,8 +201,15 @@ def _read_joint_map(path: Path) -> dict:
     """``--joint-map``: a JSON object of joint name → shared name (one-line error otherwise)."""
     from ..errors import BadInputError
 
+    import os
+    import stat
+
+    if not stat.S_ISREG(os.stat(path).st_mode):  # a FIFO would block the read
+        raise BadInputError(f"{path}: a joint map must be a regular JSON file")
     try:
         mapping = json.loads(path.read_text())
+    except RecursionError:
+        raise BadInputError(f"{path}: not a readable JSON joint map (nested too deeply)") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise BadInputError(f"{path}: not a readable JSON joint map ({exc})") from None
     if not isinstance(mapping, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in mapping.items()):

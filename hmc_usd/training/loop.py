@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..model.checkpoint import read_checkpoint, save_checkpoint
+from ..model.checkpoint import _state_problem, read_checkpoint, save_checkpoint
 from ..model.hmc import HMC, HMCConfig, config_from_dict, weightless_fields
 from ..model.losses import (LossWeights, cycle_loss, edge_length_loss, hmc_loss, joint_pair_loss,
                             joint_position_loss, skinning_joint_ce)
@@ -294,11 +294,65 @@ def _load_init(model: HMC, payload: dict, path) -> None:
     if coarse_only:
         coarse = f"layers.{theirs['levels']}."
         state = {"layers.0." + k[len(coarse):]: v for k, v in state.items() if k.startswith(coarse)}
-    missing, unexpected = model.load_state_dict(state, strict=not added)
+    try:
+        missing, unexpected = model.load_state_dict(state, strict=not added)
+    except RuntimeError as exc:  # wrongly shaped tensors
+        raise ValueError(f"{path}: state dict does not fit the model ({_state_problem(exc)})") from None
     fresh = tuple(ADDITIVE[k] for k in added)
     bad = [k for k in missing if not any(f in k for f in fresh)] + list(unexpected)
     if bad:
         raise ValueError(f"{path}: state dict does not fit the model ({', '.join(bad[:3])} ...)")
+
+
+def check_init(cfg: TrainConfig, init) -> None:
+    """Refuse an ``--init`` checkpoint before any data is read or written: unreadable or malformed
+    (:func:`~hmc_usd.model.checkpoint.read_checkpoint`), or a model config that ``cfg`` cannot start from
+    (:func:`_load_init`).  Raises BadInputError naming the file."""
+    from ..errors import BadInputError
+
+    model = HMC(HMCConfig.from_dict(cfg.model))
+    try:
+        _load_init(model, read_checkpoint(init), init)
+    except ValueError as exc:
+        raise BadInputError(f"--init {' '.join(str(exc).split())}") from None
+
+
+def _resume_from(model: HMC, opt, last: Path) -> dict:
+    """Load ``last`` (a ``last.pt`` this loop wrote) into ``model`` and ``opt``; returns its payload.
+
+    A checkpoint without optimizer state or step (a ``best.pt``, shipped weights) or one whose
+    tensors do not fit the run's config is a BadInputError naming it, in one line."""
+    from ..errors import BadInputError
+
+    payload = read_checkpoint(last)
+    step = payload.get("meta", {}).get("step")
+    if not isinstance(payload.get("optimizer"), dict) or not isinstance(step, int) or isinstance(step, bool):
+        raise BadInputError(f"{last}: holds no optimizer state and step, so a run cannot resume from it (a best.pt "
+                            "or a weights file?); resume needs the last.pt a run wrote, or start a new run from "
+                            "these weights with --init")
+    try:
+        model.load_state_dict(payload["state_dict"])
+    except RuntimeError as exc:
+        raise BadInputError(f"{last}: does not fit this run's model config ({_state_problem(exc)}); resume with "
+                            f"the config the run started with ({last.parent / 'config.json'})") from None
+    try:
+        opt.load_state_dict(payload["optimizer"])
+    except (ValueError, KeyError, TypeError, RuntimeError) as exc:
+        reason = " ".join(str(exc).split())[:160] or type(exc).__name__
+        raise BadInputError(f"{last}: its optimizer state does not fit this run ({reason}); resume with the config "
+                            f"the run started with ({last.parent / 'config.json'}), same freeze") from None
+    return payload
+
+
+def check_resume(cfg: TrainConfig, out_dir) -> None:
+    """``--resume``: refuse ``OUT/last.pt`` before any data is read when the run could not continue
+    from it (see :func:`_resume_from`); nothing to check when there is none (a new run starts)."""
+    last = Path(out_dir) / "last.pt"
+    if not last.is_file():
+        return
+    model = HMC(HMCConfig.from_dict(cfg.model))
+    opt = torch.optim.AdamW(trainable_parameters(model, cfg.freeze), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    _resume_from(model, opt, last)
 
 
 def train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_set=None, progress=True,
@@ -325,7 +379,6 @@ def _train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_se
         (``val.csv`` step 0) and are ``best.pt`` until a step beats them.
     """
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(max(1, int(cfg.threads)))
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
@@ -363,9 +416,7 @@ def _train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_se
     step, best, elapsed = 0, float("inf"), 0.0
     last = out_dir / "last.pt"
     if resume and last.is_file():
-        payload = read_checkpoint(last)
-        model.load_state_dict(payload["state_dict"])
-        opt.load_state_dict(payload["optimizer"])
+        payload = _resume_from(model, opt, last)
         step = int(payload["meta"]["step"])
         best = float(payload["meta"].get("best_val_pmd", float("inf")))
         elapsed = float(payload["meta"].get("seconds", 0.0))
@@ -373,6 +424,7 @@ def _train(cfg: TrainConfig, out_dir, resume: bool = False, dataset=None, val_se
     elif not resume:
         for name in ("log.csv", "val.csv"):
             (out_dir / name).unlink(missing_ok=True)
+    out_dir.mkdir(parents=True, exist_ok=True)  # after every check: a refused run writes nothing
     (out_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
 
     def meta(extra=None):

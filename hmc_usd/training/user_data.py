@@ -62,7 +62,7 @@ def load_user_characters(directory, target_vertices: int = DEFAULT_TARGET_VERTIC
     from ..usd.stage import open_stage
 
     out = []
-    files = sorted(p for p in Path(directory).iterdir() if p.suffix in USD_SUFFIXES and not p.stem.endswith("_target"))
+    files = library_files(directory)
     for path in files:
         stage = open_stage(str(path))
         for prim_path in find_sources(stage):
@@ -76,6 +76,7 @@ def load_user_characters(directory, target_vertices: int = DEFAULT_TARGET_VERTIC
             d, idx = cKDTree(sk.rest_vertices).query(src.rest_vertices)
             if d.max() > 1e-4 * max(1.0, sk.height()):
                 raise ValueError(f"{path}:{prim_path}: rest meshes of the two readers do not match ({d.max():.3g})")
+            _check_weights(sk, path)
             weights = np.asarray(sk.weights[idx].todense())
             weights /= weights.sum(1, keepdims=True)
             names = [_leaf(n) for n in sk.joint_names]
@@ -97,6 +98,54 @@ def load_user_characters(directory, target_vertices: int = DEFAULT_TARGET_VERTIC
             delta, root = motion_to_pose(world, sk.bind_world, names)
             out.append((ch, delta, root))
     return out
+
+
+def library_files(directory) -> list:
+    """The USD files of a library folder, sorted (``*_target.*`` left out).
+
+    Only regular files are ever opened (a symbolic link counts as its target): a FIFO, socket
+    or device named ``a.usda`` would block the reader or feed it endless bytes, so any entry
+    with a USD suffix that is not a regular file is refused (BadInputError naming it) before
+    anything is read.
+    """
+    import os
+    import stat
+
+    from ..errors import bad_input
+
+    out = []
+    for path in sorted(Path(directory).iterdir()):
+        if path.suffix not in USD_SUFFIXES or path.stem.endswith("_target"):
+            continue
+        try:
+            mode = os.stat(path).st_mode  # never opens it (a FIFO's open would block)
+        except OSError as exc:
+            raise bad_input(f"cannot read this library file ({exc.strerror})", str(path)) from None
+        if not stat.S_ISREG(mode):
+            kind = ("a directory" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode)
+                    else "a socket" if stat.S_ISSOCK(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+                    else "not a regular file")
+            raise bad_input(f"{kind}, not a USD file; a --data library holds regular USD files only "
+                            "(move it out of the folder)", str(path))
+        out.append(path)
+    return out
+
+
+def _check_weights(sk, path) -> None:
+    """Refuse a character with vertices that no joint weighs (all weights zero, or not finite): UsdSkel
+    leaves them unskinned, and training normalises weights per vertex (0 / 0)."""
+    from ..errors import bad_input
+
+    w = sk.weights
+    sums = np.asarray(w.sum(1)).ravel()
+    bad = ~(np.isfinite(sums) & (sums > 0))  # a NaN weight makes its row's sum NaN
+    if not bad.any():
+        return
+    first = int(np.flatnonzero(bad)[0])
+    mesh = next((m for m in sk.meshes if m.start <= first < m.start + m.count), None)
+    where = f" (the first: vertex {first - mesh.start} of {mesh.prim_path})" if mesh else f" (the first: vertex {first})"
+    raise bad_input(f"{int(bad.sum())} of {len(bad)} vertices have no joint weights (all zero or not finite)"
+                    f"{where}; fine-tuning needs every vertex weighted to a joint", str(path), sk.prim_path or None)
 
 
 def group_by_joints(characters) -> dict:
