@@ -127,7 +127,7 @@ def api_child(stage: str, out: str, method: str) -> int:
     from hmc_usd.api import retarget
 
     result = retarget(stage, target="/World/Target", source="/World/Source", method=method)
-    result.write(out)
+    result.write(out, overwrite=True)
     seconds = {k: round(v, 4) for k, v in result.timings.items()}
     seconds["total"] = round(time.perf_counter() - t_start, 4)
     print(json.dumps({"seconds": seconds, "target_vertices": result.vertex_count}))

@@ -62,11 +62,21 @@ def batch(jobs, client=None, **kwargs):
 def __getattr__(name):
     # retarget and Result are hmc_usd.api's own (so help(hmc_usd.retarget) shows the real signature and
     # docstring), imported on first use: the api brings scipy (about 1 s), which `import hmc_usd` need not.
-    if name in ("retarget", "Result"):
+    if name in ("retarget", "Result", "method_options"):
         from . import api
 
         return getattr(api, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["retarget", "batch", "Result", "__version__"]
+def __dir__():
+    # The lazy names too: dir(hmc_usd) and tab completion list retarget and Result before their first use.
+    # Not os or annotations, which the package uses, not offers; its loaded subpackages, yes.
+    from types import ModuleType
+
+    own = {n for n, v in globals().items()
+           if n.startswith("__") or (isinstance(v, ModuleType) and v.__name__.startswith(__name__ + "."))}
+    return sorted(own | set(__all__))
+
+
+__all__ = ["retarget", "batch", "Result", "method_options", "__version__"]

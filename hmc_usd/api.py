@@ -7,6 +7,8 @@
 >>> result.frame_points(0, 10).shape   # (10, V, 3), canonical frame (Y-up, metres)
 >>> result.points.shape               # (T, V, 3): materialises every frame
 >>> result.write("shot.hmc.usdc", rig=True, shot_path="shot_retargeted.usda")
+>>> result                            # a one-line summary (no arrays)
+Result(hmc: /World/Walker -> /World/Char, 120 frames (1..120), 6863 vertices, 1 mesh, 40 parts)
 
 Import :mod:`hmc_usd` before opening the first stage so its USD schema is
 registered (see the package docstring).
@@ -24,6 +26,7 @@ from ._checksum import file_sha256
 from .errors import BadInputError, HmcError, bad_input, user_data
 from .geometry.skinning import DEFAULT_TOP_K
 from .structures import MethodOutput, SourceAnimation, TargetCharacter
+from .usd.info import plural
 
 
 def _checked_arguments(fn):
@@ -45,7 +48,7 @@ def _checked_arguments(fn):
     return wrapper
 
 
-@dataclass
+@dataclass(repr=False)
 class Result:
     """A retargeted animation, ready to write as a USD layer.
 
@@ -90,6 +93,16 @@ class Result:
     stage: object = None
     input_path: str | None = None
 
+    def __repr__(self) -> str:
+        """One line: method, characters, frames, sizes (the arrays stay out: ``result.points`` shows them)."""
+        t, v, m = len(self.times), self.vertex_count, len(self.target.meshes)
+        span = f" ({float(self.times[0]):g}..{float(self.times[-1]):g})" if t else ""
+        parts = np.shape(self.part_weights)[1] if np.ndim(self.part_weights) == 2 else 0
+        written = f", written to {self.written}" if getattr(self, "written", None) else ""
+        return (f"Result({self.method}: {self.source.prim_path} -> {self.target.prim_path}, "
+                f"{plural(t, 'frame')}{span}, {plural(v, 'vertex', 'vertices')}, {plural(m, 'mesh', 'meshes')}, "
+                f"{plural(parts, 'part')}{written})")
+
     @property
     def points(self) -> np.ndarray:
         return self.output.points
@@ -113,7 +126,7 @@ class Result:
 
     @_checked_arguments
     def write(self, path, *, rig: bool = False, top_k: int = DEFAULT_TOP_K, shot_path=None, rig_path=None,
-              shot_rig_path=None, overwrite: bool = True) -> dict:
+              shot_rig_path=None, overwrite: bool = False, absolute_paths: bool = False) -> dict:
         """Write the result as a new layer of ``over``s (``.usdc`` or ``.usda``).
 
         Parameters
@@ -132,8 +145,13 @@ class Result:
             Also write a shot layer sublayering ``[result, input]`` (and, with ``rig``,
             ``shot_rig_path``, default ``<shot stem>.rig<ext>``, sublayering ``[rig, input]``).
         overwrite : bool
-            Replace existing files (default); False refuses an existing file and creates
-            each exclusively (of two concurrent writers of a new path, one fails).
+            Replace existing files.  Default False, as the CLI: an existing file is refused
+            (BadInputError) and each is created exclusively (of two concurrent writers of a
+            new path, one fails).
+        absolute_paths : bool
+            Name the input by its absolute path in the shot layers' sublayers and in the
+            recorded input (``customLayerData["hmcUsd"]["inputPath"]``); default relative
+            to each layer's folder (a folder moved as a whole keeps working).
 
         Returns
         -------
@@ -163,7 +181,9 @@ class Result:
             rig_path=str(rig_path) if rig_path else None,
             shot_rig_path=str(shot_rig_path) if shot_rig_path else None,
             overwrite=overwrite,
+            absolute_paths=absolute_paths,
         )
+        self.written = out.get("result")
         self.timings["write"] = time.perf_counter() - t0
         for key, seconds in (out.get("timings") or {}).items():
             self.timings[key] = seconds
@@ -182,6 +202,7 @@ def retarget(
     rig: bool = False,
     source_rest_time=None,
     allow_missing_layers: bool = False,
+    weights=None,
 ) -> Result:
     """Retarget the source character's animation onto the unrigged ``target``.
 
@@ -201,7 +222,15 @@ def retarget(
         must then be the options it was built with: they are recorded), which is how a
         long-lived process keeps the weights and the characters' setups between calls.
     method_options : dict, optional
-        Keyword arguments of the method's constructor.
+        Options of the method (keyword arguments of its constructor), checked before any
+        work: an unknown key is a BadInputError listing the method's keys.  The keys, and
+        what each does, are :func:`method_options` (``hmc_usd.api.method_options("hmc")``)
+        and the method class's docstring (``help(hmc_usd.methods.hmc.HMCMethod)``).  The
+        most used: ``hmc``: ``weights`` (a checkpoint file, as ``weights=``), ``detail``
+        (detail transfer, default True), ``chunk`` (frames per batched pass),
+        ``working_vertices``, ``fallback`` (nn-transfer for non-humanoid pairs, default True);
+        ``nn-transfer``: ``parts`` (48), ``blend``, ``influences``, ``smooth``;
+        ``rest-pose``: none.  ``checkpoint`` is the older, deprecated name of ``weights``.
     progress : callable(done, total), optional
         Called as frames complete.
     rig : bool
@@ -213,6 +242,10 @@ def retarget(
     allow_missing_layers : bool
         Go on when a sublayer, reference or payload of the stage failed to load
         (by default that is a :class:`~hmc_usd.errors.BadInputError` naming it).
+    weights : str or Path, optional
+        ``hmc`` only: a checkpoint written by ``hmc-usd train`` instead of the shipped
+        weights (the CLI's ``--weights``, a batch job's ``weights``); the same as
+        ``method_options={"weights": ...}``.
 
     Returns
     -------
@@ -230,7 +263,8 @@ def retarget(
         raise BadInputError(f"target must be a prim path string, not {target!r}")
     return retarget_many(stage, [target], source=source, frames=frames, method=method,
                          method_options=method_options, progress=progress, rig=rig,
-                         source_rest_time=source_rest_time, allow_missing_layers=allow_missing_layers)[0]
+                         source_rest_time=source_rest_time, allow_missing_layers=allow_missing_layers,
+                         weights=weights)[0]
 
 
 def retarget_many(
@@ -244,6 +278,7 @@ def retarget_many(
     rig: bool = False,
     source_rest_time=None,
     allow_missing_layers: bool = False,
+    weights=None,
 ) -> list[Result]:
     """Retarget one source animation onto several targets of the same stage.
 
@@ -276,7 +311,9 @@ def retarget_many(
     if source is not None and not isinstance(source, str):
         raise BadInputError(f"source must be a prim path string or None, not {source!r}")
     if not isinstance(method, Method):
-        _check_method_options(method, method_options)
+        method_options = _constructor_options(method, method_options, weights)
+    elif weights is not None:
+        raise BadInputError("weights= goes with a method name; a built method already holds its weights")
     input_path = None
     if isinstance(stage, (str, Path)):
         input_path = str(stage)
@@ -346,6 +383,59 @@ def retarget_many(
             input_path=input_path,
         ))
     return results
+
+
+def check_request(stage, targets, source=None, method=None, method_options=None, weights=None, rig: bool = False,
+                  allow_missing_layers: bool = False):
+    """Refuse what is wrong with the request itself, before any output path is looked at: the method
+    and its options (:func:`method_options`), the stage, each target prim (one with a Mesh at or under
+    it, which can hold a rig with ``rig``) and the source prim.  A typo'd prim is then reported as
+    such, not as "output exists" on a second run.  Cheap: nothing is read but the prims' types.
+
+    Returns the opened ``Usd.Stage``; raises BadInputError (one line naming the file and prim,
+    with the nearest existing prim path for a typo).
+    """
+    from pxr import Usd
+
+    from .methods.base import Method
+    from .usd.meshes import mesh_prims
+    from .usd.stage import open_stage, stage_label
+
+    targets = [targets] if isinstance(targets, str) else list(targets)
+    if not isinstance(method, Method):
+        _constructor_options(method, method_options, weights)
+    if isinstance(stage, (str, Path)):
+        label = str(stage)
+        stage = open_stage(label, allow_missing_layers=allow_missing_layers)
+    elif isinstance(stage, Usd.Stage):
+        label = stage_label(stage)
+    else:
+        raise BadInputError(f"stage must be a Usd.Stage or a file path, not {type(stage).__name__}")
+    for role, path in [("target", t) for t in targets] + ([("source", source)] if source else []):
+        if not isinstance(path, str) or not path:
+            raise BadInputError(f"{role} must be a prim path string, not {path!r}")
+        prim = stage.GetPrimAtPath(path) if path.startswith("/") else None
+        if prim is None or not prim.IsValid():
+            raise bad_input(f"{role} prim not found{_nearest_prim(stage, path)}", label, path)
+        if role == "target" and not mesh_prims(prim):
+            kind = prim.GetTypeName() or "typeless prim"
+            raise bad_input(f"target is not a mesh ({kind}) and has no Mesh prims under it", label, path)
+        if role == "target" and rig:
+            from .usd.write import check_rig_target
+
+            check_rig_target(stage, path, label)
+    return stage
+
+
+def _nearest_prim(stage, path: str) -> str:
+    """``"; did you mean /World/Tall?"`` for the closest prim path on the stage, else ``""``."""
+    import difflib
+
+    from pxr import Usd
+
+    paths = [str(p.GetPath()) for p in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies())]
+    close = difflib.get_close_matches(str(path), paths, n=1, cutoff=0.75)
+    return f"; did you mean {close[0]}?" if close else ""
 
 
 def target_labels(targets) -> list[str]:
@@ -433,35 +523,115 @@ def recorded_inputs(stage, input_path, method, method_options, *, source, frames
 #: Method options that count something: positive integers.
 _COUNT_OPTIONS = ("chunk", "influences", "working_vertices")
 
+#: The user-facing name of a method option → the constructor keyword it is passed as (``hmc``'s
+#: ``checkpoint`` is ``weights`` everywhere else: the CLI's ``--weights``, a batch job's ``weights``).
+_OPTION_NAMES = {"hmc": {"weights": "checkpoint"}}
 
-def _check_method_options(method, options) -> None:
-    """Refuse unknown or nonsensical method keywords before any work (BadInputError)."""
+
+def _method_class(name):
     import importlib
-    import inspect
 
     from .methods import DEFAULT_METHOD, METHODS
 
-    name = method or DEFAULT_METHOD
-    if name not in METHODS:
-        raise BadInputError(f"unknown method {name!r}; choose one of {', '.join(sorted(METHODS))}")
-    if options is None:
-        return
-    if not isinstance(options, dict):
-        raise BadInputError(f"method_options must be a dict, not {type(options).__name__}")
+    name = name or DEFAULT_METHOD
+    if not isinstance(name, str) or name not in METHODS:
+        import difflib
+
+        close = difflib.get_close_matches(str(name), list(METHODS), n=1, cutoff=0.6)
+        raise BadInputError(f"unknown method {name!r}" + (f" (did you mean {close[0]}?)" if close else "")
+                            + f"; choose one of {', '.join(sorted(METHODS))}")
     module, cls = METHODS[name].split(":")
-    init = getattr(importlib.import_module(module), cls).__init__
+    return name, getattr(importlib.import_module(module), cls)
+
+
+def method_options(method: str | None = None) -> dict:
+    """The options ``method_options`` takes for ``method`` (default hmc): ``{key: default}``.
+
+    >>> sorted(method_options("nn-transfer"))
+    ['blend', 'influences', 'lloyd_steps', 'normal_check', 'parts', 'smooth']
+
+    What each does is in the method class's docstring (``help(hmc_usd.methods.hmc.HMCMethod)``).
+    ``hmc``'s checkpoint is ``weights`` (its constructor's older name, ``checkpoint``, is
+    accepted with a DeprecationWarning).  Raises BadInputError for an unknown method.
+    """
+    import inspect
+
+    name, cls = _method_class(method)
+    init = cls.__init__
     params = {} if init is object.__init__ else inspect.signature(init).parameters
-    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
-    known = sorted(k for k in params if k != "self" and params[k].kind is not inspect.Parameter.VAR_KEYWORD)
-    unknown = [k for k in options if k not in params] if not takes_any else []
+    rename = {v: k for k, v in _OPTION_NAMES.get(name, {}).items()}
+    return {rename.get(k, k): (None if p.default is inspect.Parameter.empty else p.default)
+            for k, p in params.items()
+            if k != "self" and p.kind not in (inspect.Parameter.VAR_KEYWORD, inspect.Parameter.VAR_POSITIONAL)}
+
+
+def _caller_level() -> int:
+    """The ``stacklevel`` of the first frame outside hmc_usd (a warning then names the user's line)."""
+    import sys
+
+    package = str(Path(__file__).parent)
+    frame, level = sys._getframe(1), 1
+    while frame is not None and frame.f_code.co_filename.startswith(package):
+        frame, level = frame.f_back, level + 1
+    return level
+
+
+def _called_from_package() -> bool:
+    """Whether the API was called by hmc_usd's own code (the first frame outside this module is the package's)."""
+    import sys
+
+    here, package = __file__, str(Path(__file__).parent)
+    frame = sys._getframe(1)
+    while frame is not None and frame.f_code.co_filename == here:
+        frame = frame.f_back
+    return frame is not None and frame.f_code.co_filename.startswith(package)
+
+
+def _constructor_options(method, options, weights=None) -> dict | None:
+    """Check ``method_options`` (and ``weights=``) before any work; the constructor's keywords.
+
+    Raises BadInputError for an unknown method, an unknown key (listing the method's keys),
+    a count that is not a positive integer, or weights for a method without any."""
+    import inspect
+    import warnings
+
+    name, cls = _method_class(method)
+    if options is not None and not isinstance(options, dict):
+        raise BadInputError(f"method_options must be a dict, not {type(options).__name__}")
+    options = dict(options or {})
+    if "checkpoint" in options and name == "hmc":
+        if not _called_from_package():  # batch jobs and eval specs still say checkpoint: no warning for ours
+            warnings.warn("method_options 'checkpoint' is deprecated; use 'weights' (or retarget(..., weights=...))",
+                          DeprecationWarning, stacklevel=_caller_level())
+        options.setdefault("weights", options.pop("checkpoint"))
+    if weights is not None:
+        if "weights" in options and str(options["weights"]) != str(weights):
+            raise BadInputError("weights given twice (weights= and method_options['weights']) with different values")
+        options["weights"] = weights
+    keys = method_options(name)
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in inspect.signature(cls.__init__).parameters.values()) \
+        if cls.__init__ is not object.__init__ else False
+    unknown = [k for k in options if k not in keys] if not takes_any else []
     if unknown:
-        raise BadInputError(f"method {name}: unknown option {unknown[0]!r}; "
-                            f"it takes {', '.join(known) if known else 'no options'}")
+        what = "weights (only hmc has any)" if unknown[0] == "weights" else f"option {unknown[0]!r}"
+        raise BadInputError(f"method {name}: unknown {what}; it takes "
+                            f"{', '.join(sorted(keys)) if keys else 'no options'} (hmc_usd.api.method_options)")
     for key in _COUNT_OPTIONS:
         if key in options and options[key] is not None:
             value = options[key]
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
                 raise BadInputError(f"method {name}: {key} must be a positive integer, got {value!r}")
+    if "weights" in options and options["weights"] is not None:
+        options["weights"] = str(options["weights"])
+        if not Path(options["weights"]).is_file():
+            raise BadInputError(f"{options['weights']}: no such checkpoint file (weights)")
+    rename = _OPTION_NAMES.get(name, {})
+    return {rename.get(k, k): v for k, v in options.items()} or None
+
+
+def _check_method_options(method, options) -> None:
+    """Refuse unknown or nonsensical method keywords before any work (BadInputError)."""
+    _constructor_options(method, options)
 
 
 def _check_output(out: MethodOutput, t_count: int, v_count: int, name: str) -> None:

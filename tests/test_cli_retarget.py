@@ -302,5 +302,113 @@ def test_summary_says_when_the_builds_head_skinned_the_pair(heads, said):
                              times=np.arange(1.0, 4.0), vertex_count=10, part_weights=np.zeros((10, 40)),
                              timings={}, output=SimpleNamespace(info=info, detail=None))
     summary, lines = _summary("shot.usda", "out.usdc", None, False, None, result, {"result": "out.usdc"}, 1.0)
-    assert any("builds head" in line for line in lines) is said, lines
+    assert any("builds head" in n["text"] for n in summary.get("notes", ())) is said, summary
+    assert all(n["level"] == "info" for n in summary.get("notes", ()))  # nothing to do about it: no warning
     assert (summary.get("heads") == "builds head") is said
+
+
+# --------------------------------------------------------------------------- issue 26: order, notes, -v, paths
+
+
+@pytest.mark.parametrize("args, said", [
+    (["-t", "/World/Targt"], "/World/Targt: target prim not found; did you mean /World/Target?"),
+    (["-t", "/World/Target", "--method", "hmcc"], "unknown method 'hmcc' (did you mean hmc?)"),
+    (["-t", "/World/Target", "-s", "/World/Nope"], "/World/Nope: source prim not found"),
+])
+def test_the_request_is_checked_before_the_outputs(good_shot, tmp_path, capsys, args, said):
+    """A typo on a second run is named as such, not as "output exists"."""
+    shot, _ = good_shot
+    out = tmp_path / "res.hmc.usdc"
+    out.write_bytes(b"an earlier result")
+    rc, stdout, err = run(["retarget", shot, "-o", out, *args], capsys)
+    assert rc == 2 and said in err and "exists" not in err, err
+    assert len(err.strip().splitlines()) == 1 and out.read_bytes() == b"an earlier result"
+
+
+def test_without_shot_the_summary_says_how_to_view_the_result(good_shot, tmp_path, capsys):
+    shot, _ = good_shot
+    out = tmp_path / "res.hmc.usdc"
+    rc, stdout, err = run(["retarget", shot, "-t", "/World/Target", "-o", out, "-m", "rest-pose"], capsys)
+    assert rc == 0, err
+    assert f"hmc-usd preview {out}" in stdout and "--shot" in stdout, stdout
+    rc, stdout, err = run(["retarget", shot, "-t", "/World/Target", "-o", out, "-m", "rest-pose", "--overwrite",
+                           "--shot", tmp_path / "s.usda"], capsys)
+    assert rc == 0 and "view it" not in stdout, stdout
+
+
+def test_verbose_after_the_command_name(good_shot, tmp_path, capsys):
+    shot, _ = good_shot
+    args = [shot, "-t", "/World/Target", "-o", tmp_path / "res.hmc.usdc", "-m", "rest-pose", "--overwrite"]
+    for argv in (["-v", "retarget", *args], ["retarget", *args, "-v"]):
+        rc, _, err = run(argv, capsys)
+        assert rc == 0 and "hmc-usd: info: total:" in err, (argv, err)
+    rc, _, err = run(["retarget", *args], capsys)
+    assert rc == 0 and "info:" not in err, err
+    rc, stdout, _ = run(["retarget", "--help"], capsys)
+    assert "-v, --verbose" in stdout
+
+
+@pytest.mark.parametrize("absolute", [False, True])
+def test_absolute_paths(good_shot, tmp_path, capsys, absolute):
+    import os
+
+    shot, _ = good_shot
+    out_dir = tmp_path / "deep" / "er"
+    out_dir.mkdir(parents=True)
+    args = ["retarget", shot, "-t", "/World/Target", "-o", out_dir / "res.hmc.usdc", "--shot", out_dir / "s.usda",
+            "-m", "rest-pose"] + (["--absolute-paths"] if absolute else [])
+    rc, _, err = run(args, capsys)
+    assert rc == 0, err
+    shot_layer = Sdf.Layer.FindOrOpen(str(out_dir / "s.usda"))
+    subs = list(shot_layer.subLayerPaths)
+    recorded = dict(Sdf.Layer.FindOrOpen(str(out_dir / "res.hmc.usdc")).customLayerData)["hmcUsd"]["inputPath"]
+    for ref in (subs[1], recorded):
+        assert os.path.isabs(ref) is absolute, ref
+        assert os.path.normpath(os.path.join(out_dir, ref)) == os.path.normpath(shot)
+    assert (subs[1] == os.path.abspath(shot)) if absolute else subs[1].startswith("../../")
+
+
+def _info(**kw):
+    from hmc_usd.cli.retarget import status_notes
+
+    return status_notes(kw, "out.usdc")
+
+
+def test_status_notes_have_a_level_and_advice():
+    fell = _info(fallback="nn-transfer", fallbackReason="target not humanoid")
+    assert [n["level"] for n in fell] == ["warning"] and "hmc-usd preview out.usdc" in fell[0]["text"]
+    assert "--method nn-transfer" in fell[0]["text"]
+    rest = _info(sourceRest="as delivered", targetRest="not trusted")
+    assert [n["level"] for n in rest] == ["info"]
+    assert "target's rest" in rest[0]["text"] and "hmc-usd preview" in rest[0]["text"]
+    refined = _info(jointRefinement="not used: the source is outside its range")
+    assert [n["level"] for n in refined] == ["info"] and "nothing to do" in refined[0]["text"]
+    assert _info(sourceRest="as delivered", targetRest="as delivered", jointRefinement="refined",
+                 fallback="none") == []
+
+
+def test_notes_are_logged_warning_only_when_it_matters(good_shot, tmp_path, capsys, monkeypatch):
+    """An info note is seen with -v only; a fallback is a warning, also without -v."""
+    from hmc_usd.methods.rest_pose import RestPose
+
+    real = RestPose.retarget_many
+    info = {}
+
+    def with_info(self, *a, **kw):
+        outs = real(self, *a, **kw)
+        for o in outs:
+            o.info = dict(o.info or {}, **info)
+        return outs
+
+    monkeypatch.setattr(RestPose, "retarget_many", with_info)
+    shot, _ = good_shot
+    args = ["retarget", shot, "-t", "/World/Target", "-o", tmp_path / "r.usdc", "-m", "rest-pose", "--overwrite"]
+    info.update(jointRefinement="not used: the source is outside its range")
+    rc, stdout, err = run(args, capsys)
+    assert rc == 0 and "joint points" not in err + stdout, err
+    rc, _, err = run(args + ["-v"], capsys)
+    assert rc == 0 and "hmc-usd: info: " in err and "joint points not refined" in err, err
+    info.update(fallback="nn-transfer", fallbackReason="target not humanoid")
+    rc, stdout, err = run(args + ["--json"], capsys)
+    assert rc == 0 and "hmc-usd: warning: " in err and "fell back to nn-transfer" in err, err
+    assert [n["level"] for n in json.loads(stdout)["notes"]] == ["warning", "info"]

@@ -70,3 +70,68 @@ def test_info_cli_bad_inputs_exit_2(tmp_path, capsys):
     assert main(["info", bad]) == 2
     err = capsys.readouterr().err
     assert "junk.usda" in err and len(err.strip().splitlines()) == 1
+
+
+def _result_layer(tmp_path, out_dir=None):
+    """A target stage retargeted (rest-pose, fast) into a result layer, optionally in another folder."""
+    from pxr import Sdf
+
+    src = make_skinned_stage(tmp_path / "src.usda", n_frames=3, start=1.0)
+    make_target_stage(tmp_path / "tgt.usda", "multi")
+    shot = Sdf.Layer.CreateNew(str(tmp_path / "shot.usda"))
+    shot.subLayerPaths = ["tgt.usda", "src.usda"]
+    for key in ("startTimeCode", "endTimeCode", "timeCodesPerSecond", "upAxis", "metersPerUnit"):
+        src_layer = Sdf.Layer.FindOrOpen(src)
+        if src_layer.pseudoRoot.HasInfo(key):
+            shot.pseudoRoot.SetInfo(key, src_layer.pseudoRoot.GetInfo(key))
+    shot.Save()
+    out_dir = out_dir or tmp_path
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out = out_dir / "res.hmc.usdc"
+    assert main(["retarget", str(tmp_path / "shot.usda"), "-t", "/World/Target", "-o", str(out), "-m", "rest-pose",
+                 "-q"]) == 0
+    return out
+
+
+def test_info_on_a_result_layer_composes_it_over_its_input(tmp_path, capsys):
+    out = _result_layer(tmp_path, tmp_path / "elsewhere")
+    alone = stage_info(S.open_stage(str(out)))
+    assert alone["totals"]["meshes"] == 0  # overs only: why it needs its input
+    assert main(["info", str(out), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["file"] == str(out) and data["composed_over"] == str(tmp_path / "shot.usda")
+    assert data["totals"]["meshes"] >= 3 and data["skinned_characters"]
+    animated = [m for m in data["meshes"] if m["path"].startswith("/World/Target/") and m["time_sampled"]]
+    assert animated, data["meshes"]  # the result's points, over the input's meshes
+    assert main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert f"composed over its input {tmp_path / 'shot.usda'}" in text
+
+
+def test_info_on_a_result_layer_whose_input_is_gone_says_so(tmp_path, capsys):
+    out = _result_layer(tmp_path)
+    (tmp_path / "shot.usda").rename(tmp_path / "moved.usda")
+    assert main(["info", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "meshes: 0" in captured.out
+    warning = [line for line in captured.err.splitlines() if "warning" in line]
+    assert len(warning) == 1 and "recorded input" in warning[0] and "shot.usda is missing" in warning[0]
+    assert "--shot" in warning[0]
+    # the shared function refuses it by name
+    import pytest
+
+    with pytest.raises(S.MissingInputError, match="res.hmc.usdc"):
+        S.open_result_over_input(str(out))
+
+
+def test_other_stages_open_as_they_are(tmp_path):
+    path = make_skinned_stage(tmp_path / "s.usda")
+    stage, over = S.open_result_over_input(path)
+    assert over is None and S.recorded_input(path) is None
+    assert stage.GetRootLayer().realPath == str((tmp_path / "s.usda").resolve())
+
+
+def test_counts_are_pluralised(tmp_path):
+    info = stage_info(S.open_stage(make_skinned_stage(tmp_path / "s.usda")))
+    text = format_info(info)
+    assert "1 meshes" not in text and "1 mesh," in text

@@ -70,9 +70,8 @@ def _command(methods, sets, kinds, data_root, case_dirs, frames, output, figure,
               help="Comma-separated methods, each NAME or NAME:key=value:... (constructor options, "
                    "e.g. hmc:checkpoint=runs/x/best.pt:densify=false); unavailable ones are skipped with a note.")
 @click.option("--sets", default="real,human,stylized", show_default=True,
-              help="Comma-separated test sets (real, human, stylized, rest-pose, rigid, remesh, real-height = "
-                   "real's ret. tasks with total-height root travel, or a --cases set); absent sets are skipped "
-                   "with a note.")
+              help="Comma-separated test sets (real, human, stylized, rest-pose, rigid, remesh, or a --cases "
+                   "set); absent sets are skipped with a note.")
 @click.option("--tasks", "kinds", default="ret,rec,cyc", show_default=True, help="Which tasks to run.")
 @click.option("--data", "data_root", type=click.Path(path_type=Path, file_okay=False), default=None,
               help="Shared data folder (default: $HMC_SHARED_DATA or ../shared/data).")
@@ -86,9 +85,10 @@ def _command(methods, sets, kinds, data_root, case_dirs, frames, output, figure,
 @click.option("--figure", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Write a PNG: a few frames, GT vs each method, coloured by error.")
 @click.option("--update-benchmarks", "bench", is_flag=False, flag_value="BENCHMARKS.md", default=None,
-              type=click.Path(path_type=Path, dir_okay=False),
-              help="Rewrite the '## Quality' section of BENCHMARKS.md (or the given file).")
-@click.option("--legend", multiple=True, help="A line about the table's rows for --update-benchmarks (repeatable).")
+              type=click.Path(path_type=Path, dir_okay=False), hidden=True,
+              help="Maintainers: rewrite the '## Quality' section of BENCHMARKS.md (or the given file).")
+@click.option("--legend", multiple=True, hidden=True,
+              help="Maintainers: a line about the table's rows for --update-benchmarks (repeatable).")
 @quiet_option("No per-run progress, tables or notes on stderr/stdout (errors and --json output still print).")
 def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, output, as_json, markdown, figure, bench, legend,
              quiet):
@@ -96,7 +96,7 @@ def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, output, as_json
 
     \b
     $ hmc-usd eval --methods nn-transfer,rest-pose --sets real
-    $ hmc-usd eval -o eval.json --figure eval.png --update-benchmarks
+    $ hmc-usd eval -o eval.json --figure eval.png
     $ hmc-usd eval --methods rest-pose --sets real --json | jq .table
     """
     from ..errors import BadInputError

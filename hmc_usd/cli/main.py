@@ -68,7 +68,7 @@ class LazyGroup(click.Group):
             from ..errors import HmcError
 
             raise HmcError(f"command {name!r} is unavailable: {module} has no {attr}; reinstall hmc-usd") from exc
-        return command
+        return _with_verbose(command)
 
     def format_commands(self, ctx, formatter):
         """The command list of ``--help``; a command that cannot be imported is listed as unavailable."""
@@ -87,6 +87,32 @@ class LazyGroup(click.Group):
         if rows:
             with formatter.section("Commands"):
                 formatter.write_dl(rows)
+
+
+_VERBOSE_HELP = "Log status on stderr: -v steps and timings (INFO), -vv details (DEBUG)."
+
+
+def _verbose_callback(ctx, param, value):
+    # -v after the command name: the same as before it (the two add up: hmc-usd -v retarget -v is -vv)
+    if value:
+        root = ctx.find_root()
+        _LOGGING.configure(root.params.get("verbose", 0) + value, root.params.get("log_file"))
+    return value
+
+
+def _with_verbose(command):
+    """``command`` with the group's ``-v/--verbose`` among its own options (listed in its ``--help``);
+    a group (``data``) passes it on to each of its subcommands."""
+    if getattr(command, "_hmc_verbose", False):
+        return command
+    if isinstance(command, click.Group):
+        for sub in command.commands.values():
+            _with_verbose(sub)
+    elif not any("-v" in p.opts or "--verbose" in p.opts for p in command.params if isinstance(p, click.Option)):
+        command.params.append(click.Option(["-v", "--verbose", "cmd_verbose"], count=True, expose_value=False,
+                                           is_eager=True, callback=_verbose_callback, help=_VERBOSE_HELP))
+    command._hmc_verbose = True
+    return command
 
 
 #: The package's logger; commands log status (steps, timings) here, never their output.
@@ -150,8 +176,7 @@ _LOGGING = _Logging()
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="hmc-usd")
-@click.option("-v", "--verbose", count=True,
-              help="Log status on stderr: -v steps and timings (INFO), -vv details (DEBUG).")
+@click.option("-v", "--verbose", count=True, help=_VERBOSE_HELP + "  Also accepted after the command name.")
 @click.option("--log-file", type=click.Path(dir_okay=False), default=None,
               help="Also write every log record (DEBUG, timestamped) and the error line, if any, to this file.")
 def cli(verbose, log_file):

@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from ..geometry.skinning import DEFAULT_TOP_K
+from ..usd.info import plural
 from .options import (allow_missing_layers_opt, check_distinct, check_output_path, emit, frames_opt, json_opt,
                       output_opt, overwrite_opt, progress_bar, quiet_opt)
 
@@ -93,7 +94,11 @@ def _check_paths(stage_path, output, shot, rig, overwrite):
               help="Also write the result as a UsdSkel rig in its own layer <out stem>.rig<ext> "
                    "(and <shot stem>.rig<ext> with --shot); pick one layer per shot.")
 @click.option("--shot", type=click.Path(path_type=Path, dir_okay=False), default=None,
-              help="Also write a shot layer sublayering [result, STAGE] (with several targets: contains {target}).")
+              help="Also write a shot layer sublayering [result, STAGE] (with several targets: contains {target}): "
+                   "the file to open in usdview or a DCC.")
+@click.option("--absolute-paths", is_flag=True,
+              help="Name STAGE by its absolute path in the shot layers and in the result's record of its input "
+                   "(default: relative to each layer's folder, so a folder moved as a whole keeps working).")
 @click.option("--top-k", default=DEFAULT_TOP_K, show_default=True, type=click.IntRange(1, 16),
               help="Part influences kept per vertex in the primvars and the rig (the methods keep 8, so the "
                    "default rig reproduces the point cache).")
@@ -102,15 +107,18 @@ def _check_paths(stage_path, output, shot, rig, overwrite):
 @quiet_opt
 @json_opt
 def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, weights, detail, output, rig, shot,
-                 top_k, overwrite, allow_missing_layers, quiet, as_json):
+                 absolute_paths, top_k, overwrite, allow_missing_layers, quiet, as_json):
     """Retarget the animation in STAGE onto the unrigged target prim; write a new layer.
 
     \b
     $ hmc-usd retarget shot.usda --target /World/Char
     $ hmc-usd retarget shot.usda -t /World/Char --rig --shot shot_char.usda -o char.hmc.usdc
     $ hmc-usd retarget shot.usda -t /World/Tall -t /World/Child -o out/{target}.hmc.usdc
+
+    The request (prims, method, options) is checked before the output paths, and both
+    before any work.  -v / -vv (here or before the command) log the steps and timings.
     """
-    from ..api import retarget, retarget_many
+    from ..api import check_request, retarget, retarget_many
     from ..methods import DEFAULT_METHOD
 
     t_start = time.perf_counter()
@@ -126,7 +134,6 @@ def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, 
             raise BadInputError(f"--weights is for --method hmc, not {method}")
         if not weights.is_file():
             raise BadInputError(f"{weights}: no such checkpoint file" + (" ($HMC_USD_WEIGHTS)" if from_env else ""))
-        options["checkpoint"] = str(weights)
     if detail is not None:
         from ..errors import BadInputError
 
@@ -140,6 +147,9 @@ def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, 
             from ..errors import BadInputError
 
             raise BadInputError(f"--source-rest-time {source_rest_time!r}: expected a time code or 'default'") from None
+    # The request first: a typo'd prim or method is named as such, also when the outputs exist.
+    stage = check_request(str(stage_path), targets, source=source, method=method, method_options=options or None,
+                          weights=weights, rig=rig, allow_missing_layers=allow_missing_layers)
     plan = _outputs(stage_path, targets, output, shot)
     seen = {}
     for output, shot in plan:
@@ -155,18 +165,24 @@ def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, 
     with progress_bar(None, f"retarget {label}", quiet or as_json) as update:
         kwargs = dict(source=source, frames=frames, method=method, method_options=options or None,
                       progress=update, rig=rig, source_rest_time=source_rest_time,
-                      allow_missing_layers=allow_missing_layers)
+                      allow_missing_layers=allow_missing_layers, weights=weights)
         results = ([retarget(str(stage_path), targets[0], **kwargs)] if len(targets) == 1
                    else retarget_many(str(stage_path), targets, **kwargs))
     summaries, lines = [], []
     for result, (output, shot) in zip(results, plan):
-        written = result.write(output, rig=rig, top_k=top_k, shot_path=shot, overwrite=overwrite)
+        written = result.write(output, rig=rig, top_k=top_k, shot_path=shot, overwrite=overwrite,
+                               absolute_paths=absolute_paths)
         summary, text = _summary(stage_path, output, shot, rig, weights, result, written,
                                  time.perf_counter() - t_start)
         summaries.append(summary)
         lines += text
+    del stage  # held until the retarget re-opened it: its layers stayed loaded
     total = time.perf_counter() - t_start
     log = logging.getLogger(__name__)
+    for summary in summaries:
+        for note in summary.get("notes", ()):
+            log.log(logging.WARNING if note["level"] == "warning" else logging.INFO, "%s: %s",
+                    summary["output"], note["text"])
     for result in results:
         for step in ("read", "load", "setup", "humanoid", "frames", "rig", "method", "write", "skin", "export"):
             if step in result.timings:
@@ -199,35 +215,74 @@ def _summary(stage_path, output, shot, rig, weights, result, written, total):
     }
     if isinstance(written, dict):
         summary["written"] = {k: v for k, v in written.items() if isinstance(v, (str, int, float, list))}
-    lines = [
-        f"{result.source.prim_path} -> {result.target.prim_path} [{result.method}]: "
-        f"{len(result.times)} frames x {result.vertex_count} vertices in {total:.2f} s",
-        "wrote " + ", ".join(str(written[k]) for k in ("result", "rig", "shot", "shot_rig") if written.get(k)),
-    ]
-    # what hmc did differently from a plain retarget, said where a TD reads it
+    # what hmc did differently from a plain retarget: in the summary, and as notes that say what it
+    # means for the result and what to do (logged: a warning when it matters, else INFO, -v)
     info = dict(getattr(result.output, "info", None) or {})
     if info.get("fallback") not in (None, "none"):
         summary["fallback"] = str(info["fallback"])
-        lines.append(f"fell back to {info['fallback']}: {info.get('fallbackReason', 'not humanoid')}")
     rests = {who: str(info[key]) for who, key in (("source", "sourceRest"), ("target", "targetRest")) if key in info}
     if rests:
         summary["rest"] = rests
-        if any(v != "as delivered" for v in rests.values()):
-            lines.append("rest: " + ", ".join(f"{who} {v}" for who, v in rests.items())
-                         + (" (a rest that is not trusted is not aligned: its arms may keep their rest's angle)"
-                            if "not trusted" in rests.values() else ""))
     if info.get("heads") == "builds head":
         summary["heads"] = "builds head"
-        lines.append("skinned by the builds head (a build of pieces in the pair; both characters take it)")
-    refinement = info.get("jointRefinement")
-    if refinement is not None:
-        summary["jointRefinement"] = str(refinement)
-        if refinement.startswith("not used: "):
-            # the refinement (shipped weights) corrects joint points on characters like the training ones
-            lines.append(f"joint points not refined ({refinement[len('not used: '):]}): as the network predicts them")
+    if info.get("jointRefinement") is not None:
+        summary["jointRefinement"] = str(info["jointRefinement"])
+    notes = status_notes(info, output)
+    if notes:
+        summary["notes"] = notes
+    lines = [
+        f"{result.source.prim_path} -> {result.target.prim_path} [{result.method}]: "
+        f"{plural(len(result.times), 'frame')} x {plural(result.vertex_count, 'vertex', 'vertices')} in {total:.2f} s",
+        "wrote " + ", ".join(str(written[k]) for k in ("result", "rig", "shot", "shot_rig") if written.get(k)),
+    ]
+    if not shot:
+        lines.append(f"view it: hmc-usd preview {output} -o {Path(output).with_suffix('.png').name}; "
+                     f"for usdview or a DCC add --shot SHOT.usda (the result over {Path(stage_path).name})")
     if rig and isinstance(written, dict) and "rig_max_error" in written:
         # The rig holds top-k LBS only; the points may carry more (hmc's detail transfer).
         lines.append(f"rig layer: at most {written['rig_max_error']:.3g} m from the points"
                      + (" (hmc detail transfer; --no-detail makes them agree)"
                         if getattr(result.output, "detail", None) is not None else ""))
     return summary, lines
+
+
+def status_notes(info: dict, output) -> list:
+    """What a method's ``info`` means for the result, as ``{"level", "text"}`` notes a TD can act on.
+
+    ``level`` is ``"warning"`` when the result is not what was asked for (hmc fell back to
+    another method), ``"info"`` for how the result was made when there is nothing to do about it
+    but look (a rest not trusted, joint points not refined, the builds head).  Each text says what
+    it means for the result and what to do.
+    """
+    preview = f"hmc-usd preview {output} -o check.png"
+    notes = []
+    if info.get("fallback") not in (None, "none"):
+        reason = info.get("fallbackReason", "not humanoid")
+        notes.append({"level": "warning", "text": (
+            f"hmc fell back to {info['fallback']} ({reason}): the points are {info['fallback']}'s transfer of "
+            f"the source's parts, not the HMC network's; check them with `{preview}` (--method {info['fallback']} "
+            "asks for it directly)")})
+    untrusted = [who for who, key in (("source", "sourceRest"), ("target", "targetRest"))
+                 if str(info.get(key, "")).startswith("not trusted")]
+    if untrusted:
+        whose = " and ".join(untrusted)
+        notes.append({"level": "info", "text": (
+            f"the {whose}'s rest pose could not be read reliably, so the two rests were not aligned: the result "
+            f"is right when both characters are delivered in the same rest (T-pose to T-pose); otherwise the "
+            f"arms may keep the target's rest angle: check with `{preview}`, or deliver the target in the "
+            "source's rest pose")})
+    reposed = [f"{who} {info[key]}" for who, key in (("source", "sourceRest"), ("target", "targetRest"))
+               if str(info.get(key, "")).startswith("re-posed")]
+    if reposed:
+        notes.append({"level": "info", "text": (
+            f"rest: {', '.join(reposed)}: delivered in another rest than the model's, re-posed into it before "
+            "skinning; nothing to do")})
+    if info.get("heads") == "builds head":
+        notes.append({"level": "info", "text": (
+            "skinned by the builds head (a build of pieces in the pair; both characters take it): nothing to do")})
+    refinement = str(info.get("jointRefinement") or "")
+    if refinement.startswith("not used: "):
+        notes.append({"level": "info", "text": (
+            f"joint points not refined ({refinement[len('not used: '):]}): the network's joint points are used as "
+            "they are (the refinement is fitted on characters like the training ones); nothing to do")})
+    return notes

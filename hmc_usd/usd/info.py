@@ -10,6 +10,11 @@ import numpy as np
 from . import stage as stage_mod
 
 
+def plural(n: int, word: str, many: str | None = None) -> str:
+    """``1 mesh``, ``2 meshes``: ``many`` for the plural when it is not ``word + "s"``."""
+    return f"{n} {word if n == 1 else (many or word + 's')}"
+
+
 def _range(times):
     t = sorted(set(float(x) for x in times))
     return [t[0], t[-1]] if t else None
@@ -26,13 +31,16 @@ def _mesh_counts(prim, time):
     return (0 if pts is None else len(pts)), int(c.size), int(np.maximum(c - 2, 0).sum())
 
 
-def stage_info(stage) -> dict:
+def stage_info(stage, composed_over: str | None = None) -> dict:
     """Describe a stage.
+
+    ``composed_over``: the input a result layer was composed over
+    (:func:`~hmc_usd.usd.stage.open_result_over_input`), recorded as ``composed_over``.
 
     Returns
     -------
     dict (JSON-serialisable) with keys
-        ``file``, ``up_axis``, ``meters_per_unit`` (0.01 when unauthored, with
+        ``file``, ``composed_over`` (None unless a result layer was composed over its input), ``up_axis``, ``meters_per_unit`` (0.01 when unauthored, with
         ``meters_per_unit_authored``), ``time_codes_per_second``,
         ``start_time_code`` / ``end_time_code`` (None when no range is authored),
         ``default_prim``, ``skinned_characters`` (path, skeleton, joints,
@@ -48,6 +56,7 @@ def stage_info(stage) -> dict:
     has_range = stage.HasAuthoredTimeCodeRange()
     info = {
         "file": stage_mod.stage_label(stage),
+        "composed_over": composed_over,
         "up_axis": stage_mod.up_axis(stage),
         "meters_per_unit": stage_mod.meters_per_unit(stage),
         "meters_per_unit_authored": bool(stage.HasAuthoredMetadata(UsdGeom.Tokens.metersPerUnit)),
@@ -135,6 +144,10 @@ def format_info(info: dict) -> str:
     mpu = info["meters_per_unit"]
     lines = [
         f"{info['file']}",
+    ]
+    if info.get("composed_over"):
+        lines.append(f"  a result layer (overs only), shown composed over its input {info['composed_over']}")
+    lines += [
         f"  up axis {info['up_axis']}, {mpu:g} m/unit"
         + ("" if info["meters_per_unit_authored"] else " (unauthored: UsdGeom default)")
         + f", {info['time_codes_per_second']:g} time codes/s",
@@ -148,14 +161,15 @@ def format_info(info: dict) -> str:
         anim = c["animation"] or "no animation"
         lines.append(
             f"    {c['path']}  skeleton {c['skeleton']} ({c['joints']} joints), {anim}, "
-            f"frames {rng(c['frame_range'])}, {len(c['meshes'])} meshes, "
-            f"{c['vertices']} vertices, {c['triangles']} triangles"
+            f"frames {rng(c['frame_range'])}, {plural(len(c['meshes']), 'mesh', 'meshes')}, "
+            f"{plural(c['vertices'], 'vertex', 'vertices')}, {plural(c['triangles'], 'triangle')}"
         )
     lines.append(f"  point caches: {len(info['point_caches'])}")
     for c in info["point_caches"]:
-        lines.append(f"    {c['path']}  {c['vertices']} vertices, frames {rng(c['frame_range'])}, rest: {c['rest']}")
+        lines.append(f"    {c['path']}  {plural(c['vertices'], 'vertex', 'vertices')}, frames {rng(c['frame_range'])}, rest: {c['rest']}")
     t = info["totals"]
-    lines.append(f"  meshes: {t['meshes']} ({t['vertices']} vertices, {t['triangles']} triangles)")
+    lines.append(f"  meshes: {t['meshes']} ({plural(t['vertices'], 'vertex', 'vertices')}, "
+                 f"{plural(t['triangles'], 'triangle')})")
     for m in info["meshes"]:
         flags = [
             f

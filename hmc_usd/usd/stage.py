@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..errors import bad_input
+from ..errors import BadInputError, bad_input
 
 #: UsdGeom's fallback when ``metersPerUnit`` is not authored (centimetres).
 DEFAULT_METERS_PER_UNIT = 0.01
@@ -128,9 +128,86 @@ def check_layers(stage, label=None, allow_missing: bool = False) -> list:
 
 def stage_label(stage, input_path=None) -> str:
     """The input's file for error messages: ``input_path`` when given, else the root layer's
-    file path, or its identifier."""
+    file path (for a result layer composed over its input, :func:`open_result_over_input`, the
+    result layer's), or its identifier."""
     layer = stage.GetRootLayer()
-    return str(input_path or layer.realPath or layer.identifier)
+    composed = dict(layer.customLayerData or {}).get(_COMPOSED_KEY) if layer.anonymous else None
+    return str(input_path or layer.realPath or composed or layer.identifier)
+
+
+#: customLayerData key of the in-memory root layer of :func:`open_result_over_input` (the result layer's path).
+_COMPOSED_KEY = "hmcUsdComposedFrom"
+#: Stage metadata a composed result copies from the result layer (which copied it from its input).
+_STAGE_METADATA = ("timeCodesPerSecond", "framesPerSecond", "startTimeCode", "endTimeCode", "upAxis",
+                   "metersPerUnit", "defaultPrim")
+
+
+class MissingInputError(BadInputError):
+    """A result layer's recorded input is not where the layer says it is."""
+
+
+def recorded_input(path):
+    """The input stage a result layer written by ``hmc-usd retarget`` records, as a path; None for
+    any other layer (a shot, an input stage: nothing recorded).
+
+    The record is ``customLayerData["hmcUsd"]``: ``inputPath`` (relative to the layer's folder, or
+    absolute with ``--absolute-paths``), or for layers written before it, ``input`` (the input's
+    file name, looked for next to the layer).  Nothing is opened but the layer itself.
+    """
+    from pathlib import Path
+
+    from pxr import Sdf
+
+    layer = Sdf.Layer.FindOrOpen(os.fspath(path))
+    record = dict(layer.customLayerData or {}).get("hmcUsd") if layer is not None else None
+    if not isinstance(record, dict) or record.get("output") not in ("points", "rig"):
+        return None
+    ref = record.get("inputPath") or record.get("input")
+    if not ref:
+        return None
+    ref = Path(str(ref))
+    return Path(os.path.normpath(ref if ref.is_absolute() else Path(os.path.dirname(os.path.abspath(path))) / ref))
+
+
+def open_result_over_input(path, allow_missing_layers: bool = False):
+    """Open a result layer (points or rig) composed over the input it records, as its shot layer would be.
+
+    A result layer holds only ``over`` s of the input's prims: opened alone it has no meshes.
+    Composed in memory (an anonymous root layer sublayering ``[result, input]`` with the
+    result's stage metadata), it is the retargeted stage; ``stage_label`` of it is ``path``.
+
+    Returns ``(stage, input_path)``: ``input_path`` the input it was composed over, or None for a
+    layer that records none (any other stage, opened as :func:`open_stage` does).
+
+    Raises
+    ------
+    MissingInputError
+        (a BadInputError) when the recorded input is not there, naming both and what to do.
+    BadInputError
+        As :func:`open_stage`, for either file.
+    """
+    from pxr import Sdf, Usd
+
+    stage = open_stage(path, allow_missing_layers=allow_missing_layers)
+    source = recorded_input(path)
+    if source is None:
+        return stage, None
+    if not source.is_file():
+        raise MissingInputError(
+            f"{path}: a result layer (overs of its input's prims, no meshes of its own) whose recorded input "
+            f"{source} is missing; put the input back there, or open a shot layer over it "
+            f"(hmc-usd retarget --shot SHOT.usda)")
+    open_stage(source, allow_missing_layers=allow_missing_layers)  # its own errors, named by its file
+    result = stage.GetRootLayer()
+    root = Sdf.Layer.CreateAnonymous(".usda")
+    root.subLayerPaths = [result.realPath, os.path.abspath(source)]
+    for key in _STAGE_METADATA:
+        if result.pseudoRoot.HasInfo(key):
+            root.pseudoRoot.SetInfo(key, result.pseudoRoot.GetInfo(key))
+    root.customLayerData = {_COMPOSED_KEY: os.fspath(path)}
+    composed = Usd.Stage.Open(root)
+    check_layers(composed, os.fspath(path), allow_missing_layers)
+    return composed, str(source)
 
 
 def meters_per_unit(stage) -> float:
