@@ -146,7 +146,10 @@ def test_retarget_says_how_it_read_each_rest(tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert summary["rest"] == {"source": "as delivered", "target": "re-posed (rest head)"}, summary
     assert summary["jointRefinement"] == "not used: the target was re-posed", summary
-    assert main(args) == 0
-    out = capsys.readouterr().out
-    assert "rest: source as delivered, target re-posed (rest head)" in out, out
-    assert "joint points not refined (the target was re-posed)" in out, out
+    notes = [n["text"] for n in summary["notes"] if n["level"] == "info"]
+    assert any(n.startswith("rest: target re-posed (rest head)") and "nothing to do" in n for n in notes), notes
+    assert any(n.startswith("joint points not refined (the target was re-posed)") for n in notes), notes
+    assert main(args + ["-v"]) == 0  # the notes are INFO: logged with -v
+    err = capsys.readouterr().err
+    assert "hmc-usd: info: " in err and "rest: target re-posed (rest head)" in err, err
+    assert "hmc-usd: warning" not in err, err

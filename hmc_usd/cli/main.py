@@ -7,7 +7,7 @@ Errors are printed as one line on stderr: ``hmc-usd: error: <file>:<prim>: <prob
 like SIGINT's 130, temporaries removed.
 
 Logging (stdlib :mod:`logging`, logger ``hmc_usd``): status goes to stderr as
-``hmc-usd: info: …`` with the group's ``-v`` (INFO: steps and their timings) or
+``hmc-usd: info: …`` with ``-v`` (INFO: steps and their timings; before or after the command name) or
 ``-vv`` (DEBUG), warnings always; ``--log-file PATH`` gets every record,
 timestamped, plus the error line.  A command's own output (its summary, ``--json``)
 stays on stdout and is not logging.
