@@ -135,3 +135,17 @@ def test_counts_are_pluralised(tmp_path):
     info = stage_info(S.open_stage(make_skinned_stage(tmp_path / "s.usda")))
     text = format_info(info)
     assert "1 meshes" not in text and "1 mesh," in text
+
+
+def test_info_on_a_rig_layer_composes_it_too(tmp_path, capsys):
+    from pxr import Sdf
+
+    out = _result_layer(tmp_path)
+    assert main(["retarget", str(tmp_path / "shot.usda"), "-t", "/World/Target", "-o", str(out), "-m", "rest-pose",
+                 "-q", "--rig", "--overwrite"]) == 0
+    rig = tmp_path / "res.hmc.rig.usdc"
+    assert dict(Sdf.Layer.FindOrOpen(str(rig)).customLayerData)["hmcUsd"]["inputPath"] == "shot.usda"
+    assert main(["info", str(rig), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["composed_over"] == str(tmp_path / "shot.usda")
+    assert "/World/Target" in [c["path"] for c in data["skinned_characters"]]  # the rig's SkelRoot
