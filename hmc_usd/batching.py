@@ -49,6 +49,7 @@ jobs (the ``batch`` extra); planning and :func:`run_job` need only the core.
 
 from __future__ import annotations
 
+import collections
 import glob
 import json
 import os
@@ -175,6 +176,10 @@ def load_jobs(path) -> list[Job]:
         doc = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise BadInputError(f"{path}: not a valid TOML jobs file ({exc})") from None
+    except RecursionError:  # tables or arrays nested thousands deep
+        raise BadInputError(f"{path}: not a valid TOML jobs file (nested too deeply)") from None
+    except OSError as exc:
+        raise BadInputError(f"{path}: cannot read the jobs file ({exc.strerror or exc})") from None
     unknown = set(doc) - {"defaults", "job"}
     if unknown:
         raise BadInputError(f"{path}: unknown table {sorted(unknown)[0]!r} (expected [defaults] and [[job]])")
@@ -284,11 +289,16 @@ def _expand_one(entry, spec, base: Path, at: str, name: str) -> list[Job]:
             raise BadInputError(f"{at}: {key} {tmpl!r} must end in .usdc, .usda or .usd")
 
     pattern = _resolve(stage, base)
-    stages = sorted(glob.glob(pattern, recursive=True)) if glob.has_magic(pattern) else [pattern]
+    # a file named with glob characters (shot[1].usda) is that file; otherwise a pattern is a glob,
+    # which never picks up hmc-usd's own output layers (a second run's --resume must find the same jobs)
+    magic = glob.has_magic(pattern) and not Path(pattern).is_file()
+    stages = sorted(glob.glob(pattern, recursive=True)) if magic else [pattern]
     stages = [s for s in stages if Path(s).is_file()]
+    if magic:
+        stages = [s for s in stages if not is_hmc_output(s)]
     if not stages:
-        raise BadInputError(f"{at}: stage {stage!r} matches no file" if glob.has_magic(pattern)
-                            else f"{at}: stage {stage!r} not found")
+        raise BadInputError(f"{at}: stage {stage!r} matches no file (hmc-usd's own output layers are never jobs)"
+                            if magic else f"{at}: stage {stage!r} not found")
     labels = target_labels(targets)
     jobs = []
     for s in stages:
@@ -310,6 +320,135 @@ def _expand_one(entry, spec, base: Path, at: str, name: str) -> list[Job]:
 def _resolve(p: str, base: Path) -> str:
     p = Path(os.path.expanduser(p))
     return str(p if p.is_absolute() else (base / p).resolve())
+
+
+def is_hmc_output(path) -> bool:
+    """Whether ``path`` is a layer hmc-usd wrote: a result or rig layer (``customLayerData["hmcUsd"]``)
+    or a shot layer (its first sublayer is one).  Reads layer metadata only."""
+    from pxr import Sdf, Tf
+
+    from .usd.layer_meta import PROVENANCE_KEY
+
+    def meta(p):
+        try:
+            return Sdf.Layer.OpenAsAnonymous(str(p), metadataOnly=True)
+        except Tf.ErrorException:
+            return None
+
+    with _quiet_usd():
+        layer = meta(path)
+        if layer is None:
+            return False
+        if PROVENANCE_KEY in dict(layer.customLayerData):
+            return True
+        subs = list(layer.subLayerPaths)
+        if not subs or "://" in subs[0]:
+            return False
+        first = Path(subs[0]) if Path(subs[0]).is_absolute() else Path(path).parent / subs[0]
+        sub = meta(first) if first.is_file() else None
+        return sub is not None and PROVENANCE_KEY in dict(sub.customLayerData)
+
+
+class _quiet_usd:
+    """USD's diagnostics while the plan reads layers (a broken stage fails as its job, not here)."""
+
+    def __enter__(self):
+        from pxr import Tf
+
+        self._ctx = Tf.DiagnosticTrap()
+        self._trap = self._ctx.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        self._trap.Clear()
+        self._ctx.__exit__(None, None, None)
+        return False
+
+
+# --------------------------------------------------------------------------- the plan check
+
+#: What the plan does with each job (:func:`plan`).
+RUN, REPLACE, SKIP, REDO, REFUSE = "run", "replace", "skip (current)", "redo (stale)", "refuse (exists)"
+
+
+def composed_files(stage: str) -> set:
+    """Real paths of every file the stage composes: itself, sublayers, references, payloads, assets
+    (``UsdUtils.ComputeAllDependencies``); just the stage when it cannot be read (its job will say why)."""
+    from pxr import Tf, UsdUtils
+
+    out = {os.path.realpath(stage)}
+    with _quiet_usd():
+        try:
+            layers, assets, _ = UsdUtils.ComputeAllDependencies(stage)
+        except Tf.ErrorException:
+            return out
+    out |= {os.path.realpath(layer.realPath) for layer in layers if layer.realPath}
+    out |= {os.path.realpath(a) for a in assets if a and "://" not in a}
+    return out
+
+
+def _name_max(path: Path) -> int:
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    try:
+        return os.pathconf(parent, "PC_NAME_MAX")
+    except (OSError, ValueError, AttributeError):
+        return 255
+
+
+def plan(jobs, *, overwrite: bool = False, resume: bool = False):
+    """The batch plan check, run before any job: what each job will do, or one line saying why not.
+
+    Raises :class:`~hmc_usd.errors.BadInputError` (one line naming the file) when two jobs write one
+    file, an output is any job's stage or a file a job's stage composes (sublayers, references,
+    payloads, assets: :func:`composed_files`) or its weights, or an output's name is longer than
+    the file system allows.  Returns ``(actions, refusal)``: one of :data:`RUN` (a new file),
+    :data:`REPLACE` (``overwrite``), :data:`SKIP` / :data:`REDO` (``resume``: current / stale) or
+    :data:`REFUSE` per job, and the line that refuses the run (an existing output without
+    ``overwrite`` or ``resume``), or None.
+    """
+    jobs = list(jobs)
+    seen = {}
+    for job in jobs:
+        for out in job.outputs():
+            key = os.path.realpath(out)
+            if key in seen:
+                raise BadInputError(f"{out}: written by two jobs ({seen[key]} and {job.entry}: {job.label})")
+            seen[key] = f"{job.entry}: {job.label}"
+            p = Path(out)
+            limit = _name_max(p)
+            if len(os.fsencode(p.name)) > limit:
+                raise BadInputError(f"{out}: output file name is {len(os.fsencode(p.name))} bytes, over the "
+                                    f"file system's {limit} ({job.entry}: {job.label}); shorten the output template")
+            if p.is_dir():
+                raise BadInputError(f"{out}: output is a directory ({job.entry}: {job.label})")
+    inputs = {}
+    for job in jobs:
+        if job.stage not in inputs:
+            for f in composed_files(job.stage):
+                inputs.setdefault(f, f"{job.entry}: {job.label}")
+        ckpt = job.method_options.get("checkpoint")
+        if ckpt:
+            inputs.setdefault(os.path.realpath(ckpt), f"{job.entry}: {job.label} (its weights)")
+    for key, writer in seen.items():
+        if key in inputs:
+            raise BadInputError(f"{key}: an output ({writer}) is an input of {inputs[key]}; "
+                                "outputs never replace what a job reads")
+    actions, refusal = [], None
+    for job in jobs:
+        there = [p for p in job.outputs() if os.path.lexists(p)]
+        if not there:
+            actions.append(RUN)
+        elif resume:
+            actions.append(SKIP if is_current(job) else REDO)
+        elif overwrite:
+            actions.append(REPLACE)
+        else:
+            actions.append(REFUSE)
+            refusal = refusal or (f"{there[0]}: output exists ({job.entry}: {job.label}); "
+                                  "pass --overwrite to replace it or --resume to keep current outputs")
+    return actions, refusal
 
 
 # --------------------------------------------------------------------------- resume
@@ -389,77 +528,142 @@ def _one_thread() -> None:
         torch.set_num_threads(1)
 
 
-def run_job(job: Job, overwrite: bool = True) -> JobResult:
+def _first_line(exc) -> str:
+    text = str(exc).splitlines()[0] if str(exc) else ""
+    if isinstance(exc, HmcError):
+        return text or type(exc).__name__
+    if isinstance(exc, OSError) and exc.strerror:  # the environment: name too long, disk full, permissions
+        return f"{exc.filename}: {exc.strerror}" if exc.filename else exc.strerror
+    return f"internal error: {type(exc).__name__}: {text}"
+
+
+def _ours(path, receipts) -> bool:
+    """Whether ``path`` is the file this run wrote (an attempt whose worker was lost afterwards):
+    the same inode as its receipt (a commit links or renames the temporary, keeping its inode)."""
+    got = (receipts or {}).get(str(path))
+    if not got:
+        return False
+    try:
+        st = os.stat(path)
+    except OSError:
+        return False
+    return [st.st_dev, st.st_ino] == list(got)
+
+
+def _precheck(job: Job, overwrite: bool, receipts) -> JobResult | None:
+    """Before a job runs: done already (this run wrote every output before its worker was lost),
+    failed (an output another run created meanwhile, a bad output path), or None: run it."""
+    from .usd.paths import check_output_path
+
+    outs = job.outputs()
+    if receipts and all(_ours(p, receipts) for p in outs):
+        return JobResult(job, "done", written=outs, worker=_worker_address())
+    try:
+        for p in outs:
+            if not overwrite and os.path.lexists(p) and not _ours(p, receipts):
+                raise BadInputError(f"{p}: output exists (written by another run meanwhile); "
+                                    "pass --overwrite to replace it")
+            Path(p).parent.mkdir(parents=True, exist_ok=True)
+            check_output_path(p, True, "output")
+    except Exception as exc:
+        return JobResult(job, "failed", error=_first_line(exc), worker=_worker_address())
+    return None
+
+
+def _write(job: Job, result, overwrite: bool, token) -> list:
+    """Write one job's layers (created exclusively unless ``overwrite``) and record a receipt of each."""
+    written = result.write(job.output, rig=job.rig, top_k=job.top_k, shot_path=job.shot, overwrite=overwrite)
+    files = [str(written[k]) for k in ("result", "rig", "shot", "shot_rig") if written.get(k)]
+    if token:
+        _record_receipts(token, files)
+    return files
+
+
+def _record_receipts(token: str, files) -> None:
+    """Tell the scheduler which files (device, inode) this run wrote, so that a retry of a task whose
+    worker was lost after writing them knows them as its own (and not another run's)."""
+    try:
+        from distributed import get_worker
+        from distributed.utils import sync
+
+        worker = get_worker()
+    except (ImportError, ValueError):
+        return
+    for f in files:
+        st = os.stat(f)
+        sync(worker.loop, worker.scheduler.set_metadata, keys=[f"hmc-usd-batch-{token}", str(f)],
+             value=[st.st_dev, st.st_ino], callback_timeout=30)
+
+
+def run_job(job: Job, overwrite: bool = True, token: str | None = None, receipts=None) -> JobResult:
     """Run one job in this process: retarget and write its layers (atomically).
 
+    ``overwrite=False`` creates each output exclusively: of two runs writing one new file, one
+    writes it and the other's job fails with "output exists (written by another run meanwhile)".
+    ``token`` / ``receipts``: the batch run's id and the files it already wrote (:func:`run_jobs`).
     Never raises for a job's failure: the result carries its one-line error
     (``file:prim: problem`` as ``hmc-usd retarget`` prints it).  The method and
     its per-character setups stay cached in the process for the next job.
     """
     from .api import retarget
-    from .usd.paths import check_output_path
 
     t0 = time.perf_counter()
     worker = _worker_address()
+    early = _precheck(job, overwrite, receipts)
+    if early is not None:
+        return early
     try:
         _one_thread()
-        for p in job.outputs():
-            Path(p).parent.mkdir(parents=True, exist_ok=True)
-            check_output_path(p, overwrite, "output")
         result = retarget(job.stage, target=job.target, source=job.source, frames=job.frames,
                           method=_method(job), method_options=job.method_options or None, rig=job.rig)
-        written = result.write(job.output, rig=job.rig, top_k=job.top_k, shot_path=job.shot)
-        files = [str(written[k]) for k in ("result", "rig", "shot", "shot_rig") if written.get(k)]
+        files = _write(job, result, overwrite, token)
         return JobResult(job, "done", written=files, seconds=time.perf_counter() - t0, worker=worker)
-    except HmcError as exc:
-        return JobResult(job, "failed", error=str(exc).splitlines()[0] if str(exc) else type(exc).__name__,
-                         seconds=time.perf_counter() - t0, worker=worker)
-    except Exception as exc:  # a bug of ours: reported like the CLI's internal error, the batch goes on
-        first = str(exc).splitlines()[0] if str(exc) else ""
-        return JobResult(job, "failed", error=f"internal error: {type(exc).__name__}: {first}",
-                         seconds=time.perf_counter() - t0, worker=worker)
+    except Exception as exc:  # HmcError: the job's one line; anything else a bug of ours, the batch goes on
+        return JobResult(job, "failed", error=_first_line(exc), seconds=time.perf_counter() - t0, worker=worker)
 
 
-def run_task(jobs, overwrite: bool = True) -> list[JobResult]:
+def run_task(jobs, overwrite=True, token: str | None = None, receipts=None) -> list[JobResult]:
     """Run jobs of one stage and source (:func:`tasks`) in this process: one ``retarget_many``.
 
-    Each job writes the layers it would write alone (byte for byte).  When the shared
-    read or retarget fails, each job is run alone (:func:`run_job`), so every failure
-    is reported against its own job and the others still complete.
+    ``overwrite``: one flag, or one per job (see :func:`run_job`).  Each job writes the layers it
+    would write alone (byte for byte).  When the shared read or retarget fails, each job is run
+    alone (:func:`run_job`), so every failure is reported against its own job and the others
+    still complete.
     """
     from .api import retarget_many
-    from .usd.paths import check_output_path
 
     jobs = list(jobs)
-    if len(jobs) == 1:
-        return [run_job(jobs[0], overwrite)]
-    t0 = time.perf_counter()
-    worker = _worker_address()
-    first = jobs[0]
-    try:
-        _one_thread()
-        for job in jobs:
-            for p in job.outputs():
-                Path(p).parent.mkdir(parents=True, exist_ok=True)
-                check_output_path(p, overwrite, "output")
-        results = retarget_many(first.stage, [j.target for j in jobs], source=first.source, frames=first.frames,
-                                method=_method(first), method_options=first.method_options or None, rig=first.rig)
-    except Exception:
-        return [run_job(job, overwrite) for job in jobs]
-    shared = (time.perf_counter() - t0) / len(jobs)
-    out = []
-    for job, result in zip(jobs, results):
-        t1 = time.perf_counter()
+    flags = list(overwrite) if isinstance(overwrite, (list, tuple)) else [bool(overwrite)] * len(jobs)
+    out: list = [_precheck(job, flag, receipts) for job, flag in zip(jobs, flags)]
+    todo = [k for k, r in enumerate(out) if r is None]
+    if len(todo) == 1:
+        k = todo[0]
+        out[k] = run_job(jobs[k], flags[k], token, receipts)
+    elif todo:
+        t0 = time.perf_counter()
+        worker = _worker_address()
+        first = jobs[todo[0]]
         try:
-            written = result.write(job.output, rig=job.rig, top_k=job.top_k, shot_path=job.shot)
-            files = [str(written[k]) for k in ("result", "rig", "shot", "shot_rig") if written.get(k)]
-            out.append(JobResult(job, "done", written=files, seconds=shared + time.perf_counter() - t1,
-                                 worker=worker))
-        except Exception as exc:
-            first_line = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            error = first_line if isinstance(exc, HmcError) else f"internal error: {type(exc).__name__}: {first_line}"
-            out.append(JobResult(job, "failed", error=error, seconds=shared + time.perf_counter() - t1,
-                                 worker=worker))
+            _one_thread()
+            results = retarget_many(first.stage, [jobs[k].target for k in todo], source=first.source,
+                                    frames=first.frames, method=_method(first),
+                                    method_options=first.method_options or None, rig=first.rig)
+        except Exception:
+            results = None
+        if results is None:
+            for k in todo:
+                out[k] = run_job(jobs[k], flags[k], token, receipts)
+        else:
+            shared = (time.perf_counter() - t0) / len(todo)
+            for k, result in zip(todo, results):
+                t1 = time.perf_counter()
+                try:
+                    files = _write(jobs[k], result, flags[k], token)
+                    out[k] = JobResult(jobs[k], "done", written=files, seconds=shared + time.perf_counter() - t1,
+                                       worker=worker)
+                except Exception as exc:
+                    out[k] = JobResult(jobs[k], "failed", error=_first_line(exc),
+                                       seconds=shared + time.perf_counter() - t1, worker=worker)
     return out
 
 
@@ -539,8 +743,80 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+#: Every wait is bounded (seconds; the CLI's --connect-timeout, --worker-timeout, --job-timeout).
+CONNECT_TIMEOUT = 30.0  # the scheduler answers a connection / a request
+WORKER_TIMEOUT = 60.0  # a live worker exists (at the start, and whenever every worker is gone)
+JOB_TIMEOUT = 3600.0  # one job runs (a task of k targets gets k times this)
+
+
+def scheduler_address(text) -> str:
+    """A Dask scheduler address checked before any connection: ``tcp://HOST:PORT`` (or ``tls://``, …;
+    a bare ``HOST:PORT`` is tcp), else one :class:`~hmc_usd.errors.BadInputError` line."""
+    if not isinstance(text, str) or not text.strip():
+        raise BadInputError(f"--scheduler {text!r}: not a Dask scheduler address (expected tcp://HOST:PORT)")
+    text = text.strip()
+    try:
+        from distributed.comm.addressing import parse_address, parse_host_port
+        from distributed.comm.registry import backends
+    except ImportError:
+        raise HmcError(INSTALL_HINT) from None
+    if any(c.isspace() for c in text):
+        raise BadInputError(f"--scheduler {text!r}: not a Dask scheduler address (expected tcp://HOST:PORT)")
+    scheme = text.split("://", 1)[0] if "://" in text else "tcp"
+    if scheme not in backends or scheme == "inproc":
+        raise BadInputError(f"--scheduler {text!r}: {scheme}:// is not a Dask protocol "
+                            f"(use one of {', '.join(sorted(k + '://' for k in backends if k != 'inproc'))})")
+    try:
+        _, loc = parse_address(text if "://" in text else f"tcp://{text}")
+        if scheme in ("tcp", "tls"):
+            host, port = parse_host_port(loc)
+            if not host or not 0 < int(port) < 65536:
+                raise ValueError(loc)
+    except (ValueError, TypeError):
+        raise BadInputError(f"--scheduler {text!r}: not a Dask scheduler address (expected tcp://HOST:PORT)") from None
+    return text if "://" in text else f"tcp://{text}"
+
+
+def connect(address: str, timeout: float = CONNECT_TIMEOUT):
+    """A ``distributed.Client`` of the scheduler at ``address``, or one HmcError line after ``timeout`` s.
+
+    The connection runs in a thread that is given up after ``timeout``: a listener that accepts and
+    never answers leaves ``Client(…, timeout=)`` waiting forever."""
+    import threading
+
+    address = scheduler_address(address)
+    try:
+        from distributed import Client
+    except ImportError:
+        raise HmcError(INSTALL_HINT) from None
+    box: dict = {}
+
+    def go():
+        try:
+            box["client"] = Client(address, timeout=timeout)
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            box["error"] = exc
+
+    thread = threading.Thread(target=go, name="hmc-usd-connect", daemon=True)
+    thread.start()
+    thread.join(timeout + 1.0)
+    if "client" in box:
+        return box["client"]
+    why = f" ({_one(box['error'])})" if "error" in box else ""
+    raise HmcError(f"--scheduler {address}: the Dask scheduler did not answer within {timeout:g} s{why} "
+                   "(--connect-timeout)")
+
+
+def _one(exc) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
 def local_cluster(workers: int | None = None):
-    """A ``LocalCluster`` of ``workers`` processes, one thread each (torch is set to one thread per job)."""
+    """A ``LocalCluster`` of ``workers`` processes, one thread each (torch is set to one thread per job).
+
+    No dashboard, and the scheduler's HTTP server on a free loopback port: the default :8787 warns
+    "Port 8787 is already in use" whenever another cluster runs on the machine."""
     try:
         from distributed import LocalCluster
     except ImportError:
@@ -549,42 +825,73 @@ def local_cluster(workers: int | None = None):
     import logging
 
     return LocalCluster(n_workers=int(workers or default_workers()), threads_per_worker=1, processes=True,
-                        dashboard_address=None, env=env, silence_logs=logging.ERROR)
+                        host="127.0.0.1", dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False},
+                        env=env, silence_logs=logging.ERROR)
 
 
-def run_jobs(jobs, client=None, *, workers: int | None = None, retries: int = 2, resume: bool = False,
-             overwrite: bool = False, progress=None, max_targets: int = 8) -> list[JobResult]:
+def _check_options(client, max_targets, workers, retries, timeouts) -> None:
+    if client is not None and isinstance(client, (str, bytes, os.PathLike)):
+        raise BadInputError(f"client {client!r}: expected a distributed.Client; for a scheduler's address "
+                            "pass scheduler=\"tcp://HOST:PORT\"")
+    if client is not None and not hasattr(client, "submit"):
+        raise BadInputError(f"client: expected a distributed.Client, got {type(client).__name__}")
+    for name, value, low in (("max_targets", max_targets, 1), ("workers", workers, 1), ("retries", retries, 0)):
+        if value is None and name == "workers":
+            continue
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise BadInputError(f"{name} must be an integer >= {low}, got {value!r}")
+    for name, value in timeouts.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+            raise BadInputError(f"{name} must be a number of seconds > 0, got {value!r}")
+
+
+def run_jobs(jobs, client=None, *, scheduler: str | None = None, workers: int | None = None, retries: int = 2,
+             resume: bool = False, overwrite: bool = False, progress=None, max_targets: int = 8,
+             connect_timeout: float = CONNECT_TIMEOUT, worker_timeout: float = WORKER_TIMEOUT,
+             job_timeout: float = JOB_TIMEOUT) -> list[JobResult]:
     """Run ``jobs`` on a Dask cluster; one :class:`JobResult` per job, in the jobs' order.
+
+    The plan check (:func:`plan`) runs first: an output that another job writes, that is an
+    input of any job or that exists without ``overwrite`` / ``resume`` refuses the whole run
+    (:class:`~hmc_usd.errors.BadInputError`) before anything runs.
 
     Parameters
     ----------
     jobs : list[Job]
     client : distributed.Client, optional
-        An existing cluster's client; default: a :func:`local_cluster` of ``workers``,
-        closed at the end.
+        An existing cluster's client (kept open).
+    scheduler : str, optional
+        Or a scheduler's address (``tcp://HOST:PORT``), connected within ``connect_timeout``;
+        default: a :func:`local_cluster` of ``workers``; both closed at the end.
     retries : int
-        Dask ``retries=`` of each task (a task whose worker is lost is rescheduled by the
-        scheduler, up to ``distributed.scheduler.allowed-failures`` times).
+        Times a task is rerun after its worker was lost (killed, gone); then its jobs fail.
     resume : bool
         Skip jobs whose outputs are current (:func:`is_current`); redo stale ones.
     overwrite : bool
-        Replace existing outputs (implied for the stale outputs of ``resume``).
+        Replace existing outputs (implied for the stale outputs of ``resume``).  Without it every
+        new output is created exclusively: of two runs writing one file, one writes it and the
+        other's job fails ("written by another run meanwhile").
     progress : callable(JobResult), optional
         Called as each job finishes (or is skipped).
     max_targets : int
         Targets of one stage run together in one task (:func:`tasks`).
+    connect_timeout, worker_timeout, job_timeout : float
+        Seconds: for the scheduler to answer; for a live worker (at the start, or once every
+        worker is gone); for one job (a task of k targets gets k times this; its worker is then
+        no longer given work).  What did not answer in time is named in one line.
     """
+    _check_options(client, max_targets, workers, retries,
+                   {"connect_timeout": connect_timeout, "worker_timeout": worker_timeout, "job_timeout": job_timeout})
     jobs = list(jobs)
-    if not (overwrite or resume):
-        for job in jobs:
-            there = [p for p in job.outputs() if Path(p).exists()]
-            if there:
-                raise BadInputError(f"{job.entry}: {job.label}: {there[0]} exists; "
-                                    "pass --overwrite to replace it or --resume to keep current outputs")
+    actions, refusal = plan(jobs, overwrite=overwrite, resume=resume)
+    if refusal:
+        raise BadInputError(refusal)
+    if scheduler is not None:
+        scheduler = scheduler_address(scheduler)
     results: list = [None] * len(jobs)
     todo = []
-    for i, job in enumerate(jobs):
-        if resume and is_current(job):
+    for i, (job, action) in enumerate(zip(jobs, actions)):
+        if action == SKIP:
             results[i] = JobResult(job, "skipped", written=job.outputs())
             if progress:
                 progress(results[i])
@@ -593,67 +900,273 @@ def run_jobs(jobs, client=None, *, workers: int | None = None, retries: int = 2,
     if not todo:
         return results
     try:
-        from distributed import Client, as_completed
+        import distributed  # noqa: F401
     except ImportError:
         raise HmcError(INSTALL_HINT) from None
 
     own = None
-    if client is None:
-        own = local_cluster(workers)
-        client = Client(own)
+    where = scheduler or "the local cluster"
+    if client is None and scheduler is not None:
+        client = connect(scheduler, connect_timeout)
+        own = "client"
+    elif client is None:
+        cluster = local_cluster(workers)
+        from distributed import Client
+
+        client = Client(cluster)
+        own = cluster
+    else:
+        where = str(getattr(getattr(client, "scheduler", None), "address", None) or "the scheduler")
+    flags = [overwrite or action in (REPLACE, REDO) for action in actions]
     try:
-        addrs = sorted(client.scheduler_info(n_workers=-1)["workers"]) if _takes_n_workers(client) \
-            else sorted(client.scheduler_info()["workers"])
-        pending = [jobs[i] for i in todo]
-        groups = [[todo[k] for k in g] for g in tasks(pending, max_targets)]
-        where = placement(jobs, groups, addrs)
-        futures = {}
-        for members, w in zip(groups, where):
-            key = f"hmc-usd-jobs-{'-'.join(map(str, members))}-{os.getpid()}-{time.time_ns()}"
-            # overwrite=True: existing outputs were refused above unless overwrite / resume, so what a
-            # task finds is its own earlier attempt's (a worker lost mid-task)
-            fut = client.submit(run_task, [jobs[i] for i in members], True, key=key,
-                                workers=[w] if w else None, allow_other_workers=True, retries=retries, pure=False)
-            futures[fut] = members
-        for fut in as_completed(futures):
-            members = futures[fut]
-            try:
-                done = fut.result()
-            except Exception as exc:  # the task itself was lost (e.g. its workers kept dying)
-                first = str(exc).splitlines()[0] if str(exc) else ""
-                done = [JobResult(jobs[i], "failed", error=f"{type(exc).__name__}: {first}") for i in members]
-            for i, res in zip(members, done):
-                results[i] = res
-                if progress:
-                    progress(res)
+        farm = _Farm(client, jobs, flags, where=where, retries=retries, connect_timeout=connect_timeout,
+                     worker_timeout=worker_timeout, job_timeout=job_timeout, progress=progress)
+        farm.run(todo, max_targets, results)
     finally:
         if own is not None:
-            client.close()
-            own.close()
+            try:
+                client.close(timeout=10)
+            except Exception:  # noqa: BLE001 - closing a client whose scheduler is gone
+                pass
+            if own != "client":
+                try:
+                    own.close(timeout=30)
+                except Exception:  # noqa: BLE001
+                    pass
     return results
 
 
-def _takes_n_workers(client) -> bool:
-    import inspect
+class _Farm:
+    """The client's side of a run: tasks given to live workers, each restricted to its worker.
 
-    try:
-        return "n_workers" in inspect.signature(client.scheduler_info).parameters
-    except (TypeError, ValueError):
-        return False
+    Dask alone leaves a task whose only worker died pinned to that worker's address (state
+    "no-worker" forever, also once a restarted worker joins), so the client places every task itself:
+    it polls the scheduler's worker list (bounded requests), reruns a task whose worker is gone on
+    a live one (``retries`` times, then its jobs fail), gives up a task over its time limit, and
+    fails what is left when no worker has been alive for ``worker_timeout`` seconds.  A retried task
+    gets the receipts of the files this run already wrote (scheduler metadata), so it neither redoes
+    them nor mistakes them for another run's.
+    """
+
+    POLL = 1.0  # seconds between looks at the scheduler's worker list
+
+    def __init__(self, client, jobs, flags, *, where, retries, connect_timeout, worker_timeout, job_timeout,
+                 progress):
+        import uuid
+
+        self.client, self.jobs, self.flags, self.where = client, jobs, flags, where
+        self.retries, self.connect_timeout = retries, connect_timeout
+        self.worker_timeout, self.job_timeout = worker_timeout, job_timeout
+        self.progress = progress
+        self.token = uuid.uuid4().hex[:16]
+
+    def _rpc(self, func, **kwargs):
+        return self.client.sync(func, callback_timeout=self.connect_timeout, **kwargs)
+
+    def _live(self):
+        """{address: threads} of the scheduler's running workers, or None when it does not answer."""
+        try:
+            info = self._rpc(self.client.scheduler.identity)
+        except Exception:  # noqa: BLE001 - unreachable, closed, timed out: the caller bounds how long
+            return None
+        out = {}
+        for addr, w in dict(info.get("workers", {})).items():
+            if str(w.get("status", "running")) in ("running", "Status.running"):
+                out[addr] = max(1, int(w.get("nthreads", 1) or 1))
+        return out
+
+    def _receipts(self):
+        try:
+            got = self._rpc(self.client.scheduler.get_metadata, keys=[f"hmc-usd-batch-{self.token}"], default=None)
+        except Exception:  # noqa: BLE001
+            return {}
+        return dict(got or {})
+
+    def run(self, todo, max_targets, results) -> None:
+        from distributed import wait
+
+        time_limit = self.job_timeout
+        groups = [[todo[k] for k in g] for g in tasks([self.jobs[i] for i in todo], max_targets)]
+        live = self._wait_for_workers()
+        where = placement(self.jobs, groups, sorted(live))
+        pref = dict(enumerate(where))
+        pending = collections.deque(sorted(range(len(groups)), key=lambda g: groups[g][0]))
+        inflight: dict = {}  # future -> (group, worker, started)
+        attempts = collections.Counter()
+        wedged: set = set()
+        last_poll, unreachable_since, alone_since = time.monotonic(), None, None
+
+        def finish(g, done):
+            for i, res in zip(groups[g], done):
+                results[i] = res
+                if self.progress:
+                    self.progress(res)
+
+        def fail(g, error):
+            finish(g, [JobResult(self.jobs[i], "failed", error=error) for i in groups[g]])
+
+        while pending or inflight:
+            now = time.monotonic()
+            if now - last_poll >= self.POLL:
+                last_poll = now
+                got = self._live()
+                if got is None:
+                    unreachable_since = unreachable_since or now
+                    if now - unreachable_since > self.connect_timeout:
+                        error = (f"the Dask scheduler {self.where} stopped answering for "
+                                 f"{self.connect_timeout:g} s (--connect-timeout)")
+                        for fut, (g, _, _) in list(inflight.items()):
+                            fail(g, error)
+                        while pending:
+                            fail(pending.popleft(), error)
+                        return
+                else:
+                    unreachable_since, live = None, got
+            # a task whose worker is gone: rerun elsewhere (Dask would keep it pinned to the dead address)
+            for fut, (g, addr, _) in list(inflight.items()):
+                if addr not in live:
+                    del inflight[fut]
+                    fut.release()
+                    attempts[g] += 1
+                    if attempts[g] > self.retries:
+                        fail(g, f"its worker {addr} was lost while running it, {attempts[g]} times "
+                                f"(--retries {self.retries})")
+                    else:
+                        pref[g] = None
+                        pending.appendleft(g)
+            for fut, (g, addr, started) in list(inflight.items()):
+                limit = time_limit * len(groups[g])
+                if now - started > limit:
+                    del inflight[fut]
+                    fut.release()
+                    wedged.add(addr)
+                    fail(g, f"worker {addr} did not finish it within {limit:g} s "
+                            f"(--job-timeout {time_limit:g} s a job); no more work goes to that worker")
+            usable = {a: n for a, n in live.items() if a not in wedged}
+            if not usable:
+                alone_since = alone_since or now
+                if now - alone_since > self.worker_timeout:
+                    error = (f"no Dask worker alive at {self.where} for {self.worker_timeout:g} s "
+                             "(--worker-timeout)")
+                    for fut, (g, _, _) in list(inflight.items()):
+                        fut.release()
+                        fail(g, error)
+                    while pending:
+                        fail(pending.popleft(), error)
+                    return
+            else:
+                alone_since = None
+            busy = collections.Counter(a for _, a, _ in inflight.values())
+            for addr in sorted(usable):
+                while pending and busy[addr] < usable[addr]:
+                    g = self._pick(addr, pending, pref, usable)
+                    pending.remove(g)
+                    pref[g] = addr
+                    inflight[self._submit(groups[g], addr, attempts[g])] = (g, addr, time.monotonic())
+                    busy[addr] += 1
+            if not inflight:
+                time.sleep(0.2)
+                continue
+            try:
+                done, _ = wait(list(inflight), timeout=0.5, return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                done = ()
+            for fut in done:
+                if fut not in inflight:
+                    continue
+                g, addr, _ = inflight.pop(fut)
+                if fut.status == "finished":
+                    try:
+                        finish(g, fut.result(timeout=self.connect_timeout))
+                        continue
+                    except Exception:  # noqa: BLE001 - its result went with its worker: rerun
+                        pass
+                elif fut.status == "error":
+                    try:
+                        exc = fut.exception(timeout=self.connect_timeout)
+                    except Exception as e:  # noqa: BLE001
+                        exc = e
+                    fail(g, f"internal error: the task failed on {addr}: {_one(exc)}")
+                    continue
+                fut.release()
+                attempts[g] += 1
+                if attempts[g] > self.retries:
+                    fail(g, f"its worker {addr} was lost while running it, {attempts[g]} times "
+                            f"(--retries {self.retries})")
+                else:
+                    pref[g] = None
+                    pending.appendleft(g)
+        try:
+            self._rpc(self.client.scheduler.set_metadata, keys=[f"hmc-usd-batch-{self.token}"], value=None)
+        except Exception:  # noqa: BLE001 - only tidying
+            pass
+
+    def _wait_for_workers(self) -> dict:
+        deadline = time.monotonic() + self.worker_timeout
+        unanswered = time.monotonic()
+        while True:
+            live = self._live()
+            now = time.monotonic()
+            if live:
+                return live
+            if live is None and now - unanswered > self.connect_timeout:
+                raise HmcError(f"the Dask scheduler {self.where} did not answer within {self.connect_timeout:g} s "
+                               "(--connect-timeout)")
+            if live is not None:
+                unanswered = now
+            if now > deadline:
+                raise HmcError(f"the Dask scheduler {self.where} has no workers (none joined within "
+                               f"{self.worker_timeout:g} s, --worker-timeout); start some: "
+                               f"dask worker {self.where} --nthreads 1")
+            time.sleep(0.5)
+
+    @staticmethod
+    def _pick(addr, pending, pref, usable):
+        """The next task for ``addr``: its own, then one whose worker is gone, then the last one queued
+        for the busiest other worker (its targets' setups are then built twice, once on each)."""
+        for g in pending:
+            if pref[g] == addr:
+                return g
+        for g in pending:
+            if pref[g] not in usable:
+                return g
+        counts = collections.Counter(pref[g] for g in pending)
+        victim = max(sorted(counts), key=lambda a: counts[a])
+        for g in reversed(pending):
+            if pref[g] == victim:
+                return g
+        return pending[0]
+
+    def _submit(self, members, addr, attempt):
+        receipts = None
+        if attempt:
+            outs = {p for i in members for p in self.jobs[i].outputs()}
+            receipts = {p: v for p, v in self._receipts().items() if p in outs}
+        key = f"hmc-usd-jobs-{'-'.join(map(str, members))}-{os.getpid()}-{time.time_ns()}"
+        return self.client.submit(run_task, [self.jobs[i] for i in members], [self.flags[i] for i in members],
+                                  self.token, receipts, key=key, workers=[addr], allow_other_workers=False,
+                                  pure=False)
 
 
 def batch(jobs, client=None, **kwargs) -> list[JobResult]:
     """Run a batch: ``jobs`` is a jobs file's path, or a list of :class:`Job` or ``[[job]]``-style dicts.
 
     Dicts take the jobs file's keys (paths relative to the current folder).
-    Keyword arguments as :func:`run_jobs`.  See :func:`hmc_usd.batch`.
+    Keyword arguments as :func:`run_jobs` (``scheduler="tcp://HOST:PORT"`` for a scheduler's
+    address; ``client`` is a ``distributed.Client``).  Bad arguments raise
+    :class:`~hmc_usd.errors.BadInputError`.  See :func:`hmc_usd.batch`.
     """
     if isinstance(jobs, (str, os.PathLike)):
         jobs = load_jobs(jobs)
-    else:
+    elif isinstance(jobs, (list, tuple)):
         jobs = list(jobs)
-        if jobs and all(isinstance(j, dict) for j in jobs):
+        if not jobs:
+            raise BadInputError("jobs: an empty list (give a jobs file, Job objects or [[job]]-style dicts)")
+        if all(isinstance(j, dict) for j in jobs):
             jobs = expand_entries(jobs, base=Path.cwd(), where="jobs")
         elif not all(isinstance(j, Job) for j in jobs):
-            raise BadInputError("jobs must be a jobs file, Job objects or job dicts")
+            raise BadInputError("jobs must be all Job objects or all [[job]]-style dicts")
+    else:
+        raise BadInputError(f"jobs must be a jobs file's path, Job objects or [[job]]-style dicts, "
+                            f"got {type(jobs).__name__}")
     return run_jobs(jobs, client, **kwargs)

@@ -193,7 +193,8 @@ def test_existing_outputs_need_overwrite_or_resume(tmp_path, capsys):
     (tmp_path / "s" / "walk.Slim.hmc.usdc").write_text("old")
     jobs = _jobs(tmp_path, f"[[job]]\nstage = '{shot}'\ntarget = '/World/Slim'\n")
     rc, _, err = run(["batch", jobs, "-q"], capsys)
-    assert rc == 2 and "exists; pass --overwrite" in err and len(err.strip().splitlines()) == 1
+    assert rc == 2 and "output exists" in err and "pass --overwrite" in err and len(err.strip().splitlines()) == 1
+    assert str(tmp_path / "s" / "walk.Slim.hmc.usdc") in err
     assert (tmp_path / "s" / "walk.Slim.hmc.usdc").read_text() == "old"
 
 
@@ -335,7 +336,7 @@ targets = ["/World/Slim", "/World/Wide"]
     from hmc_usd.batching import load_jobs
 
     job = next(j for j in load_jobs(jobs) if j.output == first["job"]["output"])
-    again = tmp_path / "again.hmc.usdc"
+    again = Path(job.output).with_name("again.hmc.usdc")  # beside it: the layer records its input relative to itself
     cmd = job.command()
     cmd[cmd.index("-o") + 1] = str(again)
     rc, _, err = run(cmd[1:] + ["-q"], capsys)
