@@ -629,11 +629,6 @@ def _constructor_options(method, options, weights=None) -> dict | None:
     return {rename.get(k, k): v for k, v in options.items()} or None
 
 
-def _check_method_options(method, options) -> None:
-    """Refuse unknown or nonsensical method keywords before any work (BadInputError)."""
-    _constructor_options(method, options)
-
-
 def _check_output(out: MethodOutput, t_count: int, v_count: int, name: str) -> None:
     """Methods are code too: refuse malformed output instead of writing it.
 
