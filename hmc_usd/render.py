@@ -314,36 +314,41 @@ def _check_rows(rows, errors):
     return out, errs, t_count
 
 
-def _windows(rows, view: str, margin: float = 0.04):
-    """Screen windows (R, T, 4) of one view: one scale and one vertical range for every
-    panel (so sizes compare across rows and frames), each centred horizontally on its mesh."""
+def _windows(rows, view: str, margin: float = 0.04, shared: bool = False):
+    """Screen windows (R, T, 4) of one view.
+
+    Each row (one character) gets its own scale and vertical range, shared by its frames, so a
+    1.8 m character and a 4.5 m one both fill their panels' height (the row titles give each
+    row's size); ``shared``: one scale and one vertical range for every panel (sizes compare
+    across rows).  Each panel is centred horizontally on its own mesh."""
     bounds = np.stack([screen_bounds(fr, view) for _, fr, _ in rows])  # (R, T, 4)
-    y0, y1 = bounds[..., 2].min(), bounds[..., 3].max()
-    tall = max(y1 - y0, 1e-9)
-    wide = max((bounds[..., 1] - bounds[..., 0]).max(), 0.3 * tall)
+    if shared:
+        y0 = np.full(len(rows), bounds[..., 2].min())
+        y1 = np.full(len(rows), bounds[..., 3].max())
+        wide = np.full(len(rows), (bounds[..., 1] - bounds[..., 0]).max())
+    else:
+        y0, y1 = bounds[..., 2].min(axis=1), bounds[..., 3].max(axis=1)
+        wide = (bounds[..., 1] - bounds[..., 0]).max(axis=1)
+    tall = np.maximum(y1 - y0, 1e-9)
+    wide = np.maximum(wide, 0.3 * tall)
     pad = margin * tall
     half = wide / 2 + pad
     cx = (bounds[..., 0] + bounds[..., 1]) / 2
     win = np.empty(bounds.shape)
-    win[..., 0], win[..., 1] = cx - half, cx + half
-    win[..., 2], win[..., 3] = y0 - pad, y1 + pad
+    win[..., 0], win[..., 1] = cx - half[:, None], cx + half[:, None]
+    win[..., 2], win[..., 3] = (y0 - pad)[:, None], (y1 + pad)[:, None]
     return win
 
 
-def _panels(rows, errs, views, panel_height, vmax):
-    """Images[v][r][t] (H, W_v, 3) and the windows used."""
-    images = []
-    for view in views:
-        win = _windows(rows, view)
-        per_row = []
-        for r, (_, fr, fa) in enumerate(rows):
-            per_t = []
-            for t in range(len(fr)):
-                colors = None if errs[r] is None else error_colors(errs[r][t], fa, vmax)
-                per_t.append(render_panel(fr[t], fa, view, win[r, t], panel_height, colors))
-            per_row.append(per_t)
-        images.append(per_row)
-    return images
+def _panel_width(window, height: int) -> int:
+    """Pixel width of a panel of ``height`` pixels showing ``window`` (as :func:`render_panel` makes it)."""
+    x0, x1, y0, y1 = (float(w) for w in window)
+    return max(1, int(round(height * (x1 - x0) / (y1 - y0))))
+
+
+def _to_uint8(img) -> np.ndarray:
+    """A float [0, 1] image as uint8 (a panel kept for the sheet: 8x smaller than float64)."""
+    return (np.clip(img, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 
 def _atomic_save(output: Path, save) -> None:
@@ -353,18 +358,66 @@ def _atomic_save(output: Path, save) -> None:
     write_atomically(output, save)
 
 
+#: Most pixels a contact sheet (every picture of a GIF together) may hold: about 1 GB of memory at the peak.
+MAX_PIXELS = 40_000_000
+#: Most pixels on either side of one picture (matplotlib's Agg canvas stops at 2**16).
+MAX_SIDE = 32_000
+#: Row titles wrap (and a single longer word is cut) past this many pixels, or 2.5 panel heights if wider.
+MAX_LABEL_WIDTH = 300
+
+
+class PictureTooLarge(ValueError):
+    """The requested picture exceeds :data:`MAX_PIXELS` / :data:`MAX_SIDE` (found before drawing)."""
+
+
+def _metres(x: float) -> str:
+    """A length for a row title: ``1.8 m``, ``0.031 m``, ``120 m``."""
+    return f"{float(x):.2g} m" if x < 100 else f"{float(x):.0f} m"
+
+
+_RENDERER = {}
+
+
+def text_width(text: str, fontsize: float, dpi: int = 100) -> float:
+    """Width in pixels of the widest line of ``text`` drawn by Agg at ``fontsize`` points (DejaVu Sans)."""
+    from matplotlib.backends.backend_agg import RendererAgg
+    from matplotlib.font_manager import FontProperties
+
+    renderer = _RENDERER.get(dpi)
+    if renderer is None:
+        renderer = _RENDERER[dpi] = RendererAgg(1, 1, dpi)
+    prop = FontProperties(size=fontsize)
+    return max(renderer.get_text_width_height_descent(ln, prop, ismath=False)[0] if ln else 0.0
+               for ln in str(text).split("\n"))
+
+
+def fit_text(text: str, fontsize: float, width: float) -> str:
+    """``text`` wrapped at spaces to lines at most ``width`` pixels wide (as :func:`text_width` measures);
+    a single word wider than that keeps its start and is cut with an ellipsis."""
+    out = []
+    for part in str(text).split("\n"):
+        line = ""
+        for word in part.split(" "):
+            joined = f"{line} {word}" if line else word
+            if line and text_width(joined, fontsize) > width:
+                out.append(line)
+                line = word
+            else:
+                line = joined
+        out.append(line)
+    for k, line in enumerate(out):
+        if text_width(line, fontsize) > width:
+            lo, hi = 0, len(line)  # longest prefix that fits with the ellipsis
+            while lo < hi:
+                mid = (lo + hi + 1) // 2
+                lo, hi = (mid, hi) if text_width(line[:mid] + "…", fontsize) <= width else (lo, mid - 1)
+            out[k] = line[:lo] + "…"
+    return "\n".join(out)
+
+
 def fs_of(panel_height: int) -> float:
     """Font size (points) of the captions of a sheet of ``panel_height``-pixel panels."""
     return max(6.0, panel_height / 26)
-
-
-def _title_lines(title: str, width: int) -> list:
-    """Row title → lines of at most ``width`` characters (words kept whole; a longer word is cut with …)."""
-    lines = []
-    for part in title.split("\n"):
-        for ln in textwrap.wrap(part, max(width, 4), break_long_words=False) or [""]:
-            lines.append(ln if len(ln) <= width else ln[: max(width - 1, 3)] + "…")
-    return lines
 
 
 def _figure_image(fig) -> np.ndarray:
@@ -385,7 +438,7 @@ def _to_pil(rgb: np.ndarray, colors: int = 256):
 
 def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), errors=None, *,
                   error_label: str = "error", error_max: float | None = None, panel_height: int = 200,
-                  fps: float = 8.0, title: str | None = None):
+                  fps: float = 8.0, title: str | None = None, scale: str = "row"):
     """Write a contact sheet (``.png``) or an animation (``.gif``) of mesh sequences.
 
     Parameters
@@ -413,9 +466,15 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
     title : str, optional
         Caption above the sheet.
 
-    Every panel of a view shares one scale and one vertical range (sizes and
-    heights compare across rows and frames); each panel is centred
-    horizontally on its own mesh, so travelling characters stay in frame.
+    scale : "row" or "shared"
+        ``"row"`` (default): every row (one character) has its own scale and vertical range,
+        shared by its frames and views, so characters of very different sizes all fill their
+        panels; each row's title gives its height.  ``"shared"``: one scale and one vertical
+        range for every panel of a view (sizes compare across rows).  Either way each panel
+        is centred horizontally on its own mesh, so travelling characters stay in frame.
+
+    The picture's size is checked before any panel is drawn: over :data:`MAX_PIXELS` pixels in
+    all (every GIF picture counted) or :data:`MAX_SIDE` on a side is a :class:`PictureTooLarge`.
 
     Returns
     -------
@@ -424,7 +483,7 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
     Raises
     ------
     ValueError
-        Bad shapes, non-finite values, unknown view or output suffix.
+        Bad shapes, non-finite values, unknown view or output suffix; :class:`PictureTooLarge`.
     """
     output = Path(output)
     kind = output.suffix.lower()
@@ -445,50 +504,78 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
         vmax = float(error_max) if error_max is not None else max(float(e.max()) for e in errs if e is not None)
         if not np.isfinite(vmax) or vmax <= 0:
             vmax = 1e-9
-    images = _panels(rows, errs, views, int(panel_height), vmax)
+    panel_height = int(panel_height)
+    if scale not in ("row", "shared"):
+        raise ValueError(f"scale must be 'row' or 'shared', got {scale!r}")
+    wins = [_windows(rows, v, shared=scale == "shared") for v in views]
+    widths = np.array([[[_panel_width(w, panel_height) for w in win[r]] for r in range(len(rows))]
+                       for win in wins])  # (views, rows, T): what render_panel will make
+
+    dpi = 100
+    fs = fs_of(panel_height)
+    pad = int(np.ceil(0.6 * fs * dpi / 72))  # pixels between a row title and the figure's edge / the panels
+    bar_w = int(0.55 * panel_height) if has_err else 0
+    # Row titles measured as drawn, never cut by the figure's edge: the title strip widens to the
+    # longest line (words wrapped, a single word over MAX_LABEL_WIDTH cut with an ellipsis).
+    max_label = max(MAX_LABEL_WIDTH, 2.5 * panel_height)
+    if scale == "row":  # each row has its own scale: say how big it is (no line break inside "· 1.8 m")
+        sizes = [_metres(np.ptp(fr[..., 1])).replace(" ", "\u00a0") for _, fr, _ in rows]
+        png_names = [f"{rt}\u00a0·\u00a0{size}" for (rt, _, _), size in zip(rows, sizes)]
+        names = [f"{rt}\n{size}" for (rt, _, _), size in zip(rows, sizes)]  # GIF column titles
+    else:
+        png_names = names = [rt for rt, _, _ in rows]
+    png_lines = [fit_text(f"{name}\n{view}", fs, max_label) for view in views for name in png_names]
+    label_w = int(max(0.6 * panel_height, 90.0,
+                      max(text_width(t, fs) for t in (png_lines if kind == ".png" else views)) + 2 * pad))
+    line_px = fs * dpi / 72 * 1.5  # pixels per line of text
+
+    def layout(col_w, col_titles, caption, n_lines):
+        """(column titles fitted, head height, figure width, figure height) of one picture."""
+        col_lines = [fit_text(t, fs, max(w - pad, 4 * fs)) for t, w in zip(col_titles, col_w)]
+        n_head = max(t.count("\n") + 1 for t in col_lines)
+        head = int(line_px * (n_head + (1.1 if caption else 0.0) + 0.2)) + 4
+        return col_lines, head, label_w + int(sum(col_w)) + bar_w + 8, head + n_lines * panel_height + 8
+
+    if kind == ".png":  # a column per frame; a line per (view, row)
+        cells = [[(vi, r, t) for t in range(t_count)] for vi in range(len(views)) for r in range(len(rows))]
+        pictures = [(cells, labels, png_lines, title)]
+    else:  # a picture per frame: a column per row, a line per view
+        pictures = [([[(vi, r, t) for r in range(len(rows))] for vi in range(len(views))], names, list(views),
+                     f"{title} · {labels[t]}" if title else labels[t]) for t in range(t_count)]
+    plans = []
+    for cells, col_titles, line_titles, caption in pictures:
+        col_w = [max(int(widths[vi, r, t]) for vi, r, t in (line[k] for line in cells)) for k in range(len(cells[0]))]
+        plans.append((cells, col_w, line_titles, caption, layout(col_w, col_titles, caption, len(cells))))
+    fig_w = max(p[4][2] for p in plans)
+    fig_h = max(p[4][3] for p in plans)
+    total = fig_w * fig_h * len(plans)
+    if total > MAX_PIXELS or max(fig_w, fig_h) > MAX_SIDE:
+        what = "picture" if kind == ".png" else f"{len(plans)} pictures"
+        raise PictureTooLarge(
+            f"the {what} would be {fig_w}×{fig_h} pixels{' each' if kind == '.gif' else ''} ({total / 1e6:.0f} "
+            f"million; at most {MAX_PIXELS / 1e6:.0f} million, {MAX_SIDE} on a side): draw fewer frames, rows or "
+            "views, or smaller panels")
 
     from matplotlib.figure import Figure
 
-    dpi = 100
-    label_w = int(max(0.6 * panel_height, 90.0))  # pixels of the row-title strip
-    bar_w = int(0.55 * panel_height) if has_err else 0
-
-    def compose(grid, col_titles, line_titles, caption):
-        """grid[line][col] images → one RGB array; a column is as wide as its widest image.
-
-        The panels are pasted into one canvas drawn with ``figimage`` (pixel for pixel, no axes:
-        a matplotlib Axes per panel costs ~0.1 s each); matplotlib adds the text and colour bar.
-        """
-        n_l, n_c = len(grid), len(grid[0])
-        col_w = [max(grid[ln][c].shape[1] for ln in range(n_l)) for c in range(n_c)]
-        fs = fs_of(panel_height)
-        line = fs * dpi / 72 * 1.5  # pixels per line of text
-        chars = [max(4, int(w / (0.6 * fs * dpi / 72))) for w in col_w]  # characters that fit a column
-        col_lines = ["\n".join(_title_lines(t, n)) for t, n in zip(col_titles, chars)]
-        n_head = max(t.count("\n") + 1 for t in col_lines)
-        head = int(line * (n_head + (1.1 if caption else 0.0) + 0.2)) + 4
-        canvas = np.ones((n_l * panel_height, sum(col_w), 3))
-        x = 0
-        for c in range(n_c):
-            for ln in range(n_l):
-                img = grid[ln][c]
-                x0 = x + (col_w[c] - img.shape[1]) // 2
-                canvas[ln * panel_height : ln * panel_height + img.shape[0], x0 : x0 + img.shape[1]] = img
-            x += col_w[c]
-        fig_w = label_w + canvas.shape[1] + bar_w + 8
-        fig_h = head + canvas.shape[0] + 8
+    def compose(cells, col_w, line_titles, caption, fitted):
+        """One picture (``fig_h`` × ``fig_w`` RGB uint8): matplotlib draws the text and colour bar on a
+        blank figure, then each panel is rendered and pasted in place, pixel for pixel, one at a time
+        (no panel is kept, nothing of the picture's size goes through matplotlib's image pipeline)."""
+        col_lines, head, _, _ = fitted
+        n_l = len(cells)
         fig = Figure(figsize=(fig_w / dpi, fig_h / dpi), dpi=dpi, facecolor="white")
-        fig.figimage(canvas, xo=label_w, yo=8, origin="upper")
         x = label_w
-        for c in range(n_c):
-            fig.text((x + col_w[c] / 2) / fig_w, (fig_h - head + 3) / fig_h, col_lines[c],
+        for c in range(len(col_w)):
+            fig.text((x + col_w[c] / 2) / fig_w, 1 - (head - 3) / fig_h, col_lines[c],
                      ha="center", va="bottom", fontsize=fs)
             x += col_w[c]
         for ln, text in enumerate(line_titles):
-            y = fig_h - head - (ln + 0.5) * panel_height
-            fig.text(label_w * 0.92 / fig_w, y / fig_h, text, ha="right", va="center", fontsize=fs)
+            fig.text((label_w - pad) / fig_w, 1 - (head + (ln + 0.5) * panel_height) / fig_h, text,
+                     ha="right", va="center", fontsize=fs)
         if caption:
-            fig.text(0.5, 1 - 3 / fig_h, caption, ha="center", va="top", fontsize=fs * 1.15)
+            fig.text(0.5, 1 - 3 / fig_h, fit_text(caption, fs * 1.15, fig_w - 2 * pad), ha="center", va="top",
+                     fontsize=fs * 1.15)
         if has_err:
             from matplotlib import colormaps
             from matplotlib.cm import ScalarMappable
@@ -496,34 +583,37 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
 
             cm = ListedColormap(colormaps["magma_r"](np.linspace(0.05, 0.9, 256)))
             bar_h = min(n_l * panel_height * 0.8, 2.5 * panel_height)
-            cax = fig.add_axes(((x + 0.12 * panel_height) / fig_w, (fig_h - head - bar_h) / fig_h,
+            cax = fig.add_axes(((x + 0.12 * panel_height) / fig_w, 1 - (head + bar_h) / fig_h,
                                 0.07 * panel_height / fig_w, bar_h / fig_h))
             cb = fig.colorbar(ScalarMappable(Normalize(0, vmax), cm), cax=cax)
             cb.ax.tick_params(labelsize=fs * 0.85)
             cb.set_label(error_label, fontsize=fs * 0.9)
-        return _figure_image(fig)
+        drawn = _figure_image(fig)
+        del fig
+        if drawn.shape[:2] == (fig_h, fig_w):
+            rgb = drawn
+        else:  # Agg rounds the figure size: pad or crop to the planned one
+            rgb = np.full((fig_h, fig_w, 3), 255, np.uint8)
+            h, w = min(fig_h, drawn.shape[0]), min(fig_w, drawn.shape[1])
+            rgb[:h, :w] = drawn[:h, :w]
+        del drawn
+        x = label_w
+        for c in range(len(col_w)):
+            for ln in range(n_l):
+                vi, r, t = cells[ln][c]
+                _, fr, fa = rows[r]
+                colors = None if errs[r] is None else error_colors(errs[r][t], fa, vmax)
+                img = _to_uint8(render_panel(fr[t], fa, views[vi], wins[vi][r, t], panel_height, colors))
+                x0, y0 = x + (col_w[c] - img.shape[1]) // 2, head + ln * panel_height
+                rgb[y0 : y0 + img.shape[0], x0 : x0 + img.shape[1]] = img
+            x += col_w[c]
+        return rgb
 
-    line_titles, grid_png = [], []
-    for vi, view in enumerate(views):
-        for r, (rt, _, _) in enumerate(rows):
-            line_titles.append("\n".join(_title_lines(rt, int(label_w / (0.62 * fs_of(panel_height)))) + [view]))
-            grid_png.append(images[vi][r])
     if kind == ".png":
-        rgb = compose(grid_png, labels, line_titles, title)
+        rgb = compose(*plans[0][:4], plans[0][4])
         _atomic_save(output, lambda p: _to_pil(rgb).save(p, format="PNG", optimize=True))
     else:
-        pictures = []
-        for t in range(t_count):
-            grid = [[images[vi][r][t] for r in range(len(rows))] for vi in range(len(views))]
-            caption = f"{title} · {labels[t]}" if title else labels[t]
-            pictures.append(compose(grid, [rt for rt, _, _ in rows], list(views), caption))
-        h = max(p.shape[0] for p in pictures)
-        w = max(p.shape[1] for p in pictures)
-        frames = []
-        for p in pictures:
-            canvas = np.full((h, w, 3), 255, np.uint8)
-            canvas[: p.shape[0], : p.shape[1]] = p
-            frames.append(_to_pil(canvas))
+        frames = [_to_pil(compose(*plan[:4], plan[4])) for plan in plans]  # one RGB picture alive at a time
         duration = int(round(1000.0 / max(float(fps), 0.1)))
 
         def save_gif(p):

@@ -128,6 +128,36 @@ def test_plain_input_draws_the_source_and_a_named_static_target(shot, tmp_path, 
     assert title == "source Mesh0" and len(frames) == 4 and np.abs(frames[1] - frames[0]).max() > 1e-3
 
 
+def test_a_result_layer_alone_is_drawn_over_the_input_it_records(shot, tmp_path, capsys, captured):
+    rc, _, err = run(["preview", shot / "shot.usda", "-o", tmp_path / "shot.png", "--size", SIZE, "--count", 3],
+                     capsys)
+    assert rc == 0, err
+    rc, _, err = run(["preview", shot / "res.usdc", "-o", tmp_path / "res.png", "--size", SIZE, "--count", 3],
+                     capsys)
+    assert rc == 0, err  # was: "target is not a mesh (typeless prim)"
+    via_shot, alone = captured
+    assert [r[0] for r in alone["rows"]] == ["source Char", "result Target"]
+    for (_, a, _), (_, b, _) in zip(via_shot["rows"], alone["rows"]):
+        np.testing.assert_allclose(a, b)
+    # moved away from its input: one line saying how to name it; --input names it
+    moved = tmp_path / "moved.usdc"
+    moved.write_bytes((shot / "res.usdc").read_bytes())
+    rc, _, err = run(["preview", moved, "-o", tmp_path / "m.png", "--size", SIZE, "--count", 3], capsys)
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and "--input STAGE" in err, err
+    assert not (tmp_path / "m.png").exists()
+    rc, _, err = run(["preview", moved, "-o", tmp_path / "m.png", "--size", SIZE, "--count", 3,
+                      "--input", shot / "input.usda"], capsys)
+    assert rc == 0, err
+    np.testing.assert_allclose(captured[-1]["rows"][1][1], alone["rows"][1][1])
+
+
+def test_quiet_help_names_only_what_preview_has(capsys):
+    assert main(["preview", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "--json" not in text  # -q's shared help mentioned a --json preview lacks
+    assert "-q, --quiet" in text and "--input STAGE" in text
+
+
 @pytest.mark.real
 def test_real_character_source_matches_the_reader(shared_data, tmp_path, capsys, captured):
     stage_path = shared_data / "stages" / "cesium_to_riggedfigure.usda"
@@ -245,13 +275,66 @@ def test_contact_sheet_png_and_gif(tmp_path):
     assert sat(tinted) > sat(plain) + 40
 
 
-def test_panels_share_scale_across_rows():
-    rows = _prism_rows(2)
-    win = render._windows([(t, np.asarray(f, float), fa) for t, f, fa in rows], "front")
-    widths, heights = win[..., 1] - win[..., 0], win[..., 3] - win[..., 2]
+def test_each_row_has_its_own_scale_unless_shared():
+    rows = [(t, np.asarray(f, float), fa) for t, f, fa in _prism_rows(2)]  # b is 0.6 times as tall as a
+    win = render._windows(rows, "front")
+    heights = win[..., 3] - win[..., 2]
+    np.testing.assert_allclose(heights[1] / heights[0], 0.6)  # each row's range is its own mesh's
+    assert np.allclose(heights, heights[:, :1])  # shared by the row's frames
+    shared = render._windows(rows, "front", shared=True)
+    widths, heights = shared[..., 1] - shared[..., 0], shared[..., 3] - shared[..., 2]
     assert np.allclose(widths, widths.flat[0]) and np.allclose(heights, heights.flat[0])
     # each panel is centred on its own mesh (the rows travel along X)
-    np.testing.assert_allclose((win[0, :, 0] + win[0, :, 1]) / 2, [0.0, 0.3], atol=1e-9)
+    for w in (win, shared):
+        np.testing.assert_allclose((w[0, :, 0] + w[0, :, 1]) / 2, [0.0, 0.3], atol=1e-9)
+
+
+def _box(height):
+    """A 0.4 m wide, 0.3 m deep box ``height`` metres tall standing on y = 0: (frames (1, 8, 3), faces)."""
+    x, z = 0.2, 0.15
+    v = np.array([[sx * x, y, sz * z] for y in (0.0, height) for sx in (-1, 1) for sz in (-1, 1)], float)
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    faces = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
+    return v[None], faces
+
+
+def _clay_extents(img, label_w=0):
+    """Vertical pixel extent of each band of clay-coloured (red > blue) pixels, top to bottom."""
+    clay = (img[:, label_w:, 0].astype(int) - img[:, label_w:, 2] > 12).any(axis=1)
+    runs, start = [], None
+    for i, on in enumerate(np.r_[clay, False]):
+        if on and start is None:
+            start = i
+        elif not on and start is not None:
+            runs.append(i - start)
+            start = None
+    return runs
+
+
+def test_a_short_character_next_to_a_tall_one_fills_its_own_row(tmp_path):
+    short, tall = _box(1.8), _box(4.5)
+    out = render.contact_sheet([("short", *short), ("tall", *tall)], tmp_path / "s.png", views=("front",),
+                               panel_height=80)
+    heights = _clay_extents(_image(out))
+    assert len(heights) == 2 and min(heights) >= 0.85 * 80, heights  # before: the short one ~40 % of the tall
+    shared = render.contact_sheet([("short", *short), ("tall", *tall)], tmp_path / "t.png", views=("front",),
+                                  panel_height=80, scale="shared")
+    h_short, h_tall = _clay_extents(_image(shared))
+    assert abs(h_short / h_tall - 1.8 / 4.5) < 0.05
+
+
+def test_row_titles_are_drawn_whole_inside_the_picture(tmp_path):
+    frames, faces = _box(1.8)
+    name = "result RiggedFigure_Target"  # one long word: was cut by the figure's left edge ("iggedFigure_Target")
+    out = render.contact_sheet([(name, frames, faces)], tmp_path / "s.png", views=("front",))  # 200 px panels
+    img = _image(out).astype(int)
+    dark = img.max(axis=2) < 120
+    assert dark[:, :40].any()  # the title's ink is there, in the strip on the left
+    assert not dark[:, :3].any()  # and starts inside the picture
+    fs = render.fs_of(200)
+    assert render.fit_text("RiggedFigure_Target", fs, render.MAX_LABEL_WIDTH) == "RiggedFigure_Target"
+    cut = render.fit_text("RiggedFigure_Target", fs, 60)
+    assert cut.startswith("Rigg") and cut.endswith("…") and render.text_width(cut, fs) <= 60
 
 
 def test_rasterize_depth_order_and_coverage():

@@ -17,13 +17,12 @@ outside any SkelRoot) as targets (see :func:`default_prims`).
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import click
 import numpy as np
 
-from .options import frames_opt, output_opt, overwrite_opt, quiet_opt
+from .options import frames_opt, output_opt, overwrite_opt, quiet_option
 
 #: Most frames a preview draws (a contact sheet of more is unreadable).
 MAX_FRAMES = 60
@@ -32,6 +31,7 @@ _SUFFIXES = (".png", ".gif")
 
 def _check_output(path: Path, overwrite: bool) -> None:
     from ..errors import bad_input
+    from ..usd.atomic import writable_dir
 
     if path.suffix.lower() not in _SUFFIXES:
         raise bad_input("output must end in .png (contact sheet) or .gif (animation)", str(path))
@@ -42,7 +42,7 @@ def _check_output(path: Path, overwrite: bool) -> None:
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
         raise bad_input(f"output directory {parent} does not exist", str(path))
-    if not os.access(parent, os.W_OK):
+    if not writable_dir(parent):  # its permission bits too: os.access is always true for root
         raise bad_input(f"output directory {parent} is not writable", str(path))
 
 
@@ -101,19 +101,20 @@ def _time_range(stage, prims) -> tuple[float, float] | None:
     return min(r[0] for r in ranges), max(r[1] for r in ranges)
 
 
-def choose_times(stage, prims, frames: str | None, count: int) -> np.ndarray:
+def choose_times(stage, prims, frames: str | None, count: int, label: str | None = None) -> np.ndarray:
     """Time codes to draw.
 
     ``frames`` (``--frames``, :func:`~hmc_usd.cli.options.parse_frame_spec`): ``None`` (``count``
     spread over the range), a range without a step ``"A:B"`` (``count`` spread over A..B), a
     stepped range ``"A:BxSTEP"`` / ``"A:B:STEP"`` (every STEP), or a list ``"t1,t2,..."``.
-    Integer ranges give integer time codes.
+    Integer ranges give integer time codes.  A stepped range is counted before any array is
+    built: more than :data:`MAX_FRAMES` is refused at once, however small the step.
     """
     from ..errors import bad_input
     from ..usd.stage import stage_label
     from .options import parse_frame_spec
 
-    label = stage_label(stage)
+    label = label or stage_label(stage)
     spec = parse_frame_spec(frames, lists=True) if frames is not None else None
     if isinstance(spec, np.ndarray):
         times = spec
@@ -126,7 +127,11 @@ def choose_times(stage, prims, frames: str | None, count: int) -> np.ndarray:
         else:
             lo, hi, step = spec.start, spec.end, spec.step if spec.stepped else None  # A:B spreads --count
         if step is not None:
-            times = lo + step * np.arange(int(np.floor((hi - lo) / step + 1e-9)) + 1)
+            n = np.floor((hi - lo) / step + 1e-9) + 1  # a float: 1e300 frames must not become an array
+            if not n <= MAX_FRAMES:
+                raise bad_input(f"--frames {frames} selects {n:.3g} frames; a preview draws at most {MAX_FRAMES}",
+                                label)
+            times = lo + step * np.arange(int(n))
         else:
             integer = float(lo).is_integer() and float(hi).is_integer()
             n = min(count, int(hi - lo) + 1) if integer else count
@@ -141,7 +146,7 @@ def choose_times(stage, prims, frames: str | None, count: int) -> np.ndarray:
     return times
 
 
-def read_frames(stage, path: str, times) -> tuple[np.ndarray, np.ndarray, str]:
+def read_frames(stage, path: str, times, label: str | None = None) -> tuple[np.ndarray, np.ndarray, str]:
     """Posed points of one prim at ``times``, through the project's readers.
 
     Returns ``(frames (T, V, 3) float64 canonical frame — metres, Y-up —, faces (F, 3) int64, how)``
@@ -159,7 +164,7 @@ def read_frames(stage, path: str, times) -> tuple[np.ndarray, np.ndarray, str]:
     from ..usd.read_target import read_target
     from ..usd.stage import stage_label
 
-    label = stage_label(stage)
+    label = label or stage_label(stage)
     prim = stage.GetPrimAtPath(path) if str(path).startswith("/") else None
     if prim is None or not prim.IsValid():
         raise bad_input("prim not found", label, str(path))
@@ -186,6 +191,68 @@ def read_frames(stage, path: str, times) -> tuple[np.ndarray, np.ndarray, str]:
     return np.stack(chunks), faces, how
 
 
+def open_preview_stage(stage_path, input_path=None):
+    """``(stage, label)`` to draw: the file itself, or a result layer alone composed over its input.
+
+    A layer ``hmc-usd retarget -o`` writes (``customLayerData["hmcUsd"]``, no sublayers) holds only
+    ``over``s of its input's prims, so on its own it has no meshes to draw.  It is composed (in
+    memory, nothing written) over ``input_path`` (``--input``), else over the input it records:
+    ``inputPath`` (relative to the layer's folder, or absolute), else its file name ``input`` next
+    to it.  No input found is one line saying how to name it.  ``label`` names the layer in messages.
+    """
+    from pxr import Sdf, Usd
+
+    from ..errors import bad_input
+    from ..usd.layer_meta import PROVENANCE_KEY
+    from ..usd.stage import check_layers, open_stage, stage_label
+
+    stage = open_stage(stage_path)
+    label = stage_label(stage)
+    root = stage.GetRootLayer()
+    record = (root.customLayerData or {}).get(PROVENANCE_KEY) or {}
+    alone = bool(record) and not list(root.subLayerPaths)
+    if not alone:
+        if input_path is not None:
+            raise bad_input("--input is for a result layer alone (hmc-usd retarget -o); this stage already "
+                            "composes what it draws", label)
+        return stage, label
+    recorded = record.get("inputPath") or record.get("input")
+    if input_path is not None:
+        found = Path(input_path)
+    elif isinstance(recorded, str) and recorded:
+        found = Path(root.realPath).parent / recorded
+    else:
+        raise bad_input("a result layer alone holds only overs of its input's prims, and it records no input: "
+                        "name the stage it was made from with --input STAGE", label)
+    if not found.is_file():
+        how = "--input" if input_path is not None else f"its recorded input {recorded}"
+        raise bad_input(f"a result layer alone holds only overs of its input's prims; {how} is not at {found}: "
+                        "name the stage it was made from with --input STAGE (or preview the shot layer "
+                        "`hmc-usd retarget --shot` writes)", label)
+    base = open_stage(found)
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    layer.subLayerPaths = [root.realPath, base.GetRootLayer().realPath]
+    for key in ("startTimeCode", "endTimeCode", "timeCodesPerSecond", "framesPerSecond", "upAxis",
+                "metersPerUnit"):  # the result layer carries its input's (stage metadata is the root's)
+        for src in (root, base.GetRootLayer()):
+            if src.pseudoRoot.HasInfo(key):
+                layer.pseudoRoot.SetInfo(key, src.pseudoRoot.GetInfo(key))
+                break
+    composed = Usd.Stage.Open(layer)
+    check_layers(composed, label)
+    recorded_sha = (record.get("inputs") or {}).get("stageSha256")
+    if recorded_sha:
+        from ..api import stage_files_sha256
+
+        if stage_files_sha256(base, str(found)) != recorded_sha:
+            import logging
+
+            logging.getLogger("hmc_usd").warning(
+                "%s: its input %s changed since the result was written; the preview composes it as it is now",
+                label, found)
+    return composed, label
+
+
 def parse_ground_truth(spec: str) -> tuple[str, str | None]:
     """``LAYER[:PRIM]`` → (layer path, prim path or None); PRIM starts with ``/``."""
     k = spec.rfind(":/")
@@ -206,6 +273,9 @@ def _short(path: str) -> str:
               help="Source prim (repeatable; default: the provenance's source, else the stage's animated sources).")
 @click.option("--target", "-t", "targets", multiple=True,
               help="Target prim (repeatable; default: the provenance's target, else every point cache).")
+@click.option("--input", "input_path", default=None, type=click.Path(path_type=Path, dir_okay=False),
+              metavar="STAGE", help="With a result layer alone (retarget -o): the stage it was made from, composed "
+                                    "under it (default: the input the layer records, from its folder).")
 @frames_opt("Time codes to draw: a range (--count frames spread over A:B, every STEP with one) or a list "
             "(default: --count frames spread over the stage's range).", lists=True)
 @click.option("--count", default=6, show_default=True, type=click.IntRange(1, MAX_FRAMES),
@@ -218,9 +288,9 @@ def _short(path: str) -> str:
 @click.option("--title", default=None, help="Caption above the pictures (default: the stage's file name).")
 @click.option("--fps", default=8.0, show_default=True, type=click.FloatRange(0.5, 60), help="GIF playback rate.")
 @overwrite_opt
-@quiet_opt
-def preview_cmd(stage_path, output, sources, targets, frames, count, ground_truth, views, size, title, fps, overwrite,
-                quiet):
+@quiet_option("No summary line (errors and warnings still print).")
+def preview_cmd(stage_path, output, input_path, sources, targets, frames, count, ground_truth, views, size, title,
+                fps, overwrite, quiet):
     """Draw the source and the retargeted target of STAGE_OR_SHOT at a few frames.
 
     \b
@@ -228,9 +298,14 @@ def preview_cmd(stage_path, output, sources, targets, frames, count, ground_trut
     $ hmc-usd preview shot_char.usda -o char.png
     $ hmc-usd preview shot_char.usda -o char.gif --frames 1:120x4
     $ hmc-usd preview shot_char.usda -o err.png --ground-truth gt.usda:/World/Char
+    $ hmc-usd preview char.hmc.usdc -o char.png   # a result layer: composed over its input
+
+    Each row (a character) has its own scale, given in its title: a 1.8 m source and a 4.5 m
+    target both fill their panels.  The picture is checked before drawing: at most
+    40 million pixels (every GIF picture counted).
     """
     from ..errors import bad_input
-    from ..render import VIEWS, contact_sheet
+    from ..render import VIEWS, PictureTooLarge, contact_sheet
     from ..usd.stage import open_stage, stage_label
 
     _check_output(output, overwrite)
@@ -241,8 +316,7 @@ def preview_cmd(stage_path, output, sources, targets, frames, count, ground_trut
     gt_layer, gt_prim = parse_ground_truth(ground_truth) if ground_truth else (None, None)
     gt_stage = open_stage(gt_layer) if gt_layer else None
 
-    stage = open_stage(stage_path)
-    label = stage_label(stage)
+    stage, label = open_preview_stage(stage_path, input_path)
     src, tgt = default_prims(stage, sources, targets)
     if not src and not tgt:
         raise bad_input("nothing to draw: no animated source or target found (name them with --source/--target)",
@@ -250,13 +324,13 @@ def preview_cmd(stage_path, output, sources, targets, frames, count, ground_trut
     if gt_stage is not None and len(tgt) != 1:
         raise bad_input(f"--ground-truth needs exactly one target, found {len(tgt)} (choose one with --target)",
                         label)
-    times = choose_times(stage, src + tgt, frames, count)
+    times = choose_times(stage, src + tgt, frames, count, label)
 
     rows = []
     _, prov_targets = provenance_prims(stage)
     for kind, paths in (("source", src), ("target", tgt)):
         for p in paths:
-            fr, fa, how = read_frames(stage, p, times)
+            fr, fa, how = read_frames(stage, p, times, label)
             role = "result" if kind == "target" and p in prov_targets and how != "rest" else kind
             rows.append((f"{role} {_short(p)}" + (" (rest)" if how == "rest" else ""), fr, fa))
     errors = None
@@ -285,8 +359,11 @@ def preview_cmd(stage_path, output, sources, targets, frames, count, ground_trut
         rows.append((f"ground truth {_short(gt_prim)}", gt_frames, gt_faces))
         errors = [None] * (len(rows) - 2) + [err, None]
         summary = f", mean error {err.mean():.2f} ×10⁻² of the height (max {err.max():.2f})"
-    contact_sheet(rows, output, frame_labels=[f"t = {t:g}" for t in times], views=view_list, errors=errors,
-                  error_label="distance / target height (×10⁻²)", panel_height=size, fps=fps,
-                  title=Path(label).name if title is None else title)
+    try:
+        contact_sheet(rows, output, frame_labels=[f"t = {t:g}" for t in times], views=view_list, errors=errors,
+                      error_label="distance / target height (×10⁻²)", panel_height=size, fps=fps,
+                      title=Path(label).name if title is None else title)
+    except PictureTooLarge as exc:  # found before any panel is drawn
+        raise bad_input(f"{exc} (--frames/--count, --views, --size)", str(output)) from None
     if not quiet:
         click.echo(f"{output}: {len(rows)} rows × {len(times)} frames × {len(view_list)} views{summary}")
