@@ -31,7 +31,7 @@ _SUFFIXES = (".png", ".gif")
 
 def _check_output(path: Path, overwrite: bool) -> None:
     from ..errors import bad_input
-    from ..usd.atomic import writable_dir
+    from ..atomic_io import writable_dir
 
     if path.suffix.lower() not in _SUFFIXES:
         raise bad_input("output must end in .png (contact sheet) or .gif (animation)", str(path))

@@ -53,6 +53,7 @@ def train_cmd(config_path, output, resume, steps, max_minutes, threads, init_pat
     from ..training.loop import TrainConfig, check_init, check_resume, train
 
     out_dir = output
+    _check_run_dir(out_dir)
     if config_path:
         config_path = resolve_config(config_path)
         cfg = read_config(config_path)
@@ -116,6 +117,23 @@ def train_cmd(config_path, output, resume, steps, max_minutes, threads, init_pat
     with user_data(str(data_dir)) if data_dir is not None else contextlib.nullcontext():
         summary = train(cfg, out_dir, resume=resume, progress=not quiet, init=init_path, dataset=dataset, val_set=val)
     click.echo(json.dumps(summary))
+
+
+def _check_run_dir(out_dir: Path) -> None:
+    """``-o DIR``: a folder that can be written, or that can be made in a writable one (permission bits
+    checked too: ``os.access`` is always true for root), refused before any work."""
+    from ..atomic_io import writable_dir
+    from ..errors import BadInputError
+
+    if out_dir.exists():
+        if not writable_dir(out_dir):
+            raise BadInputError(f"{out_dir}: the run folder is not writable")
+        return
+    parent = out_dir.parent
+    while not parent.exists() and parent != parent.parent:  # train makes the missing folders
+        parent = parent.parent
+    if not parent.is_dir() or not writable_dir(parent):
+        raise BadInputError(f"{out_dir}: cannot make the run folder: {parent} is not a writable folder")
 
 
 def read_config(path: Path):

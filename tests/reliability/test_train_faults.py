@@ -167,3 +167,16 @@ def test_a_config_nested_3000_deep_is_one_line_naming_it(tmp_path, capsys):
     code, err = run(["train", "--config", bad, "-o", tmp_path / "run", "-q"], capsys)
     assert code == 2 and len(err) == 1 and f"{bad}: bad model config" in err[0], err
     assert not (tmp_path / "run").exists()
+
+
+def test_a_read_only_run_folder_is_refused_before_any_work(tmp_path, lib, config, capsys):
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o555)  # root writes here anyway unless the permission bits are checked
+    try:
+        for out in (folder / "run", folder):
+            code, err = run(["train", "--config", config, "-o", out, "--data", lib, "-q"], capsys)
+            assert code == 2 and len(err) == 1 and "writable" in err[0], err
+        assert list(folder.iterdir()) == []
+    finally:
+        folder.chmod(0o755)
