@@ -36,6 +36,7 @@ COMMANDS = {
     "data": "hmc_usd.cli.data:data_cmd",
     "preview": "hmc_usd.cli.preview:preview_cmd",
     "batch": "hmc_usd.cli.batch:batch_cmd",
+    "import": "hmc_usd.cli.import_cmd:import_cmd",
 }
 
 

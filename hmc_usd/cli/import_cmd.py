@@ -1,0 +1,73 @@
+"""``hmc-usd import``: a rigged, animated glTF character as a UsdSkel character (and its unrigged copy).
+
+Imports pxr and numpy only (no torch).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from .options import emit, json_opt, output_opt, overwrite_opt, quiet_opt
+
+
+@click.command("import")
+@click.argument("src", metavar="FILE", type=click.Path(path_type=Path, dir_okay=False))
+@output_opt(type=click.Path(path_type=Path, dir_okay=False), required=True,
+            help="The UsdSkel character (.usda / .usdc / .usd).")
+@click.option("--target-copy", "target", type=click.Path(path_type=Path, dir_okay=False),
+              help="Also write the meshes unrigged, in the bind pose, at /World/<Name>_Target (a retarget target).")
+@click.option("--fps", type=click.FloatRange(0.0, 1000.0, min_open=True), default=30.0, show_default=True,
+              help="Frames per second each clip is sampled at (time codes = frames).")
+@click.option("--clip", help="The clip bound by default (name; default: the file's first). Every clip is written, "
+                             "selectable by the SkelRoot's variant set 'clip'.")
+@click.option("--name", help="Prim name of the character (default: the file name).")
+@click.option("--check", is_flag=True,
+              help="Afterwards compare UsdSkel's skinning of the output with the glTF file's own at 3 frames of "
+                   "every clip; exit 1 when any vertex is off by more than 1e-5 of the height.")
+@overwrite_opt
+@quiet_opt
+@json_opt
+def import_cmd(src, output, target, fps, clip, name, check, overwrite, quiet, as_json):
+    """Write the glTF / GLB character FILE as a UsdSkel character.
+
+    Meshes, skeleton (every skinned joint and animated node), skinning, every clip (a
+    SkelAnimation each, chosen by the variant set ``clip`` on the SkelRoot) and meshes
+    parented to bones (rigid props, bound to their bone).  The posed vertices equal the
+    file's own skinning (``--check`` measures it).
+
+    \b
+    $ hmc-usd import robot.glb -o robot.usda --target-copy robot_target.usda
+    $ hmc-usd import hero.glb -o hero.usdc --clip Walk --check
+    """
+    from ..errors import HmcError, bad_input
+    from ..usd.from_gltf import check_import, write_import
+    from ..usd.paths import check_output_path
+
+    check_output_path(output, overwrite)
+    if target is not None:
+        check_output_path(target, overwrite, what="target copy")
+        if Path(target).resolve() == Path(output).resolve():
+            raise bad_input("--target-copy is the same file as -o", str(target))
+    summary = write_import(src, output, target, fps=fps, clip=clip, overwrite=overwrite, name=name)
+    lines = [f"{summary['prim']}: {summary['joints']} joints, {summary['meshes']} meshes "
+             f"({summary['rigidMeshes']} rigid), {summary['vertices']} vertices, {len(summary['clips'])} clips; "
+             f"up {summary['up']} (from {summary['upFrom']}); wrote {summary['output']}"]
+    if summary["target"]:
+        lines.append(f"{summary['targetPrim']}: unrigged copy in the bind pose; wrote {summary['target']}")
+    if summary["up"].lstrip("+-") != "Y":
+        lines.append(f"warning: the character's up is {summary['up']}, not +Y as glTF wants; "
+                     "it may lie on its side or back")
+    if summary["zeroWeightVertices"]:
+        lines.append(f"warning: {summary['zeroWeightVertices']} vertices have no joint weight "
+                     "(glTF and UsdSkel both collapse them to the origin)")
+    if check:
+        result = check_import(src, output)
+        summary["check"] = result
+        lines.append(f"check: largest distance to the glTF file's own skinning {result['max_rel']:.2e} of the "
+                     f"height over {result['frames']} frames of {len(result['clips'])} clips")
+    emit(summary, as_json, quiet, lines)
+    if check and not summary["check"]["max_rel"] <= 1e-5:
+        raise HmcError(f"{output}: posed vertices differ from {src}'s own skinning by "
+                       f"{summary['check']['max_rel']:.2e} of the height (more than 1e-5)")

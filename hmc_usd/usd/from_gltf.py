@@ -1,0 +1,540 @@
+"""A glTF character as a UsdSkel character (``hmc-usd import``), and the check that both pose alike.
+
+Layout written (the one :mod:`hmc_usd.eval.real` reads)::
+
+    /World                      Xform (defaultPrim), upAxis Y, metersPerUnit 1
+      /<Name>                   SkelRoot, skel:skeleton → Skeleton; variantSet "clip"
+        /Skeleton               Skeleton: joints, bindTransforms, restTransforms
+          /<clip>               SkelAnimation per glTF animation (animated joints only)
+        /Geom/<piece>           Mesh per triangle primitive, skinned by jointIndices/jointWeights
+
+and, with a target copy, ``/World/<Name>_Target`` holding the same meshes unrigged, in the
+bind pose, same names and vertex order.
+
+The skeleton's joints are the skins' joints, every node a clip animates, and their ancestors,
+in the file's hierarchy.  ``bindTransforms`` are ``W · IBM⁻¹`` with ``IBM`` the first skin's inverse
+bind matrices and ``W`` where that skin's meshes sit (identity, or their node's rest world
+matrix where that puts the mesh on its rest pose: :func:`_skin_placement`; a joint no skin
+uses: its rest world matrix), and those meshes' ``geomBindTransform`` is ``W``; the skinning
+equals glTF's (which ignores the skinned node) either way.  A mesh of another skin or node gets the one common transform that makes its skinning
+equal glTF's too, or the import is refused.  A mesh parented to a
+bone (a rigid prop) is bound to that joint with weight 1 (constant interpolation) and its
+static offset as ``geomBindTransform``.  Each clip is sampled at ``fps`` on integer frames
+``f`` (time ``f / fps`` s); joints a clip leaves at rest are not in its SkelAnimation and
+take ``restTransforms`` (double precision).
+
+:func:`check_import` compares UsdSkel's skinning of the written stage with
+:func:`hmc_usd.gltf.posed_points` at several frames of every clip.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import gltf as G
+from ..errors import bad_input
+
+__all__ = ["ImportPlan", "plan_import", "write_import", "check_import", "character_name"]
+
+#: Joint names that mark the head and the hips, for saying which way is up.
+_HEAD = re.compile(r"head", re.I)
+_HIPS = re.compile(r"hip|pelvis|root|torso_joint_1", re.I)
+
+
+def character_name(path) -> str:
+    """A USD prim name from a file name (``KayKit_Barbarian.glb`` → ``KayKit_Barbarian``)."""
+    from pxr import Tf
+
+    return Tf.MakeValidIdentifier(Path(path).stem) or "Character"
+
+
+@dataclass
+class ImportPlan:
+    """What :func:`write_import` authors, computed from a :class:`~hmc_usd.gltf.GltfCharacter`.
+
+    ``joint_nodes`` ``(J,)`` node index of each skeleton joint (parents first); ``joint_paths``
+    their UsdSkel paths; ``bind`` / ``rest`` ``(J, 4, 4)`` column-vector world bind and local rest
+    matrices; ``piece_joint`` per piece the ``(n, k)`` skeleton joint indices (``(1, 1)`` for a
+    rigid piece), ``piece_weights`` the weights, ``piece_geom_bind`` ``(4, 4)`` each.
+    """
+
+    char: G.GltfCharacter
+    name: str
+    joint_nodes: np.ndarray
+    joint_paths: list
+    bind: np.ndarray
+    rest: np.ndarray
+    piece_names: list
+    piece_joint: list
+    piece_weights: list
+    piece_geom_bind: list
+    animated: list  # per clip: skeleton joint indices its SkelAnimation holds
+    fps: float
+    joint_parent: np.ndarray | None = None  # (J,) parent joint index, -1 for a root
+
+    def bind_points(self, i: int) -> np.ndarray:
+        """Piece ``i``'s ``(n, 3)`` bind-pose positions (its ``geomBindTransform`` applied)."""
+        p = self.char.pieces[i].points
+        m = self.piece_geom_bind[i]
+        return p @ m[:3, :3].T + m[:3, 3]
+
+
+def _valid(name: str) -> str:
+    from pxr import Tf
+
+    return Tf.MakeValidIdentifier(name) or "_"
+
+
+def _unique(names: list) -> list:
+    seen, out = {}, []
+    for n in names:
+        k = seen.get(n, 0)
+        seen[n] = k + 1
+        out.append(n if k == 0 else f"{n}_{k}")
+    return out
+
+
+def _moves(char: G.GltfCharacter, clip: G.Clip) -> set:
+    """Nodes whose animated channels leave their rest value at some key (constant re-statements of rest do not count)."""
+    out = set()
+    for ch in clip.channels:
+        n = char.nodes[ch.node]
+        if n.matrix is not None:
+            continue
+        rest = {"translation": n.translation, "rotation": n.rotation, "scale": n.scale}[ch.path]
+        vals = ch.values[:, 1] if ch.interpolation == "CUBICSPLINE" else ch.values
+        if ch.path == "rotation":
+            dev = 1.0 - np.abs(vals @ rest)
+            if np.max(dev) > 1e-9:
+                out.add(ch.node)
+        elif np.max(np.abs(vals - rest[None, :])) > 1e-7:
+            out.add(ch.node)
+    return out
+
+
+def _skin_placement(char: G.GltfCharacter, k: int, rest_world: np.ndarray) -> np.ndarray:
+    """Where skin ``k``'s meshes sit in the bind pose: identity or their node's rest world matrix.
+
+    glTF's skinning ignores a skinned mesh node's transform, yet for some files (CesiumMan,
+    RiggedFigure: Z-up meshes under a Y-up node) it is where the artist placed the mesh, and for
+    others (the Blender-converted FBX files) it is not.  The one whose bind-pose mesh lies nearer
+    the rest pose's skinned mesh is taken.
+    """
+    pieces = [i for i, p in enumerate(char.pieces) if p.skin == k]
+    if not pieces:
+        return np.eye(4)
+    rest = G.posed_points(char)
+    node_w = rest_world[char.pieces[pieces[0]].node]
+
+    def err(m):
+        return max(float(np.abs(char.pieces[i].points @ m[:3, :3].T + m[:3, 3] - rest[i]).max(initial=0.0))
+                   for i in pieces)
+
+    return node_w if err(node_w) < err(np.eye(4)) else np.eye(4)
+
+
+def plan_import(char: G.GltfCharacter, fps: float = 30.0, name: str | None = None) -> ImportPlan:
+    """Decide the skeleton, bindings and clips of ``char``; raises ``ValueError`` on a rig USD cannot hold."""
+    n = char.node_count
+    need = np.zeros(n, dtype=bool)
+    for s in char.skins:
+        need[s.joints] = True
+    moves = [_moves(char, c) for c in char.clips]
+    for m in moves:
+        need[list(m)] = True
+    for i in np.flatnonzero(need):  # ancestors
+        p = char.nodes[i].parent
+        while p >= 0 and not need[p]:
+            need[p] = True
+            p = char.nodes[p].parent
+    children = [[] for _ in range(n)]
+    for i, nd in enumerate(char.nodes):
+        if nd.parent >= 0:
+            children[nd.parent].append(i)
+    order, paths = [], []
+
+    def walk(i, here):
+        order.append(i)
+        paths.append(here)
+        names = _unique([_valid(char.nodes[c].name) for c in children[i]])
+        for c, nm in zip(children[i], names):
+            if need[c]:
+                walk(c, f"{here}/{nm}")
+
+    roots = [r for r in char.roots] + [i for i in range(n) if char.nodes[i].parent < 0 and i not in char.roots]
+    root_names = _unique([_valid(char.nodes[r].name) for r in roots])
+    for r, nm in zip(roots, root_names):
+        if need[r]:
+            walk(r, nm)
+    if not order:
+        raise ValueError("no skin and no animation: nothing to rig")
+    joint_of = {node: j for j, node in enumerate(order)}
+    rest_local = G.local_matrices(char)
+    rest_world = G.world_matrices(char, rest_local)
+    bind = rest_world[order].copy()
+    bound = np.zeros(len(order), dtype=bool)
+    for k, s in enumerate(char.skins):
+        w0 = _skin_placement(char, k, rest_world)
+        for node, ibm in zip(s.joints, s.inverse_bind):
+            j = joint_of[int(node)]
+            if not bound[j]:
+                bind[j] = w0 @ np.linalg.inv(ibm)
+                bound[j] = True
+
+    piece_names = _unique([_valid(p.name) for p in char.pieces])
+    pj, pw, pg = [], [], []
+    for p in char.pieces:
+        if p.skin is not None:
+            skin = char.skins[p.skin]
+            used = np.unique(p.joints[p.weights > 0]) if np.any(p.weights > 0) else np.array([0])
+            # the common transform M with IBM_skin = IBM_bind · M over the joints this piece uses
+            ms = [bind[joint_of[int(skin.joints[u])]] @ skin.inverse_bind[u] for u in used]
+            m = ms[0]
+            scale = max(1.0, float(np.abs(m).max()))
+            if any(np.abs(x - m).max() > 1e-6 * scale for x in ms[1:]):
+                raise ValueError(f"mesh {p.name}: its skin's inverse bind matrices disagree with another skin's "
+                                 "by more than one common transform (one USD Skeleton cannot bind both)")
+            pj.append(np.array([[joint_of[int(skin.joints[k])] for k in row] for row in p.joints], dtype=np.int64)
+                      if len(p.joints) else np.zeros((0, p.joints.shape[1]), np.int64))
+            pw.append(p.weights.copy())
+            pg.append(m if np.abs(m - np.eye(4)).max() > 1e-12 else np.eye(4))
+            continue
+        # a rigid piece: bound to its nearest joint ancestor-or-self, the static chain below as geomBind
+        node, chain = p.node, np.eye(4)
+        while node >= 0 and node not in joint_of:
+            chain = rest_local[node] @ chain
+            node = char.nodes[node].parent
+        if node < 0:  # under no joint at all (static): follows the first joint from its rest placement
+            j = 0
+            geom = bind[0] @ np.linalg.inv(rest_world[order[0]]) @ chain
+        else:  # world(t) = world_J(t) · chain, and UsdSkel gives world_J(t) · bind_J⁻¹ · geomBind
+            j = joint_of[node]
+            geom = bind[j] @ chain
+        pj.append(np.array([[j]], dtype=np.int64))
+        pw.append(np.array([[1.0]]))
+        pg.append(geom)
+    jparent = np.array([joint_of.get(char.nodes[i].parent, -1) for i in order], dtype=np.int64)
+    animated = []
+    for c, m in zip(char.clips, moves):
+        moving = np.zeros(len(order), dtype=bool)
+        moving[[joint_of[i] for i in m]] = True
+        # a scale that half precision (SkelAnimation's scales) cannot hold moves every joint below it:
+        # their translations are re-solved against the rounded scale (_author_clip)
+        lossy = np.zeros(len(order), dtype=bool)
+        for ch in c.channels:
+            if ch.path == "scale" and ch.node in joint_of:
+                v = ch.values[:, 1] if ch.interpolation == "CUBICSPLINE" else ch.values
+                lossy[joint_of[ch.node]] |= bool(np.any(v.astype(np.float16).astype(np.float64) != v))
+        for j in range(len(order)):
+            if not moving[j] and char.nodes[order[j]].matrix is None and _below_lossy(j, jparent, lossy, moving):
+                moving[j] = True
+        animated.append([int(j) for j in np.flatnonzero(moving)])
+    return ImportPlan(char=char, name=name or character_name(char.path), joint_nodes=np.asarray(order),
+                      joint_paths=paths, bind=bind, rest=rest_local[order], piece_names=piece_names,
+                      piece_joint=pj, piece_weights=pw, piece_geom_bind=pg, animated=animated, fps=float(fps),
+                      joint_parent=jparent)
+
+
+def _below_lossy(j: int, parent: np.ndarray, lossy: np.ndarray, moving: np.ndarray) -> bool:
+    """Whether an ancestor of joint ``j`` both moves and has a scale half precision cannot hold."""
+    p = parent[j]
+    while p >= 0:
+        if lossy[p] and moving[p]:
+            return True
+        p = parent[p]
+    return False
+
+
+def _gf_matrices(ms: np.ndarray):
+    from pxr import Gf, Vt
+
+    return Vt.Matrix4dArray([Gf.Matrix4d(*m.T.ravel().tolist()) for m in ms])  # row-vector USD form
+
+
+def _author_meshes(stage, parent: str, plan: ImportPlan, skinned: bool):
+    from pxr import Gf, UsdGeom, UsdSkel, Vt
+
+    UsdGeom.Scope.Define(stage, parent)
+    for i, piece in enumerate(plan.char.pieces):
+        mesh = UsdGeom.Mesh.Define(stage, f"{parent}/{plan.piece_names[i]}")
+        pts = piece.points if skinned else plan.bind_points(i)
+        mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(pts, dtype=np.float32)))
+        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(piece.faces), 3, dtype=np.int32)))
+        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(piece.faces.astype(np.int32).ravel()))
+        mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        bp = plan.bind_points(i)
+        mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*bp.min(axis=0).tolist()), Gf.Vec3f(*bp.max(axis=0).tolist())]))
+        prim = mesh.GetPrim()
+        prim.SetCustomDataByKey("gltf:node", plan.char.nodes[piece.node].name)
+        if not skinned:
+            continue
+        api = UsdSkel.BindingAPI.Apply(prim)
+        idx, w = plan.piece_joint[i], plan.piece_weights[i]
+        rigid = piece.skin is None
+        interp = UsdGeom.Tokens.constant if rigid else UsdGeom.Tokens.vertex
+        api.CreateJointIndicesPrimvar(rigid, idx.shape[1]).Set(Vt.IntArray.FromNumpy(idx.astype(np.int32).ravel()))
+        api.CreateJointWeightsPrimvar(rigid, w.shape[1]).Set(Vt.FloatArray.FromNumpy(w.astype(np.float32).ravel()))
+        assert api.GetJointIndicesPrimvar().GetInterpolation() == interp
+        api.CreateGeomBindTransformAttr(Gf.Matrix4d(*plan.piece_geom_bind[i].T.ravel().tolist()))
+
+
+def _author_clip(stage, path: str, plan: ImportPlan, c: int):
+    from pxr import Gf, UsdSkel, Vt
+
+    clip = plan.char.clips[c]
+    joints = plan.animated[c]
+    anim = UsdSkel.Animation.Define(stage, path)
+    anim.CreateJointsAttr([plan.joint_paths[j] for j in joints])
+    tr, ro, sc = anim.CreateTranslationsAttr(), anim.CreateRotationsAttr(), anim.CreateScalesAttr()
+    if not joints:
+        tr.Set(Vt.Vec3fArray()), ro.Set(Vt.QuatfArray()), sc.Set(Vt.Vec3hArray())
+        return
+    inside = np.zeros(len(plan.joint_paths), dtype=bool)
+    inside[joints] = True
+    prev = None
+    for f in G.clip_frames(clip, plan.fps):
+        t, q, s = _quantised_pose(plan, clip, f / plan.fps, inside)
+        t, q, s = t[joints], q[joints], s[joints]
+        if prev is not None:  # same hemisphere as the frame before, so USD's interpolation takes the short way
+            q[np.sum(q * prev, axis=1) < 0] *= -1
+        prev = q
+        tc = float(f)
+        tr.Set(Vt.Vec3fArray.FromNumpy(t.astype(np.float32)), tc)
+        ro.Set(Vt.QuatfArray([Gf.Quatf(float(w), Gf.Vec3f(float(x), float(y), float(z))) for x, y, z, w in q]), tc)
+        sc.Set(Vt.Vec3hArray([Gf.Vec3h(*map(float, v)) for v in s]), tc)
+
+
+def _quantised_pose(plan: ImportPlan, clip: G.Clip, t: float, inside: np.ndarray):
+    """Local ``(J, 3)`` translations, ``(J, 4)`` quaternions, ``(J, 3)`` scales of the joints at time ``t``,
+    as SkelAnimation will hold them (float32 / float32 / half), each translation solved so that its
+    joint's origin lands where glTF puts it despite its ancestors' rounding.
+
+    Joints outside the animation (``inside`` False) keep their double-precision rest transform.
+    """
+    trs = G.local_trs(plan.char, clip, t)
+    n = len(plan.joint_paths)
+    tt, qq, ss = np.zeros((n, 3)), np.zeros((n, 4)), np.ones((n, 3))
+    w_true = np.empty((n, 4, 4))
+    w_held = np.empty((n, 4, 4))
+    for j, node in enumerate(plan.joint_nodes):
+        v = trs[node]
+        local = plan.char.nodes[node].matrix if v is None else G.trs_matrix(*v)
+        par = plan.joint_parent[j]
+        w_true[j] = local if par < 0 else w_true[par] @ local
+        if not inside[j]:
+            w_held[j] = plan.rest[j] if par < 0 else w_held[par] @ plan.rest[j]
+            continue
+        q = np.asarray(v[1], dtype=np.float32).astype(np.float64)
+        q /= np.linalg.norm(q)
+        s = np.asarray(v[2], dtype=np.float16).astype(np.float64)
+        origin = w_true[j][:, 3] if par < 0 else np.linalg.solve(w_held[par], w_true[j][:, 3])
+        tt[j], qq[j], ss[j] = origin[:3], q, s
+        local_held = G.trs_matrix(tt[j], q, s)
+        w_held[j] = local_held if par < 0 else w_held[par] @ local_held
+    return tt, qq, ss
+
+
+def build_stage(plan: ImportPlan, clip: str | None = None):
+    """The character as an in-memory ``Usd.Stage`` (see the module docstring); ``clip`` picks the bound clip."""
+    from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
+
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    stage.SetTimeCodesPerSecond(plan.fps)
+    stage.SetFramesPerSecond(plan.fps)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    root_path = f"/World/{plan.name}"
+    root = UsdSkel.Root.Define(stage, root_path)
+    skel_path = f"{root_path}/Skeleton"
+    skel = UsdSkel.Skeleton.Define(stage, skel_path)
+    skel.CreateJointsAttr(plan.joint_paths)
+    skel.CreateJointNamesAttr([plan.char.nodes[i].name for i in plan.joint_nodes])
+    skel.CreateBindTransformsAttr(_gf_matrices(plan.bind))
+    skel.CreateRestTransformsAttr(_gf_matrices(plan.rest))
+    UsdSkel.BindingAPI.Apply(root.GetPrim()).CreateSkeletonRel().SetTargets([Sdf.Path(skel_path)])
+    UsdSkel.BindingAPI.Apply(skel.GetPrim())
+    _author_meshes(stage, f"{root_path}/Geom", plan, skinned=True)
+
+    names = _unique([_valid(c.name) for c in plan.char.clips])
+    clips = {}
+    for c, nm in enumerate(names):
+        _author_clip(stage, f"{skel_path}/{nm}", plan, c)
+        frames = G.clip_frames(plan.char.clips[c], plan.fps)
+        clips[nm] = {"gltfIndex": c, "gltfName": plan.char.clips[c].name, "prim": f"{skel_path}/{nm}",
+                     "startFrame": int(frames[0]), "endFrame": int(frames[-1]),
+                     "startSeconds": plan.char.clips[c].start, "endSeconds": plan.char.clips[c].end}
+    chosen = None
+    if names:
+        if clip is None:
+            chosen = names[0]
+        else:
+            hits = [nm for c, nm in enumerate(names) if clip in (nm, plan.char.clips[c].name)]
+            if not hits:
+                raise ValueError(f"no clip {clip!r} (clips: {', '.join(names)})")
+            chosen = hits[0]
+        vset = root.GetPrim().GetVariantSets().AddVariantSet("clip")
+        for nm in names:
+            vset.AddVariant(nm)
+            vset.SetVariantSelection(nm)
+            with vset.GetVariantEditContext():
+                over = stage.OverridePrim(skel_path)
+                UsdSkel.BindingAPI(over).CreateAnimationSourceRel().SetTargets([Sdf.Path(clips[nm]["prim"])])
+        vset.SetVariantSelection(chosen)
+        stage.SetStartTimeCode(clips[chosen]["startFrame"])
+        stage.SetEndTimeCode(clips[chosen]["endFrame"])
+    root.GetPrim().SetCustomData({"fps": plan.fps, "clips": clips, "clipOrder": Vt.StringArray(names),
+                                  "boundClip": chosen or ""})
+    skel.GetPrim().SetCustomDataByKey("gltf:jointNodeIndices", Vt.IntArray([int(i) for i in plan.joint_nodes]))
+    return stage
+
+
+def build_target_stage(plan: ImportPlan):
+    """The unrigged target copy: ``/World/<Name>_Target`` with the meshes in the bind pose, no skeleton."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    UsdGeom.Xform.Define(stage, f"/World/{plan.name}_Target")
+    _author_meshes(stage, f"/World/{plan.name}_Target", plan, skinned=False)
+    return stage
+
+
+def up_direction(plan: ImportPlan) -> tuple[str, str]:
+    """``(axis, how)``: which signed world axis points up in the bind pose (``'+Y'`` …) and from what.
+
+    From the hips joint to the head joint when both are named; otherwise the longest extent of
+    the bind-pose meshes (its sign unknown: ``'Y'``).
+    """
+    names = [plan.char.nodes[i].name for i in plan.joint_nodes]
+    head = [j for j, n in enumerate(names) if _HEAD.search(n)]
+    hips = [j for j, n in enumerate(names) if _HIPS.search(n)]
+    if head and hips:
+        d = plan.bind[head[0], :3, 3] - plan.bind[hips[0], :3, 3]
+        if np.linalg.norm(d) > 0:
+            a = int(np.argmax(np.abs(d)))
+            return ("+" if d[a] > 0 else "-") + "XYZ"[a], f"{names[hips[0]]} → {names[head[0]]}"
+    pts = np.concatenate([plan.bind_points(i) for i in range(len(plan.char.pieces))])
+    a = int(np.argmax(np.ptp(pts, axis=0)))
+    return "XYZ"[a], "the longest extent"
+
+
+def write_import(src, out, target=None, fps: float = 30.0, clip: str | None = None, overwrite: bool = False,
+                 name: str | None = None) -> dict:
+    """Read glTF ``src``, write the UsdSkel character to ``out`` (and the unrigged copy to ``target``).
+
+    Both written atomically (temporaries moved on success; without ``overwrite`` an existing
+    output is refused).  Returns a summary dict (name, joints, meshes, vertices, clips, up axis).
+    Raises BadInputError naming the file for an unreadable or unsupported glTF.
+    """
+    from .atomic import AtomicFiles, export_layer
+
+    if not Path(src).is_file():
+        raise bad_input("no such file", str(src))
+    if not (fps > 0 and np.isfinite(fps)):
+        raise bad_input(f"--fps must be a positive number, got {fps}")
+    outs = [Path(out)] + ([Path(target)] if target else [])
+    for p in outs:
+        if p.suffix not in (".usda", ".usdc", ".usd"):
+            raise bad_input("output must end in .usda, .usdc or .usd", str(p))
+    if target and Path(target).resolve() == Path(out).resolve():
+        raise bad_input("the target copy and the character are the same file", str(target))
+    try:
+        char = G.read_gltf(src)
+        plan = plan_import(char, fps=fps, name=name)
+        stage = build_stage(plan, clip)
+    except ValueError as exc:
+        msg = str(exc)
+        raise bad_input(msg.split(": ", 1)[1] if msg.startswith(f"{src}: ") else msg, str(src)) from None
+    stages = [stage] + ([build_target_stage(plan)] if target else [])  # held: a layer lives while its stage does
+    layers = [s.GetRootLayer() for s in stages]
+    for lyr in layers:
+        lyr.customLayerData = {"hmcUsdImport:source": Path(src).name, "hmcUsdImport:generator": char.generator}
+    with AtomicFiles(outs, overwrite=overwrite) as files:
+        for lyr, tmp, dst in zip(layers, files.temps, outs):
+            export_layer(lyr, tmp, dst)
+        files.commit()
+    up, how = up_direction(plan)
+    n_rigid = sum(p.skin is None for p in char.pieces)
+    zero = sum(int(np.sum(np.sum(w, axis=1) <= 0)) for p, w in zip(char.pieces, plan.piece_weights) if p.skin is not None)
+    return {"name": plan.name, "prim": f"/World/{plan.name}", "output": str(out), "target": str(target) if target else None,
+            "targetPrim": f"/World/{plan.name}_Target" if target else None,
+            "joints": len(plan.joint_paths), "meshes": len(char.pieces), "rigidMeshes": n_rigid,
+            "vertices": int(sum(len(p.points) for p in char.pieces)),
+            "clips": [{"name": nm, "frames": [int(d["startFrame"]), int(d["endFrame"])]}
+                      for nm, d in stage.GetPrimAtPath(f"/World/{plan.name}").GetCustomDataByKey("clips").items()],
+            "boundClip": stage.GetPrimAtPath(f"/World/{plan.name}").GetCustomDataByKey("boundClip") or None,
+            "up": up, "upFrom": how, "zeroWeightVertices": zero}
+
+
+def _usd_posed(stage, root_path: str, frame: float) -> list:
+    """UsdSkel's skinned points of every mesh under ``root_path`` at ``frame``, in prim order: list of (n, 3)."""
+    from pxr import Usd, UsdSkel, Vt
+
+    cache = UsdSkel.Cache()
+    root = UsdSkel.Root(stage.GetPrimAtPath(root_path))
+    cache.Populate(root, Usd.PrimDefaultPredicate)
+    out = {}
+    t = Usd.TimeCode(frame)
+    for binding in cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate):
+        q = cache.GetSkelQuery(binding.GetSkeleton())
+        xf = q.ComputeSkinningTransforms(t)
+        for sq in binding.GetSkinningTargets():
+            prim = sq.GetPrim()
+            pts = Vt.Vec3fArray(prim.GetAttribute("points").Get(t))
+            if not sq.ComputeSkinnedPoints(xf, pts, t):
+                raise RuntimeError(f"UsdSkel could not skin {prim.GetPath()}")
+            out[str(prim.GetPath())] = np.asarray(pts, dtype=np.float64)
+    return out
+
+
+def check_import(src, usd_path, frames_per_clip: int = 3, fps: float | None = None) -> dict:
+    """Largest distance between UsdSkel's skinning of ``usd_path`` and the glTF file's own, per clip.
+
+    ``frames_per_clip`` frames of every clip (first, last and evenly between; for a file with
+    no clip, the rest pose).  Returns ``{"height": h, "clips": {name: max_err}, "max": e,
+    "max_rel": e / h}`` with distances in the file's units and ``h`` the bind pose's height
+    (its largest extent).
+    """
+    from pxr import Usd
+
+    char = G.read_gltf(src)
+    stage = Usd.Stage.Open(str(usd_path))
+    root = next(p for p in stage.GetPrimAtPath("/World").GetChildren() if p.GetTypeName() == "SkelRoot")
+    data = root.GetCustomData()
+    fps = fps or float(data.get("fps", 30.0))
+    plan = plan_import(char, fps=fps, name=root.GetName())
+    mesh_paths = [f"{root.GetPath()}/Geom/{nm}" for nm in plan.piece_names]
+    bind = np.concatenate([plan.bind_points(i) for i in range(len(char.pieces))])
+    height = float(np.ptp(bind, axis=0).max())
+    vset = root.GetVariantSets().GetVariantSet("clip")
+    result = {}
+    todo = [(None, None, [0.0])]
+    if char.clips:
+        todo = []
+        for nm in data.get("clipOrder", []):
+            c = int(data["clips"][nm]["gltfIndex"])
+            frames = G.clip_frames(char.clips[c], fps)
+            pick = np.unique(np.linspace(0, len(frames) - 1, frames_per_clip).round().astype(int))
+            todo.append((nm, char.clips[c], [float(frames[k]) for k in pick]))
+    for nm, clip, frames in todo:
+        if nm is not None:
+            vset.SetVariantSelection(nm)
+        worst = 0.0
+        for f in frames:
+            ref = G.posed_points(char, clip, f / fps)
+            got = _usd_posed(stage, str(root.GetPath()), f)
+            for path, r in zip(mesh_paths, ref):
+                worst = max(worst, float(np.max(np.linalg.norm(got[path] - r, axis=1))) if len(r) else 0.0)
+        result[nm or "(rest)"] = worst
+    e = max(result.values())
+    return {"height": height, "clips": result, "max": e, "max_rel": e / height if height > 0 else float("inf"),
+            "frames": sum(len(f) for _, _, f in todo)}
