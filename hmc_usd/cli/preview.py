@@ -8,6 +8,12 @@ result's time-sampled points over the input), a static mesh in its rest (bind)
 pose (:func:`~hmc_usd.usd.read_target.read_target`).  Pictures are drawn by
 :func:`hmc_usd.render.contact_sheet`; no GPU.
 
+A result layer alone (``hmc-usd retarget -o``: ``over``s of its input's prims, nothing else) is
+composed over its input, in memory (:func:`open_preview_stage`): ``--input``, else the file its
+``customLayerData["hmcUsd"]`` records.  Each row (one character) is drawn at its own scale, its
+height in its title; the picture's size is checked before anything is drawn
+(:data:`hmc_usd.render.MAX_PIXELS`).
+
 Which prims (``--source`` / ``--target`` override): the source and target
 recorded in the layers' ``hmcUsd`` provenance (a result or shot layer), else
 the animated SkelRoots :func:`~hmc_usd.usd.read_source.find_sources` finds as
