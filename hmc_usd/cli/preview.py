@@ -197,6 +197,21 @@ def read_frames(stage, path: str, times, label: str | None = None) -> tuple[np.n
     return np.stack(chunks), faces, how
 
 
+def _regular_file(path) -> None:
+    """Refuse a FIFO, socket or device named like a stage before USD opens it (its open would block)."""
+    import os
+    import stat
+
+    from ..errors import bad_input
+
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return  # missing or unreadable: open_stage says so
+    if not stat.S_ISREG(mode) and not stat.S_ISDIR(mode):
+        raise bad_input("not a regular file (a FIFO, socket or device); preview reads USD files only", str(path))
+
+
 def open_preview_stage(stage_path, input_path=None):
     """``(stage, label)`` to draw: the file itself, or a result layer alone composed over its input.
 
@@ -212,6 +227,7 @@ def open_preview_stage(stage_path, input_path=None):
     from ..usd.layer_meta import PROVENANCE_KEY
     from ..usd.stage import check_layers, open_stage, stage_label
 
+    _regular_file(stage_path)
     stage = open_stage(stage_path)
     label = stage_label(stage)
     root = stage.GetRootLayer()
@@ -235,6 +251,7 @@ def open_preview_stage(stage_path, input_path=None):
         raise bad_input(f"a result layer alone holds only overs of its input's prims; {how} is not at {found}: "
                         "name the stage it was made from with --input STAGE (or preview the shot layer "
                         "`hmc-usd retarget --shot` writes)", label)
+    _regular_file(found)
     base = open_stage(found)
     layer = Sdf.Layer.CreateAnonymous(".usda")
     layer.subLayerPaths = [root.realPath, base.GetRootLayer().realPath]
@@ -320,6 +337,8 @@ def preview_cmd(stage_path, output, input_path, sources, targets, frames, count,
     if not view_list or unknown:
         raise bad_input(f"--views must list some of {', '.join(VIEWS)}, got {views!r}")
     gt_layer, gt_prim = parse_ground_truth(ground_truth) if ground_truth else (None, None)
+    if gt_layer:
+        _regular_file(gt_layer)
     gt_stage = open_stage(gt_layer) if gt_layer else None
 
     stage, label = open_preview_stage(stage_path, input_path)

@@ -29,14 +29,14 @@ def _capped():
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
 
 
-def _preview_child(args, cwd):
-    """``hmc-usd preview ARGS`` in a child process: address space capped, 90 s at most."""
+def _preview_child(args, cwd, timeout=90):
+    """``hmc-usd preview ARGS`` in a child process: address space capped, ``timeout`` seconds at most."""
     code = "import sys; from hmc_usd.cli.main import main; sys.exit(main(sys.argv[1:]))"
     try:
         proc = subprocess.run([sys.executable, "-c", code, "preview", *map(str, args)], cwd=cwd,
-                              capture_output=True, text=True, timeout=90, preexec_fn=_capped)
+                              capture_output=True, text=True, timeout=timeout, preexec_fn=_capped)
     except subprocess.TimeoutExpired:
-        pytest.fail(f"preview {' '.join(map(str, args))} ran past 90 s")
+        pytest.fail(f"preview {' '.join(map(str, args))} ran past {timeout} s")
     return proc.returncode, [ln for ln in proc.stderr.splitlines() if ln.strip()]
 
 
@@ -75,3 +75,13 @@ def test_a_read_only_folder_is_refused_as_retarget_refuses_it(stage, tmp_path, c
         assert list(folder.iterdir()) == []
     finally:
         folder.chmod(0o755)
+
+
+def test_a_fifo_named_like_a_stage_is_refused_without_opening_it(stage, tmp_path):
+    fifo = tmp_path / "shot.usda"
+    os.mkfifo(fifo)  # USD's open blocks on it until a writer comes
+    for args in ([fifo, "-o", tmp_path / "x.png"], [stage, "-o", tmp_path / "x.png", "--ground-truth", fifo]):
+        code, err = _preview_child(args, tmp_path, timeout=30)
+        assert code == 2 and len(err) == 1, err
+        assert f"{fifo}: not a regular file" in err[0]
+    assert sorted(tmp_path.iterdir()) == [fifo]
