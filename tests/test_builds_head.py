@@ -114,7 +114,7 @@ def test_batch_resume_expects_the_checksums_the_method_records(tmp_path):
 def test_both_characters_of_a_pair_take_the_builds_head_when_either_is_a_build():
     from hmc_usd.methods.hmc import HMCMethod
 
-    m = HMCMethod(fallback=False)
+    m = HMCMethod(fallback=False, copy=False)  # smooth → smooth would take the copy route
     build, smooth = _build(), _sphere()
     frames = np.stack([smooth[0], smooth[0] + (0.02, 0.0, 0.0), smooth[0] * (1.0, 1.05, 1.0)])
     outs = m.retarget_many(smooth[0], smooth[1], frames, [build, smooth, build])
@@ -126,7 +126,7 @@ def test_both_characters_of_a_pair_take_the_builds_head_when_either_is_a_build()
         assert torch.equal(m._encoded(*smooth).weights[0], m.model.encode(lv).weights[0])
     # grouping by heads changes nothing per pair: each output is what retarget gives for it alone
     for out, target in zip(outs, [build, smooth, build]):
-        alone = HMCMethod(fallback=False).retarget(smooth[0], smooth[1], frames, *target)
+        alone = HMCMethod(fallback=False, copy=False).retarget(smooth[0], smooth[1], frames, *target)
         assert alone.info["heads"] == out.info["heads"]
         np.testing.assert_array_equal(out.part_transforms, alone.part_transforms)
         np.testing.assert_array_equal(out.part_weights, alone.part_weights)

@@ -31,81 +31,112 @@ def test_shipped_template_matches_shipped_model():
     meta = json.loads((humanoid.TEMPLATE_PATH.parent / "hmc_default.json").read_text())
     assert t["model_sha256"] == meta["sha256"]
     assert t["threshold"] == humanoid.THRESHOLD
+    from hmc_usd.methods.route import THRESHOLDS
+
+    assert humanoid.THRESHOLD == THRESHOLDS.humanoid_score  # one table
     assert t["build_distance_max"] < t["threshold"]
 
 
-class _Fake:
-    """Stands in for HMCMethod: records whether the wrapped retarget ran."""
+def _union(*meshes):
+    import trimesh
 
-    fallback = True
-    ran = False
-
-    def __init__(self, parents=None):
-        from types import SimpleNamespace
-
-        parents = humanoid.load_template()["part_parents"] if parents is None else parents
-        self.model = SimpleNamespace(config=SimpleNamespace(part_parents=tuple(parents)))
-        self.prepared = []
-
-    def _prepare(self, rest, faces):
-        self.prepared.append(len(rest))
-        return None
-
-    @humanoid.with_fallback
-    def retarget(self, source_rest, source_faces, source_frames, target_rest, target_faces, progress=None):
-        from hmc_usd.structures import MethodOutput
-
-        self.ran = True
-        T = len(source_frames)
-        return MethodOutput(np.repeat(target_rest[None], T, 0), np.ones((len(target_rest), 1), np.float32),
-                            np.tile(np.eye(4), (T, 1, 1, 1)), {"method": "fake"})
+    return trimesh.util.concatenate(list(meshes))
 
 
-def _box(n=6):
-    g = np.linspace(0, 1, n)
-    v = np.array([[x, y, z] for x in g for y in g for z in (0.0, 0.3)])
-    from scipy.spatial import ConvexHull
+def _figure(legs_apart=0.08, arms=True, dress=False):
+    """A stick humanoid (Y up, 1.8 tall): two legs, a torso, a head, arms out (T)."""
+    import trimesh
 
-    h = ConvexHull(v)
-    return v, h.simplices.astype(np.int64)
+    parts = []
+    for side in (-1, 1):
+        leg = trimesh.creation.cylinder(radius=0.06, height=0.85, sections=12)
+        leg.apply_translation([side * legs_apart, 0.425, 0.0])
+        parts.append(leg)
+    torso = trimesh.creation.box(extents=[0.36, 0.65, 0.22])
+    torso.apply_translation([0.0, 0.85 + 0.325, 0.0])
+    head = trimesh.creation.icosphere(subdivisions=2, radius=0.13)
+    head.apply_translation([0.0, 1.67, 0.0])
+    parts += [torso, head]
+    if arms:
+        arm = trimesh.creation.box(extents=[1.5, 0.1, 0.1])
+        arm.apply_translation([0.0, 1.42, 0.0])
+        parts.append(arm)
+    if dress:
+        skirt = trimesh.creation.cone(radius=0.3, height=0.5, sections=16)
+        skirt.apply_transform(trimesh.transformations.rotation_matrix(np.pi, [1, 0, 0]))
+        skirt.apply_translation([0.0, 0.9, 0.0])
+        parts.append(skirt)
+    m = _union(*parts)
+    return np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
 
 
-def test_fallback_runs_nn_transfer_for_a_non_humanoid(monkeypatch):
-    v, f = _box()
-    frames = np.stack([v, v + [0.0, 0.1, 0.0]])
-    t = humanoid.load_template()
-    calls = []
+def _quadruped():
+    import trimesh
 
-    def joints(method, rest, faces):
-        method._prepare(rest, faces)
-        method._prepare(rest, faces)  # the second call is served from the wrapper's cache
-        calls.append(len(rest))
-        return t["joints"] + (0.0 if len(calls) == 1 else np.random.default_rng(0).normal(0, 0.5, (31, 3)))
+    parts = []
+    for x in (-0.15, 0.15):
+        for z in (-0.5, 0.5):
+            leg = trimesh.creation.cylinder(radius=0.05, height=0.5, sections=10)
+            leg.apply_translation([x, 0.25, z])
+            parts.append(leg)
+    body = trimesh.creation.box(extents=[0.4, 0.35, 1.3])
+    body.apply_translation([0.0, 0.65, 0.0])
+    head = trimesh.creation.box(extents=[0.25, 0.25, 0.35])
+    head.apply_translation([0.0, 1.0, 0.75])
+    m = _union(*(parts + [body, head]))
+    return np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
 
-    monkeypatch.setattr(humanoid, "character_joints", joints)
-    m = _Fake()
-    out = m.retarget(v, f, frames, v, f)
-    assert not m.ran
-    assert m.prepared == [len(v)]  # source and target are the same arrays here: prepared once
-    assert "_prepare" not in vars(m)  # the cache is gone after the call
-    assert out.info["fallback"] == "nn-transfer"
-    assert out.info["fallbackReason"] == "target not humanoid"
-    assert out.info["humanoidScore"]["source"] == 0.0 and out.info["humanoidScore"]["target"] > t["threshold"]
-    assert out.info["method"] == "nn-transfer"
-    # both humanoid: the wrapped method's own output, with the scores recorded
-    monkeypatch.setattr(humanoid, "character_joints", lambda method, rest, faces: t["joints"])
-    m = _Fake()
-    out = m.retarget(v, f, frames, v, f)
-    assert m.ran and out.info["fallback"] == "none" and out.info["method"] == "fake"
-    # fallback off: no scoring at all
-    monkeypatch.setattr(humanoid, "character_joints", lambda *a: pytest.fail("scored with fallback off"))
-    m = _Fake()
-    m.fallback = False
-    assert m.retarget(v, f, frames, v, f).info == {"method": "fake"}
-    # a model with another part tree is not checked
-    m = _Fake(parents=(-1, 0, 1))
-    out = m.retarget(v, f, frames, v, f)
-    assert m.ran and out.info["humanoidCheck"].startswith("skipped")
+
+@pytest.mark.parametrize("legs_apart", [0.08, 0.2])
+@pytest.mark.parametrize("arms", [True, False])
+def test_body_shape_of_a_standing_figure_is_humanoid(legs_apart, arms):
+    v, f = _figure(legs_apart, arms)
+    shape = humanoid.body_shape(v, f)
+    assert shape["feet"] == pytest.approx(0.5, abs=0.02), shape
+    assert shape["stack"] < 0.02, shape
+    assert humanoid.shape_verdict(shape) == ""
+    # the same figure turned about Y, moved and scaled: the same shape (unit height, horizontal only)
+    r = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    turned = humanoid.body_shape(3.0 * v @ r.T + [5.0, -2.0, 1.0], f)
+    assert turned["feet"] == pytest.approx(shape["feet"], abs=1e-6)
+    assert turned["stack"] == pytest.approx(shape["stack"], abs=1e-6)
+
+
+def test_body_shape_keeps_feet_below_a_dress():
+    v, f = _figure(dress=True)
+    assert humanoid.shape_verdict(humanoid.body_shape(v, f)) == ""
+
+
+def test_body_shape_rejects_a_cylinder_a_box_a_lying_snake_and_a_quadruped():
+    import trimesh
+
+    cyl = trimesh.creation.cylinder(radius=0.1, height=9.5, sections=16)  # RiggedSimple's proportions
+    box = trimesh.creation.box(extents=[0.4, 0.9, 0.3])  # a crate
+    snake = trimesh.creation.capsule(height=4.0, radius=0.1, count=[12, 12])  # lying along Z
+    for name, (v, f) in {"cylinder": (cyl.vertices, cyl.faces), "box": (box.vertices, box.faces),
+                         "snake": (snake.vertices, snake.faces)}.items():
+        shape = humanoid.body_shape(np.asarray(v, np.float64), np.asarray(f, np.int64))
+        assert shape["feet"] < 0.2, (name, shape)
+        assert "no two feet" in humanoid.shape_verdict(shape), name
+    v, f = _quadruped()
+    shape = humanoid.body_shape(v, f)
+    assert shape["feet"] >= 0.2  # four feet: two of them count
+    assert shape["stack"] > 0.5 and humanoid.shape_verdict(shape) == "head not above the feet", shape
+
+
+def test_body_shape_on_the_real_characters():
+    """RiggedSimple (a 9.5 m cylinder) has no two feet; CesiumMan and RiggedFigure stand like humanoids."""
+    from pathlib import Path
+
+    real = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
+    if not (real / "RiggedSimple.usda").is_file():
+        pytest.skip("real data absent")
+    from hmc_usd.usd.read_source import read_source
+    from hmc_usd.usd.stage import open_stage
+
+    for name, ok in (("RiggedSimple", False), ("CesiumMan", True), ("RiggedFigure", True)):
+        src = read_source(open_stage(str(real / f"{name}.usda")), frames="1:2")
+        assert (humanoid.shape_verdict(humanoid.body_shape(src.rest_vertices, src.faces)) == "") == ok, name
 
 
 def test_shipped_model_scores_creatures_out_and_a_training_human_in():
@@ -118,7 +149,7 @@ def test_shipped_model_scores_creatures_out_and_a_training_human_in():
     for kind, name in (("quadruped", "dog"), ("snake", "viper")):
         c = creatures.build(kind, name)
         s = humanoid.humanoid_score(m, c.vertices, c.faces)
-        assert not s["humanoid"], (name, s)
+        assert not s["humanoid"] and s["why"], (name, s)
     from hmc_usd.data.characters import character_dir, load_character
 
     path = character_dir() / "human_0000.npz"

@@ -189,7 +189,7 @@ def test_a_pair_is_refined_on_both_sides_or_neither(monkeypatch):
     rest, faces = ch.rest_vertices, ch.faces
     other = rest * (1.0, 1.1, 1.0)  # a taller copy: another character
     frames = np.stack([rest, rest + (0.02, 0.0, 0.0)])
-    m = HMCMethod(fallback=False, detail=False)
+    m = HMCMethod(fallback=False, detail=False, copy=False)  # rest → rest would take the copy route
     outs = m.retarget_many(rest, faces, frames, [(other, faces), (rest, faces)])
     assert [o.info["jointRefinement"] for o in outs] == ["refined", "refined"]
     off = HMCMethod(fallback=False, detail=False, joint_refinement=False)

@@ -115,7 +115,10 @@ def test_several_targets_and_cached_setups_give_each_targets_own_output(tmp_path
     hits = {kind: n for kind, (n, _) in worker.cache_stats.items()}
     misses = {kind: n for kind, (_, n) in worker.cache_stats.items()}
     assert misses["target"] == misses["rig"] == misses["detail-match"] == 2 and misses["source"] == 1
-    assert hits["target"] == hits["rig"] == hits["detail-match"] == 2 and hits["source-rig"] == 1
+    assert hits["rig"] == hits["detail-match"] == 2 and hits["source-rig"] == 1
+    # each target's setup: built once, by its route (HMCMethod.route), then served to the retarget
+    # that follows and to both of the second shot's
+    assert hits["target"] == 6
 
 def test_checkpoint_round_trip_and_tamper_refused(tmp_path):
     path, digest = _tiny_checkpoint(tmp_path)

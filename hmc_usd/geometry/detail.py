@@ -5,10 +5,14 @@ the source's own rig has other joints and weights, and may carry corrective
 shapes or soft tissue.  What it misses is measured by retargeting the source
 onto itself — the residual ``D = P_S − LBS(V_S, W_S, M_S)`` of the source's own
 frames — expressed in each vertex's blended part frame (``d = R̄_Sᵀ D``),
-carried to the target vertex matched to it (:func:`part_correspondence`),
-attenuated by how far that match is, and re-posed with the target's blended
-part rotation: ``ΔP_T = g · R̄_T d``.  With the source as its own target the
-correspondence is the identity and the source frames come back exactly.
+carried to each target vertex through its exact closest point on the source
+surface among the faces of its part (:func:`surface_correspondence`: the
+barycentric interpolation of the three corners' ``d`` over the closest
+triangle, not the nearest vertex's), attenuated by how far that point is, and
+re-posed with the target's blended part rotation: ``ΔP_T = g · R̄_T d``.  With
+the source as its own target the closest point of every vertex is itself and
+the source frames come back exactly; on the same surface re-tessellated the
+detail is the source surface's, interpolated.
 
 Our addition (the paper's output is the LBS alone); ``hmc`` turns it on by
 default (:class:`hmc_usd.methods.hmc.HMCMethod`, ``detail``), with the
@@ -256,6 +260,55 @@ def part_correspondence(target_vertices, target_parts, source_vertices, source_p
     return index, dist
 
 
+def surface_correspondence(target_vertices, target_parts, source_vertices, source_faces, source_parts):
+    """Exact closest point on the source surface, among the faces of the same dominant part, of
+    every target vertex.
+
+    A source face belongs to every part one of its corners has (so a target vertex near a part's
+    border still finds the border's faces); a target part that no source vertex has takes the
+    closest point on the whole surface.  Closest points are exact
+    (:func:`hmc_usd.geometry.proximity.closest_points`).
+
+    Parameters
+    ----------
+    target_vertices : (V_t, 3) float, target_parts : (V_t,) int
+    source_vertices : (V_s, 3) float, source_faces : (F_s, 3) int, source_parts : (V_s,) int
+        Rest meshes in a shared frame (unit height) and dominant parts (:func:`dominant_parts`).
+
+    Returns
+    -------
+    corners : (V_t, 3) int64
+        The source vertices of each target vertex's closest face.
+    barycentric : (V_t, 3) float64
+        The closest point's weights on them (non-negative, rows sum to 1).
+    distance : (V_t,) float64
+        Distance to the closest point.
+    """
+    from .proximity import closest_points
+
+    xt = np.asarray(target_vertices, dtype=np.float64)
+    xs = np.asarray(source_vertices, dtype=np.float64)
+    fs = np.asarray(source_faces, dtype=np.int64)
+    pt, ps = np.asarray(target_parts), np.asarray(source_parts)
+    corners = np.empty((len(xt), 3), dtype=np.int64)
+    bary = np.empty((len(xt), 3))
+    dist = np.empty(len(xt))
+    if not len(xt):
+        return corners, bary, dist
+    face_parts = ps[fs]  # (F, 3)
+    orphan = ~np.isin(pt, ps)
+
+    def fill(tgt, faces):
+        fi, b, _, d = closest_points(xs, faces, xt[tgt])
+        corners[tgt], bary[tgt], dist[tgt] = faces[fi], b, d
+
+    if orphan.any():
+        fill(np.flatnonzero(orphan), fs)
+    for p in np.unique(pt[~orphan]):
+        fill(np.flatnonzero(pt == p), fs[(face_parts == p).any(axis=1)])
+    return corners, bary, dist
+
+
 class SourceDetail:
     """What the source's own part rig misses, in each vertex's blended part frame, any chunk of frames.
 
@@ -307,8 +360,9 @@ class DetailTransfer:
     ----------
     local : (R, T, 3) float32
         :func:`source_detail` of the source vertices the target is matched to (vertex-major).
-    index : (V_t,) int64, gain : (V_t,) float
-        Each target vertex's row of ``local`` and its attenuation.
+    index : (V_t,) or (V_t, k) int64, gain : (V_t,) float
+        Each target vertex's row of ``local`` (or ``k`` rows, blended by ``barycentric``) and
+        its attenuation.
     weights : (V_t, H) sparse or array, transforms : (T, H, 4, 4) float
         The target's part rig (its rotations re-pose the detail).
     scale : float
@@ -316,14 +370,27 @@ class DetailTransfer:
         frame unit, e.g. both normalised to unit height).
     distance : (V_t,) float, optional
         The matches' distances (kept for diagnostics, e.g. ``benchmarks/detail_val.py``).
+    barycentric : (V_t, k) float, optional
+        With a (V_t, k) ``index``: each target vertex's detail is ``Σ_j barycentric[v, j] ·
+        local[index[v, j]]`` (its closest source point's, :func:`surface_correspondence`).
 
     Calling ``detail(start, stop)`` returns (stop − start, V_t, 3) float64 offsets to add
     to the rig's points of those frames.
     """
 
-    def __init__(self, local, index, gain, weights, transforms, scale: float, distance=None):
+    def __init__(self, local, index, gain, weights, transforms, scale: float, distance=None, barycentric=None):
         self.local = np.asarray(local, dtype=np.float32)
-        self.index = np.asarray(index, dtype=np.int64)
+        index = np.asarray(index, dtype=np.int64)
+        self.index = index if index.ndim == 2 else index[:, None]
+        if barycentric is None:
+            if index.ndim != 1:
+                raise ValueError("a (V_t, k) index needs its barycentric weights")
+            self.barycentric = np.ones((len(index), 1))
+        else:
+            self.barycentric = np.asarray(barycentric, dtype=np.float64)
+            if self.barycentric.shape != self.index.shape:
+                raise ValueError(f"barycentric must be shaped like index {self.index.shape}, "
+                                 f"got {self.barycentric.shape}")
         self.gain = np.asarray(gain, dtype=np.float64)
         self.transforms = np.asarray(transforms, dtype=np.float64)
         self.scale = float(scale)
@@ -331,7 +398,7 @@ class DetailTransfer:
         if self.local.ndim != 3 or self.local.shape[1] != len(self.transforms):
             raise ValueError(f"detail must be (R, T, 3) with T = {len(self.transforms)} frames of the target rig, "
                              f"got {self.local.shape}")
-        if self.index.shape != self.gain.shape:
+        if len(self.index) != len(self.gain) or self.gain.ndim != 1:
             raise ValueError("index and gain must have one entry per target vertex")
         # Only vertices with a non-zero gain are re-posed (across characters of other shapes
         # most are faded to exactly 0).
@@ -339,7 +406,8 @@ class DetailTransfer:
         self._blend = QuaternionBlend(sp.csr_matrix(weights)[self.active], dtype=np.float32)
         # The active vertices in the blend's grouped order: its rows need no reordering.
         self._vertices = self.active[self._blend.order]
-        self._rows = self.index[self._vertices]
+        self._rows = self.index[self._vertices]  # (A, k)
+        self._weights = self.barycentric[self._vertices].astype(np.float32)  # (A, k)
         self._factor = (self.gain[self._vertices] * self.scale).astype(np.float32)[:, None, None]
 
     def __call__(self, start: int, stop: int) -> np.ndarray:
@@ -349,14 +417,33 @@ class DetailTransfer:
         # vertex-major throughout (the blend's own layout): one transpose at the end.  The
         # offsets are small (their float32 rounding is ~1e-7 of the offset), so they turn in float32.
         q = self._blend(quaternions(self.transforms[start:stop, :, :3, :3]), grouped=True)
-        d = rotate(q, self.local[self._rows, start:stop], dtype=np.float32)
+        d = self._interpolated(self._rows, self._weights, start, stop)
+        d = rotate(q, d, dtype=np.float32)
         d *= self._factor
         out[:, self._vertices] = d.transpose(1, 0, 2)
         return out
 
+    def _interpolated(self, rows, weights, start, stop) -> np.ndarray:
+        """(A, stop − start, 3) float32 ``Σ_j weights[:, j] · local[rows[:, j], start:stop]``."""
+        if rows.shape[1] == 1 and np.all(weights == 1):
+            return self.local[rows[:, 0], start:stop]
+        d = self.local[rows[:, 0], start:stop] * weights[:, :1, None]
+        for j in range(1, rows.shape[1]):
+            d += self.local[rows[:, j], start:stop] * weights[:, j:j + 1, None]
+        return d
+
     def magnitude(self) -> float:
         """Largest offset over all frames and vertices (target units)."""
-        if self.local.size == 0 or self.index.size == 0:
+        if self.local.size == 0 or not len(self.active):
             return 0.0
-        row_max = np.linalg.norm(self.local, axis=-1).max(axis=1)  # (R,)
-        return float((row_max[self.index] * self.gain).max() * self.scale)
+        rows = self.index[self.active]
+        if rows.shape[1] == 1:
+            row_max = np.linalg.norm(self.local, axis=-1).max(axis=1)  # (R,)
+            return float((row_max[rows[:, 0]] * self.gain[self.active]).max() * self.scale)
+        weights = self.barycentric[self.active].astype(np.float32)
+        best = 0.0
+        for a in range(0, len(rows), 4096):  # a block of vertices, every frame
+            d = self._interpolated(rows[a:a + 4096], weights[a:a + 4096], 0, self.local.shape[1])
+            top = np.linalg.norm(d, axis=-1).max(axis=1) * self.gain[self.active[a:a + 4096]]
+            best = max(best, float(top.max()))
+        return best * self.scale

@@ -31,6 +31,7 @@ from ..geometry.normalize import Normalization
 from ..geometry.skinning import top_k_rows
 from ..structures import MethodOutput
 from .base import Method
+from .route import PATHS, THRESHOLDS, Route
 
 
 def _flag(value, name: str) -> bool:
@@ -42,14 +43,12 @@ def _flag(value, name: str) -> bool:
     return bool(value)
 
 
-#: A character whose rest differs from the model's rest template by more than this on some
-#: part (after the dead zone) is re-posed into the template before its skinning is predicted.
-REPOSE_DEGREES = 20.0
-#: Re-posings: each starts again from the delivered rest with the skinning predicted on the last.
-REPOSE_STEPS = 2
-#: ... and is kept only when the re-posed mesh's own joint points are within this share of the
-#: first difference (and under REPOSE_DEGREES) from the template.
-REPOSE_CONVERGED = 0.5
+# Every threshold of the route (re-posing, builds, mirror limbs, humanoid, copy) is in
+# route.THRESHOLDS: a character whose rest differs from the model's rest template by more than
+# ``repose_degrees`` on some part (after the dead zone) is re-posed into the template before its
+# skinning is predicted, ``repose_steps`` times, each from the skinning predicted on the last, and
+# kept only when the re-posed mesh's own joint points are within ``repose_converged`` of the first
+# difference (and under ``repose_degrees``) from the template.
 
 
 @functools.lru_cache(maxsize=4)
@@ -67,11 +66,6 @@ def _rest_template(parents: tuple):
     if tuple(data["part_parents"]) != tuple(parents):
         return None
     return torch.tensor(data["joints"], dtype=torch.float32)[None]
-
-
-#: Builds of pieces: a limb and its mirror limb whose rests differ from the template by angles
-#: further apart than this are not trusted to tell the rest (see HMCMethod._canonical).
-MIRROR_DEGREES = 15.0
 
 
 def _mirror_parts(joints: np.ndarray, tol: float = 0.03) -> list:
@@ -129,7 +123,7 @@ def _is_build(mesh) -> bool:
     from ..geometry.pieces import welded_pieces
 
     counts = np.bincount(welded_pieces(mesh.vertices, mesh.faces))
-    return len(counts) > 1 and counts.max() <= 0.5 * len(mesh.vertices)
+    return len(counts) > 1 and counts.max() <= THRESHOLDS.build_largest_piece * len(mesh.vertices)
 
 
 #: The shipped heads (:data:`hmc_usd.model.records.HEADS`): (kind, the method option that turns
@@ -280,9 +274,16 @@ class HMCMethod(Method):
         ``scripts/fit_joint_refinement.py``); both characters of a pair or neither (not with the
         builds head, not for a character outside the fit's range); ``info["jointRefinement"]``
         says which.
+    copy : bool
+        Default True.  When the target is (nearly) the source's own surface — its unrigged copy,
+        the same surface re-tessellated (:meth:`route`, ``copy_distance`` in
+        :data:`~hmc_usd.methods.route.THRESHOLDS`) — it takes the source's own part rig (the
+        model retargeting the source onto itself), lifted through each target vertex's exact
+        closest source point, plus the source's detail interpolated over the same triangle: the
+        source's motion, copied, as nn-transfer copies it (``info["route"]["path"] == "copy"``).
     detail_sigma : float
-        Attenuation scale of the detail in unit-height space: a target vertex whose matched
-        source vertex is d away gets ``exp(−(d/σ)²)`` of it (0: no attenuation).  0.02,
+        Attenuation scale of the detail in unit-height space: a target vertex whose closest
+        source point (on its part's faces) is d away gets ``exp(−(d/σ)²)`` of it (0: no attenuation).  0.02,
         chosen on the validation pairs (``benchmarks/detail_val.py``).
     """
 
@@ -292,7 +293,7 @@ class HMCMethod(Method):
                  influences: int = 8, densify=True, translation: str | None = None, root_travel: str | None = None,
                  rotation_sharpness: float | str | None = None, joint_source: str | None = None, detail=True, detail_sigma=0.02,
                  rest_align=None, pieces=True, fallback=True, builds=None, rest_head=None,
-                 joint_refinement=None):
+                 joint_refinement=None, copy=True):
         from ..model.checkpoint import load_default, load_model
 
         overrides = {k: v for k, v in (("translation", translation), ("root_travel", root_travel),
@@ -329,6 +330,7 @@ class HMCMethod(Method):
         self.detail = _flag(detail, "detail")
         self.pieces = _flag(pieces, "pieces")
         self.fallback = _flag(fallback, "fallback")
+        self.copy = _flag(copy, "copy")
         from ..model.checkpoint import default_sha256, load_head
 
         # The heads were fine-tuned from the shipped weights: they go with them only (a checkpoint
@@ -382,6 +384,7 @@ class HMCMethod(Method):
             "detailSigma": self.detail_sigma,
             "pieces": self.pieces,
             "humanoidFallback": self.fallback,
+            "copyRoute": self.copy,
             "buildsModelChecksum": self.builds_meta.get("sha256", ""),
             "restModelChecksum": self.rest_meta.get("sha256", ""),
             "jointRefinementChecksum": "+".join(r.meta.get("sha256", "") for r in (self.joint_refinement,
@@ -522,63 +525,135 @@ class HMCMethod(Method):
         return self.retarget_many(source_rest, source_faces, source_frames, [(target_rest, target_faces)],
                                   progress=progress)[0]
 
-    def retarget_many(self, source_rest, source_faces, source_frames, targets, progress=None):
-        """One motion onto several targets; with ``fallback``, nn-transfer's output for a pair whose
-        source or target is not humanoid (:mod:`hmc_usd.methods.humanoid`), the rest as :meth:`_retarget_many`."""
+    def _template(self):
+        """The humanoid template when it fits this model's part tree, else None (loaded once)."""
         from .humanoid import load_template
 
-        targets = list(targets)
-        template = load_template() if self.fallback else None
-        if template is None or [int(p) for p in self.model.config.part_parents] != list(template["part_parents"]):
-            outs = self._retarget_many(source_rest, source_faces, source_frames, targets, progress)
-            if self.fallback:
-                for out in outs:
-                    out.info.update(fallback="none", humanoidCheck="skipped: the model's part tree is not the template's")
-            return outs
-        from .humanoid import humanoid_score
+        if "_humanoid_template" not in self.__dict__:
+            t = load_template()
+            fits = [int(p) for p in self.model.config.part_parents] == list(t["part_parents"])
+            self._humanoid_template = t if fits else None
+        return self._humanoid_template
 
+    def _copy_distance(self, source_rest, source_faces, target_rest, target_faces):
+        """How far the target is from being the source's own surface (cached per pair): the
+        ``copy_quantile`` of the target vertices' distances to the source surface, both normalised to
+        unit height (every target vertex on the source surface: copying the source's motion there is
+        exactly right, whatever the tessellation); None when their normalised bounding boxes already
+        differ by more than ``copy_extent`` on an axis (not measured)."""
+        def build():
+            from ..geometry.proximity import closest_points
+
+            xs = Normalization.fit(source_rest).apply(source_rest)
+            xt = Normalization.fit(target_rest).apply(target_rest)
+            if np.abs(np.ptp(xs, axis=0) - np.ptp(xt, axis=0)).max() > THRESHOLDS.copy_extent:
+                return None
+            return float(np.quantile(closest_points(xs, source_faces, xt)[3], THRESHOLDS.copy_quantile))
+
+        return self._cached("copy-distance", target_rest, target_faces, build,
+                            other=self._digest(source_rest, source_faces))
+
+    def route(self, source_rest, source_faces, target_rest, target_faces) -> Route:
+        """Which path this pair takes and why (:mod:`hmc_usd.methods.route`): the one place ``hmc`` decides.
+
+        In order: ``copy`` when the target is the source's own surface (``copy`` on); ``nn-transfer``
+        when ``fallback`` is on and the source or the target is not humanoid; else ``hmc``, with the
+        heads the pair takes, each rest as the rest alignment read it and the joint refinement's
+        verdict.  Every threshold is in :data:`~hmc_usd.methods.route.THRESHOLDS`.  The setups the
+        decision computes are cached: the retarget that follows reuses them.
+        """
+        t = THRESHOLDS
+        dist = self._copy_distance(source_rest, source_faces, target_rest, target_faces) if self.copy else None
+        if dist is not None and dist <= t.copy_distance:
+            return Route("copy", f"the target is the source's own surface (distance {dist:.4f} <= {t.copy_distance})",
+                         heads="none (copy)", copy_distance=dist)
+        scores, check = None, ""
+        if self.fallback:
+            template = self._template()
+            if template is None:
+                check = "skipped: the model's part tree is not the template's"
+            else:
+                from .humanoid import humanoid_score
+
+                scores = {"source": humanoid_score(self, source_rest, source_faces, template),
+                          "target": humanoid_score(self, target_rest, target_faces, template)}
+                bad = [k for k, v in scores.items() if not v["humanoid"]]
+                if bad:
+                    why = "; ".join(f"{k} not humanoid ({scores[k]['why']})" for k in bad)
+                    return Route("nn-transfer", why, heads="none (nn-transfer)", fallback="nn-transfer",
+                                 humanoid=scores, copy_distance=dist)
+        build = self._heads(source_rest, source_faces) or self._heads(target_rest, target_faces)
+        src = self._source_setup(source_rest, source_faces, build)[4]
+        tgt = self._target_setup(target_rest, target_faces, build)[3]
+        note = self._refinement_note(source_rest, source_faces, src, target_rest, target_faces, tgt, build)
+        reason = "both humanoid" if scores else ("humanoid check off" if not self.fallback else "humanoid check " + check)
+        heads = "builds head" if build else "default heads"
+        if build:
+            reason += "; " + ("the source" if self._heads(source_rest, source_faces) else "the target") + " is a build"
+        return Route("hmc", reason, heads=heads, source_rest=_rest_note(src), target_rest=_rest_note(tgt),
+                     refinement=note, humanoid=scores, humanoid_check=check, copy_distance=dist)
+
+    def _route_info(self, route: Route) -> dict:
+        """The ``info`` keys a route sets (those the CLI reads kept as they were), ``route`` included."""
+        info = {"route": route.as_info(), "heads": route.heads}
+        if route.path == "hmc":
+            info.update(sourceRest=route.source_rest, targetRest=route.target_rest, jointRefinement=route.refinement)
+        if self.fallback:
+            info["fallback"] = route.fallback
+            if route.fallback != "none":
+                info["fallbackReason"] = route.reason
+            if route.humanoid is not None:
+                info["humanoidScore"] = {k: round(v["score"], 4) for k, v in route.humanoid.items()}
+                info["humanoidShape"] = {k: {"feet": v["feet"], "stack": v["stack"]} for k, v in route.humanoid.items()}
+                info["humanoidThreshold"] = route.humanoid["source"]["threshold"]
+            if route.humanoid_check:
+                info["humanoidCheck"] = route.humanoid_check
+        return info
+
+    def retarget_many(self, source_rest, source_faces, source_frames, targets, progress=None):
+        """One motion onto several targets, each by its pair's :meth:`route`: ``copy`` (the source's own
+        rig and detail through each target vertex's closest source point), ``nn-transfer`` (a
+        non-humanoid with ``fallback`` on) or ``hmc`` (:meth:`_retarget_many`)."""
+        targets = list(targets)
         t0 = time.perf_counter()
-        src_score = humanoid_score(self, source_rest, source_faces, template)
-        scores = [humanoid_score(self, r, f, template) for r, f in targets]
-        # the characters' encodings by their own heads, shared with their setups (cached) unless the
-        # pair takes the builds head for a character that is not a build
-        checked = time.perf_counter() - t0
-        keep = [i for i, t in enumerate(scores) if src_score["humanoid"] and t["humanoid"]]
+        routes = [self.route(source_rest, source_faces, rest, faces) for rest, faces in targets]
+        decided = time.perf_counter() - t0
+        ids = {p: [i for i, r in enumerate(routes) if r.path == p] for p in PATHS}
         outs = [None] * len(targets)
-        if keep:
-            for i, out in zip(keep, self._retarget_many(source_rest, source_faces, source_frames,
-                                                       [targets[i] for i in keep], progress)):
-                timings = out.info.setdefault("timings", {})
-                timings["setup"] = timings.get("setup", 0.0) + checked
-                timings["humanoid"] = checked
+        if ids["copy"]:
+            for i, out in zip(ids["copy"], self._retarget_copies(source_rest, source_faces, source_frames,
+                                                                 [targets[i] for i in ids["copy"]], progress)):
                 outs[i] = out
-        for i, (rest, faces) in enumerate(targets):
-            record = {"humanoidScore": {"source": round(src_score["score"], 4), "target": round(scores[i]["score"], 4)},
-                      "humanoidThreshold": src_score["threshold"]}
-            if outs[i] is not None:
-                outs[i].info.update(record, fallback="none")
-                continue
+        if ids["hmc"]:
+            for i, out in zip(ids["hmc"], self._retarget_many(source_rest, source_faces, source_frames,
+                                                              [targets[i] for i in ids["hmc"]],
+                                                              [routes[i] for i in ids["hmc"]], progress)):
+                outs[i] = out
+        for i in ids["nn-transfer"]:
             from .nn_transfer import NNTransfer
 
+            rest, faces = targets[i]
             outs[i] = NNTransfer().retarget(source_rest, source_faces, source_frames, rest, faces, progress)
-            who = [k for k, v in (("source", src_score), ("target", scores[i])) if not v["humanoid"]]
-            outs[i].info.update(record, fallback="nn-transfer", fallbackReason=", ".join(who) + " not humanoid",
-                                heads="none (nn-transfer)")
+        for out, route in zip(outs, routes):
+            out.info.update(self._route_info(route))
+            timings = out.info.setdefault("timings", {})
+            if route.path != "nn-transfer":
+                timings["setup"] = timings.get("setup", 0.0) + decided
+            timings["route"] = decided
         return outs
 
-    def _retarget_many(self, source_rest, source_faces, source_frames, targets, progress=None):
-        """One motion onto several targets; the source's work is done once per heads.
+    def _retarget_many(self, source_rest, source_faces, source_frames, targets, routes, progress=None):
+        """One motion onto several targets of the ``hmc`` path; the source's work is done once per heads.
 
-        Both characters of a pair take the same heads (the builds head when either is a build):
-        the targets are grouped by the heads their pair takes, and within a group the source's
+        Both characters of a pair take the same heads (the route's: the builds head when either is
+        a build): the targets are grouped by them, and within a group the source's
         setup and, per chunk of frames, its pose codes (``HMC.source_work``) and its
         self-retarget (detail) are shared; each target's output is the one :meth:`retarget`
         gives for it alone.  ``progress(done, total)`` counts frames (all targets of a group
         advance together; the groups one after another).
         """
         targets = list(targets)
-        source_build = self._heads(source_rest, source_faces)
-        heads = [source_build or self._heads(rest, faces) for rest, faces in targets]
+        heads = [r.heads == "builds head" for r in routes]
         groups = [b for b in (False, True) if b in heads]
         outs = [None] * len(targets)
         for g, build in enumerate(groups):
@@ -588,13 +663,73 @@ class HMCMethod(Method):
                 def report(done, total, _g=g):
                     progress(_g * total + done, len(groups) * total)
             for i, out in zip(ids, self._retarget_group(source_rest, source_faces, source_frames,
-                                                        [targets[i] for i in ids], build, report)):
-                out.info["heads"] = "builds head" if build else "default heads"
+                                                        [targets[i] for i in ids], build, report,
+                                                        [routes[i] for i in ids])):
                 outs[i] = out
         return outs
 
-    def _retarget_group(self, source_rest, source_faces, source_frames, targets, build, progress=None):
-        """:meth:`_retarget_many` for targets whose pairs all take the same heads (``build``)."""
+    def _retarget_copies(self, source_rest, source_faces, source_frames, targets, progress=None):
+        """Targets on the ``copy`` path: each the source's own surface (:meth:`route`).
+
+        The source is retargeted onto itself by its own heads (its part rig, what the detail is
+        measured against); each target vertex takes, through its exact closest point on the source
+        surface (barycentric on the closest face), the interpolated rig weights of the source and the
+        source's detail: ``points = LBS(target, A W_S, M_S) + R̄ Σ b d_S``, the source's motion at that
+        point up to the triangle's second-order term.  The output is an LBS rig plus detail as on
+        the ``hmc`` path (``--rig`` writes the rig); no piece plan (the source's pieces move as the
+        source's do).  ``progress(done, total)`` counts frames."""
+        import torch
+
+        from ..geometry.detail import DetailTransfer
+        from ..geometry.proximity import barycentric_matrix, closest_points
+
+        build = self._heads(source_rest, source_faces)
+        frames = np.asarray(source_frames, dtype=np.float64)
+        t_count = len(frames)
+        t0 = time.perf_counter()
+        s_norm, s_full, s_work, to_work, src, g_src = self._source_setup(source_rest, source_faces, build)
+        src_w, _ = self._source_rig(source_rest, source_faces, s_work, src, build)
+        chunks = []
+        with torch.no_grad():
+            align = self.model.pair_alignment(src, src)
+            t1 = time.perf_counter()
+            for start in range(0, t_count, self.chunk):
+                block = s_norm.apply(frames[start:start + self.chunk])
+                disp = np.stack([to_work @ (f - s_full.vertices) for f in block])
+                pose = torch.as_tensor(s_work.mesh.vertices[None] + disp, dtype=torch.float32)
+                m = self.model.retarget(src, pose, src, work=self.model.source_work(src, pose), align=align,
+                                        vertices=False).final_handles()[1]
+                chunks.append(_from_rest(m, g_src).double().numpy())
+                if progress:
+                    progress(min(start + self.chunk, t_count), t_count)
+        t2 = time.perf_counter()
+        ch = np.concatenate(chunks)  # (T, H, 4, 4), the source's normalised frame
+        outs = []
+        for rest, faces in targets:
+            t_norm = Normalization.fit(rest)
+            xt = t_norm.apply(rest)
+            face, bary, _, dist = closest_points(s_full.vertices, s_full.faces, xt)
+            lift = barycentric_matrix(face, bary, s_full.faces, len(s_full.vertices))
+            weights = top_k_rows(lift @ src_w, self.influences)
+            info = self.describe()
+            detail = None
+            if self.detail:
+                corners = s_full.faces[face]
+                rows, index = np.unique(corners.ravel(), return_inverse=True)
+                local = self._source_detail(s_full, frames, s_norm, src_w, ch, rows)
+                gain = np.exp(-(dist / self.detail_sigma) ** 2) if self.detail_sigma > 0 else np.ones(len(dist))
+                detail = DetailTransfer(local, index.reshape(-1, 3), gain, weights, ch, t_norm.scale,
+                                        distance=dist, barycentric=bary)
+                info["detailMax"] = detail.magnitude()
+            info["timings"] = {"setup": t1 - t0, "frames": t2 - t1, "rig": time.perf_counter() - t2}
+            outs.append(MethodOutput(None, np.asarray(weights.todense(), dtype=np.float32),
+                                     t_norm.invert_transforms(ch), info,
+                                     rest_vertices=np.asarray(rest, dtype=np.float64), detail=detail))
+        return outs
+
+    def _retarget_group(self, source_rest, source_faces, source_frames, targets, build, progress=None, routes=None):
+        """:meth:`_retarget_many` for targets whose pairs all take the same heads (``build``), each as its
+        ``route`` says (None: :meth:`route`'s)."""
         import torch
 
         frames = np.asarray(source_frames, dtype=np.float64)
@@ -603,8 +738,12 @@ class HMCMethod(Method):
         s_norm, s_full, s_work, to_work, src, g_src = self._source_setup(source_rest, source_faces, build)
         setups = [self._target_setup(rest, faces, build) for rest, faces in targets]
         work_rest = s_work.mesh.vertices
-        # each pair's two encodings: both with refined joint points, or both as the heads give them
-        pairs, notes = self._refined_pairs(source_rest, source_faces, src, targets, setups, build)
+        if routes is None:
+            routes = [self.route(source_rest, source_faces, rest, faces) for rest, faces in targets]
+        # each pair's two encodings: both with refined joint points (the route says so), or both as
+        # the heads give them
+        pairs = [self._pair_encodings(source_rest, source_faces, src, rest, faces, setup[3], build, route)
+                 for (rest, faces), setup, route in zip(targets, setups, routes)]
 
         weights = [None] * len(targets)
         chunks = [[] for _ in targets]  # per target, per chunk of frames: the target's rig
@@ -652,7 +791,7 @@ class HMCMethod(Method):
             transforms = t_norm.invert_transforms(ch)
             info = self.describe()
             info["sourceRest"], info["targetRest"] = _rest_note(src), _rest_note(setups[k][3])
-            info["jointRefinement"] = notes[k]
+            info["jointRefinement"] = routes[k].refinement
             rig_weights = full_weights
             if self.pieces:
                 from ..geometry.pieces import apply_plan
@@ -664,10 +803,10 @@ class HMCMethod(Method):
             if self.detail:
                 from ..geometry.detail import DetailTransfer
 
-                rows, full_index, gain, dist = matches[k]
+                rows, full_index, bary, gain, dist = matches[k]
                 own = local[np.searchsorted(union, rows)] if len(rows) else local[:0]
                 detail = DetailTransfer(own, full_index, gain, full_weights, ch, t_norm.scale,
-                                        distance=dist)
+                                        distance=dist, barycentric=bary)
                 info["detailMax"] = detail.magnitude()
             info["timings"] = {"setup": t1 - t0, "frames": t2 - t1, "rig": time.perf_counter() - t2}
             # An exact rig on the full-resolution target: the points are
@@ -732,8 +871,8 @@ class HMCMethod(Method):
         with torch.no_grad():
             return _off_template(template, joints[-1], cfg, tuple(cfg.rest_fixed_parts) + tuple(enc.align_fixed))[1]
 
-    def _refined_pairs(self, source_rest, source_faces, src, targets, setups, build):
-        """Each pair's (source, target) encodings and its ``info["jointRefinement"]`` note.
+    def _refinement_note(self, source_rest, source_faces, src, target_rest, target_faces, tgt, build) -> str:
+        """A pair's joint refinement verdict (its route's ``refinement``, ``info["jointRefinement"]``).
 
         FK translations cancel the joint errors two characters share; refined joint points share
         little (the refinement takes the heads' common error away as well), so a pair is refined on
@@ -741,24 +880,25 @@ class HMCMethod(Method):
         is outside the fit's range: re-posed, delivered in a rest further from the template than
         any fitted on, or of a shape the map would extrapolate (:meth:`JointRefinement.fits`: a
         creature, a rig of other proportions).  A pair that takes the builds head is refined by
-        the builds head's refinement (fitted on its joint points), when one is installed."""
-        plain = [(src, t[3]) for t in setups]
+        the builds head's refinement (fitted on its joint points), when one is installed.
+        ``src`` / ``tgt``: the characters' setup encodings under the pair's heads."""
         if self.joint_refinement is None:
-            return plain, ["off"] * len(setups)
+            return "off"
         if build and self.builds_refinement is None:
-            return plain, ["not used: builds head"] * len(setups)
+            return "not used: builds head"
         s_ref, s_why = self._refined(source_rest, source_faces, src, build)
-        pairs, notes = [], []
-        for (rest, faces), setup in zip(targets, setups):
-            t_ref, t_why = self._refined(rest, faces, setup[3], build)
-            if s_ref is None or t_ref is None:
-                who, why = ("source", s_why) if s_ref is None else ("target", t_why)
-                pairs.append((src, setup[3]))
-                notes.append(f"not used: the {who} {why}")
-            else:
-                pairs.append((s_ref, t_ref))
-                notes.append("refined")
-        return pairs, notes
+        t_ref, t_why = self._refined(target_rest, target_faces, tgt, build)
+        if s_ref is None or t_ref is None:
+            who, why = ("source", s_why) if s_ref is None else ("target", t_why)
+            return f"not used: the {who} {why}"
+        return "refined"
+
+    def _pair_encodings(self, source_rest, source_faces, src, target_rest, target_faces, tgt, build, route):
+        """A pair's (source, target) encodings: refined on both sides when its ``route`` says so."""
+        if route.refinement != "refined":
+            return src, tgt
+        return (self._refined(source_rest, source_faces, src, build)[0],
+                self._refined(target_rest, target_faces, tgt, build)[0])
 
     def _target_rig(self, rest, faces, t_work, w, heads: bool = False):
         """(full_weights, plan, dominant) of a target (cached): its final rig's frame-independent part.
@@ -794,29 +934,32 @@ class HMCMethod(Method):
         return self._cached(self._kind("source-rig", heads), rest, faces, build)
 
     def _detail_match(self, rest, faces, source_key, s_full, src_rig, t_full, rig, heads: bool = False):
-        """(rows, index, gain, distance) of a (source, target) pair's detail (cached per pair).
+        """(rows, index, barycentric, gain, distance) of a (source, target) pair's detail (cached per pair).
 
-        Each target vertex's matched source vertex (:func:`~hmc_usd.geometry.detail.part_correspondence`,
-        both in unit-height space) and its attenuation ``exp(−(d/σ)²)`` (0 on a rigid piece, and below
-        1e-6); ``rows`` are the source vertices some target vertex takes detail from (sorted) and
-        ``index`` each target vertex's row among them.
+        Each target vertex's exact closest point on the source surface among its part's faces
+        (:func:`~hmc_usd.geometry.detail.surface_correspondence`, both in unit-height space): the
+        three source vertices of its face and its barycentric weights there, and its attenuation
+        ``exp(−(d/σ)²)`` (0 on a rigid piece, and below 1e-6); ``rows`` are the source vertices
+        some target vertex takes detail from (sorted) and ``index`` (V_t, 3) each target vertex's
+        three rows among them.
         """
         def build():
-            from ..geometry.detail import part_correspondence
+            from ..geometry.detail import surface_correspondence
 
             _, plan, t_dominant = rig
-            index, dist = part_correspondence(t_full.vertices, t_dominant, s_full.vertices, src_rig[1])
+            corners, bary, dist = surface_correspondence(t_full.vertices, t_dominant, s_full.vertices,
+                                                         s_full.faces, src_rig[1])
             gain = np.exp(-(dist / self.detail_sigma) ** 2) if self.detail_sigma > 0 else np.ones(len(dist))
             if plan is not None:
                 gain = np.where(plan.rigid_vertices, 0.0, gain)  # a rigid piece takes no per-vertex detail
             # Only the source vertices some target vertex takes detail from (most, across
             # characters of other shapes, get none).
             keep = gain > 1e-6
-            rows, index = np.unique(index[keep], return_inverse=True)
-            full_index = np.zeros(len(gain), dtype=np.int64)
-            full_index[keep] = index
+            rows, index = np.unique(corners[keep].ravel(), return_inverse=True)
+            full_index = np.zeros(corners.shape, dtype=np.int64)
+            full_index[keep] = index.reshape(-1, 3)
             gain = np.where(keep, gain, 0.0)  # DetailTransfer skips vertices of gain 0
-            return rows, full_index, gain, dist
+            return rows, full_index, bary, gain, dist
 
         return self._cached(self._kind("detail-match", heads), rest, faces, build, other=source_key)
 
@@ -841,7 +984,7 @@ class HMCMethod(Method):
 
     def _canonical(self, enc, build: bool = False):
         """``rest_align``: a character delivered in a rest far from the training one (beyond
-        ``REPOSE_DEGREES`` on some part) is re-posed into the model's rest template and encoded
+        ``THRESHOLDS.repose_degrees`` on some part) is re-posed into the model's rest template and encoded
         again there (:meth:`hmc_usd.model.hmc.HMC.repose_rest`), so its skinning and joint points
         are predicted on a pose the network was trained on.  The re-posing starts from the joint
         points of the character's heads (the default or the builds head); when it does not
@@ -869,7 +1012,7 @@ class HMCMethod(Method):
             d0 = rest_alignment(template.expand_as(j0).to(j0.dtype), j0, cfg.part_parents,
                                 min_length=cfg.rest_min_bone, fixed=fixed)
             theta = np.degrees(matrix_axis_angle(d0)[1][0].numpy())
-            odd = [j for j, k in _mirror_parts(template[0].numpy()) if abs(theta[j] - theta[k]) > MIRROR_DEGREES]
+            odd = [j for j, k in _mirror_parts(template[0].numpy()) if abs(theta[j] - theta[k]) > THRESHOLDS.mirror_degrees]
             # and its legs are left as delivered: on boxes the hip joints come out wide on both sides
             odd = sorted(set(odd) | set(_down_parts(template[0].numpy(), cfg.part_parents)))
             fixed = tuple(sorted(set(fixed) | set(odd)))
@@ -879,18 +1022,18 @@ class HMCMethod(Method):
             return _off_template(template, joints, cfg, fixed, (lo, hi))
 
         def repose(head):
-            """REPOSE_STEPS re-posings of the delivered rest through ``head``'s joint points, each
+            """``repose_steps`` re-posings of the delivered rest through ``head``'s joint points, each
             from the skinning ``head`` predicts on the last one; the result encoded by the
             character's own heads.  Returns (encoding, G, residual°: the template's distance from
             the re-posed mesh's joint points, own heads), or None when ``head`` finds no part
-            of the delivered rest REPOSE_DEGREES off the template."""
+            of the delivered rest ``repose_degrees`` off the template."""
             levels, g = enc.levels, None
             cur = enc if head is model else head.encode(levels, codes=False)
-            for step in range(REPOSE_STEPS):
+            for step in range(THRESHOLDS.repose_steps):
                 # the delivered rest's joints under the latest skinning (predicted on the latest re-posing)
                 joints = head.joints_on(levels, cur)
                 d, angle = off_template(joints)
-                if step == 0 and angle < REPOSE_DEGREES:
+                if step == 0 and angle < THRESHOLDS.repose_degrees:
                     return None
                 cur, g = head.repose_rest(levels, cur, joints, d, codes=False)  # codes once accepted
             if head is not model:
@@ -898,7 +1041,7 @@ class HMCMethod(Method):
             return cur, g, off_template(model.joints_on(cur.levels, cur))[1]
 
         first = off_template(model.joints_on(enc.levels, enc))[1]
-        if first < REPOSE_DEGREES:
+        if first < THRESHOLDS.repose_degrees:
             return enc, None
         tries = [(model, "builds head" if model is self.builds_model else "default heads")]
         if self.rest_model is not None and not build:
@@ -912,7 +1055,7 @@ class HMCMethod(Method):
             # Accept the re-posing when the network, looking at the re-posed mesh, finds it in the
             # template's rest; otherwise its joint points did not tell a rest pose (a boxy build, a
             # creature): keep the delivered encoding and leave the pair's rests alone.
-            if residual < min(REPOSE_DEGREES, REPOSE_CONVERGED * first):
+            if residual < min(THRESHOLDS.repose_degrees, THRESHOLDS.repose_converged * first):
                 cur.align_fixed = enc.align_fixed
                 cur.reposed = label
                 return model.with_codes(cur), g

@@ -19,26 +19,38 @@ part tree, in the unit-height normalised frame), whether the character is humano
   its score is at most the threshold.  Calibration (BENCHMARKS.md ``## Creatures``): every
   source and target of the human, stylized, rest-pose, rigid and remesh test sets and the real
   humanoids score far below it, the procedural creatures far above.
+* **shape** (:func:`body_shape`): the network finds a humanoid joint tree in almost anything (a
+  9.5 m cylinder scores 0.055, a horse 0.070), so the mesh itself must also stand like one, in the
+  unit-height frame: **feet** — near the ground (2–12 % of the height) some horizontal
+  cross-section falls into two pieces at least 0.05 apart, the smaller of the two largest with at
+  least :attr:`~hmc_usd.methods.route.Thresholds.humanoid_feet` of the section's length (a
+  cylinder, a box, a stinger has one; legs apart or a dress with feet below it keep two); and
+  **stack** — the head above the feet: the area centroid of the top 15 % of the height at most
+  :attr:`~hmc_usd.methods.route.Thresholds.humanoid_stack` from the bottom 25 %'s, horizontally
+  (a quadruped's or a bird's head is ahead of its legs).  Both are measured on the 66 characters
+  of the real-character library (``benchmarks/humanoid_scores.py``, BENCHMARKS.md ``## Humanoid
+  check``).  Every threshold is in :data:`hmc_usd.methods.route.THRESHOLDS`.
 
-:func:`with_fallback` wraps :meth:`HMCMethod.retarget <hmc_usd.methods.hmc.HMCMethod.retarget>`:
-when the method's ``fallback`` is on and the source or the target is not humanoid, the output
-is ``nn-transfer``'s, and its ``info`` records ``fallback: "nn-transfer"`` and both scores.
-A model whose part tree is not the template's (a toy or differently trained checkpoint) is
-not checked (``info["humanoidCheck"]`` says so).
+:meth:`HMCMethod.route <hmc_usd.methods.hmc.HMCMethod.route>` uses the check: when the method's
+``fallback`` is on and the source or the target is not humanoid, the output is ``nn-transfer``'s,
+and its ``info`` records ``fallback: "nn-transfer"``, why, and both scores.  A model whose part
+tree is not the template's (a toy or differently trained checkpoint) is not checked
+(``info["humanoidCheck"]`` says so).
 """
 
 from __future__ import annotations
 
-import functools
 import json
 from pathlib import Path
 
 import numpy as np
 
+from .route import THRESHOLDS
+
 #: Part-tree joints scored: every part of the 31-joint tree except the two arms (9–15, 19–25).
 BODY_JOINTS = tuple(j for j in range(31) if not (9 <= j <= 15 or 19 <= j <= 25))
 #: Humanoid iff :func:`template_distance` ≤ this (unit heights); see the module docstring.
-THRESHOLD = 0.16
+THRESHOLD = THRESHOLDS.humanoid_score
 TEMPLATE_PATH = Path(__file__).resolve().parents[1] / "model" / "weights" / "humanoid_template.json"
 
 
@@ -91,12 +103,91 @@ def template_distance(joints, template_joints, used=BODY_JOINTS) -> float:
     return float(np.sqrt((d ** 2).sum(axis=1).mean()))
 
 
+def body_shape(rest, faces, thresholds=THRESHOLDS) -> dict:
+    """``{"feet": share, "stack": offset}`` of a rest mesh (Y up), in its unit-height frame.
+
+    ``feet``: the largest, over the heights ``thresholds.feet_heights`` above the lowest point,
+    of the share of a horizontal cross-section's length held by the smaller of its two largest
+    pieces (segments closer than ``feet_gap`` join a piece), counted only where those two are at
+    least ``feet_apart`` apart: 0.5 for two equal feet, about 0.25 for four, 0 for one.
+    ``stack``: the horizontal distance between the area centroids of the top ``top_slab`` and the
+    bottom ``bottom_slab`` of the height.
+    """
+    import scipy.sparse as sp
+    import trimesh
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    v = np.asarray(rest, np.float64)
+    f = np.asarray(faces, np.int64)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    height = float(hi[1] - lo[1])
+    if not height > 0:
+        return {"feet": 0.0, "stack": float("inf")}
+    x = (v - (lo + hi) / 2.0) / height
+    tri = x[f]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    centre = tri.mean(axis=1)
+    y = centre[:, 1] + 0.5
+
+    def centroid(mask):
+        w = area[mask]
+        return (centre[mask][:, [0, 2]] * w[:, None]).sum(0) / w.sum() if w.sum() > 0 else None
+
+    bottom, top = centroid(y <= thresholds.bottom_slab), centroid(y >= 1.0 - thresholds.top_slab)
+    stack = float(np.linalg.norm(top - bottom)) if bottom is not None and top is not None else float("inf")
+    mesh = trimesh.Trimesh(x, f, process=False)
+    feet = 0.0
+    for h in thresholds.feet_heights:
+        segs = trimesh.intersections.mesh_plane(mesh, [0.0, 1.0, 0.0], [0.0, h - 0.5, 0.0])
+        if len(segs) < 2:
+            continue
+        n = len(segs)
+        length = np.linalg.norm(segs[:, 1] - segs[:, 0], axis=1)
+        ends = np.concatenate([segs[:, 0, [0, 2]], segs[:, 1, [0, 2]]])  # segment k: ends k and n + k
+        pairs = cKDTree(ends).query_pairs(thresholds.feet_gap, output_type="ndarray")
+        rows = np.r_[pairs[:, 0], np.arange(n)]
+        cols = np.r_[pairs[:, 1], np.arange(n) + n]
+        graph = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(2 * n, 2 * n))
+        label = connected_components(graph, directed=False)[1][:n]
+        total = np.bincount(label, length)
+        if len(total) < 2 or total.sum() <= 0:
+            continue
+        a, b = np.argsort(total)[::-1][:2]
+        mid = segs.mean(axis=1)[:, [0, 2]]
+        ca = (mid[label == a] * length[label == a, None]).sum(0) / total[a]
+        cb = (mid[label == b] * length[label == b, None]).sum(0) / total[b]
+        if np.linalg.norm(ca - cb) >= thresholds.feet_apart:
+            feet = max(feet, float(total[b] / total.sum()))
+    return {"feet": feet, "stack": stack}
+
+
+def shape_verdict(shape: dict, thresholds=THRESHOLDS) -> str:
+    """"" when :func:`body_shape` stands like a humanoid, else why not."""
+    why = []
+    if shape["feet"] < thresholds.humanoid_feet:
+        why.append("no two feet")
+    if not shape["stack"] <= thresholds.humanoid_stack:
+        why.append("head not above the feet")
+    return ", ".join(why)
+
+
 def humanoid_score(method, rest, faces, template: dict | None = None) -> dict:
-    """``{"score": distance, "threshold": t, "humanoid": bool}`` of one character."""
+    """``{"score", "threshold", "feet", "stack", "humanoid", "why"}`` of one character.
+
+    Humanoid when the model's joint points are within ``threshold`` of the template
+    (:func:`template_distance`) and the mesh stands like one (:func:`body_shape`); ``why`` says
+    what failed ("" when humanoid).
+    """
     template = template or load_template()
     s = template_distance(character_joints(method, rest, faces), template["joints"], template.get("used", BODY_JOINTS))
     t = float(template.get("threshold", THRESHOLD))
-    return {"score": s, "threshold": t, "humanoid": bool(s <= t)}
+    cached = getattr(method, "_cached", None)
+    shape = cached("shape", rest, faces, lambda: body_shape(rest, faces)) if cached else body_shape(rest, faces)
+    why = ([] if s <= t else [f"joint tree off the template ({s:.3f} > {t})"]) + ([shape_verdict(shape)]
+                                                                                   if shape_verdict(shape) else [])
+    return {"score": s, "threshold": t, "feet": round(shape["feet"], 4), "stack": round(shape["stack"], 4),
+            "humanoid": not why, "why": ", ".join(why)}
 
 
 def build_template(method, characters, path=None, threshold: float = THRESHOLD) -> dict:
@@ -118,49 +209,3 @@ def build_template(method, characters, path=None, threshold: float = THRESHOLD) 
         Path(path).write_text(json.dumps(t, indent=1) + "\n")
     t["joints"] = mean
     return t
-
-
-def with_fallback(retarget):
-    """Decorator of ``HMCMethod.retarget``: nn-transfer's output when the source or target is not humanoid."""
-
-    @functools.wraps(retarget)
-    def wrapped(self, source_rest, source_faces, source_frames, target_rest, target_faces, progress=None):
-        if not getattr(self, "fallback", False):
-            return retarget(self, source_rest, source_faces, source_frames, target_rest, target_faces, progress)
-        template = getattr(self, "_humanoid_template", None)
-        if template is None:
-            template = self._humanoid_template = load_template()
-        if [int(p) for p in self.model.config.part_parents] != list(template["part_parents"]):
-            # a model with another part tree (or none): the template says nothing about its joints
-            out = retarget(self, source_rest, source_faces, source_frames, target_rest, target_faces, progress)
-            out.info.update(fallback="none", humanoidCheck="skipped: the model's part tree is not the template's")
-            return out
-        # The scoring's working meshes and hierarchies are the retarget's: build each once.
-        prepared, prepare = {}, self._prepare
-
-        def cached(rest, faces):
-            key = (id(rest), id(faces))
-            if key not in prepared:
-                prepared[key] = prepare(rest, faces)
-            return prepared[key]
-
-        self._prepare = cached
-        try:
-            scores = {"source": humanoid_score(self, source_rest, source_faces, template),
-                      "target": humanoid_score(self, target_rest, target_faces, template)}
-            record = {"humanoidScore": {k: round(v["score"], 4) for k, v in scores.items()},
-                      "humanoidThreshold": scores["source"]["threshold"]}
-            if all(v["humanoid"] for v in scores.values()):
-                out = retarget(self, source_rest, source_faces, source_frames, target_rest, target_faces, progress)
-                out.info.update(record, fallback="none")
-                return out
-        finally:
-            del self._prepare  # back to the class's method
-        from .nn_transfer import NNTransfer
-
-        out = NNTransfer().retarget(source_rest, source_faces, source_frames, target_rest, target_faces, progress)
-        out.info.update(record, fallback="nn-transfer",
-                        fallbackReason=", ".join(k for k, v in scores.items() if not v["humanoid"]) + " not humanoid")
-        return out
-
-    return wrapped
