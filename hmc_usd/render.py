@@ -24,8 +24,6 @@ Conventions
 
 from __future__ import annotations
 
-import os
-import textwrap
 from pathlib import Path
 
 import numpy as np

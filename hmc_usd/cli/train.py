@@ -217,10 +217,10 @@ def resolve_init(value: str) -> Path:
 
 def _read_joint_map(path: Path) -> dict:
     """``--joint-map``: a JSON object of joint name → shared name (one-line error otherwise)."""
-    from ..errors import BadInputError
-
     import os
     import stat
+
+    from ..errors import BadInputError
 
     if not stat.S_ISREG(os.stat(path).st_mode):  # a FIFO would block the read
         raise BadInputError(f"{path}: a joint map must be a regular JSON file")
