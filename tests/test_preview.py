@@ -323,6 +323,17 @@ def test_a_short_character_next_to_a_tall_one_fills_its_own_row(tmp_path):
     assert abs(h_short / h_tall - 1.8 / 4.5) < 0.05
 
 
+def test_preview_scale_option_reaches_the_renderer(shot, tmp_path, capsys, monkeypatch):
+    seen = []
+    real = render.contact_sheet
+    monkeypatch.setattr(render, "contact_sheet", lambda *a, **kw: seen.append(kw["scale"]) or real(*a, **kw))
+    for scale in ("row", "shared"):
+        rc, _, err = run(["preview", shot / "shot.usda", "-o", tmp_path / f"{scale}.png", "--size", SIZE, "--count",
+                          1, "--scale", scale], capsys)
+        assert rc == 0, err
+    assert seen == ["row", "shared"]
+
+
 def test_row_titles_are_drawn_whole_inside_the_picture(tmp_path):
     frames, faces = _box(1.8)
     name = "result RiggedFigure_Target"  # one long word: was cut by the figure's left edge ("iggedFigure_Target")

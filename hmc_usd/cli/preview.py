@@ -308,12 +308,15 @@ def _short(path: str) -> str:
                    "PRIM defaults to the target's path, else the layer's one source).")
 @click.option("--views", default="front,side", show_default=True, help="Comma-separated: front, side, top.")
 @click.option("--size", default=200, show_default=True, type=click.IntRange(64, 1024), help="Panel height (pixels).")
+@click.option("--scale", "scale", type=click.Choice(["row", "shared"]), default="row", show_default=True,
+              help="row: each row (character) at its own scale, its height in its title; shared: one scale "
+                   "for every panel (sizes compare across rows).")
 @click.option("--title", default=None, help="Caption above the pictures (default: the stage's file name).")
 @click.option("--fps", default=8.0, show_default=True, type=click.FloatRange(0.5, 60), help="GIF playback rate.")
 @overwrite_opt
 @quiet_option("No summary line (errors and warnings still print).")
-def preview_cmd(stage_path, output, input_path, sources, targets, frames, count, ground_truth, views, size, title,
-                fps, overwrite, quiet):
+def preview_cmd(stage_path, output, input_path, sources, targets, frames, count, ground_truth, views, size, scale,
+                title, fps, overwrite, quiet):
     """Draw the source and the retargeted target of STAGE_OR_SHOT at a few frames.
 
     \b
@@ -324,7 +327,7 @@ def preview_cmd(stage_path, output, input_path, sources, targets, frames, count,
     $ hmc-usd preview char.hmc.usdc -o char.png   # a result layer: composed over its input
 
     Each row (a character) has its own scale, given in its title: a 1.8 m source and a 4.5 m
-    target both fill their panels.  The picture is checked before drawing: at most
+    target both fill their panels (--scale shared: one scale).  The picture is checked before drawing: at most
     40 million pixels (every GIF picture counted).
     """
     from ..errors import bad_input
@@ -387,7 +390,7 @@ def preview_cmd(stage_path, output, input_path, sources, targets, frames, count,
     try:
         contact_sheet(rows, output, frame_labels=[f"t = {t:g}" for t in times], views=view_list, errors=errors,
                       error_label="distance / target height (×10⁻²)", panel_height=size, fps=fps,
-                      title=Path(label).name if title is None else title)
+                      title=Path(label).name if title is None else title, scale=scale)
     except PictureTooLarge as exc:  # found before any panel is drawn
         raise bad_input(f"{exc} (--frames/--count, --views, --size)", str(output)) from None
     if not quiet:
