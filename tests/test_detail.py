@@ -16,7 +16,9 @@ from hmc_usd.geometry.detail import (
     rotate,
     row_argmax,
     source_detail,
+    surface_correspondence,
 )
+from hmc_usd.geometry.proximity import point_triangle
 from hmc_usd.geometry.skinning import lbs
 from hmc_usd.structures import MethodOutput
 
@@ -79,6 +81,81 @@ def test_part_correspondence_brute_force():
         pool = np.flatnonzero(ps == pt[i]) if (ps == pt[i]).any() else np.arange(len(xs))
         d = np.linalg.norm(xs[pool] - xt[i], axis=1)
         assert index[i] == pool[np.argmin(d)] and np.isclose(dist[i], d.min())
+
+
+def _surface_correspondence_slow(xt, pt, xs, fs, ps):
+    """The obvious twin of surface_correspondence: every target vertex against every face its part may use."""
+    corners, bary, dist = np.zeros((len(xt), 3), np.int64), np.zeros((len(xt), 3)), np.zeros(len(xt))
+    for i, q in enumerate(xt):
+        faces = np.array([f for f in fs if pt[i] in ps[f]] if pt[i] in ps else list(fs))
+        b, d2 = point_triangle(q[None], xs[faces[:, 0]], xs[faces[:, 1]], xs[faces[:, 2]])  # every face
+        j = int(np.argmin(d2))
+        dist[i], corners[i], bary[i] = np.sqrt(d2[j]), faces[j], b[j]
+    return corners, bary, dist
+
+
+@pytest.mark.parametrize("subdivisions", [0, 1, 2])
+@pytest.mark.parametrize("parts", [1, 3, 7])
+@pytest.mark.parametrize("spread", [0.0, 0.05, 0.5])
+def test_surface_correspondence_against_the_slow_twin(subdivisions, parts, spread):
+    """Over mesh sizes, part counts (one with a part no source vertex has) and how far the targets
+    lie off the surface: the same distances and the same closest points as the per-face loop."""
+    import trimesh
+
+    rng = np.random.default_rng(subdivisions * 100 + parts * 10 + int(spread * 100))
+    m = trimesh.creation.icosphere(subdivisions=subdivisions)
+    xs = np.asarray(m.vertices) * [0.4, 1.0, 0.3] + rng.normal(0, 0.02, (len(m.vertices), 3))
+    fs = np.asarray(m.faces, np.int64)
+    ps = rng.integers(0, parts, len(xs))
+    xt = xs[rng.integers(0, len(xs), 40)] + rng.normal(0, spread + 1e-3, (40, 3))
+    pt = rng.integers(0, parts + 1, 40)  # part `parts`: no source vertex has it
+    corners, bary, dist = surface_correspondence(xt, pt, xs, fs, ps)
+    c2, b2, d2 = _surface_correspondence_slow(xt, pt, xs, fs, ps)
+    np.testing.assert_allclose(dist, d2, atol=1e-9)
+    np.testing.assert_allclose(np.einsum("vk,vkd->vd", bary, xs[corners]), np.einsum("vk,vkd->vd", b2, xs[c2]),
+                               atol=1e-7)
+    assert np.all(bary >= 0) and np.allclose(bary.sum(1), 1.0)
+    # each target vertex's face is one its part may use
+    for i in range(len(xt)):
+        assert pt[i] not in ps or pt[i] in ps[corners[i]]
+    # a target vertex on the source surface finds itself there: distance 0, the same point
+    on = np.einsum("vk,vkd->vd", rng.dirichlet(np.ones(3), len(fs)), xs[fs])
+    c3, b3, d3 = surface_correspondence(on, np.zeros(len(on), np.int64), xs, fs, np.zeros(len(xs), np.int64))
+    np.testing.assert_allclose(d3, 0.0, atol=1e-9)
+    np.testing.assert_allclose(np.einsum("vk,vkd->vd", b3, xs[c3]), on, atol=1e-9)
+
+
+@pytest.mark.parametrize("k", [1, 3])
+@pytest.mark.parametrize("chunk", [(0, 4), (1, 3)])
+def test_barycentric_detail_transfer_against_a_naive_loop(k, chunk):
+    """DetailTransfer with (V_t, k) rows and barycentric weights: per vertex and frame the weighted sum
+    of its rows' detail, re-posed by its one handle's rotation, scaled by gain and scale."""
+    rng = np.random.default_rng(11 + k)
+    rest_s, w_s, m_s = _rig(rng, v_count=30)
+    frames = lbs(rest_s, w_s, m_s) + 0.05 * rng.normal(size=(len(m_s), 30, 3))
+    local = source_detail(rest_s, frames, w_s, m_s)
+    v_t, h = 25, w_s.shape[1]
+    w_t = np.eye(h)[rng.integers(0, h, v_t)]
+    m_t = m_s.copy()
+    m_t[:, :, :3, :3] = Rotation.random(len(m_s) * h, random_state=rng).as_matrix().reshape(len(m_s), h, 3, 3)
+    index = rng.integers(0, 30, (v_t, k))
+    bary = rng.dirichlet(np.ones(k), v_t)
+    gain = rng.random(v_t)
+    gain[:3] = 0.0  # skipped vertices
+    detail = DetailTransfer(local, index, gain, w_t, m_t, 1.5, barycentric=bary)
+    a, b = chunk
+    got = detail(a, b)
+    expect = np.zeros_like(got)
+    for t in range(a, b):
+        for i in range(v_t):
+            d = sum(bary[i, j] * local[index[i, j], t].astype(np.float64) for j in range(k))
+            expect[t - a, i] = 1.5 * gain[i] * m_t[t, np.argmax(w_t[i]), :3, :3] @ d
+    np.testing.assert_allclose(got, expect, atol=1e-5)
+    full = detail(0, len(m_s))
+    assert np.isclose(detail.magnitude(), np.linalg.norm(full, axis=-1).max(), rtol=1e-5)
+    with pytest.raises(ValueError, match="barycentric"):
+        DetailTransfer(local, index, gain, w_t, m_t, 1.0, barycentric=bary[:, :1] if k > 1 else None) \
+            if k > 1 else DetailTransfer(local, np.c_[index, index], gain, w_t, m_t, 1.0)
 
 
 def test_source_onto_itself_is_exact():
