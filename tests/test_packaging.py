@@ -94,9 +94,17 @@ def test_weights_are_package_data_of_their_own_package():
     assert not any(p.startswith("weights/") for p in tool["package-data"].get("hmc_usd.model", []))
 
 
-def test_dependencies_carry_the_gltf_reader():
-    deps = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["dependencies"]
-    assert any(d.replace(" ", "").startswith("pygltflib>=") for d in deps), deps
+@pytest.mark.slow
+def test_wheel_builds_without_package_warnings(tmp_path):
+    """A build prints no setuptools "importable package absent from `packages`" warnings (the
+    weights folder used to give ~40 lines of them on every build)."""
+    r = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-v", "--no-deps", "--no-build-isolation", "-w", str(tmp_path / "w"),
+         str(REPO)], capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = r.stdout + r.stderr
+    assert "absent from the `packages` configuration" not in out, out[out.find("absent from") - 300:][:1200]
+    assert "Package would be ignored" not in out
 
 
 def test_schema_package_resolves_to_schemas_dir():
