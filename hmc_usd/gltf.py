@@ -330,46 +330,54 @@ def _character(g: _Doc, path: Path) -> GltfCharacter:
 # -- evaluation ------------------------------------------------------------------------------
 
 
-def _slerp(q0: np.ndarray, q1: np.ndarray, u: float) -> np.ndarray:
-    d = float(np.dot(q0, q1))
-    if d < 0.0:
-        q1, d = -q1, -d
-    if d > 0.9995:
-        q = q0 + u * (q1 - q0)
-    else:
-        theta = np.arccos(min(d, 1.0))
-        q = (np.sin((1 - u) * theta) * q0 + np.sin(u * theta) * q1) / np.sin(theta)
-    return q / np.linalg.norm(q)
+def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Row-wise slerp of ``(n, 4)`` unit quaternions at ``(n,)`` fractions (the shorter arc)."""
+    d = np.sum(q0 * q1, axis=1)
+    q1 = np.where(d[:, None] < 0, -q1, q1)
+    d = np.abs(d)
+    theta = np.arccos(np.clip(d, -1.0, 1.0))
+    sin = np.sin(theta)
+    near = d > 0.9995
+    safe = np.where(near, 1.0, sin)
+    a = np.where(near, 1 - u, np.sin((1 - u) * theta) / safe)
+    b = np.where(near, u, np.sin(u * theta) / safe)
+    q = a[:, None] * q0 + b[:, None] * q1
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
-def sample_channel(ch: Channel, t: float) -> np.ndarray:
-    """The channel's value at time ``t`` (seconds), clamped to its keys; rotations unit ``(x, y, z, w)``."""
+def sample_channel(ch: Channel, t):
+    """The channel's value at time(s) ``t`` (seconds), clamped to its keys; rotations unit ``(x, y, z, w)``.
+
+    ``t`` a number → ``(c,)``; an array ``(n,)`` → ``(n, c)``.
+    """
+    scalar = np.ndim(t) == 0
+    t = np.atleast_1d(np.asarray(t, dtype=np.float64))
     times = ch.times
     cubic = ch.interpolation == "CUBICSPLINE"
     vals = ch.values[:, 1] if cubic else ch.values
-    if t <= times[0] or len(times) == 1:
-        out = vals[0].copy()
-    elif t >= times[-1]:
-        out = vals[-1].copy()
+    if len(times) == 1:
+        out = np.repeat(vals[:1], len(t), axis=0)
     else:
-        k = int(np.searchsorted(times, t, side="right") - 1)
+        k = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
         t0, t1 = times[k], times[k + 1]
-        u = (t - t0) / (t1 - t0) if t1 > t0 else 0.0
+        span = t1 - t0
+        u = np.clip(np.where(span > 0, (t - t0) / np.where(span > 0, span, 1.0), 0.0), 0.0, 1.0)
         if ch.interpolation == "STEP":
-            out = vals[k].copy()
+            out = np.where((u >= 1.0)[:, None], vals[k + 1], vals[k])
         elif cubic:
-            dt = t1 - t0
+            dt = span[:, None]
             p0, m0 = ch.values[k, 1], ch.values[k, 2] * dt
             p1, m1 = ch.values[k + 1, 1], ch.values[k + 1, 0] * dt
-            u2, u3 = u * u, u * u * u
-            out = (2 * u3 - 3 * u2 + 1) * p0 + (u3 - 2 * u2 + u) * m0 + (-2 * u3 + 3 * u2) * p1 + (u3 - u2) * m1
+            u1 = u[:, None]
+            u2, u3 = u1 * u1, u1 * u1 * u1
+            out = (2 * u3 - 3 * u2 + 1) * p0 + (u3 - 2 * u2 + u1) * m0 + (-2 * u3 + 3 * u2) * p1 + (u3 - u2) * m1
         elif ch.path == "rotation":
             out = _slerp(vals[k], vals[k + 1], u)
         else:
-            out = (1 - u) * vals[k] + u * vals[k + 1]
+            out = (1 - u)[:, None] * vals[k] + u[:, None] * vals[k + 1]
     if ch.path == "rotation":
-        out = out / max(np.linalg.norm(out), 1e-300)
-    return out
+        out = out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
+    return out[0] if scalar else out
 
 
 def quat_matrix(q: np.ndarray) -> np.ndarray:
@@ -390,11 +398,32 @@ def quat_matrix(q: np.ndarray) -> np.ndarray:
 
 
 def trs_matrix(t: np.ndarray, q: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """``T · R · S`` as a ``(4, 4)`` column-vector matrix."""
-    m = np.eye(4)
-    m[:3, :3] = quat_matrix(q) * np.asarray(s, dtype=np.float64)[None, :]
-    m[:3, 3] = t
+    """``T · R · S`` as ``(..., 4, 4)`` column-vector matrices from ``(..., 3)``, ``(..., 4)``, ``(..., 3)``."""
+    t, q, s = (np.asarray(x, dtype=np.float64) for x in (t, q, s))
+    m = np.zeros(t.shape[:-1] + (4, 4))
+    m[..., :3, :3] = quat_matrix(q) * s[..., None, :]
+    m[..., :3, 3] = t
+    m[..., 3, 3] = 1.0
     return m
+
+
+def local_trs_frames(char: GltfCharacter, clip: Clip | None, times) -> tuple:
+    """``(T, Q, S)`` of every node at each of ``times``: ``(F, N, 3)``, ``(F, N, 4)``, ``(F, N, 3)``.
+
+    Rest values where not animated; a node given by a matrix holds its rest TRS here
+    (see :func:`local_trs`).
+    """
+    times = np.atleast_1d(np.asarray(times, dtype=np.float64))
+    f = len(times)
+    tt = np.repeat(np.array([n.translation for n in char.nodes])[None], f, axis=0)
+    qq = np.repeat(np.array([n.rotation for n in char.nodes])[None], f, axis=0)
+    ss = np.repeat(np.array([n.scale for n in char.nodes])[None], f, axis=0)
+    if clip is not None:
+        dst = {"translation": tt, "rotation": qq, "scale": ss}
+        for ch in clip.channels:
+            if char.nodes[ch.node].matrix is None:
+                dst[ch.path][:, ch.node] = sample_channel(ch, times)
+    return tt, qq, ss
 
 
 def local_trs(char: GltfCharacter, clip: Clip | None = None, t: float = 0.0) -> list:

@@ -75,12 +75,13 @@ class ImportPlan:
     animated: list  # per clip: skeleton joint indices its SkelAnimation holds
     fps: float
     joint_parent: np.ndarray | None = None  # (J,) parent joint index, -1 for a root
+    skel_scale: float = 1.0  # the Skeleton prim's uniform scale (see _skeleton_scale); joint matrices below it
 
     def bind_points(self, i: int) -> np.ndarray:
         """Piece ``i``'s ``(n, 3)`` bind-pose positions (its ``geomBindTransform`` applied)."""
         p = self.char.pieces[i].points
         m = self.piece_geom_bind[i]
-        return p @ m[:3, :3].T + m[:3, 3]
+        return (p @ m[:3, :3].T + m[:3, 3]) * self.skel_scale
 
 
 def _valid(name: str) -> str:
@@ -185,6 +186,13 @@ def plan_import(char: G.GltfCharacter, fps: float = 30.0, name: str | None = Non
                 bind[j] = w0 @ np.linalg.inv(ibm)
                 bound[j] = True
 
+    rest_joint = rest_local[order].copy()
+    jparent = np.array([joint_of.get(char.nodes[i].parent, -1) for i in order], dtype=np.int64)
+    skel_scale = _skeleton_scale(char, order, jparent)
+    if skel_scale != 1.0:  # everything in the Skeleton's space, which the prim's scale puts in the world
+        bind[:, :3, :] /= skel_scale
+        rest_joint[jparent < 0, :3, :] /= skel_scale
+
     piece_names = _unique([_valid(p.name) for p in char.pieces])
     pj, pw, pg = [], [], []
     for p in char.pieces:
@@ -217,7 +225,6 @@ def plan_import(char: G.GltfCharacter, fps: float = 30.0, name: str | None = Non
         pj.append(np.array([[j]], dtype=np.int64))
         pw.append(np.array([[1.0]]))
         pg.append(geom)
-    jparent = np.array([joint_of.get(char.nodes[i].parent, -1) for i in order], dtype=np.int64)
     animated = []
     for c, m in zip(char.clips, moves):
         moving = np.zeros(len(order), dtype=bool)
@@ -225,18 +232,37 @@ def plan_import(char: G.GltfCharacter, fps: float = 30.0, name: str | None = Non
         # a scale that half precision (SkelAnimation's scales) cannot hold moves every joint below it:
         # their translations are re-solved against the rounded scale (_author_clip)
         lossy = np.zeros(len(order), dtype=bool)
+        times = G.clip_frames(c, fps) / fps
         for ch in c.channels:
             if ch.path == "scale" and ch.node in joint_of:
-                v = ch.values[:, 1] if ch.interpolation == "CUBICSPLINE" else ch.values
+                v = G.sample_channel(ch, times)  # the values written, keys and in-betweens alike
                 lossy[joint_of[ch.node]] |= bool(np.any(v.astype(np.float16).astype(np.float64) != v))
         for j in range(len(order)):
             if not moving[j] and char.nodes[order[j]].matrix is None and _below_lossy(j, jparent, lossy, moving):
                 moving[j] = True
         animated.append([int(j) for j in np.flatnonzero(moving)])
     return ImportPlan(char=char, name=name or character_name(char.path), joint_nodes=np.asarray(order),
-                      joint_paths=paths, bind=bind, rest=rest_local[order], piece_names=piece_names,
+                      joint_paths=paths, bind=bind, rest=rest_joint, piece_names=piece_names,
                       piece_joint=pj, piece_weights=pw, piece_geom_bind=pg, animated=animated, fps=float(fps),
-                      joint_parent=jparent)
+                      joint_parent=jparent, skel_scale=skel_scale)
+
+
+def _skeleton_scale(char: G.GltfCharacter, order: list, jparent: np.ndarray) -> float:
+    """A uniform scale to hold on the Skeleton prim instead of the root joint.
+
+    SkelAnimation keeps scales as half floats: a root joint scaled 0.6918 (Blender's armature
+    object, Quaternius) would carry a 1e-4 error into every bone below it.  When every root
+    joint's rest scale is the same uniform value that half floats cannot hold, it moves to the
+    Skeleton prim (double precision) and the joints keep ``scale / s``, exactly 1 at rest.
+    """
+    roots = [order[j] for j in np.flatnonzero(jparent < 0)]
+    if not roots or any(char.nodes[r].matrix is not None for r in roots):
+        return 1.0
+    sc = np.array([char.nodes[r].scale for r in roots])
+    s = float(sc[0, 0])
+    if not np.allclose(sc, s, rtol=0, atol=1e-12) or s <= 0 or float(np.float16(s)) == s:
+        return 1.0
+    return s
 
 
 def _below_lossy(j: int, parent: np.ndarray, lossy: np.ndarray, moving: np.ndarray) -> bool:
@@ -293,54 +319,72 @@ def _author_clip(stage, path: str, plan: ImportPlan, c: int):
     if not joints:
         tr.Set(Vt.Vec3fArray()), ro.Set(Vt.QuatfArray()), sc.Set(Vt.Vec3hArray())
         return
+    frames = G.clip_frames(clip, plan.fps)
     inside = np.zeros(len(plan.joint_paths), dtype=bool)
     inside[joints] = True
-    prev = None
-    for f in G.clip_frames(clip, plan.fps):
-        t, q, s = _quantised_pose(plan, clip, f / plan.fps, inside)
-        t, q, s = t[joints], q[joints], s[joints]
-        if prev is not None:  # same hemisphere as the frame before, so USD's interpolation takes the short way
-            q[np.sum(q * prev, axis=1) < 0] *= -1
-        prev = q
+    t, q, s = _quantised_pose(plan, clip, frames / plan.fps, inside)
+    t, q, s = t[:, joints], q[:, joints], s[:, joints]
+    for i in range(1, len(frames)):  # same hemisphere as the frame before: USD's interpolation takes the short way
+        q[i][np.sum(q[i] * q[i - 1], axis=1) < 0] *= -1
+    for i, f in enumerate(frames):
         tc = float(f)
-        tr.Set(Vt.Vec3fArray.FromNumpy(t.astype(np.float32)), tc)
-        ro.Set(Vt.QuatfArray([Gf.Quatf(float(w), Gf.Vec3f(float(x), float(y), float(z))) for x, y, z, w in q]), tc)
-        sc.Set(Vt.Vec3hArray([Gf.Vec3h(*map(float, v)) for v in s]), tc)
+        tr.Set(Vt.Vec3fArray.FromNumpy(t[i].astype(np.float32)), tc)
+        ro.Set(Vt.QuatfArray([Gf.Quatf(float(w), Gf.Vec3f(float(x), float(y), float(z))) for x, y, z, w in q[i]]), tc)
+        sc.Set(Vt.Vec3hArray([Gf.Vec3h(*map(float, v)) for v in s[i]]), tc)
 
 
-def _quantised_pose(plan: ImportPlan, clip: G.Clip, t: float, inside: np.ndarray):
-    """Local ``(J, 3)`` translations, ``(J, 4)`` quaternions, ``(J, 3)`` scales of the joints at time ``t``,
-    as SkelAnimation will hold them (float32 / float32 / half), each translation solved so that its
+def _affine_inverse(m: np.ndarray) -> np.ndarray:
+    """Inverse of ``(..., 4, 4)`` affine matrices."""
+    out = np.zeros_like(m)
+    inv = np.linalg.inv(m[..., :3, :3])
+    out[..., :3, :3] = inv
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", inv, m[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def _quantised_pose(plan: ImportPlan, clip: G.Clip, times: np.ndarray, inside: np.ndarray):
+    """Local translations ``(F, J, 3)``, quaternions ``(F, J, 4)`` and scales ``(F, J, 3)`` of the joints at
+    ``times`` as SkelAnimation will hold them (float32, float32, half), each translation solved so that its
     joint's origin lands where glTF puts it despite its ancestors' rounding.
 
     Joints outside the animation (``inside`` False) keep their double-precision rest transform.
     """
-    trs = G.local_trs(plan.char, clip, t)
-    n = len(plan.joint_paths)
-    tt, qq, ss = np.zeros((n, 3)), np.zeros((n, 4)), np.ones((n, 3))
-    w_true = np.empty((n, 4, 4))
-    w_held = np.empty((n, 4, 4))
-    for j, node in enumerate(plan.joint_nodes):
-        v = trs[node]
-        local = plan.char.nodes[node].matrix if v is None else G.trs_matrix(*v)
+    tt_all, qq_all, ss_all = G.local_trs_frames(plan.char, clip, times)
+    nodes = plan.joint_nodes
+    tt, qq, ss = tt_all[:, nodes], qq_all[:, nodes], ss_all[:, nodes]
+    roots = plan.joint_parent < 0
+    tt[:, roots] /= plan.skel_scale  # the Skeleton prim holds that factor (_skeleton_scale)
+    ss[:, roots] /= plan.skel_scale
+    f, n = len(times), len(nodes)
+    local_true = G.trs_matrix(tt, qq, ss)  # (F, J, 4, 4)
+    for j, node in enumerate(nodes):
+        if plan.char.nodes[node].matrix is not None:
+            local_true[:, j] = plan.char.nodes[node].matrix
+            if roots[j]:
+                local_true[:, j, :3, :] /= plan.skel_scale
+    qh = qq.astype(np.float32).astype(np.float64)
+    qh /= np.linalg.norm(qh, axis=2, keepdims=True)
+    sh = ss.astype(np.float16).astype(np.float64)
+    out_t = tt.copy()
+    w_true = np.empty((f, n, 4, 4))
+    w_held = np.empty((f, n, 4, 4))
+    for j in range(n):  # parents first
         par = plan.joint_parent[j]
-        w_true[j] = local if par < 0 else w_true[par] @ local
+        w_true[:, j] = local_true[:, j] if par < 0 else w_true[:, par] @ local_true[:, j]
         if not inside[j]:
-            w_held[j] = plan.rest[j] if par < 0 else w_held[par] @ plan.rest[j]
+            w_held[:, j] = plan.rest[j] if par < 0 else w_held[:, par] @ plan.rest[j]
             continue
-        q = np.asarray(v[1], dtype=np.float32).astype(np.float64)
-        q /= np.linalg.norm(q)
-        s = np.asarray(v[2], dtype=np.float16).astype(np.float64)
-        origin = w_true[j][:, 3] if par < 0 else np.linalg.solve(w_held[par], w_true[j][:, 3])
-        tt[j], qq[j], ss[j] = origin[:3], q, s
-        local_held = G.trs_matrix(tt[j], q, s)
-        w_held[j] = local_held if par < 0 else w_held[par] @ local_held
-    return tt, qq, ss
+        if par >= 0:
+            out_t[:, j] = np.einsum("fij,fj->fi", _affine_inverse(w_held[:, par]), w_true[:, j, :, 3])[:, :3]
+        held = G.trs_matrix(out_t[:, j], qh[:, j], sh[:, j])
+        w_held[:, j] = held if par < 0 else w_held[:, par] @ held
+    return out_t, qh, sh
 
 
 def build_stage(plan: ImportPlan, clip: str | None = None):
     """The character as an in-memory ``Usd.Stage`` (see the module docstring); ``clip`` picks the bound clip."""
-    from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
@@ -353,6 +397,8 @@ def build_stage(plan: ImportPlan, clip: str | None = None):
     root = UsdSkel.Root.Define(stage, root_path)
     skel_path = f"{root_path}/Skeleton"
     skel = UsdSkel.Skeleton.Define(stage, skel_path)
+    if plan.skel_scale != 1.0:
+        skel.AddScaleOp(UsdGeom.XformOp.PrecisionDouble).Set(Gf.Vec3d(plan.skel_scale))
     skel.CreateJointsAttr(plan.joint_paths)
     skel.CreateJointNamesAttr([plan.char.nodes[i].name for i in plan.joint_nodes])
     skel.CreateBindTransformsAttr(_gf_matrices(plan.bind))
@@ -476,8 +522,8 @@ def write_import(src, out, target=None, fps: float = 30.0, clip: str | None = No
 
 
 def _usd_posed(stage, root_path: str, frame: float) -> list:
-    """UsdSkel's skinned points of every mesh under ``root_path`` at ``frame``, in prim order: list of (n, 3)."""
-    from pxr import Usd, UsdSkel, Vt
+    """UsdSkel's skinned points of every mesh under ``root_path`` at ``frame`` in the world: {prim path: (n, 3)}."""
+    from pxr import Usd, UsdGeom, UsdSkel, Vt
 
     cache = UsdSkel.Cache()
     root = UsdSkel.Root(stage.GetPrimAtPath(root_path))
@@ -487,12 +533,14 @@ def _usd_posed(stage, root_path: str, frame: float) -> list:
     for binding in cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate):
         q = cache.GetSkelQuery(binding.GetSkeleton())
         xf = q.ComputeSkinningTransforms(t)
+        to_world = np.array(UsdGeom.Xformable(binding.GetSkeleton().GetPrim()).ComputeLocalToWorldTransform(t))
         for sq in binding.GetSkinningTargets():
             prim = sq.GetPrim()
             pts = Vt.Vec3fArray(prim.GetAttribute("points").Get(t))
             if not sq.ComputeSkinnedPoints(xf, pts, t):
                 raise RuntimeError(f"UsdSkel could not skin {prim.GetPath()}")
-            out[str(prim.GetPath())] = np.asarray(pts, dtype=np.float64)
+            p = np.asarray(pts, dtype=np.float64)  # skeleton space → world (row vectors)
+            out[str(prim.GetPath())] = p @ to_world[:3, :3] + to_world[3, :3]
     return out
 
 
