@@ -80,29 +80,55 @@ def _checkpoint(path, model=TINY["model"], optimizer=False):
     return path
 
 
-def test_a_fifo_named_like_a_usd_file_is_refused_without_opening_it(tmp_path, lib, config, capsys):
-    data = tmp_path / "data"
-    data.mkdir()
-    os.mkfifo(data / "a.usda")  # sorts first: a reader that opens it blocks until a writer comes
-    (data / "b.usda").write_bytes((lib / "b.usda").read_bytes())
+def _train_bounded(args, fifo, capsys, seconds=30):
+    """``main(args)``, with a watchdog that opens ``fifo``'s writing end after ``seconds`` (releasing a
+    reader blocked on it): returns (exit code, stderr lines, whether the watchdog had to fire)."""
     done, fired = threading.Event(), []
 
-    def watchdog():  # bound the test: after 30 s, release a reader blocked on the FIFO (and fail)
-        if not done.wait(30):
+    def watchdog():
+        if not done.wait(seconds):
             fired.append(True)
             try:
-                os.close(os.open(data / "a.usda", os.O_WRONLY | os.O_NONBLOCK))
+                os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
             except OSError:  # no reader on it
                 pass
 
     threading.Thread(target=watchdog, daemon=True).start()
     try:
-        code, err = run(["train", "--config", config, "-o", tmp_path / "run", "--data", data, "-q"], capsys)
+        code, err = run(args, capsys)
     finally:
         done.set()
-    assert not fired, "train blocked on the FIFO"
+    return code, err, bool(fired)
+
+
+def test_a_fifo_named_like_a_usd_file_is_refused_without_opening_it(tmp_path, lib, config, capsys):
+    data = tmp_path / "data"
+    data.mkdir()
+    os.mkfifo(data / "a.usda")  # sorts first: a reader that opens it blocks until a writer comes
+    (data / "b.usda").write_bytes((lib / "b.usda").read_bytes())
+    code, err, blocked = _train_bounded(["train", "--config", config, "-o", tmp_path / "run", "--data", data, "-q"],
+                                        data / "a.usda", capsys)
+    assert not blocked, "train blocked on the FIFO"
     assert code == 2 and len(err) == 1, err
     assert "a.usda: a FIFO, not a USD file" in err[0]
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_fifo_composed_by_a_library_file_is_refused_before_the_stage_opens(tmp_path, lib, config, capsys):
+    from pxr import Sdf
+
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "a.usda").write_bytes((lib / "a.usda").read_bytes())
+    os.mkfifo(data / "extra_target.usda")  # *_target files are not library entries: only the sublayer reaches it
+    layer = Sdf.Layer.FindOrOpen(str(data / "a.usda"))
+    layer.subLayerPaths.append("extra_target.usda")
+    layer.Save()
+    code, err, blocked = _train_bounded(["train", "--config", config, "-o", tmp_path / "run", "--data", data, "-q"],
+                                        data / "extra_target.usda", capsys)
+    assert not blocked, "train blocked on the FIFO sublayer"
+    assert code == 2 and len(err) == 1, err
+    assert "a.usda: composes extra_target.usda" in err[0] and "not a regular file" in err[0]
     assert not (tmp_path / "run").exists()
 
 
