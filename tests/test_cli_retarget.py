@@ -282,9 +282,17 @@ def test_detail_option(good_shot, tmp_path, capsys):
         summaries[flag] = json.loads(stdout)
         layer = Sdf.Layer.FindOrOpen(str(out))
         assert dict(layer.customLayerData)["hmcUsd"]["detail"] is (flag == "--detail")
+    # The fixture's prisms have no two feet: the CLI's hmc falls back to nn-transfer (no detail) on them, so
+    # the rig's distance from the points is measured on hmc's own path (the fallback off, in Python).
+    import hmc_usd
+
     height = 1.0  # the fixture's target is about a metre tall
-    err = {k: v["written"]["rig_max_error"] for k, v in summaries.items()}
-    assert err["--no-detail"] < 1e-4 * height < err["--detail"], err
+    err = {}
+    for detail in (True, False):
+        result = hmc_usd.retarget(shot, "/World/Target", method_options={"detail": detail, "fallback": False})
+        assert result.output.info["route"]["path"] == "hmc"
+        err[detail] = result.write(tmp_path / f"api_{detail}.usdc", rig=True)["rig_max_error"]
+    assert err[False] < 1e-4 * height < err[True], err
     o = tmp_path / "x.usdc"
     rc, _, err = run(["retarget", shot, "-t", "/World/Target", "-o", o, "-m", "nn-transfer", "--no-detail"], capsys)
     assert rc == 2 and "--detail / --no-detail are for --method hmc" in err and not o.exists()
@@ -383,8 +391,10 @@ def test_status_notes_have_a_level_and_advice():
     assert "target's rest" in rest[0]["text"] and "hmc-usd preview" in rest[0]["text"]
     refined = _info(jointRefinement="not used: the source is outside its range")
     assert [n["level"] for n in refined] == ["info"] and "nothing to do" in refined[0]["text"]
+    copied = _info(route={"path": "copy", "reason": "the target is on the source's surface"}, heads="none (copy)")
+    assert [n["level"] for n in copied] == ["info"] and "copied" in copied[0]["text"]
     assert _info(sourceRest="as delivered", targetRest="as delivered", jointRefinement="refined",
-                 fallback="none") == []
+                 fallback="none", route={"path": "hmc"}) == []
 
 
 def test_notes_are_logged_warning_only_when_it_matters(good_shot, tmp_path, capsys, monkeypatch):

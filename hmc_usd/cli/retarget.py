@@ -118,11 +118,12 @@ def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, 
     The request (prims, method, options) is checked before the output paths, and both
     before any work.  -v / -vv (here or before the command) log the steps and timings.
     """
-    from ..api import check_request, retarget, retarget_many
+    from ..api import check_request, method_options, retarget, retarget_many
     from ..methods import DEFAULT_METHOD
 
     t_start = time.perf_counter()
     method = method or DEFAULT_METHOD
+    method_options(method)  # an unknown --method is named first (before "--weights is for hmc")
     options = {}
     from_env = click.get_current_context().get_parameter_source("weights") == click.core.ParameterSource.ENVIRONMENT
     if weights is not None and from_env and method != "hmc":
@@ -168,6 +169,7 @@ def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, 
                       allow_missing_layers=allow_missing_layers, weights=weights)
         results = ([retarget(str(stage_path), targets[0], **kwargs)] if len(targets) == 1
                    else retarget_many(str(stage_path), targets, **kwargs))
+    del stage  # held until the retarget opened the stage again: its layers stayed loaded
     summaries, lines = [], []
     for result, (output, shot) in zip(results, plan):
         written = result.write(output, rig=rig, top_k=top_k, shot_path=shot, overwrite=overwrite,
@@ -176,7 +178,6 @@ def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, 
                                  time.perf_counter() - t_start)
         summaries.append(summary)
         lines += text
-    del stage  # held until the retarget re-opened it: its layers stayed loaded
     total = time.perf_counter() - t_start
     log = logging.getLogger(__name__)
     for summary in summaries:
@@ -227,6 +228,8 @@ def _summary(stage_path, output, shot, rig, weights, result, written, total):
         summary["heads"] = "builds head"
     if info.get("jointRefinement") is not None:
         summary["jointRefinement"] = str(info["jointRefinement"])
+    if isinstance(info.get("route"), dict) and info["route"].get("path"):
+        summary["route"] = str(info["route"]["path"])
     notes = status_notes(info, output)
     if notes:
         summary["notes"] = notes
@@ -255,13 +258,14 @@ def status_notes(info: dict, output) -> list:
     it means for the result and what to do.
     """
     preview = f"hmc-usd preview {output} -o check.png"
+    route = info.get("route") if isinstance(info.get("route"), dict) else {}
     notes = []
     if info.get("fallback") not in (None, "none"):
         reason = info.get("fallbackReason", "not humanoid")
         notes.append({"level": "warning", "text": (
             f"hmc fell back to {info['fallback']} ({reason}): the points are {info['fallback']}'s transfer of "
             f"the source's parts, not the HMC network's; check them with `{preview}` (--method {info['fallback']} "
-            "asks for it directly)")})
+            "asks for it directly; in Python, method_options={'fallback': False} keeps the network)")})
     untrusted = [who for who, key in (("source", "sourceRest"), ("target", "targetRest"))
                  if str(info.get(key, "")).startswith("not trusted")]
     if untrusted:
@@ -280,6 +284,10 @@ def status_notes(info: dict, output) -> list:
     if info.get("heads") == "builds head":
         notes.append({"level": "info", "text": (
             "skinned by the builds head (a build of pieces in the pair; both characters take it): nothing to do")})
+    if route.get("path") == "copy":
+        notes.append({"level": "info", "text": (
+            "the target lies on the source's own surface (a copy, or the same surface re-tessellated): the source's "
+            "own rig and detail were copied onto it, which is exact there; nothing to do")})
     refinement = str(info.get("jointRefinement") or "")
     if refinement.startswith("not used: "):
         notes.append({"level": "info", "text": (
