@@ -609,8 +609,8 @@ def _constructor_options(method, options, weights=None) -> dict | None:
             raise BadInputError("weights given twice (weights= and method_options['weights']) with different values")
         options["weights"] = weights
     keys = method_options(name)
-    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in inspect.signature(cls.__init__).parameters.values()) \
-        if cls.__init__ is not object.__init__ else False
+    params = {} if cls.__init__ is object.__init__ else inspect.signature(cls.__init__).parameters
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
     unknown = [k for k in options if k not in keys] if not takes_any else []
     if unknown:
         what = "weights (only hmc has any)" if unknown[0] == "weights" else f"option {unknown[0]!r}"

@@ -15,7 +15,8 @@ from .options import (allow_missing_layers_opt, check_distinct, check_output_pat
 
 #: How the timings of Result.timings are named in the INFO log (-v).
 _STEP_NAMES = {"read": "read stage, source and target", "load": "load method", "setup": "method setup",
-               "humanoid": "humanoid check (in setup)", "frames": "method per-frame work",
+               "humanoid": "humanoid check (in setup)", "route": "route decision (in setup)",
+               "frames": "method per-frame work",
                "rig": "method final rig and detail", "method": "method total", "write": "write layers",
                "skin": "skin points (in write)", "export": "export files (in write)"}
 
@@ -185,7 +186,7 @@ def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, 
             log.log(logging.WARNING if note["level"] == "warning" else logging.INFO, "%s: %s",
                     summary["output"], note["text"])
     for result in results:
-        for step in ("read", "load", "setup", "humanoid", "frames", "rig", "method", "write", "skin", "export"):
+        for step in _STEP_NAMES:
             if step in result.timings:
                 log.info("%s: %.3f s", _STEP_NAMES.get(step, step), result.timings[step])
     log.info("total: %.3f s", total)
