@@ -92,13 +92,15 @@ class Result:
     timings: dict = field(default_factory=dict)
     stage: object = None
     input_path: str | None = None
+    #: The result layer's absolute path once :meth:`write` wrote it (None before).
+    written: str | None = field(default=None, init=False)
 
     def __repr__(self) -> str:
         """One line: method, characters, frames, sizes (the arrays stay out: ``result.points`` shows them)."""
         t, v, m = len(self.times), self.vertex_count, len(self.target.meshes)
         span = f" ({float(self.times[0]):g}..{float(self.times[-1]):g})" if t else ""
         parts = np.shape(self.part_weights)[1] if np.ndim(self.part_weights) == 2 else 0
-        written = f", written to {self.written}" if getattr(self, "written", None) else ""
+        written = f", written to {self.written}" if self.written else ""
         return (f"Result({self.method}: {self.source.prim_path} -> {self.target.prim_path}, "
                 f"{plural(t, 'frame')}{span}, {plural(v, 'vertex', 'vertices')}, {plural(m, 'mesh', 'meshes')}, "
                 f"{plural(parts, 'part')}{written})")
