@@ -166,7 +166,7 @@ class AtomicFiles:
                 if not writable_dir(parent):
                     raise bad_input("output directory is not writable", str(parent))
                 if not self.overwrite and (p.exists() or p.is_symlink()):
-                    raise bad_input("output exists; pass --overwrite to replace it", str(p))
+                    raise bad_input("output exists; pass --overwrite (in Python overwrite=True) to replace it", str(p))
                 remove_stale_temporaries(p)
                 with signals_deferred():  # created and recorded, or neither
                     try:
@@ -229,21 +229,23 @@ class AtomicFiles:
         return False
 
 
+_EXISTS_MEANWHILE = ("output exists (written by another run meanwhile); pass --overwrite (in Python overwrite=True) "
+                     "to replace it")
+
+
 def create_exclusive(tmp: str, dst: Path) -> None:
     """Put ``tmp``'s content at ``dst`` only if ``dst`` does not exist (atomically where links work)."""
     try:
         os.link(tmp, dst)
         return
     except FileExistsError:
-        raise bad_input("output exists (written by another run meanwhile); pass --overwrite to replace it",
-                        str(dst)) from None
+        raise bad_input(_EXISTS_MEANWHILE, str(dst)) from None
     except OSError:  # no hard links here (some network / FUSE file systems): claim the name, then move
         pass
     try:
         fd = os.open(dst, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
     except FileExistsError:
-        raise bad_input("output exists (written by another run meanwhile); pass --overwrite to replace it",
-                        str(dst)) from None
+        raise bad_input(_EXISTS_MEANWHILE, str(dst)) from None
     os.close(fd)
     os.replace(tmp, dst)
 
