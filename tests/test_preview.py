@@ -139,23 +139,20 @@ def test_a_result_layer_alone_is_drawn_over_the_input_it_records(shot, tmp_path,
     assert [r[0] for r in alone["rows"]] == ["source Char", "result Target"]
     for (_, a, _), (_, b, _) in zip(via_shot["rows"], alone["rows"]):
         np.testing.assert_allclose(a, b)
-    # moved away from its input: one line saying how to name it; --input names it
+    # moved away from its input: one line saying where the input should be and what to do
     moved = tmp_path / "moved.usdc"
     moved.write_bytes((shot / "res.usdc").read_bytes())
     rc, _, err = run(["preview", moved, "-o", tmp_path / "m.png", "--size", SIZE, "--count", 3], capsys)
-    assert rc == 2 and len(err.strip().splitlines()) == 1 and "--input STAGE" in err, err
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert f"{moved}: a result layer" in err and str(tmp_path / "input.usda") in err and "--shot" in err, err
     assert not (tmp_path / "m.png").exists()
-    rc, _, err = run(["preview", moved, "-o", tmp_path / "m.png", "--size", SIZE, "--count", 3,
-                      "--input", shot / "input.usda"], capsys)
-    assert rc == 0, err
-    np.testing.assert_allclose(captured[-1]["rows"][1][1], alone["rows"][1][1])
 
 
 def test_quiet_help_names_only_what_preview_has(capsys):
     assert main(["preview", "--help"]) == 0
     text = capsys.readouterr().out
     assert "--json" not in text  # -q's shared help mentioned a --json preview lacks
-    assert "-q, --quiet" in text and "--input STAGE" in text
+    assert "-q, --quiet" in text and "--scale [row|shared]" in text
 
 
 @pytest.mark.real

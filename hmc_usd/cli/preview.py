@@ -9,8 +9,8 @@ pose (:func:`~hmc_usd.usd.read_target.read_target`).  Pictures are drawn by
 :func:`hmc_usd.render.contact_sheet`; no GPU.
 
 A result layer alone (``hmc-usd retarget -o``: ``over``s of its input's prims, nothing else) is
-composed over its input, in memory (:func:`open_preview_stage`): ``--input``, else the file its
-``customLayerData["hmcUsd"]`` records.  Each row (one character) is drawn at its own scale, its
+composed over the input its ``customLayerData["hmcUsd"]`` records, in memory
+(:func:`open_preview_stage`).  Each row (one character) is drawn at its own scale, its
 height in its title; the picture's size is checked before anything is drawn
 (:data:`hmc_usd.render.MAX_PIXELS`).
 
@@ -212,68 +212,20 @@ def _regular_file(path) -> None:
         raise bad_input("not a regular file (a FIFO, socket or device); preview reads USD files only", str(path))
 
 
-def open_preview_stage(stage_path, input_path=None):
+def open_preview_stage(stage_path):
     """``(stage, label)`` to draw: the file itself, or a result layer alone composed over its input.
 
-    A layer ``hmc-usd retarget -o`` writes (``customLayerData["hmcUsd"]``, no sublayers) holds only
-    ``over``s of its input's prims, so on its own it has no meshes to draw.  It is composed (in
-    memory, nothing written) over ``input_path`` (``--input``), else over the input it records:
-    ``inputPath`` (relative to the layer's folder, or absolute), else its file name ``input`` next
-    to it.  No input found is one line saying how to name it.  ``label`` names the layer in messages.
+    A layer ``hmc-usd retarget -o`` writes holds only ``over``s of its input's prims, so on its own
+    it has no meshes to draw: it is composed (in memory, nothing written) over the input it records
+    (:func:`~hmc_usd.usd.stage.open_result_over_input`, as ``hmc-usd info`` does); a recorded input
+    that is not there is one line saying where it should be and what to do.  ``label`` names the
+    given file in messages.
     """
-    from pxr import Sdf, Usd
-
-    from ..errors import bad_input
-    from ..usd.layer_meta import PROVENANCE_KEY
-    from ..usd.stage import check_layers, open_stage, stage_label
+    from ..usd.stage import open_result_over_input, stage_label
 
     _regular_file(stage_path)
-    stage = open_stage(stage_path)
-    label = stage_label(stage)
-    root = stage.GetRootLayer()
-    record = (root.customLayerData or {}).get(PROVENANCE_KEY) or {}
-    alone = bool(record) and not list(root.subLayerPaths)
-    if not alone:
-        if input_path is not None:
-            raise bad_input("--input is for a result layer alone (hmc-usd retarget -o); this stage already "
-                            "composes what it draws", label)
-        return stage, label
-    recorded = record.get("inputPath") or record.get("input")
-    if input_path is not None:
-        found = Path(input_path)
-    elif isinstance(recorded, str) and recorded:
-        found = Path(root.realPath).parent / recorded
-    else:
-        raise bad_input("a result layer alone holds only overs of its input's prims, and it records no input: "
-                        "name the stage it was made from with --input STAGE", label)
-    if not found.is_file():
-        how = "--input" if input_path is not None else f"its recorded input {recorded}"
-        raise bad_input(f"a result layer alone holds only overs of its input's prims; {how} is not at {found}: "
-                        "name the stage it was made from with --input STAGE (or preview the shot layer "
-                        "`hmc-usd retarget --shot` writes)", label)
-    _regular_file(found)
-    base = open_stage(found)
-    layer = Sdf.Layer.CreateAnonymous(".usda")
-    layer.subLayerPaths = [root.realPath, base.GetRootLayer().realPath]
-    for key in ("startTimeCode", "endTimeCode", "timeCodesPerSecond", "framesPerSecond", "upAxis",
-                "metersPerUnit"):  # the result layer carries its input's (stage metadata is the root's)
-        for src in (root, base.GetRootLayer()):
-            if src.pseudoRoot.HasInfo(key):
-                layer.pseudoRoot.SetInfo(key, src.pseudoRoot.GetInfo(key))
-                break
-    composed = Usd.Stage.Open(layer)
-    check_layers(composed, label)
-    recorded_sha = (record.get("inputs") or {}).get("stageSha256")
-    if recorded_sha:
-        from ..api import stage_files_sha256
-
-        if stage_files_sha256(base, str(found)) != recorded_sha:
-            import logging
-
-            logging.getLogger("hmc_usd").warning(
-                "%s: its input %s changed since the result was written; the preview composes it as it is now",
-                label, found)
-    return composed, label
+    stage, _ = open_result_over_input(stage_path)
+    return stage, stage_label(stage)  # the result layer's path when composed
 
 
 def parse_ground_truth(spec: str) -> tuple[str, str | None]:
@@ -296,9 +248,6 @@ def _short(path: str) -> str:
               help="Source prim (repeatable; default: the provenance's source, else the stage's animated sources).")
 @click.option("--target", "-t", "targets", multiple=True,
               help="Target prim (repeatable; default: the provenance's target, else every point cache).")
-@click.option("--input", "input_path", default=None, type=click.Path(path_type=Path, dir_okay=False),
-              metavar="STAGE", help="With a result layer alone (retarget -o): the stage it was made from, composed "
-                                    "under it (default: the input the layer records, from its folder).")
 @frames_opt("Time codes to draw: a range (--count frames spread over A:B, every STEP with one) or a list "
             "(default: --count frames spread over the stage's range).", lists=True)
 @click.option("--count", default=6, show_default=True, type=click.IntRange(1, MAX_FRAMES),
@@ -315,7 +264,7 @@ def _short(path: str) -> str:
 @click.option("--fps", default=8.0, show_default=True, type=click.FloatRange(0.5, 60), help="GIF playback rate.")
 @overwrite_opt
 @quiet_option("No summary line (errors and warnings still print).")
-def preview_cmd(stage_path, output, input_path, sources, targets, frames, count, ground_truth, views, size, scale,
+def preview_cmd(stage_path, output, sources, targets, frames, count, ground_truth, views, size, scale,
                 title, fps, overwrite, quiet):
     """Draw the source and the retargeted target of STAGE_OR_SHOT at a few frames.
 
@@ -344,7 +293,7 @@ def preview_cmd(stage_path, output, input_path, sources, targets, frames, count,
         _regular_file(gt_layer)
     gt_stage = open_stage(gt_layer) if gt_layer else None
 
-    stage, label = open_preview_stage(stage_path, input_path)
+    stage, label = open_preview_stage(stage_path)
     src, tgt = default_prims(stage, sources, targets)
     if not src and not tgt:
         raise bad_input("nothing to draw: no animated source or target found (name them with --source/--target)",
