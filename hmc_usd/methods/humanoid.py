@@ -103,7 +103,7 @@ def template_distance(joints, template_joints, used=BODY_JOINTS) -> float:
     return float(np.sqrt((d ** 2).sum(axis=1).mean()))
 
 
-def body_shape(rest, faces, thresholds=THRESHOLDS) -> dict:
+def body_shape(rest, faces, thresholds=None) -> dict:
     """``{"feet": share, "stack": offset}`` of a rest mesh (Y up), in its unit-height frame.
 
     ``feet``: the largest, over the heights ``thresholds.feet_heights`` above the lowest point,
@@ -118,6 +118,7 @@ def body_shape(rest, faces, thresholds=THRESHOLDS) -> dict:
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
+    thresholds = thresholds or THRESHOLDS
     v = np.asarray(rest, np.float64)
     f = np.asarray(faces, np.int64)
     lo, hi = v.min(axis=0), v.max(axis=0)
@@ -162,8 +163,9 @@ def body_shape(rest, faces, thresholds=THRESHOLDS) -> dict:
     return {"feet": feet, "stack": stack}
 
 
-def shape_verdict(shape: dict, thresholds=THRESHOLDS) -> str:
+def shape_verdict(shape: dict, thresholds=None) -> str:
     """"" when :func:`body_shape` stands like a humanoid, else why not."""
+    thresholds = thresholds or THRESHOLDS
     why = []
     if shape["feet"] < thresholds.humanoid_feet:
         why.append("no two feet")
@@ -181,7 +183,7 @@ def humanoid_score(method, rest, faces, template: dict | None = None) -> dict:
     """
     template = template or load_template()
     s = template_distance(character_joints(method, rest, faces), template["joints"], template.get("used", BODY_JOINTS))
-    t = float(template.get("threshold", THRESHOLD))
+    t = float(THRESHOLDS.humanoid_score)  # the template records the same (tests/test_humanoid.py)
     cached = getattr(method, "_cached", None)
     shape = cached("shape", rest, faces, lambda: body_shape(rest, faces)) if cached else body_shape(rest, faces)
     why = ([] if s <= t else [f"joint tree off the template ({s:.3f} > {t})"]) + ([shape_verdict(shape)]
