@@ -27,7 +27,8 @@ stage of ``bench_e2e.py``) in a one-worker LocalCluster; the worker's peak RSS
 (``getrusage``) against the output layer's size + 1.5 GB.
 
 ``--write`` replaces the "## Batch" section of BENCHMARKS.md (throughput and,
-when run, memory; a section's other part is kept).
+when run, memory; the section's other parts are kept, among them the killed-workers
+part that ``bench_batch_kill.py`` writes).
 """
 
 from __future__ import annotations
@@ -334,10 +335,11 @@ def write_section(parts: dict, path: Path = REPO / "BENCHMARKS.md") -> None:
     if "\n## Batch\n" in text:
         body = text.split("\n## Batch\n", 1)[1].split("\n## ", 1)[0]
         for chunk in body.split("\n### ")[1:]:
-            key = "memory" if chunk.startswith("Worker memory") else "throughput"
+            key = ("memory" if chunk.startswith("Worker memory") else
+                   "killed" if chunk.startswith("Workers killed") else "throughput")
             old[key] = "### " + chunk.strip()
     merged = {**old, **parts}
-    replace_section(path, "Batch", "\n\n".join(merged[k] for k in ("throughput", "memory") if k in merged))
+    replace_section(path, "Batch", "\n\n".join(merged[k] for k in ("throughput", "killed", "memory") if k in merged))
 
 
 def main(argv=None) -> int:

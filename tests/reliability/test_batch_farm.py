@@ -266,6 +266,33 @@ def test_garbage_scheduler_addresses_are_one_line_exit_2(shots, tmp_path, capsys
     assert time.monotonic() - t0 < 20
 
 
+def test_a_rerun_task_knows_the_outputs_its_lost_attempt_wrote_from_another_runs(shots, tmp_path):
+    """A task rerun after its worker died: an output its own lost attempt wrote (the inode of the scheduler's
+    receipt) counts as done and is left alone; a file another run put there is refused, never replaced."""
+    import shutil
+
+    from hmc_usd.batching import expand_entries, run_task
+
+    jobs = expand_entries([{"stage": shots[0], "targets": list(TARGETS), "method": "nn-transfer",
+                            "output": str(tmp_path / "out" / "{stem}.{target}.usdc")}], base=tmp_path)
+    (first,) = run_task(jobs[:1], [False])  # the lost attempt got this far
+    assert first.status == "done", first.error
+    st = os.stat(jobs[0].output)
+    receipts = {jobs[0].output: [st.st_dev, st.st_ino]}
+    digest = _sha(jobs[0].output)
+    again = run_task(jobs, [False, False], "run-token", receipts)
+    assert [r.status for r in again] == ["done", "done"], [r.error for r in again]
+    assert os.stat(jobs[0].output).st_ino == st.st_ino and _sha(jobs[0].output) == digest
+    assert Path(jobs[1].output).is_file()
+    # the same name, another run's file (another inode): this run's job fails and leaves it be
+    shutil.copy(jobs[0].output, tmp_path / "theirs.usdc")
+    os.replace(tmp_path / "theirs.usdc", jobs[0].output)
+    theirs = os.stat(jobs[0].output).st_ino
+    (res,) = run_task(jobs[:1], [False], "run-token", receipts)
+    assert res.status == "failed" and "written by another run meanwhile" in res.error and jobs[0].output in res.error
+    assert os.stat(jobs[0].output).st_ino == theirs
+
+
 # --------------------------------------------------------------------------- bounded waits
 
 
@@ -370,13 +397,12 @@ class _Dask:
             self.client.close(timeout=10)
         except Exception:
             pass
-        for proc in self.procs.values():
+        for name, proc in self.procs.items():
             if proc.poll() is None:
-                try:
-                    os.kill(proc.pid, signal.SIGCONT)
-                except OSError:
-                    pass
-                proc.terminate()
+                if name == "scheduler":
+                    proc.terminate()
+                else:  # a worker (maybe stopped): nothing of it is needed any more
+                    proc.kill()
         for proc in self.procs.values():
             try:
                 proc.wait(timeout=20)
