@@ -1,7 +1,7 @@
 """``hmc-usd import`` on every character of the real-character library, checked against the file's own skinning.
 
 For each glTF / GLB file under ``DATA/real_lib``: import it (:func:`hmc_usd.usd.from_gltf.write_import`,
-with the unrigged copy), then :func:`~hmc_usd.usd.from_gltf.check_import` at 3 frames of every clip
+with the unrigged copy), then :func:`~hmc_usd.usd.gltf_check.check_import` at 3 frames of every clip
 (the rest pose for a file without clips): the largest distance between UsdSkel's skinning of the
 written stage and :func:`hmc_usd.gltf.posed_points`, over the bind pose's height.  Writes a JSON
 record and, with ``--update-benchmarks``, the section "## Importing glTF characters" of BENCHMARKS.md.
@@ -25,7 +25,8 @@ TOLERANCE = 1e-5
 
 
 def run(data: Path, out: Path, names=None) -> list:
-    from hmc_usd.usd.from_gltf import check_import, write_import
+    from hmc_usd.usd.from_gltf import write_import
+    from hmc_usd.usd.gltf_check import check_import
 
     lib = data / "real_lib"
     files = sorted(p for p in lib.iterdir() if p.suffix in (".glb", ".gltf"))

@@ -12,7 +12,8 @@ from gltf_fixtures import chain_character
 from hmc_usd import gltf as G
 from hmc_usd.cli.main import main
 from hmc_usd.errors import BadInputError
-from hmc_usd.usd.from_gltf import check_import, plan_import, write_import
+from hmc_usd.usd.from_gltf import plan_import, write_import
+from hmc_usd.usd.gltf_check import check_import
 
 LIB = Path(__file__).resolve().parents[2] / "shared" / "data" / "real_lib"
 

@@ -42,13 +42,15 @@ ALLOWED = {
     "batching": {"api", "methods", "usd", "geometry", "structures"},
     # training: a user library is read as rigs by the UsdSkel reader (usd/read_skel.read_skinned)
     "training": {"data", "eval", "model", "usd", "geometry", "structures"},
-    "eval": {"api", "methods", "usd", "geometry", "structures", "render"},
+    "eval": {"api", "methods", "usd", "gltf", "geometry", "structures", "render"},
     "data": {"usd", "geometry", "structures", "render"},
     # render: flat-shaded pictures of meshes (arrays in, PNG/GIF out), for preview and benchmarks
     "render": set(),
     "api": {"methods", "usd", "geometry", "structures"},
     "methods": {"model", "geometry", "structures"},
-    "usd": {"geometry", "structures"},
+    "usd": {"gltf", "geometry", "structures"},
+    # gltf: glTF files as numpy arrays (hmc-usd import's reader and reference), an input format like usd
+    "gltf": set(),
     "model": {"geometry"},
     "structures": {"geometry"},
     "geometry": set(),
@@ -64,6 +66,7 @@ FORBIDDEN = {
     "usd": {"torch"},
     "model": {"pxr"},
     "geometry": {"pxr", "torch"},
+    "gltf": {"pxr", "torch"},
     "structures": {"pxr", "torch"},
     "errors": {"pxr", "torch"},
     "_checksum": {"pxr", "torch"},
@@ -83,8 +86,9 @@ def module_name(path: Path, root: Path = PACKAGE) -> tuple[str, bool]:
 def imports(source: str, module: str, is_package: bool = False) -> list[tuple[str, int]]:
     """Absolute names (with line numbers) that ``source``, the text of ``module``, imports.
 
-    ``from X import a`` yields ``X`` and ``X.a`` (``a`` may be a submodule); relative
-    imports are resolved against ``module``'s package.
+    ``from X import a`` yields ``X`` and ``X.a`` (``a`` may be a submodule); ``from .. import a``
+    yields the parent package's ``a`` alone (a name that is no module still counts as its
+    ``__init__``); relative imports are resolved against ``module``'s package.
     """
     package = module.split(".") if is_package else module.split(".")[:-1]
     out = []
@@ -99,7 +103,8 @@ def imports(source: str, module: str, is_package: bool = False) -> list[tuple[st
                 name = ".".join(base + ([node.module] if node.module else []))
             else:
                 name = node.module
-            out.append((name, node.lineno))
+            if node.module or not node.level:  # ``from .. import gltf`` imports the submodule, not the package's names
+                out.append((name, node.lineno))
             out += [(f"{name}.{alias.name}", node.lineno) for alias in node.names if alias.name != "*"]
     return out
 

@@ -42,7 +42,8 @@ def import_cmd(src, output, target, fps, clip, name, check, overwrite, quiet, as
     $ hmc-usd import hero.glb -o hero.usdc --clip Walk --check
     """
     from ..errors import HmcError, bad_input
-    from ..usd.from_gltf import check_import, write_import
+    from ..usd.from_gltf import write_import
+    from ..usd.gltf_check import check_import
     from ..usd.paths import check_output_path
 
     check_output_path(output, overwrite)

@@ -23,8 +23,9 @@ static offset as ``geomBindTransform``.  Each clip is sampled at ``fps`` on inte
 ``f`` (time ``f / fps`` s); joints a clip leaves at rest are not in its SkelAnimation and
 take ``restTransforms`` (double precision).
 
-:func:`check_import` compares UsdSkel's skinning of the written stage with
-:func:`hmc_usd.gltf.posed_points` at several frames of every clip.
+:func:`hmc_usd.usd.gltf_check.check_import` compares UsdSkel's skinning of the written stage with
+:func:`hmc_usd.gltf.posed_points` at several frames of every clip; the clips' authoring is
+:mod:`hmc_usd.usd.gltf_clips`.
 """
 
 from __future__ import annotations
@@ -37,8 +38,9 @@ import numpy as np
 
 from .. import gltf as G
 from ..errors import bad_input
+from .gltf_clips import author_clip
 
-__all__ = ["ImportPlan", "plan_import", "write_import", "check_import", "character_name"]
+__all__ = ["ImportPlan", "plan_import", "write_import", "character_name", "build_stage", "build_target_stage"]
 
 #: Joint names that mark the head and the hips, for saying which way is up.
 _HEAD = re.compile(r"head", re.I)
@@ -308,80 +310,6 @@ def _author_meshes(stage, parent: str, plan: ImportPlan, skinned: bool):
         api.CreateGeomBindTransformAttr(Gf.Matrix4d(*plan.piece_geom_bind[i].T.ravel().tolist()))
 
 
-def _author_clip(stage, path: str, plan: ImportPlan, c: int):
-    from pxr import Gf, UsdSkel, Vt
-
-    clip = plan.char.clips[c]
-    joints = plan.animated[c]
-    anim = UsdSkel.Animation.Define(stage, path)
-    anim.CreateJointsAttr([plan.joint_paths[j] for j in joints])
-    tr, ro, sc = anim.CreateTranslationsAttr(), anim.CreateRotationsAttr(), anim.CreateScalesAttr()
-    if not joints:
-        tr.Set(Vt.Vec3fArray()), ro.Set(Vt.QuatfArray()), sc.Set(Vt.Vec3hArray())
-        return
-    frames = G.clip_frames(clip, plan.fps)
-    inside = np.zeros(len(plan.joint_paths), dtype=bool)
-    inside[joints] = True
-    t, q, s = _quantised_pose(plan, clip, frames / plan.fps, inside)
-    t, q, s = t[:, joints], q[:, joints], s[:, joints]
-    for i in range(1, len(frames)):  # same hemisphere as the frame before: USD's interpolation takes the short way
-        q[i][np.sum(q[i] * q[i - 1], axis=1) < 0] *= -1
-    for i, f in enumerate(frames):
-        tc = float(f)
-        tr.Set(Vt.Vec3fArray.FromNumpy(t[i].astype(np.float32)), tc)
-        ro.Set(Vt.QuatfArray([Gf.Quatf(float(w), Gf.Vec3f(float(x), float(y), float(z))) for x, y, z, w in q[i]]), tc)
-        sc.Set(Vt.Vec3hArray([Gf.Vec3h(*map(float, v)) for v in s[i]]), tc)
-
-
-def _affine_inverse(m: np.ndarray) -> np.ndarray:
-    """Inverse of ``(..., 4, 4)`` affine matrices."""
-    out = np.zeros_like(m)
-    inv = np.linalg.inv(m[..., :3, :3])
-    out[..., :3, :3] = inv
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", inv, m[..., :3, 3])
-    out[..., 3, 3] = 1.0
-    return out
-
-
-def _quantised_pose(plan: ImportPlan, clip: G.Clip, times: np.ndarray, inside: np.ndarray):
-    """Local translations ``(F, J, 3)``, quaternions ``(F, J, 4)`` and scales ``(F, J, 3)`` of the joints at
-    ``times`` as SkelAnimation will hold them (float32, float32, half), each translation solved so that its
-    joint's origin lands where glTF puts it despite its ancestors' rounding.
-
-    Joints outside the animation (``inside`` False) keep their double-precision rest transform.
-    """
-    tt_all, qq_all, ss_all = G.local_trs_frames(plan.char, clip, times)
-    nodes = plan.joint_nodes
-    tt, qq, ss = tt_all[:, nodes], qq_all[:, nodes], ss_all[:, nodes]
-    roots = plan.joint_parent < 0
-    tt[:, roots] /= plan.skel_scale  # the Skeleton prim holds that factor (_skeleton_scale)
-    ss[:, roots] /= plan.skel_scale
-    f, n = len(times), len(nodes)
-    local_true = G.trs_matrix(tt, qq, ss)  # (F, J, 4, 4)
-    for j, node in enumerate(nodes):
-        if plan.char.nodes[node].matrix is not None:
-            local_true[:, j] = plan.char.nodes[node].matrix
-            if roots[j]:
-                local_true[:, j, :3, :] /= plan.skel_scale
-    qh = qq.astype(np.float32).astype(np.float64)
-    qh /= np.linalg.norm(qh, axis=2, keepdims=True)
-    sh = ss.astype(np.float16).astype(np.float64)
-    out_t = tt.copy()
-    w_true = np.empty((f, n, 4, 4))
-    w_held = np.empty((f, n, 4, 4))
-    for j in range(n):  # parents first
-        par = plan.joint_parent[j]
-        w_true[:, j] = local_true[:, j] if par < 0 else w_true[:, par] @ local_true[:, j]
-        if not inside[j]:
-            w_held[:, j] = plan.rest[j] if par < 0 else w_held[:, par] @ plan.rest[j]
-            continue
-        if par >= 0:
-            out_t[:, j] = np.einsum("fij,fj->fi", _affine_inverse(w_held[:, par]), w_true[:, j, :, 3])[:, :3]
-        held = G.trs_matrix(out_t[:, j], qh[:, j], sh[:, j])
-        w_held[:, j] = held if par < 0 else w_held[:, par] @ held
-    return out_t, qh, sh
-
-
 def build_stage(plan: ImportPlan, clip: str | None = None):
     """The character as an in-memory ``Usd.Stage`` (see the module docstring); ``clip`` picks the bound clip."""
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
@@ -410,7 +338,7 @@ def build_stage(plan: ImportPlan, clip: str | None = None):
     names = _unique([_valid(c.name) for c in plan.char.clips])
     clips = {}
     for c, nm in enumerate(names):
-        _author_clip(stage, f"{skel_path}/{nm}", plan, c)
+        author_clip(stage, f"{skel_path}/{nm}", plan, c)
         frames = G.clip_frames(plan.char.clips[c], plan.fps)
         clips[nm] = {"gltfIndex": c, "gltfName": plan.char.clips[c].name, "prim": f"{skel_path}/{nm}",
                      "startFrame": int(frames[0]), "endFrame": int(frames[-1]),
@@ -519,70 +447,3 @@ def write_import(src, out, target=None, fps: float = 30.0, clip: str | None = No
                       for nm, d in stage.GetPrimAtPath(f"/World/{plan.name}").GetCustomDataByKey("clips").items()],
             "boundClip": stage.GetPrimAtPath(f"/World/{plan.name}").GetCustomDataByKey("boundClip") or None,
             "up": up, "upFrom": how, "zeroWeightVertices": zero}
-
-
-def _usd_posed(stage, root_path: str, frame: float) -> list:
-    """UsdSkel's skinned points of every mesh under ``root_path`` at ``frame`` in the world: {prim path: (n, 3)}."""
-    from pxr import Usd, UsdGeom, UsdSkel, Vt
-
-    cache = UsdSkel.Cache()
-    root = UsdSkel.Root(stage.GetPrimAtPath(root_path))
-    cache.Populate(root, Usd.PrimDefaultPredicate)
-    out = {}
-    t = Usd.TimeCode(frame)
-    for binding in cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate):
-        q = cache.GetSkelQuery(binding.GetSkeleton())
-        xf = q.ComputeSkinningTransforms(t)
-        to_world = np.array(UsdGeom.Xformable(binding.GetSkeleton().GetPrim()).ComputeLocalToWorldTransform(t))
-        for sq in binding.GetSkinningTargets():
-            prim = sq.GetPrim()
-            pts = Vt.Vec3fArray(prim.GetAttribute("points").Get(t))
-            if not sq.ComputeSkinnedPoints(xf, pts, t):
-                raise RuntimeError(f"UsdSkel could not skin {prim.GetPath()}")
-            p = np.asarray(pts, dtype=np.float64)  # skeleton space → world (row vectors)
-            out[str(prim.GetPath())] = p @ to_world[:3, :3] + to_world[3, :3]
-    return out
-
-
-def check_import(src, usd_path, frames_per_clip: int = 3, fps: float | None = None) -> dict:
-    """Largest distance between UsdSkel's skinning of ``usd_path`` and the glTF file's own, per clip.
-
-    ``frames_per_clip`` frames of every clip (first, last and evenly between; for a file with
-    no clip, the rest pose).  Returns ``{"height": h, "clips": {name: max_err}, "max": e,
-    "max_rel": e / h}`` with distances in the file's units and ``h`` the bind pose's height
-    (its largest extent).
-    """
-    from pxr import Usd
-
-    char = G.read_gltf(src)
-    stage = Usd.Stage.Open(str(usd_path))
-    root = next(p for p in stage.GetPrimAtPath("/World").GetChildren() if p.GetTypeName() == "SkelRoot")
-    data = root.GetCustomData()
-    fps = fps or float(data.get("fps", 30.0))
-    plan = plan_import(char, fps=fps, name=root.GetName())
-    mesh_paths = [f"{root.GetPath()}/Geom/{nm}" for nm in plan.piece_names]
-    bind = np.concatenate([plan.bind_points(i) for i in range(len(char.pieces))])
-    height = float(np.ptp(bind, axis=0).max())
-    vset = root.GetVariantSets().GetVariantSet("clip")
-    result = {}
-    todo = [(None, None, [0.0])]
-    if char.clips:
-        todo = []
-        for nm in data.get("clipOrder", []):
-            c = int(data["clips"][nm]["gltfIndex"])
-            frames = G.clip_frames(char.clips[c], fps)
-            pick = np.unique(np.linspace(0, len(frames) - 1, frames_per_clip).round().astype(int))
-            todo.append((nm, char.clips[c], [float(frames[k]) for k in pick]))
-    for nm, clip, frames in todo:
-        if nm is not None:
-            vset.SetVariantSelection(nm)
-        worst = 0.0
-        for f in frames:
-            ref = G.posed_points(char, clip, f / fps)
-            got = _usd_posed(stage, str(root.GetPath()), f)
-            for path, r in zip(mesh_paths, ref):
-                worst = max(worst, float(np.max(np.linalg.norm(got[path] - r, axis=1))) if len(r) else 0.0)
-        result[nm or "(rest)"] = worst
-    e = max(result.values())
-    return {"height": height, "clips": result, "max": e, "max_rel": e / height if height > 0 else float("inf"),
-            "frames": sum(len(f) for _, _, f in todo)}

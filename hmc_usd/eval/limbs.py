@@ -1,0 +1,305 @@
+"""Limb agreement: does the target take the source's pose?  The angle between each limb bone of the
+result and the same bone of the source, between two different real characters.
+
+For a source S (a rigged, animated glTF character) and a target T (another one, retargeted from its
+unrigged copy), eight bones — upper arm, forearm, thigh, shin, left and right — are found in each
+rig by name (:func:`limb_joints`).  A bone's direction in a posed mesh is the line between the skin
+around its two joints (:func:`joint_anchors`: the vertices the two bones meeting at a joint move,
+nearest the joint in the bind pose), so it is read the same way off the source's own skinning and
+off the result through **T's original rig, which the retargeter never sees**.  (A rigid fit of each
+bone's vertices was tried first: on low-poly, smoothly weighted rigs such as RiggedFigure it was off
+by 57-71° even on the source's own frames; the anchors are exact there.)  The two directions are
+compared in each character's body frame (up, and the line from its right limbs to its left), so a
+target facing another way is not penalised; the score is the mean angle in degrees over bones
+and frames.
+
+Floors and ceilings: the source's own frames on its own copy score 0; doing nothing (the rest pose)
+scores what the rests and the motion differ by.
+
+Units: positions in the characters' own units (the directions are unit vectors); angles in degrees.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+#: The eight bones scored, each (limb, side).
+BONES = ("upper_arm_l", "forearm_l", "upper_arm_r", "forearm_r", "thigh_l", "shin_l", "thigh_r", "shin_r")
+
+_TOKENS = re.compile(r"[A-Z]+(?![a-z])|[A-Z]?[a-z]+|\d+")
+_ARM = re.compile(r"arm", re.I)
+_NOT_UPPER_ARM = re.compile(r"fore|lower|twist", re.I)
+_LEG = re.compile(r"thigh|upleg|upperleg|leg", re.I)
+_NOT_UPPER_LEG = re.compile(r"lower|calf|shin|ik|knee|foot|roll|twist", re.I)
+
+
+def _side(name: str) -> str | None:
+    """``'l'`` / ``'r'`` from a joint name's tokens (``LeftArm``, ``upperarm.l``, ``arm_joint_L_1``), else None."""
+    leaf = name.rsplit("/", 1)[-1]
+    toks = [t.lower() for part in re.split(r"[._\s\-]+", leaf) for t in _TOKENS.findall(part)]
+    if "left" in toks or "l" in toks:
+        return "l"
+    if "right" in toks or "r" in toks:
+        return "r"
+    return None
+
+
+def _depths(parents: np.ndarray) -> np.ndarray:
+    d = np.zeros(len(parents), dtype=int)
+    for j in range(len(parents)):  # parents first
+        d[j] = 0 if parents[j] < 0 else d[parents[j]] + 1
+    return d
+
+
+def _heights(parents: np.ndarray) -> np.ndarray:
+    """Per joint, the number of joints on its longest chain down to a leaf."""
+    h = np.zeros(len(parents), dtype=int)
+    for j in range(len(parents) - 1, -1, -1):
+        if parents[j] >= 0:
+            h[parents[j]] = max(h[parents[j]], h[j] + 1)
+    return h
+
+
+def limb_joints(joint_names, parents, bind_positions, up=(0.0, 1.0, 0.0)) -> dict:
+    """Each bone of :data:`BONES` as ``(head joint, tail joint)`` indices into ``joint_names``.
+
+    The upper arm starts at the shallowest joint named like an arm (not fore-/lower-), the thigh at
+    the shallowest named like a leg (not calf / shin / IK …), each on its side; the next two joints
+    along the longest chain below give the elbow and wrist (knee and ankle).  Checked in the bind
+    pose: the thighs must point down and every bone must have a length.
+
+    Raises ``ValueError`` naming what is missing when the rig is not a recognisable humanoid.
+    """
+    names = [str(n) for n in joint_names]
+    parents = np.asarray(parents)
+    pos = np.asarray(bind_positions, dtype=np.float64)
+    depth, height = _depths(parents), _heights(parents)
+    children = [[] for _ in names]
+    for j, p in enumerate(parents):
+        if p >= 0:
+            children[p].append(j)
+
+    def chain(j0):
+        out = [j0]
+        for _ in range(2):
+            kids = children[out[-1]]
+            if not kids:
+                return None
+            out.append(max(kids, key=lambda k: (height[k], -k)))
+        return out
+
+    up = np.asarray(up, dtype=np.float64)
+    extent = float(np.ptp(pos, axis=0).max()) or 1.0
+    bones = {}
+    for limb, yes, no, upper, lower in (("arm", _ARM, _NOT_UPPER_ARM, "upper_arm", "forearm"),
+                                         ("leg", _LEG, _NOT_UPPER_LEG, "thigh", "shin")):
+        for side in ("l", "r"):
+            cand = [j for j, n in enumerate(names)
+                    if yes.search(n.rsplit("/", 1)[-1]) and not no.search(n.rsplit("/", 1)[-1])
+                    and _side(n) == side and chain(j) is not None]
+            if not cand:
+                raise ValueError(f"no {limb} joint on the {'left' if side == 'l' else 'right'} side")
+            j0, j1, j2 = chain(min(cand, key=lambda j: (depth[j], j)))
+            for a, b in ((j0, j1), (j1, j2)):
+                if np.linalg.norm(pos[b] - pos[a]) < 0.01 * extent:
+                    raise ValueError(f"bone {names[a]} → {names[b]} has no length")
+            bones[f"{upper}_{side}"] = (j0, j1)
+            bones[f"{lower}_{side}"] = (j1, j2)
+    for side in ("l", "r"):
+        j0, j1 = bones[f"thigh_{side}"]
+        d = pos[j1] - pos[j0]
+        if d @ up > -0.5 * np.linalg.norm(d):
+            raise ValueError(f"the {side} thigh ({names[j0]}) does not point down in the bind pose")
+    return bones
+
+
+def body_frame(bind_positions, bones: dict, up=(0.0, 1.0, 0.0)) -> np.ndarray:
+    """``(3, 3)`` columns (left, up, forward) of a character's bind pose: left from its right limbs' roots to its left ones."""
+    pos = np.asarray(bind_positions, dtype=np.float64)
+    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    left = sum(pos[bones[f"{b}_l"][0]] - pos[bones[f"{b}_r"][0]] for b in ("upper_arm", "thigh"))
+    left = left - (left @ up) * up
+    if np.linalg.norm(left) < 1e-12:
+        raise ValueError("the left and right limbs coincide")
+    left /= np.linalg.norm(left)
+    return np.stack([left, up, np.cross(left, up)], axis=1)
+
+
+def joint_anchors(rest: np.ndarray, weights: dict, bind_positions, parents, joints, k: int = 12) -> dict:
+    """Per joint, the ``k`` vertices of the skin around it: ``{joint: (k,) vertex indices}``.
+
+    Around joint ``j``: among the vertices that the bones meeting at ``j`` (its parent's and its own)
+    move, with a combined weight of at least 0.5, the ``k`` nearest to ``j`` in the bind pose.  Their
+    centroid follows the joint in any pose of that skin, blended or rigid.
+    """
+    pos = np.asarray(bind_positions, dtype=np.float64)
+    out = {}
+    for j in joints:
+        w = weights[j] + (weights[parents[j]] if parents[j] >= 0 and parents[j] in weights else 0.0)
+        cand = np.flatnonzero(w >= 0.5)
+        if len(cand) < 3:
+            cand = np.argsort(-w)[:max(3, k)]
+        d = np.linalg.norm(rest[cand] - pos[j], axis=1)
+        out[j] = cand[np.argsort(d)[:k]]
+    return out
+
+
+def anchor_directions(frames: np.ndarray, anchors: dict, bones: dict) -> np.ndarray:
+    """``(T, 8, 3)`` unit directions between the skin anchors of each bone's two joints in ``frames`` ``(T, V, 3)``."""
+    c = {j: frames[:, idx].mean(axis=1) for j, idx in anchors.items()}
+    d = np.stack([c[bones[b][1]] - c[bones[b][0]] for b in BONES], axis=1)
+    return d / np.maximum(np.linalg.norm(d, axis=2, keepdims=True), 1e-12)
+
+
+def angles(src_dirs: np.ndarray, src_frame: np.ndarray, tgt_dirs: np.ndarray, tgt_frame: np.ndarray) -> np.ndarray:
+    """``(T, 8)`` degrees between source and result bones, each in its character's body frame."""
+    a = np.einsum("ij,tbj->tbi", src_frame.T, src_dirs)
+    b = np.einsum("ij,tbj->tbi", tgt_frame.T, tgt_dirs)
+    return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=2), -1.0, 1.0)))
+
+
+@dataclass
+class Rig:
+    """A glTF character's rig as the limb metric needs it (from :mod:`hmc_usd.gltf`, never from the stage)."""
+
+    name: str
+    joint_names: list
+    parents: np.ndarray
+    bind_positions: np.ndarray  # (J, 3) world
+    bind_world: np.ndarray  # (J, 4, 4) world, column vectors
+    bones: dict
+    frame: np.ndarray  # (3, 3) body frame
+    piece_names: list
+    piece_points: list  # per piece (n, 3) bind pose, world
+    piece_joints: list  # per piece (n, k) joint indices
+    piece_weights: list  # per piece (n, k)
+    plan: object = None
+
+    def world(self, clip, times) -> np.ndarray:
+        """``(T, J, 4, 4)`` joint world matrices at ``times`` (seconds) of glTF clip ``clip``."""
+        from .. import gltf as G
+
+        char = self.plan.char
+        tt, qq, ss = G.local_trs_frames(char, clip, times)
+        local = G.trs_matrix(tt, qq, ss)
+        for i, n in enumerate(char.nodes):
+            if n.matrix is not None:
+                local[:, i] = n.matrix
+        out = np.empty((len(times), len(self.joint_names), 4, 4))
+        for t in range(len(times)):
+            out[t] = G.world_matrices(char, local[t])[self.plan.joint_nodes]
+        return out
+
+    def weights_in_order(self, mesh_leaves: list, joints) -> dict:
+        """``{joint: (V,) weight}`` for ``joints``, vertices in the order of meshes named ``mesh_leaves``."""
+        by = {n: i for i, n in enumerate(self.piece_names)}
+        out = {j: [] for j in joints}
+        for leaf in mesh_leaves:
+            i = by[leaf]
+            idx, w = self.piece_joints[i], self.piece_weights[i]
+            n = len(self.piece_points[i])
+            if idx.shape[0] == 1 and n != 1:  # rigid: one joint for the whole mesh
+                idx, w = np.repeat(idx, n, axis=0), np.repeat(w, n, axis=0)
+            for j in joints:
+                out[j].append(np.sum(np.where(idx == j, w, 0.0), axis=1))
+        return {j: np.concatenate(v) for j, v in out.items()}
+
+    def anchors(self, mesh_leaves: list) -> dict:
+        """:func:`joint_anchors` of every bone joint, vertices in the order of meshes named ``mesh_leaves``."""
+        joints = sorted({j for b in BONES for j in self.bones[b]})
+        around = sorted(set(joints) | {int(self.parents[j]) for j in joints if self.parents[j] >= 0})
+        w = self.weights_in_order(mesh_leaves, around)
+        return joint_anchors(self.points_in_order(mesh_leaves), w, self.bind_positions, self.parents, joints)
+
+    def skinned(self, clip, times, mesh_leaves: list) -> np.ndarray:
+        """``(T, V, 3)``: the file's own skinning (:func:`hmc_usd.gltf.posed_points`) at ``times`` (s)."""
+        from .. import gltf as G
+
+        by = {n: i for i, n in enumerate(self.piece_names)}
+        out = []
+        for t in times:
+            posed = G.posed_points(self.plan.char, clip, float(t))
+            out.append(np.concatenate([posed[by[leaf]] * 1.0 for leaf in mesh_leaves]))
+        return np.stack(out)
+
+    def points_in_order(self, mesh_leaves: list) -> np.ndarray:
+        by = {n: i for i, n in enumerate(self.piece_names)}
+        return np.concatenate([self.piece_points[by[leaf]] for leaf in mesh_leaves])
+
+
+def load_rig(path, name: str | None = None) -> Rig:
+    """The rig of glTF file ``path`` (bones found by :func:`limb_joints`; ValueError if not a humanoid)."""
+    from .. import gltf as G
+    from ..usd.from_gltf import plan_import
+
+    char = G.read_gltf(path)
+    plan = plan_import(char, name=name)
+    bind_world = plan.bind.copy()
+    bind_world[:, :3, :] *= plan.skel_scale
+    bind_pos = bind_world[:, :3, 3]
+    bones = limb_joints(plan.joint_paths, plan.joint_parent, bind_pos)
+    return Rig(name=plan.name, joint_names=plan.joint_paths, parents=plan.joint_parent, bind_positions=bind_pos,
+               bind_world=bind_world,
+               bones=bones, frame=body_frame(bind_pos, bones), piece_names=plan.piece_names,
+               piece_points=[plan.bind_points(i) for i in range(len(char.pieces))],
+               piece_joints=plan.piece_joint, piece_weights=plan.piece_weights, plan=plan)
+
+
+def clip_of(rig: Rig, clip: str | None):
+    """The glTF clip named ``clip`` (its glTF name or the imported variant name), or the first."""
+    from ..usd.from_gltf import _unique, _valid
+
+    clips = rig.plan.char.clips
+    if not clips:
+        raise ValueError(f"{rig.name} has no clip")
+    if clip is None:
+        return 0, clips[0]
+    names = _unique([_valid(c.name) for c in clips])
+    for i, c in enumerate(clips):
+        if clip in (c.name, names[i]):
+            return i, c
+    raise ValueError(f"{rig.name} has no clip {clip!r}")
+
+
+def score_pair(method: str, src_rig: Rig, src_usd, tgt_rig: Rig, tgt_copy_usd, clip: str | None = None,
+               frame_count: int = 24, method_options: dict | None = None) -> dict:
+    """Retarget ``src_rig``'s clip onto ``tgt_rig``'s unrigged copy with ``method`` and score its limbs.
+
+    ``src_usd`` is the source imported as UsdSkel (``hmc-usd import``), ``tgt_copy_usd`` the target's
+    unrigged copy; the method sees only these.  Returns ``{"mean": deg, "bones": {bone: deg},
+    "frames": T, "info": method info}``.
+    """
+    from ..api import retarget
+    from ..usd.from_gltf import G, _unique, _valid
+    from .tasks import compose_stage
+
+    c_i, clip_obj = clip_of(src_rig, clip)
+    variant = _unique([_valid(c.name) for c in src_rig.plan.char.clips])[c_i]
+    stage = compose_stage([tgt_copy_usd, src_usd], times_from=src_usd)
+    root = stage.GetPrimAtPath(f"/World/{src_rig.name}")
+    root.GetVariantSets().SetSelection("clip", variant)
+    frames = G.clip_frames(clip_obj, src_rig.plan.fps)
+    step = max(1, int(np.ceil(len(frames) / frame_count)))
+    stage.SetStartTimeCode(float(frames[0]))
+    stage.SetEndTimeCode(float(frames[-1]))
+    res = retarget(stage, target=f"/World/{tgt_rig.name}_Target", source=f"/World/{src_rig.name}",
+                   frames=(float(frames[0]), float(frames[-1]), float(step)), method=method,
+                   method_options=method_options)
+    times = np.asarray(res.times, dtype=np.float64) / src_rig.plan.fps
+    src_leaves = list(src_rig.piece_names)
+    src_dirs = anchor_directions(src_rig.skinned(clip_obj, times, src_leaves), src_rig.anchors(src_leaves),
+                                 src_rig.bones)
+    leaves = [m.prim_path.rsplit("/", 1)[-1] for m in res.target.meshes]
+    rest = np.asarray(res.target.rest_vertices, dtype=np.float64)
+    own = tgt_rig.points_in_order(leaves)
+    if np.abs((rest - rest.mean(0)) - (own - own.mean(0))).max() > 1e-3 * np.ptp(own, axis=0).max():
+        raise ValueError(f"{tgt_rig.name}: the target the method read is not the rig's bind pose")
+    tgt_dirs = anchor_directions(np.asarray(res.points, dtype=np.float64), tgt_rig.anchors(leaves), tgt_rig.bones)
+    a = angles(src_dirs, src_rig.frame, tgt_dirs, tgt_rig.frame)
+    info = getattr(res, "info", None) or getattr(getattr(res, "output", None), "info", None) or {}
+    return {"mean": float(a.mean()), "bones": {b: float(a[:, k].mean()) for k, b in enumerate(BONES)},
+            "frames": int(len(times)), "info": {k: str(v) for k, v in dict(info).items()
+                                                if k in ("fallback", "heads", "sourceRest", "targetRest")}}
