@@ -210,3 +210,86 @@ def test_densify_option_is_parsed_strictly(tmp_path):
     assert HMCMethod(checkpoint=str(path), densify="1").densify is True
     with pytest.raises(BadInputError, match="densify must be true or false"):
         HMCMethod(checkpoint=str(path), densify="on")
+
+
+def _bending(rest, t_count=4):
+    """Frames of ``rest`` bent about x = 0 at y = 0 (two bones, smooth weights) plus a wobble no rig holds."""
+    from scipy.spatial.transform import Rotation
+
+    w_top = 1.0 / (1.0 + np.exp(-rest[:, 1] / 0.15))
+    frames = []
+    for k in range(t_count):
+        r = Rotation.from_euler("x", 0.35 * k).as_matrix()
+        bent = rest @ r.T
+        frames.append((1 - w_top)[:, None] * rest + w_top[:, None] * bent
+                      + 0.01 * np.sin(7 * rest[:, [2, 0, 1]] + k))
+    return np.stack(frames)
+
+
+def _retessellated(rest, faces, seed=0):
+    """The same surface, other vertices: one midpoint subdivision, every vertex slid along the surface
+    and projected back; (vertices, faces, face index, barycentric) on the original."""
+    from hmc_usd.data.remesh import midpoint_subdivide
+    from hmc_usd.geometry.proximity import closest_points
+
+    v, f, _ = midpoint_subdivide(rest, faces)
+    moved = v + np.random.default_rng(seed).normal(0, 0.01, v.shape)
+    face, bary, proj, _ = closest_points(rest, faces, moved)
+    return proj, f, face, bary
+
+
+@pytest.mark.parametrize("target", ["copy", "moved copy", "re-tessellated"])
+def test_copy_route_equals_the_source_motion_at_least_as_well_as_nn_transfer(tmp_path, target):
+    """A target on the source's own surface takes the copy route: the source's motion through each
+    vertex's exact closest point (rig lifted barycentrically + detail interpolated over the triangle),
+    never worse than nn-transfer's copy of it; an untrained model's rig does not matter there."""
+    from hmc_usd.methods.hmc import HMCMethod
+    from hmc_usd.methods.nn_transfer import NNTransfer
+
+    path, _ = _tiny_checkpoint(tmp_path, 1)
+    s_rest, s_faces = _character(3)
+    frames = _bending(s_rest)
+    if target == "re-tessellated":
+        t_rest, t_faces, face, bary = _retessellated(s_rest, s_faces)
+        gt = np.einsum("vk,tvkd->tvd", bary, frames[:, s_faces[face]])
+    else:
+        t_rest, t_faces, gt = s_rest, s_faces, frames
+        if target == "moved copy":  # another place, another size: the motion scales with it
+            t_rest, gt = 2.0 * s_rest + [3.0, 0.0, -1.0], 2.0 * frames + [3.0, 0.0, -1.0]
+    height = np.ptp(t_rest[:, 1])
+    out = HMCMethod(checkpoint=str(path), chunk=3).retarget(s_rest, s_faces, frames, t_rest, t_faces)
+    assert out.info["route"]["path"] == "copy" and out.info["heads"] == "none (copy)"
+    nn = NNTransfer().retarget(s_rest, s_faces, frames, t_rest, t_faces)
+    err = np.linalg.norm(out.points - gt, axis=-1).mean() / height
+    err_nn = np.linalg.norm(nn.points - gt, axis=-1).mean() / height
+    assert err <= err_nn, (err, err_nn)
+    assert err < (1e-5 if target != "re-tessellated" else 2e-3), err
+    # the rig layer is an LBS rig of the returned weights and transforms; the points add the detail
+    np.testing.assert_allclose(out.frame_points(0, 2), lbs(t_rest, out.part_weights.astype(np.float64),
+                                                            out.part_transforms[:2]) + out.detail(0, 2), atol=1e-6)
+    # copy=false: the model's own path, whose untrained rig is far from the motion
+    off = HMCMethod(checkpoint=str(path), chunk=3, copy=False).retarget(s_rest, s_faces, frames, t_rest, t_faces)
+    assert off.info["route"]["path"] == "hmc"
+
+
+def test_real_copy_cases_hmc_no_worse_than_nn_transfer():
+    """CesiumMan (shipped model) onto its own surface re-tessellated: hmc <= nn-transfer PMD."""
+    from pathlib import Path
+
+    real = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "CesiumMan.usda"
+    if not real.is_file():
+        pytest.skip("real data absent")
+    from hmc_usd.methods.hmc import HMCMethod
+    from hmc_usd.methods.nn_transfer import NNTransfer
+    from hmc_usd.usd.read_source import read_source
+    from hmc_usd.usd.stage import open_stage
+
+    src = read_source(open_stage(str(real)), frames="1:60x6")
+    t_rest, t_faces, face, bary = _retessellated(src.rest_vertices, src.faces)
+    gt = np.einsum("vk,tvkd->tvd", bary, src.frames[:, src.faces[face]])
+    height = np.ptp(t_rest[:, 1])
+    pmd = {}
+    for name, m in (("hmc", HMCMethod()), ("nn-transfer", NNTransfer())):
+        out = m.retarget(src.rest_vertices, src.faces, src.frames, t_rest, t_faces)
+        pmd[name] = np.linalg.norm(out.points - gt, axis=-1).mean() / height
+    assert pmd["hmc"] <= pmd["nn-transfer"], pmd
