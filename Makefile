@@ -73,7 +73,7 @@ CHECK_STEPS ?= 20
 check-wheel:
 	PY=$(PY) $(TORCH_ENV) REAL=$(REAL) CHECK_STEPS=$(CHECK_STEPS) scripts/check_wheel_install.sh
 
-# A new user's walk through README.md (scripts/check_newcomer.py; about 5 min here, most of it
+# A new user's walk through README.md (scripts/check_newcomer.py; about 8 min here, half of it
 # installing torch and the dependencies): builds the wheel from a clean copy of the tree, runs the
 # README's install block as written in a fresh venv outside the repository, then every recipe in
 # order from a folder holding a copy of sample_stages/ (and two real glTF characters from $(REAL)),

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -61,6 +62,8 @@ def test_readme_marks_the_recipes():
 def test_readme_stays_a_users_document():
     text = (REPO / "README.md").read_text()
     assert len(text.splitlines()) <= 250
+    hashes = [w for w in re.findall(r"\b[0-9a-f]{7,40}\b", text) if re.search(r"[a-f]", w) and re.search(r"\d", w)]
+    assert hashes == [], hashes  # no commit hashes: which commit gave a figure is BENCHMARKS.md's business
     assert "make test" in text and "make test-blender" in text
     ci = (REPO / ".ci" / "run").read_text()
     assert "make test\n" in ci and "make test-blender" in ci  # CI runs the README's test commands
