@@ -6,8 +6,9 @@ BIN := $(VENV)/bin
 # torch's CPU wheel is pinned here, not in pyproject (an unpinned resolve
 # downloads a multi-GB CUDA build), and installed from PyTorch's CPU wheel index alone
 # (TORCH_INDEX; point it at a mirror, or TORCH_INDEX= to skip it): where that index cannot be
-# reached, scripts/install_torch.sh falls back to the default index in one line (here: the local
-# CPU wheel, found either way; the failed attempt costs under a second).
+# reached, scripts/install_torch.sh falls back to the default index in one line.  Here the index's
+# host does not resolve and pip's configured local wheels supply the CPU build in the same call
+# (1.5-2.2 s to resolve, against 2.5-2.7 s without the index); an attempt that fails costs 0.5-0.6 s.
 TORCH_PIN ?= torch==2.13.0
 TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
 TORCH_ENV = TORCH_PIN=$(TORCH_PIN) TORCH_INDEX=$(TORCH_INDEX)
