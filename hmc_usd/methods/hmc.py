@@ -1,5 +1,10 @@
 """``--method hmc``: the trained HMC model behind the method interface.
 
+Every (source, target) pair first takes its route, decided in one place
+(:meth:`HMCMethod.route`, :mod:`hmc_usd.methods.route`, every threshold in one table):
+``copy`` when the target is the source's own surface, ``nn-transfer`` when either is not
+humanoid, else the model as below; ``info["route"]`` says which and why.
+
 Target-side work happens once: normalise, reduce to the working mesh, build
 the K-level hierarchy, predict skinning and rest codes.  Per frame only the
 source pose encoder, the decoder and the final LBS run, batched over chunks
@@ -241,8 +246,10 @@ class HMCMethod(Method):
         instead of stretching between parts.  A one-piece mesh is unchanged.
     fallback : bool
         Default True.  When the source or the target is not humanoid (the model's predicted
-        joint tree against a humanoid template, :mod:`hmc_usd.methods.humanoid`), the output is
-        ``nn-transfer``'s and ``info`` records ``fallback: "nn-transfer"`` with both scores.
+        joint tree against a humanoid template, and the mesh's shape: two feet on the ground, the
+        head above them; :mod:`hmc_usd.methods.humanoid`), the output is ``nn-transfer``'s and
+        ``info`` records ``fallback: "nn-transfer"``, ``fallbackReason`` (who and why) and both
+        scores.  The pair's whole decision is :meth:`route` (``info["route"]``).
     builds : bool
         Default: on with the shipped weights, off with another checkpoint (true with another
         checkpoint is refused).  A character that is a build of pieces
