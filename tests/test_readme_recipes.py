@@ -85,6 +85,8 @@ def test_recipe(block, folder, env):
     if "hmc-usd import" in block.text and not _has_command(env, "import"):
         pytest.skip("hmc-usd import is not a command of this checkout yet")
     if "errors" in block.tags:
+        if not (cwd / "out").is_dir():  # run alone: the first result's outputs, which one error needs
+            walk.run_block(BLOCKS[0], cwd, env, timeout=600)
         problems = []
         for command, token in walk.error_commands(block):
             if command.startswith("hmc-usd import") and not _has_command(env, "import"):
