@@ -3,10 +3,10 @@ result and the same bone of the source, between two different real characters.
 
 For a source S (a rigged, animated glTF character) and a target T (another one, retargeted from its
 unrigged copy), eight bones — upper arm, forearm, thigh, shin, left and right — are found in each
-rig by name (:func:`limb_joints`).  A bone's direction in a posed mesh is the line between the skin
-around its two joints (:func:`joint_anchors`: the vertices the two bones meeting at a joint move,
-nearest the joint in the bind pose), so it is read the same way off the source's own skinning and
-off the result through **T's original rig, which the retargeter never sees**.  (A rigid fit of each
+rig by name (:func:`limb_joints`).  A bone's direction in a posed mesh is the line between two
+rings of skin (:func:`bone_anchors`: the parent's vertices nearest its head joint, its own nearest
+its tail joint), so it is read the same way off the source's own skinning and off the result
+through **T's original rig, which the retargeter never sees**.  (A rigid fit of each
 bone's vertices was tried first: on low-poly, smoothly weighted rigs such as RiggedFigure it was off
 by 57-71° even on the source's own frames; the anchors are exact there.)  The two directions are
 compared in each character's body frame (up, and the line from its right limbs to its left), so a
@@ -128,29 +128,41 @@ def body_frame(bind_positions, bones: dict, up=(0.0, 1.0, 0.0)) -> np.ndarray:
     return np.stack([left, up, np.cross(left, up)], axis=1)
 
 
-def joint_anchors(rest: np.ndarray, weights: dict, bind_positions, parents, joints, k: int = 12) -> dict:
-    """Per joint, the ``k`` vertices of the skin around it: ``{joint: (k,) vertex indices}``.
+def _nearest(rest, cand, point, k):
+    d = np.linalg.norm(rest[cand] - point, axis=1)
+    return cand[np.argsort(d)[:k]]
 
-    Around joint ``j``: among the vertices that the bones meeting at ``j`` (its parent's and its own)
-    move, with a combined weight of at least 0.5, the ``k`` nearest to ``j`` in the bind pose.  Their
-    centroid follows the joint in any pose of that skin, blended or rigid.
+
+def bone_anchors(rest: np.ndarray, weights: dict, bind_positions, parents, bones: dict, k: int = 12) -> dict:
+    """Per bone, two groups of ``k`` vertices: ``{bone: (head, tail)}`` vertex indices.
+
+    Both groups are vertices the bone itself moves (weight ≥ 0.5, else ≥ 0.2): the ones nearest its
+    head joint and the ones nearest its tail joint in the bind pose.  Both turn with the bone, so
+    the line between their centroids turns exactly as the bone does on a rigid part, and nearly so
+    where skinning blends (a group that took the parent's vertices would lag behind: 37° read for
+    a 40° swing).
     """
     pos = np.asarray(bind_positions, dtype=np.float64)
     out = {}
-    for j in joints:
-        w = weights[j] + (weights[parents[j]] if parents[j] >= 0 and parents[j] in weights else 0.0)
-        cand = np.flatnonzero(w >= 0.5)
-        if len(cand) < 3:
-            cand = np.argsort(-w)[:max(3, k)]
-        d = np.linalg.norm(rest[cand] - pos[j], axis=1)
-        out[j] = cand[np.argsort(d)[:k]]
+    for b in BONES:
+        j0, j1 = bones[b]
+        cand = np.array([], dtype=int)
+        for floor in (0.5, 0.2):
+            cand = np.flatnonzero(weights[j0] >= floor)
+            if len(cand) >= 6:
+                break
+        if len(cand) < 2:
+            raise ValueError(f"bone {b}: fewer than 2 vertices bound to it")
+        kk = max(1, min(k, len(cand) // 3))
+        head, tail = _nearest(rest, cand, pos[j0], kk), _nearest(rest, cand, pos[j1], kk)
+        out[b] = (head, tail)
     return out
 
 
-def anchor_directions(frames: np.ndarray, anchors: dict, bones: dict) -> np.ndarray:
-    """``(T, 8, 3)`` unit directions between the skin anchors of each bone's two joints in ``frames`` ``(T, V, 3)``."""
-    c = {j: frames[:, idx].mean(axis=1) for j, idx in anchors.items()}
-    d = np.stack([c[bones[b][1]] - c[bones[b][0]] for b in BONES], axis=1)
+def anchor_directions(frames: np.ndarray, anchors: dict) -> np.ndarray:
+    """``(T, 8, 3)`` unit directions from each bone's head group to its tail group in ``frames`` ``(T, V, 3)``."""
+    d = np.stack([frames[:, anchors[b][1]].mean(axis=1) - frames[:, anchors[b][0]].mean(axis=1) for b in BONES],
+                 axis=1)
     return d / np.maximum(np.linalg.norm(d, axis=2, keepdims=True), 1e-12)
 
 
@@ -208,11 +220,11 @@ class Rig:
         return {j: np.concatenate(v) for j, v in out.items()}
 
     def anchors(self, mesh_leaves: list) -> dict:
-        """:func:`joint_anchors` of every bone joint, vertices in the order of meshes named ``mesh_leaves``."""
-        joints = sorted({j for b in BONES for j in self.bones[b]})
-        around = sorted(set(joints) | {int(self.parents[j]) for j in joints if self.parents[j] >= 0})
+        """:func:`bone_anchors`, vertices in the order of meshes named ``mesh_leaves``."""
+        joints = {j for b in BONES for j in self.bones[b]}
+        around = sorted(joints | {int(self.parents[j]) for j in joints if self.parents[j] >= 0})
         w = self.weights_in_order(mesh_leaves, around)
-        return joint_anchors(self.points_in_order(mesh_leaves), w, self.bind_positions, self.parents, joints)
+        return bone_anchors(self.points_in_order(mesh_leaves), w, self.bind_positions, self.parents, self.bones)
 
     def skinned(self, clip, times, mesh_leaves: list) -> np.ndarray:
         """``(T, V, 3)``: the file's own skinning (:func:`hmc_usd.gltf.posed_points`) at ``times`` (s)."""
@@ -290,14 +302,13 @@ def score_pair(method: str, src_rig: Rig, src_usd, tgt_rig: Rig, tgt_copy_usd, c
                    method_options=method_options)
     times = np.asarray(res.times, dtype=np.float64) / src_rig.plan.fps
     src_leaves = list(src_rig.piece_names)
-    src_dirs = anchor_directions(src_rig.skinned(clip_obj, times, src_leaves), src_rig.anchors(src_leaves),
-                                 src_rig.bones)
+    src_dirs = anchor_directions(src_rig.skinned(clip_obj, times, src_leaves), src_rig.anchors(src_leaves))
     leaves = [m.prim_path.rsplit("/", 1)[-1] for m in res.target.meshes]
     rest = np.asarray(res.target.rest_vertices, dtype=np.float64)
     own = tgt_rig.points_in_order(leaves)
     if np.abs((rest - rest.mean(0)) - (own - own.mean(0))).max() > 1e-3 * np.ptp(own, axis=0).max():
         raise ValueError(f"{tgt_rig.name}: the target the method read is not the rig's bind pose")
-    tgt_dirs = anchor_directions(np.asarray(res.points, dtype=np.float64), tgt_rig.anchors(leaves), tgt_rig.bones)
+    tgt_dirs = anchor_directions(np.asarray(res.points, dtype=np.float64), tgt_rig.anchors(leaves))
     a = angles(src_dirs, src_rig.frame, tgt_dirs, tgt_rig.frame)
     info = getattr(res, "info", None) or getattr(getattr(res, "output", None), "info", None) or {}
     return {"mean": float(a.mean()), "bones": {b: float(a[:, k].mean()) for k, b in enumerate(BONES)},

@@ -1,0 +1,176 @@
+"""hmc_usd.eval.limbs: bones found in each naming scheme, the anchors exact on a character's own frames,
+a known arm swing read back, and the real-character split."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hmc_usd.eval import limbs as L
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def _humanoid(names: dict):
+    """A T-posed skeleton (Y up, left = +X) whose joints are named by ``names`` (role → name)."""
+    roles = [("root", -1, (0, 1.0, 0)), ("spine", "root", (0, 1.3, 0)), ("neck", "spine", (0, 1.6, 0)),
+             ("clav_l", "spine", (0.1, 1.5, 0)), ("arm_l", "clav_l", (0.2, 1.5, 0)), ("fore_l", "arm_l", (0.5, 1.5, 0)),
+             ("hand_l", "fore_l", (0.75, 1.5, 0)), ("clav_r", "spine", (-0.1, 1.5, 0)), ("arm_r", "clav_r", (-0.2, 1.5, 0)),
+             ("fore_r", "arm_r", (-0.5, 1.5, 0)), ("hand_r", "fore_r", (-0.75, 1.5, 0)),
+             ("thigh_l", "root", (0.1, 0.95, 0)), ("shin_l", "thigh_l", (0.1, 0.5, 0)), ("foot_l", "shin_l", (0.1, 0.05, 0)),
+             ("thigh_r", "root", (-0.1, 0.95, 0)), ("shin_r", "thigh_r", (-0.1, 0.5, 0)), ("foot_r", "shin_r", (-0.1, 0.05, 0))]
+    idx = {r: i for i, (r, _, _) in enumerate(roles)}
+    joint_names = [names.get(r, r) for r, _, _ in roles]
+    parents = np.array([-1 if p == -1 else idx[p] for _, p, _ in roles])
+    pos = np.array([p for _, _, p in roles], dtype=float)
+    return joint_names, parents, pos, idx
+
+
+SCHEMES = {
+    "mixamo": {"arm_l": "LeftArm", "fore_l": "LeftForeArm", "hand_l": "LeftHand", "arm_r": "RightArm",
+               "fore_r": "RightForeArm", "hand_r": "RightHand", "thigh_l": "LeftUpLeg", "shin_l": "LeftLeg",
+               "foot_l": "LeftFoot", "thigh_r": "RightUpLeg", "shin_r": "RightLeg", "foot_r": "RightFoot",
+               "clav_l": "LeftShoulder", "clav_r": "RightShoulder"},
+    "kaykit": {"arm_l": "upperarm_l", "fore_l": "lowerarm_l", "hand_l": "wrist_l", "arm_r": "upperarm_r",
+               "fore_r": "lowerarm_r", "hand_r": "wrist_r", "thigh_l": "upperleg_l", "shin_l": "lowerleg_l",
+               "foot_l": "foot_l", "thigh_r": "upperleg_r", "shin_r": "lowerleg_r", "foot_r": "foot_r",
+               "clav_l": "shoulder_l", "clav_r": "shoulder_r"},
+    "unreal": {"arm_l": "upperarm_l", "fore_l": "lowerarm_l", "hand_l": "hand_l", "arm_r": "upperarm_r",
+               "fore_r": "lowerarm_r", "hand_r": "hand_r", "thigh_l": "thigh_l", "shin_l": "calf_l",
+               "foot_l": "foot_l", "thigh_r": "thigh_r", "shin_r": "calf_r", "foot_r": "foot_r",
+               "clav_l": "clavicle_l", "clav_r": "clavicle_r"},
+    "quaternius": {"arm_l": "UpperArm.L", "fore_l": "LowerArm.L", "hand_l": "MiddleHand.L", "arm_r": "UpperArm.R",
+                   "fore_r": "LowerArm.R", "hand_r": "MiddleHand.R", "thigh_l": "UpperLeg.L", "shin_l": "LowerLeg.L",
+                   "foot_l": "Foot.L", "thigh_r": "UpperLeg.R", "shin_r": "LowerLeg.R", "foot_r": "Foot.R",
+                   "clav_l": "Shoulder.L", "clav_r": "Shoulder.R"},
+}
+
+
+@pytest.mark.parametrize("scheme", sorted(SCHEMES))
+def test_bones_found_in_each_naming_scheme(scheme):
+    names, parents, pos, idx = _humanoid(SCHEMES[scheme])
+    bones = L.limb_joints(names, parents, pos)
+    assert bones["upper_arm_l"] == (idx["arm_l"], idx["fore_l"])  # not the clavicle
+    assert bones["forearm_r"] == (idx["fore_r"], idx["hand_r"])
+    assert bones["thigh_l"] == (idx["thigh_l"], idx["shin_l"])
+    assert bones["shin_r"] == (idx["shin_r"], idx["foot_r"])
+    f = L.body_frame(pos, bones)
+    np.testing.assert_allclose(f[:, 0], [1, 0, 0], atol=1e-12)  # left = +X here
+
+
+def test_a_rig_without_limbs_is_refused():
+    names, parents, pos, _ = _humanoid({})
+    names = [n.replace("thigh", "tail") for n in names]
+    with pytest.raises(ValueError, match="no leg joint"):
+        L.limb_joints(names, parents, pos)
+    names, parents, pos, _ = _humanoid(SCHEMES["mixamo"])
+    pos[:, 1] *= -1  # upside down: the thighs point up
+    with pytest.raises(ValueError, match="does not point down"):
+        L.limb_joints(names, parents, pos)
+
+
+def _skin(pos, parents, n_per_bone=30, seed=0):
+    """Vertices scattered along every bone, each bound rigidly to the bone's head joint."""
+    rng = np.random.default_rng(seed)
+    pts, owner = [], []
+    for j in range(len(parents)):
+        kids = np.flatnonzero(parents == j)
+        for c in kids:
+            u = rng.uniform(0.05, 0.95, n_per_bone)[:, None]
+            pts.append(pos[j] + u * (pos[c] - pos[j]) + rng.normal(0, 0.02, (n_per_bone, 3)))
+            owner += [j] * n_per_bone
+    pts, owner = np.concatenate(pts), np.array(owner)
+    weights = {j: (owner == j).astype(float) for j in range(len(parents))}
+    return pts, owner, weights
+
+
+def _pose(pos, parents, rest_pts, owner, rot: dict):
+    """FK with per-joint local rotations ``rot`` (joint → 3x3) about each joint; vertices follow their owner."""
+    world = [None] * len(parents)
+    new_pos = pos.copy()
+    for j in range(len(parents)):
+        r = rot.get(j, np.eye(3))
+        if parents[j] < 0:
+            world[j] = r
+        else:
+            p = parents[j]
+            world[j] = world[p] @ r
+            new_pos[j] = new_pos[p] + world[p] @ (pos[j] - pos[p])
+    pts = np.stack([new_pos[o] + world[o] @ (x - pos[o]) for x, o in zip(rest_pts, owner)])
+    return new_pos, pts
+
+
+def _rz(deg):
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+
+
+def test_anchors_read_back_a_known_arm_swing():
+    names, parents, pos, idx = _humanoid(SCHEMES["mixamo"])
+    bones = L.limb_joints(names, parents, pos)
+    rest, owner, weights = _skin(pos, parents)
+    anchors = L.bone_anchors(rest, weights, pos, parents, bones)
+    frames = []
+    for deg in (0, -40, -80):  # the left arm lowered from the T-pose
+        _, pts = _pose(pos, parents, rest, owner, {idx["arm_l"]: _rz(deg)})
+        frames.append(pts)
+    d = L.anchor_directions(np.stack(frames), anchors)
+    k = L.BONES.index("upper_arm_l")
+    got = np.degrees(np.arccos(np.clip(d[:, k] @ np.array([1.0, 0, 0]), -1, 1)))
+    np.testing.assert_allclose(got, [0, 40, 80], atol=2.5)  # the anchors lie off the axis by the skin noise
+    # the same frames as source and result: zero everywhere
+    f = L.body_frame(pos, bones)
+    assert np.abs(L.angles(d, f, d, f)).max() < 1e-4  # arccos near 1
+    # a result that kept the T-pose scores the swing on that bone alone
+    still = L.anchor_directions(np.stack([rest] * 3), anchors)
+    a = L.angles(d, f, still, f)
+    np.testing.assert_allclose(a[:, k], [0, 40, 80], atol=0.1)  # the swing itself, read exactly
+    assert np.abs(np.delete(a, [k, L.BONES.index("forearm_l")], axis=1)).max() < 1e-4
+
+
+def test_facing_another_way_is_not_penalised():
+    names, parents, pos, idx = _humanoid(SCHEMES["kaykit"])
+    bones = L.limb_joints(names, parents, pos)
+    rest, owner, weights = _skin(pos, parents)
+    anchors = L.bone_anchors(rest, weights, pos, parents, bones)
+    _, pts = _pose(pos, parents, rest, owner, {idx["thigh_l"]: _rz(30)})
+    d = L.anchor_directions(pts[None], anchors)
+    turn = np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], dtype=float)  # the same character turned 90° about Y
+    pos2, rest2, pts2 = pos @ turn.T, rest @ turn.T, pts @ turn.T
+    d2 = L.anchor_directions(pts2[None], anchors)
+    a = L.angles(d, L.body_frame(pos, bones), d2, L.body_frame(pos2, bones))
+    assert a.max() < 1e-4
+
+
+@pytest.mark.real
+def test_split_is_by_family_and_covers_the_library():
+    from hmc_usd.data import real_lib as R
+
+    lib = R.library(DATA)
+    if not lib:
+        pytest.skip("../shared/data/real_lib is absent")
+    files = {p.stem for p in (DATA / "real_lib").iterdir() if p.suffix in (".glb", ".gltf")}
+    assert {c.name for c in lib} == files  # every file has a family, so a split
+    for fam in {c.family for c in lib}:
+        assert len({c.split for c in lib if c.family == fam}) == 1
+    val = R.split(DATA, "val", humanoid=True)
+    assert {"CesiumMan", "RiggedFigure"} <= {c.name for c in val}  # the A-posed pair is held out
+    assert len(R.split(DATA, "train", humanoid=True)) >= 10
+
+
+@pytest.mark.real
+@pytest.mark.slow
+def test_copy_of_a_real_character_scores_near_zero(tmp_path):
+    """The source's own frames onto its own copy (nn-transfer there is exact on CesiumMan): ~1°."""
+    from hmc_usd.data import real_lib as R
+
+    if not (DATA / "real_lib" / "CesiumMan.glb").is_file():
+        pytest.skip("CesiumMan.glb is absent")
+    files = R.import_library(DATA, tmp_path, names={"CesiumMan"})
+    rig = L.load_rig(DATA / "real_lib" / "CesiumMan.glb", "CesiumMan")
+    r = L.score_pair("nn-transfer", rig, files["CesiumMan"][0], rig, files["CesiumMan"][1], frame_count=6)
+    assert r["mean"] < 3.0, r
+    still = L.score_pair("rest-pose", rig, files["CesiumMan"][0], rig, files["CesiumMan"][1], frame_count=6)
+    assert still["mean"] > 10 * r["mean"]
