@@ -73,8 +73,9 @@ def _rest_template(parents: tuple):
     return torch.tensor(data["joints"], dtype=torch.float32)[None]
 
 
-def _mirror_parts(joints: np.ndarray, tol: float = 0.03) -> list:
+def _mirror_parts(joints: np.ndarray, tol: float | None = None) -> list:
     """Pairs (j, k) of tree parts mirrored across x = 0 in a rest (joints (J, 3), unit height), both ways."""
+    tol = THRESHOLDS.mirror_tolerance if tol is None else tol
     out = []
     flip = np.array([-1.0, 1.0, 1.0])
     for j, q in enumerate(joints):
@@ -86,7 +87,7 @@ def _mirror_parts(joints: np.ndarray, tol: float = 0.03) -> list:
     return out
 
 
-def torso_parts(joints: np.ndarray, parents, up: float = 0.7) -> tuple:
+def torso_parts(joints: np.ndarray, parents, up: float | None = None) -> tuple:
     """Tree parts whose bone points up in a rest (joints (J, 3), Y up) — the spine, the neck, the head —
     and those pointing sideways off them (the clavicles).
 
@@ -95,6 +96,7 @@ def torso_parts(joints: np.ndarray, parents, up: float = 0.7) -> tuple:
     estimated joint points differ with body shape, not pose (a belly tilts the lower spine).
     A part's bone is its joint point → the mean of its children's; a leaf follows its parent.
     """
+    up = THRESHOLDS.torso_up if up is None else up
     j = len(parents)
     out = []
     for p in range(j):
@@ -111,8 +113,9 @@ def torso_parts(joints: np.ndarray, parents, up: float = 0.7) -> tuple:
     return tuple(out)
 
 
-def _down_parts(joints: np.ndarray, parents, down: float = 0.85) -> list:
+def _down_parts(joints: np.ndarray, parents, down: float | None = None) -> list:
     """Tree parts whose bone points down in a rest (joints (J, 3), Y up): the legs."""
+    down = THRESHOLDS.legs_down if down is None else down
     out = []
     for p in range(len(parents)):
         kids = [c for c in range(len(parents)) if parents[c] == p]
@@ -946,7 +949,7 @@ class HMCMethod(Method):
         Each target vertex's exact closest point on the source surface among its part's faces
         (:func:`~hmc_usd.geometry.detail.surface_correspondence`, both in unit-height space): the
         three source vertices of its face and its barycentric weights there, and its attenuation
-        ``exp(−(d/σ)²)`` (0 on a rigid piece, and below 1e-6); ``rows`` are the source vertices
+        ``exp(−(d/σ)²)`` (0 on a rigid piece, and below ``detail_min_gain``); ``rows`` are the source vertices
         some target vertex takes detail from (sorted) and ``index`` (V_t, 3) each target vertex's
         three rows among them.
         """
@@ -961,7 +964,7 @@ class HMCMethod(Method):
                 gain = np.where(plan.rigid_vertices, 0.0, gain)  # a rigid piece takes no per-vertex detail
             # Only the source vertices some target vertex takes detail from (most, across
             # characters of other shapes, get none).
-            keep = gain > 1e-6
+            keep = gain > THRESHOLDS.detail_min_gain
             rows, index = np.unique(corners[keep].ravel(), return_inverse=True)
             full_index = np.zeros(corners.shape, dtype=np.int64)
             full_index[keep] = index.reshape(-1, 3)

@@ -17,7 +17,9 @@
    or not trusted), and the joint refinement on both characters or on neither.
 
 :class:`Route` is that decision, frozen; ``info["route"]`` is its :meth:`Route.as_info`.
-Every threshold the decision uses is in :data:`THRESHOLDS`.
+Every threshold the decision uses is in :data:`THRESHOLDS`, except what comes with a fitted file: the model
+config's rest dead zone and shortest bone (``HMCConfig.rest_dead_zone`` / ``rest_min_bone``), and the joint
+refinement's range (``JointRefinement.fits`` / ``max_rest_degrees``, fitted with it).
 """
 
 from __future__ import annotations
@@ -60,6 +62,15 @@ class Thresholds:
     repose_converged: float = 0.5
     #: builds: a limb is trusted to tell its rest only where its mirror limb's differs by at most this (°).
     mirror_degrees: float = 15.0
+    #: mirror limbs: tree parts whose rest joints mirror across x = 0 within this (unit heights).
+    mirror_tolerance: float = 0.03
+    #: rest alignment leaves the torso alone: parts whose bone's cosine with +Y exceeds this (and the
+    #: clavicles, sideways off them by the same cosine with ±X) ...
+    torso_up: float = 0.7
+    #: ... and, on builds, the legs: parts whose bone's cosine with −Y exceeds this.
+    legs_down: float = 0.85
+    #: detail: target vertices whose attenuation is at most this take none.
+    detail_min_gain: float = 1e-6
 
     def as_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
