@@ -65,13 +65,39 @@ def _command(methods, sets, kinds, data_root, case_dirs, frames, output, figure,
     return " ".join(shlex.quote(a) for a in args)
 
 
+def _limbs(methods, data_root, output, as_json, quiet) -> None:
+    """The ``limbs`` set: :func:`hmc_usd.eval.limbs.limb_records` on the real library's validation split."""
+    import json
+    import os
+
+    from ..errors import BadInputError
+    from ..eval import suite
+    from ..eval.limbs import limb_records, limb_table
+
+    root = Path(data_root) if data_root else suite.default_data_root()
+    if root is None or not (root / "real_lib").is_dir():
+        raise BadInputError(f"--sets limbs: no real_lib folder under {root or '../shared/data'} (pass --data)")
+    cache = Path(os.environ.get("HMC_USD_CACHE", Path.home() / ".cache" / "hmc-usd")) / "real_lib"
+    log = None if quiet or as_json else (lambda msg: click.echo(msg, err=True))
+    rows = limb_records(root, cache, methods, progress=log)
+    report = {"limbs": rows}
+    if output is not None:
+        Path(output).write_text(json.dumps(report, indent=1))
+    if as_json:
+        click.echo(json.dumps(report, indent=2))
+    elif not quiet:
+        click.echo("limb agreement, degrees (lower is better)")
+        click.echo(limb_table(rows, methods, "", 24).split("\n", 2)[2])
+
+
 @click.command("eval", cls=_EvalCommand)
 @click.option("--methods", default="hmc,nn-transfer,rest-pose", show_default=True,
               help="Comma-separated methods, each NAME or NAME:key=value:... (constructor options, "
                    "e.g. hmc:checkpoint=runs/x/best.pt:densify=false); unavailable ones are skipped with a note.")
 @click.option("--sets", default="real,human,stylized", show_default=True,
               help="Comma-separated test sets (real, human, stylized, rest-pose, rigid, remesh, or a --cases "
-                   "set); absent sets are skipped with a note.")
+                   "set; limbs: limb agreement between the real library's validation characters, in degrees); "
+                   "absent sets are skipped with a note.")
 @click.option("--tasks", "kinds", default="ret,rec,cyc", show_default=True, help="Which tasks to run.")
 @click.option("--data", "data_root", type=click.Path(path_type=Path, file_okay=False), default=None,
               help="Shared data folder (default: $HMC_SHARED_DATA or ../shared/data).")
@@ -98,6 +124,7 @@ def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, output, as_json
     $ hmc-usd eval --methods nn-transfer,rest-pose --sets real
     $ hmc-usd eval -o eval.json --figure eval.png
     $ hmc-usd eval --methods rest-pose --sets real --json | jq .table
+    $ hmc-usd eval --methods hmc,nn-transfer,rest-pose --sets limbs
     """
     from ..errors import BadInputError
     from ..eval import suite
@@ -113,6 +140,12 @@ def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, output, as_json
     to_stdout = as_json or (output is not None and str(output) == "-")
     output = None if output is not None and str(output) == "-" else output
     command = _command(method_list, set_list, kinds, data_root, case_dirs, frames, output, figure, bench)
+    if "limbs" in set_list:
+        _limbs(method_list, data_root, output if set_list == ["limbs"] else None, to_stdout and set_list == ["limbs"],
+               quiet)
+        set_list = [s for s in set_list if s != "limbs"]
+        if not set_list:
+            return
     tasks, notes = suite.collect_tasks(set_list, data_root, case_dirs, kinds=kinds, frames=frames)
     if not tasks:
         for n in notes:

@@ -33,12 +33,15 @@ from .options import output_opt, quiet_option
 @click.option("--mix-base", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0, show_default=True,
               help="With --data: draw this fraction of the samples from the base training data (the Anny/CMU "
                    "cache, `make data`), so the model does not forget the characters it was trained on.")
+@click.option("--cross-rig", is_flag=True,
+              help="With --data: also pair humanoids of different rigs, each target limb pointing where the "
+                   "source's points (hmc_usd/training/real_pairs.py); without it only characters of one rig pair.")
 @click.option("--joint-map", "joint_map_path", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               default=None, help="With --data: a JSON object renaming joints ({\"mixamorig:Hips\": \"Hips\", ...}) "
                                  "so that rigs sharing a skeleton under other names are paired.")
 @quiet_option("No progress bar (the final JSON summary still prints).")
 def train_cmd(config_path, output, resume, steps, max_minutes, threads, init_path, data_dir, holdout, mix_base,
-              joint_map_path, quiet):
+              joint_map_path, cross_rig, quiet):
     """Train HMC on the cached Anny/CMU data (build it first with `hmc-usd data build`).
 
     \b
@@ -76,7 +79,7 @@ def train_cmd(config_path, output, resume, steps, max_minutes, threads, init_pat
         check_resume(cfg, out_dir)
     dataset = val = None
     if data_dir is None:
-        given = [o for o in ("holdout", "mix_base", "joint_map_path")
+        given = [o for o in ("holdout", "mix_base", "joint_map_path", "cross_rig")
                  if click.get_current_context().get_parameter_source(o) == click.core.ParameterSource.COMMANDLINE]
         if given:
             option = "--" + given[0].removesuffix("_path").replace("_", "-")
@@ -90,8 +93,15 @@ def train_cmd(config_path, output, resume, steps, max_minutes, threads, init_pat
 
         joint_map = _read_joint_map(joint_map_path) if joint_map_path else None
         try:
-            dataset = UserSamples(data_dir, target_vertices=cfg.working_vertices, seed=cfg.seed,
-                                  poses_per_sample=cfg.poses_per_sample, holdout=holdout, joint_map=joint_map)
+            if cross_rig:
+                from ..training.real_pairs import CrossRigSamples
+
+                dataset = CrossRigSamples(data_dir, target_vertices=cfg.working_vertices, seed=cfg.seed,
+                                          poses_per_sample=cfg.poses_per_sample, holdout=holdout,
+                                          joint_map=joint_map)
+            else:
+                dataset = UserSamples(data_dir, target_vertices=cfg.working_vertices, seed=cfg.seed,
+                                      poses_per_sample=cfg.poses_per_sample, holdout=holdout, joint_map=joint_map)
         except ValueError as exc:
             raise BadInputError(f"{data_dir}: {exc}") from None
         if mix_base > 0:

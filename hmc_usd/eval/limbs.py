@@ -26,6 +26,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: Heading of the BENCHMARKS section.
+HEADER = "## Limb agreement (real characters)"
+#: (source, clip) of the validation split that drive the others.
+SOURCES = (("CesiumMan", None), ("RiggedFigure", None), ("KayKit_Rogue", "Walking_A"), ("KayKit_Barbarian", "Walking_B"))
+
 #: The eight bones scored, each (limb, side).
 BONES = ("upper_arm_l", "forearm_l", "upper_arm_r", "forearm_r", "thigh_l", "shin_l", "thigh_r", "shin_r")
 
@@ -314,3 +319,81 @@ def score_pair(method: str, src_rig: Rig, src_usd, tgt_rig: Rig, tgt_copy_usd, c
     return {"mean": float(a.mean()), "bones": {b: float(a[:, k].mean()) for k, b in enumerate(BONES)},
             "frames": int(len(times)), "info": {k: str(v) for k, v in dict(info).items()
                                                 if k in ("fallback", "heads", "sourceRest", "targetRest")}}
+
+
+def limb_records(data, cache, methods: list, frame_count: int = 24, only=None, progress=None) -> list:
+    """Score ``methods`` on every validation pair of :data:`SOURCES` (and each source's copy): one record per case.
+
+    ``data`` holds ``real_lib/``; the characters are imported into ``cache``
+    (:func:`hmc_usd.data.real_lib.import_library`).  A case that fails gets ``"error"`` instead of scores.
+    """
+    import json
+    import time
+
+    from ..data import real_lib as R
+
+    val = R.split(data, "val", humanoid=True)
+    fam = {c.name: c.family for c in val}
+    files = R.import_library(data, cache, names={c.name for c in val})
+    rigs = {c.name: load_rig(c.file, c.name) for c in val}
+    rows = []
+    for src, clip in SOURCES:
+        if src not in rigs:
+            continue
+        targets = [c.name for c in val if fam[c.name] != fam[src]] + [src]
+        for tgt in targets:
+            if only and f"{src}>{tgt}" not in only:
+                continue
+            for m in methods:
+                t0 = time.perf_counter()
+                try:
+                    r = score_pair(m, rigs[src], files[src][0], rigs[tgt], files[tgt][1], clip=clip,
+                                     frame_count=frame_count)
+                    row = {"source": src, "clip": clip, "target": tgt, "method": m, "kind": "copy" if tgt == src else "pair",
+                           **r, "seconds": time.perf_counter() - t0}
+                except Exception as exc:  # one row per case, whatever happens
+                    row = {"source": src, "clip": clip, "target": tgt, "method": m, "error": f"{type(exc).__name__}: {exc}"}
+                rows.append(row)
+                if progress is not None:
+                    progress(json.dumps({k: v for k, v in row.items() if k != "bones"}))
+    return rows
+
+
+def limb_table(rows: list, methods: list, commit: str, frame_count: int) -> str:
+    """The BENCHMARKS section of :func:`limb_records`' rows (markdown)."""
+    import datetime
+
+    ok = [r for r in rows if "error" not in r]
+    lines = [HEADER, "",
+             f"{datetime.date.today().isoformat()}, commit {commit} (`benchmarks/limbs.py`, {frame_count} frames a clip, "
+             "CPU). Mean angle (degrees) between the limb bones (upper arm, forearm, thigh, shin, left and right) of the "
+             "result and of the source, each read off the skin around its joints through the character's own rig (the "
+             "target's rig is never shown to the method), in each character's body frame. Every character is of the "
+             "**validation split** (`hmc_usd/data/real_lib.py`: Cesium pair, KayKit family, Kenney); pairs are across "
+             "families. `copy`: the source onto its own unrigged copy.", ""]
+    head = "| source → target | " + " | ".join(methods) + " |"
+    lines += [head, "|---|" + "---:|" * len(methods)]
+    keys = sorted({(r["source"], r["target"], r["kind"]) for r in rows}, key=lambda k: (k[2] == "copy", k[0], k[1]))
+    for s, t, kind in keys:
+        cells = []
+        for m in methods:
+            r = next((r for r in rows if (r["source"], r["target"], r["method"]) == (s, t, m)), None)
+            cells.append("–" if r is None else ("failed" if "error" in r else f"{r['mean']:.1f}"))
+        lines.append(f"| {s} → {t}{' (copy)' if kind == 'copy' else ''} | " + " | ".join(cells) + " |")
+    for kind in ("pair", "copy"):
+        means = []
+        for m in methods:
+            v = [r["mean"] for r in ok if r["method"] == m and r["kind"] == kind]
+            means.append(f"**{np.mean(v):.1f}**" if v else "–")
+        lines.append(f"| mean over {kind}s | " + " | ".join(means) + " |")
+    lines.append("")
+    by_bone = {m: np.mean([[r["bones"][b] for b in r["bones"]] for r in ok if r["method"] == m and r["kind"] == "pair"],
+                          axis=0) for m in methods if any(r["method"] == m and r["kind"] == "pair" for r in ok)}
+    if by_bone:
+        bones = list(next(r["bones"] for r in ok))
+        lines += ["Per bone, over the pairs:", "", "| method | " + " | ".join(bones) + " |",
+                  "|---|" + "---:|" * len(bones)]
+        for m, v in by_bone.items():
+            lines.append(f"| {m} | " + " | ".join(f"{x:.1f}" for x in v) + " |")
+        lines.append("")
+    return "\n".join(lines)
