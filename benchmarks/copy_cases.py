@@ -79,7 +79,7 @@ def main(argv=None):
     ap.add_argument("--real", default="../shared/data/real")
     ap.add_argument("--names", default="CesiumMan,RiggedFigure")
     ap.add_argument("--frames", default=None, help="USD frame spec, e.g. 1:60x3 (default: the clip)")
-    ap.add_argument("--methods", default="hmc,nn-transfer")
+    ap.add_argument("--methods", default="hmc,nn-transfer", help="comma-separated NAME or NAME:key=value:...")
     args = ap.parse_args(argv)
 
     import hmc_usd  # noqa: F401
@@ -87,7 +87,11 @@ def main(argv=None):
     from hmc_usd.usd.read_source import read_source
     from hmc_usd.usd.stage import open_stage
 
-    methods = {name: get_method(name) for name in args.methods.split(",")}
+    def make(spec):  # NAME or NAME:key=value:... (hmc:copy=false: the model's own path)
+        name, *opts = spec.split(":")
+        return get_method(name, **dict(o.split("=", 1) for o in opts))
+
+    methods = {spec: make(spec) for spec in args.methods.split(",")}
     rows = []
     for name in args.names.split(","):
         src_path = Path(args.real) / f"{name}.usda"
