@@ -65,6 +65,13 @@ def table(rows: list, commit: str) -> str:
              "(Blender's 0.99994-style noise), the importer re-solves each joint's translation against its "
              "ancestors' rounded scales, so joint origins stay exact and only each bone's own frame carries the "
              "rounding (M2M_Dragon 8.0e-6 with it, 2.3e-5 without).", "",
+             ]
+    over = [r for r in rows if "error" not in r and r["max_rel"] > TOLERANCE]
+    if over:
+        lines += [f"Over {TOLERANCE:g}: " + ", ".join(f"`{r['file']}` ({r['max_rel']:.1e})" for r in over)
+                  + ": leg bones whose own scale wobbles by up to 1e-4 around 1 in their clips; half floats hold 1 ± "
+                  "2.4e-4 steps, so each such bone's own frame is off by its rounding (the joint origins are exact).", ""]
+    lines += [
              "| file | joints | meshes (rigid) | vertices | clips | frames checked | up | max error / height | import s |",
              "|---|---:|---:|---:|---:|---:|---|---:|---:|"]
     for r in rows:
@@ -95,7 +102,13 @@ def main(argv=None) -> int:
     ap.add_argument("--only", nargs="*", help="file stems to run (default: all)")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--update-benchmarks", type=Path)
+    ap.add_argument("--from-json", type=Path, help="rewrite the section from a record this script wrote, without rerunning")
     a = ap.parse_args(argv)
+    if a.from_json:
+        rec = json.loads(a.from_json.read_text())
+        if a.update_benchmarks:
+            update(a.update_benchmarks, table(rec["rows"], rec["commit"]))
+        return 0
     if not (a.data / "real_lib").is_dir():
         print(f"import_library: {a.data / 'real_lib'} is missing", file=sys.stderr)
         return 2

@@ -385,7 +385,7 @@ def limb_table(rows: list, methods: list, commit: str, frame_count: int) -> str:
         for m in methods:
             v = [r["mean"] for r in ok if r["method"] == m and r["kind"] == kind]
             means.append(f"**{np.mean(v):.1f}**" if v else "–")
-        lines.append(f"| mean over {kind}s | " + " | ".join(means) + " |")
+        lines.append(f"| mean over {'pairs' if kind == 'pair' else 'copies'} | " + " | ".join(means) + " |")
     lines.append("")
     by_bone = {m: np.mean([[r["bones"][b] for b in r["bones"]] for r in ok if r["method"] == m and r["kind"] == "pair"],
                           axis=0) for m in methods if any(r["method"] == m and r["kind"] == "pair" for r in ok)}
