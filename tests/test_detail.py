@@ -291,3 +291,36 @@ def test_quaternions_convert_rotations_directly_and_anything_else_as_scipy_does(
     ref[ref[:, 0] < 0] *= -1
     np.testing.assert_allclose(quaternions(bent)[:20], ref, atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(quaternions(bent), axis=-1), 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("shape", ["box", "faceted sphere"])
+def test_split_vertex_repick_finds_each_copy_of_a_hard_edged_mesh(shape):
+    """Every corner of a flat-shaded mesh is stored once per face; projected onto itself, closest points
+    land on any of the coincident copies, the re-pick on the copy whose normal is the query's own."""
+    import trimesh
+
+    from hmc_usd.geometry.mesh import TriMesh
+    from hmc_usd.geometry.proximity import closest_points, split_vertex_repick
+
+    m = trimesh.creation.box() if shape == "box" else trimesh.creation.icosphere(subdivisions=1)
+    v, f = np.asarray(m.vertices, np.float64)[m.faces].reshape(-1, 3), np.arange(3 * len(m.faces)).reshape(-1, 3)
+    normals = TriMesh(v, f).vertex_normals
+    face, bary, _, dist = closest_points(v, f, v)
+    assert np.allclose(dist, 0.0)
+    picked = f[face][np.arange(len(v)), np.argmax(bary, axis=1)]
+    assert (picked != np.arange(len(v))).any()  # ties go to other copies: the case being fixed
+    assert (np.einsum("vd,vd->v", normals[picked], normals) < 0.99).any()
+    face, bary = split_vertex_repick(face, bary, v, f, normals)
+    picked = f[face][np.arange(len(v)), np.argmax(bary, axis=1)]
+    np.testing.assert_allclose(bary.max(axis=1), 1.0)
+    np.testing.assert_allclose(v[picked], v)
+    # the copy facing the query's way (on a box's side two coplanar triangles' copies both do)
+    np.testing.assert_allclose(np.einsum("vd,vd->v", normals[picked], normals), 1.0, atol=1e-9)
+    if shape == "faceted sphere":  # every face its own normal: each query finds itself
+        np.testing.assert_array_equal(picked, np.arange(len(v)))
+    # a query on a face's interior or on a welded vertex is left alone
+    inner = v[f].mean(1)
+    fi, b, _, _ = closest_points(v, f, inner)
+    fi2, b2 = split_vertex_repick(fi, b, v, f, TriMesh(v, f).face_normals)
+    np.testing.assert_array_equal(fi2, fi)
+    np.testing.assert_array_equal(b2, b)

@@ -293,3 +293,10 @@ def test_real_copy_cases_hmc_no_worse_than_nn_transfer():
         out = m.retarget(src.rest_vertices, src.faces, src.frames, t_rest, t_faces)
         pmd[name] = np.linalg.norm(out.points - gt, axis=-1).mean() / height
     assert pmd["hmc"] <= pmd["nn-transfer"], pmd
+    # RiggedSimple's own copy: its cap corners are stored three times (hard edges) and its own
+    # skinning moves the copies apart; the copy route tells them apart by their normals
+    simple = read_source(open_stage(str(real.with_name("RiggedSimple.usda"))), frames="1:60x6")
+    out = HMCMethod().retarget(simple.rest_vertices, simple.faces, simple.frames, simple.rest_vertices, simple.faces)
+    assert out.info["route"]["path"] == "copy"
+    err = np.linalg.norm(out.points - simple.frames, axis=-1).max() / np.ptp(simple.rest_vertices[:, 1])
+    assert err < 1e-6, err

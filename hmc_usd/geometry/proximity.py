@@ -18,7 +18,7 @@ import numpy as np
 import scipy.sparse as sp
 
 
-__all__ = ["closest_points", "closest_points_brute", "point_triangle", "barycentric_matrix"]
+__all__ = ["closest_points", "closest_points_brute", "point_triangle", "barycentric_matrix", "split_vertex_repick"]
 
 
 def _check_inputs(vertices, faces, query):
@@ -197,3 +197,61 @@ def barycentric_matrix(face_index, barycentric, faces, n_vertices: int) -> sp.cs
     a.sum_duplicates()
     a.sort_indices()
     return a
+
+
+def split_vertex_repick(face_index, barycentric, vertices, faces, query_normals, tol: float = 1e-9):
+    """Closest points that fall on a vertex split into coincident copies: the copy whose normal agrees.
+
+    A mesh with hard edges stores a corner once per face group (same position, other normals),
+    and its own skinning may move the copies apart (RiggedSimple's cap).  Closest points cannot
+    tell them apart (every copy is at distance 0); the query point's own normal can.  For every
+    query whose closest point is (within ``tol`` of the largest barycentric weight) a vertex of
+    ``vertices`` that has coincident copies (within ``tol``), the copy whose area-weighted vertex
+    normal is nearest ``query_normals`` wins, as a point ``(1, 0, 0)`` on one of its faces.
+
+    Parameters
+    ----------
+    face_index, barycentric : (Q,), (Q, 3)
+        From :func:`closest_points` on ``vertices`` / ``faces``.
+    query_normals : (Q, 3) float
+        Unit normals of the query points (e.g. the target's vertex normals).
+
+    Returns
+    -------
+    face_index, barycentric : copies of the inputs with those queries re-picked.
+    """
+    from .mesh import TriMesh
+
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    fi = np.array(face_index, dtype=np.int64)
+    b = np.array(barycentric, dtype=np.float64)
+    if not len(fi):
+        return fi, b
+    scale = max(float(np.abs(v).max()), 1.0)
+    _, group, counts = np.unique(np.round(v / (tol * scale)), axis=0, return_inverse=True, return_counts=True)
+    group = group.reshape(-1)
+    split = counts[group] > 1  # (V,) vertices with a coincident copy
+    k = np.argmax(b, axis=1)
+    corner = f[fi, k]
+    todo = np.flatnonzero((b[np.arange(len(b)), k] >= 1.0 - tol) & split[corner])
+    if not len(todo):
+        return fi, b
+    normals = TriMesh(v, f).vertex_normals
+    # one face of every vertex, and where it sits in it
+    owner = np.full(len(v), -1, np.int64)
+    slot = np.zeros(len(v), np.int64)
+    for j in range(3):
+        owner[f[:, j]] = np.arange(len(f))
+        slot[f[:, j]] = j
+    members = {}
+    for i in np.flatnonzero(split):
+        members.setdefault(group[i], []).append(i)
+    qn = np.asarray(query_normals, np.float64)
+    for q in todo:
+        cand = [c for c in members[group[corner[q]]] if owner[c] >= 0]
+        best = cand[int(np.argmax(normals[cand] @ qn[q]))]
+        fi[q] = owner[best]
+        b[q] = 0.0
+        b[q, slot[best]] = 1.0
+    return fi, b

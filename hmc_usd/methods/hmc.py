@@ -691,7 +691,8 @@ class HMCMethod(Method):
         import torch
 
         from ..geometry.detail import DetailTransfer
-        from ..geometry.proximity import barycentric_matrix, closest_points
+        from ..geometry.mesh import TriMesh
+        from ..geometry.proximity import barycentric_matrix, closest_points, split_vertex_repick
 
         build = self._heads(source_rest, source_faces)
         frames = np.asarray(source_frames, dtype=np.float64)
@@ -719,6 +720,10 @@ class HMCMethod(Method):
             t_norm = Normalization.fit(rest)
             xt = t_norm.apply(rest)
             face, bary, _, dist = closest_points(s_full.vertices, s_full.faces, xt)
+            # a corner split into coincident copies (hard edges) may move apart: the copy facing the
+            # target vertex's way
+            face, bary = split_vertex_repick(face, bary, s_full.vertices, s_full.faces,
+                                             TriMesh(xt, np.asarray(faces, np.int64)).vertex_normals)
             lift = barycentric_matrix(face, bary, s_full.faces, len(s_full.vertices))
             weights = top_k_rows(lift @ src_w, self.influences)
             info = self.describe()
