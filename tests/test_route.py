@@ -10,7 +10,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from hmc_usd.methods.route import PATHS, THRESHOLDS, Route  # noqa: E402
+from hmc_usd.methods.route import PATHS, THRESHOLDS, Route
 
 REPO = Path(__file__).resolve().parents[1]
 
