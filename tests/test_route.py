@@ -206,3 +206,24 @@ def test_the_output_records_its_route(chars):
     assert fell.info["method"] == "nn-transfer" and fell.info["fallback"] == "nn-transfer"
     assert fell.info["fallbackReason"] == fell.info["route"]["reason"]
     assert "sourceRest" not in fell.info  # the model did not run: no rest lines
+
+
+def test_mixed_routes_in_one_call_each_give_their_own_output(chars):
+    """retarget_many onto a copy, another human and a non-humanoid: each output is the one its route
+    gives alone, and progress counts the copy and the model's targets one after the other."""
+    from hmc_usd.methods.hmc import HMCMethod
+
+    src = chars["walker"]
+    frames = np.stack([src[0], src[0] + [0.0, 0.01, 0.0], src[0] + [0.01, 0.0, 0.0]])
+    targets = [chars["walker copy"], chars["tall"], chars["cylinder"]]
+    seen = []
+    m = HMCMethod(detail=False, chunk=2)
+    outs = m.retarget_many(src[0], src[1], frames, targets, progress=lambda d, t: seen.append((d, t)))
+    assert [o.info["route"]["path"] for o in outs] == ["copy", "hmc", "nn-transfer"]
+    for target, out in zip(targets, outs):
+        alone = HMCMethod(detail=False, chunk=2).retarget(src[0], src[1], frames, *target)
+        np.testing.assert_array_equal(out.part_transforms, alone.part_transforms)
+        np.testing.assert_array_equal(out.part_weights, alone.part_weights)
+    copy_and_model = [p for p in seen if p[1] == 2 * len(frames)]
+    assert copy_and_model[-1] == (2 * len(frames), 2 * len(frames))
+    assert [d for d, _ in copy_and_model] == sorted(d for d, _ in copy_and_model)

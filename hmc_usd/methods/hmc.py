@@ -630,14 +630,23 @@ class HMCMethod(Method):
         decided = time.perf_counter() - t0
         ids = {p: [i for i, r in enumerate(routes) if r.path == p] for p in PATHS}
         outs = [None] * len(targets)
+        stages = [p for p in ("copy", "hmc") if ids[p]]  # progress: one after the other
+
+        def report(stage):
+            if not progress or len(stages) < 2:
+                return progress
+            return lambda done, total: progress(stage * total + done, len(stages) * total)
+
         if ids["copy"]:
             for i, out in zip(ids["copy"], self._retarget_copies(source_rest, source_faces, source_frames,
-                                                                 [targets[i] for i in ids["copy"]], progress)):
+                                                                 [targets[i] for i in ids["copy"]],
+                                                                 report(stages.index("copy")))):
                 outs[i] = out
         if ids["hmc"]:
             for i, out in zip(ids["hmc"], self._retarget_many(source_rest, source_faces, source_frames,
                                                               [targets[i] for i in ids["hmc"]],
-                                                              [routes[i] for i in ids["hmc"]], progress)):
+                                                              [routes[i] for i in ids["hmc"]],
+                                                              report(stages.index("hmc")))):
                 outs[i] = out
         for i in ids["nn-transfer"]:
             from .nn_transfer import NNTransfer
