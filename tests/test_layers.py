@@ -41,7 +41,7 @@ ALLOWED = {
     # batching: many retarget jobs on Dask, above the API
     "batching": {"api", "methods", "usd", "geometry", "structures"},
     # training: a user library is read as rigs by the UsdSkel reader (usd/read_skel.read_skinned)
-    "training": {"data", "eval", "model", "usd", "geometry", "structures"},
+    "training": {"data", "eval", "model", "usd", "gltf", "geometry", "structures"},
     "eval": {"api", "methods", "usd", "gltf", "geometry", "structures", "render"},
     "data": {"usd", "geometry", "structures", "render"},
     # render: flat-shaded pictures of meshes (arrays in, PNG/GIF out), for preview and benchmarks

@@ -146,7 +146,7 @@ def test_facing_another_way_is_not_penalised():
 
 @pytest.mark.real
 def test_split_is_by_family_and_covers_the_library():
-    from hmc_usd.data import real_lib as R
+    from hmc_usd.eval import real_lib as R
 
     lib = R.library(DATA)
     if not lib:
@@ -164,7 +164,7 @@ def test_split_is_by_family_and_covers_the_library():
 @pytest.mark.slow
 def test_copy_of_a_real_character_scores_near_zero(tmp_path):
     """The source's own frames onto its own copy (nn-transfer there is exact on CesiumMan): ~1°."""
-    from hmc_usd.data import real_lib as R
+    from hmc_usd.eval import real_lib as R
 
     if not (DATA / "real_lib" / "CesiumMan.glb").is_file():
         pytest.skip("CesiumMan.glb is absent")

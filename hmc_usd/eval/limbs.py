@@ -325,12 +325,12 @@ def limb_records(data, cache, methods: list, frame_count: int = 24, only=None, p
     """Score ``methods`` on every validation pair of :data:`SOURCES` (and each source's copy): one record per case.
 
     ``data`` holds ``real_lib/``; the characters are imported into ``cache``
-    (:func:`hmc_usd.data.real_lib.import_library`).  A case that fails gets ``"error"`` instead of scores.
+    (:func:`hmc_usd.eval.real_lib.import_library`).  A case that fails gets ``"error"`` instead of scores.
     """
     import json
     import time
 
-    from ..data import real_lib as R
+    from . import real_lib as R
 
     val = R.split(data, "val", humanoid=True)
     fam = {c.name: c.family for c in val}
@@ -369,7 +369,7 @@ def limb_table(rows: list, methods: list, commit: str, frame_count: int) -> str:
              "CPU). Mean angle (degrees) between the limb bones (upper arm, forearm, thigh, shin, left and right) of the "
              "result and of the source, each read off the skin around its joints through the character's own rig (the "
              "target's rig is never shown to the method), in each character's body frame. Every character is of the "
-             "**validation split** (`hmc_usd/data/real_lib.py`: Cesium pair, KayKit family, Kenney); pairs are across "
+             "**validation split** (`hmc_usd/eval/real_lib.py`: Cesium pair, KayKit family, Kenney); pairs are across "
              "families. `copy`: the source onto its own unrigged copy.", ""]
     head = "| source → target | " + " | ".join(methods) + " |"
     lines += [head, "|---|" + "---:|" * len(methods)]

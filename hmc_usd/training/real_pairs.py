@@ -167,7 +167,7 @@ def prepare_library(data_root, folder, clips_per_character: int = 2, split: str 
 
     Up to ``clips_per_character`` clips each, preferring :data:`PREFERRED_CLIPS`.  Returns the files.
     """
-    from ..data.real_lib import split as lib_split
+    from ..eval.real_lib import split as lib_split
     from ..gltf import read_gltf
     from ..usd.from_gltf import write_import
 
