@@ -27,20 +27,27 @@ jobs-file entry's ``name`` key, default ``job<N>``).  A bad file (TOML syntax,
 an unknown key, a glob matching nothing, two jobs writing one file) raises
 :class:`~hmc_usd.errors.BadInputError` with one line naming the file and entry.
 
-Running: :func:`run_jobs` submits Dask tasks to a ``distributed`` client (a
-``LocalCluster`` by default).  A task is the jobs of one stage and source
-(:func:`tasks`): one ``retarget_many``, so the stage is read and the source
-encoded and posed once for all its targets, as ``hmc-usd retarget`` does with
-several ``--target``.  Workers keep state between tasks: the method (torch, the
-weights) is built once per worker process and
-:class:`~hmc_usd.methods.hmc.HMCMethod` caches each character's setup
+Running: :func:`run_jobs` first checks the plan (:func:`plan`: every output
+distinct, none an input of any job or a layer its stage composes, none over the
+file system's name limit, none existing without ``overwrite`` / ``resume``), then
+submits Dask tasks to a ``distributed`` client (a ``LocalCluster`` by default).
+A task is the jobs of one stage and source (:func:`tasks`): one ``retarget_many``,
+so the stage is read and the source encoded and posed once for all its targets,
+as ``hmc-usd retarget`` does with several ``--target``.  Workers keep state
+between tasks: the method (torch, the weights) is built once per worker process
+and :class:`~hmc_usd.methods.hmc.HMCMethod` caches each character's setup
 (working mesh, hierarchy, skinning, encoding) by its rest mesh, so tasks onto
-the same targets are placed on the same worker (:func:`placement`).  A job that
-fails is reported with its one-line error and the others go on; a task whose
-worker dies is rescheduled by Dask.  Outputs are written atomically (the
-writer's temporary-file-then-rename) and record what they were made from
-(``customLayerData["hmcUsd"]["inputs"]``, :func:`hmc_usd.api.recorded_inputs`),
-which ``resume`` compares to skip current outputs and redo stale ones.
+the same targets are placed on the same worker (:func:`placement`).  The client
+gives each task to one live worker itself (:class:`_Farm`): a task whose worker
+dies is rerun on another (or on the next to join), and every wait is bounded
+(:data:`CONNECT_TIMEOUT`, :data:`WORKER_TIMEOUT`, :data:`JOB_TIMEOUT`).  A job
+that fails is reported with its one-line error and the others go on.  Outputs
+are written atomically and, without ``overwrite``, created exclusively (of two
+runs writing one file, one writes it, the other's job fails); they record what
+they were made from (``customLayerData["hmcUsd"]["inputs"]``,
+:func:`hmc_usd.api.recorded_inputs`), which ``resume`` compares to skip current
+outputs and redo stale ones.  A glob never matches hmc-usd's own output layers
+(:func:`is_hmc_output`).  The farm operator's view: ``docs/farm.md``.
 
 A job run here writes exactly the layers of the matching ``hmc-usd retarget``
 command (:meth:`Job.command`).  ``dask.distributed`` is imported only to run
