@@ -9,7 +9,10 @@ Characters:
   (y / n).  Rest mesh: what a glTF viewer shows at rest (:func:`hmc_usd.gltf.posed_points` with no
   clip: skinned pieces by the spec's skinning from the nodes' rest transforms, the mesh node's own
   transform ignored; +Y up as glTF specifies).  ``trimesh``'s scene dump applies the skinned mesh
-  node's transform, which the spec ignores (Quaternius Animated Human comes out with fused legs);
+  node's transform, which the spec ignores (Quaternius Animated Human comes out with fused legs).
+  With ``--imported CACHE``: instead, each character's unrigged target as ``hmc-usd import`` writes
+  it (:func:`hmc_usd.eval.real_lib.import_library`, imported into CACHE when missing), read the way
+  ``hmc-usd retarget`` reads a target — what hmc itself sees;
 * the real set (``--real``: CesiumMan, RiggedFigure humanoid; RiggedSimple, a 9.5 m cylinder, not);
 * the sample stages' Anny walker and its three targets (humanoid), and the procedural creatures of
   :mod:`hmc_usd.data.creatures` (quadrupeds, snakes: not);
@@ -62,7 +65,16 @@ def gltf_rest(path: Path):
 def characters(args):
     """Yields (group, name, truth, vertices, faces)."""
     lib = Path(args.lib)
-    if (lib / "README.md").is_file():
+    if args.imported and (lib / "README.md").is_file():
+        from hmc_usd.eval.real_lib import import_library, library
+        from hmc_usd.usd.read_target import read_target
+        from hmc_usd.usd.stage import open_stage
+
+        for c in library(lib.parent):
+            _, target = import_library(lib.parent, args.imported, names={c.name})[c.name]
+            t = read_target(open_stage(str(target)), f"/World/{c.name}_Target")
+            yield "library (imported)", c.name, bool(c.humanoid), t.rest_vertices, t.faces
+    elif (lib / "README.md").is_file():
         truth = library_truth(lib)
         for path in sorted(p for p in lib.iterdir() if p.suffix in (".glb", ".gltf")):
             if path.name not in truth:
@@ -114,6 +126,8 @@ def main(argv=None):
     ap.add_argument("--lib", default=str(REPO.parent / "shared" / "data" / "real_lib"))
     ap.add_argument("--real", default=str(REPO.parent / "shared" / "data" / "real"))
     ap.add_argument("--testsets", default=str(REPO / ".cache" / "testsets"))
+    ap.add_argument("--imported", default=None, help="score the library as `hmc-usd import` writes it, "
+                    "imported into (or read from) this cache folder")
     ap.add_argument("--markdown", action="store_true", help="print the table as Markdown")
     args = ap.parse_args(argv)
 
