@@ -331,6 +331,7 @@ def limb_records(data, cache, methods: list, frame_count: int = 24, only=None, p
     import time
 
     from . import real_lib as R
+    from .suite import parse_method_spec
 
     val = R.split(data, "val", humanoid=True)
     fam = {c.name: c.family for c in val}
@@ -347,8 +348,9 @@ def limb_records(data, cache, methods: list, frame_count: int = 24, only=None, p
             for m in methods:
                 t0 = time.perf_counter()
                 try:
-                    r = score_pair(m, rigs[src], files[src][0], rigs[tgt], files[tgt][1], clip=clip,
-                                     frame_count=frame_count)
+                    name, opts = parse_method_spec(m)
+                    r = score_pair(name, rigs[src], files[src][0], rigs[tgt], files[tgt][1], clip=clip,
+                                   method_options=opts or None, frame_count=frame_count)
                     row = {"source": src, "clip": clip, "target": tgt, "method": m, "kind": "copy" if tgt == src else "pair",
                            **r, "seconds": time.perf_counter() - t0}
                 except Exception as exc:  # one row per case, whatever happens
