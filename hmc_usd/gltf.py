@@ -494,7 +494,11 @@ def posed_points(char: GltfCharacter, clip: Clip | None = None, t: float = 0.0) 
 
 
 def clip_frames(clip: Clip, fps: float) -> np.ndarray:
-    """Integer frames ``f`` (time ``f / fps``) that cover the clip: from its first key to its last."""
-    first = int(np.floor(clip.start * fps + 1e-6))
-    last = int(np.ceil(clip.end * fps - 1e-6))
+    """Integer frames ``f`` (time ``f / fps``) that cover the clip: from its first key to its last.
+
+    Key times within a thousandth of a frame of a frame are that frame (float32 key times: a clip
+    ending at 1.0666667 s is 32 frames at 30 fps, not 33).
+    """
+    first = int(np.floor(clip.start * fps + 1e-3))
+    last = int(np.ceil(clip.end * fps - 1e-3))
     return np.arange(first, max(last, first) + 1)

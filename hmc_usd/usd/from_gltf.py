@@ -39,6 +39,7 @@ import numpy as np
 from .. import gltf as G
 from ..errors import bad_input
 from .gltf_clips import author_clip
+from .gltf_meshes import author_meshes, gf_matrices
 
 __all__ = ["ImportPlan", "plan_import", "write_import", "character_name", "build_stage", "build_target_stage"]
 
@@ -48,10 +49,8 @@ _HIPS = re.compile(r"hip|pelvis|root|torso_joint_1", re.I)
 
 
 def character_name(path) -> str:
-    """A USD prim name from a file name (``KayKit_Barbarian.glb`` → ``KayKit_Barbarian``)."""
-    from pxr import Tf
-
-    return Tf.MakeValidIdentifier(Path(path).stem) or "Character"
+    """A USD prim name from a file name (``KayKit_Barbarian.glb`` → ``KayKit_Barbarian``, ``3d.glb`` → ``_3d``)."""
+    return _valid(Path(path).stem) if Path(path).stem else "Character"
 
 
 @dataclass
@@ -87,8 +86,13 @@ class ImportPlan:
 
 
 def _valid(name: str) -> str:
+    """A USD identifier: invalid characters become ``_``; a leading digit is kept behind one
+    (``1H_Melee`` → ``_1H_Melee``, not ``_H_Melee``, which would meet ``2H_Melee``'s)."""
     from pxr import Tf
 
+    name = str(name)
+    if name[:1].isdigit():
+        name = "_" + name
     return Tf.MakeValidIdentifier(name) or "_"
 
 
@@ -277,39 +281,6 @@ def _below_lossy(j: int, parent: np.ndarray, lossy: np.ndarray, moving: np.ndarr
     return False
 
 
-def _gf_matrices(ms: np.ndarray):
-    from pxr import Gf, Vt
-
-    return Vt.Matrix4dArray([Gf.Matrix4d(*m.T.ravel().tolist()) for m in ms])  # row-vector USD form
-
-
-def _author_meshes(stage, parent: str, plan: ImportPlan, skinned: bool):
-    from pxr import Gf, UsdGeom, UsdSkel, Vt
-
-    UsdGeom.Scope.Define(stage, parent)
-    for i, piece in enumerate(plan.char.pieces):
-        mesh = UsdGeom.Mesh.Define(stage, f"{parent}/{plan.piece_names[i]}")
-        pts = piece.points if skinned else plan.bind_points(i)
-        mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(pts, dtype=np.float32)))
-        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(piece.faces), 3, dtype=np.int32)))
-        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(piece.faces.astype(np.int32).ravel()))
-        mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-        bp = plan.bind_points(i)
-        mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*bp.min(axis=0).tolist()), Gf.Vec3f(*bp.max(axis=0).tolist())]))
-        prim = mesh.GetPrim()
-        prim.SetCustomDataByKey("gltf:node", plan.char.nodes[piece.node].name)
-        if not skinned:
-            continue
-        api = UsdSkel.BindingAPI.Apply(prim)
-        idx, w = plan.piece_joint[i], plan.piece_weights[i]
-        rigid = piece.skin is None
-        interp = UsdGeom.Tokens.constant if rigid else UsdGeom.Tokens.vertex
-        api.CreateJointIndicesPrimvar(rigid, idx.shape[1]).Set(Vt.IntArray.FromNumpy(idx.astype(np.int32).ravel()))
-        api.CreateJointWeightsPrimvar(rigid, w.shape[1]).Set(Vt.FloatArray.FromNumpy(w.astype(np.float32).ravel()))
-        assert api.GetJointIndicesPrimvar().GetInterpolation() == interp
-        api.CreateGeomBindTransformAttr(Gf.Matrix4d(*plan.piece_geom_bind[i].T.ravel().tolist()))
-
-
 def build_stage(plan: ImportPlan, clip: str | None = None):
     """The character as an in-memory ``Usd.Stage`` (see the module docstring); ``clip`` picks the bound clip."""
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
@@ -329,11 +300,11 @@ def build_stage(plan: ImportPlan, clip: str | None = None):
         skel.AddScaleOp(UsdGeom.XformOp.PrecisionDouble).Set(Gf.Vec3d(plan.skel_scale))
     skel.CreateJointsAttr(plan.joint_paths)
     skel.CreateJointNamesAttr([plan.char.nodes[i].name for i in plan.joint_nodes])
-    skel.CreateBindTransformsAttr(_gf_matrices(plan.bind))
-    skel.CreateRestTransformsAttr(_gf_matrices(plan.rest))
+    skel.CreateBindTransformsAttr(gf_matrices(plan.bind))
+    skel.CreateRestTransformsAttr(gf_matrices(plan.rest))
     UsdSkel.BindingAPI.Apply(root.GetPrim()).CreateSkeletonRel().SetTargets([Sdf.Path(skel_path)])
     UsdSkel.BindingAPI.Apply(skel.GetPrim())
-    _author_meshes(stage, f"{root_path}/Geom", plan, skinned=True)
+    author_meshes(stage, f"{root_path}/Geom", plan, skinned=True)
 
     names = _unique([_valid(c.name) for c in plan.char.clips])
     clips = {}
@@ -344,13 +315,15 @@ def build_stage(plan: ImportPlan, clip: str | None = None):
                      "startFrame": int(frames[0]), "endFrame": int(frames[-1]),
                      "startSeconds": plan.char.clips[c].start, "endSeconds": plan.char.clips[c].end}
     chosen = None
+    if clip is not None and not names:
+        raise ValueError(f"--clip {clip}: the file has no clip (it is imported in its bind pose without --clip)")
     if names:
         if clip is None:
             chosen = names[0]
         else:
             hits = [nm for c, nm in enumerate(names) if clip in (nm, plan.char.clips[c].name)]
             if not hits:
-                raise ValueError(f"no clip {clip!r} (clips: {', '.join(names)})")
+                raise ValueError(f"no clip {clip!r} (clips: {', '.join(c.name for c in plan.char.clips)})")
             chosen = hits[0]
         vset = root.GetPrim().GetVariantSets().AddVariantSet("clip")
         for nm in names:
@@ -375,10 +348,12 @@ def build_target_stage(plan: ImportPlan):
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    stage.SetTimeCodesPerSecond(plan.fps)  # the character's, so that a shot of both agrees
+    stage.SetFramesPerSecond(plan.fps)
     world = UsdGeom.Xform.Define(stage, "/World")
     stage.SetDefaultPrim(world.GetPrim())
     UsdGeom.Xform.Define(stage, f"/World/{plan.name}_Target")
-    _author_meshes(stage, f"/World/{plan.name}_Target", plan, skinned=False)
+    author_meshes(stage, f"/World/{plan.name}_Target", plan, skinned=False)
     return stage
 
 
@@ -415,6 +390,9 @@ def write_import(src, out, target=None, fps: float = 30.0, clip: str | None = No
         raise bad_input("no such file", str(src))
     if not (fps > 0 and np.isfinite(fps)):
         raise bad_input(f"--fps must be a positive number, got {fps}")
+    if name is not None and (not name or _valid(name) != name):
+        raise bad_input(f"--name {name!r} is not a USD prim name (letters, digits and _, not starting with a "
+                        f"digit): try {_valid(name or 'Character')!r}")
     outs = [Path(out)] + ([Path(target)] if target else [])
     for p in outs:
         if p.suffix not in (".usda", ".usdc", ".usd"):
@@ -443,7 +421,7 @@ def write_import(src, out, target=None, fps: float = 30.0, clip: str | None = No
             "targetPrim": f"/World/{plan.name}_Target" if target else None,
             "joints": len(plan.joint_paths), "meshes": len(char.pieces), "rigidMeshes": n_rigid,
             "vertices": int(sum(len(p.points) for p in char.pieces)),
-            "clips": [{"name": nm, "frames": [int(d["startFrame"]), int(d["endFrame"])]}
+            "clips": [{"name": nm, "gltfName": d["gltfName"], "frames": [int(d["startFrame"]), int(d["endFrame"])]}
                       for nm, d in stage.GetPrimAtPath(f"/World/{plan.name}").GetCustomDataByKey("clips").items()],
             "boundClip": stage.GetPrimAtPath(f"/World/{plan.name}").GetCustomDataByKey("boundClip") or None,
             "up": up, "upFrom": how, "zeroWeightVertices": zero}
