@@ -5,9 +5,13 @@
 
 1. **copy** — the target is (nearly) the source's own surface (its unrigged copy, the same surface
    re-tessellated): the target vertices within :attr:`Thresholds.copy_distance` of the source
-   surface, in unit-height space (their :attr:`Thresholds.copy_quantile`).  The target takes the source's own part
-   rig, lifted through each vertex's closest source point, plus the source's detail interpolated
-   over the same triangle: copying is exactly right there, and nothing learned can beat it.
+   surface, in unit-height space (their :attr:`Thresholds.copy_quantile`).  The target takes the
+   source's own part rig, lifted through each vertex's closest source point, plus the source's
+   detail interpolated over the same triangle: copying is exactly right there, and nothing
+   learned can beat it.  Measured (BENCHMARKS.md ``## Humanoid check`` has the humanoid figures;
+   ``benchmarks/copy_cases.py``): CesiumMan onto its surface slid / subdivided / decimated 0.033 /
+   0.009 / 0.014 ×10⁻² against nn-transfer's 0.19 / 0.19 / 0.33 (the model's own path 1.49 /
+   2.55 / 1.06); onto its own copy 0 against 0.18.
 2. **nn-transfer** (``fallback``) — the source or the target is not humanoid
    (:func:`hmc_usd.methods.humanoid.humanoid_score`: the model's joint tree against the template,
    and the body's shape: two feet on the ground, the head above them).
