@@ -86,8 +86,10 @@ def _limbs(methods, data_root, output, as_json, quiet) -> None:
     if as_json:
         click.echo(json.dumps(report, indent=2))
     elif not quiet:
-        click.echo("limb agreement, degrees (lower is better)")
-        click.echo(limb_table(rows, methods, "", 24).split("\n", 2)[2])
+        click.echo("limb agreement: mean angle, degrees, between the result's limb bones and the source's "
+                   "(lower is better; rest-pose = doing nothing)")
+        table = limb_table(rows, methods, "", 24)
+        click.echo("\n".join(ln for ln in table.split("\n") if ln.startswith(("|", "Per bone"))))
 
 
 @click.command("eval", cls=_EvalCommand)
@@ -118,7 +120,7 @@ def _limbs(methods, data_root, output, as_json, quiet) -> None:
 @quiet_option("No per-run progress, tables or notes on stderr/stdout (errors and --json output still print).")
 def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, output, as_json, markdown, figure, bench, legend,
              quiet):
-    """Score methods by PMD (×10⁻²) on ret./rec./cyc. tasks of the test sets.
+    """Score methods by PMD (×10⁻²) on ret./rec./cyc. tasks of the test sets (``--sets limbs``: by limb angles).
 
     \b
     $ hmc-usd eval --methods nn-transfer,rest-pose --sets real

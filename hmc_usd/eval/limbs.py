@@ -327,7 +327,6 @@ def limb_records(data, cache, methods: list, frame_count: int = 24, only=None, p
     ``data`` holds ``real_lib/``; the characters are imported into ``cache``
     (:func:`hmc_usd.eval.real_lib.import_library`).  A case that fails gets ``"error"`` instead of scores.
     """
-    import json
     import time
 
     from . import real_lib as R
@@ -357,7 +356,8 @@ def limb_records(data, cache, methods: list, frame_count: int = 24, only=None, p
                     row = {"source": src, "clip": clip, "target": tgt, "method": m, "error": f"{type(exc).__name__}: {exc}"}
                 rows.append(row)
                 if progress is not None:
-                    progress(json.dumps({k: v for k, v in row.items() if k != "bones"}))
+                    score = f"{row['mean']:.1f}°" if "mean" in row else f"failed ({row['error']})"
+                    progress(f"limbs: {src} → {tgt} [{m}]: {score}")
     return rows
 
 
@@ -367,12 +367,13 @@ def limb_table(rows: list, methods: list, commit: str, frame_count: int) -> str:
 
     ok = [r for r in rows if "error" not in r]
     lines = [HEADER, "",
-             f"{datetime.date.today().isoformat()}, commit {commit} (`benchmarks/limbs.py`, {frame_count} frames a clip, "
+             f"{datetime.date.today().isoformat()}, commit {commit} (`benchmarks/limbs.py`, up to {frame_count} frames a clip, "
              "CPU). Mean angle (degrees) between the limb bones (upper arm, forearm, thigh, shin, left and right) of the "
              "result and of the source, each read off the skin around its joints through the character's own rig (the "
              "target's rig is never shown to the method), in each character's body frame. Every character is of the "
-             "**validation split** (`hmc_usd/eval/real_lib.py`: Cesium pair, KayKit family, Kenney); pairs are across "
-             "families. `copy`: the source onto its own unrigged copy.", ""]
+             "**validation split** (`hmc_usd/eval/real_lib.py`: the Cesium pair CesiumMan and RiggedFigure, the KayKit "
+             "family, Kenney); pairs are across families. `copy`: the source onto its own unrigged copy. `rest-pose` is "
+             "doing nothing (the target stays in its rest pose): a method above it makes the pose worse.", ""]
     head = "| source → target | " + " | ".join(methods) + " |"
     lines += [head, "|---|" + "---:|" * len(methods)]
     keys = sorted({(r["source"], r["target"], r["kind"]) for r in rows}, key=lambda k: (k[2] == "copy", k[0], k[1]))
