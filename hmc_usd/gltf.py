@@ -1,9 +1,8 @@
 """glTF 2.0 characters as numpy arrays: nodes, skins, meshes, clips, and the file's own skinning.
 
 The container is read here (the GLB header and chunks, the JSON with :mod:`json`, buffers
-from the binary chunk, data URIs or files beside it): pygltflib decodes the JSON through
-dataclasses-json, 95 s for a 76-clip KayKit character against 0.1 s for :func:`json.loads`
-(measured 2026-12-25).  This module turns accessors into arrays and evaluates what a glTF viewer shows: node transforms at a time
+from the binary chunk, data URIs or files beside it), not pygltflib, whose dataclasses-json
+decoding is three orders of magnitude slower on files with many clips (docs/experiments.md).  This module turns accessors into arrays and evaluates what a glTF viewer shows: node transforms at a time
 (``LINEAR`` / ``STEP`` / ``CUBICSPLINE`` samplers, quaternions slerped), world matrices, and
 posed vertices by the spec's skinning, ``jointMatrix[j] = world(skin.joints[j]) ·
 inverseBindMatrices[j]`` with the skinned mesh node's own transform ignored; an unskinned

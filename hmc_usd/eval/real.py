@@ -16,8 +16,8 @@ stages in ``DATA/stages``):
   order — the two hierarchies are identical, the names differ) and skinned
   with T's own weights; good to ~2 % of height (the data README).  Root
   travel is scaled by the hip-height ratio, as in the training data and the
-  ``human``/``stylized`` sets (until 2026-12-13 it was the total-height ratio;
-  the figures under both conventions are in BENCHMARKS.md).
+  ``human``/``stylized`` sets (BENCHMARKS.md has the figures under the older
+  total-height scaling too, as ``real-height``).
 """
 
 from __future__ import annotations

@@ -231,10 +231,8 @@ class HMCMethod(Method):
         ``part_weights`` / ``part_transforms`` (what ``--rig`` writes) stay the LBS rig, so
         the rig layer differs from the points by the detail (the writer's ``rig_max_error``).
         With a copy of the source's own mesh as the target the source frames come back
-        exactly (so rec. tasks on such targets stop measuring the rig).  On the validation
-        pairs ret. is unchanged within noise (1.968 → 1.965 ×10⁻², 63 of 120 pairs better;
-        2026-12-13, commit 0cc2d76);
-        the test sets' figures are in BENCHMARKS.md (``hmc`` against ``hmc:detail=false``).
+        exactly (so rec. tasks on such targets stop measuring the rig).  The test sets' figures
+        are in BENCHMARKS.md (``hmc`` against ``hmc:detail=false``).
     rest_align : bool, optional
         Default: on for models with ``translation="fk"`` (the shipped one).  Rest-pose independence: each tree part's decoded rotation is composed
         with the rotation that turns the target's rest bone onto the source's

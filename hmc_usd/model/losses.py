@@ -250,9 +250,9 @@ def joint_pair_loss(predicted_s: torch.Tensor, joints_s: torch.Tensor,
     predicted_*, joints_* : (S, J, 3), normalised units (unit height); the two characters of a
     pair.  Our addition: FK translations are FK(target joints) − FK(source joints) with the same
     rotations (hmc.py), so an error both characters share cancels and only their difference
-    moves the target's parts.  Measured (2026-12-13, commit 942954b) on the stage-3 weights' validation pairs: rig joints
-    for both characters take PMD 2.09 → 1.02, for either one alone only to 2.0, and fitting
-    the joint heads to :func:`joint_position_loss` lowered the joint error while PMD rose.
+    moves the target's parts: rig joints for both characters help far more than for either one
+    alone, and fitting the joint heads to :func:`joint_position_loss` lowered the joint error
+    while PMD rose (figures in docs/experiments.md).
     """
     if not (predicted_s.shape == joints_s.shape == predicted_t.shape == joints_t.shape):
         raise ValueError(f"joint points {tuple(predicted_s.shape)}, {tuple(predicted_t.shape)} vs rig joints "

@@ -23,9 +23,8 @@ onto the corresponding target part.  The Kabsch input is computed without
 gradient (SVD gradients are unstable for degenerate parts).  With
 ``source_fit="lbs"`` the source part motion is instead the joint LBS fit of
 :func:`~hmc_usd.model.part_transforms.lbs_fit` (all parts at once): better
-reconstruction (rec. PMD 0.30 → 0.21 ×10⁻² on the validation characters with
-the stage-1 weights) but slightly worse retargeting (2.85 → 2.92 on val, 1.41 →
-1.65 on the real set; measured 2026-12-13, commit 9bc3d3f), so the shipped model keeps Kabsch.
+reconstruction but slightly worse retargeting (figures in docs/experiments.md), so the
+shipped model keeps Kabsch.
 """
 
 from __future__ import annotations
