@@ -14,7 +14,8 @@ The same jobs run (1) as ``hmc-usd batch JOBS --workers W`` (a LocalCluster of
 W single-threaded workers) and (2) as one ``hmc-usd retarget`` process per job,
 W at a time, each with ``OMP_NUM_THREADS=1`` (W processes on W cores, and the
 thread count the workers use, so the outputs can match byte for byte).  It
-reports the wall time of each run over its jobs, the median job time
+reports the wall time and the CPU time (user + system of the whole process
+tree, from ``getrusage(RUSAGE_CHILDREN)``) of each run over its jobs, the median job time
 (batch: the worker's time per job; separate: each process's wall time,
 start-up included), and whether every output pair is byte-identical.
 
@@ -124,20 +125,31 @@ def _sha(path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+def _children_cpu() -> float:
+    """CPU seconds (user + system) of every finished child process and their reaped descendants."""
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def run_batch(jobs_file: Path, workers: int) -> dict:
     t0 = time.perf_counter()
+    cpu0 = _children_cpu()
     proc = subprocess.run([str(BIN / "hmc-usd"), "batch", str(jobs_file), "--workers", str(workers), "--json",
                            "--overwrite"], capture_output=True, text=True, env=_env())
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"hmc-usd batch failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}")
     summary = json.loads(proc.stdout)
-    return {"wall": wall, "job_seconds": [r["seconds"] for r in summary["results"]], "summary": summary}
+    return {"wall": wall, "cpu": _children_cpu() - cpu0, "job_seconds": [r["seconds"] for r in summary["results"]],
+            "summary": summary}
 
 
 def run_separate(commands, parallel: int) -> dict:
     """Each command in its own process, ``parallel`` at a time; wall time of each and of all."""
     t0 = time.perf_counter()
+    cpu0 = _children_cpu()
     pending = list(enumerate(commands))
     running, seconds = {}, [0.0] * len(commands)
     while pending or running:
@@ -152,7 +164,7 @@ def run_separate(commands, parallel: int) -> dict:
                 seconds[i] = time.perf_counter() - start
                 del running[i]
         time.sleep(0.05)
-    return {"wall": time.perf_counter() - t0, "job_seconds": seconds}
+    return {"wall": time.perf_counter() - t0, "cpu": _children_cpu() - cpu0, "job_seconds": seconds}
 
 
 def sample_jobs(n_jobs: int, k: int | None) -> list[int]:
@@ -209,7 +221,7 @@ def _throughput(tmp: Path, args, sizes) -> dict:
         print(f"batch: {bat['wall']:.1f} s (from {saved})", file=sys.stderr)
     else:
         bat = run_batch(jobs_file, args.workers)
-        bat = {"wall": bat["wall"], "job_seconds": bat["job_seconds"]}
+        bat = {"wall": bat["wall"], "cpu": bat["cpu"], "job_seconds": bat["job_seconds"]}
         print(f"batch: {bat['wall']:.1f} s", file=sys.stderr)
         if saved:
             saved.write_text(json.dumps(bat))
@@ -228,6 +240,8 @@ def _throughput(tmp: Path, args, sizes) -> dict:
         "frames": frames, "workers": args.workers, "separate_jobs": len(picked),
         "batch_wall": bat["wall"], "separate_wall": sep["wall"],
         "batch_per_job": bat["wall"] / len(jobs), "separate_per_job": sep["wall"] / len(picked),
+        "batch_cpu_per_job": bat["cpu"] / len(jobs) if bat.get("cpu") else None,
+        "separate_cpu_per_job": sep["cpu"] / len(picked),
         "batch_job_median": statistics.median(bat["job_seconds"]) if bat.get("job_seconds") else None,
         "separate_job_median": statistics.median(sep["job_seconds"]),
         "identical": int(sum(same)), "load_before": list(load_before), "load_after": list(os.getloadavg()),
@@ -295,17 +309,21 @@ def markdown_throughput(r: dict) -> str:
         f"LocalCluster and as {r['jobs']} separate `hmc-usd retarget` processes {r['workers']} at a time "
         "(`OMP_NUM_THREADS=1` each, the workers' thread count).",
         "",
-        "| | jobs run | wall | wall per job | median job |",
-        "|---|---|---|---|---|",
+        "| | jobs run | wall | wall per job | CPU per job | median job |",
+        "|---|---|---|---|---|---|",
         f"| `hmc-usd batch` | {r['jobs']} | {r['batch_wall']:.1f} s | {r['batch_per_job']:.2f} s | "
+        + (f"{r['batch_cpu_per_job']:.2f} s | " if r.get("batch_cpu_per_job") else "— | ")
         + (f"{r['batch_job_median']:.2f} s (on its worker) |" if r.get("batch_job_median") else "— |"),
         f"| separate processes | {r['separate_jobs']} | {r['separate_wall']:.1f} s | {r['separate_per_job']:.2f} s | "
-        f"{r['separate_job_median']:.2f} s (process wall, start-up included) |",
+        f"{r['separate_cpu_per_job']:.2f} s | {r['separate_job_median']:.2f} s (process wall, start-up included) |",
         "",
         (f"The separate processes ran {r['separate_jobs']} of the {r['jobs']} jobs, spread evenly over the list "
          "(`--sample`; a separate process's cost does not depend on how many others run, so its wall per job is "
          "the same on a sample). " if r["separate_jobs"] < r["jobs"] else "")
-        + f"Wall time per job: {ratio:.2f}× lower in batch (the issue asks ≥ 2.5×). "
+        + f"Wall time per job: {ratio:.2f}× lower in batch (the issue asks ≥ 2.5×)"
+        + (f"; CPU time per job (user + system of every process, workers and scheduler included): "
+           f"{r['separate_cpu_per_job'] / r['batch_cpu_per_job']:.2f}× lower. " if r.get("batch_cpu_per_job") else ". ")
+        + 
         f"Outputs byte-identical: {r['identical']} of {r['separate_jobs']} compared. "
         f"One run each on a shared machine (load average {r['load_before'][0]:.1f} before, "
         f"{r['load_after'][0]:.1f} after: other work was running), so the figures are noisy.",
