@@ -100,11 +100,18 @@ def test_several_targets_write_the_layers_of_single_runs(tmp_path, capsys):
     assert [r["target"] for r in summary["results"]] == list(TARGETS)
     for target, digest in alone.items():
         assert _sha(tmp_path / f"many_{target.rsplit('/', 1)[-1]}.usdc") == digest, target
-    # default names carry each target's name next to the stage
+    # default names carry each target's name next to the stage (compared with single runs written there
+    # too: a layer records its input relative to its own folder)
+    beside = {}
+    for target in ("/World/Slim", "/World/Wide"):
+        out = Path(shot).with_name(f"alone_{target.rsplit('/', 1)[-1]}.usdc")
+        rc, _, err = run(["retarget", shot, "-t", target, "-o", out, "-q"], capsys)
+        assert rc == 0, err
+        beside[target] = _sha(out)
     rc, _, err = run(["retarget", shot, "-t", "/World/Slim", "-t", "/World/Wide", "-q"], capsys)
     assert rc == 0, err
-    assert _sha(Path(shot).with_name("walk.Slim.hmc.usdc")) == alone["/World/Slim"]
-    assert _sha(Path(shot).with_name("walk.Wide.hmc.usdc")) == alone["/World/Wide"]
+    assert _sha(Path(shot).with_name("walk.Slim.hmc.usdc")) == beside["/World/Slim"]
+    assert _sha(Path(shot).with_name("walk.Wide.hmc.usdc")) == beside["/World/Wide"]
 
 
 def test_several_targets_need_a_target_placeholder(tmp_path, capsys):
