@@ -1,0 +1,209 @@
+"""Variants of a real character with exact ground truth from its own rig: other proportions, another rest.
+
+A validation character's own motion drives a variant of itself, delivered unrigged:
+
+* ``proportion``: the rig with its arms' bones 1.25× and its legs' 0.85× as long (every joint's
+  offset from its parent scaled by the bone it ends), the mesh carried by the skin
+  (``x' = Σ w (B'_j B_j⁻¹) x``); the ground truth is the same clip on that rig.
+* ``rest``: the rig re-posed before binding — upper arms turned 40° down about the body's forward
+  axis (a T-pose becomes an A-pose, an A-pose hangs lower), thighs 8° apart — and the mesh carried
+  with it; the ground truth is the clip on that rig, which the source's pose fully decides (so the
+  target, whatever its rest, must take the source's pose).
+
+In both, ``GT(t) = Σ w (G'_j(t) B'_j⁻¹) x'`` with the character's own weights: exact by construction.
+Scored by PMD (×10⁻² of the height) against the ground truth, with the ``copy`` of the character
+(its own unrigged copy) beside them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .limbs import Rig, clip_of
+
+ARM_SCALE, LEG_SCALE = 1.25, 0.85
+ARM_DOWN_DEG, THIGH_OUT_DEG = 40.0, 8.0
+
+
+def _lbs(points, joints, weights, mats):
+    """``(V, 3)``: Σ_k w_k (mats[j_k] @ p) for ``mats`` ``(J, 4, 4)``."""
+    hom = np.c_[points, np.ones(len(points))]
+    out = np.zeros((len(points), 3))
+    for k in range(joints.shape[1]):
+        m = mats[joints[:, k]]
+        out += weights[:, k, None] * np.einsum("nij,nj->ni", m[:, :3, :], hom)
+    return out
+
+
+def _per_vertex(rig: Rig):
+    """Concatenated bind points, joint indices and weights of every piece (rigid pieces broadcast)."""
+    pts, js, ws = [], [], []
+    for p, idx, w in zip(rig.piece_points, rig.piece_joints, rig.piece_weights):
+        if idx.shape[0] == 1 and len(p) != 1:
+            idx, w = np.repeat(idx, len(p), axis=0), np.repeat(w, len(p), axis=0)
+        pts.append(p)
+        js.append(idx)
+        ws.append(w)
+    k = max(j.shape[1] for j in js)
+    js = [np.pad(j, ((0, 0), (0, k - j.shape[1]))) for j in js]
+    ws = [np.pad(w, ((0, 0), (0, k - w.shape[1]))) for w in ws]
+    return np.concatenate(pts), np.concatenate(js), np.concatenate(ws)
+
+
+def _joint_scales(rig: Rig) -> np.ndarray:
+    """Per joint, the factor of its offset from its parent (the bone ending there)."""
+    s = np.ones(len(rig.joint_names))
+    for b, (j0, j1) in rig.bones.items():
+        f = ARM_SCALE if b.startswith(("upper_arm", "forearm")) else LEG_SCALE
+        s[j1] = f
+    return s
+
+
+def _rescale(world: np.ndarray, parents: np.ndarray, scales: np.ndarray) -> np.ndarray:
+    """World matrices ``(..., J, 4, 4)`` with every joint's local translation scaled (FK anew)."""
+    out = world.copy()
+    for j in range(world.shape[-3]):
+        p = parents[j]
+        if p < 0:
+            continue
+        local = np.linalg.inv(world[..., p, :, :]) @ world[..., j, :, :]
+        local[..., :3, 3] *= scales[j]
+        out[..., j, :, :] = out[..., p, :, :] @ local
+    return out
+
+
+def _rotation(axis, deg):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    a = np.radians(deg)
+    return np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
+
+
+def _descendants(parents, j):
+    out = {j}
+    for i in range(len(parents)):
+        if parents[i] in out:
+            out.add(i)
+    return sorted(out)
+
+
+def _reposed_bind(rig: Rig) -> np.ndarray:
+    """``(J, 4, 4)`` bind matrices with the upper arms turned down and the thighs apart (see module docstring).
+
+    Each limb turns about its root joint, towards the body's down for the arms (never past it) and
+    outwards for the thighs, taking every joint below it along.
+    """
+    b = rig.bind_world.copy()
+    left, up = rig.frame[:, 0], rig.frame[:, 1]
+    for bone, towards, deg in (("upper_arm_l", -up, ARM_DOWN_DEG), ("upper_arm_r", -up, ARM_DOWN_DEG),
+                               ("thigh_l", left, THIGH_OUT_DEG), ("thigh_r", -left, THIGH_OUT_DEG)):
+        j0, j1 = rig.bones[bone]
+        d = b[j1, :3, 3] - b[j0, :3, 3]
+        d /= np.linalg.norm(d)
+        axis = np.cross(d, towards)
+        if np.linalg.norm(axis) < 1e-6:
+            continue
+        deg = min(deg, float(np.degrees(np.arccos(np.clip(d @ towards, -1, 1)))))
+        r = _rotation(axis, deg)
+        pivot = b[j0, :3, 3].copy()
+        m = np.eye(4)
+        m[:3, :3] = r
+        m[:3, 3] = pivot - r @ pivot
+        for j in _descendants(rig.parents, j0):
+            b[j] = m @ b[j]
+    return b
+
+
+def variant(rig: Rig, kind: str, clip=None, times=None):
+    """``(rest (V, 3), gt (T, V, 3) or None)`` of ``kind`` (``proportion`` / ``rest``) for ``rig``.
+
+    ``times`` in seconds of glTF ``clip``; vertices in the rig's piece order.
+    """
+    x, js, ws = _per_vertex(rig)
+    b = rig.bind_world
+    if kind == "proportion":
+        s = _joint_scales(rig)
+        b2 = _rescale(b, rig.parents, s)
+    elif kind == "rest":
+        s = None
+        b2 = _reposed_bind(rig)
+    else:
+        raise ValueError(f"variant kind must be proportion or rest, got {kind!r}")
+    rest = _lbs(x, js, ws, b2 @ np.linalg.inv(b))
+    if clip is None:
+        return rest, None
+    g = rig.world(clip, times)
+    if s is not None:
+        g = _rescale(g, rig.parents, s)
+    gt = np.stack([_lbs(rest, js, ws, g[t] @ np.linalg.inv(b2)) for t in range(len(times))])
+    return rest, gt
+
+
+def write_target(rig: Rig, points: np.ndarray, path, fps: float = 30.0) -> str:
+    """The variant's meshes, unrigged, as ``/World/<Name>_Target`` in a new layer at ``path``; returns the prim."""
+    from pxr import Gf, Usd, UsdGeom, Vt
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    stage.SetTimeCodesPerSecond(fps)
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
+    prim = f"/World/{rig.name}_Target"
+    UsdGeom.Xform.Define(stage, prim)
+    start = 0
+    for name, piece, faces in zip(rig.piece_names, rig.piece_points, [p.faces for p in rig.plan.char.pieces]):
+        n = len(piece)
+        pts = points[start:start + n]
+        start += n
+        mesh = UsdGeom.Mesh.Define(stage, f"{prim}/{name}")
+        mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(pts, dtype=np.float32)))
+        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, dtype=np.int32)))
+        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.astype(np.int32).ravel()))
+        mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*pts.min(0).tolist()), Gf.Vec3f(*pts.max(0).tolist())]))
+    stage.GetRootLayer().Save()
+    return prim
+
+
+def score_variant(method: str, rig: Rig, src_usd, kind: str, work, clip: str | None = None, frame_count: int = 24,
+                  method_options: dict | None = None) -> dict:
+    """Retarget ``rig``'s clip (imported at ``src_usd``) onto its ``kind`` variant (or ``copy``); PMD ×10⁻²."""
+    from ..api import retarget
+    from ..usd.from_gltf import G, _unique, _valid
+    from .metrics import mesh_height, pmd
+    from .tasks import compose_stage
+
+    c_i, clip_obj = clip_of(rig, clip)
+    frames = G.clip_frames(clip_obj, rig.plan.fps)
+    step = max(1, int(np.ceil(len(frames) / frame_count)))
+    picked = np.arange(frames[0], frames[-1] + 1, step)
+    times = picked / rig.plan.fps
+    work = Path(work)
+    work.mkdir(parents=True, exist_ok=True)
+    if kind == "copy":
+        x, _, _ = _per_vertex(rig)
+        rest, gt = x, np.stack([np.concatenate(G.posed_points(rig.plan.char, clip_obj, float(t))) for t in times])
+    else:
+        rest, gt = variant(rig, kind, clip_obj, times)
+    tgt_file = work / f"{rig.name}_{kind}.usda"
+    if tgt_file.exists():
+        tgt_file.unlink()
+    prim = write_target(rig, rest, tgt_file, rig.plan.fps)
+    stage = compose_stage([tgt_file, src_usd], times_from=src_usd)
+    variant_name = _unique([_valid(c.name) for c in rig.plan.char.clips])[c_i]
+    stage.GetPrimAtPath(f"/World/{rig.name}").GetVariantSets().SetSelection("clip", variant_name)
+    stage.SetStartTimeCode(float(frames[0]))
+    stage.SetEndTimeCode(float(frames[-1]))
+    res = retarget(stage, target=prim, source=f"/World/{rig.name}",
+                   frames=(float(picked[0]), float(picked[-1]), float(step)), method=method,
+                   method_options=method_options)
+    leaves = [m.prim_path.rsplit("/", 1)[-1] for m in res.target.meshes]
+    by = {n: i for i, n in enumerate(rig.piece_names)}
+    starts = np.cumsum([0] + [len(p) for p in rig.piece_points])
+    order = np.concatenate([np.arange(starts[by[n]], starts[by[n] + 1]) for n in leaves])
+    pred = np.asarray(res.points, dtype=np.float64)
+    if pred.shape[0] != len(times):
+        raise ValueError(f"{rig.name}: {pred.shape[0]} frames retargeted, {len(times)} expected")
+    return {"pmd": 100.0 * pmd(pred, gt[:, order], height=mesh_height(rest)), "frames": int(len(times))}
