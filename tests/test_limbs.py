@@ -174,3 +174,50 @@ def test_copy_of_a_real_character_scores_near_zero(tmp_path):
     assert r["mean"] < 3.0, r
     still = L.score_pair("rest-pose", rig, files["CesiumMan"][0], rig, files["CesiumMan"][1], frame_count=6)
     assert still["mean"] > 10 * r["mean"]
+
+
+@pytest.mark.real
+@pytest.mark.parametrize("kind", ["proportion", "rest"])
+def test_a_neutral_variant_is_the_character_itself(monkeypatch, kind):
+    """With its factors neutral (scale 1, 0°), a variant's rest and ground truth are the file's own skinning."""
+    from hmc_usd import gltf as G
+    from hmc_usd.eval import real_variants as V
+
+    src = DATA / "real_lib" / "CesiumMan.glb"
+    if not src.is_file():
+        pytest.skip(f"{src} is absent")
+    rig = L.load_rig(src, "CesiumMan")
+    monkeypatch.setattr(V, "ARM_SCALE", 1.0)
+    monkeypatch.setattr(V, "LEG_SCALE", 1.0)
+    monkeypatch.setattr(V, "ARM_DOWN_DEG", 0.0)
+    monkeypatch.setattr(V, "THIGH_OUT_DEG", 0.0)
+    clip = rig.plan.char.clips[0]
+    times = np.array([0.1, 0.9, 1.7])
+    rest, gt = V.variant(rig, kind, clip, times)
+    x, _, _ = V._per_vertex(rig)
+    np.testing.assert_allclose(rest, x, atol=1e-9)
+    for t, frame in zip(times, gt):
+        np.testing.assert_allclose(frame, np.concatenate(G.posed_points(rig.plan.char, clip, float(t))), atol=1e-6)
+
+
+@pytest.mark.real
+def test_variants_change_what_they_say():
+    from hmc_usd.eval import real_variants as V
+
+    src = DATA / "real_lib" / "KayKit_Rogue.glb"
+    if not src.is_file():
+        pytest.skip(f"{src} is absent")
+    rig = L.load_rig(src, "KayKit_Rogue")
+    names, parents = rig.joint_names, rig.parents
+    b = rig.bind_world
+    j0, j1 = rig.bones["forearm_l"]
+    longer = V._rescale(b, parents, V._joint_scales(rig))
+    np.testing.assert_allclose(np.linalg.norm(longer[j1, :3, 3] - longer[j0, :3, 3]),
+                               V.ARM_SCALE * np.linalg.norm(b[j1, :3, 3] - b[j0, :3, 3]), rtol=1e-9)
+    down = V._reposed_bind(rig)
+    a0, a1 = rig.bones["upper_arm_l"]
+    d0 = (b[a1, :3, 3] - b[a0, :3, 3]) / np.linalg.norm(b[a1, :3, 3] - b[a0, :3, 3])
+    d1 = (down[a1, :3, 3] - down[a0, :3, 3]) / np.linalg.norm(down[a1, :3, 3] - down[a0, :3, 3])
+    up = rig.frame[:, 1]
+    assert d1 @ up < d0 @ up - 0.5  # a T-posed arm turned 40° down
+    np.testing.assert_allclose(np.degrees(np.arccos(np.clip(d0 @ d1, -1, 1))), V.ARM_DOWN_DEG, atol=1e-6)
