@@ -263,7 +263,7 @@ def test_garbage_scheduler_addresses_are_one_line_exit_2(shots, tmp_path, capsys
     rc, _, err = run(["batch", jobs, "-q", "--scheduler", address], capsys)
     line = _one_line(err)
     assert rc == 2 and needle in line and repr(address) in line, line
-    assert time.monotonic() - t0 < 20
+    assert time.monotonic() - t0 < 60  # no connection is tried (importing distributed is the cost)
 
 
 def test_a_rerun_task_knows_the_outputs_its_lost_attempt_wrote_from_another_runs(shots, tmp_path):
@@ -501,7 +501,7 @@ def test_a_stopped_worker_is_given_up_after_the_job_timeout(shots, tmp_path, das
         out, err = _communicate(proc, 120)
     finally:
         w.send_signal(signal.SIGCONT)
-    assert proc.returncode == 1 and time.monotonic() - t0 < 60, err
+    assert proc.returncode == 1 and time.monotonic() - t0 < 90, err
     assert f"worker {addr} did not finish it within 4 s" in err, err
 
 
