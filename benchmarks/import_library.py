@@ -85,14 +85,9 @@ def table(rows: list, commit: str) -> str:
 
 
 def update(path: Path, section: str) -> None:
-    text = path.read_text()
-    if HEADER in text:
-        start = text.index(HEADER)
-        nxt = text.find("\n## ", start + len(HEADER))
-        text = text[:start] + section + (text[nxt + 1:] if nxt >= 0 else "")
-    else:
-        text = text.rstrip("\n") + "\n\n" + section
-    path.write_text(text)
+    from hmc_usd.eval.report import replace_section
+
+    replace_section(path, HEADER.removeprefix("## "), section)
 
 
 def main(argv=None) -> int:

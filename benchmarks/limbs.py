@@ -23,15 +23,9 @@ from pathlib import Path
 
 def update(path: Path, section: str) -> None:
     from hmc_usd.eval.limbs import HEADER
+    from hmc_usd.eval.report import replace_section
 
-    text = path.read_text()
-    if HEADER in text:
-        start = text.index(HEADER)
-        nxt = text.find("\n## ", start + len(HEADER))
-        text = text[:start] + section + (text[nxt + 1:] if nxt >= 0 else "")
-    else:
-        text = text.rstrip("\n") + "\n\n" + section
-    path.write_text(text)
+    replace_section(path, HEADER.removeprefix("## "), section)
 
 
 def main(argv=None) -> int:

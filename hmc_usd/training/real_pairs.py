@@ -131,25 +131,13 @@ class CrossRigSamples(UserSamples):
         src = str(rng.choice(names or list(self.maps)))
         tgt = str(rng.choice([n for n in self.maps if n != src]))
         delta, root = self.motions[src]
-        train_rows, val_rows = self.rows[src]
-        pool = val_rows if held_out and len(val_rows) else train_rows
-        rows = pool[rng.integers(len(pool), size=self.poses_per_sample)]
-        b = self.bank
-        s_posed, s_g = b.pose(src, delta[rows], root[rows])
-        t_delta = absolute_transfer(delta[rows], self.maps[src], self.maps[tgt], len(b[tgt].joint_names))
-        t_posed, t_g = b.pose(tgt, t_delta, root[rows])
+        rows = self.draw_rows(rng, src, held_out)
         # the skinning terms compare the two characters' skins joint by joint: here role by role
         # (bone or torso), the one joint order both rigs share
-        roles = [self._role_weights(n) for n in (src, tgt)]
-        return {
-            "kind": "paired", "source": src, "target": tgt,
-            "source_rest": b.rest[src], "source_posed": s_posed, "source_faces": b.faces[src],
-            "source_weights": roles[0], "source_transforms": s_g,
-            "target_rest": b.rest[tgt], "target_faces": b.faces[tgt], "target_weights": roles[1],
-            "target_posed": t_posed, "target_transforms": t_g,
-            "pose": {"clip": [src] * len(rows), "frames": rows.tolist(), "mirrored": False},
-        }  # fmt: skip
-
+        out = self.sample_dict("paired", src, tgt, rows, *(self._role_weights(n) for n in (src, tgt)))
+        t_delta = absolute_transfer(delta[rows], self.maps[src], self.maps[tgt], len(self.bank[tgt].joint_names))
+        out["target_posed"], out["target_transforms"] = self.bank.pose(tgt, t_delta, root[rows])
+        return out
 
     def _role_weights(self, name: str):
         """``(V, 9)`` the character's skinning pooled by :attr:`RigMap.roles` (same type as the bank's weights)."""

@@ -275,24 +275,37 @@ class UserSamples(SampleBatches):
         else:  # unpaired: never a validation sample (it has no target pose)
             src, tgt = (str(x) for x in rng.choice(self.names, 2, replace=False))
         delta, root = self.motions[src]
-        train_rows, val_rows = self.rows[src]
-        pool = val_rows if held_out and len(val_rows) else train_rows
-        rows = pool[rng.integers(len(pool), size=self.poses_per_sample)]
+        rows = self.draw_rows(rng, src, held_out)
         b = self.bank
-        s_posed, s_g = b.pose(src, delta[rows], root[rows])
-        out = {
-            "kind": kind, "source": src, "target": tgt,
-            "source_rest": b.rest[src], "source_posed": s_posed, "source_faces": b.faces[src],
-            "source_weights": b.weights[src], "source_transforms": s_g,
-            "target_rest": b.rest[tgt], "target_faces": b.faces[tgt], "target_weights": b.weights[tgt],
-            "target_posed": None, "target_transforms": None,
-            "pose": {"clip": [src] * len(rows), "frames": rows.tolist(), "mirrored": False},
-        }  # fmt: skip
+        out = self.sample_dict(kind, src, tgt, rows)
+        s_posed, s_g = out["source_posed"], out["source_transforms"]
         if kind == "self":
             out["target_posed"], out["target_transforms"] = s_posed, s_g
         elif kind == "paired":
             out["target_posed"], out["target_transforms"] = b.pose(tgt, self._reorder(delta[rows], src, tgt), root[rows])
         return out
+
+    def draw_rows(self, rng: np.random.Generator, src: str, held_out: bool = False) -> np.ndarray:
+        """``poses_per_sample`` frame rows of ``src``'s motion (held-out rows when asked and there are some)."""
+        train_rows, val_rows = self.rows[src]
+        pool = val_rows if held_out and len(val_rows) else train_rows
+        return pool[rng.integers(len(pool), size=self.poses_per_sample)]
+
+    def sample_dict(self, kind: str, src: str, tgt: str, rows, source_weights=None, target_weights=None) -> dict:
+        """A sample with ``src`` posed by its own ``rows``; the target's pose left to the caller (``None``)."""
+        b = self.bank
+        delta, root = self.motions[src]
+        s_posed, s_g = b.pose(src, delta[rows], root[rows])
+        return {
+            "kind": kind, "source": src, "target": tgt,
+            "source_rest": b.rest[src], "source_posed": s_posed, "source_faces": b.faces[src],
+            "source_weights": b.weights[src] if source_weights is None else source_weights,
+            "source_transforms": s_g,
+            "target_rest": b.rest[tgt], "target_faces": b.faces[tgt],
+            "target_weights": b.weights[tgt] if target_weights is None else target_weights,
+            "target_posed": None, "target_transforms": None,
+            "pose": {"clip": [src] * len(rows), "frames": np.asarray(rows).tolist(), "mirrored": False},
+        }  # fmt: skip
 
     def fixed(self, count: int, seed: int = 1234) -> list:
         """A fixed list of ``count`` paired (or, without pairs, self) samples, for validation:
