@@ -38,3 +38,28 @@ def test_streams_log_files_and_exit_handlers_are_flushed(tmp_path):
     assert late.read_text() == "done"  # waited for, as an ordinary exit waits
     assert "total:" in log.read_text()  # the log file's last record
     assert (tmp_path / "out.usdc").is_file()
+
+
+def test_a_commands_own_exit_code_is_kept(monkeypatch):
+    """``raise click.exceptions.Exit(n)`` / ``ctx.exit(n)`` in a command: the process exits n (click returns
+    it without standalone mode; it used to be dropped, so a failed batch exited 0)."""
+    import sys
+    import types
+
+    import click
+
+    from hmc_usd.cli import main as cli_main
+
+    probe = types.ModuleType("hmc_exit_probe")
+
+    @click.command("probe")
+    @click.argument("code", type=int)
+    def probe_cmd(code):
+        if code:
+            raise click.exceptions.Exit(code)
+
+    probe.probe_cmd = probe_cmd
+    monkeypatch.setitem(sys.modules, "hmc_exit_probe", probe)
+    monkeypatch.setitem(cli_main.COMMANDS, "probe", "hmc_exit_probe:probe_cmd")
+    assert cli_main.main(["probe", "3"]) == 3
+    assert cli_main.main(["probe", "0"]) == 0

@@ -289,7 +289,8 @@ def _run(argv) -> int:
 
     try:
         with usd:
-            cli.main(args=argv, prog_name="hmc-usd", standalone_mode=False)
+            # without standalone mode click returns (not raises) a command's ctx.exit(n) / Exit(n) code
+            rc = cli.main(args=argv, prog_name="hmc-usd", standalone_mode=False)
     except HmcError as exc:
         return error(str(exc), exc.exit_code)
     except (click.exceptions.Abort, KeyboardInterrupt) as exc:
@@ -326,7 +327,7 @@ def _run(argv) -> int:
             log.warning("USD: %s", note)
         else:
             click.echo(f"hmc-usd: warning: USD: {note}", err=True)
-    return 0
+    return rc if isinstance(rc, int) and not isinstance(rc, bool) else 0
 
 
 def entry() -> None:
