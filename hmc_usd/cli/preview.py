@@ -343,4 +343,7 @@ def preview_cmd(stage_path, output, sources, targets, frames, count, ground_trut
     except PictureTooLarge as exc:  # found before any panel is drawn
         raise bad_input(f"{exc} (--frames/--count, --views, --size)", str(output)) from None
     if not quiet:
-        click.echo(f"{output}: {len(rows)} rows × {len(times)} frames × {len(view_list)} views{summary}")
+        from ..usd.info import plural
+
+        click.echo(f"{output}: {plural(len(rows), 'row')} × {plural(len(times), 'frame')} × "
+                   f"{plural(len(view_list), 'view')}{summary}")
