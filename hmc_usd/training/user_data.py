@@ -133,40 +133,14 @@ def library_files(directory) -> list:
 
 
 def _check_composed_files(path) -> None:
-    """Refuse a library file that composes (sublayers, references, payloads, at any depth) a FIFO,
-    socket or device before USD opens the stage: its open of such a layer would block.  Each layer
-    is opened alone (``Sdf.Layer.FindOrOpen``, kept in USD's registry for the stage to reuse) and
-    its dependencies are looked at on disk; what is missing or unreadable is left to the stage's
-    own one-line errors."""
-    import os
-    import stat
+    """:func:`hmc_usd.usd.stage.check_composed_files`, its message saying what a --data library needs."""
+    from ..errors import BadInputError
+    from ..usd.stage import check_composed_files
 
-    from pxr import Sdf, Tf
-
-    from ..errors import bad_input
-
-    seen, todo = set(), [os.path.abspath(path)]
-    while todo:
-        layer_path = todo.pop()
-        if layer_path in seen:
-            continue
-        seen.add(layer_path)
-        try:
-            layer = Sdf.Layer.FindOrOpen(layer_path)
-        except Tf.ErrorException:
-            layer = None
-        if layer is None:
-            continue
-        for dep in layer.GetCompositionAssetDependencies():
-            dep_path = layer.ComputeAbsolutePath(dep)
-            try:
-                mode = os.stat(dep_path).st_mode
-            except (OSError, ValueError):  # missing, or not a file path (a resolver's asset)
-                continue
-            if not stat.S_ISREG(mode):
-                raise bad_input(f"composes {dep} ({dep_path}), which is not a regular file (a FIFO, socket or "
-                                "device); a --data library's layers must be regular USD files", str(path))
-            todo.append(dep_path)
+    try:
+        check_composed_files(path)
+    except BadInputError as exc:
+        raise BadInputError(f"{exc}; a --data library's layers must be regular USD files") from None
 
 
 def _check_weights(sk, path) -> None:

@@ -89,6 +89,7 @@ def open_stage(path, allow_missing_layers: bool = False):
         raise bad_input("file is not readable", path)
     if not Sdf.FileFormat.FindByExtension(os.path.splitext(path)[1].lstrip(".") or "none"):
         raise bad_input("not a USD file (unknown extension)", path)
+    check_composed_files(path)
     with Tf.DiagnosticTrap() as trap:
         try:
             stage = Usd.Stage.Open(path)
@@ -103,6 +104,48 @@ def open_stage(path, allow_missing_layers: bool = False):
         raise bad_input("cannot open as USD" + (f": {notes[0]}" if notes else ""), path)
     check_layers(stage, path, allow_missing_layers)
     return stage
+
+
+def check_composed_files(path, label=None) -> None:
+    """Refuse a file that is, or composes (sublayers, references, payloads, at any depth), a FIFO,
+    socket or device, before USD opens the stage: its open of such a layer would block forever.
+
+    Each layer is opened alone (``Sdf.Layer.FindOrOpen``, kept in USD's registry for the stage to
+    reuse) and its dependencies are looked at on disk; what is missing or unreadable is left to
+    the stage's own one-line errors.
+    """
+    import stat
+
+    from pxr import Sdf, Tf
+
+    label = label or os.fspath(path)
+
+    def regular(p) -> bool:
+        try:
+            return stat.S_ISREG(os.stat(p).st_mode)
+        except (OSError, ValueError):  # missing, or not a file path (a resolver's asset): USD says
+            return True
+
+    if not regular(path):
+        raise bad_input("is not a regular file (a FIFO, socket or device)", label)
+    seen, todo = set(), [os.path.abspath(path)]
+    while todo:
+        layer_path = todo.pop()
+        if layer_path in seen:
+            continue
+        seen.add(layer_path)
+        try:
+            layer = Sdf.Layer.FindOrOpen(layer_path)
+        except Tf.ErrorException:
+            layer = None
+        if layer is None:
+            continue
+        for dep in layer.GetCompositionAssetDependencies():
+            dep_path = layer.ComputeAbsolutePath(dep)
+            if not regular(dep_path):
+                raise bad_input(f"composes {dep} ({dep_path}), which is not a regular file (a FIFO, socket "
+                                "or device)", label)
+            todo.append(dep_path)
 
 
 def check_layers(stage, label=None, allow_missing: bool = False) -> list:
