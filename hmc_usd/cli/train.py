@@ -35,7 +35,8 @@ from .options import output_opt, quiet_option
                    "cache, `make data`), so the model does not forget the characters it was trained on.")
 @click.option("--cross-rig", is_flag=True,
               help="With --data: also pair humanoids of different rigs, each target limb pointing where the "
-                   "source's points (hmc_usd/training/real_pairs.py); without it only characters of one rig pair.")
+                   "source's points (hmc_usd/training/real_pairs.py); without it only characters of one rig pair. "
+                   "Experimental: a first run made unseen characters worse (docs/experiments.md).")
 @click.option("--joint-map", "joint_map_path", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               default=None, help="With --data: a JSON object renaming joints ({\"mixamorig:Hips\": \"Hips\", ...}) "
                                  "so that rigs sharing a skeleton under other names are paired.")
