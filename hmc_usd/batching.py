@@ -1012,6 +1012,16 @@ class _Farm:
         def fail(g, error):
             finish(g, [JobResult(self.jobs[i], "failed", error=error) for i in groups[g]])
 
+        def lost(g, addr):
+            """Group ``g``'s worker ``addr`` died under it: run it again elsewhere, or fail past --retries."""
+            attempts[g] += 1
+            if attempts[g] > self.retries:
+                fail(g, f"its worker {addr} was lost while running it, {attempts[g]} times "
+                        f"(--retries {self.retries})")
+            else:
+                pref[g] = None
+                pending.appendleft(g)
+
         while pending or inflight:
             now = time.monotonic()
             if now - last_poll >= self.POLL:
@@ -1034,13 +1044,7 @@ class _Farm:
                 if addr not in live:
                     del inflight[fut]
                     fut.release()
-                    attempts[g] += 1
-                    if attempts[g] > self.retries:
-                        fail(g, f"its worker {addr} was lost while running it, {attempts[g]} times "
-                                f"(--retries {self.retries})")
-                    else:
-                        pref[g] = None
-                        pending.appendleft(g)
+                    lost(g, addr)
             for fut, (g, addr, started) in list(inflight.items()):
                 limit = time_limit * len(groups[g])
                 if now - started > limit:
@@ -1096,13 +1100,7 @@ class _Farm:
                     fail(g, f"internal error: the task failed on {addr}: {_one(exc)}")
                     continue
                 fut.release()
-                attempts[g] += 1
-                if attempts[g] > self.retries:
-                    fail(g, f"its worker {addr} was lost while running it, {attempts[g]} times "
-                            f"(--retries {self.retries})")
-                else:
-                    pref[g] = None
-                    pending.appendleft(g)
+                lost(g, addr)
         try:
             self._rpc(self.client.scheduler.set_metadata, keys=[f"hmc-usd-batch-{self.token}"], value=None)
         except Exception:  # noqa: BLE001 - only tidying
