@@ -410,7 +410,7 @@ def local_trs_frames(char: GltfCharacter, clip: Clip | None, times) -> tuple:
     """``(T, Q, S)`` of every node at each of ``times``: ``(F, N, 3)``, ``(F, N, 4)``, ``(F, N, 3)``.
 
     Rest values where not animated; a node given by a matrix holds its rest TRS here
-    (see :func:`local_trs`).
+    (:func:`local_matrices` puts its matrix back).
     """
     times = np.atleast_1d(np.asarray(times, dtype=np.float64))
     f = len(times)
@@ -425,43 +425,29 @@ def local_trs_frames(char: GltfCharacter, clip: Clip | None, times) -> tuple:
     return tt, qq, ss
 
 
-def local_trs(char: GltfCharacter, clip: Clip | None = None, t: float = 0.0) -> list:
-    """Per node ``(translation, rotation, scale)`` at time ``t`` of ``clip`` (the rest TRS where not animated).
-
-    A node given by a matrix in the file keeps it (glTF does not animate such nodes):
-    its entry is ``None``.
-    """
-    trs = [None if n.matrix is not None else [n.translation.copy(), n.rotation.copy(), n.scale.copy()]
-           for n in char.nodes]
-    if clip is not None:
-        slot = {"translation": 0, "rotation": 1, "scale": 2}
-        for ch in clip.channels:
-            if trs[ch.node] is None:
-                continue
-            trs[ch.node][slot[ch.path]] = sample_channel(ch, t)
-    return trs
-
-
-def local_matrices(char: GltfCharacter, clip: Clip | None = None, t: float = 0.0) -> np.ndarray:
-    """``(N, 4, 4)`` local matrices of every node at time ``t`` of ``clip`` (rest where not animated)."""
-    out = np.empty((char.node_count, 4, 4))
-    for i, v in enumerate(local_trs(char, clip, t)):
-        out[i] = char.nodes[i].matrix if v is None else trs_matrix(*v)
-    return out
+def local_matrices(char: GltfCharacter, clip: Clip | None = None, t=0.0) -> np.ndarray:
+    """Local matrices of every node at time ``t`` of ``clip`` (rest where not animated; a node
+    given by a matrix keeps it, as glTF does not animate such nodes): ``(N, 4, 4)`` for a number
+    ``t``, ``(F, N, 4, 4)`` for ``(F,)`` times."""
+    out = trs_matrix(*local_trs_frames(char, clip, t))
+    for i, n in enumerate(char.nodes):
+        if n.matrix is not None:
+            out[:, i] = n.matrix
+    return out[0] if np.ndim(t) == 0 else out
 
 
 def world_matrices(char: GltfCharacter, local: np.ndarray) -> np.ndarray:
-    """``(N, 4, 4)`` world matrices from local ones (parents first, any node order in the file)."""
+    """``(..., N, 4, 4)`` world matrices from local ones (parents first, any node order in the file)."""
     world = np.full_like(local, np.nan)
     done = np.zeros(char.node_count, dtype=bool)
 
     def visit(i):
         if done[i]:
-            return world[i]
+            return world[..., i, :, :]
         p = char.nodes[i].parent
-        world[i] = local[i] if p < 0 else visit(p) @ local[i]
+        world[..., i, :, :] = local[..., i, :, :] if p < 0 else visit(p) @ local[..., i, :, :]
         done[i] = True
-        return world[i]
+        return world[..., i, :, :]
 
     for i in range(char.node_count):
         visit(i)

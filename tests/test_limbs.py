@@ -111,7 +111,7 @@ def test_anchors_read_back_a_known_arm_swing():
     names, parents, pos, idx = _humanoid(SCHEMES["mixamo"])
     bones = L.limb_joints(names, parents, pos)
     rest, owner, weights = _skin(pos, parents)
-    anchors = L.bone_anchors(rest, weights, pos, parents, bones)
+    anchors = L.bone_anchors(rest, weights, pos, bones)
     frames = []
     for deg in (0, -40, -80):  # the left arm lowered from the T-pose
         _, pts = _pose(pos, parents, rest, owner, {idx["arm_l"]: _rz(deg)})
@@ -134,11 +134,11 @@ def test_facing_another_way_is_not_penalised():
     names, parents, pos, idx = _humanoid(SCHEMES["kaykit"])
     bones = L.limb_joints(names, parents, pos)
     rest, owner, weights = _skin(pos, parents)
-    anchors = L.bone_anchors(rest, weights, pos, parents, bones)
+    anchors = L.bone_anchors(rest, weights, pos, bones)
     _, pts = _pose(pos, parents, rest, owner, {idx["thigh_l"]: _rz(30)})
     d = L.anchor_directions(pts[None], anchors)
     turn = np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], dtype=float)  # the same character turned 90° about Y
-    pos2, rest2, pts2 = pos @ turn.T, rest @ turn.T, pts @ turn.T
+    pos2, pts2 = pos @ turn.T, pts @ turn.T
     d2 = L.anchor_directions(pts2[None], anchors)
     a = L.angles(d, L.body_frame(pos, bones), d2, L.body_frame(pos2, bones))
     assert a.max() < 1e-4
@@ -208,7 +208,7 @@ def test_variants_change_what_they_say():
     if not src.is_file():
         pytest.skip(f"{src} is absent")
     rig = L.load_rig(src, "KayKit_Rogue")
-    names, parents = rig.joint_names, rig.parents
+    parents = rig.parents
     b = rig.bind_world
     j0, j1 = rig.bones["forearm_l"]
     longer = V._rescale(b, parents, V._joint_scales(rig))

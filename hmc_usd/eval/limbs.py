@@ -138,7 +138,7 @@ def _nearest(rest, cand, point, k):
     return cand[np.argsort(d)[:k]]
 
 
-def bone_anchors(rest: np.ndarray, weights: dict, bind_positions, parents, bones: dict, k: int = 12) -> dict:
+def bone_anchors(rest: np.ndarray, weights: dict, bind_positions, bones: dict, k: int = 12) -> dict:
     """Per bone, two groups of ``k`` vertices: ``{bone: (head, tail)}`` vertex indices.
 
     Both groups are vertices the bone itself moves (weight ≥ 0.5, else ≥ 0.2): the ones nearest its
@@ -200,51 +200,47 @@ class Rig:
         from .. import gltf as G
 
         char = self.plan.char
-        tt, qq, ss = G.local_trs_frames(char, clip, times)
-        local = G.trs_matrix(tt, qq, ss)
-        for i, n in enumerate(char.nodes):
-            if n.matrix is not None:
-                local[:, i] = n.matrix
-        out = np.empty((len(times), len(self.joint_names), 4, 4))
-        for t in range(len(times)):
-            out[t] = G.world_matrices(char, local[t])[self.plan.joint_nodes]
-        return out
+        return G.world_matrices(char, G.local_matrices(char, clip, np.asarray(times, dtype=np.float64)))[
+            :, self.plan.joint_nodes]
+
+    def piece_influences(self, i: int) -> tuple:
+        """Piece ``i``'s ``(n, k)`` joint indices and weights, a rigid piece's one joint given to every vertex."""
+        idx, w = self.piece_joints[i], self.piece_weights[i]
+        n = len(self.piece_points[i])
+        if idx.shape[0] == 1 and n != 1:
+            idx, w = np.repeat(idx, n, axis=0), np.repeat(w, n, axis=0)
+        return idx, w
+
+    def vertex_order(self, mesh_leaves: list) -> np.ndarray:
+        """Indices into the pieces' vertices (file order) that list the meshes named ``mesh_leaves`` in turn."""
+        starts = np.cumsum([0] + [len(p) for p in self.piece_points])
+        by = {n: i for i, n in enumerate(self.piece_names)}
+        return np.concatenate([np.arange(starts[by[n]], starts[by[n] + 1]) for n in mesh_leaves])
 
     def weights_in_order(self, mesh_leaves: list, joints) -> dict:
         """``{joint: (V,) weight}`` for ``joints``, vertices in the order of meshes named ``mesh_leaves``."""
         by = {n: i for i, n in enumerate(self.piece_names)}
         out = {j: [] for j in joints}
         for leaf in mesh_leaves:
-            i = by[leaf]
-            idx, w = self.piece_joints[i], self.piece_weights[i]
-            n = len(self.piece_points[i])
-            if idx.shape[0] == 1 and n != 1:  # rigid: one joint for the whole mesh
-                idx, w = np.repeat(idx, n, axis=0), np.repeat(w, n, axis=0)
+            idx, w = self.piece_influences(by[leaf])
             for j in joints:
                 out[j].append(np.sum(np.where(idx == j, w, 0.0), axis=1))
         return {j: np.concatenate(v) for j, v in out.items()}
 
     def anchors(self, mesh_leaves: list) -> dict:
         """:func:`bone_anchors`, vertices in the order of meshes named ``mesh_leaves``."""
-        joints = {j for b in BONES for j in self.bones[b]}
-        around = sorted(joints | {int(self.parents[j]) for j in joints if self.parents[j] >= 0})
-        w = self.weights_in_order(mesh_leaves, around)
-        return bone_anchors(self.points_in_order(mesh_leaves), w, self.bind_positions, self.parents, self.bones)
+        w = self.weights_in_order(mesh_leaves, sorted({self.bones[b][0] for b in BONES}))
+        return bone_anchors(self.points_in_order(mesh_leaves), w, self.bind_positions, self.bones)
 
     def skinned(self, clip, times, mesh_leaves: list) -> np.ndarray:
         """``(T, V, 3)``: the file's own skinning (:func:`hmc_usd.gltf.posed_points`) at ``times`` (s)."""
         from .. import gltf as G
 
-        by = {n: i for i, n in enumerate(self.piece_names)}
-        out = []
-        for t in times:
-            posed = G.posed_points(self.plan.char, clip, float(t))
-            out.append(np.concatenate([posed[by[leaf]] * 1.0 for leaf in mesh_leaves]))
-        return np.stack(out)
+        order = self.vertex_order(mesh_leaves)
+        return np.stack([np.concatenate(G.posed_points(self.plan.char, clip, float(t)))[order] for t in times])
 
     def points_in_order(self, mesh_leaves: list) -> np.ndarray:
-        by = {n: i for i, n in enumerate(self.piece_names)}
-        return np.concatenate([self.piece_points[by[leaf]] for leaf in mesh_leaves])
+        return np.concatenate(self.piece_points)[self.vertex_order(mesh_leaves)]
 
 
 def load_rig(path, name: str | None = None) -> Rig:
@@ -265,20 +261,42 @@ def load_rig(path, name: str | None = None) -> Rig:
                piece_joints=plan.piece_joint, piece_weights=plan.piece_weights, plan=plan)
 
 
-def clip_of(rig: Rig, clip: str | None):
-    """The glTF clip named ``clip`` (its glTF name or the imported variant name), or the first."""
-    from ..usd.from_gltf import _unique, _valid
+def clip_of(rig: Rig, clip: str | None) -> tuple:
+    """``(glTF clip, its variant name)`` for ``clip`` (its glTF name or the imported variant name), or the first."""
+    from ..usd.from_gltf import clip_names
 
     clips = rig.plan.char.clips
     if not clips:
         raise ValueError(f"{rig.name} has no clip")
-    if clip is None:
-        return 0, clips[0]
-    names = _unique([_valid(c.name) for c in clips])
+    names = clip_names(rig.plan.char)
     for i, c in enumerate(clips):
-        if clip in (c.name, names[i]):
-            return i, c
+        if clip is None or clip in (c.name, names[i]):
+            return c, names[i]
     raise ValueError(f"{rig.name} has no clip {clip!r}")
+
+
+def retarget_clip(method: str, rig: Rig, src_usd, target_usd, target_prim: str, clip: str | None = None,
+                  frame_count: int = 24, method_options: dict | None = None) -> tuple:
+    """Retarget ``rig``'s clip (the character imported at ``src_usd``) onto ``target_prim`` of ``target_usd``.
+
+    At most ``frame_count`` frames, evenly stepped over the clip.  Returns ``(result, glTF clip,
+    times in seconds)``; the method sees only the two USD files.
+    """
+    from ..api import retarget
+    from ..gltf import clip_frames
+    from .tasks import compose_stage
+
+    clip_obj, variant = clip_of(rig, clip)
+    stage = compose_stage([target_usd, src_usd], times_from=src_usd)
+    stage.GetPrimAtPath(f"/World/{rig.name}").GetVariantSets().SetSelection("clip", variant)
+    frames = clip_frames(clip_obj, rig.plan.fps)
+    step = max(1, int(np.ceil(len(frames) / frame_count)))
+    stage.SetStartTimeCode(float(frames[0]))
+    stage.SetEndTimeCode(float(frames[-1]))
+    res = retarget(stage, target=target_prim, source=f"/World/{rig.name}",
+                   frames=(float(frames[0]), float(frames[-1]), float(step)), method=method,
+                   method_options=method_options)
+    return res, clip_obj, np.asarray(res.times, dtype=np.float64) / rig.plan.fps
 
 
 def score_pair(method: str, src_rig: Rig, src_usd, tgt_rig: Rig, tgt_copy_usd, clip: str | None = None,
@@ -289,23 +307,8 @@ def score_pair(method: str, src_rig: Rig, src_usd, tgt_rig: Rig, tgt_copy_usd, c
     unrigged copy; the method sees only these.  Returns ``{"mean": deg, "bones": {bone: deg},
     "frames": T, "info": method info}``.
     """
-    from ..api import retarget
-    from ..usd.from_gltf import G, _unique, _valid
-    from .tasks import compose_stage
-
-    c_i, clip_obj = clip_of(src_rig, clip)
-    variant = _unique([_valid(c.name) for c in src_rig.plan.char.clips])[c_i]
-    stage = compose_stage([tgt_copy_usd, src_usd], times_from=src_usd)
-    root = stage.GetPrimAtPath(f"/World/{src_rig.name}")
-    root.GetVariantSets().SetSelection("clip", variant)
-    frames = G.clip_frames(clip_obj, src_rig.plan.fps)
-    step = max(1, int(np.ceil(len(frames) / frame_count)))
-    stage.SetStartTimeCode(float(frames[0]))
-    stage.SetEndTimeCode(float(frames[-1]))
-    res = retarget(stage, target=f"/World/{tgt_rig.name}_Target", source=f"/World/{src_rig.name}",
-                   frames=(float(frames[0]), float(frames[-1]), float(step)), method=method,
-                   method_options=method_options)
-    times = np.asarray(res.times, dtype=np.float64) / src_rig.plan.fps
+    res, clip_obj, times = retarget_clip(method, src_rig, src_usd, tgt_copy_usd, f"/World/{tgt_rig.name}_Target",
+                                         clip, frame_count, method_options)
     src_leaves = list(src_rig.piece_names)
     src_dirs = anchor_directions(src_rig.skinned(clip_obj, times, src_leaves), src_rig.anchors(src_leaves))
     leaves = [m.prim_path.rsplit("/", 1)[-1] for m in res.target.meshes]

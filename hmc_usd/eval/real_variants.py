@@ -38,18 +38,12 @@ def _lbs(points, joints, weights, mats):
 
 
 def _per_vertex(rig: Rig):
-    """Concatenated bind points, joint indices and weights of every piece (rigid pieces broadcast)."""
-    pts, js, ws = [], [], []
-    for p, idx, w in zip(rig.piece_points, rig.piece_joints, rig.piece_weights):
-        if idx.shape[0] == 1 and len(p) != 1:
-            idx, w = np.repeat(idx, len(p), axis=0), np.repeat(w, len(p), axis=0)
-        pts.append(p)
-        js.append(idx)
-        ws.append(w)
-    k = max(j.shape[1] for j in js)
-    js = [np.pad(j, ((0, 0), (0, k - j.shape[1]))) for j in js]
-    ws = [np.pad(w, ((0, 0), (0, k - w.shape[1]))) for w in ws]
-    return np.concatenate(pts), np.concatenate(js), np.concatenate(ws)
+    """Bind points, ``(V, k)`` joint indices and weights of every piece, in the pieces' order."""
+    inf = [rig.piece_influences(i) for i in range(len(rig.piece_points))]
+    k = max(j.shape[1] for j, _ in inf)
+    js = np.concatenate([np.pad(j, ((0, 0), (0, k - j.shape[1]))) for j, _ in inf])
+    ws = np.concatenate([np.pad(w, ((0, 0), (0, k - w.shape[1]))) for _, w in inf])
+    return np.concatenate(rig.piece_points), js, ws
 
 
 def _joint_scales(rig: Rig) -> np.ndarray:
@@ -170,40 +164,26 @@ def write_target(rig: Rig, points: np.ndarray, path, fps: float = 30.0) -> str:
 def score_variant(method: str, rig: Rig, src_usd, kind: str, work, clip: str | None = None, frame_count: int = 24,
                   method_options: dict | None = None) -> dict:
     """Retarget ``rig``'s clip (imported at ``src_usd``) onto its ``kind`` variant (or ``copy``); PMD ×10⁻²."""
-    from ..api import retarget
-    from ..usd.from_gltf import G, _unique, _valid
+    from ..gltf import clip_frames
+    from .limbs import retarget_clip
     from .metrics import mesh_height, pmd
-    from .tasks import compose_stage
 
-    c_i, clip_obj = clip_of(rig, clip)
-    frames = G.clip_frames(clip_obj, rig.plan.fps)
+    clip_obj, _ = clip_of(rig, clip)
+    frames = clip_frames(clip_obj, rig.plan.fps)
     step = max(1, int(np.ceil(len(frames) / frame_count)))
-    picked = np.arange(frames[0], frames[-1] + 1, step)
-    times = picked / rig.plan.fps
-    work = Path(work)
-    work.mkdir(parents=True, exist_ok=True)
+    times = np.arange(frames[0], frames[-1] + 1, step) / rig.plan.fps  # the frames retarget_clip reads
     if kind == "copy":
-        x, _, _ = _per_vertex(rig)
-        rest, gt = x, np.stack([np.concatenate(G.posed_points(rig.plan.char, clip_obj, float(t))) for t in times])
+        rest, gt = np.concatenate(rig.piece_points), rig.skinned(clip_obj, times, rig.piece_names)
     else:
         rest, gt = variant(rig, kind, clip_obj, times)
+    work = Path(work)
+    work.mkdir(parents=True, exist_ok=True)
     tgt_file = work / f"{rig.name}_{kind}.usda"
-    if tgt_file.exists():
-        tgt_file.unlink()
+    tgt_file.unlink(missing_ok=True)
     prim = write_target(rig, rest, tgt_file, rig.plan.fps)
-    stage = compose_stage([tgt_file, src_usd], times_from=src_usd)
-    variant_name = _unique([_valid(c.name) for c in rig.plan.char.clips])[c_i]
-    stage.GetPrimAtPath(f"/World/{rig.name}").GetVariantSets().SetSelection("clip", variant_name)
-    stage.SetStartTimeCode(float(frames[0]))
-    stage.SetEndTimeCode(float(frames[-1]))
-    res = retarget(stage, target=prim, source=f"/World/{rig.name}",
-                   frames=(float(picked[0]), float(picked[-1]), float(step)), method=method,
-                   method_options=method_options)
-    leaves = [m.prim_path.rsplit("/", 1)[-1] for m in res.target.meshes]
-    by = {n: i for i, n in enumerate(rig.piece_names)}
-    starts = np.cumsum([0] + [len(p) for p in rig.piece_points])
-    order = np.concatenate([np.arange(starts[by[n]], starts[by[n] + 1]) for n in leaves])
+    res, _, got = retarget_clip(method, rig, src_usd, tgt_file, prim, clip, frame_count, method_options)
+    if len(got) != len(times):
+        raise ValueError(f"{rig.name}: {len(got)} frames retargeted, {len(times)} expected")
+    order = rig.vertex_order([m.prim_path.rsplit("/", 1)[-1] for m in res.target.meshes])
     pred = np.asarray(res.points, dtype=np.float64)
-    if pred.shape[0] != len(times):
-        raise ValueError(f"{rig.name}: {pred.shape[0]} frames retargeted, {len(times)} expected")
     return {"pmd": 100.0 * pmd(pred, gt[:, order], height=mesh_height(rest)), "frames": int(len(times))}

@@ -41,7 +41,8 @@ from ..errors import bad_input
 from .gltf_clips import author_clip
 from .gltf_meshes import author_meshes, gf_matrices
 
-__all__ = ["ImportPlan", "plan_import", "write_import", "character_name", "build_stage", "build_target_stage"]
+__all__ = ["ImportPlan", "plan_import", "write_import", "character_name", "clip_names", "build_stage",
+           "build_target_stage"]
 
 #: Joint names that mark the head and the hips, for saying which way is up.
 _HEAD = re.compile(r"head", re.I)
@@ -103,6 +104,11 @@ def _unique(names: list) -> list:
         seen[n] = k + 1
         out.append(n if k == 0 else f"{n}_{k}")
     return out
+
+
+def clip_names(char: G.GltfCharacter) -> list:
+    """The USD names of ``char``'s clips, in file order: their SkelAnimation prims and ``clip`` variants."""
+    return _unique([_valid(c.name) for c in char.clips])
 
 
 def _moves(char: G.GltfCharacter, clip: G.Clip) -> set:
@@ -306,7 +312,7 @@ def build_stage(plan: ImportPlan, clip: str | None = None):
     UsdSkel.BindingAPI.Apply(skel.GetPrim())
     author_meshes(stage, f"{root_path}/Geom", plan, skinned=True)
 
-    names = _unique([_valid(c.name) for c in plan.char.clips])
+    names = clip_names(plan.char)
     clips = {}
     for c, nm in enumerate(names):
         author_clip(stage, f"{skel_path}/{nm}", plan, c)
