@@ -45,18 +45,12 @@ def import_cmd(src, output, target, fps, clip, name, check, overwrite, quiet, as
     import logging
     import time
 
-    from ..errors import HmcError, bad_input
+    from ..errors import HmcError
     from ..usd.from_gltf import write_import
     from ..usd.gltf_check import check_import
-    from ..usd.paths import check_output_path
 
     log = logging.getLogger("hmc_usd")
-    check_output_path(output, overwrite)
-    if target is not None:
-        check_output_path(target, overwrite, what="target copy")
-        if Path(target).resolve() == Path(output).resolve():
-            raise bad_input("--target-copy is the same file as -o", str(target))
-    t0 = time.perf_counter()
+    t0 = time.perf_counter()  # write_import checks the outputs before it reads anything
     summary = write_import(src, output, target, fps=fps, clip=clip, overwrite=overwrite, name=name)
     log.info("import: read %s and wrote %s in %.2f s", src, ", ".join(p for p in (summary["output"], summary["target"])
                                                                      if p), time.perf_counter() - t0)

@@ -129,18 +129,17 @@ def _moves(char: G.GltfCharacter, clip: G.Clip) -> set:
     return out
 
 
-def _skin_placement(char: G.GltfCharacter, k: int, rest_world: np.ndarray) -> np.ndarray:
+def _skin_placement(char: G.GltfCharacter, k: int, rest_world: np.ndarray, rest: list) -> np.ndarray:
     """Where skin ``k``'s meshes sit in the bind pose: identity or their node's rest world matrix.
 
     glTF's skinning ignores a skinned mesh node's transform, yet for some files (CesiumMan,
     RiggedFigure: Z-up meshes under a Y-up node) it is where the artist placed the mesh, and for
     others (the Blender-converted FBX files) it is not.  The one whose bind-pose mesh lies nearer
-    the rest pose's skinned mesh is taken.
+    the rest pose's skinned mesh (``rest``: :func:`hmc_usd.gltf.posed_points`) is taken.
     """
     pieces = [i for i, p in enumerate(char.pieces) if p.skin == k]
     if not pieces:
         return np.eye(4)
-    rest = G.posed_points(char)
     node_w = rest_world[char.pieces[pieces[0]].node]
 
     def err(m):
@@ -190,8 +189,9 @@ def plan_import(char: G.GltfCharacter, fps: float = 30.0, name: str | None = Non
     rest_world = G.world_matrices(char, rest_local)
     bind = rest_world[order].copy()
     bound = np.zeros(len(order), dtype=bool)
+    rest_posed = G.posed_points(char) if char.skins else []
     for k, s in enumerate(char.skins):
-        w0 = _skin_placement(char, k, rest_world)
+        w0 = _skin_placement(char, k, rest_world, rest_posed)
         for node, ibm in zip(s.joints, s.inverse_bind):
             j = joint_of[int(node)]
             if not bound[j]:
@@ -391,6 +391,7 @@ def write_import(src, out, target=None, fps: float = 30.0, clip: str | None = No
     Raises BadInputError naming the file for an unreadable or unsupported glTF.
     """
     from .atomic import AtomicFiles, export_layer
+    from .paths import check_output_path
 
     if not Path(src).is_file():
         raise bad_input("no such file", str(src))
@@ -400,9 +401,8 @@ def write_import(src, out, target=None, fps: float = 30.0, clip: str | None = No
         raise bad_input(f"--name {name!r} is not a USD prim name (letters, digits and _, not starting with a "
                         f"digit): try {_valid(name or 'Character')!r}")
     outs = [Path(out)] + ([Path(target)] if target else [])
-    for p in outs:
-        if p.suffix not in (".usda", ".usdc", ".usd"):
-            raise bad_input("output must end in .usda, .usdc or .usd", str(p))
+    for p, what in zip(outs, ("output", "target copy")):
+        check_output_path(p, overwrite, what=what)
     if target and Path(target).resolve() == Path(out).resolve():
         raise bad_input("the target copy and the character are the same file", str(target))
     try:

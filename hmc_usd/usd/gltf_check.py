@@ -13,26 +13,31 @@ from .from_gltf import plan_import
 __all__ = ["check_import"]
 
 
-def _usd_posed(stage, root_path: str, frame: float) -> list:
-    """UsdSkel's skinned points of every mesh under ``root_path`` at ``frame`` in the world: {prim path: (n, 3)}."""
+def _usd_posed(stage, root_path: str, frames) -> list:
+    """UsdSkel's skinned points of every mesh under ``root_path`` in the world, per frame of ``frames``:
+    ``[{prim path: (n, 3)}, ...]`` (the skeleton bindings resolved once, for the clip bound now)."""
     from pxr import Usd, UsdGeom, UsdSkel, Vt
 
     cache = UsdSkel.Cache()
     root = UsdSkel.Root(stage.GetPrimAtPath(root_path))
     cache.Populate(root, Usd.PrimDefaultPredicate)
-    out = {}
-    t = Usd.TimeCode(frame)
-    for binding in cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate):
-        q = cache.GetSkelQuery(binding.GetSkeleton())
-        xf = q.ComputeSkinningTransforms(t)
-        to_world = np.array(UsdGeom.Xformable(binding.GetSkeleton().GetPrim()).ComputeLocalToWorldTransform(t))
-        for sq in binding.GetSkinningTargets():
-            prim = sq.GetPrim()
-            pts = Vt.Vec3fArray(prim.GetAttribute("points").Get(t))
-            if not sq.ComputeSkinnedPoints(xf, pts, t):
-                raise RuntimeError(f"UsdSkel could not skin {prim.GetPath()}")
-            p = np.asarray(pts, dtype=np.float64)  # skeleton space → world (row vectors)
-            out[str(prim.GetPath())] = p @ to_world[:3, :3] + to_world[3, :3]
+    bindings = [(cache.GetSkelQuery(b.GetSkeleton()), UsdGeom.Xformable(b.GetSkeleton().GetPrim()),
+                 list(b.GetSkinningTargets())) for b in cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate)]
+    out = []
+    for frame in frames:
+        t = Usd.TimeCode(frame)
+        posed = {}
+        for q, skel_xf, targets in bindings:
+            xf = q.ComputeSkinningTransforms(t)
+            to_world = np.array(skel_xf.ComputeLocalToWorldTransform(t))
+            for sq in targets:
+                prim = sq.GetPrim()
+                pts = Vt.Vec3fArray(prim.GetAttribute("points").Get(t))
+                if not sq.ComputeSkinnedPoints(xf, pts, t):
+                    raise RuntimeError(f"UsdSkel could not skin {prim.GetPath()}")
+                p = np.asarray(pts, dtype=np.float64)  # skeleton space → world (row vectors)
+                posed[str(prim.GetPath())] = p @ to_world[:3, :3] + to_world[3, :3]
+        out.append(posed)
     return out
 
 
@@ -69,9 +74,8 @@ def check_import(src, usd_path, frames_per_clip: int = 3, fps: float | None = No
         if nm is not None:
             vset.SetVariantSelection(nm)
         worst = 0.0
-        for f in frames:
+        for f, got in zip(frames, _usd_posed(stage, str(root.GetPath()), frames)):
             ref = G.posed_points(char, clip, f / fps)
-            got = _usd_posed(stage, str(root.GetPath()), f)
             for path, r in zip(mesh_paths, ref):
                 worst = max(worst, float(np.max(np.linalg.norm(got[path] - r, axis=1))) if len(r) else 0.0)
         result[nm or "(rest)"] = worst
