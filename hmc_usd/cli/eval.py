@@ -68,16 +68,16 @@ def _command(methods, sets, kinds, data_root, case_dirs, frames, output, figure,
 def _limbs(methods, data_root, output, as_json, quiet) -> None:
     """The ``limbs`` set: :func:`hmc_usd.eval.limbs.limb_records` on the real library's validation split."""
     import json
-    import os
 
     from ..errors import BadInputError
     from ..eval import suite
     from ..eval.limbs import limb_records, limb_table
+    from ..eval.real_lib import default_cache
 
     root = Path(data_root) if data_root else suite.default_data_root()
     if root is None or not (root / "real_lib").is_dir():
         raise BadInputError(f"--sets limbs: no real_lib folder under {root or '../shared/data'} (pass --data)")
-    cache = Path(os.environ.get("HMC_USD_CACHE", Path.home() / ".cache" / "hmc-usd")) / "real_lib"
+    cache = default_cache()
     log = None if quiet or as_json else (lambda msg: click.echo(msg, err=True))
     rows = limb_records(root, cache, methods, progress=log)
     report = {"limbs": rows}

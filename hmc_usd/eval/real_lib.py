@@ -94,6 +94,11 @@ def split(data_root, which: str, humanoid: bool | None = None) -> list:
     return [c for c in library(data_root) if c.split == which and (humanoid is None or c.humanoid == humanoid)]
 
 
+def default_cache() -> Path:
+    """Where imported library characters are kept: ``<repo>/.cache/real_lib``, beside the test sets."""
+    return Path(__file__).resolve().parents[2] / ".cache" / "real_lib"
+
+
 def _key(path: Path) -> str:
     from ..usd import from_gltf
 
