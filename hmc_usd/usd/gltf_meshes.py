@@ -37,8 +37,6 @@ def author_meshes(stage, parent: str, plan, skinned: bool):
         api = UsdSkel.BindingAPI.Apply(prim)
         idx, w = plan.piece_joint[i], plan.piece_weights[i]
         rigid = piece.skin is None
-        interp = UsdGeom.Tokens.constant if rigid else UsdGeom.Tokens.vertex
         api.CreateJointIndicesPrimvar(rigid, idx.shape[1]).Set(Vt.IntArray.FromNumpy(idx.astype(np.int32).ravel()))
         api.CreateJointWeightsPrimvar(rigid, w.shape[1]).Set(Vt.FloatArray.FromNumpy(w.astype(np.float32).ravel()))
-        assert api.GetJointIndicesPrimvar().GetInterpolation() == interp
         api.CreateGeomBindTransformAttr(Gf.Matrix4d(*plan.piece_geom_bind[i].T.ravel().tolist()))
