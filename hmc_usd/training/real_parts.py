@@ -1,0 +1,505 @@
+"""Part supervision from real rigs: the skinning and joint heads learn real characters in random rests.
+
+A real character's rig has its own joints, so its skinning cannot pin part j to joint j as the
+Anny rig's does (:func:`hmc_usd.model.losses.skinning_joint_ce`).  What every humanoid rig shares is
+its *roles*: the eight limb bones (upper arm, forearm, thigh, shin, each side; found by name,
+:func:`hmc_usd.eval.limbs.limb_joints`) and the torso (every joint no limb bone drives; hands and
+feet follow their forearm and shin, :class:`~hmc_usd.training.real_pairs.RigMap`).  The template's
+31 tree parts fall into the same nine roles (:data:`PART_ROLE`), so two terms supervise the model
+on a real character:
+
+* **role cross-entropy** (:func:`role_ce`): per vertex, ``−Σ_r g_r log Σ_{p ∈ r} w_p``, where g is
+  the rig's skinning pooled by role and w the predicted part skinning;
+* **limb joint distance** (:func:`limb_joint_loss`): the predicted joint points of the template's
+  shoulders, elbows, wrists, hips, knees and ankles (:data:`LIMB_JOINT_PARTS`) against the rig's
+  own joints (normalised units).
+
+Every sample is delivered in a **random rest** (:func:`random_rest`): the rig's limbs swung to a
+random arm elevation (from over the horizontal to near the sides), arms forward, elbows and knees
+bent, legs apart, both sides alike up to a few degrees; the rig re-skins the mesh, so its roles
+and joints stay exact.  The working mesh and hierarchy are then built from the re-posed mesh as
+inference builds them (:func:`prepare_levels`), so the network sees what it will see on a user's
+character.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..eval.limbs import BONES
+
+#: Role of each of the template's 31 tree parts: the index of its limb bone in
+#: :data:`hmc_usd.eval.limbs.BONES` (hands and feet with their forearm and shin), 8 for the torso.
+#: Parts beyond the tree (the model's free parts) have no role.
+PART_ROLE = (
+    8, 8, 4, 5, 5, 5,  # pelvis, left pelvis side, left thigh, shin, foot, toes
+    8, 8, 8, 8,  # spine ×3, left clavicle
+    0, 1, 1, 1, 1, 1,  # left upper arm, forearm, hand ×4
+    8, 8, 8,  # neck, head ×2
+    8, 2, 3, 3, 3, 3, 3,  # right clavicle, upper arm, forearm, hand ×4
+    8, 6, 7, 7, 7,  # right pelvis side, thigh, shin, foot, toes
+)
+TORSO = len(BONES)
+
+#: The template parts whose joint points are limb joints: part → (bone, 0 head / 1 tail).
+LIMB_JOINT_PARTS = {
+    10: ("upper_arm_l", 0), 11: ("forearm_l", 0), 12: ("forearm_l", 1),
+    20: ("upper_arm_r", 0), 21: ("forearm_r", 0), 22: ("forearm_r", 1),
+    2: ("thigh_l", 0), 3: ("shin_l", 0), 4: ("shin_l", 1),
+    27: ("thigh_r", 0), 28: ("shin_r", 0), 29: ("shin_r", 1),
+}
+
+
+def role_matrix(parts: int) -> np.ndarray:
+    """``(parts, 9)`` float32: part → role one-hot (rows of parts without a role are zero)."""
+    if parts < len(PART_ROLE):
+        raise ValueError(f"the model has {parts} parts, the role table {len(PART_ROLE)}")
+    m = np.zeros((parts, TORSO + 1), dtype=np.float32)
+    m[np.arange(len(PART_ROLE)), PART_ROLE] = 1.0
+    return m
+
+
+def role_ce(weights, roles, part_roles, eps: float = 1e-8):
+    """Cross-entropy of predicted part skinning pooled by role against the rig's roles.
+
+    weights : (N, P) predicted skinning (rows sum to 1); roles : (N, 9) the rig's skinning pooled
+    by role (rows sum to 1); part_roles : (P, 9) :func:`role_matrix`.  Returns the mean over vertices.
+    """
+    if weights.shape[0] != roles.shape[0] or part_roles.shape != (weights.shape[1], roles.shape[1]):
+        raise ValueError(f"weights {tuple(weights.shape)}, roles {tuple(roles.shape)}, "
+                         f"part_roles {tuple(part_roles.shape)} do not agree")
+    pooled = (weights @ part_roles).clamp_min(eps)
+    return -(roles * pooled.log()).sum(-1).mean()
+
+
+def limb_joint_loss(joints, targets):
+    """Mean distance (normalised units) of the limb joint points from the rig's.
+
+    joints : (S, J, 3) predicted joint points; targets : (12, 3) the rig's joints in the order of
+    :data:`LIMB_JOINT_PARTS`.
+    """
+    parts = list(LIMB_JOINT_PARTS)
+    return (joints[0, parts] - targets).norm(dim=-1).mean()
+
+
+# --- random rests on a real rig ------------------------------------------------------------------
+
+def _rotation_about(r: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(4, 4) rotation ``r`` (3, 3) about point ``p``."""
+    m = np.eye(4)
+    m[:3, :3] = r
+    m[:3, 3] = p - r @ p
+    return m
+
+
+def _unit(v):
+    return v / np.linalg.norm(v)
+
+
+def _min_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    from .real_pairs import _min_rotation as mr
+
+    return mr(_unit(a)[None], _unit(b)[None])[0]
+
+
+def _topological(parents) -> list:
+    order, seen = [], set()
+
+    def visit(j):
+        if j in seen:
+            return
+        if parents[j] >= 0:
+            visit(int(parents[j]))
+        seen.add(j)
+        order.append(j)
+
+    for j in range(len(parents)):
+        visit(j)
+    return order
+
+
+@dataclass
+class RestDraw:
+    """One random rest (degrees): arm elevation below the horizontal, arm forward, elbow bend,
+    leg spread, leg forward, knee bend; ``asym`` degrees of noise per side."""
+
+    arm_down: float
+    arm_forward: float
+    elbow: float
+    leg_out: float
+    leg_forward: float
+    knee: float
+    asym: float = 5.0
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator) -> "RestDraw":
+        return cls(arm_down=float(rng.uniform(-15, 75)), arm_forward=float(rng.uniform(-10, 45)),
+                   elbow=float(rng.uniform(0, 50) if rng.random() < 0.6 else 0.0),
+                   leg_out=float(rng.uniform(-3, 15)), leg_forward=float(rng.uniform(-5, 20)),
+                   knee=float(rng.uniform(0, 30) if rng.random() < 0.4 else 0.0))
+
+
+def random_rest(rig, draw: RestDraw, rng: np.random.Generator) -> np.ndarray:
+    """``(J, 4, 4)`` world-space skinning matrices putting ``rig`` (:class:`hmc_usd.eval.limbs.Rig`)
+    into the rest ``draw`` (the bind pose's torso kept; bones swung about their head joints)."""
+    frame = rig.frame  # columns: left, up, forward
+    left, up, fwd = frame[:, 0], frame[:, 1], frame[:, 2]
+    pos = rig.bind_positions
+    noise = lambda: float(rng.normal(0.0, draw.asym))  # noqa: E731
+    want = {}
+    for side, s in (("l", 1.0), ("r", -1.0)):
+        a, f = np.radians(draw.arm_down + noise()), np.radians(draw.arm_forward + noise())
+        arm = np.cos(a) * np.cos(f) * s * left - np.sin(a) * up + np.cos(a) * np.sin(f) * fwd
+        want[f"upper_arm_{side}"] = ("dir", arm)
+        want[f"forearm_{side}"] = ("bend", fwd, np.radians(max(0.0, draw.elbow + noise())))
+        o, f = np.radians(draw.leg_out + noise()), np.radians(draw.leg_forward + noise())
+        leg = -np.cos(o) * np.cos(f) * up + np.sin(o) * s * left + np.cos(o) * np.sin(f) * fwd
+        want[f"thigh_{side}"] = ("dir", leg)
+        want[f"shin_{side}"] = ("bend", -fwd, np.radians(max(0.0, draw.knee + noise())))
+    by_head = {rig.bones[b][0]: b for b in BONES}
+    bone_dir = {b: pos[rig.bones[b][1]] - pos[rig.bones[b][0]] for b in BONES}
+    d = np.repeat(np.eye(4)[None], len(rig.parents), axis=0)
+    for j in _topological(rig.parents):
+        par = int(rig.parents[j])
+        base = d[par] if par >= 0 else np.eye(4)
+        if j not in by_head:
+            d[j] = base
+            continue
+        b = by_head[j]
+        head = base[:3, :3] @ pos[j] + base[:3, 3]
+        cur = base[:3, :3] @ bone_dir[b]
+        spec = want[b]
+        if spec[0] == "dir":
+            target = spec[1]
+        else:  # bend the bone's current line towards ``spec[1]`` by spec[2]
+            u = _unit(cur)
+            t = spec[1] - (spec[1] @ u) * u
+            target = u if np.linalg.norm(t) < 1e-6 else np.cos(spec[2]) * u + np.sin(spec[2]) * _unit(t)
+        d[j] = _rotation_about(_min_rotation(cur, target), head) @ base
+    return d
+
+
+def skin_points(points: np.ndarray, joints: np.ndarray, weights: np.ndarray, mats: np.ndarray) -> np.ndarray:
+    """``(V, 3)`` linear blend skinning of bind ``points`` (V, 3) with influences (V, k) by ``mats`` (J, 4, 4)."""
+    m = np.einsum("vk,vkij->vij", weights / weights.sum(1, keepdims=True), mats[joints])
+    return np.einsum("vij,vj->vi", m[:, :3, :3], points) + m[:, :3, 3]
+
+
+# --- characters ---------------------------------------------------------------------------------
+
+@dataclass
+class RealPose:
+    """One real character in one rest, prepared as inference prepares it."""
+
+    name: str
+    levels_data: list  # list[LevelData], finest first (normalised)
+    roles: list  # per level (N_k, 9) float32
+    joints: np.ndarray  # (12, 3) normalised, order of LIMB_JOINT_PARTS
+
+
+def character_arrays(rig):
+    """The rig's whole mesh at bind: ``(points (V, 3), faces (F, 3), influences (V, k), weights (V, k),
+    roles (V, 9))``, pieces in file order."""
+    from .real_pairs import RigMap
+
+    pts, faces, idx, wts = [], [], [], []
+    off = 0
+    k = max(rig.piece_influences(i)[0].shape[1] for i in range(len(rig.piece_points)))
+    for i, p in enumerate(rig.piece_points):
+        ji, wi = rig.piece_influences(i)
+        pad = k - ji.shape[1]
+        ji = np.pad(ji, ((0, 0), (0, pad)))
+        wi = np.pad(wi, ((0, 0), (0, pad)))
+        pts.append(p)
+        faces.append(np.asarray(rig.plan.char.pieces[i].faces, dtype=np.int64) + off)
+        idx.append(ji)
+        wts.append(wi)
+        off += len(p)
+    idx, wts = np.concatenate(idx).astype(np.int64), np.concatenate(wts).astype(np.float64)
+    roles_j = RigMap(rig.joint_names, rig.parents, rig.bind_world).roles  # (J, 9)
+    w = wts / np.maximum(wts.sum(1, keepdims=True), 1e-12)
+    roles = np.einsum("vk,vkr->vr", w, roles_j[idx])
+    return np.concatenate(pts), np.concatenate(faces), idx, wts, roles.astype(np.float32)
+
+
+def prepare_levels(points: np.ndarray, faces: np.ndarray, levels: int = 1, working_vertices: int = 2000,
+                   densify: bool = True, ratio: float = 0.6, eps: float = 0.01):
+    """``(Normalization, list[LevelData], per-level vertices (N_k, 3))``: as ``HMCMethod`` prepares a character."""
+    from ..geometry.coarsen import build_hierarchy, working_mesh
+    from ..geometry.mesh import TriMesh
+    from ..geometry.normalize import Normalization
+    from ..model.graph_tensors import hierarchy_from_arrays
+
+    norm = Normalization.fit(points)
+    full = TriMesh(norm.apply(points), np.asarray(faces, dtype=np.int64))
+    work = working_mesh(full, target_vertices=working_vertices, densify=densify)
+    hier = build_hierarchy(work.mesh, levels=levels, ratio=ratio, eps=eps)
+    data = hierarchy_from_arrays([m.vertices for m in hier.meshes], [m.faces for m in hier.meshes],
+                                 hier.graphs, hier.A_inv, hier.A)
+    return norm, data, [m.vertices for m in hier.meshes]
+
+
+def real_pose(rig, arrays, draw: RestDraw | None, rng: np.random.Generator, **prep) -> RealPose:
+    """``rig`` in rest ``draw`` (None: its bind pose) prepared for the model, with its roles and limb joints."""
+    from scipy.spatial import cKDTree
+
+    pts, faces, idx, wts, roles = arrays
+    if draw is None:
+        mats = np.repeat(np.eye(4)[None], len(rig.parents), axis=0)
+        posed = pts
+    else:
+        mats = random_rest(rig, draw, rng)
+        posed = skin_points(pts, idx, wts, mats)
+    jpos = np.einsum("jab,jb->ja", mats[:, :3, :3], rig.bind_positions) + mats[:, :3, 3]
+    norm, data, verts = prepare_levels(posed, faces, **prep)
+    tree = cKDTree(norm.apply(posed))
+    level_roles = [roles[tree.query(v)[1]] for v in verts]
+    limb = np.stack([jpos[rig.bones[b][e]] for b, e in LIMB_JOINT_PARTS.values()])
+    return RealPose(rig.name, data, level_roles, norm.apply(limb).astype(np.float32))
+
+
+# --- the real-character bank ----------------------------------------------------------------------
+
+def _build_character(args):
+    """Worker: ``(name, [RealPose, ...])`` for one library character: its bind pose, then ``rests`` random rests."""
+    file, name, rests, seed, prep = args
+    from ..eval.limbs import load_rig
+
+    rig = load_rig(file, name)
+    arrays = character_arrays(rig)
+    rng = np.random.default_rng([seed, *map(ord, name)])
+    out = [real_pose(rig, arrays, None, rng, **prep)]
+    for _ in range(rests):
+        out.append(real_pose(rig, arrays, RestDraw.draw(rng), rng, **prep))
+    return name, out
+
+
+def real_bank(characters, cache_dir, rests: int = 7, seed: int = 0, prep: dict | None = None,
+              workers: int = 1, progress=None) -> dict:
+    """``{name: [RealPose, ...]}`` for ``characters`` (:class:`hmc_usd.eval.real_lib.LibraryCharacter`),
+    each in its bind pose and ``rests`` random rests; cached per character in ``cache_dir``."""
+    import pickle
+    from pathlib import Path
+
+    from ..atomic_io import write_atomically
+
+    prep = dict(prep or {})
+    cache_dir = Path(cache_dir)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    key = f"r{rests}_s{seed}_" + "_".join(f"{k}{prep[k]}" for k in sorted(prep))
+    out, todo = {}, []
+    for c in characters:
+        path = cache_dir / f"{c.name}__{key}.pkl"
+        if path.is_file():
+            out[c.name] = pickle.loads(path.read_bytes())
+        else:
+            todo.append((str(c.file), c.name, rests, seed, prep))
+    if todo:
+        if workers > 1:
+            from concurrent.futures import ProcessPoolExecutor
+
+            with ProcessPoolExecutor(workers) as ex:
+                results = list(ex.map(_build_character, todo))
+        else:
+            results = [_build_character(t) for t in todo]
+        for name, poses in results:
+            blob = pickle.dumps(poses)
+            write_atomically(cache_dir / f"{name}__{key}.pkl", lambda tmp, b=blob: Path(tmp).write_bytes(b))
+            out[name] = poses
+            if progress:
+                progress(f"real parts: {name} ready ({len(poses)} rests)")
+    return out
+
+
+def _levels_of(pose: RealPose, model):
+    from ..model.graph_tensors import build_levels
+
+    return build_levels([pose.levels_data])[: model.n_levels]
+
+
+def real_terms(model, pose: RealPose, part_roles, joint_weight: float = 1.0):
+    """``(loss, terms)`` of one real character in one rest: role cross-entropy at every level plus
+    ``joint_weight`` × the limb joint distance at every level with joint points."""
+    import torch
+
+    levels = _levels_of(pose, model)
+    enc = model.encode(levels, codes=False)
+    ce = sum(role_ce(w, torch.from_numpy(r), part_roles) for w, r in zip(enc.weights, pose.roles) if w is not None)
+    target = torch.from_numpy(pose.joints)
+    jl = sum(limb_joint_loss(q, target) for q in enc.joints if q is not None)
+    loss = ce + joint_weight * jl
+    return loss, {"role_ce": float(ce.detach()), "limb_l2": float(jl.detach())}
+
+
+@dataclass
+class RealPartsConfig:
+    """What a real-parts run does (written to the run folder as ``config.json``)."""
+
+    steps: int = 1500
+    lr: float = 3e-4
+    warmup: int = 50
+    rests: int = 7
+    seed: int = 0
+    joint_weight: float = 1.0
+    anny_weight: float = 1.0  # the Anny 'rest' terms (joint_ce + joint_l2 over the 31 joints) per step
+    anny_variants: tuple = ("rest_pose", "rigid", "remesh")
+    anny_versions: int = 3
+    anny_characters: int = 60
+    freeze: tuple = ("enc", "dec")
+    checkpoint_every: int = 50
+    val_every: int = 250
+    threads: int = 1
+    max_minutes: float = 120.0
+
+
+def _anny_terms(model, bank, name: str):
+    """The Anny rig's terms on one character: part j ↔ joint j cross-entropy and the 31 joint points."""
+    from ..model.losses import joint_position_loss, skinning_joint_ce
+    from .loop import _joints_per_level, _levels, _rig_joints
+
+    levels = _levels(model, bank, name)
+    enc = model.encode(levels, codes=False)
+    gt = _joints_per_level(levels, bank.weights[name])
+    ce = sum(skinning_joint_ce(w, j) for w, j in zip(enc.weights, gt) if w is not None)
+    count = len(model.config.part_parents)
+    jl = sum(joint_position_loss(q, _rig_joints(bank, name, count)) for q in enc.joints if q is not None)
+    return ce + jl, {"anny_ce": float(ce.detach()), "anny_l2": float(jl.detach())}
+
+
+def limb_validation(model, poses: dict) -> dict:
+    """Per character (bind pose only) and overall: the mean limb joint error (normalised units) and the
+    mean angle (degrees) between the predicted and the rig's limb bones."""
+    import torch
+
+    parts = list(LIMB_JOINT_PARTS)
+    bones = [(parts[i], parts[i + 1]) for i in (0, 1, 3, 4, 6, 7, 9, 10)]
+    out = {}
+    with torch.no_grad():
+        for name, ps in poses.items():
+            p = ps[0]
+            enc = model.encode(_levels_of(p, model), codes=False)
+            q = next(j for j in enc.joints if j is not None)[0].double().numpy()
+            err = float(np.linalg.norm(q[parts] - p.joints, axis=1).mean())
+            ang = []
+            for a, b in bones:
+                u, v = q[b] - q[a], p.joints[parts.index(b)] - p.joints[parts.index(a)]
+                ang.append(np.degrees(np.arccos(np.clip(u @ v / np.linalg.norm(u) / np.linalg.norm(v), -1, 1))))
+            out[name] = {"joint": err, "angle": float(np.mean(ang))}
+    out["mean"] = {k: float(np.mean([v[k] for n, v in out.items()])) for k in ("joint", "angle")}
+    return out
+
+
+def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progress=print) -> dict:
+    """Fine-tune the shipped default model's skinning and joint heads on the real library's training
+    humanoids (random rests) and the Anny training characters (with their variants).
+
+    Writes ``out_dir``: ``config.json``, ``log.csv`` (one row per step), ``val.csv`` (limb validation on
+    the library's validation humanoids), ``last.pt`` every ``checkpoint_every`` steps (resumable),
+    ``record.json`` (commit, wall time, figures).  Returns the record.
+    """
+    import json
+    import subprocess
+    import time
+    from dataclasses import asdict
+    from pathlib import Path
+
+    import torch
+
+    from ..data import splits
+    from ..eval import real_lib as R
+    from ..model.checkpoint import load_default, read_checkpoint, save_checkpoint
+    from .dataset import CharacterBank
+    from .loop import trainable_parameters
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.threads)
+    t_start = time.time()
+    model, meta = load_default()
+    prep = {"levels": model.config.levels, "working_vertices": int(meta.get("working_vertices", 2000)),
+            "ratio": float(meta.get("ratio", 0.6)), "eps": float(meta.get("eps", 0.01))}
+    cache = R.default_cache().parent / "real_parts"
+    train_chars = R.split(data_root, "train", humanoid=True)
+    val_chars = R.split(data_root, "val", humanoid=True)
+    bank_real = real_bank(train_chars, cache, rests=cfg.rests, seed=cfg.seed, prep=prep, workers=2, progress=progress)
+    val_real = real_bank(val_chars, cache, rests=0, seed=cfg.seed + 1, prep=prep, workers=2, progress=progress)
+    names = [n for n in splits.characters("train")]
+    anny = CharacterBank(names, skip_missing=True) if cfg.anny_weight > 0 else None
+    if anny is not None:
+        anny.names = anny.names[: cfg.anny_characters] if len(anny.names) > cfg.anny_characters else anny.names
+    params = trainable_parameters(model, cfg.freeze)
+    opt = torch.optim.Adam(params, lr=cfg.lr)
+    step = 0
+    last = out_dir / "last.pt"
+    if resume and last.is_file():
+        payload = read_checkpoint(last)
+        model.load_state_dict(payload["state_dict"])
+        opt.load_state_dict(payload["optimizer"])
+        step = int(payload["meta"]["step"])
+        progress(f"real parts: resumed at step {step}")
+    (out_dir / "config.json").write_text(json.dumps(asdict(cfg), indent=1))
+    part_roles = torch.from_numpy(role_matrix(model.config.parts))
+    rng = np.random.default_rng([cfg.seed, step])
+    real_names = sorted(bank_real)
+    log = (out_dir / "log.csv").open("a")
+    if step == 0:
+        log.write("step,role_ce,limb_l2,anny_ce,anny_l2,seconds\n")
+        v = limb_validation(model, val_real)
+        (out_dir / "val.csv").write_text("step,joint,angle\n" + f"0,{v['mean']['joint']:.5f},{v['mean']['angle']:.3f}\n")
+        progress(f"real parts: step 0 validation joint {v['mean']['joint']:.4f} angle {v['mean']['angle']:.2f}°")
+    deadline = t_start + 60 * cfg.max_minutes
+    while step < cfg.steps and time.time() < deadline:
+        t0 = time.time()
+        lr = cfg.lr * min(1.0, (step + 1) / max(1, cfg.warmup)) * 0.5 * (1 + np.cos(np.pi * step / cfg.steps))
+        for g in opt.param_groups:
+            g["lr"] = lr
+        model.train()
+        name = real_names[int(rng.integers(len(real_names)))]
+        pose = bank_real[name][int(rng.integers(len(bank_real[name])))]
+        loss, terms = real_terms(model, pose, part_roles, cfg.joint_weight)
+        if anny is not None:
+            a = anny.names[int(rng.integers(len(anny.names)))]
+            r = rng.random()
+            if cfg.anny_variants and r < 0.75:
+                var = cfg.anny_variants[int(rng.integers(len(cfg.anny_variants)))]
+                a = anny.variant(a, var, int(rng.integers(cfg.anny_versions)), seed=cfg.seed)
+            al, at = _anny_terms(model, anny, a)
+            loss = loss + cfg.anny_weight * al
+            terms.update(at)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        step += 1
+        log.write(f"{step},{terms['role_ce']:.5f},{terms['limb_l2']:.5f},{terms.get('anny_ce', 0):.5f},"
+                  f"{terms.get('anny_l2', 0):.5f},{time.time() - t0:.3f}\n")
+        log.flush()
+        if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+            save_checkpoint(last, model, meta={**meta, "step": step, "run": "real_parts"},
+                            extra={"optimizer": opt.state_dict()})
+        if step % cfg.val_every == 0 or step == cfg.steps:
+            model.eval()
+            v = limb_validation(model, val_real)
+            with (out_dir / "val.csv").open("a") as f:
+                f.write(f"{step},{v['mean']['joint']:.5f},{v['mean']['angle']:.3f}\n")
+            progress(f"real parts: step {step} validation joint {v['mean']['joint']:.4f} angle "
+                     f"{v['mean']['angle']:.2f}° ({name}: ce {terms['role_ce']:.3f})")
+    log.close()
+    model.eval()
+    v = limb_validation(model, val_real)
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                cwd=Path(__file__).resolve().parents[2]).stdout.strip()
+    except OSError:
+        commit = ""
+    record = {"commit": commit, "step": step, "steps": cfg.steps, "wall_minutes": (time.time() - t_start) / 60,
+              "config": asdict(cfg), "validation": v, "train_characters": real_names,
+              "anny_characters": len(anny.names) if anny is not None else 0}
+    prev = out_dir / "record.json"
+    if prev.is_file():
+        old = json.loads(prev.read_text())
+        record["wall_minutes"] += old.get("wall_minutes", 0.0) if old.get("step", 0) < step else 0.0
+    prev.write_text(json.dumps(record, indent=1))
+    return record

@@ -1,0 +1,40 @@
+"""Fine-tune the default model's skinning and joint heads on real characters in random rests.
+
+    python scripts/train_real_parts.py -o runs/real_parts [--steps N] [--data ../shared/data] [--fresh]
+
+Resumes from ``<out>/last.pt`` unless ``--fresh``; see :mod:`hmc_usd.training.real_parts`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def main(argv=None) -> int:
+    from hmc_usd.training.real_parts import RealPartsConfig, train
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("-o", "--out", required=True)
+    p.add_argument("--data", default=str(Path(__file__).resolve().parents[2] / "shared" / "data"))
+    p.add_argument("--steps", type=int, default=RealPartsConfig.steps)
+    p.add_argument("--rests", type=int, default=RealPartsConfig.rests)
+    p.add_argument("--lr", type=float, default=RealPartsConfig.lr)
+    p.add_argument("--anny-weight", type=float, default=RealPartsConfig.anny_weight)
+    p.add_argument("--max-minutes", type=float, default=RealPartsConfig.max_minutes)
+    p.add_argument("--val-every", type=int, default=RealPartsConfig.val_every)
+    p.add_argument("--fresh", action="store_true", help="start over instead of resuming last.pt")
+    a = p.parse_args(argv)
+    if not (Path(a.data) / "real_lib").is_dir():
+        print(f"{a.data}: no real_lib/ folder (the real-character library)", file=sys.stderr)
+        return 2
+    cfg = RealPartsConfig(steps=a.steps, rests=a.rests, lr=a.lr, anny_weight=a.anny_weight,
+                          max_minutes=a.max_minutes, val_every=a.val_every)
+    rec = train(cfg, a.out, a.data, resume=not a.fresh, progress=lambda m: print(m, flush=True))
+    print(f"done: step {rec['step']}, validation {rec['validation']['mean']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

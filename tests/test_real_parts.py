@@ -1,0 +1,102 @@
+"""hmc_usd.training.real_parts: the role table, the role cross-entropy and the random rests on a rig."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from hmc_usd.eval.limbs import BONES, body_frame, limb_joints
+from hmc_usd.training import real_parts as RP
+from test_limbs import SCHEMES, _humanoid
+
+TEMPLATE = Path(RP.__file__).resolve().parents[1] / "model" / "weights" / "rest_template.json"
+
+
+def test_role_table_follows_the_template_sides_and_chains():
+    data = json.loads(TEMPLATE.read_text())
+    joints, parents = np.array(data["joints"]), data["part_parents"]
+    assert len(RP.PART_ROLE) == len(parents)
+    for p, role in enumerate(RP.PART_ROLE):
+        if role == RP.TORSO:
+            continue
+        side = BONES[role].rsplit("_", 1)[1]
+        assert (joints[p, 0] > 0) == (side == "l"), p  # the template's left is +X
+        par = parents[p]
+        # a limb part's parent is the same bone (hand under forearm) or the bone before it in the chain
+        assert RP.PART_ROLE[par] in (role, role - 1, RP.TORSO), p
+    m = RP.role_matrix(40)
+    assert m.shape == (40, 9) and np.all(m[:31].sum(1) == 1) and np.all(m[31:] == 0)
+    for part, (bone, end) in RP.LIMB_JOINT_PARTS.items():
+        # a bone's head joint point is that of the bone's own part, its tail the next part's
+        assert BONES[RP.PART_ROLE[part if end == 0 else parents[part]]] == bone
+
+
+@pytest.mark.parametrize("n,p", [(1, 31), (7, 40), (50, 40)])
+def test_role_ce_against_a_loop(n, p):
+    g = torch.Generator().manual_seed(n * p)
+    w = torch.softmax(torch.randn(n, p, generator=g), 1)
+    roles = torch.softmax(torch.randn(n, 9, generator=g) * 3, 1)
+    part_roles = torch.from_numpy(RP.role_matrix(p))
+    slow = 0.0
+    for i in range(n):
+        for r in range(9):
+            pooled = sum(float(w[i, q]) for q in range(min(p, 31)) if RP.PART_ROLE[q] == r)
+            slow -= float(roles[i, r]) * np.log(max(pooled, 1e-8))
+    assert float(RP.role_ce(w, roles, part_roles)) == pytest.approx(slow / n, rel=1e-5)
+
+
+def _rig(scheme="kaykit"):
+    names, parents, pos, idx = _humanoid(SCHEMES[scheme])
+    bones = limb_joints(names, parents, pos)
+    return SimpleNamespace(parents=parents, bind_positions=pos, bones=bones, frame=body_frame(pos, bones)), idx
+
+
+@pytest.mark.parametrize("down,fwd,elbow,knee", [(0, 0, 0, 0), (45, 0, 0, 0), (60, 30, 40, 20), (-10, 10, 0, 25)])
+def test_random_rest_points_the_bones_as_drawn(down, fwd, elbow, knee):
+    rig, idx = _rig()
+    draw = RP.RestDraw(arm_down=down, arm_forward=fwd, elbow=elbow, leg_out=5, leg_forward=0, knee=knee, asym=0.0)
+    mats = RP.random_rest(rig, draw, np.random.default_rng(0))
+    pos = rig.bind_positions
+    new = np.einsum("jab,jb->ja", mats[:, :3, :3], pos) + mats[:, :3, 3]
+    for j in (idx["root"], idx["spine"], idx["neck"], idx["clav_l"], idx["arm_l"], idx["thigh_r"]):
+        np.testing.assert_allclose(new[j], pos[j], atol=1e-12)  # the torso and the limbs' roots stay
+    for b, (j0, j1) in rig.bones.items():  # lengths kept
+        assert np.linalg.norm(new[j1] - new[j0]) == pytest.approx(np.linalg.norm(pos[j1] - pos[j0]))
+    a, f = np.radians(down), np.radians(fwd)
+    arm = new[idx["fore_l"]] - new[idx["arm_l"]]
+    want = np.array([np.cos(a) * np.cos(f), -np.sin(a), np.cos(a) * np.sin(f)])  # left, up, forward = x, y, z
+    np.testing.assert_allclose(arm / np.linalg.norm(arm), want, atol=1e-9)
+    fore = new[idx["hand_r"]] - new[idx["fore_r"]]
+    upper = new[idx["fore_r"]] - new[idx["arm_r"]]
+    cos = fore @ upper / np.linalg.norm(fore) / np.linalg.norm(upper)
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))) == pytest.approx(elbow, abs=1e-6)
+    shin = new[idx["foot_l"]] - new[idx["shin_l"]]
+    thigh = new[idx["shin_l"]] - new[idx["thigh_l"]]
+    cos = shin @ thigh / np.linalg.norm(shin) / np.linalg.norm(thigh)
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))) == pytest.approx(knee, abs=1e-6)
+    if knee:
+        assert shin[2] < 0  # the knee bends backwards: the shin swings behind the thigh
+
+
+def test_skin_points_moves_rigidly_with_one_joint():
+    rig, idx = _rig()
+    draw = RP.RestDraw(arm_down=50, arm_forward=10, elbow=30, leg_out=0, leg_forward=0, knee=0, asym=0.0)
+    mats = RP.random_rest(rig, draw, np.random.default_rng(1))
+    pts = np.array([[0.6, 1.52, 0.03], [0.3, 1.48, -0.02]])
+    j = np.array([[idx["fore_l"], idx["arm_l"]], [idx["arm_l"], idx["fore_l"]]])
+    w = np.array([[1.0, 0.0], [2.0, 0.0]])  # unnormalised weights are normalised
+    out = RP.skin_points(pts, j, w, mats)
+    for i, jj in enumerate((idx["fore_l"], idx["arm_l"])):
+        np.testing.assert_allclose(out[i], mats[jj, :3, :3] @ pts[i] + mats[jj, :3, 3], atol=1e-12)
+
+
+def test_limb_joint_loss_is_zero_on_the_rig_and_grows_with_offsets():
+    j = torch.randn(1, 31, 3)
+    target = j[0, list(RP.LIMB_JOINT_PARTS)].clone()
+    assert float(RP.limb_joint_loss(j, target)) == pytest.approx(0.0, abs=1e-7)
+    assert float(RP.limb_joint_loss(j, target + torch.tensor([0.0, 0.1, 0.0]))) == pytest.approx(0.1, rel=1e-5)
