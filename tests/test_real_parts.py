@@ -60,9 +60,8 @@ def _rig(scheme="kaykit"):
 def test_random_rest_points_the_bones_as_drawn(down, fwd, elbow, knee):
     rig, idx = _rig()
     draw = RP.RestDraw(arm_down=down, arm_forward=fwd, elbow=elbow, leg_out=5, leg_forward=0, knee=knee, asym=0.0)
-    mats = RP.random_rest(rig, draw, np.random.default_rng(0))
+    mats, new = RP.random_rest(rig, draw, np.random.default_rng(0))
     pos = rig.bind_positions
-    new = np.einsum("jab,jb->ja", mats[:, :3, :3], pos) + mats[:, :3, 3]
     for j in (idx["root"], idx["spine"], idx["neck"], idx["clav_l"], idx["arm_l"], idx["thigh_r"]):
         np.testing.assert_allclose(new[j], pos[j], atol=1e-12)  # the torso and the limbs' roots stay
     for b, (j0, j1) in rig.bones.items():  # lengths kept
@@ -86,7 +85,7 @@ def test_random_rest_points_the_bones_as_drawn(down, fwd, elbow, knee):
 def test_skin_points_moves_rigidly_with_one_joint():
     rig, idx = _rig()
     draw = RP.RestDraw(arm_down=50, arm_forward=10, elbow=30, leg_out=0, leg_forward=0, knee=0, asym=0.0)
-    mats = RP.random_rest(rig, draw, np.random.default_rng(1))
+    mats, _ = RP.random_rest(rig, draw, np.random.default_rng(1))
     pts = np.array([[0.6, 1.52, 0.03], [0.3, 1.48, -0.02]])
     j = np.array([[idx["fore_l"], idx["arm_l"]], [idx["arm_l"], idx["fore_l"]]])
     w = np.array([[1.0, 0.0], [2.0, 0.0]])  # unnormalised weights are normalised
@@ -100,3 +99,31 @@ def test_limb_joint_loss_is_zero_on_the_rig_and_grows_with_offsets():
     target = j[0, list(RP.LIMB_JOINT_PARTS)].clone()
     assert float(RP.limb_joint_loss(j, target)) == pytest.approx(0.0, abs=1e-7)
     assert float(RP.limb_joint_loss(j, target + torch.tensor([0.0, 0.1, 0.0]))) == pytest.approx(0.1, rel=1e-5)
+
+
+@pytest.mark.parametrize("arm,leg", [(0.6, 1.0), (1.0, 0.5), (1.2, 0.8)])
+def test_random_rest_stretches_the_limbs_and_skins_them_with_their_joints(arm, leg):
+    rig, idx = _rig()
+    draw = RP.RestDraw(arm_down=30, arm_forward=10, elbow=20, leg_out=5, leg_forward=5, knee=10, asym=0.0,
+                       arm_length=arm, leg_length=leg)
+    mats, new = RP.random_rest(rig, draw, np.random.default_rng(2))
+    pos = rig.bind_positions
+    for b, (j0, j1) in rig.bones.items():
+        s = arm if "arm" in b else leg
+        assert np.linalg.norm(new[j1] - new[j0]) == pytest.approx(s * np.linalg.norm(pos[j1] - pos[j0]))
+    # a point on a bone's line, skinned by that bone alone, lands on the re-posed bone at the same share
+    for b, (j0, j1) in rig.bones.items():
+        p = pos[j0] + 0.3 * (pos[j1] - pos[j0])
+        q = RP.skin_points(p[None], np.array([[j0]]), np.array([[1.0]]), mats)[0]
+        np.testing.assert_allclose(q, new[j0] + 0.3 * (new[j1] - new[j0]), atol=1e-9)
+    # the hand (below the forearm's tail) moves rigidly with it: its offset from the wrist keeps its length
+    p = pos[idx["hand_l"]] + np.array([0.05, 0.0, 0.0])
+    q = RP.skin_points(p[None], np.array([[idx["hand_l"]]]), np.array([[1.0]]), mats)[0]
+    assert np.linalg.norm(q - new[idx["hand_l"]]) == pytest.approx(0.05)
+
+
+def test_template_roles_match_the_limb_metric_bones():
+    from hmc_usd.model import template as T
+
+    assert T.ROLES[:-1] == BONES
+    assert T.is_template(json.loads(TEMPLATE.read_text())["part_parents"])

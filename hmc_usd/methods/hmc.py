@@ -412,7 +412,19 @@ class HMCMethod(Method):
                                ratio=float(self.meta.get("ratio", 0.6)), eps=float(self.meta.get("eps", 0.01)))
         data = hierarchy_from_arrays([m.vertices for m in hier.meshes], [m.faces for m in hier.meshes],
                                      hier.graphs, hier.A_inv, hier.A)
-        return norm, full, work, build_levels([data])
+        levels = build_levels([data])
+        # centred on the body's mid-plane, not its bounding box (props, shields: HMC.mid_plane)
+        off = self.model.mid_plane(levels)[0].double().numpy()
+        if np.any(off):
+            import dataclasses
+
+            import torch
+
+            norm = Normalization(center=norm.center + off * norm.scale, scale=norm.scale)
+            full = TriMesh(full.vertices - off, full.faces)
+            work = dataclasses.replace(work, mesh=TriMesh(work.mesh.vertices - off, work.mesh.faces))
+            levels = [lev.translated(torch.from_numpy(-off)) for lev in levels]
+        return norm, full, work, levels
 
     @staticmethod
     def _digest(rest: np.ndarray, faces: np.ndarray) -> str:

@@ -204,6 +204,16 @@ class GraphLevel:
     def n_vertices(self) -> int:
         return int(self.rest.shape[0])
 
+    def translated(self, offset: torch.Tensor) -> "GraphLevel":
+        """The same level with its rest vertices moved by ``offset`` ((3,), or (S, 3): one per segment);
+        graphs, maps and faces are shared with this one."""
+        import copy
+
+        out = copy.copy(self)
+        offset = torch.as_tensor(offset, dtype=self.rest.dtype)
+        out.rest = self.rest + (offset if offset.dim() == 1 else offset[self.seg_id])
+        return out
+
     def segment_weights(self, w: torch.Tensor) -> torch.Tensor:
         """Spread per-vertex handle weights ``(N, H)`` over segments: ``(N, S*H)``.
 

@@ -30,26 +30,7 @@ import numpy as np
 
 from ..eval.limbs import BONES
 
-#: Role of each of the template's 31 tree parts: the index of its limb bone in
-#: :data:`hmc_usd.eval.limbs.BONES` (hands and feet with their forearm and shin), 8 for the torso.
-#: Parts beyond the tree (the model's free parts) have no role.
-PART_ROLE = (
-    8, 8, 4, 5, 5, 5,  # pelvis, left pelvis side, left thigh, shin, foot, toes
-    8, 8, 8, 8,  # spine ×3, left clavicle
-    0, 1, 1, 1, 1, 1,  # left upper arm, forearm, hand ×4
-    8, 8, 8,  # neck, head ×2
-    8, 2, 3, 3, 3, 3, 3,  # right clavicle, upper arm, forearm, hand ×4
-    8, 6, 7, 7, 7,  # right pelvis side, thigh, shin, foot, toes
-)
-TORSO = len(BONES)
-
-#: The template parts whose joint points are limb joints: part → (bone, 0 head / 1 tail).
-LIMB_JOINT_PARTS = {
-    10: ("upper_arm_l", 0), 11: ("forearm_l", 0), 12: ("forearm_l", 1),
-    20: ("upper_arm_r", 0), 21: ("forearm_r", 0), 22: ("forearm_r", 1),
-    2: ("thigh_l", 0), 3: ("shin_l", 0), 4: ("shin_l", 1),
-    27: ("thigh_r", 0), 28: ("shin_r", 0), 29: ("shin_r", 1),
-}
+from ..model.template import LIMB_JOINT_PARTS, PART_ROLE, TORSO  # noqa: F401 - re-exported for the trainer
 
 
 def role_matrix(parts: int) -> np.ndarray:
@@ -123,7 +104,8 @@ def _topological(parents) -> list:
 @dataclass
 class RestDraw:
     """One random rest (degrees): arm elevation below the horizontal, arm forward, elbow bend,
-    leg spread, leg forward, knee bend; ``asym`` degrees of noise per side."""
+    leg spread, leg forward, knee bend; ``asym`` degrees of noise per side; and proportions: the
+    arm bones' and the leg bones' lengths as a share of the rig's (each bone stretched along itself)."""
 
     arm_down: float
     arm_forward: float
@@ -132,18 +114,32 @@ class RestDraw:
     leg_forward: float
     knee: float
     asym: float = 5.0
+    arm_length: float = 1.0
+    leg_length: float = 1.0
 
     @classmethod
     def draw(cls, rng: np.random.Generator) -> "RestDraw":
+        short = rng.random() < 0.5  # half the draws keep the rig's proportions
         return cls(arm_down=float(rng.uniform(-15, 75)), arm_forward=float(rng.uniform(-10, 45)),
                    elbow=float(rng.uniform(0, 50) if rng.random() < 0.6 else 0.0),
                    leg_out=float(rng.uniform(-3, 15)), leg_forward=float(rng.uniform(-5, 20)),
-                   knee=float(rng.uniform(0, 30) if rng.random() < 0.4 else 0.0))
+                   knee=float(rng.uniform(0, 30) if rng.random() < 0.4 else 0.0),
+                   arm_length=float(rng.uniform(0.55, 1.25)) if short else 1.0,
+                   leg_length=float(rng.uniform(0.45, 1.2)) if short else 1.0)
 
 
-def random_rest(rig, draw: RestDraw, rng: np.random.Generator) -> np.ndarray:
-    """``(J, 4, 4)`` world-space skinning matrices putting ``rig`` (:class:`hmc_usd.eval.limbs.Rig`)
-    into the rest ``draw`` (the bind pose's torso kept; bones swung about their head joints)."""
+def _translation(t: np.ndarray) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, 3] = t
+    return m
+
+
+def random_rest(rig, draw: RestDraw, rng: np.random.Generator) -> tuple:
+    """``(mats (J, 4, 4), joints (J, 3))``: world-space skinning matrices putting ``rig``
+    (:class:`hmc_usd.eval.limbs.Rig`) into the rest ``draw``, and its joints there.
+
+    The bind pose's torso is kept; each limb bone is stretched along itself to its drawn length
+    (its vertices stretch, the joints below it move rigidly) and swung about its head joint."""
     frame = rig.frame  # columns: left, up, forward
     left, up, fwd = frame[:, 0], frame[:, 1], frame[:, 2]
     pos = rig.bind_positions
@@ -152,33 +148,81 @@ def random_rest(rig, draw: RestDraw, rng: np.random.Generator) -> np.ndarray:
     for side, s in (("l", 1.0), ("r", -1.0)):
         a, f = np.radians(draw.arm_down + noise()), np.radians(draw.arm_forward + noise())
         arm = np.cos(a) * np.cos(f) * s * left - np.sin(a) * up + np.cos(a) * np.sin(f) * fwd
-        want[f"upper_arm_{side}"] = ("dir", arm)
-        want[f"forearm_{side}"] = ("bend", fwd, np.radians(max(0.0, draw.elbow + noise())))
+        want[f"upper_arm_{side}"] = ("dir", arm, draw.arm_length)
+        want[f"forearm_{side}"] = ("bend", fwd, np.radians(max(0.0, draw.elbow + noise())), draw.arm_length)
         o, f = np.radians(draw.leg_out + noise()), np.radians(draw.leg_forward + noise())
         leg = -np.cos(o) * np.cos(f) * up + np.sin(o) * s * left + np.cos(o) * np.sin(f) * fwd
-        want[f"thigh_{side}"] = ("dir", leg)
-        want[f"shin_{side}"] = ("bend", -fwd, np.radians(max(0.0, draw.knee + noise())))
+        want[f"thigh_{side}"] = ("dir", leg, draw.leg_length)
+        want[f"shin_{side}"] = ("bend", -fwd, np.radians(max(0.0, draw.knee + noise())), draw.leg_length)
     by_head = {rig.bones[b][0]: b for b in BONES}
-    bone_dir = {b: pos[rig.bones[b][1]] - pos[rig.bones[b][0]] for b in BONES}
-    d = np.repeat(np.eye(4)[None], len(rig.parents), axis=0)
+    bone_vec = {b: pos[rig.bones[b][1]] - pos[rig.bones[b][0]] for b in BONES}
+    n = len(rig.parents)
+    d = np.repeat(np.eye(4)[None], n, axis=0)  # what skins each joint's vertices
+    rigid = d.copy()  # what the joints below it inherit (the stretch as a translation only)
+    joints = pos.copy()
     for j in _topological(rig.parents):
         par = int(rig.parents[j])
-        base = d[par] if par >= 0 else np.eye(4)
+        base = rigid[par] if par >= 0 else np.eye(4)
+        joints[j] = base[:3, :3] @ pos[j] + base[:3, 3]
         if j not in by_head:
-            d[j] = base
+            d[j] = rigid[j] = base
             continue
         b = by_head[j]
-        head = base[:3, :3] @ pos[j] + base[:3, 3]
-        cur = base[:3, :3] @ bone_dir[b]
+        head = joints[j]
+        cur = base[:3, :3] @ bone_vec[b]
+        length = float(np.linalg.norm(cur))
+        u = cur / length
         spec = want[b]
         if spec[0] == "dir":
             target = spec[1]
         else:  # bend the bone's current line towards ``spec[1]`` by spec[2]
-            u = _unit(cur)
             t = spec[1] - (spec[1] @ u) * u
             target = u if np.linalg.norm(t) < 1e-6 else np.cos(spec[2]) * u + np.sin(spec[2]) * _unit(t)
-        d[j] = _rotation_about(_min_rotation(cur, target), head) @ base
-    return d
+        scale = spec[-1]
+        rot = _rotation_about(_min_rotation(u, target), head)
+        stretch = np.eye(4)
+        stretch[:3, :3] += (scale - 1.0) * np.outer(u, u)
+        stretch[:3, 3] = head - stretch[:3, :3] @ head
+        d[j] = rot @ stretch @ base
+        rigid[j] = rot @ _translation((scale - 1.0) * length * u) @ base
+    return d, joints
+
+
+def add_props(arrays, rig, rng: np.random.Generator, chance: float = 0.35):
+    """``arrays`` (:func:`character_arrays`) with, on each hand by ``chance``, a random box held in it
+    (a weapon, a shield, a tool: 0.1–0.5 × the height long), rigidly bound to the hand joint; its
+    role is the forearm's.  Props shift the bounding box off the body, as real characters' do."""
+    import trimesh
+
+    pts, faces, idx, wts, roles = arrays
+    height = float(np.ptp(pts[:, 1]))
+    frame = rig.frame
+    extra = []
+    for side in ("l", "r"):
+        if rng.random() >= chance:
+            continue
+        wrist = rig.bones[f"forearm_{side}"][1]
+        size = np.array([rng.uniform(0.02, 0.08), rng.uniform(0.1, 0.5), rng.uniform(0.02, 0.2)]) * height
+        box = trimesh.creation.box(extents=size)
+        axis = rng.normal(size=3)
+        r = _min_rotation(np.array([0.0, 1.0, 0.0]), axis)
+        v = (box.vertices @ r.T) @ frame.T + rig.bind_positions[wrist] + frame @ rng.normal(0, 0.03, 3) * height
+        extra.append((v, box.faces, wrist))
+    if not extra:
+        return arrays
+    role = np.zeros(roles.shape[1], np.float32)
+    for v, f, wrist in extra:
+        role[:] = 0.0
+        role[BONES.index("forearm_" + ("l" if wrist == rig.bones["forearm_l"][1] else "r"))] = 1.0
+        faces = np.concatenate([faces, f + len(pts)])
+        pts = np.concatenate([pts, v])
+        i = np.zeros((len(v), idx.shape[1]), np.int64)
+        i[:, 0] = wrist
+        w = np.zeros((len(v), wts.shape[1]))
+        w[:, 0] = 1.0
+        idx, wts = np.concatenate([idx, i]), np.concatenate([wts, w])
+        roles = np.concatenate([roles, np.repeat(role[None], len(v), axis=0)])
+    return pts, faces, idx, wts, roles
 
 
 def skin_points(points: np.ndarray, joints: np.ndarray, weights: np.ndarray, mats: np.ndarray) -> np.ndarray:
@@ -241,23 +285,40 @@ def prepare_levels(points: np.ndarray, faces: np.ndarray, levels: int = 1, worki
     return norm, data, [m.vertices for m in hier.meshes]
 
 
-def real_pose(rig, arrays, draw: RestDraw | None, rng: np.random.Generator, **prep) -> RealPose:
-    """``rig`` in rest ``draw`` (None: its bind pose) prepared for the model, with its roles and limb joints."""
+def real_pose(rig, arrays, draw: RestDraw | None, rng: np.random.Generator, props: bool = False,
+              jitter: float = 0.02, centre: bool = True, **prep) -> RealPose:
+    """``rig`` in rest ``draw`` (None: its bind pose) prepared for the model, with its roles and limb joints.
+
+    The character is turned to face +Z first (its rig's body frame: some are authored sideways).
+    The normalised frame is centred (x and z) on the limb joints' mean, the body's mid-plane, as
+    inference centres it from the model's own limb joint points (``HMCMethod``), plus a random
+    offset of ``jitter`` (normalised units, normal) for that estimate's error; ``centre=False``
+    leaves it on the bounding box (as inference reads it before centring).  ``props``: random
+    boxes in the hands (:func:`add_props`)."""
     from scipy.spatial import cKDTree
 
+    from ..model.graph_tensors import LevelData
+
+    if props:
+        arrays = add_props(arrays, rig, rng)
     pts, faces, idx, wts, roles = arrays
     if draw is None:
-        mats = np.repeat(np.eye(4)[None], len(rig.parents), axis=0)
-        posed = pts
+        posed, jpos = pts, rig.bind_positions
     else:
-        mats = random_rest(rig, draw, rng)
+        mats, jpos = random_rest(rig, draw, rng)
         posed = skin_points(pts, idx, wts, mats)
-    jpos = np.einsum("jab,jb->ja", mats[:, :3, :3], rig.bind_positions) + mats[:, :3, 3]
+    # turned to face +Z (left +X, up +Y), as the model reads every character: a few library
+    # characters are authored facing sideways
+    posed, jpos = posed @ rig.frame, jpos @ rig.frame
     norm, data, verts = prepare_levels(posed, faces, **prep)
     tree = cKDTree(norm.apply(posed))
     level_roles = [roles[tree.query(v)[1]] for v in verts]
-    limb = np.stack([jpos[rig.bones[b][e]] for b, e in LIMB_JOINT_PARTS.values()])
-    return RealPose(rig.name, data, level_roles, norm.apply(limb).astype(np.float32))
+    limb = norm.apply(np.stack([jpos[rig.bones[b][e]] for b, e in LIMB_JOINT_PARTS.values()]))
+    shift = limb.mean(0) * np.array([1.0, 0.0, 1.0]) if centre else np.zeros(3)
+    if jitter and centre:
+        shift = shift + rng.normal(0.0, jitter, 3) * np.array([1.0, 0.0, 1.0])
+    data = [LevelData(x.vertices - shift, x.faces, x.graph, x.a_inv, x.a) for x in data]
+    return RealPose(rig.name, data, level_roles, (limb - shift).astype(np.float32))
 
 
 # --- the real-character bank ----------------------------------------------------------------------
@@ -270,9 +331,9 @@ def _build_character(args):
     rig = load_rig(file, name)
     arrays = character_arrays(rig)
     rng = np.random.default_rng([seed, *map(ord, name)])
-    out = [real_pose(rig, arrays, None, rng, **prep)]
+    out = [real_pose(rig, arrays, None, rng, jitter=0.0, centre=rests > 0, **prep)]
     for _ in range(rests):
-        out.append(real_pose(rig, arrays, RestDraw.draw(rng), rng, **prep))
+        out.append(real_pose(rig, arrays, RestDraw.draw(rng), rng, props=True, **prep))
     return name, out
 
 
@@ -288,7 +349,7 @@ def real_bank(characters, cache_dir, rests: int = 7, seed: int = 0, prep: dict |
     prep = dict(prep or {})
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    key = f"r{rests}_s{seed}_" + "_".join(f"{k}{prep[k]}" for k in sorted(prep))
+    key = f"v3_r{rests}_s{seed}_" + "_".join(f"{k}{prep[k]}" for k in sorted(prep))
     out, todo = {}, []
     for c in characters:
         path = cache_dir / f"{c.name}__{key}.pkl"
@@ -359,12 +420,17 @@ def _anny_terms(model, bank, name: str):
     from ..model.losses import joint_position_loss, skinning_joint_ce
     from .loop import _joints_per_level, _levels, _rig_joints
 
-    levels = _levels(model, bank, name)
+    import torch
+
+    count = len(model.config.part_parents)
+    rig = _rig_joints(bank, name, count)
+    # centred on the limb joints' mean, as the real characters are (real_pose)
+    shift = rig[0, list(LIMB_JOINT_PARTS)].mean(0) * torch.tensor([1.0, 0.0, 1.0])
+    levels = [lev.translated(-shift) for lev in _levels(model, bank, name)]
     enc = model.encode(levels, codes=False)
     gt = _joints_per_level(levels, bank.weights[name])
     ce = sum(skinning_joint_ce(w, j) for w, j in zip(enc.weights, gt) if w is not None)
-    count = len(model.config.part_parents)
-    jl = sum(joint_position_loss(q, _rig_joints(bank, name, count)) for q in enc.joints if q is not None)
+    jl = sum(joint_position_loss(q, rig - shift) for q in enc.joints if q is not None)
     return ce + jl, {"anny_ce": float(ce.detach()), "anny_l2": float(jl.detach())}
 
 
@@ -379,8 +445,10 @@ def limb_validation(model, poses: dict) -> dict:
     with torch.no_grad():
         for name, ps in poses.items():
             p = ps[0]
-            enc = model.encode(_levels_of(p, model), codes=False)
-            q = next(j for j in enc.joints if j is not None)[0].double().numpy()
+            levels = _levels_of(p, model)
+            off = model.mid_plane(levels)  # as inference centres it (HMCMethod._prepare)
+            enc = model.encode([lev.translated(-off) for lev in levels], codes=False)
+            q = next(j for j in enc.joints if j is not None)[0].double().numpy() + off[0].double().numpy()
             err = float(np.linalg.norm(q[parts] - p.joints, axis=1).mean())
             ang = []
             for a, b in bones:
@@ -452,7 +520,7 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
     deadline = t_start + 60 * cfg.max_minutes
     while step < cfg.steps and time.time() < deadline:
         t0 = time.time()
-        lr = cfg.lr * min(1.0, (step + 1) / max(1, cfg.warmup)) * 0.5 * (1 + np.cos(np.pi * step / cfg.steps))
+        lr = float(cfg.lr * min(1.0, (step + 1) / max(1, cfg.warmup)) * 0.5 * (1 + np.cos(np.pi * step / cfg.steps)))
         for g in opt.param_groups:
             g["lr"] = lr
         model.train()
