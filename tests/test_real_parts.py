@@ -17,34 +17,43 @@ from test_limbs import SCHEMES, _humanoid
 TEMPLATE = Path(RP.__file__).resolve().parents[1] / "model" / "weights" / "rest_template.json"
 
 
+CHAINS = {"upper_arm": "torso", "forearm": "upper_arm", "hand": "forearm", "thigh": "torso", "shin": "thigh",
+          "foot": "shin", "head": "torso"}
+
+
 def test_role_table_follows_the_template_sides_and_chains():
+    from hmc_usd.model.template import ROLES
+
     data = json.loads(TEMPLATE.read_text())
     joints, parents = np.array(data["joints"]), data["part_parents"]
     assert len(RP.PART_ROLE) == len(parents)
     for p, role in enumerate(RP.PART_ROLE):
-        if role == RP.TORSO:
+        name = ROLES[role]
+        if name in ("torso", "head"):
+            assert abs(joints[p, 0]) < 0.06 or name == "torso", p  # the head is on the mid-line
             continue
-        side = BONES[role].rsplit("_", 1)[1]
+        limb, side = name.rsplit("_", 1)
         assert (joints[p, 0] > 0) == (side == "l"), p  # the template's left is +X
-        par = parents[p]
-        # a limb part's parent is the same bone (hand under forearm) or the bone before it in the chain
-        assert RP.PART_ROLE[par] in (role, role - 1, RP.TORSO), p
+        par = ROLES[RP.PART_ROLE[parents[p]]]
+        # a limb part's parent is the same role (the fingers under the hand) or the one before it in its chain
+        assert par == name or par.split("_")[0] == CHAINS[limb].split("_")[0] or par == "torso", (p, par)
     m = RP.role_matrix(40)
-    assert m.shape == (40, 9) and np.all(m[:31].sum(1) == 1) and np.all(m[31:] == 0)
+    assert m.shape == (40, len(ROLES)) and np.all(m[:31].sum(1) == 1) and np.all(m[31:] == 0)
+    assert set(RP.PART_ROLE) == set(range(len(ROLES)))  # every role has a part
     for part, (bone, end) in RP.LIMB_JOINT_PARTS.items():
-        # a bone's head joint point is that of the bone's own part, its tail the next part's
-        assert BONES[RP.PART_ROLE[part if end == 0 else parents[part]]] == bone
+        # a bone's head joint point is that of the bone's own part, its tail the part's parent's
+        assert ROLES[RP.PART_ROLE[part if end == 0 else parents[part]]] == bone
 
 
 @pytest.mark.parametrize("n,p", [(1, 31), (7, 40), (50, 40)])
 def test_role_ce_against_a_loop(n, p):
     g = torch.Generator().manual_seed(n * p)
     w = torch.softmax(torch.randn(n, p, generator=g), 1)
-    roles = torch.softmax(torch.randn(n, 9, generator=g) * 3, 1)
+    roles = torch.softmax(torch.randn(n, 14, generator=g) * 3, 1)
     part_roles = torch.from_numpy(RP.role_matrix(p))
     slow = 0.0
     for i in range(n):
-        for r in range(9):
+        for r in range(14):
             pooled = sum(float(w[i, q]) for q in range(min(p, 31)) if RP.PART_ROLE[q] == r)
             slow -= float(roles[i, r]) * np.log(max(pooled, 1e-8))
     assert float(RP.role_ce(w, roles, part_roles)) == pytest.approx(slow / n, rel=1e-5)
@@ -125,5 +134,24 @@ def test_random_rest_stretches_the_limbs_and_skins_them_with_their_joints(arm, l
 def test_template_roles_match_the_limb_metric_bones():
     from hmc_usd.model import template as T
 
-    assert T.ROLES[:-1] == BONES
+    assert T.ROLES[:8] == BONES and T.ROLES[T.TORSO] == "torso"
     assert T.is_template(json.loads(TEMPLATE.read_text())["part_parents"])
+
+
+def test_vertex_roles_split_hands_feet_and_head():
+    from hmc_usd.model.template import ROLES
+
+    names, parents, pos, idx = _humanoid(SCHEMES["mixamo"])
+    bones = limb_joints(names, parents, pos)
+    bind = np.repeat(np.eye(4)[None], len(pos), axis=0)
+    bind[:, :3, 3] = pos
+    rig = SimpleNamespace(joint_names=names, parents=parents, bind_world=bind, bind_positions=pos, bones=bones)
+    pts = np.array([[0.6, 1.5, 0.0],  # on the left forearm, before the wrist
+                    [0.8, 1.5, 0.0],  # past the left wrist: the hand
+                    [-0.1, 0.02, 0.05],  # past the right ankle: the foot
+                    [0.0, 1.7, 0.0],  # on the neck
+                    [0.0, 1.2, 0.0]])  # on the spine
+    j = np.array([[idx["fore_l"]], [idx["fore_l"]], [idx["shin_r"]], [idx["neck"]], [idx["spine"]]])
+    r = RP.vertex_roles(rig, pts, j, np.ones((5, 1)))
+    assert [ROLES[k] for k in r.argmax(1)] == ["forearm_l", "hand_l", "foot_r", "head", "torso"]
+    np.testing.assert_allclose(r.sum(1), 1.0)

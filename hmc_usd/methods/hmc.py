@@ -289,6 +289,11 @@ class HMCMethod(Method):
         model retargeting the source onto itself), lifted through each target vertex's exact
         closest source point, plus the source's detail interpolated over the same triangle: the
         source's motion, copied, as nn-transfer copies it (``info["route"]["path"] == "copy"``).
+    centring : {"feet", "box"}, optional
+        Where each character's normalised frame is centred in x and z: on its feet
+        (:meth:`~hmc_usd.geometry.normalize.Normalization.fit_standing`; a prop or shield does not
+        move it off the body) or on its bounding box.  Default: what the weights were trained with
+        (their record's ``centring``; box for weights that do not say).
     detail_sigma : float
         Attenuation scale of the detail in unit-height space: a target vertex whose closest
         source point (on its part's faces) is d away gets ``exp(−(d/σ)²)`` of it (0: no attenuation).  0.02,
@@ -301,7 +306,7 @@ class HMCMethod(Method):
                  influences: int = 8, densify=True, translation: str | None = None, root_travel: str | None = None,
                  rotation_sharpness: float | str | None = None, joint_source: str | None = None, detail=True, detail_sigma=0.02,
                  rest_align=None, pieces=True, fallback=True, builds=None, rest_head=None,
-                 joint_refinement=None, copy=True):
+                 joint_refinement=None, copy=True, centring=None):
         from ..model.checkpoint import load_default, load_model
 
         overrides = {k: v for k, v in (("translation", translation), ("root_travel", root_travel),
@@ -331,6 +336,11 @@ class HMCMethod(Method):
             if cfg.rest_align and cfg.translation != "fk":
                 raise BadInputError("hmc: rest_align needs a model with translation='fk'")
         self.checkpoint = checkpoint
+        # models trained on characters centred on their feet read them so (Normalization.fit_standing)
+        centring = centring or self.meta.get("centring", "box")
+        if centring not in ("feet", "box"):
+            raise BadInputError(f"hmc: centring must be feet or box, got {centring!r}")
+        self._standing = centring == "feet"
         self.working_vertices = int(working_vertices or self.meta.get("working_vertices", 2000))
         self.chunk = int(chunk)
         self.influences = int(influences)
@@ -388,6 +398,7 @@ class HMCMethod(Method):
             "restAlign": bool(cfg.rest_align),
             "workingVertices": self.working_vertices,
             "densify": self.densify,
+            "centring": "feet" if self._standing else "box",
             "detail": self.detail,
             "detailSigma": self.detail_sigma,
             "pieces": self.pieces,
@@ -405,7 +416,7 @@ class HMCMethod(Method):
         from ..geometry.mesh import TriMesh
         from ..model.graph_tensors import build_levels, hierarchy_from_arrays
 
-        norm = Normalization.fit(rest)
+        norm = self._normalization(rest, faces)
         full = TriMesh(norm.apply(rest), np.asarray(faces, dtype=np.int64))
         work = working_mesh(full, target_vertices=self.working_vertices, densify=self.densify)
         hier = build_hierarchy(work.mesh, levels=self.model.config.levels,
@@ -413,18 +424,11 @@ class HMCMethod(Method):
         data = hierarchy_from_arrays([m.vertices for m in hier.meshes], [m.faces for m in hier.meshes],
                                      hier.graphs, hier.A_inv, hier.A)
         levels = build_levels([data])
-        # centred on the body's mid-plane, not its bounding box (props, shields: HMC.mid_plane)
-        off = self.model.mid_plane(levels)[0].double().numpy()
-        if np.any(off):
-            import dataclasses
-
-            import torch
-
-            norm = Normalization(center=norm.center + off * norm.scale, scale=norm.scale)
-            full = TriMesh(full.vertices - off, full.faces)
-            work = dataclasses.replace(work, mesh=TriMesh(work.mesh.vertices - off, work.mesh.faces))
-            levels = [lev.translated(torch.from_numpy(-off)) for lev in levels]
         return norm, full, work, levels
+
+    def _normalization(self, rest: np.ndarray, faces: np.ndarray) -> Normalization:
+        """A character's unit-height frame, centred as the weights were trained (``centring``)."""
+        return Normalization.fit_standing(rest, faces) if self._standing else Normalization.fit(rest)
 
     @staticmethod
     def _digest(rest: np.ndarray, faces: np.ndarray) -> str:
@@ -736,7 +740,7 @@ class HMCMethod(Method):
         ch = np.concatenate(chunks)  # (T, H, 4, 4), the source's normalised frame
         outs = []
         for rest, faces in targets:
-            t_norm = Normalization.fit(rest)
+            t_norm = self._normalization(rest, faces)
             xt = t_norm.apply(rest)
             face, bary, _, dist = closest_points(s_full.vertices, s_full.faces, xt)
             # a corner split into coincident copies (hard edges) may move apart: the copy facing the

@@ -453,32 +453,6 @@ class HMC(nn.Module):
         return rest_alignment(torch.stack(js).mean(0), torch.stack(jt).mean(0), cfg.part_parents, (lo, hi),
                               min_length=cfg.rest_min_bone, fixed=tuple(sorted(fixed)))
 
-    def mid_plane(self, levels: Sequence[GraphLevel], passes: int = 3) -> torch.Tensor:
-        """(S, 3): where each character's body mid-plane is in its normalised frame, x and z (y = 0).
-
-        A bounding box is centred on the body only when the character is symmetric: a crossbow in one
-        hand or a shield in front moves it by up to a fifth of the height, and the network, which
-        reads positions, then skins the character as if it stood off-centre.  The mid-plane is the
-        mean of the model's own limb joint points (:data:`~hmc_usd.model.template.LIMB_JOINT_PARTS`:
-        shoulders, elbows, wrists, hips, knees, ankles), found again ``passes`` times with the
-        character moved there (each pass's skinning sees a better-centred body).  Zero for a model
-        whose part tree is not the template's."""
-        from .template import LIMB_JOINT_PARTS, is_template
-
-        s = levels[0].n_segments
-        total = torch.zeros(s, 3, dtype=levels[0].rest.dtype)
-        if not is_template(self.config.part_parents):
-            return total
-        parts = list(LIMB_JOINT_PARTS)
-        keep = torch.tensor([1.0, 0.0, 1.0], dtype=total.dtype)
-        with torch.no_grad():
-            for _ in range(passes):
-                moved = [lev.translated(-total) for lev in levels]
-                enc = self.encode(moved, codes=False)
-                q = torch.stack([j for j in enc.joints if j is not None]).mean(0)  # (S, J, 3)
-                total = total + q[:, parts].mean(1) * keep
-        return total
-
     def joints_on(self, levels: Sequence[GraphLevel], enc: CharacterEncoding) -> torch.Tensor:
         """Joint points (S, J, 3), averaged over the levels, of ``levels``' rest under ``enc``'s skinning
         and joint regressor (``enc`` may be the same character re-posed: same graphs, per-vertex values)."""

@@ -4,24 +4,27 @@ The shipped models' part tree (``HMCConfig.part_parents``, 31 tree parts plus fr
 template body's: part j is the template rig's joint j.  Real rigs name other joints, but every
 humanoid rig has the same nine **roles** (:data:`ROLES`): the eight limb bones and the torso (hands
 and feet go with their forearm and shin).  Training on real characters
-(:mod:`hmc_usd.training.real_parts`) and the mid-plane centring (:meth:`hmc_usd.model.hmc.HMC.mid_plane`)
-read the template through these tables.
+(:mod:`hmc_usd.training.real_parts`) reads the template through these tables.
 """
 
 from __future__ import annotations
 
-#: The eight limb bones (the order of :data:`hmc_usd.eval.limbs.BONES`), then the torso.
-ROLES = ("upper_arm_l", "forearm_l", "upper_arm_r", "forearm_r", "thigh_l", "shin_l", "thigh_r", "shin_r", "torso")
-TORSO = len(ROLES) - 1
+#: The eight limb bones (the order of :data:`hmc_usd.eval.limbs.BONES`), the torso, then the hands, the
+#: feet and the head (neck and head) split off the forearms, the shins and the torso.
+ROLES = ("upper_arm_l", "forearm_l", "upper_arm_r", "forearm_r", "thigh_l", "shin_l", "thigh_r", "shin_r", "torso",
+         "hand_l", "hand_r", "foot_l", "foot_r", "head")
+TORSO = ROLES.index("torso")
+#: Where each split role came from (the coarse nine-role reading of a rig: RigMap.roles).
+SPLIT_FROM = {"hand_l": "forearm_l", "hand_r": "forearm_r", "foot_l": "shin_l", "foot_r": "shin_r", "head": "torso"}
 
 #: Role (index into :data:`ROLES`) of each of the template's 31 tree parts.
 PART_ROLE = (
-    8, 8, 4, 5, 5, 5,  # pelvis, left pelvis side, left thigh, shin, foot, toes
+    8, 8, 4, 5, 11, 11,  # pelvis, left pelvis side, left thigh, shin, foot, toes
     8, 8, 8, 8,  # spine ×3, left clavicle
-    0, 1, 1, 1, 1, 1,  # left upper arm, forearm, hand ×4
-    8, 8, 8,  # neck, head ×2
-    8, 2, 3, 3, 3, 3, 3,  # right clavicle, upper arm, forearm, hand ×4
-    8, 6, 7, 7, 7,  # right pelvis side, thigh, shin, foot, toes
+    0, 1, 9, 9, 9, 9,  # left upper arm, forearm, hand ×4
+    13, 13, 13,  # neck, head ×2
+    8, 2, 3, 10, 10, 10, 10,  # right clavicle, upper arm, forearm, hand ×4
+    8, 6, 7, 12, 12,  # right pelvis side, thigh, shin, foot, toes
 )
 
 #: The template parts whose joint points are limb joints: part → (bone, 0 its head joint / 1 its tail).

@@ -9,7 +9,8 @@ feet follow their forearm and shin, :class:`~hmc_usd.training.real_pairs.RigMap`
 on a real character:
 
 * **role cross-entropy** (:func:`role_ce`): per vertex, ``−Σ_r g_r log Σ_{p ∈ r} w_p``, where g is
-  the rig's skinning pooled by role and w the predicted part skinning;
+  the rig's skinning pooled by role (:func:`vertex_roles`: the nine, with the hands, the feet and the
+  head split off, :data:`hmc_usd.model.template.ROLES`) and w the predicted part skinning;
 * **limb joint distance** (:func:`limb_joint_loss`): the predicted joint points of the template's
   shoulders, elbows, wrists, hips, knees and ankles (:data:`LIMB_JOINT_PARTS`) against the rig's
   own joints (normalised units).
@@ -30,14 +31,14 @@ import numpy as np
 
 from ..eval.limbs import BONES
 
-from ..model.template import LIMB_JOINT_PARTS, PART_ROLE, TORSO  # noqa: F401 - re-exported for the trainer
+from ..model.template import LIMB_JOINT_PARTS, PART_ROLE, ROLES, TORSO  # noqa: F401 - re-exported for the trainer
 
 
 def role_matrix(parts: int) -> np.ndarray:
     """``(parts, 9)`` float32: part → role one-hot (rows of parts without a role are zero)."""
     if parts < len(PART_ROLE):
         raise ValueError(f"the model has {parts} parts, the role table {len(PART_ROLE)}")
-    m = np.zeros((parts, TORSO + 1), dtype=np.float32)
+    m = np.zeros((parts, len(ROLES)), dtype=np.float32)
     m[np.arange(len(PART_ROLE)), PART_ROLE] = 1.0
     return m
 
@@ -45,8 +46,8 @@ def role_matrix(parts: int) -> np.ndarray:
 def role_ce(weights, roles, part_roles, eps: float = 1e-8):
     """Cross-entropy of predicted part skinning pooled by role against the rig's roles.
 
-    weights : (N, P) predicted skinning (rows sum to 1); roles : (N, 9) the rig's skinning pooled
-    by role (rows sum to 1); part_roles : (P, 9) :func:`role_matrix`.  Returns the mean over vertices.
+    weights : (N, P) predicted skinning (rows sum to 1); roles : (N, R) the rig's skinning pooled
+    by role (rows sum to 1); part_roles : (P, R) :func:`role_matrix`.  Returns the mean over vertices.
     """
     if weights.shape[0] != roles.shape[0] or part_roles.shape != (weights.shape[1], roles.shape[1]):
         raise ValueError(f"weights {tuple(weights.shape)}, roles {tuple(roles.shape)}, "
@@ -191,7 +192,7 @@ def random_rest(rig, draw: RestDraw, rng: np.random.Generator) -> tuple:
 def add_props(arrays, rig, rng: np.random.Generator, chance: float = 0.35):
     """``arrays`` (:func:`character_arrays`) with, on each hand by ``chance``, a random box held in it
     (a weapon, a shield, a tool: 0.1–0.5 × the height long), rigidly bound to the hand joint; its
-    role is the forearm's.  Props shift the bounding box off the body, as real characters' do."""
+    role is the hand's.  Props shift the bounding box off the body, as real characters' do."""
     import trimesh
 
     pts, faces, idx, wts, roles = arrays
@@ -213,7 +214,7 @@ def add_props(arrays, rig, rng: np.random.Generator, chance: float = 0.35):
     role = np.zeros(roles.shape[1], np.float32)
     for v, f, wrist in extra:
         role[:] = 0.0
-        role[BONES.index("forearm_" + ("l" if wrist == rig.bones["forearm_l"][1] else "r"))] = 1.0
+        role[ROLES.index("hand_" + ("l" if wrist == rig.bones["forearm_l"][1] else "r"))] = 1.0
         faces = np.concatenate([faces, f + len(pts)])
         pts = np.concatenate([pts, v])
         i = np.zeros((len(v), idx.shape[1]), np.int64)
@@ -245,9 +246,7 @@ class RealPose:
 
 def character_arrays(rig):
     """The rig's whole mesh at bind: ``(points (V, 3), faces (F, 3), influences (V, k), weights (V, k),
-    roles (V, 9))``, pieces in file order."""
-    from .real_pairs import RigMap
-
+    roles (V, R))`` (:func:`vertex_roles`), pieces in file order."""
     pts, faces, idx, wts = [], [], [], []
     off = 0
     k = max(rig.piece_influences(i)[0].shape[1] for i in range(len(rig.piece_points)))
@@ -262,21 +261,57 @@ def character_arrays(rig):
         wts.append(wi)
         off += len(p)
     idx, wts = np.concatenate(idx).astype(np.int64), np.concatenate(wts).astype(np.float64)
-    roles_j = RigMap(rig.joint_names, rig.parents, rig.bind_world).roles  # (J, 9)
+    pts = np.concatenate(pts)
+    return pts, np.concatenate(faces), idx, wts, vertex_roles(rig, pts, idx, wts)
+
+
+def vertex_roles(rig, points: np.ndarray, idx: np.ndarray, wts: np.ndarray) -> np.ndarray:
+    """``(V, len(ROLES))`` float32: each bind vertex's skinning pooled by role.
+
+    The nine coarse roles come from the rig's joints (:class:`~hmc_usd.training.real_pairs.RigMap`:
+    the eight limb bones by name, hands and feet with their forearm and shin, the torso); then the
+    forearm's and shin's share of a vertex beyond the bone's tail joint (its projection on the bone
+    past the wrist or ankle) is the hand's or foot's, and the torso's share on joints named neck or
+    head, and every joint below them (hats, jaws, eyes), the head's."""
+    import re
+
+    from .real_pairs import RigMap
+
+    coarse = RigMap(rig.joint_names, rig.parents, rig.bind_world).roles  # (J, 9)
+    j = len(rig.parents)
+    head = np.zeros(j, bool)
+    for k in _topological(rig.parents):
+        name = str(rig.joint_names[k]).rsplit("/", 1)[-1]
+        head[k] = bool(re.search(r"head|neck", name, re.I)) or (rig.parents[k] >= 0 and head[rig.parents[k]])
+    roles_j = np.zeros((j, len(ROLES)), np.float32)
+    roles_j[:, :coarse.shape[1]] = coarse
+    torso_head = head & (coarse[:, TORSO] > 0)
+    roles_j[torso_head, ROLES.index("head")] = roles_j[torso_head, TORSO]
+    roles_j[torso_head, TORSO] = 0.0
     w = wts / np.maximum(wts.sum(1, keepdims=True), 1e-12)
     roles = np.einsum("vk,vkr->vr", w, roles_j[idx])
-    return np.concatenate(pts), np.concatenate(faces), idx, wts, roles.astype(np.float32)
+    pos = rig.bind_positions
+    for split, bone in (("hand_l", "forearm_l"), ("hand_r", "forearm_r"), ("foot_l", "shin_l"), ("foot_r", "shin_r")):
+        j0, j1 = rig.bones[bone]
+        axis = pos[j1] - pos[j0]
+        t = (points - pos[j0]) @ axis / float(axis @ axis)
+        beyond = t > 1.0
+        b, s_ = ROLES.index(bone), ROLES.index(split)
+        roles[beyond, s_] += roles[beyond, b]
+        roles[beyond, b] = 0.0
+    return roles.astype(np.float32)
 
 
 def prepare_levels(points: np.ndarray, faces: np.ndarray, levels: int = 1, working_vertices: int = 2000,
                    densify: bool = True, ratio: float = 0.6, eps: float = 0.01):
-    """``(Normalization, list[LevelData], per-level vertices (N_k, 3))``: as ``HMCMethod`` prepares a character."""
+    """``(Normalization, list[LevelData], per-level vertices (N_k, 3))``: as ``HMCMethod`` prepares a character
+    for a model trained here (centred on its feet, :meth:`~hmc_usd.geometry.normalize.Normalization.fit_standing`)."""
     from ..geometry.coarsen import build_hierarchy, working_mesh
     from ..geometry.mesh import TriMesh
     from ..geometry.normalize import Normalization
     from ..model.graph_tensors import hierarchy_from_arrays
 
-    norm = Normalization.fit(points)
+    norm = Normalization.fit_standing(points, faces)
     full = TriMesh(norm.apply(points), np.asarray(faces, dtype=np.int64))
     work = working_mesh(full, target_vertices=working_vertices, densify=densify)
     hier = build_hierarchy(work.mesh, levels=levels, ratio=ratio, eps=eps)
@@ -286,15 +321,13 @@ def prepare_levels(points: np.ndarray, faces: np.ndarray, levels: int = 1, worki
 
 
 def real_pose(rig, arrays, draw: RestDraw | None, rng: np.random.Generator, props: bool = False,
-              jitter: float = 0.02, centre: bool = True, **prep) -> RealPose:
+              jitter: float = 0.01, **prep) -> RealPose:
     """``rig`` in rest ``draw`` (None: its bind pose) prepared for the model, with its roles and limb joints.
 
-    The character is turned to face +Z first (its rig's body frame: some are authored sideways).
-    The normalised frame is centred (x and z) on the limb joints' mean, the body's mid-plane, as
-    inference centres it from the model's own limb joint points (``HMCMethod``), plus a random
-    offset of ``jitter`` (normalised units, normal) for that estimate's error; ``centre=False``
-    leaves it on the bounding box (as inference reads it before centring).  ``props``: random
-    boxes in the hands (:func:`add_props`)."""
+    The character is turned to face +Z first (its rig's body frame: some are authored sideways),
+    then normalised as inference normalises it (:func:`prepare_levels`), plus a random offset of
+    ``jitter`` (normalised units, normal, x and z).  ``props``: random boxes in the hands
+    (:func:`add_props`)."""
     from scipy.spatial import cKDTree
 
     from ..model.graph_tensors import LevelData
@@ -307,16 +340,12 @@ def real_pose(rig, arrays, draw: RestDraw | None, rng: np.random.Generator, prop
     else:
         mats, jpos = random_rest(rig, draw, rng)
         posed = skin_points(pts, idx, wts, mats)
-    # turned to face +Z (left +X, up +Y), as the model reads every character: a few library
-    # characters are authored facing sideways
     posed, jpos = posed @ rig.frame, jpos @ rig.frame
     norm, data, verts = prepare_levels(posed, faces, **prep)
     tree = cKDTree(norm.apply(posed))
     level_roles = [roles[tree.query(v)[1]] for v in verts]
     limb = norm.apply(np.stack([jpos[rig.bones[b][e]] for b, e in LIMB_JOINT_PARTS.values()]))
-    shift = limb.mean(0) * np.array([1.0, 0.0, 1.0]) if centre else np.zeros(3)
-    if jitter and centre:
-        shift = shift + rng.normal(0.0, jitter, 3) * np.array([1.0, 0.0, 1.0])
+    shift = rng.normal(0.0, jitter, 3) * np.array([1.0, 0.0, 1.0]) if jitter else np.zeros(3)
     data = [LevelData(x.vertices - shift, x.faces, x.graph, x.a_inv, x.a) for x in data]
     return RealPose(rig.name, data, level_roles, (limb - shift).astype(np.float32))
 
@@ -331,7 +360,7 @@ def _build_character(args):
     rig = load_rig(file, name)
     arrays = character_arrays(rig)
     rng = np.random.default_rng([seed, *map(ord, name)])
-    out = [real_pose(rig, arrays, None, rng, jitter=0.0, centre=rests > 0, **prep)]
+    out = [real_pose(rig, arrays, None, rng, jitter=0.0, **prep)]
     for _ in range(rests):
         out.append(real_pose(rig, arrays, RestDraw.draw(rng), rng, props=True, **prep))
     return name, out
@@ -349,7 +378,7 @@ def real_bank(characters, cache_dir, rests: int = 7, seed: int = 0, prep: dict |
     prep = dict(prep or {})
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    key = f"v3_r{rests}_s{seed}_" + "_".join(f"{k}{prep[k]}" for k in sorted(prep))
+    key = f"v5_r{rests}_s{seed}_" + "_".join(f"{k}{prep[k]}" for k in sorted(prep))
     out, todo = {}, []
     for c in characters:
         path = cache_dir / f"{c.name}__{key}.pkl"
@@ -424,8 +453,12 @@ def _anny_terms(model, bank, name: str):
 
     count = len(model.config.part_parents)
     rig = _rig_joints(bank, name, count)
-    # centred on the limb joints' mean, as the real characters are (real_pose)
-    shift = rig[0, list(LIMB_JOINT_PARTS)].mean(0) * torch.tensor([1.0, 0.0, 1.0])
+    # centred on the feet, as the real characters are (Normalization.fit_standing on the bank's rest)
+    from ..geometry.normalize import Normalization
+
+    rest = bank.rest[name].double().numpy()
+    shift = torch.from_numpy(Normalization.fit_standing(rest, bank.faces[name].numpy()).center).float()
+    shift = shift * torch.tensor([1.0, 0.0, 1.0])  # the bank's rest is already unit height
     levels = [lev.translated(-shift) for lev in _levels(model, bank, name)]
     enc = model.encode(levels, codes=False)
     gt = _joints_per_level(levels, bank.weights[name])
@@ -445,10 +478,8 @@ def limb_validation(model, poses: dict) -> dict:
     with torch.no_grad():
         for name, ps in poses.items():
             p = ps[0]
-            levels = _levels_of(p, model)
-            off = model.mid_plane(levels)  # as inference centres it (HMCMethod._prepare)
-            enc = model.encode([lev.translated(-off) for lev in levels], codes=False)
-            q = next(j for j in enc.joints if j is not None)[0].double().numpy() + off[0].double().numpy()
+            enc = model.encode(_levels_of(p, model), codes=False)
+            q = next(j for j in enc.joints if j is not None)[0].double().numpy()
             err = float(np.linalg.norm(q[parts] - p.joints, axis=1).mean())
             ang = []
             for a, b in bones:
@@ -545,7 +576,7 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
                   f"{terms.get('anny_l2', 0):.5f},{time.time() - t0:.3f}\n")
         log.flush()
         if step % cfg.checkpoint_every == 0 or step == cfg.steps:
-            save_checkpoint(last, model, meta={**meta, "step": step, "run": "real_parts"},
+            save_checkpoint(last, model, meta={**meta, "step": step, "run": "real_parts", "centring": "feet"},
                             extra={"optimizer": opt.state_dict()})
         if step % cfg.val_every == 0 or step == cfg.steps:
             model.eval()
