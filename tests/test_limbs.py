@@ -107,39 +107,57 @@ def _rz(deg):
     return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
 
 
-def test_anchors_read_back_a_known_arm_swing():
+def test_bone_directions_read_back_a_known_arm_swing():
     names, parents, pos, idx = _humanoid(SCHEMES["mixamo"])
     bones = L.limb_joints(names, parents, pos)
     rest, owner, weights = _skin(pos, parents)
-    anchors = L.bone_anchors(rest, weights, pos, bones)
+    groups = L.bone_groups(weights, bones)
     frames = []
     for deg in (0, -40, -80):  # the left arm lowered from the T-pose
         _, pts = _pose(pos, parents, rest, owner, {idx["arm_l"]: _rz(deg)})
         frames.append(pts)
-    d = L.anchor_directions(np.stack(frames), anchors)
+    d = L.bone_directions(rest, np.stack(frames), groups, pos, bones)
     k = L.BONES.index("upper_arm_l")
     got = np.degrees(np.arccos(np.clip(d[:, k] @ np.array([1.0, 0, 0]), -1, 1)))
-    np.testing.assert_allclose(got, [0, 40, 80], atol=2.5)  # the anchors lie off the axis by the skin noise
+    np.testing.assert_allclose(got, [0, 40, 80], atol=1e-6)  # the rigid fit reads the swing exactly
     # the same frames as source and result: zero everywhere
     f = L.body_frame(pos, bones)
     assert np.abs(L.angles(d, f, d, f)).max() < 1e-4  # arccos near 1
-    # a result that kept the T-pose scores the swing on that bone alone
-    still = L.anchor_directions(np.stack([rest] * 3), anchors)
+    # a result that kept the T-pose scores the swing on that bone and the forearm it carries
+    still = L.bone_directions(rest, np.stack([rest] * 3), groups, pos, bones)
     a = L.angles(d, f, still, f)
-    np.testing.assert_allclose(a[:, k], [0, 40, 80], atol=0.1)  # the swing itself, read exactly
+    np.testing.assert_allclose(a[:, k], [0, 40, 80], atol=1e-4)
+    np.testing.assert_allclose(a[:, L.BONES.index("forearm_l")], [0, 40, 80], atol=1e-4)
     assert np.abs(np.delete(a, [k, L.BONES.index("forearm_l")], axis=1)).max() < 1e-4
+    # moving the rest (a target read elsewhere) changes nothing
+    np.testing.assert_allclose(L.bone_directions(rest + 5.0, np.stack(frames), groups, pos, bones), d, atol=1e-9)
+
+
+def test_bone_direction_ignores_the_skins_asymmetry():
+    """A lopsided skin around a bone (all its vertices on one side) does not tilt the bone read off it."""
+    names, parents, pos, idx = _humanoid(SCHEMES["mixamo"])
+    bones = L.limb_joints(names, parents, pos)
+    rest, owner, weights = _skin(pos, parents)
+    lop = owner == idx["thigh_l"]
+    rest = rest.copy()
+    rest[lop] += np.array([0.0, 0.0, 0.15])  # the thigh's skin all in front of its bone
+    _, pts = _pose(pos, parents, rest, owner, {idx["thigh_l"]: _rz(30)})
+    d = L.bone_directions(rest, pts[None], L.bone_groups(weights, bones), pos, bones)
+    want = _rz(30) @ (pos[idx["shin_l"]] - pos[idx["thigh_l"]])
+    cos = d[0, L.BONES.index("thigh_l")] @ want / np.linalg.norm(want)
+    assert np.degrees(np.arccos(min(1.0, cos))) < 1e-4
 
 
 def test_facing_another_way_is_not_penalised():
     names, parents, pos, idx = _humanoid(SCHEMES["kaykit"])
     bones = L.limb_joints(names, parents, pos)
     rest, owner, weights = _skin(pos, parents)
-    anchors = L.bone_anchors(rest, weights, pos, bones)
+    groups = L.bone_groups(weights, bones)
     _, pts = _pose(pos, parents, rest, owner, {idx["thigh_l"]: _rz(30)})
-    d = L.anchor_directions(pts[None], anchors)
+    d = L.bone_directions(rest, pts[None], groups, pos, bones)
     turn = np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], dtype=float)  # the same character turned 90° about Y
-    pos2, pts2 = pos @ turn.T, pts @ turn.T
-    d2 = L.anchor_directions(pts2[None], anchors)
+    pos2, pts2, rest2 = pos @ turn.T, pts @ turn.T, rest @ turn.T
+    d2 = L.bone_directions(rest2, pts2[None], groups, pos2, bones)
     a = L.angles(d, L.body_frame(pos, bones), d2, L.body_frame(pos2, bones))
     assert a.max() < 1e-4
 
@@ -163,7 +181,7 @@ def test_split_is_by_family_and_covers_the_library():
 @pytest.mark.real
 @pytest.mark.slow
 def test_copy_of_a_real_character_scores_near_zero(tmp_path):
-    """The source's own frames onto its own copy (nn-transfer there is exact on CesiumMan): ~1°."""
+    """The source's own frames onto its own copy by nearest-vertex transfer: a few degrees (3.5° on CesiumMan)."""
     from hmc_usd.eval import real_lib as R
 
     if not (DATA / "real_lib" / "CesiumMan.glb").is_file():
@@ -171,7 +189,7 @@ def test_copy_of_a_real_character_scores_near_zero(tmp_path):
     files = R.import_library(DATA, tmp_path, names={"CesiumMan"})
     rig = L.load_rig(DATA / "real_lib" / "CesiumMan.glb", "CesiumMan")
     r = L.score_pair("nn-transfer", rig, files["CesiumMan"][0], rig, files["CesiumMan"][1], frame_count=6)
-    assert r["mean"] < 3.0, r
+    assert r["mean"] < 5.0, r
     still = L.score_pair("rest-pose", rig, files["CesiumMan"][0], rig, files["CesiumMan"][1], frame_count=6)
     assert still["mean"] > 10 * r["mean"]
 

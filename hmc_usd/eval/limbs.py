@@ -3,12 +3,14 @@ result and the same bone of the source, between two different real characters.
 
 For a source S (a rigged, animated glTF character) and a target T (another one, retargeted from its
 unrigged copy), eight bones — upper arm, forearm, thigh, shin, left and right — are found in each
-rig by name (:func:`limb_joints`).  A bone's direction in a posed mesh is the line between two
-rings of skin (:func:`bone_anchors`: the parent's vertices nearest its head joint, its own nearest
-its tail joint), so it is read the same way off the source's own skinning and off the result
-through **T's original rig, which the retargeter never sees**.  (A rigid fit of each
-bone's vertices was tried first: on low-poly, smoothly weighted rigs such as RiggedFigure it was off
-by 57-71° even on the source's own frames; the anchors are exact there.)  The two directions are
+rig by name (:func:`limb_joints`).  A bone's direction in a posed mesh is its bind direction (head
+joint → tail joint) turned by the rigid fit of the vertices it moves (:func:`bone_directions`), so
+it is read the same way off the source's own skinning and off the result through **T's original
+rig, which the retargeter never sees**.  On the source's own frames this reads the rig's joint line
+to 0.9–2.4° (mean over bones and frames; KayKit's stubby shins 5–8°).  (Reading the bone as the line
+between two groups of skin vertices, one at each joint, tilts it by the skin's asymmetry around the
+bone, by a different angle for each character: an exact transfer of CesiumMan's walk onto KayKit
+Rogue's rig scored 27° that way, its shins 54°.)  The two directions are
 compared in each character's body frame (up, and the line from its right limbs to its left), so a
 target facing another way is not penalised; the score is the mean angle in degrees over bones
 and frames.
@@ -133,42 +135,52 @@ def body_frame(bind_positions, bones: dict, up=(0.0, 1.0, 0.0)) -> np.ndarray:
     return np.stack([left, up, np.cross(left, up)], axis=1)
 
 
-def _nearest(rest, cand, point, k):
-    d = np.linalg.norm(rest[cand] - point, axis=1)
-    return cand[np.argsort(d)[:k]]
+def bone_groups(weights: dict, bones: dict) -> dict:
+    """Per bone, the vertices it moves and their weights: ``{bone: (indices, weights)}``.
 
-
-def bone_anchors(rest: np.ndarray, weights: dict, bind_positions, bones: dict, k: int = 12) -> dict:
-    """Per bone, two groups of ``k`` vertices: ``{bone: (head, tail)}`` vertex indices.
-
-    Both groups are vertices the bone itself moves (weight ≥ 0.5, else ≥ 0.2): the ones nearest its
-    head joint and the ones nearest its tail joint in the bind pose.  Both turn with the bone, so
-    the line between their centroids turns exactly as the bone does on a rigid part, and nearly so
-    where skinning blends (a group that took the parent's vertices would lag behind: 37° read for
-    a 40° swing).
+    The vertices whose weight on the bone's head joint is at least 0.5 (else at least 0.2, else
+    the 6 it weighs most, for a bone that shares every vertex): the bone's own core, whose motion
+    is the bone's.  ``weights`` is ``{joint: (V,) weight}``.
     """
-    pos = np.asarray(bind_positions, dtype=np.float64)
     out = {}
     for b in BONES:
-        j0, j1 = bones[b]
+        j0 = bones[b][0]
         cand = np.array([], dtype=int)
         for floor in (0.5, 0.2):
             cand = np.flatnonzero(weights[j0] >= floor)
             if len(cand) >= 6:
                 break
-        if len(cand) < 2:
-            raise ValueError(f"bone {b}: fewer than 2 vertices bound to it")
-        kk = max(1, min(k, len(cand) // 3))
-        head, tail = _nearest(rest, cand, pos[j0], kk), _nearest(rest, cand, pos[j1], kk)
-        out[b] = (head, tail)
+        if len(cand) < 6:
+            cand = np.argsort(-weights[j0])[:6]
+            cand = cand[weights[j0][cand] > 0]
+        if len(cand) < 3:
+            raise ValueError(f"bone {b}: fewer than 3 vertices bound to it")
+        out[b] = (cand, weights[j0][cand])
     return out
 
 
-def anchor_directions(frames: np.ndarray, anchors: dict) -> np.ndarray:
-    """``(T, 8, 3)`` unit directions from each bone's head group to its tail group in ``frames`` ``(T, V, 3)``."""
-    d = np.stack([frames[:, anchors[b][1]].mean(axis=1) - frames[:, anchors[b][0]].mean(axis=1) for b in BONES],
-                 axis=1)
-    return d / np.maximum(np.linalg.norm(d, axis=2, keepdims=True), 1e-12)
+def bone_directions(rest: np.ndarray, frames: np.ndarray, groups: dict, bind_positions, bones: dict) -> np.ndarray:
+    """``(T, 8, 3)`` unit directions of each limb bone in ``frames`` ``(T, V, 3)``: the bind bone (head
+    joint → tail joint) turned by the rotation that best carries the bone's vertices from ``rest``
+    ``(V, 3)`` to each frame (weighted Kabsch over :func:`bone_groups`).
+
+    Exactly the bone's direction wherever its core moves rigidly, whatever the shape of the skin
+    around it (a stubby chibi leg, a low-poly block): reading the bone off two groups of skin
+    vertices instead would tilt it by the skin's own asymmetry, a different angle for each
+    character.  Translations of ``rest`` against the rig (a target read in another place) do not
+    matter."""
+    from ..geometry.kabsch import weighted_kabsch
+
+    pos = np.asarray(bind_positions, dtype=np.float64)
+    frames = np.asarray(frames, dtype=np.float64)
+    out = np.zeros((len(frames), len(BONES), 3))
+    for k, b in enumerate(BONES):
+        idx, w = groups[b]
+        r, _ = weighted_kabsch(np.broadcast_to(rest[idx], frames[:, idx].shape), frames[:, idx],
+                               np.broadcast_to(w, frames.shape[:1] + w.shape))
+        d = pos[bones[b][1]] - pos[bones[b][0]]
+        out[:, k] = r @ (d / np.linalg.norm(d))
+    return out
 
 
 def angles(src_dirs: np.ndarray, src_frame: np.ndarray, tgt_dirs: np.ndarray, tgt_frame: np.ndarray) -> np.ndarray:
@@ -227,10 +239,14 @@ class Rig:
                 out[j].append(np.sum(np.where(idx == j, w, 0.0), axis=1))
         return {j: np.concatenate(v) for j, v in out.items()}
 
-    def anchors(self, mesh_leaves: list) -> dict:
-        """:func:`bone_anchors`, vertices in the order of meshes named ``mesh_leaves``."""
-        w = self.weights_in_order(mesh_leaves, sorted({self.bones[b][0] for b in BONES}))
-        return bone_anchors(self.points_in_order(mesh_leaves), w, self.bind_positions, self.bones)
+    def groups(self, mesh_leaves: list) -> dict:
+        """:func:`bone_groups`, vertices in the order of meshes named ``mesh_leaves``."""
+        return bone_groups(self.weights_in_order(mesh_leaves, sorted({self.bones[b][0] for b in BONES})), self.bones)
+
+    def directions(self, frames: np.ndarray, mesh_leaves: list) -> np.ndarray:
+        """:func:`bone_directions` of ``frames`` (T, V, 3), vertices in the order of meshes named ``mesh_leaves``."""
+        return bone_directions(self.points_in_order(mesh_leaves), frames, self.groups(mesh_leaves),
+                               self.bind_positions, self.bones)
 
     def skinned(self, clip, times, mesh_leaves: list) -> np.ndarray:
         """``(T, V, 3)``: the file's own skinning (:func:`hmc_usd.gltf.posed_points`) at ``times`` (s)."""
@@ -310,13 +326,13 @@ def score_pair(method: str, src_rig: Rig, src_usd, tgt_rig: Rig, tgt_copy_usd, c
     res, clip_obj, times = retarget_clip(method, src_rig, src_usd, tgt_copy_usd, f"/World/{tgt_rig.name}_Target",
                                          clip, frame_count, method_options)
     src_leaves = list(src_rig.piece_names)
-    src_dirs = anchor_directions(src_rig.skinned(clip_obj, times, src_leaves), src_rig.anchors(src_leaves))
+    src_dirs = src_rig.directions(src_rig.skinned(clip_obj, times, src_leaves), src_leaves)
     leaves = [m.prim_path.rsplit("/", 1)[-1] for m in res.target.meshes]
     rest = np.asarray(res.target.rest_vertices, dtype=np.float64)
     own = tgt_rig.points_in_order(leaves)
     if np.abs((rest - rest.mean(0)) - (own - own.mean(0))).max() > 1e-3 * np.ptp(own, axis=0).max():
         raise ValueError(f"{tgt_rig.name}: the target the method read is not the rig's bind pose")
-    tgt_dirs = anchor_directions(np.asarray(res.points, dtype=np.float64), tgt_rig.anchors(leaves))
+    tgt_dirs = tgt_rig.directions(np.asarray(res.points, dtype=np.float64), leaves)
     a = angles(src_dirs, src_rig.frame, tgt_dirs, tgt_rig.frame)
     info = getattr(res, "info", None) or getattr(getattr(res, "output", None), "info", None) or {}
     return {"mean": float(a.mean()), "bones": {b: float(a[:, k].mean()) for k, b in enumerate(BONES)},
@@ -372,8 +388,10 @@ def limb_table(rows: list, methods: list, commit: str, frame_count: int) -> str:
     lines = [HEADER, "",
              f"{datetime.date.today().isoformat()}, commit {commit} (`benchmarks/limbs.py`, up to {frame_count} frames a clip, "
              "CPU). Mean angle (degrees) between the limb bones (upper arm, forearm, thigh, shin, left and right) of the "
-             "result and of the source, each read off the skin around its joints through the character's own rig (the "
-             "target's rig is never shown to the method), in each character's body frame. Every character is of the "
+             "result and of the source, each bone's bind direction turned by the rigid fit of the vertices it moves through "
+             "the character's own rig (the target's rig is never shown to the method; `bone_directions`), in each "
+             "character's body frame. An exact transfer onto the target's own rig scores 0.7–3.8° on five of these pairs "
+             "(9.5° for KayKit_Barbarian → RiggedFigure, whose left upper arm's vertices are shared with the forearm). Every character is of the "
              "**validation split** (`hmc_usd/eval/real_lib.py`: the Cesium pair CesiumMan and RiggedFigure, the KayKit "
              "family, Kenney); pairs are across families. `copy`: the source onto its own unrigged copy. `rest-pose` is "
              "doing nothing (the target stays in its rest pose): a method above it makes the pose worse.", ""]

@@ -290,10 +290,12 @@ class HMCMethod(Method):
         closest source point, plus the source's detail interpolated over the same triangle: the
         source's motion, copied, as nn-transfer copies it (``info["route"]["path"] == "copy"``).
     centring : {"feet", "box"}, optional
-        Where each character's normalised frame is centred in x and z: on its feet
-        (:meth:`~hmc_usd.geometry.normalize.Normalization.fit_standing`; a prop or shield does not
-        move it off the body) or on its bounding box.  Default: what the weights were trained with
-        (their record's ``centring``; box for weights that do not say).
+        Where each character's normalised frame is centred in x and z: on its feet (the default,
+        :meth:`~hmc_usd.geometry.normalize.Normalization.fit_standing`: a crossbow in one hand or
+        a shield on the arm does not move it off the body) or on its bounding box (the previous
+        release).  Between the real library's validation characters the shipped weights' limb
+        agreement goes from 32.5° (box) to 28.1° (feet); on the Anny sets ret. is within noise
+        (BENCHMARKS.md ``## Limb agreement (real characters)``).
     detail_sigma : float
         Attenuation scale of the detail in unit-height space: a target vertex whose closest
         source point (on its part's faces) is d away gets ``exp(−(d/σ)²)`` of it (0: no attenuation).  0.02,
@@ -336,8 +338,8 @@ class HMCMethod(Method):
             if cfg.rest_align and cfg.translation != "fk":
                 raise BadInputError("hmc: rest_align needs a model with translation='fk'")
         self.checkpoint = checkpoint
-        # models trained on characters centred on their feet read them so (Normalization.fit_standing)
-        centring = centring or self.meta.get("centring", "box")
+        # every character centred on its feet (Normalization.fit_standing) unless told otherwise
+        centring = centring or "feet"
         if centring not in ("feet", "box"):
             raise BadInputError(f"hmc: centring must be feet or box, got {centring!r}")
         self._standing = centring == "feet"
