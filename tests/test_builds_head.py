@@ -79,10 +79,14 @@ def test_builds_off_and_other_checkpoints_use_one_network(tmp_path):
     assert off.builds_model is None and off.describe()["buildsModelChecksum"] == ""
     assert off.rest_model is None and off.describe()["restModelChecksum"] == ""
     # the shipped file named as a checkpoint is the shipped weights: the heads go with it
-    named = HMCMethod(checkpoint=str(default_paths()[0]))
+    named = HMCMethod(checkpoint=str(default_paths()[0]), repose=True)
     assert named.builds_model is not None and named.rest_model is not None
+    # the rest head re-poses rests: only with repose=true (off by default)
+    assert HMCMethod().rest_model is None and HMCMethod().describe()["restModelChecksum"] == ""
+    with pytest.raises(BadInputError, match="needs repose=true"):
+        HMCMethod(rest_head=True)
     # the rest head re-poses rests: without rest_align it has nothing to do
-    assert HMCMethod(rest_align=False).rest_model is None
+    assert HMCMethod(rest_align=False, repose=True).rest_model is None
     model, _ = load_default()
     with torch.no_grad():
         next(p for n, p in model.named_parameters() if ".skin." in n).add_(1e-3)  # a fine-tune of the user's

@@ -101,7 +101,7 @@ def test_an_arms_forward_target_is_re_posed_through_the_rest_head():
     h = float(np.ptp(ch.rest_vertices[:, 1]))
     res = {}
     for head in (True, False):
-        out = HMCMethod(detail=False, rest_head=head).retarget(src.rest_vertices, src.faces, src.frames,
+        out = HMCMethod(detail=False, rest_head=head, repose=True).retarget(src.rest_vertices, src.faces, src.frames,
                                                                target, src.faces)
         res[head] = (float(np.linalg.norm(out.points - ch.frames, axis=-1).mean() / h),
                      _arm_error(ch, names, out.points), out.info["sourceRest"], out.info["targetRest"])
@@ -117,7 +117,8 @@ def test_an_arms_forward_target_is_re_posed_through_the_rest_head():
 
 @pytest.mark.slow
 def test_retarget_says_how_it_read_each_rest(tmp_path, capsys):
-    """`hmc-usd retarget` reports each character's rest: as delivered, re-posed (and by which heads), or not trusted."""
+    """`hmc-usd retarget` reports each character's rest (as delivered by default; re-posed, and by which heads,
+    or not trusted with ``hmc:repose=true``, tested through the method above)."""
     import json
 
     from pxr import Sdf, Usd
@@ -144,12 +145,13 @@ def test_retarget_says_how_it_read_each_rest(tmp_path, capsys):
             "-o", str(tmp_path / "out.usdc")]
     assert main(args + ["--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["rest"] == {"source": "as delivered", "target": "re-posed (rest head)"}, summary
-    assert summary["jointRefinement"] == "not used: the target was re-posed", summary
+    # re-posing is opt-in (hmc:repose=true): by default each rest is read as delivered and the pair's
+    # rest alignment turns the target's onto the source's
+    assert summary["rest"] == {"source": "as delivered", "target": "as delivered"}, summary
+    assert summary["jointRefinement"] == "not used: the target is in another rest", summary
     notes = [n["text"] for n in summary["notes"] if n["level"] == "info"]
-    assert any(n.startswith("rest: target re-posed (rest head)") and "nothing to do" in n for n in notes), notes
-    assert any(n.startswith("joint points not refined (the target was re-posed)") for n in notes), notes
+    assert any(n.startswith("joint points not refined (the target is in another rest)") for n in notes), notes
     assert main(args + ["-v"]) == 0  # the notes are INFO: logged with -v
     err = capsys.readouterr().err
-    assert "hmc-usd: info: " in err and "rest: target re-posed (rest head)" in err, err
+    assert "hmc-usd: info: " in err and "joint points not refined (the target is in another rest)" in err, err
     assert "hmc-usd: warning" not in err, err

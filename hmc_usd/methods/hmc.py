@@ -152,9 +152,10 @@ def recorded_checksums(options: dict) -> dict:
     default = default_sha256()
     weights = sha256(options["checkpoint"]) if options.get("checkpoint") else default
     out = {"modelChecksum": weights}
-    # the rest head re-poses rests for rest_align, on by default with the shipped (FK) weights
+    # the rest head re-poses rests for rest_align with repose=true (off by default), with the shipped (FK) weights
     align = options.get("rest_align")
     aligned = (options.get("translation") or "fk") == "fk" if align is None else _flag(align, "rest_align")
+    aligned = aligned and _flag(options.get("repose", False), "repose")
     for kind, option, key in HEAD_OPTIONS:
         flag = options.get(option)
         use = weights == default and (flag is None or _flag(flag, option)) and (kind != "rest" or aligned)
@@ -289,6 +290,14 @@ class HMCMethod(Method):
         model retargeting the source onto itself), lifted through each target vertex's exact
         closest source point, plus the source's detail interpolated over the same triangle: the
         source's motion, copied, as nn-transfer copies it (``info["route"]["path"] == "copy"``).
+    repose : bool
+        Default False: every rest is read as delivered, and the pair's rest alignment alone turns
+        the target's rest onto the source's.  True re-poses a character whose rest is far from the
+        model's rest template into it before its skinning is predicted (``THRESHOLDS.repose_degrees``,
+        :meth:`_canonical`, with the rest head as a second opinion), the previous release's
+        behaviour: it wins on the generated rest-pose set (ret. 2.23 against 4.40) but loses on
+        the real validation characters (limb agreement 28.1° against 26.0°; proportion variants
+        2.03× nn-transfer against 0.70×; BENCHMARKS.md ``## Limb agreement (real characters)``).
     centring : {"feet", "box"}, optional
         Where each character's normalised frame is centred in x and z: on its feet (the default,
         :meth:`~hmc_usd.geometry.normalize.Normalization.fit_standing`: a crossbow in one hand or
@@ -308,7 +317,7 @@ class HMCMethod(Method):
                  influences: int = 8, densify=True, translation: str | None = None, root_travel: str | None = None,
                  rotation_sharpness: float | str | None = None, joint_source: str | None = None, detail=True, detail_sigma=0.02,
                  rest_align=None, pieces=True, fallback=True, builds=None, rest_head=None,
-                 joint_refinement=None, copy=True, centring=None):
+                 joint_refinement=None, copy=True, centring=None, repose=False):
         from ..model.checkpoint import load_default, load_model
 
         overrides = {k: v for k, v in (("translation", translation), ("root_travel", root_travel),
@@ -351,6 +360,7 @@ class HMCMethod(Method):
         self.pieces = _flag(pieces, "pieces")
         self.fallback = _flag(fallback, "fallback")
         self.copy = _flag(copy, "copy")
+        self.repose = _flag(repose, "repose")
         from ..model.checkpoint import default_sha256, load_head
 
         # The heads were fine-tuned from the shipped weights: they go with them only (a checkpoint
@@ -363,7 +373,10 @@ class HMCMethod(Method):
         self.builds = shipped and (builds is None or _flag(builds, "builds"))
         head = load_head(self.model, "builds") if self.builds else None
         self.builds_model, self.builds_meta = head if head is not None else (None, {})
-        self.rest_head = shipped and cfg.rest_align and (rest_head is None or _flag(rest_head, "rest_head"))
+        if rest_head is not None and _flag(rest_head, "rest_head") and not self.repose:
+            raise BadInputError("hmc: rest_head re-poses rests, so it needs repose=true")
+        self.rest_head = (shipped and cfg.rest_align and self.repose
+                          and (rest_head is None or _flag(rest_head, "rest_head")))
         head = load_head(self.model, "rest") if self.rest_head else None
         self.rest_model, self.rest_meta = head if head is not None else (None, {})
         self.joint_refinement = self.builds_refinement = None
@@ -401,6 +414,7 @@ class HMCMethod(Method):
             "workingVertices": self.working_vertices,
             "densify": self.densify,
             "centring": "feet" if self._standing else "box",
+            "repose": self.repose,
             "detail": self.detail,
             "detailSigma": self.detail_sigma,
             "pieces": self.pieces,
@@ -1057,6 +1071,9 @@ class HMCMethod(Method):
             odd = sorted(set(odd) | set(_down_parts(template[0].numpy(), cfg.part_parents)))
             fixed = tuple(sorted(set(fixed) | set(odd)))
             enc.align_fixed = tuple(odd)
+
+        if not self.repose:  # each rest as delivered: the pair's rest alignment alone tells them apart
+            return enc, None
 
         def off_template(joints):
             return _off_template(template, joints, cfg, fixed, (lo, hi))

@@ -42,7 +42,10 @@ class Thresholds:
     #: copy: not measured when the two normalised bounding boxes differ by more than this on an axis.
     copy_extent: float = 0.016
     #: humanoid: the model's joint points within this RMS distance of the template (``humanoid.py``).
-    humanoid_score: float = 0.16
+    #: With feet centring every one of 173 humanoids scores at most 0.134 (Quaternius Banana) and the
+    #: closest non-humanoid that the shape check passes, Quaternius Bat, 0.149 (BENCHMARKS.md
+    #: ``## Humanoid check``).
+    humanoid_score: float = 0.14
     #: humanoid: the head (top slab's area centroid) at most this far, horizontally, from the feet's
     #: (bottom slab's): a quadruped's head is ahead of its legs.
     humanoid_stack: float = 0.23
