@@ -24,13 +24,16 @@ def main(argv=None) -> int:
     p.add_argument("--anny-weight", type=float, default=RealPartsConfig.anny_weight)
     p.add_argument("--max-minutes", type=float, default=RealPartsConfig.max_minutes)
     p.add_argument("--val-every", type=int, default=RealPartsConfig.val_every)
+    p.add_argument("--freeze", default=",".join(RealPartsConfig.freeze),
+                   help="comma-separated module prefixes kept frozen (default enc,dec; '' trains all)")
     p.add_argument("--fresh", action="store_true", help="start over instead of resuming last.pt")
     a = p.parse_args(argv)
     if not (Path(a.data) / "real_lib").is_dir():
         print(f"{a.data}: no real_lib/ folder (the real-character library)", file=sys.stderr)
         return 2
     cfg = RealPartsConfig(steps=a.steps, rests=a.rests, lr=a.lr, anny_weight=a.anny_weight,
-                          max_minutes=a.max_minutes, val_every=a.val_every)
+                          max_minutes=a.max_minutes, val_every=a.val_every,
+                          freeze=tuple(x for x in a.freeze.split(",") if x))
     rec = train(cfg, a.out, a.data, resume=not a.fresh, progress=lambda m: print(m, flush=True))
     print(f"done: step {rec['step']}, validation {rec['validation']['mean']}")
     return 0
