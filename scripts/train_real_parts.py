@@ -21,6 +21,8 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=RealPartsConfig.steps)
     p.add_argument("--rests", type=int, default=RealPartsConfig.rests)
     p.add_argument("--lr", type=float, default=RealPartsConfig.lr)
+    p.add_argument("--chibi", type=float, default=RealPartsConfig.chibi,
+                   help="share of random rests with a chibi's proportions (big head, short legs)")
     p.add_argument("--anny-weight", type=float, default=RealPartsConfig.anny_weight)
     p.add_argument("--max-minutes", type=float, default=RealPartsConfig.max_minutes)
     p.add_argument("--val-every", type=int, default=RealPartsConfig.val_every)
@@ -31,7 +33,7 @@ def main(argv=None) -> int:
     if not (Path(a.data) / "real_lib").is_dir():
         print(f"{a.data}: no real_lib/ folder (the real-character library)", file=sys.stderr)
         return 2
-    cfg = RealPartsConfig(steps=a.steps, rests=a.rests, lr=a.lr, anny_weight=a.anny_weight,
+    cfg = RealPartsConfig(steps=a.steps, rests=a.rests, lr=a.lr, chibi=a.chibi, anny_weight=a.anny_weight,
                           max_minutes=a.max_minutes, val_every=a.val_every,
                           freeze=tuple(x for x in a.freeze.split(",") if x))
     rec = train(cfg, a.out, a.data, resume=not a.fresh, progress=lambda m: print(m, flush=True))

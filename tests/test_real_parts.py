@@ -155,3 +155,54 @@ def test_vertex_roles_split_hands_feet_and_head():
     r = RP.vertex_roles(rig, pts, j, np.ones((5, 1)))
     assert [ROLES[k] for k in r.argmax(1)] == ["forearm_l", "hand_l", "foot_r", "head", "torso"]
     np.testing.assert_allclose(r.sum(1), 1.0)
+
+
+def _ik_rig():
+    """The test humanoid with an IK foot control under the root at each ankle (as Quaternius rigs have)."""
+    names, parents, pos, idx = _humanoid(SCHEMES["quaternius"])
+    names = list(names) + ["FootIK.L", "FootIK.R"]
+    parents = np.r_[parents, idx["root"], idx["root"]]
+    pos = np.vstack([pos, pos[idx["foot_l"]] + [0, -0.02, 0.03], pos[idx["foot_r"]] + [0, -0.02, 0.03]])
+    bones = limb_joints(names[:len(pos) - 2], parents[:len(pos) - 2], pos[:len(pos) - 2])
+    rig = SimpleNamespace(joint_names=names, parents=parents, bind_positions=pos, bones=bones,
+                          frame=body_frame(pos, bones), bind_world=np.repeat(np.eye(4)[None], len(pos), 0))
+    rig.bind_world[:, :3, 3] = pos
+    return rig, idx, len(pos) - 2
+
+
+def test_ik_feet_are_attached_to_their_shins_and_follow_the_rest():
+    rig, idx, ik = _ik_rig()
+    tree = RP.attached_parents(rig)
+    assert tree[ik] == idx["foot_l"] and tree[ik + 1] == idx["foot_r"]  # the shins' tails
+    assert np.array_equal(np.delete(tree, [ik, ik + 1]), np.delete(rig.parents, [ik, ik + 1]))  # nothing else
+    draw = RP.RestDraw(arm_down=40, arm_forward=0, elbow=0, leg_out=10, leg_forward=15, knee=30, asym=0.0,
+                       leg_length=0.5)
+    mats, new = RP.random_rest(rig, draw, np.random.default_rng(0))
+    for k, foot in ((ik, "foot_l"), (ik + 1, "foot_r")):  # the control moves with the ankle, rigidly
+        bind = rig.bind_positions
+        assert np.linalg.norm(new[k] - new[idx[foot]]) == pytest.approx(np.linalg.norm(bind[k] - bind[idx[foot]]))
+        assert np.linalg.norm(new[k] - bind[k]) > 0.2  # the leg is half as long: the foot came up
+        p = np.r_[rig.bind_positions[k], 1.0]
+        np.testing.assert_allclose((mats[k] @ p)[:3], new[k], atol=1e-9)  # and skins its vertices there
+    # a hand near the hip in an A-pose is not re-attached to the leg: only joints past a bone's tail move
+    assert RP.attached_parents(rig, radius=0.08)[idx["hand_l"]] == rig.parents[idx["hand_l"]]
+
+
+@pytest.mark.parametrize("scale", [1.0, 1.5, 2.4])
+def test_head_scale_grows_the_head_about_its_joint(scale):
+    names, parents, pos, idx = _humanoid({**SCHEMES["mixamo"], "neck": "Head"})
+    bones = limb_joints(names, parents, pos)
+    rig = SimpleNamespace(joint_names=names, parents=parents, bind_positions=pos, bones=bones,
+                          frame=body_frame(pos, bones))
+    assert RP._head_joint(rig) == idx["neck"]
+    draw = RP.RestDraw(arm_down=0, arm_forward=0, elbow=0, leg_out=0, leg_forward=0, knee=0, asym=0.0,
+                       head_scale=scale)
+    mats, new = RP.random_rest(rig, draw, np.random.default_rng(0))
+    head = pos[idx["neck"]]
+    crown = np.r_[head + [0, 0.3, 0], 1.0]
+    np.testing.assert_allclose((mats[idx["neck"]] @ crown)[:3], head + [0, 0.3 * scale, 0], atol=1e-12)
+    np.testing.assert_allclose(mats[idx["spine"]], np.eye(4), atol=1e-12)  # the torso is kept
+    rng = np.random.default_rng(3)
+    draws = [RP.RestDraw.draw(rng, chibi=1.0) for _ in range(20)]
+    assert all(1.4 <= d.head_scale <= 2.4 and 0.3 <= d.leg_length <= 0.6 for d in draws)
+    assert all(d.head_scale == 1.0 for d in (RP.RestDraw.draw(rng) for _ in range(20)))

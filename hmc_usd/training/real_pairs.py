@@ -50,7 +50,9 @@ def _min_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class RigMap:
     """A humanoid rig's limb bones, body frame and, per joint, which bone drives it (``-1``: the root)."""
 
-    def __init__(self, joint_names, parents, bind_world):
+    def __init__(self, joint_names, parents, bind_world, drive_parents=None):
+        """``drive_parents``: the tree that decides which bone drives a joint (default ``parents``;
+        :func:`hmc_usd.training.real_parts.attached_parents` re-attaches IK feet to their shins)."""
         pos = np.asarray(bind_world)[:, :3, 3]
         self.bones = limb_joints(joint_names, parents, pos)
         self.frame = body_frame(pos, self.bones)
@@ -61,8 +63,15 @@ class RigMap:
             self.dirs[b] = d / np.linalg.norm(d)
         heads = {self.bones[b][0]: k for k, b in enumerate(BONES)}
         tails = {self.bones[b][1]: k for k, b in enumerate(BONES) if b.startswith(("forearm", "shin"))}
+        parents = np.asarray(parents if drive_parents is None else drive_parents)
         self.driver = np.full(len(parents), -1, dtype=int)
-        for j in range(len(parents)):  # parents first
+        order, seen = [], set()
+        while len(order) < len(parents):  # parents first
+            for j in range(len(parents)):
+                if j not in seen and (parents[j] < 0 or parents[j] in seen):
+                    order.append(j)
+                    seen.add(j)
+        for j in order:
             if j in heads:
                 self.driver[j] = heads[j]
             elif j in tails or (parents[j] >= 0 and self.driver[parents[j]] >= 0

@@ -106,7 +106,12 @@ def _topological(parents) -> list:
 class RestDraw:
     """One random rest (degrees): arm elevation below the horizontal, arm forward, elbow bend,
     leg spread, leg forward, knee bend; ``asym`` degrees of noise per side; and proportions: the
-    arm bones' and the leg bones' lengths as a share of the rig's (each bone stretched along itself)."""
+    arm bones' and the leg bones' lengths as a share of the rig's (each bone stretched along itself)
+    and the head's size (its vertices and everything below the head joint scaled about it).
+
+    ``chibi`` is the share of draws given a game character's proportions (a head 1.4–2.4× as large,
+    legs 0.3–0.6× and arms 0.5–0.9× as long): the library's chibis (KayKit) have their hip joints at
+    0.19–0.24 of the height, below every Anny training body (0.29–0.64)."""
 
     arm_down: float
     arm_forward: float
@@ -117,16 +122,22 @@ class RestDraw:
     asym: float = 5.0
     arm_length: float = 1.0
     leg_length: float = 1.0
+    head_scale: float = 1.0
 
     @classmethod
-    def draw(cls, rng: np.random.Generator) -> "RestDraw":
+    def draw(cls, rng: np.random.Generator, chibi: float = 0.0) -> "RestDraw":
         short = rng.random() < 0.5  # half the draws keep the rig's proportions
-        return cls(arm_down=float(rng.uniform(-15, 75)), arm_forward=float(rng.uniform(-10, 45)),
-                   elbow=float(rng.uniform(0, 50) if rng.random() < 0.6 else 0.0),
-                   leg_out=float(rng.uniform(-3, 15)), leg_forward=float(rng.uniform(-5, 20)),
-                   knee=float(rng.uniform(0, 30) if rng.random() < 0.4 else 0.0),
-                   arm_length=float(rng.uniform(0.55, 1.25)) if short else 1.0,
-                   leg_length=float(rng.uniform(0.45, 1.2)) if short else 1.0)
+        d = cls(arm_down=float(rng.uniform(-15, 75)), arm_forward=float(rng.uniform(-10, 45)),
+                elbow=float(rng.uniform(0, 50) if rng.random() < 0.6 else 0.0),
+                leg_out=float(rng.uniform(-3, 15)), leg_forward=float(rng.uniform(-5, 20)),
+                knee=float(rng.uniform(0, 30) if rng.random() < 0.4 else 0.0),
+                arm_length=float(rng.uniform(0.55, 1.25)) if short else 1.0,
+                leg_length=float(rng.uniform(0.45, 1.2)) if short else 1.0)
+        if chibi > 0 and rng.random() < chibi:
+            d.head_scale = float(rng.uniform(1.4, 2.4))
+            d.leg_length = float(rng.uniform(0.3, 0.6))
+            d.arm_length = float(rng.uniform(0.5, 0.9))
+        return d
 
 
 def _translation(t: np.ndarray) -> np.ndarray:
@@ -135,12 +146,63 @@ def _translation(t: np.ndarray) -> np.ndarray:
     return m
 
 
+def attached_parents(rig, radius: float = 0.08) -> np.ndarray:
+    """``(J,)`` parents with each IK-style hand or foot joint re-attached to its limb.
+
+    Some rigs (seven of the library's Quaternius humanoids) parent the foot joints to the root, IK
+    controls that the animation keeps at the ankle: posed through the parent tree alone, such a
+    foot stays where it was bound while its leg swings or shortens, and its vertices read as the
+    torso's.  A joint outside a forearm's or shin's subtree (and not on its chain to the root)
+    whose bind position lies near the bone's tail — within ``radius`` × the height of the wrist or
+    ankle, and at least 0.85 of the way along the bone — is given the bone's tail as its parent."""
+    parents = np.asarray(rig.parents).copy()
+    pos = rig.bind_positions
+    pieces = getattr(rig, "piece_points", None)
+    height = float(np.ptp((np.concatenate(pieces) if pieces else pos)[:, 1])) or 1.0
+
+    def chain(k):
+        out = []
+        while k >= 0:
+            out.append(int(k))
+            k = int(rig.parents[k])
+        return out
+
+    for b in BONES:
+        if not b.startswith(("forearm", "shin")):
+            continue
+        j0, j1 = rig.bones[b]
+        axis = pos[j1] - pos[j0]
+        length2 = float(axis @ axis)
+        on_chain = set(chain(j1))
+        for k in range(len(parents)):
+            if k in on_chain or j0 in chain(k):
+                continue
+            t = float((pos[k] - pos[j0]) @ axis) / max(length2, 1e-12)
+            if t >= 0.85 and np.linalg.norm(pos[k] - pos[j1]) < radius * height:
+                parents[k] = j1
+    return parents
+
+
+def _head_joint(rig) -> int:
+    """The rig's head joint: the first joint (from the root down) named head, else neck; -1 if none."""
+    import re
+
+    order = _topological(rig.parents)
+    for pattern in (r"head", r"neck"):
+        for k in order:
+            name = str(rig.joint_names[k]).rsplit("/", 1)[-1]
+            if re.search(pattern, name, re.I) and not re.search(r"end|top|tip", name, re.I):
+                return int(k)
+    return -1
+
+
 def random_rest(rig, draw: RestDraw, rng: np.random.Generator) -> tuple:
     """``(mats (J, 4, 4), joints (J, 3))``: world-space skinning matrices putting ``rig``
     (:class:`hmc_usd.eval.limbs.Rig`) into the rest ``draw``, and its joints there.
 
     The bind pose's torso is kept; each limb bone is stretched along itself to its drawn length
-    (its vertices stretch, the joints below it move rigidly) and swung about its head joint."""
+    (its vertices stretch, the joints below it move rigidly) and swung about its head joint; IK
+    hands and feet move with their limbs (:func:`attached_parents`)."""
     frame = rig.frame  # columns: left, up, forward
     left, up, fwd = frame[:, 0], frame[:, 1], frame[:, 2]
     pos = rig.bind_positions
@@ -161,10 +223,18 @@ def random_rest(rig, draw: RestDraw, rng: np.random.Generator) -> tuple:
     d = np.repeat(np.eye(4)[None], n, axis=0)  # what skins each joint's vertices
     rigid = d.copy()  # what the joints below it inherit (the stretch as a translation only)
     joints = pos.copy()
-    for j in _topological(rig.parents):
-        par = int(rig.parents[j])
+    head_joint = _head_joint(rig) if draw.head_scale != 1.0 else -1
+    tree = attached_parents(rig)
+    for j in _topological(tree):
+        par = int(tree[j])
         base = rigid[par] if par >= 0 else np.eye(4)
         joints[j] = base[:3, :3] @ pos[j] + base[:3, 3]
+        if j == head_joint:  # the head and all below it scaled about the head joint
+            grow = np.eye(4)
+            grow[:3, :3] *= draw.head_scale
+            grow[:3, 3] = joints[j] - draw.head_scale * joints[j]
+            d[j] = rigid[j] = grow @ base
+            continue
         if j not in by_head:
             d[j] = rigid[j] = base
             continue
@@ -277,7 +347,7 @@ def vertex_roles(rig, points: np.ndarray, idx: np.ndarray, wts: np.ndarray) -> n
 
     from .real_pairs import RigMap
 
-    coarse = RigMap(rig.joint_names, rig.parents, rig.bind_world).roles  # (J, 9)
+    coarse = RigMap(rig.joint_names, rig.parents, rig.bind_world, drive_parents=attached_parents(rig)).roles  # (J, 9)
     j = len(rig.parents)
     head = np.zeros(j, bool)
     for k in _topological(rig.parents):
@@ -354,7 +424,7 @@ def real_pose(rig, arrays, draw: RestDraw | None, rng: np.random.Generator, prop
 
 def _build_character(args):
     """Worker: ``(name, [RealPose, ...])`` for one library character: its bind pose, then ``rests`` random rests."""
-    file, name, rests, seed, prep = args
+    file, name, rests, seed, prep, chibi = args
     from ..eval.limbs import load_rig
 
     rig = load_rig(file, name)
@@ -362,14 +432,15 @@ def _build_character(args):
     rng = np.random.default_rng([seed, *map(ord, name)])
     out = [real_pose(rig, arrays, None, rng, jitter=0.0, **prep)]
     for _ in range(rests):
-        out.append(real_pose(rig, arrays, RestDraw.draw(rng), rng, props=True, **prep))
+        out.append(real_pose(rig, arrays, RestDraw.draw(rng, chibi=chibi), rng, props=True, **prep))
     return name, out
 
 
 def real_bank(characters, cache_dir, rests: int = 7, seed: int = 0, prep: dict | None = None,
-              workers: int = 1, progress=None) -> dict:
+              workers: int = 1, progress=None, chibi: float = 0.0) -> dict:
     """``{name: [RealPose, ...]}`` for ``characters`` (:class:`hmc_usd.eval.real_lib.LibraryCharacter`),
-    each in its bind pose and ``rests`` random rests; cached per character in ``cache_dir``."""
+    each in its bind pose and ``rests`` random rests (``chibi``: :meth:`RestDraw.draw`); cached per
+    character in ``cache_dir``."""
     import pickle
     from pathlib import Path
 
@@ -378,14 +449,14 @@ def real_bank(characters, cache_dir, rests: int = 7, seed: int = 0, prep: dict |
     prep = dict(prep or {})
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    key = f"v5_r{rests}_s{seed}_" + "_".join(f"{k}{prep[k]}" for k in sorted(prep))
+    key = f"v6_r{rests}_s{seed}_" + (f"c{chibi:g}_" if chibi else "") + "_".join(f"{k}{prep[k]}" for k in sorted(prep))
     out, todo = {}, []
     for c in characters:
         path = cache_dir / f"{c.name}__{key}.pkl"
         if path.is_file():
             out[c.name] = pickle.loads(path.read_bytes())
         else:
-            todo.append((str(c.file), c.name, rests, seed, prep))
+            todo.append((str(c.file), c.name, rests, seed, prep, chibi))
     if todo:
         if workers > 1:
             from concurrent.futures import ProcessPoolExecutor
@@ -431,6 +502,7 @@ class RealPartsConfig:
     lr: float = 3e-4
     warmup: int = 50
     rests: int = 7
+    chibi: float = 0.0  # share of the random rests drawn with a chibi's proportions (RestDraw.draw)
     seed: int = 0
     joint_weight: float = 1.0
     anny_weight: float = 1.0  # the Anny 'rest' terms (joint_ce + joint_l2 over the 31 joints) per step
@@ -522,7 +594,8 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
     cache = R.default_cache().parent / "real_parts"
     train_chars = R.split(data_root, "train", humanoid=True)
     val_chars = R.split(data_root, "val", humanoid=True)
-    bank_real = real_bank(train_chars, cache, rests=cfg.rests, seed=cfg.seed, prep=prep, workers=2, progress=progress)
+    bank_real = real_bank(train_chars, cache, rests=cfg.rests, seed=cfg.seed, prep=prep, workers=2, progress=progress,
+                          chibi=cfg.chibi)
     val_real = real_bank(val_chars, cache, rests=0, seed=cfg.seed + 1, prep=prep, workers=2, progress=progress)
     names = [n for n in splits.characters("train")]
     anny = CharacterBank(names, skip_missing=True) if cfg.anny_weight > 0 else None
