@@ -50,6 +50,7 @@ def main(argv=None) -> int:
     ap.add_argument("--methods", default="hmc,nn-transfer,rest-pose")
     ap.add_argument("--frames", default="1,11,21,31,41,51")
     ap.add_argument("--out", type=Path, default=Path("benchmarks"))
+    ap.add_argument("--weights", type=Path, help="hmc only: a checkpoint (the picture is named real_preview_hmc_<stem>)")
     a = ap.parse_args(argv)
     if not (a.data / "real_lib").is_dir():
         print(f"real_preview: {a.data / 'real_lib'} is missing", file=sys.stderr)
@@ -62,10 +63,11 @@ def main(argv=None) -> int:
         stage = work / "pair.usda"
         pair_stage(stage, files[TARGET][1], files[SOURCE][0])
         for m in a.methods.split(","):
-            tag = m.replace(":", "_").replace("=", "-")
+            extra = ["--weights", str(a.weights)] if a.weights and m == "hmc" else []
+            tag = m + (f"_{a.weights.parent.name}" if extra else "")
             shot = work / f"shot_{tag}.usda"
             subprocess.run([_exe(), "retarget", str(stage), "-t", f"/World/{TARGET}_Target", "-s", f"/World/{SOURCE}",
-                            "--method", m, "-o", str(work / f"result_{tag}.usdc"), "--shot", str(shot), "-q"],
+                            "--method", m, *extra, "-o", str(work / f"result_{tag}.usdc"), "--shot", str(shot), "-q"],
                            check=True)
             png = a.out / f"real_preview_{tag}.png"
             subprocess.run([_exe(), "preview", str(shot), "-o", str(png), "--frames", a.frames, "--views", "front,side",
