@@ -206,3 +206,11 @@ def test_head_scale_grows_the_head_about_its_joint(scale):
     draws = [RP.RestDraw.draw(rng, chibi=1.0) for _ in range(20)]
     assert all(1.4 <= d.head_scale <= 2.4 and 0.3 <= d.leg_length <= 0.6 for d in draws)
     assert all(d.head_scale == 1.0 for d in (RP.RestDraw.draw(rng) for _ in range(20)))
+
+
+def test_the_anny_mix_spreads_over_humans_and_stylized_bodies():
+    names = [f"human_{i:04d}" for i in range(128)] + [f"stylized_{i:04d}" for i in range(128)]
+    pick = RP.spread(names, 60)
+    assert len(pick) == len(set(pick)) == 60 and pick[0] == names[0] and pick[-1] == names[-1]
+    assert sum(n.startswith("stylized") for n in pick) == 30
+    assert RP.spread(names[:10], 60) == names[:10]

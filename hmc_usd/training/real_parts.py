@@ -494,6 +494,15 @@ def real_terms(model, pose: RealPose, part_roles, joint_weight: float = 1.0):
     return loss, {"role_ce": float(ce.detach()), "limb_l2": float(jl.detach())}
 
 
+def spread(names: list, count: int) -> list:
+    """``count`` of ``names`` evenly spread over the list (all when there are no more): the Anny
+    training list holds its human bodies first and its stylized ones after them, so its first
+    ``count`` would be humans only."""
+    if len(names) <= count:
+        return list(names)
+    return [names[i] for i in np.linspace(0, len(names) - 1, count).round().astype(int)]
+
+
 @dataclass
 class RealPartsConfig:
     """What a real-parts run does (written to the run folder as ``config.json``)."""
@@ -600,7 +609,7 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
     names = [n for n in splits.characters("train")]
     anny = CharacterBank(names, skip_missing=True) if cfg.anny_weight > 0 else None
     if anny is not None:
-        anny.names = anny.names[: cfg.anny_characters] if len(anny.names) > cfg.anny_characters else anny.names
+        anny.names = spread(anny.names, cfg.anny_characters)
     params = trainable_parameters(model, cfg.freeze)
     opt = torch.optim.Adam(params, lr=cfg.lr)
     step = 0
