@@ -28,19 +28,10 @@ def _exe() -> str:
 
 
 def pair_stage(path: Path, target_usd: Path, source_usd: Path) -> None:
-    """A stage sublayering [target copy, source], with the source's time range, units and up axis."""
-    from pxr import Sdf, Usd, UsdGeom
+    """A stage file sublayering [target copy, source], with the source's time range, units and up axis."""
+    from hmc_usd.eval.tasks import compose_stage
 
-    ref = Usd.Stage.Open(str(source_usd))
-    layer = Sdf.Layer.CreateNew(str(path))
-    layer.subLayerPaths = [str(Path(target_usd).resolve()), str(Path(source_usd).resolve())]
-    layer.startTimeCode, layer.endTimeCode = ref.GetStartTimeCode(), ref.GetEndTimeCode()
-    layer.timeCodesPerSecond = ref.GetTimeCodesPerSecond()
-    layer.framesPerSecond = ref.GetFramesPerSecond()
-    stage = Usd.Stage.Open(layer)
-    UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(ref))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.GetStageUpAxis(ref))
-    layer.Save()
+    compose_stage([target_usd, source_usd], times_from=source_usd).GetRootLayer().Export(str(path))
 
 
 def main(argv=None) -> int:
@@ -71,7 +62,7 @@ def main(argv=None) -> int:
                            check=True)
             png = a.out / f"real_preview_{tag}.png"
             subprocess.run([_exe(), "preview", str(shot), "-o", str(png), "--frames", a.frames, "--views", "front,side",
-                            "--size", "160"], check=True)
+                            "--size", "160", "--overwrite"], check=True)
             print(png)
     finally:
         shutil.rmtree(work, ignore_errors=True)
