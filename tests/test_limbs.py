@@ -239,3 +239,29 @@ def test_variants_change_what_they_say():
     up = rig.frame[:, 1]
     assert d1 @ up < d0 @ up - 0.5  # a T-posed arm turned 40° down
     np.testing.assert_allclose(np.degrees(np.arccos(np.clip(d0 @ d1, -1, 1))), V.ARM_DOWN_DEG, atol=1e-6)
+
+
+@pytest.mark.real
+def test_variant_records_score_each_kind_and_the_copy_beats_doing_nothing(tmp_path):
+    from hmc_usd.eval import real_variants as V
+
+    if not (DATA / "real_lib" / "RiggedFigure.glb").is_file():
+        pytest.skip("the real library is absent")
+    rows = V.variant_records(DATA, tmp_path / "cache", ["nn-transfer", "rest-pose"], frame_count=3,
+                             names={"RiggedFigure"})
+    assert {(r["kind"], r["method"]) for r in rows} == {(k, m) for k in V.KINDS for m in ("nn-transfer", "rest-pose")}
+    assert all("pmd" in r and np.isfinite(r["pmd"]) and r["frames"] == 3 for r in rows), rows
+    by = {(r["kind"], r["method"]): r["pmd"] for r in rows}
+    for kind in V.KINDS:  # the rig's own motion moves the target: standing still is wrong on every kind
+        assert by[(kind, "nn-transfer")] < by[(kind, "rest-pose")] or kind == "rest", by
+    g, n = V.gmean_ratio(rows, "copy", "nn-transfer", "rest-pose")
+    assert n == 1 and g == pytest.approx(by[("copy", "nn-transfer")] / by[("copy", "rest-pose")])
+    table = V.variant_table(rows, ["nn-transfer", "rest-pose"], "abc1234", 3)
+    assert table.startswith(V.HEADER) and "| RiggedFigure |" in table
+
+
+def test_eval_real_variants_without_the_library_is_bad_input(tmp_path, capsys):
+    from hmc_usd.cli.main import main
+
+    assert main(["eval", "--methods", "rest-pose", "--sets", "real-variants", "--data", str(tmp_path)]) == 2
+    assert "--sets real-variants: no real_lib folder" in capsys.readouterr().err

@@ -65,31 +65,58 @@ def _command(methods, sets, kinds, data_root, case_dirs, frames, output, figure,
     return " ".join(shlex.quote(a) for a in args)
 
 
-def _limbs(methods, data_root, output, as_json, quiet) -> None:
-    """The ``limbs`` set: :func:`hmc_usd.eval.limbs.limb_records` on the real library's validation split."""
+def _library_set(name: str, key: str, records, methods, data_root, output, as_json, quiet) -> list | None:
+    """Run ``records(root, cache, methods, progress=...)`` on the real library for set ``name``.
+
+    Writes ``{key: rows}`` to ``output`` and, with ``as_json``, to stdout; returns the rows when a
+    table should be printed (neither ``as_json`` nor ``quiet``), else None."""
     import json
 
     from ..errors import BadInputError
     from ..eval import suite
-    from ..eval.limbs import limb_records, limb_table
     from ..eval.real_lib import default_cache
 
     root = Path(data_root) if data_root else suite.default_data_root()
     if root is None or not (root / "real_lib").is_dir():
-        raise BadInputError(f"--sets limbs: no real_lib folder under {root or '../shared/data'} (pass --data)")
-    cache = default_cache()
+        raise BadInputError(f"--sets {name}: no real_lib folder under {root or '../shared/data'} (pass --data)")
     log = None if quiet or as_json else (lambda msg: click.echo(msg, err=True))
-    rows = limb_records(root, cache, methods, progress=log)
-    report = {"limbs": rows}
+    rows = records(root, default_cache(), methods, progress=log)
+    report = {key: rows}
     if output is not None:
         Path(output).write_text(json.dumps(report, indent=1))
     if as_json:
         click.echo(json.dumps(report, indent=2))
-    elif not quiet:
+    return None if as_json or quiet else rows
+
+
+def _limbs(methods, data_root, output, as_json, quiet) -> None:
+    """The ``limbs`` set: :func:`hmc_usd.eval.limbs.limb_records` on the real library's validation split."""
+    from ..eval.limbs import limb_records, limb_table
+
+    rows = _library_set("limbs", "limbs", limb_records, methods, data_root, output, as_json, quiet)
+    if rows is not None:
         click.echo("limb agreement: mean angle, degrees, between the result's limb bones and the source's "
                    "(lower is better; rest-pose = doing nothing)")
         table = limb_table(rows, methods, "", 24)
         click.echo("\n".join(ln for ln in table.split("\n") if ln.startswith(("|", "Per bone"))))
+
+
+def _real_variants(methods, data_root, output, as_json, quiet) -> None:
+    """The ``real-variants`` set: :func:`hmc_usd.eval.real_variants.variant_records` on the validation split."""
+    from ..eval.real_variants import KINDS, gmean_ratio, variant_records, variant_table
+
+    rows = _library_set("real-variants", "real_variants", variant_records, methods, data_root, output, as_json, quiet)
+    if rows is not None:
+        click.echo("real-character variants: PMD ×10⁻² against each character's own rig (lower is better)")
+        table = variant_table(rows, methods, "", 24)
+        click.echo("\n".join(ln for ln in table.split("\n") if ln.startswith("|")))
+        if len(methods) >= 2:
+            click.echo(f"{methods[0]} : {methods[1]} (geometric mean): " + "; ".join(
+                f"{k} {g:.2f}×" for k in KINDS for g, _ in [gmean_ratio(rows, k, methods[0], methods[1])]))
+
+
+#: The sets scored by their own functions instead of the PMD suite: name → runner.
+_OWN_SETS = {"limbs": _limbs, "real-variants": _real_variants}
 
 
 @click.command("eval", cls=_EvalCommand)
@@ -98,7 +125,8 @@ def _limbs(methods, data_root, output, as_json, quiet) -> None:
                    "e.g. hmc:checkpoint=runs/x/best.pt:densify=false); unavailable ones are skipped with a note.")
 @click.option("--sets", default="real,human,stylized", show_default=True,
               help="Comma-separated test sets (real, human, stylized, rest-pose, rigid, remesh, or a --cases "
-                   "set; limbs: limb agreement between the real library's validation characters, in degrees); "
+                   "set; limbs: limb agreement between the real library's validation characters, in degrees; "
+                   "real-variants: their proportion, rest and copy variants); "
                    "absent sets are skipped with a note.")
 @click.option("--tasks", "kinds", default="ret,rec,cyc", show_default=True, help="Which tasks to run.")
 @click.option("--data", "data_root", type=click.Path(path_type=Path, file_okay=False), default=None,
@@ -127,6 +155,7 @@ def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, output, as_json
     $ hmc-usd eval -o eval.json --figure eval.png
     $ hmc-usd eval --methods rest-pose --sets real --json | jq .table
     $ hmc-usd eval --methods hmc,nn-transfer,rest-pose --sets limbs
+    $ hmc-usd eval --methods hmc,nn-transfer --sets real-variants
     """
     from ..errors import BadInputError
     from ..eval import suite
@@ -142,12 +171,13 @@ def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, output, as_json
     to_stdout = as_json or (output is not None and str(output) == "-")
     output = None if output is not None and str(output) == "-" else output
     command = _command(method_list, set_list, kinds, data_root, case_dirs, frames, output, figure, bench)
-    if "limbs" in set_list:
-        _limbs(method_list, data_root, output if set_list == ["limbs"] else None, to_stdout and set_list == ["limbs"],
-               quiet)
-        set_list = [s for s in set_list if s != "limbs"]
-        if not set_list:
-            return
+    for name, runner in _OWN_SETS.items():
+        if name in set_list:
+            alone = set_list == [name]
+            runner(method_list, data_root, output if alone else None, to_stdout and alone, quiet)
+            set_list = [s for s in set_list if s != name]
+            if not set_list:
+                return
     tasks, notes = suite.collect_tasks(set_list, data_root, case_dirs, kinds=kinds, frames=frames)
     if not tasks:
         for n in notes:

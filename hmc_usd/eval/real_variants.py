@@ -187,3 +187,85 @@ def score_variant(method: str, rig: Rig, src_usd, kind: str, work, clip: str | N
     order = rig.vertex_order([m.prim_path.rsplit("/", 1)[-1] for m in res.target.meshes])
     pred = np.asarray(res.points, dtype=np.float64)
     return {"pmd": 100.0 * pmd(pred, gt[:, order], height=mesh_height(rest)), "frames": int(len(times))}
+
+
+#: The variant kinds scored, in table order.
+KINDS = ("proportion", "rest", "copy")
+#: Clip per character where its first is not a walk.
+CLIPS = {"KayKit_Barbarian": "Walking_B", "KayKit_Mage": "Walking_A", "KayKit_Rogue": "Walking_A",
+         "KayKit_Rogue_Hooded": "Walking_A"}
+HEADER = "## Real-character variant sets"
+
+
+def variant_records(data, cache, methods: list, frame_count: int = 24, names=None, progress=None) -> list:
+    """Score ``methods`` on every kind of :data:`KINDS` for each validation humanoid with a clip.
+
+    ``data`` holds ``real_lib/``; the characters are imported into ``cache``
+    (:func:`hmc_usd.eval.real_lib.import_library`); ``names`` limits the characters.  One record per
+    (character, kind, method); a case that fails gets ``"error"`` instead of ``"pmd"``.
+    """
+    import tempfile
+    import time
+
+    from . import limbs as L
+    from . import real_lib as R
+    from .suite import parse_method_spec
+
+    val = [c for c in R.split(data, "val", humanoid=True) if names is None or c.name in names]
+    files = R.import_library(data, cache, names={c.name for c in val})
+    rows = []
+    work = Path(tempfile.mkdtemp(prefix="hmc_variants_"))
+    for c in val:
+        rig = L.load_rig(c.file, c.name)
+        if not rig.plan.char.clips:
+            continue
+        for kind in KINDS:
+            for m in methods:
+                name, opts = parse_method_spec(m)
+                t0 = time.perf_counter()
+                try:
+                    r = score_variant(name, rig, files[c.name][0], kind, work, clip=CLIPS.get(c.name),
+                                      frame_count=frame_count, method_options=opts or None)
+                    row = {"character": c.name, "kind": kind, "method": m, **r, "seconds": time.perf_counter() - t0}
+                except Exception as exc:  # a row per case, whatever happens
+                    row = {"character": c.name, "kind": kind, "method": m, "error": f"{type(exc).__name__}: {exc}"}
+                rows.append(row)
+                if progress is not None:
+                    score = f"{row['pmd']:.2f}" if "pmd" in row else f"failed ({row['error']})"
+                    progress(f"real variants: {c.name} {kind} [{m}]: {score}")
+    return rows
+
+
+def gmean_ratio(rows: list, kind: str, a: str, b: str) -> tuple:
+    """``(geometric mean of per-character PMD ratios a : b on kind, number of characters)``."""
+    by = {(r["character"], r["method"]): r["pmd"] for r in rows if r["kind"] == kind and "pmd" in r}
+    ratios = [by[(c, a)] / by[(c, b)] for (c, m) in by if m == a and (c, b) in by and by[(c, b)] > 0]
+    return (float(np.exp(np.mean(np.log(np.maximum(ratios, 1e-6))))) if ratios else float("nan"), len(ratios))
+
+
+def variant_table(rows: list, methods: list, commit: str, frame_count: int, date: str = "") -> str:
+    """The BENCHMARKS.md section (:data:`HEADER`): PMD per character and kind, and the first two methods' ratios."""
+    lines = [HEADER, "",
+             f"{date}, commit {commit} (`benchmarks/real_variants.py`, up to {frame_count} "
+             "frames a clip, CPU). PMD ×10⁻² of the height. Each **validation** humanoid with a clip "
+             "(`hmc_usd/eval/real_lib.py`) drives a variant of itself, delivered unrigged, with exact ground truth "
+             "from its own rig (`hmc_usd/eval/real_variants.py`): `proportion` (arm bones 1.25×, leg bones 0.85×), "
+             "`rest` (re-posed before binding: upper arms 40° down, thighs 8° apart), `copy` (its own unrigged copy).",
+             ""]
+    chars = sorted({r["character"] for r in rows})
+    lines += ["| character | " + " | ".join(f"{k} {m}" for k in KINDS for m in methods) + " |",
+              "|---|" + "---:|" * (len(KINDS) * len(methods))]
+    for c in chars:
+        cells = []
+        for k in KINDS:
+            for m in methods:
+                r = next((r for r in rows if (r["character"], r["kind"], r["method"]) == (c, k, m)), None)
+                cells.append("–" if r is None else ("failed" if "error" in r else f"{r['pmd']:.2f}"))
+        lines.append(f"| {c} | " + " | ".join(cells) + " |")
+    lines.append("")
+    if len(methods) >= 2:
+        a, b = methods[0], methods[1]
+        parts = [f"{k} {g:.2f}× ({n} cases)" for k in KINDS for g, n in [gmean_ratio(rows, k, a, b)]]
+        lines += [f"{a} against {b}, geometric mean of per-case PMD ratios: " + "; ".join(parts) + ".", ""]
+    return "\n".join(lines)
+
