@@ -265,3 +265,27 @@ def test_eval_real_variants_without_the_library_is_bad_input(tmp_path, capsys):
 
     assert main(["eval", "--methods", "rest-pose", "--sets", "real-variants", "--data", str(tmp_path)]) == 2
     assert "--sets real-variants: no real_lib folder" in capsys.readouterr().err
+
+
+def test_eval_library_sets_refuse_an_unknown_method_or_option(tmp_path, capsys):
+    from hmc_usd.cli.main import main
+
+    for spec, says in (("bogus", "unknown method 'bogus'"), ("nn-transfer:foo=1", "nn-transfer has no option 'foo'")):
+        assert main(["eval", "--methods", spec, "--sets", "limbs", "--data", str(tmp_path)]) == 2
+        assert says in capsys.readouterr().err
+
+
+@pytest.mark.real
+def test_eval_two_library_sets_give_one_json_report(tmp_path, capsys):
+    from hmc_usd.cli.main import main
+
+    if not (DATA / "real_lib").is_dir():
+        pytest.skip("the real library is absent")
+    out = tmp_path / "both.json"
+    assert main(["eval", "--methods", "rest-pose", "--sets", "real-variants,limbs", "--data", str(DATA),
+                 "--json", "-o", str(out)]) == 0
+    import json
+
+    printed = json.loads(capsys.readouterr().out)  # stdout is the JSON alone
+    assert set(printed) == {"real_variants", "limbs"} and printed == json.loads(out.read_text())
+    assert printed["limbs"] and printed["real_variants"]

@@ -65,13 +65,8 @@ def _command(methods, sets, kinds, data_root, case_dirs, frames, output, figure,
     return " ".join(shlex.quote(a) for a in args)
 
 
-def _library_set(name: str, key: str, records, methods, data_root, output, as_json, quiet) -> list | None:
-    """Run ``records(root, cache, methods, progress=...)`` on the real library for set ``name``.
-
-    Writes ``{key: rows}`` to ``output`` and, with ``as_json``, to stdout; returns the rows when a
-    table should be printed (neither ``as_json`` nor ``quiet``), else None."""
-    import json
-
+def _library_rows(name: str, records, methods, data_root, quiet) -> list:
+    """``records(root, cache, methods, progress=...)`` on the real library, for set ``name``."""
     from ..errors import BadInputError
     from ..eval import suite
     from ..eval.real_lib import default_cache
@@ -79,40 +74,66 @@ def _library_set(name: str, key: str, records, methods, data_root, output, as_js
     root = Path(data_root) if data_root else suite.default_data_root()
     if root is None or not (root / "real_lib").is_dir():
         raise BadInputError(f"--sets {name}: no real_lib folder under {root or '../shared/data'} (pass --data)")
-    log = None if quiet or as_json else (lambda msg: click.echo(msg, err=True))
-    rows = records(root, default_cache(), methods, progress=log)
-    report = {key: rows}
-    if output is not None:
-        Path(output).write_text(json.dumps(report, indent=1))
-    if as_json:
-        click.echo(json.dumps(report, indent=2))
-    return None if as_json or quiet else rows
+    log = None if quiet else (lambda msg: click.echo(msg, err=True))
+    return records(root, default_cache(), methods, progress=log)
 
 
-def _limbs(methods, data_root, output, as_json, quiet) -> None:
-    """The ``limbs`` set: :func:`hmc_usd.eval.limbs.limb_records` on the real library's validation split."""
+def _limbs(methods, data_root, quiet) -> tuple:
+    """The ``limbs`` set: :func:`hmc_usd.eval.limbs.limb_records` on the real library's validation split.
+    Returns ``(report key, rows, a function printing the table)``."""
     from ..eval.limbs import limb_records, limb_table
 
-    rows = _library_set("limbs", "limbs", limb_records, methods, data_root, output, as_json, quiet)
-    if rows is not None:
+    rows = _library_rows("limbs", limb_records, methods, data_root, quiet)
+
+    def show():
         click.echo("limb agreement: mean angle, degrees, between the result's limb bones and the source's "
                    "(lower is better; rest-pose = doing nothing)")
         table = limb_table(rows, methods, "", 24)
         click.echo("\n".join(ln for ln in table.split("\n") if ln.startswith(("|", "Per bone"))))
 
+    return "limbs", rows, show
 
-def _real_variants(methods, data_root, output, as_json, quiet) -> None:
+
+def _real_variants(methods, data_root, quiet) -> tuple:
     """The ``real-variants`` set: :func:`hmc_usd.eval.real_variants.variant_records` on the validation split."""
     from ..eval.real_variants import KINDS, gmean_ratio, variant_records, variant_table
 
-    rows = _library_set("real-variants", "real_variants", variant_records, methods, data_root, output, as_json, quiet)
-    if rows is not None:
-        click.echo("real-character variants: PMD ×10⁻² against each character's own rig (lower is better)")
+    rows = _library_rows("real-variants", variant_records, methods, data_root, quiet)
+
+    def show():
+        click.echo("real-character variants: PMD ×10⁻² against each character's own rig (lower is better); each "
+                   "validation humanoid's clip onto itself re-proportioned (proportion), re-posed before binding "
+                   "(rest) and as its own unrigged copy (copy)")
         table = variant_table(rows, methods, "", 24)
         click.echo("\n".join(ln for ln in table.split("\n") if ln.startswith("|")))
-        if len(methods) >= 2:
-            click.echo(f"{methods[0]} : {methods[1]} (geometric mean): " + "; ".join(
-                f"{k} {g:.2f}×" for k in KINDS for g, _ in [gmean_ratio(rows, k, methods[0], methods[1])]))
+        for m in methods[1:]:
+            click.echo(f"{methods[0]} : {m} (geometric mean over characters): " + "; ".join(
+                f"{k} {g:.2f}×" for k in KINDS for g, _ in [gmean_ratio(rows, k, methods[0], m)]))
+
+    return "real_variants", rows, show
+
+
+def _check_methods(methods) -> None:
+    """One line and exit 2 for a method name or option the library sets could not run."""
+    from ..api import method_options
+    from ..errors import BadInputError
+    from ..eval.suite import parse_method_spec
+    from ..methods import METHODS
+
+    for spec in methods:
+        name, opts = parse_method_spec(spec)
+        if name not in METHODS:
+            raise BadInputError(f"--methods: unknown method {name!r} in {spec!r}; choose one of {', '.join(sorted(METHODS))}")
+        import inspect
+
+        from ..api import _method_class
+
+        # the public names and the constructor's own (hmc's checkpoint is its weights)
+        known = set(method_options(name)) | set(inspect.signature(_method_class(name)[1].__init__).parameters) - {"self"}
+        bad = sorted(set(opts or {}) - known)
+        if bad:
+            raise BadInputError(f"--methods: {name} has no option {bad[0]!r} (in {spec!r}); its options: "
+                                f"{', '.join(sorted(method_options(name))) or 'none'}")
 
 
 #: The sets scored by their own functions instead of the PMD suite: name → runner.
@@ -171,13 +192,25 @@ def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, output, as_json
     to_stdout = as_json or (output is not None and str(output) == "-")
     output = None if output is not None and str(output) == "-" else output
     command = _command(method_list, set_list, kinds, data_root, case_dirs, frames, output, figure, bench)
-    for name, runner in _OWN_SETS.items():
-        if name in set_list:
-            alone = set_list == [name]
-            runner(method_list, data_root, output if alone else None, to_stdout and alone, quiet)
-            set_list = [s for s in set_list if s != name]
-            if not set_list:
-                return
+    own = {}  # the library sets' reports, by key
+    if any(name in set_list for name in _OWN_SETS):
+        _check_methods(method_list)
+    for name in set_list:
+        if name in _OWN_SETS:
+            key, rows, show = _OWN_SETS[name](method_list, data_root, quiet or to_stdout)
+            own[key] = rows
+            if not (quiet or to_stdout):
+                show()
+                click.echo("")
+    set_list = [s for s in set_list if s not in _OWN_SETS]
+    if not set_list:
+        import json
+
+        if output is not None:
+            Path(output).write_text(json.dumps(own, indent=2))
+        if to_stdout:
+            click.echo(json.dumps(own, indent=2))
+        return
     tasks, notes = suite.collect_tasks(set_list, data_root, case_dirs, kinds=kinds, frames=frames)
     if not tasks:
         for n in notes:
@@ -195,6 +228,7 @@ def eval_cmd(methods, sets, kinds, data_root, case_dirs, frames, output, as_json
         raise HmcError("every evaluation run failed (see the notes above)")
 
     report = suite.to_json(records, notes, command)
+    report.update(own)
     if output is not None:
         suite.write_json(output, report)
     if to_stdout:
