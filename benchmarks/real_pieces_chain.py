@@ -171,7 +171,7 @@ def _pct(x) -> str:
 def table(rec: dict, methods: list) -> str:
     rows, own = rec["rows"], rec["own"]
     lines = [HEADER, "",
-             f"{datetime.date.today().isoformat()}, commit {rec['commit']} (`benchmarks/real_pieces_chain.py`, up to "
+             f"{rec.get('date') or datetime.date.today().isoformat()}, commit {rec['commit']} (`benchmarks/real_pieces_chain.py`, up to "
              f"{rec['frames']} frames a clip, CPU). The limb-agreement pairs (validation split, across families). "
              "**Strain**: per welded piece of the target, the RMS relative change of its edge lengths, mean over "
              "pieces; `rigid` = the pieces the target's own rig moves rigidly (one joint, weight 1: props, KayKit "
@@ -211,6 +211,8 @@ def table(rec: dict, methods: list) -> str:
                      f"{_pct(max(r['rigid_strain_max'] for r in ok))}); S → T → S better than the rest pose on "
                      f"{beat} of {len(ok)} cases (PMD {np.mean([r['cycle_pmd'] for r in ok]):.2f} against "
                      f"{np.mean([r['cycle_rest_pmd'] for r in ok]):.2f}).")
+    for note in rec.get("notes", ()):
+        lines += ["", note]
     return "\n".join(lines) + "\n"
 
 
@@ -235,6 +237,8 @@ def main(argv=None) -> int:
         rec["commit"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                                        text=True).stdout.strip()
         rec["frames"] = a.frames
+        rec["date"] = datetime.date.today().isoformat()
+        rec["notes"] = []  # paragraphs added by hand close the section
         if a.json:
             a.json.write_text(json.dumps(rec, indent=1))
     if a.update_benchmarks:

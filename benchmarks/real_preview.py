@@ -1,7 +1,7 @@
 """The picture of a T-posed multi-piece target driven by an A-posed walk, through the command line.
 
 CesiumMan (A-posed, one skinned mesh; CC-BY 4.0 © 2017 Cesium, Khronos glTF sample assets) walks; the
-target is KayKit Rogue's unrigged copy (T-posed chibi, 12 meshes / 31 pieces, props on its hand bones;
+target is KayKit Rogue's unrigged copy (T-posed chibi, 12 meshes, 29 welded pieces, props on its hand bones;
 CC0, Kay Lousberg), both validation characters of the real library, imported with ``hmc-usd import``.
 For each method a user would run::
 
@@ -41,7 +41,7 @@ def main(argv=None) -> int:
     ap.add_argument("--methods", default="hmc,nn-transfer,rest-pose")
     ap.add_argument("--frames", default="1,11,21,31,41,51")
     ap.add_argument("--out", type=Path, default=Path("benchmarks"))
-    ap.add_argument("--weights", type=Path, help="hmc only: a checkpoint (the picture is named real_preview_hmc_<stem>)")
+    ap.add_argument("--weights", type=Path, help="hmc only: a checkpoint (the picture is named real_preview_hmc_<its folder's name>)")
     a = ap.parse_args(argv)
     if not (a.data / "real_lib").is_dir():
         print(f"real_preview: {a.data / 'real_lib'} is missing", file=sys.stderr)

@@ -1,7 +1,8 @@
 """Real-character variant sets (``hmc_usd.eval.real_variants``): each validation humanoid's own motion onto
 itself re-proportioned, re-posed before binding, and as its own copy; exact ground truth from its rig.
 
-Writes a JSON record and, with ``--update-benchmarks``, the section "## Real-character variant sets".
+Writes a JSON record and, with ``--update-benchmarks``, the section "## Real-character variant sets"; the
+record's ``notes`` (paragraphs written into it by hand) close the section, so ``--from-json`` rebuilds it as it is.
 
     PYTHONPATH=. python benchmarks/real_variants.py --json benchmarks/real_variants.json --update-benchmarks BENCHMARKS.md
 """
@@ -36,17 +37,19 @@ def main(argv=None) -> int:
     from hmc_usd.eval.real_variants import variant_records, variant_table
 
     methods = a.methods.split(",")
-    if a.from_json:
+    if a.from_json:  # the record's own methods, date and notes: the section comes out as it was written
         rec = json.loads(a.from_json.read_text())
-        rows, commit, frames = rec["rows"], rec["commit"], rec["frames"]
+        methods = rec.get("methods", methods)
     else:
         rows = variant_records(a.data, a.cache, methods, a.frames, progress=lambda m: print(m, flush=True))
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-        frames = a.frames
+        rec = {"commit": commit, "date": datetime.date.today().isoformat(), "frames": a.frames, "methods": methods,
+               "notes": [], "rows": rows}
         if a.json:
-            a.json.write_text(json.dumps({"commit": commit, "frames": frames, "rows": rows}, indent=1))
+            a.json.write_text(json.dumps(rec, indent=1))
     if a.update_benchmarks:
-        update(a.update_benchmarks, variant_table(rows, methods, commit, frames, datetime.date.today().isoformat()))
+        update(a.update_benchmarks, variant_table(rec["rows"], methods, rec["commit"], rec["frames"],
+                                                  rec.get("date", ""), rec.get("notes", ())))
     return 0
 
 

@@ -243,8 +243,9 @@ def gmean_ratio(rows: list, kind: str, a: str, b: str) -> tuple:
     return (float(np.exp(np.mean(np.log(np.maximum(ratios, 1e-6))))) if ratios else float("nan"), len(ratios))
 
 
-def variant_table(rows: list, methods: list, commit: str, frame_count: int, date: str = "") -> str:
-    """The BENCHMARKS.md section (:data:`HEADER`): PMD per character and kind, and the first two methods' ratios."""
+def variant_table(rows: list, methods: list, commit: str, frame_count: int, date: str = "", notes=()) -> str:
+    """The BENCHMARKS.md section (:data:`HEADER`): PMD per character and kind, the first two methods' ratios,
+    then ``notes`` (paragraphs kept with the record, so that a section rebuilt from it is the same)."""
     lines = [HEADER, "",
              f"{date}, commit {commit} (`benchmarks/real_variants.py`, up to {frame_count} "
              "frames a clip, CPU). PMD ×10⁻² of the height. Each **validation** humanoid with a clip "
@@ -267,5 +268,7 @@ def variant_table(rows: list, methods: list, commit: str, frame_count: int, date
         a, b = methods[0], methods[1]
         parts = [f"{k} {g:.2f}× ({n} cases)" for k in KINDS for g, n in [gmean_ratio(rows, k, a, b)]]
         lines += [f"{a} against {b}, geometric mean of per-case PMD ratios: " + "; ".join(parts) + ".", ""]
+    for note in notes:
+        lines += [note, ""]
     return "\n".join(lines)
 
