@@ -39,10 +39,9 @@ def rigid_piece_mask(tgt_rig, leaves: list, rest: np.ndarray, faces: np.ndarray,
     """``(P,)`` bool, pieces in :func:`~hmc_usd.eval.metrics.piece_strains` order: moved rigidly by the rig.
 
     A welded piece is rigid when all its vertices are bound to one and the same joint with weight
-    ≥ 0.999.  Only pieces that have an edge of non-zero rest length are listed, as ``piece_strains``
-    lists them.
+    ≥ 0.999; the pieces are those ``piece_strains`` lists (:func:`~hmc_usd.eval.metrics.strained_pieces`).
     """
-    from hmc_usd.eval.metrics import _unique_edges, weld_pieces
+    from hmc_usd.eval.metrics import strained_pieces
 
     by = {n: i for i, n in enumerate(tgt_rig.piece_names)}
     idx, w = [], []
@@ -52,10 +51,7 @@ def rigid_piece_mask(tgt_rig, leaves: list, rest: np.ndarray, faces: np.ndarray,
         idx.append(j[np.arange(len(j)), k])
         w.append(ww[np.arange(len(ww)), k])
     joint, top = np.concatenate(idx), np.concatenate(w)
-    label = weld_pieces(rest, faces, tol)
-    e = _unique_edges(faces)
-    l0 = np.linalg.norm(rest[e[:, 0]] - rest[e[:, 1]], axis=1)
-    listed = np.unique(label[e[l0 > 1e-12 * max(1.0, float(np.abs(rest).max())), 0]])
+    label, listed = strained_pieces(rest, faces, tol)
     out = np.zeros(len(listed), bool)
     for i, p in enumerate(listed):
         vs = label == p

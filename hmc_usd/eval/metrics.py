@@ -179,6 +179,24 @@ def _unique_edges(faces) -> np.ndarray:
     return np.unique(e, axis=0)
 
 
+def _strain_edges(rest, faces, tol: float | None = None) -> tuple:
+    """``(label (V,), edges (E, 2), rest lengths (E,))``: :func:`weld_pieces` and the unique edges of
+    non-zero rest length, the ones :func:`piece_strains` measures."""
+    v = np.asarray(rest, np.float64)
+    label = weld_pieces(v, faces, tol)
+    e = _unique_edges(faces)
+    l0 = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
+    keep = l0 > 1e-12 * max(1.0, float(np.abs(v).max()))
+    return label, e[keep], l0[keep]
+
+
+def strained_pieces(rest, faces, tol: float | None = None) -> tuple:
+    """``(label (V,), pieces (P,))``: every vertex's welded piece and the pieces :func:`piece_strains`
+    lists, in its order (those with an edge of non-zero rest length)."""
+    label, e, _ = _strain_edges(rest, faces, tol)
+    return label, np.unique(label[e[:, 0]])
+
+
 def piece_strains(points, rest, faces, tol: float | None = None) -> np.ndarray:
     """Per welded piece: the RMS relative change of its edge lengths against the rest, averaged over frames.
 
@@ -196,11 +214,7 @@ def piece_strains(points, rest, faces, tol: float | None = None) -> np.ndarray:
     v = np.asarray(rest, np.float64)
     if p.shape[1:] != v.shape:
         raise ValueError(f"points {p.shape} do not match the rest {v.shape}")
-    label = weld_pieces(v, faces, tol)
-    e = _unique_edges(faces)
-    l0 = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
-    keep = l0 > 1e-12 * max(1.0, float(np.abs(v).max()))
-    e, l0 = e[keep], l0[keep]
+    label, e, l0 = _strain_edges(v, faces, tol)
     if len(e) == 0:
         return np.zeros(0)
     lt = np.linalg.norm(p[:, e[:, 0]] - p[:, e[:, 1]], axis=-1)  # (T, E)

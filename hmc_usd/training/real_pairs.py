@@ -47,6 +47,24 @@ def _min_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return r
 
 
+def parents_first(parents) -> list:
+    """The joints of a tree (``parents``: -1 for a root) ordered so that each comes after its parent,
+    whatever the file's order."""
+    order, seen = [], set()
+
+    def visit(j):
+        if j in seen:
+            return
+        if parents[j] >= 0:
+            visit(int(parents[j]))
+        seen.add(j)
+        order.append(j)
+
+    for j in range(len(parents)):
+        visit(j)
+    return order
+
+
 class RigMap:
     """A humanoid rig's limb bones, body frame and, per joint, which bone drives it (``-1``: the root)."""
 
@@ -65,13 +83,7 @@ class RigMap:
         tails = {self.bones[b][1]: k for k, b in enumerate(BONES) if b.startswith(("forearm", "shin"))}
         parents = np.asarray(parents if drive_parents is None else drive_parents)
         self.driver = np.full(len(parents), -1, dtype=int)
-        order, seen = [], set()
-        while len(order) < len(parents):  # parents first
-            for j in range(len(parents)):
-                if j not in seen and (parents[j] < 0 or parents[j] in seen):
-                    order.append(j)
-                    seen.add(j)
-        for j in order:
+        for j in parents_first(parents):
             if j in heads:
                 self.driver[j] = heads[j]
             elif j in tails or (parents[j] >= 0 and self.driver[parents[j]] >= 0

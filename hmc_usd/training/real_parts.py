@@ -32,6 +32,7 @@ import numpy as np
 from ..eval.limbs import BONES
 
 from ..model.template import LIMB_JOINT_PARTS, PART_ROLE, ROLES, TORSO  # noqa: F401 - re-exported for the trainer
+from .real_pairs import parents_first
 
 
 def role_matrix(parts: int) -> np.ndarray:
@@ -85,21 +86,6 @@ def _min_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
     return mr(_unit(a)[None], _unit(b)[None])[0]
 
-
-def _topological(parents) -> list:
-    order, seen = [], set()
-
-    def visit(j):
-        if j in seen:
-            return
-        if parents[j] >= 0:
-            visit(int(parents[j]))
-        seen.add(j)
-        order.append(j)
-
-    for j in range(len(parents)):
-        visit(j)
-    return order
 
 
 @dataclass
@@ -187,7 +173,7 @@ def _head_joint(rig) -> int:
     """The rig's head joint: the first joint (from the root down) named head, else neck; -1 if none."""
     import re
 
-    order = _topological(rig.parents)
+    order = parents_first(rig.parents)
     for pattern in (r"head", r"neck"):
         for k in order:
             name = str(rig.joint_names[k]).rsplit("/", 1)[-1]
@@ -225,7 +211,7 @@ def random_rest(rig, draw: RestDraw, rng: np.random.Generator) -> tuple:
     joints = pos.copy()
     head_joint = _head_joint(rig) if draw.head_scale != 1.0 else -1
     tree = attached_parents(rig)
-    for j in _topological(tree):
+    for j in parents_first(tree):
         par = int(tree[j])
         base = rigid[par] if par >= 0 else np.eye(4)
         joints[j] = base[:3, :3] @ pos[j] + base[:3, 3]
@@ -350,7 +336,7 @@ def vertex_roles(rig, points: np.ndarray, idx: np.ndarray, wts: np.ndarray) -> n
     coarse = RigMap(rig.joint_names, rig.parents, rig.bind_world, drive_parents=attached_parents(rig)).roles  # (J, 9)
     j = len(rig.parents)
     head = np.zeros(j, bool)
-    for k in _topological(rig.parents):
+    for k in parents_first(rig.parents):
         name = str(rig.joint_names[k]).rsplit("/", 1)[-1]
         head[k] = bool(re.search(r"head|neck", name, re.I)) or (rig.parents[k] >= 0 and head[rig.parents[k]])
     roles_j = np.zeros((j, len(ROLES)), np.float32)
@@ -375,18 +361,11 @@ def vertex_roles(rig, points: np.ndarray, idx: np.ndarray, wts: np.ndarray) -> n
 def prepare_levels(points: np.ndarray, faces: np.ndarray, levels: int = 1, working_vertices: int = 2000,
                    densify: bool = True, ratio: float = 0.6, eps: float = 0.01):
     """``(Normalization, list[LevelData], per-level vertices (N_k, 3))``: as ``HMCMethod`` prepares a character
-    for a model trained here (centred on its feet, :meth:`~hmc_usd.geometry.normalize.Normalization.fit_standing`)."""
-    from ..geometry.coarsen import build_hierarchy, working_mesh
-    from ..geometry.mesh import TriMesh
-    from ..geometry.normalize import Normalization
-    from ..model.graph_tensors import hierarchy_from_arrays
+    for a model trained here (:func:`hmc_usd.methods.hmc.prepare_character`, centred on its feet)."""
+    from ..methods.hmc import prepare_character
 
-    norm = Normalization.fit_standing(points, faces)
-    full = TriMesh(norm.apply(points), np.asarray(faces, dtype=np.int64))
-    work = working_mesh(full, target_vertices=working_vertices, densify=densify)
-    hier = build_hierarchy(work.mesh, levels=levels, ratio=ratio, eps=eps)
-    data = hierarchy_from_arrays([m.vertices for m in hier.meshes], [m.faces for m in hier.meshes],
-                                 hier.graphs, hier.A_inv, hier.A)
+    norm, _, _, hier, data = prepare_character(points, faces, levels=levels, working_vertices=working_vertices,
+                                               densify=densify, ratio=ratio, eps=eps, standing=True)
     return norm, data, [m.vertices for m in hier.meshes]
 
 
@@ -631,6 +610,7 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
         (out_dir / "val.csv").write_text("step,joint,angle\n" + f"0,{v['mean']['joint']:.5f},{v['mean']['angle']:.3f}\n")
         progress(f"real parts: step 0 validation joint {v['mean']['joint']:.4f} angle {v['mean']['angle']:.2f}°")
     deadline = t_start + 60 * cfg.max_minutes
+    v, v_step = None, -1  # the latest validation and its step
     while step < cfg.steps and time.time() < deadline:
         t0 = time.time()
         lr = float(cfg.lr * min(1.0, (step + 1) / max(1, cfg.warmup)) * 0.5 * (1 + np.cos(np.pi * step / cfg.steps)))
@@ -662,14 +642,15 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
                             extra={"optimizer": opt.state_dict()})
         if step % cfg.val_every == 0 or step == cfg.steps:
             model.eval()
-            v = limb_validation(model, val_real)
+            v, v_step = limb_validation(model, val_real), step
             with (out_dir / "val.csv").open("a") as f:
                 f.write(f"{step},{v['mean']['joint']:.5f},{v['mean']['angle']:.3f}\n")
             progress(f"real parts: step {step} validation joint {v['mean']['joint']:.4f} angle "
                      f"{v['mean']['angle']:.2f}° ({name}: ce {terms['role_ce']:.3f})")
     log.close()
     model.eval()
-    v = limb_validation(model, val_real)
+    if v_step != step:  # stopped by the time budget, or resumed at the end: validate what is there
+        v = limb_validation(model, val_real)
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                                 cwd=Path(__file__).resolve().parents[2]).stdout.strip()
