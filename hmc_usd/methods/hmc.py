@@ -194,25 +194,6 @@ def _from_rest(m, g):
     return m @ g[0].repeat(m.shape[1] // g.shape[1], 1, 1)[None]
 
 
-def prepare_character(rest: np.ndarray, faces: np.ndarray, *, levels: int, working_vertices: int, densify: bool = True,
-                      ratio: float = 0.6, eps: float = 0.01, standing: bool = True) -> tuple:
-    """``(Normalization, full TriMesh, WorkingMesh, Hierarchy, LevelData list)`` of one character, as the
-    method sees it: its unit-height frame (centred on its feet with ``standing``, else on its bounding
-    box), the normalised mesh, the working mesh of about ``working_vertices`` and its ``levels``-level
-    coarsening (``ratio``, ``eps``: the weights' record) as the model's level data, finest first."""
-    from ..geometry.coarsen import build_hierarchy, working_mesh
-    from ..geometry.mesh import TriMesh
-    from ..model.graph_tensors import hierarchy_from_arrays
-
-    norm = Normalization.fit_standing(rest, faces) if standing else Normalization.fit(rest)
-    full = TriMesh(norm.apply(rest), np.asarray(faces, dtype=np.int64))
-    work = working_mesh(full, target_vertices=working_vertices, densify=densify)
-    hier = build_hierarchy(work.mesh, levels=levels, ratio=ratio, eps=eps)
-    data = hierarchy_from_arrays([m.vertices for m in hier.meshes], [m.faces for m in hier.meshes],
-                                 hier.graphs, hier.A_inv, hier.A)
-    return norm, full, work, hier, data
-
-
 class HMCMethod(Method):
     """Hierarchical mesh coarsening retargeting with trained weights.
 
@@ -446,8 +427,9 @@ class HMCMethod(Method):
         }
 
     def _prepare(self, rest: np.ndarray, faces: np.ndarray):
-        """Normalisation, working mesh and packed level tensors of one character (:func:`prepare_character`)."""
-        from ..model.graph_tensors import build_levels
+        """Normalisation, working mesh and packed level tensors of one character
+        (:func:`~hmc_usd.model.graph_tensors.prepare_character`)."""
+        from ..model.graph_tensors import build_levels, prepare_character
 
         norm, full, work, _, data = prepare_character(
             rest, faces, levels=self.model.config.levels, working_vertices=self.working_vertices, densify=self.densify,

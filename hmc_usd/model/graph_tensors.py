@@ -289,3 +289,22 @@ def hierarchy_from_arrays(vertices, faces, graphs, a_inv, a=None) -> list:
         LevelData(vertices[k], faces[k], graphs[k], a_inv[k] if k < count - 1 else None, a[k] if k < count - 1 else None)
         for k in range(count)
     ]
+
+
+def prepare_character(rest: np.ndarray, faces: np.ndarray, *, levels: int, working_vertices: int, densify: bool = True,
+                      ratio: float = 0.6, eps: float = 0.01, standing: bool = True) -> tuple:
+    """``(Normalization, full TriMesh, WorkingMesh, Hierarchy, LevelData list)`` of one character, as the
+    method sees it: its unit-height frame (centred on its feet with ``standing``, else on its bounding
+    box), the normalised mesh, the working mesh of about ``working_vertices`` and its ``levels``-level
+    coarsening (``ratio``, ``eps``: the weights' record) as the model's level data, finest first."""
+    from ..geometry.coarsen import build_hierarchy, working_mesh
+    from ..geometry.mesh import TriMesh
+    from ..geometry.normalize import Normalization
+
+    norm = Normalization.fit_standing(rest, faces) if standing else Normalization.fit(rest)
+    full = TriMesh(norm.apply(rest), np.asarray(faces, dtype=np.int64))
+    work = working_mesh(full, target_vertices=working_vertices, densify=densify)
+    hier = build_hierarchy(work.mesh, levels=levels, ratio=ratio, eps=eps)
+    data = hierarchy_from_arrays([m.vertices for m in hier.meshes], [m.faces for m in hier.meshes],
+                                 hier.graphs, hier.A_inv, hier.A)
+    return norm, full, work, hier, data

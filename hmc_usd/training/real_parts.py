@@ -361,8 +361,8 @@ def vertex_roles(rig, points: np.ndarray, idx: np.ndarray, wts: np.ndarray) -> n
 def prepare_levels(points: np.ndarray, faces: np.ndarray, levels: int = 1, working_vertices: int = 2000,
                    densify: bool = True, ratio: float = 0.6, eps: float = 0.01):
     """``(Normalization, list[LevelData], per-level vertices (N_k, 3))``: as ``HMCMethod`` prepares a character
-    for a model trained here (:func:`hmc_usd.methods.hmc.prepare_character`, centred on its feet)."""
-    from ..methods.hmc import prepare_character
+    for a model trained here (:func:`hmc_usd.model.graph_tensors.prepare_character`, centred on its feet)."""
+    from ..model.graph_tensors import prepare_character
 
     norm, _, _, hier, data = prepare_character(points, faces, levels=levels, working_vertices=working_vertices,
                                                densify=densify, ratio=ratio, eps=eps, standing=True)
