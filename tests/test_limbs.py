@@ -60,6 +60,26 @@ def test_bones_found_in_each_naming_scheme(scheme):
     np.testing.assert_allclose(f[:, 0], [1, 0, 0], atol=1e-12)  # left = +X here
 
 
+def test_arms_named_as_legs_are_found_by_where_they_are():
+    """Quaternius' Skeleton names its arms UpperLeg.001 / DownLeg.001: the leg-named chains held out at
+    the shoulders are the arms, the ones pointing down the legs."""
+    scheme = dict(SCHEMES["quaternius"])
+    scheme.update(arm_l="UpperLeg.001.L", fore_l="DownLeg.001.L", arm_r="UpperLeg.001.R", fore_r="DownLeg.001.R")
+    names, parents, pos, idx = _humanoid(scheme)
+    bones = L.limb_joints(names, parents, pos)
+    assert bones["upper_arm_l"] == (idx["arm_l"], idx["fore_l"])
+    assert bones["forearm_r"] == (idx["fore_r"], idx["hand_r"])
+    assert bones["thigh_l"] == (idx["thigh_l"], idx["shin_l"])
+    assert bones["shin_r"] == (idx["shin_r"], idx["foot_r"])
+    # the same chains hanging down beside the thighs are a second pair of legs: no arm is found
+    low = pos.copy()
+    for side, x in (("l", 0.2), ("r", -0.2)):
+        for k, y in (("arm", 0.95), ("fore", 0.5), ("hand", 0.05)):
+            low[idx[f"{k}_{side}"]] = (x, y, 0.0)
+    with pytest.raises(ValueError, match="no arm joint"):
+        L.limb_joints(names, parents, low)
+
+
 def test_a_rig_without_limbs_is_refused():
     names, parents, pos, _ = _humanoid({})
     names = [n.replace("thigh", "tail") for n in names]

@@ -74,7 +74,10 @@ def limb_joints(joint_names, parents, bind_positions, up=(0.0, 1.0, 0.0)) -> dic
     """Each bone of :data:`BONES` as ``(head joint, tail joint)`` indices into ``joint_names``.
 
     The upper arm starts at the shallowest joint named like an arm (not fore-/lower-), the thigh at
-    the shallowest named like a leg (not calf / shin / IK …), each on its side; the next two joints
+    the shallowest named like a leg (not calf / shin / IK …) whose bone points down, each on its side;
+    a side with no joint named like an arm takes the shallowest leg-named joint whose bone does not
+    point down and that sits at least a quarter of the rig's extent above the thigh (a rig that
+    names its arms legs, as Quaternius' Skeleton does); the next two joints
     along the longest chain below give the elbow and wrist (knee and ankle).  Checked in the bind
     pose: the thighs must point down and every bone must have a length.
 
@@ -100,16 +103,33 @@ def limb_joints(joint_names, parents, bind_positions, up=(0.0, 1.0, 0.0)) -> dic
 
     up = np.asarray(up, dtype=np.float64)
     extent = float(np.ptp(pos, axis=0).max()) or 1.0
+
+    def named(yes, no, side):
+        return [j for j, n in enumerate(names)
+                if yes.search(n.rsplit("/", 1)[-1]) and not no.search(n.rsplit("/", 1)[-1])
+                and _side(n) == side and chain(j) is not None]
+
+    def points_down(j0):
+        d = pos[chain(j0)[1]] - pos[j0]
+        return d @ up <= -0.5 * np.linalg.norm(d)
+
+    def shallowest(cand):
+        return min(cand, key=lambda j: (depth[j], j))
+
     bones = {}
-    for limb, yes, no, upper, lower in (("arm", _ARM, _NOT_UPPER_ARM, "upper_arm", "forearm"),
-                                         ("leg", _LEG, _NOT_UPPER_LEG, "thigh", "shin")):
-        for side in ("l", "r"):
-            cand = [j for j, n in enumerate(names)
-                    if yes.search(n.rsplit("/", 1)[-1]) and not no.search(n.rsplit("/", 1)[-1])
-                    and _side(n) == side and chain(j) is not None]
-            if not cand:
-                raise ValueError(f"no {limb} joint on the {'left' if side == 'l' else 'right'} side")
-            j0, j1, j2 = chain(min(cand, key=lambda j: (depth[j], j)))
+    for side in ("l", "r"):
+        legs = named(_LEG, _NOT_UPPER_LEG, side)
+        if not legs:
+            raise ValueError(f"no leg joint on the {'left' if side == 'l' else 'right'} side")
+        down = [j for j in legs if points_down(j)]
+        thigh = shallowest(down or legs)
+        arms = named(_ARM, _NOT_UPPER_ARM, side)
+        if not arms:  # a second pair of "legs" held out at the shoulders (Quaternius Skeleton's UpperLeg.001)
+            arms = [j for j in legs if not points_down(j) and (pos[j] - pos[thigh]) @ up > 0.25 * extent]
+        if not arms:
+            raise ValueError(f"no arm joint on the {'left' if side == 'l' else 'right'} side")
+        for j0, (upper, lower) in ((shallowest(arms), ("upper_arm", "forearm")), (thigh, ("thigh", "shin"))):
+            j0, j1, j2 = chain(j0)
             for a, b in ((j0, j1), (j1, j2)):
                 if np.linalg.norm(pos[b] - pos[a]) < 0.01 * extent:
                     raise ValueError(f"bone {names[a]} → {names[b]} has no length")
