@@ -497,6 +497,9 @@ class RealPartsConfig:
     anny_variants: tuple = ("rest_pose", "rigid", "remesh")
     anny_versions: int = 3
     anny_characters: int = 60
+    #: learning without forgetting: on each Anny sample, KL of the shipped model's skinning (all parts,
+    #: every level) to this model's, plus the distance between the two models' joint points, times this.
+    anny_distill: float = 0.0
     freeze: tuple = ("enc", "dec")
     checkpoint_every: int = 50
     val_every: int = 250
@@ -504,8 +507,11 @@ class RealPartsConfig:
     max_minutes: float = 120.0
 
 
-def _anny_terms(model, bank, name: str):
-    """The Anny rig's terms on one character: part j ↔ joint j cross-entropy and the 31 joint points."""
+def _anny_terms(model, bank, name: str, teacher=None, distill: float = 0.0):
+    """The Anny rig's terms on one character: part j ↔ joint j cross-entropy and the 31 joint points;
+    with a ``teacher`` (the shipped model, frozen) and ``distill`` > 0, also ``distill`` × (KL of the
+    teacher's skinning to this model's, over all parts, mean over vertices and levels, plus the mean
+    distance between the two models' joint points)."""
     from ..model.losses import joint_position_loss, skinning_joint_ce
     from .loop import _joints_per_level, _levels, _rig_joints
 
@@ -524,7 +530,17 @@ def _anny_terms(model, bank, name: str):
     gt = _joints_per_level(levels, bank.weights[name])
     ce = sum(skinning_joint_ce(w, j) for w, j in zip(enc.weights, gt) if w is not None)
     jl = sum(joint_position_loss(q, rig - shift) for q in enc.joints if q is not None)
-    return ce + jl, {"anny_ce": float(ce.detach()), "anny_l2": float(jl.detach())}
+    terms = {"anny_ce": float(ce.detach()), "anny_l2": float(jl.detach())}
+    loss = ce + jl
+    if teacher is not None and distill > 0:
+        with torch.no_grad():
+            ref = teacher.encode(levels, codes=False)
+        kl = sum((t * (t.clamp_min(1e-8).log() - w.clamp_min(1e-8).log())).sum(-1).mean()
+                 for w, t in zip(enc.weights, ref.weights) if w is not None and t is not None)
+        jd = sum((q - r).norm(dim=-1).mean() for q, r in zip(enc.joints, ref.joints) if q is not None and r is not None)
+        loss = loss + distill * (kl + jd)
+        terms["anny_kl"] = float(kl.detach())
+    return loss, terms
 
 
 def limb_validation(model, poses: dict) -> dict:
@@ -589,6 +605,12 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
     anny = CharacterBank(names, skip_missing=True) if cfg.anny_weight > 0 else None
     if anny is not None:
         anny.names = spread(anny.names, cfg.anny_characters)
+    teacher = None
+    if anny is not None and cfg.anny_distill > 0:
+        teacher, _ = load_default()
+        teacher.eval()
+        for prm in teacher.parameters():
+            prm.requires_grad_(False)
     params = trainable_parameters(model, cfg.freeze)
     opt = torch.optim.Adam(params, lr=cfg.lr)
     step = 0
@@ -605,7 +627,7 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
     real_names = sorted(bank_real)
     log = (out_dir / "log.csv").open("a")
     if step == 0:
-        log.write("step,role_ce,limb_l2,anny_ce,anny_l2,seconds\n")
+        log.write("step,role_ce,limb_l2,anny_ce,anny_l2,anny_kl,seconds\n")
         v = limb_validation(model, val_real)
         (out_dir / "val.csv").write_text("step,joint,angle\n" + f"0,{v['mean']['joint']:.5f},{v['mean']['angle']:.3f}\n")
         progress(f"real parts: step 0 validation joint {v['mean']['joint']:.4f} angle {v['mean']['angle']:.2f}°")
@@ -626,7 +648,7 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
             if cfg.anny_variants and r < 0.75:
                 var = cfg.anny_variants[int(rng.integers(len(cfg.anny_variants)))]
                 a = anny.variant(a, var, int(rng.integers(cfg.anny_versions)), seed=cfg.seed)
-            al, at = _anny_terms(model, anny, a)
+            al, at = _anny_terms(model, anny, a, teacher, cfg.anny_distill)
             loss = loss + cfg.anny_weight * al
             terms.update(at)
         opt.zero_grad()
@@ -635,7 +657,7 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
         opt.step()
         step += 1
         log.write(f"{step},{terms['role_ce']:.5f},{terms['limb_l2']:.5f},{terms.get('anny_ce', 0):.5f},"
-                  f"{terms.get('anny_l2', 0):.5f},{time.time() - t0:.3f}\n")
+                  f"{terms.get('anny_l2', 0):.5f},{terms.get('anny_kl', 0):.5f},{time.time() - t0:.3f}\n")
         log.flush()
         if step % cfg.checkpoint_every == 0 or step == cfg.steps:
             save_checkpoint(last, model, meta={**meta, "step": step, "run": "real_parts", "centring": "feet"},
