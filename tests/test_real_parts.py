@@ -214,3 +214,38 @@ def test_the_anny_mix_spreads_over_humans_and_stylized_bodies():
     assert len(pick) == len(set(pick)) == 60 and pick[0] == names[0] and pick[-1] == names[-1]
     assert sum(n.startswith("stylized") for n in pick) == 30
     assert RP.spread(names[:10], 60) == names[:10]
+
+
+def test_with_geodesic_starts_from_the_model_it_grows(tmp_path):
+    """The geodesic heads' new input columns start at zero: the grown model skins and places joints as the
+    shipped one does, reads 9 features, and its checkpoint loads back with them."""
+    import trimesh
+
+    from hmc_usd.model.checkpoint import load_default, load_model, save_checkpoint
+    from hmc_usd.model.graph_tensors import build_levels, prepare_character
+
+    model, meta = load_default()
+    grown = RP.with_geodesic(model)
+    assert grown.config.geodesic and not model.config.geodesic
+    assert grown.layers[0].skin.convs[0].self_lin.in_features == 9
+    m = trimesh.creation.capsule(height=1.5, radius=0.3)
+    _, _, _, _, data = prepare_character(np.asarray(m.vertices)[:, [0, 2, 1]], np.asarray(m.faces),
+                                         levels=model.config.levels, working_vertices=600)
+    levels = build_levels([data])
+    with torch.no_grad():
+        a, b = model.encode(levels, codes=False), grown.encode(levels, codes=False)
+        for x, y in zip(a.weights, b.weights):
+            if x is not None:
+                assert torch.equal(x, y)
+        for x, y in zip(a.joints, b.joints):
+            if x is not None:
+                assert torch.equal(x, y)
+        grown.layers[0].skin.convs[0].self_lin.weight[:, 6:] += 0.5  # the new columns are read
+        c = grown.encode(levels, codes=False)
+    assert not torch.equal(a.weights[0], c.weights[0])
+    path = tmp_path / "g.pt"
+    save_checkpoint(path, grown, meta=meta)
+    back, _ = load_model(path)
+    assert back.config.geodesic
+    with torch.no_grad():
+        assert torch.allclose(back.encode(levels, codes=False).weights[0], c.weights[0])

@@ -187,6 +187,8 @@ class GraphLevel:
         self.faces = torch.from_numpy(np.concatenate(faces))
         self.edges = torch.from_numpy(mesh_edges(self.faces.numpy()))
         self.adj = SparseOp(sp.block_diag([mean_aggregation(d.graph) for d in data], format="csr"), dtype)
+        self._geodesic_inputs = [(np.asarray(d.vertices, np.float64), d.graph) for d in data]
+        self._geodesic = [None]  # a list, so that translated() copies share what one computes
         has_next = [d.a_inv is not None for d in data]
         if any(has_next) and not all(has_next):
             raise ValueError("packed characters must have the same number of levels")
@@ -203,6 +205,16 @@ class GraphLevel:
     @property
     def n_vertices(self) -> int:
         return int(self.rest.shape[0])
+
+    @property
+    def geodesic(self) -> torch.Tensor:
+        """``(N, 3)`` float32: each segment's :func:`~hmc_usd.geometry.geodesic.geodesic_features` of its
+        rest vertices as given (computed on first use; shared by :meth:`translated` copies)."""
+        if self._geodesic[0] is None:
+            from ..geometry.geodesic import geodesic_features
+
+            self._geodesic[0] = torch.from_numpy(np.concatenate([geodesic_features(v, g) for v, g in self._geodesic_inputs]))
+        return self._geodesic[0]
 
     def translated(self, offset: torch.Tensor) -> "GraphLevel":
         """The same level with its rest vertices moved by ``offset`` ((3,), or (S, 3): one per segment);

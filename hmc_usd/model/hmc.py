@@ -75,6 +75,8 @@ class HMCConfig:
     rest_dead_zone : (lo, hi) degrees: rest differences below lo are kept, above hi removed fully.
     rest_min_bone : bones shorter than this (unit height) do not steer the alignment.
     rest_fixed_parts : tree parts the alignment leaves alone (the torso: see HMCMethod).
+    geodesic : the skinning and joint heads also read each vertex's graph-geodesic place on the body
+        (:mod:`hmc_usd.geometry.geodesic`), which does not move with proportions or the rest pose.
     """
 
     levels: int = 1
@@ -101,6 +103,7 @@ class HMCConfig:
     rest_dead_zone: tuple = (10.0, 25.0)
     rest_min_bone: float = 0.08
     rest_fixed_parts: tuple = ()
+    geodesic: bool = False
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -246,7 +249,7 @@ class HMC(nn.Module):
             RetargetLayer(config.parts, config.code_dim, tuple(config.widths), config.hidden, config.decoder_hidden,
                           config.part_embed, config.source_residual,
                           config.source_fit, config.rotation_sharpness,
-                          len(config.part_parents) if config.joint_regressor else 0)
+                          len(config.part_parents) if config.joint_regressor else 0, config.geodesic)
             for _ in range(n_layers)
         )
 

@@ -56,9 +56,18 @@ def vertex_normals(vertices: torch.Tensor, faces: torch.Tensor, eps: float = 1e-
     return vn / (vn.norm(dim=-1, keepdim=True) + eps)
 
 
-def vertex_features(vertices: torch.Tensor, level: GraphLevel) -> torch.Tensor:
-    """(B, N, 3) normalised positions → (B, N, 6) ``[xyz, normal]``."""
-    return torch.cat([vertices, vertex_normals(vertices, level.faces)], dim=-1)
+def vertex_features(vertices: torch.Tensor, level: GraphLevel, geodesic: bool = False) -> torch.Tensor:
+    """(B, N, 3) normalised positions → (B, N, 6) ``[xyz, normal]``; with ``geodesic``, (B, N, 9):
+    the level's rest :func:`~hmc_usd.geometry.geodesic.geodesic_features` appended
+    (:attr:`GraphLevel.geodesic`; they do not move with the pose)."""
+    feats = [vertices, vertex_normals(vertices, level.faces)]
+    if geodesic:
+        feats.append(level.geodesic.to(vertices.dtype)[None].expand(vertices.shape[0], -1, -1))
+    return torch.cat(feats, dim=-1)
+
+
+#: Width of :func:`vertex_features` (without and with the geodesic features).
+FEATURES, GEODESIC_FEATURES = 6, 9
 
 
 class GCNStack(nn.Module):
@@ -152,8 +161,10 @@ class RetargetLayer(nn.Module):
 
     def __init__(self, parts=40, code_dim=128, widths=(32, 64, 64), hidden=128, decoder_hidden=256,
                  part_embed=16, source_residual=True, source_fit="kabsch", rotation_sharpness=1.0,
-                 joint_regressor=0):
+                 joint_regressor=0, geodesic=False):
         super().__init__()
+        self.geodesic = bool(geodesic)
+        rest_in = GEODESIC_FEATURES if self.geodesic else FEATURES
         if source_fit not in ("kabsch", "lbs"):
             raise ValueError(f"source_fit must be 'kabsch' or 'lbs', got {source_fit!r}")
         if source_fit == "lbs" and float(rotation_sharpness) != 1.0:
@@ -162,12 +173,12 @@ class RetargetLayer(nn.Module):
         self.source_fit = source_fit
         self.rotation_sharpness = float(rotation_sharpness)
         self.source_residual = source_residual
-        self.skin = GCNStack(6, widths, parts, hidden)
+        self.skin = GCNStack(rest_in, widths, parts, hidden)
         self.enc = GCNStack(6, widths, code_dim, hidden)
         self.dec = PoseDecoder(code_dim, parts, decoder_hidden, part_embed, source_features=source_residual)
         # Joint regressor: per-vertex log-reweighting of the skinning-overlap joint estimate
         # (kinematics.joint_points); zero-initialised, so an untrained head gives that estimate.
-        self.joint_head = GCNStack(6, widths, joint_regressor, hidden) if joint_regressor else None
+        self.joint_head = GCNStack(rest_in, widths, joint_regressor, hidden) if joint_regressor else None
         if self.joint_head is not None:
             nn.init.zeros_(self.joint_head.mlp[-1].weight)
             nn.init.zeros_(self.joint_head.mlp[-1].bias)
@@ -175,13 +186,13 @@ class RetargetLayer(nn.Module):
     def skinning(self, level: GraphLevel, rest: torch.Tensor | None = None) -> torch.Tensor:
         """Predicted skinning ``W (N, P)`` (rows sum to 1) of the rest mesh."""
         rest = level.rest if rest is None else rest
-        return torch.softmax(self.skin(vertex_features(rest[None], level), level)[0], dim=-1)
+        return torch.softmax(self.skin(vertex_features(rest[None], level, self.geodesic), level)[0], dim=-1)
 
     def joint_logits(self, level: GraphLevel) -> torch.Tensor | None:
         """Joint regressor log-weights ``g (N, J)`` of the rest mesh, or None without a joint head."""
         if self.joint_head is None:
             return None
-        return self.joint_head(vertex_features(level.rest[None], level), level)[0]
+        return self.joint_head(vertex_features(level.rest[None], level, self.geodesic), level)[0]
 
     def encode(self, level: GraphLevel, vertices: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
         """Part codes of poses ``vertices (B, N, 3)`` pooled with ``weights (N, P)`` → (B, S, P, D)."""

@@ -500,6 +500,9 @@ class RealPartsConfig:
     #: learning without forgetting: on each Anny sample, KL of the shipped model's skinning (all parts,
     #: every level) to this model's, plus the distance between the two models' joint points, times this.
     anny_distill: float = 0.0
+    #: the skinning and joint heads also read the graph-geodesic features (HMCConfig.geodesic), their
+    #: new input columns zero at the start (so the run starts from the shipped model's output).
+    geodesic: bool = False
     freeze: tuple = ("enc", "dec")
     checkpoint_every: int = 50
     val_every: int = 250
@@ -541,6 +544,28 @@ def _anny_terms(model, bank, name: str, teacher=None, distill: float = 0.0):
         loss = loss + distill * (kl + jd)
         terms["anny_kl"] = float(kl.detach())
     return loss, terms
+
+
+def with_geodesic(model):
+    """A copy of ``model`` whose skinning and joint heads also read the geodesic features
+    (:attr:`HMCConfig.geodesic <hmc_usd.model.hmc.HMCConfig>`): the same weights, the new input columns
+    of each head's first graph convolution zero, so it computes what ``model`` does."""
+    import dataclasses
+
+    import torch
+
+    from ..model.hmc import HMC
+
+    out = HMC(dataclasses.replace(model.config, geodesic=True))
+    state = dict(model.state_dict())
+    mine = out.state_dict()
+    for key, value in state.items():
+        if mine[key].shape != value.shape:  # layers.k.{skin,joint_head}.convs.0.{self,nbr}_lin.weight
+            grown = torch.zeros_like(mine[key])
+            grown[:, : value.shape[1]] = value
+            state[key] = grown
+    out.load_state_dict(state)
+    return out
 
 
 def limb_validation(model, poses: dict) -> dict:
@@ -593,6 +618,8 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
     torch.set_num_threads(cfg.threads)
     t_start = time.time()
     model, meta = load_default()
+    if cfg.geodesic:
+        model = with_geodesic(model)
     prep = {"levels": model.config.levels, "working_vertices": int(meta.get("working_vertices", 2000)),
             "ratio": float(meta.get("ratio", 0.6)), "eps": float(meta.get("eps", 0.01))}
     cache = R.default_cache().parent / "real_parts"
