@@ -467,7 +467,9 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
     scale : "row" or "shared"
         ``"row"`` (default): every row (one character) has its own scale and vertical range,
         shared by its frames and views, so characters of very different sizes all fill their
-        panels; each row's title gives its height.  ``"shared"``: one scale and one vertical
+        panels; each row's title gives its panel's height in metres ("panel 2.7 m": the row's
+        vertical extent over all its frames, which moves with the pose, not the character's
+        height).  ``"shared"``: one scale and one vertical
         range for every panel of a view (sizes compare across rows).  Either way each panel
         is centred horizontally on its own mesh, so travelling characters stay in frame.
 
@@ -516,8 +518,8 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
     # Row titles measured as drawn, never cut by the figure's edge: the title strip widens to the
     # longest line (words wrapped, a single word over MAX_LABEL_WIDTH cut with an ellipsis).
     max_label = max(MAX_LABEL_WIDTH, 2.5 * panel_height)
-    if scale == "row":  # each row has its own scale: say how big it is (no line break inside "· 1.8 m")
-        sizes = [_metres(np.ptp(fr[..., 1])).replace(" ", "\u00a0") for _, fr, _ in rows]
+    if scale == "row":  # each row has its own scale: say how tall its panel is (no line break inside "· panel 1.8 m")
+        sizes = ["panel\u00a0" + _metres(np.ptp(fr[..., 1])).replace(" ", "\u00a0") for _, fr, _ in rows]
         png_names = [f"{rt}\u00a0·\u00a0{size}" for (rt, _, _), size in zip(rows, sizes)]
         names = [f"{rt}\n{size}" for (rt, _, _), size in zip(rows, sizes)]  # GIF column titles
     else:

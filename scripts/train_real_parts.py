@@ -30,6 +30,9 @@ def main(argv=None) -> int:
                    help="weight of the shipped model's own skinning and joints on the Anny samples (0: off)")
     p.add_argument("--geodesic", action="store_true",
                    help="the heads also read each vertex's graph-geodesic place on the body (new input, zero-initialised)")
+    p.add_argument("--anny-pairs", type=float, default=RealPartsConfig.anny_pairs,
+                   help="weight of the Anny retargeting objective, one paired sample a step (0: off; "
+                        "train the decoders with it: --freeze enc)")
     p.add_argument("--max-minutes", type=float, default=RealPartsConfig.max_minutes)
     p.add_argument("--val-every", type=int, default=RealPartsConfig.val_every)
     p.add_argument("--freeze", default=",".join(RealPartsConfig.freeze),
@@ -40,7 +43,7 @@ def main(argv=None) -> int:
         print(f"{a.data}: no real_lib/ folder (the real-character library)", file=sys.stderr)
         return 2
     cfg = RealPartsConfig(steps=a.steps, rests=a.rests, lr=a.lr, chibi=a.chibi, anny_weight=a.anny_weight,
-                          anny_characters=a.anny_characters, anny_distill=a.anny_distill, geodesic=a.geodesic,
+                          anny_characters=a.anny_characters, anny_distill=a.anny_distill, geodesic=a.geodesic, anny_pairs=a.anny_pairs,
                           max_minutes=a.max_minutes, val_every=a.val_every,
                           freeze=tuple(x for x in a.freeze.split(",") if x))
     rec = train(cfg, a.out, a.data, resume=not a.fresh, progress=lambda m: print(m, flush=True))

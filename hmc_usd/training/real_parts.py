@@ -503,6 +503,10 @@ class RealPartsConfig:
     #: the skinning and joint heads also read the graph-geodesic features (HMCConfig.geodesic), their
     #: new input columns zero at the start (so the run starts from the shipped model's output).
     geodesic: bool = False
+    #: the Anny retargeting objective (``hmc-usd train``'s paired samples: source pose → target pose,
+    #: exact ground truth; the shipped run's losses) on one sample a step, times this (0: off); with
+    #: ``freeze`` leaving ``dec`` out, the pose decoders follow the skinning the real terms move.
+    anny_pairs: float = 0.0
     freeze: tuple = ("enc", "dec")
     checkpoint_every: int = 50
     val_every: int = 250
@@ -638,6 +642,17 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
         teacher.eval()
         for prm in teacher.parameters():
             prm.requires_grad_(False)
+    pairs = None
+    if cfg.anny_pairs > 0:
+        from ..model.losses import LossWeights
+        from .dataset import RetargetSamples
+        from .loop import TrainConfig
+
+        tc = TrainConfig.from_dict(meta["train_config"])
+        pairs = RetargetSamples("train", seed=cfg.seed, kinds=("paired",), kind_weights=(1.0,),
+                                character_kinds=tc.character_kinds, poses_per_sample=tc.poses_per_sample,
+                                target_vertices=tc.working_vertices, skip_missing=True)
+        pair_weights = LossWeights(**tc.loss)
     params = trainable_parameters(model, cfg.freeze)
     opt = torch.optim.Adam(params, lr=cfg.lr)
     step = 0
@@ -654,7 +669,7 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
     real_names = sorted(bank_real)
     log = (out_dir / "log.csv").open("a")
     if step == 0:
-        log.write("step,role_ce,limb_l2,anny_ce,anny_l2,anny_kl,seconds\n")
+        log.write("step,role_ce,limb_l2,anny_ce,anny_l2,anny_kl,anny_pair,seconds\n")
         v = limb_validation(model, val_real)
         (out_dir / "val.csv").write_text("step,joint,angle\n" + f"0,{v['mean']['joint']:.5f},{v['mean']['angle']:.3f}\n")
         progress(f"real parts: step 0 validation joint {v['mean']['joint']:.4f} angle {v['mean']['angle']:.2f}°")
@@ -678,13 +693,20 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
             al, at = _anny_terms(model, anny, a, teacher, cfg.anny_distill)
             loss = loss + cfg.anny_weight * al
             terms.update(at)
+        if pairs is not None:
+            from .loop import sample_loss
+
+            pl, pt = sample_loss(model, pairs.bank, pairs.sample(rng), 1.0, tc, pair_weights)
+            loss = loss + cfg.anny_pairs * pl
+            terms["anny_pair"] = pt.get("total", 0.0)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
         step += 1
         log.write(f"{step},{terms['role_ce']:.5f},{terms['limb_l2']:.5f},{terms.get('anny_ce', 0):.5f},"
-                  f"{terms.get('anny_l2', 0):.5f},{terms.get('anny_kl', 0):.5f},{time.time() - t0:.3f}\n")
+                  f"{terms.get('anny_l2', 0):.5f},{terms.get('anny_kl', 0):.5f},{terms.get('anny_pair', 0):.5f},"
+                  f"{time.time() - t0:.3f}\n")
         log.flush()
         if step % cfg.checkpoint_every == 0 or step == cfg.steps:
             save_checkpoint(last, model, meta={**meta, "step": step, "run": "real_parts", "centring": "feet"},
