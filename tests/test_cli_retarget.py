@@ -422,3 +422,24 @@ def test_notes_are_logged_warning_only_when_it_matters(good_shot, tmp_path, caps
     rc, stdout, err = run(args + ["--json"], capsys)
     assert rc == 0 and "hmc-usd: warning: " in err and "fell back to nn-transfer" in err, err
     assert [n["level"] for n in json.loads(stdout)["notes"]] == ["warning", "info"]
+
+
+def test_method_options_on_the_command_line(good_shot, tmp_path, capsys):
+    """-O KEY=VALUE passes a method option (as eval's NAME:key=value), recorded in the layer; a bad one is
+    one line, exit 2, nothing written."""
+    pytest.importorskip("torch")
+    shot, _ = good_shot
+    out = tmp_path / "fb.hmc.usda"
+    rc, stdout, err = run(["retarget", shot, "-t", "/World/Target", "-o", out, "--json", "-O", "fallback=false",
+                           "-O", "centring=box"], capsys)
+    assert rc == 0, err
+    assert json.loads(stdout)["route"] == "hmc"  # the fixture's prisms fall back unless told not to
+    data = dict(Sdf.Layer.FindOrOpen(str(out)).customLayerData)["hmcUsd"]
+    assert json.loads(data["inputs"]["options"]) == {"fallback": False, "centring": "box"}
+    assert data["centring"] == "box"
+    for args, said in ((["-O", "bogus=1"], "hmc has no option 'bogus'"), (["-O", "builds"], "expected KEY=VALUE"),
+                       (["-O", "weights=a.pt"], "use --weights"),
+                       (["-m", "nn-transfer", "-O", "centring=box"], "nn-transfer has no option 'centring'")):
+        o = tmp_path / "x.usdc"
+        rc, _, err = run(["retarget", shot, "-t", "/World/Target", "-o", o, *args], capsys)
+        assert rc == 2 and said in err and len(err.strip().splitlines()) == 1 and not o.exists(), err

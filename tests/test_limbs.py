@@ -262,6 +262,34 @@ def test_variants_change_what_they_say():
 
 
 @pytest.mark.real
+@pytest.mark.parametrize("kind", ["proportion", "rest"])
+def test_a_variant_rig_reads_its_own_frames_exactly(kind):
+    """Bound in its variant's rest, the rig reads that variant's ground-truth frames as the clip's own
+    bones (the variants keep every joint's world rotation): the rest variant exactly, the proportion
+    variant to within what a rigid fit of a scaled skin reads."""
+    from hmc_usd.eval import real_variants as V
+
+    src = DATA / "real_lib" / "KayKit_Rogue.glb"
+    if not src.is_file():
+        pytest.skip(f"{src} is absent")
+    rig = L.load_rig(src, "KayKit_Rogue")
+    low = V.variant_rig(rig, kind)
+    clip = L.clip_of(rig, "Walking_A")[0]
+    times = np.array([0.2, 0.6])
+    rest, gt = V.variant(rig, kind, clip, times)
+    np.testing.assert_allclose(np.concatenate(low.piece_points), rest)
+    leaves = list(rig.piece_names)
+    order = rig.vertex_order(leaves)
+    theirs = rig.directions(rig.skinned(clip, times, leaves), leaves)
+    mine = low.directions(gt[:, order], leaves)
+    a = L.angles(theirs, rig.frame, mine, low.frame)
+    if kind == "rest":  # the same joints at every frame, read from another bind: exactly the same bones
+        assert a.max() < 1e-3
+    else:  # bones lengthened: the skin around each scales, which a rigid fit reads to within 2°
+        assert a.max() < 2.0
+
+
+@pytest.mark.real
 def test_variant_records_score_each_kind_and_the_copy_beats_doing_nothing(tmp_path):
     from hmc_usd.eval import real_variants as V
 

@@ -85,6 +85,10 @@ def _check_paths(stage_path, output, shot, rig, overwrite):
               envvar="HMC_USD_WEIGHTS", show_envvar=True,
               help="hmc only: a checkpoint from `hmc-usd train` (e.g. fine-tuned with --data) instead of the "
                    "shipped weights (the variable is ignored by the other methods).")
+@click.option("--option", "-O", "method_opts", multiple=True, metavar="KEY=VALUE",
+              help="A method option (repeatable), as `hmc-usd eval`'s NAME:key=value: e.g. -O builds=false, "
+                   "-O centring=box; values read as JSON where they can be. `python -c \"import hmc_usd; "
+                   "print(hmc_usd.method_options('hmc'))\"` lists them.")
 @click.option("--detail/--no-detail", default=None,
               help="hmc only (default on): add the source motion its part rig misses to the points "
                    "(detail transfer); --no-detail writes the LBS rig alone, so points and --rig agree exactly.")
@@ -107,14 +111,15 @@ def _check_paths(stage_path, output, shot, rig, overwrite):
 @allow_missing_layers_opt
 @quiet_opt
 @json_opt
-def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, weights, detail, output, rig, shot,
-                 absolute_paths, top_k, overwrite, allow_missing_layers, quiet, as_json):
+def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, weights, method_opts, detail, output,
+                 rig, shot, absolute_paths, top_k, overwrite, allow_missing_layers, quiet, as_json):
     """Retarget the animation in STAGE onto the unrigged target prim; write a new layer.
 
     \b
     $ hmc-usd retarget shot.usda --target /World/Char
     $ hmc-usd retarget shot.usda -t /World/Char --rig --shot shot_char.usda -o char.hmc.usdc
     $ hmc-usd retarget shot.usda -t /World/Tall -t /World/Child -o out/{target}.hmc.usdc
+    $ hmc-usd retarget shot.usda -t /World/Char -O builds=false -O centring=box
 
     The request (prims, method, options) is checked before the output paths, and both
     before any work.  -v / -vv (here or before the command) log the steps and timings.
@@ -125,7 +130,7 @@ def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, 
     t_start = time.perf_counter()
     method = method or DEFAULT_METHOD
     method_options(method)  # an unknown --method is named first (before "--weights is for hmc")
-    options = {}
+    options = _parse_options(method, method_opts)
     from_env = click.get_current_context().get_parameter_source("weights") == click.core.ParameterSource.ENVIRONMENT
     if weights is not None and from_env and method != "hmc":
         weights = None  # $HMC_USD_WEIGHTS names hmc's weights; another method has none
@@ -195,6 +200,32 @@ def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, 
         return
     emit({"input": str(stage_path), "results": summaries, "seconds": {"total": round(total, 4)}}, as_json, quiet,
          lines + [f"{len(plan)} targets in {total:.2f} s"])
+
+
+def _parse_options(method: str, items) -> dict:
+    """``-O KEY=VALUE`` items → method options (values as JSON where they parse, else text); an item without
+    ``=``, an option ``method`` does not take, or one with its own flag (weights, detail) is bad input."""
+    import json
+
+    from ..api import method_options
+    from ..errors import BadInputError
+
+    known = method_options(method)
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise BadInputError(f"--option {item!r}: expected KEY=VALUE")
+        if key in ("weights", "checkpoint", "detail"):
+            raise BadInputError(f"--option {key}: use --{'weights' if key != 'detail' else 'detail / --no-detail'}")
+        if key not in known:
+            raise BadInputError(f"--option {key}: {method} has no option {key!r} (it takes {', '.join(sorted(set(known) - {'weights', 'detail'}))})")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
 
 
 def _summary(stage_path, output, shot, rig, weights, result, written, total):

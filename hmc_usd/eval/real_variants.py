@@ -135,6 +135,26 @@ def variant(rig: Rig, kind: str, clip=None, times=None):
     return rest, gt
 
 
+def variant_rig(rig: Rig, kind: str) -> Rig:
+    """``rig`` bound in its ``kind`` variant's rest (:func:`variant`): the same joints, skin and clips, the
+    variant's bind matrices and bind points, so that the limb metric reads a result on that variant."""
+    import dataclasses
+
+    from .limbs import body_frame
+
+    if kind == "proportion":
+        b2 = _rescale(rig.bind_world, rig.parents, _joint_scales(rig))
+    elif kind == "rest":
+        b2 = _reposed_bind(rig)
+    else:
+        raise ValueError(f"variant kind must be proportion or rest, got {kind!r}")
+    rest, _ = variant(rig, kind)
+    cuts = np.cumsum([len(p) for p in rig.piece_points])[:-1]
+    pos = b2[:, :3, 3].copy()
+    return dataclasses.replace(rig, bind_world=b2, bind_positions=pos, frame=body_frame(pos, rig.bones),
+                               piece_points=np.split(rest, cuts))
+
+
 def write_target(rig: Rig, points: np.ndarray, path, fps: float = 30.0) -> str:
     """The variant's meshes, unrigged, as ``/World/<Name>_Target`` in a new layer at ``path``; returns the prim."""
     from pxr import Gf, Usd, UsdGeom, Vt
