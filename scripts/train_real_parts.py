@@ -12,6 +12,13 @@ import sys
 from pathlib import Path
 
 
+def _fixed_parts() -> tuple:
+    """The parts ``hmc``'s rest alignment leaves alone with the shipped weights (the pairs run through it)."""
+    from hmc_usd.methods.hmc import HMCMethod
+
+    return tuple(int(x) for x in HMCMethod().model.config.rest_fixed_parts)
+
+
 def main(argv=None) -> int:
     from hmc_usd.training.real_parts import RealPartsConfig, train
 
@@ -33,6 +40,9 @@ def main(argv=None) -> int:
     p.add_argument("--anny-pairs", type=float, default=RealPartsConfig.anny_pairs,
                    help="weight of the Anny retargeting objective, one paired sample a step (0: off; "
                         "train the decoders with it: --freeze enc)")
+    p.add_argument("--pairs", type=float, default=RealPartsConfig.pairs,
+                   help="weight of the limb metric as a loss on pairs of training characters (0: off)")
+    p.add_argument("--pair-poses", type=int, default=RealPartsConfig.pair_poses)
     p.add_argument("--max-minutes", type=float, default=RealPartsConfig.max_minutes)
     p.add_argument("--val-every", type=int, default=RealPartsConfig.val_every)
     p.add_argument("--freeze", default=",".join(RealPartsConfig.freeze),
@@ -44,6 +54,7 @@ def main(argv=None) -> int:
         return 2
     cfg = RealPartsConfig(steps=a.steps, rests=a.rests, lr=a.lr, chibi=a.chibi, anny_weight=a.anny_weight,
                           anny_characters=a.anny_characters, anny_distill=a.anny_distill, geodesic=a.geodesic, anny_pairs=a.anny_pairs,
+                          pairs=a.pairs, pair_poses=a.pair_poses, rest_fixed_parts=_fixed_parts() if a.pairs > 0 else (),
                           max_minutes=a.max_minutes, val_every=a.val_every,
                           freeze=tuple(x for x in a.freeze.split(",") if x))
     rec = train(cfg, a.out, a.data, resume=not a.fresh, progress=lambda m: print(m, flush=True))

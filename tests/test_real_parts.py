@@ -249,3 +249,67 @@ def test_with_geodesic_starts_from_the_model_it_grows(tmp_path):
     assert back.config.geodesic
     with torch.no_grad():
         assert torch.allclose(back.encode(levels, codes=False).weights[0], c.weights[0])
+
+
+def _posable(name):
+    from hmc_usd.eval import real_lib as R
+    from hmc_usd.eval.limbs import load_rig
+
+    data = Path(__file__).resolve().parents[2] / "shared" / "data"
+    found = [c for c in R.library(data) if c.name == name] if (data / "real_lib").is_dir() else []
+    if not found:
+        pytest.skip(f"{name} is absent")
+    rig = load_rig(found[0].file, name)
+    arrays = RP.character_arrays(rig)
+    return rig, arrays, RP.posable(rig, arrays, levels=1, working_vertices=1200)
+
+
+@pytest.mark.real
+def test_result_bones_read_a_posed_character_as_its_rig_poses_it():
+    """A training character put in random poses by its own rig: the result reader (level vertices, roles,
+    limb joints) reads every limb bone within 8° of the rig's own bones (Quaternius Knight: 0.3–6.5°)."""
+    rig, arrays, pc = _posable("Quaternius_Knight")
+    rest = torch.from_numpy(pc.levels_data[0].vertices.astype(np.float32))
+    roles = torch.from_numpy(arrays[4][pc.nearest[0]])
+    joints = pc.norm.apply(np.stack([(rig.bind_positions @ rig.frame)[rig.bones[b][e]]
+                                     for b, e in RP.LIMB_JOINT_PARTS.values()])).astype(np.float32)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        d = RP.RestDraw.draw(rng)
+        d.arm_length = d.leg_length = d.head_scale = 1.0
+        mats, jpos = RP.random_rest(rig, d, rng)
+        levels, dirs = RP.posed_levels(pc, mats, jpos)
+        got = RP.result_bone_directions(rest, torch.from_numpy(levels[0].astype(np.float32))[None], roles,
+                                        torch.from_numpy(joints))
+        for k, g in enumerate(got):
+            assert g is not None
+            deg = np.degrees(np.arccos(np.clip(float(g[0].double() @ torch.from_numpy(dirs[k])), -1, 1)))
+            assert deg < 8.0, (k, deg)
+    # at rest, exactly the rest bones
+    got = RP.result_bone_directions(rest, rest[None], roles, torch.from_numpy(joints))
+    for k, (a, b) in enumerate(RP._BONE_ENDS.values()):
+        d = joints[b] - joints[a]
+        np.testing.assert_allclose(got[k][0].numpy(), d / np.linalg.norm(d), atol=1e-4)
+
+
+@pytest.mark.real
+def test_pair_terms_give_finite_gradients_through_the_rest_alignment():
+    from hmc_usd.model.checkpoint import load_default
+    from hmc_usd.training.loop import trainable_parameters
+
+    model, _ = load_default()
+    model.config.rest_align = True
+    params = trainable_parameters(model, ("enc", "dec"))
+    rig_a, _, src = _posable("Quaternius_Knight")
+    rig_b, arrays_b, _ = _posable("Quaternius_Cowboy")
+    rng = np.random.default_rng(1)
+    tgt = RP.real_pose(rig_b, arrays_b, RP.RestDraw.draw(rng), rng, levels=1, working_vertices=1200)
+    d = RP.RestDraw.draw(rng)
+    d.arm_length = d.leg_length = d.head_scale = 1.0
+    levels, dirs = RP.posed_levels(src, *RP.random_rest(rig_a, d, rng))
+    loss, terms = RP.real_pair_terms(model, src, [levels], dirs[None], tgt)
+    loss.backward()
+    assert 0 < terms["pair_deg"] < 90
+    grads = [p.grad for p in params if p.grad is not None]
+    assert grads and all(torch.isfinite(g).all() for g in grads)
+    assert any(float(g.abs().max()) > 0 for g in grads)

@@ -473,6 +473,121 @@ def real_terms(model, pose: RealPose, part_roles, joint_weight: float = 1.0):
     return loss, {"role_ce": float(ce.detach()), "limb_l2": float(jl.detach())}
 
 
+# --- pairs of real characters: the source's pose on the target's bones ----------------------------
+
+@dataclass
+class PosableCharacter:
+    """A real character at bind, prepared for the model, that :func:`posed_levels` can put in any pose of
+    its rig: each level vertex follows its nearest vertex of the whole mesh."""
+
+    name: str
+    rig: object
+    arrays: tuple  # character_arrays(rig)
+    norm: object  # the bind's Normalization (after facing +Z)
+    levels_data: list  # list[LevelData], finest first
+    nearest: list  # per level (N_k,) indices into the mesh's vertices
+
+
+def posable(rig, arrays, **prep) -> PosableCharacter:
+    """``rig`` (facing +Z) prepared at bind as :func:`real_pose` prepares it, with each level vertex's nearest mesh vertex."""
+    from scipy.spatial import cKDTree
+
+    pts, faces = arrays[0], arrays[1]
+    posed = pts @ rig.frame
+    norm, data, verts = prepare_levels(posed, faces, **prep)
+    tree = cKDTree(norm.apply(posed))
+    return PosableCharacter(rig.name, rig, arrays, norm, data, [tree.query(v)[1] for v in verts])
+
+
+def posed_levels(pc: PosableCharacter, mats: np.ndarray, joints: np.ndarray) -> tuple:
+    """``(per-level posed vertices [(N_k, 3)], bone directions (8, 3))`` of ``pc`` skinned by ``mats``
+    (:func:`random_rest`'s), normalised as its bind; the directions (unit, facing +Z) of the bones of
+    :data:`~hmc_usd.eval.limbs.BONES` between the posed ``joints`` (J, 3, world)."""
+    from ..eval.limbs import BONES
+
+    pts, _, idx, wts, _ = pc.arrays
+    world = skin_points(pts, idx, wts, mats) @ pc.rig.frame
+    flat = pc.norm.apply(world)
+    j = joints @ pc.rig.frame
+    dirs = np.stack([j[pc.rig.bones[b][1]] - j[pc.rig.bones[b][0]] for b in BONES])
+    return [flat[n] for n in pc.nearest], dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+
+
+#: Each bone's (head, tail) rows of the 12 limb joints (:data:`LIMB_JOINT_PARTS` order: shoulder, elbow,
+#: wrist left then right, hip, knee, ankle left then right).
+_BONE_ENDS = {"upper_arm_l": (0, 1), "forearm_l": (1, 2), "upper_arm_r": (3, 4), "forearm_r": (4, 5),
+              "thigh_l": (6, 7), "shin_l": (7, 8), "thigh_r": (9, 10), "shin_r": (10, 11)}
+
+
+def result_bone_directions(rest, result, roles, joints, min_role: float = 0.5, near: float = 0.5):
+    """``[(P, 3) or None] × 8``: unit directions of the limb bones of :data:`~hmc_usd.eval.limbs.BONES` in
+    a result, read through the target's own roles (None where a bone has under 4 vertices).
+
+    rest : (N, 3) target rest (level 0); result : (P, N, 3); roles : (N, 14) the rig's role weights;
+    joints : (12, 3) the rest's limb joints (``_BONE_ENDS`` rows).  Each bone's vertices (role weight ≥
+    ``min_role``, within ``near`` × its length of the bone's line and along its length: the limb, not
+    a shield bound to it) are fitted rigidly, weighted by role (float64; the orthogonal polar factor of
+    the cross-covariance by Newton's iteration, whose gradient stays finite where an SVD's does not: a
+    limb is nearly a cylinder), and the fit turns the bone's rest direction.  Differentiable.
+    """
+    import torch
+
+    from ..eval.limbs import BONES
+
+    out = []
+    for b in BONES:
+        h, t = joints[_BONE_ENDS[b][0]], joints[_BONE_ENDS[b][1]]
+        d = t - h
+        w = roles[:, ROLES.index(b)]
+        along = ((rest - h) @ d) / (d @ d)
+        off = (rest - h - along[:, None] * d).norm(dim=-1)
+        keep = (w >= min_role) & (off <= near * d.norm()) & (along > -0.1) & (along < 1.1)
+        if int(keep.sum()) < 4:
+            out.append(None)
+            continue
+        x = rest[keep].double()
+        y = result[:, keep].double()
+        ww = w[keep].double()
+        ww = ww / ww.sum()
+        cx = (x * ww[:, None]).sum(0)
+        cy = (y * ww[None, :, None]).sum(1, keepdim=True)
+        cov = torch.einsum("n,ni,pnj->pij", ww, x - cx, y - cy)  # (P, 3, 3)
+        r = cov.transpose(1, 2)  # its orthogonal polar factor is the fit: Newton's iteration, no SVD
+        r = r / r.norm(dim=(1, 2), keepdim=True).clamp_min(1e-12)
+        for _ in range(12):
+            r = 0.5 * (r + torch.linalg.inv(r).transpose(1, 2))
+        out.append((r @ (d / d.norm()).double()).float())
+    return out
+
+
+def real_pair_terms(model, src: PosableCharacter, poses: list, src_dirs: np.ndarray, tgt: RealPose):
+    """``(loss, terms)``: the limb metric as a loss.  ``src`` in ``poses`` (P of :func:`posed_levels`'
+    level vertices) retargeted onto ``tgt``; each of the result's limb bones, read through the target's
+    own roles (:func:`result_bone_directions`), against the source's (``src_dirs`` (P, 8, 3)): the mean
+    of 1 − cos over bones and poses (both characters face +Z)."""
+    import torch
+
+    from ..model.graph_tensors import build_levels
+
+    s_levels = build_levels([src.levels_data])[: model.n_levels]
+    t_levels = _levels_of(tgt, model)
+    s_enc, t_enc = model.encode(s_levels), model.encode(t_levels)
+    pose = torch.from_numpy(np.stack([p[0] for p in poses]).astype(np.float32))
+    with torch.no_grad():  # the rest alignment's SVD has no finite gradient on bones it turns by 0 (rank one)
+        align = model.pair_alignment(s_enc, t_enc)
+    out = model.retarget(s_enc, pose, t_enc, align=align)
+    res = out.levels[0].vertices
+    dirs = result_bone_directions(t_levels[0].rest, res, torch.from_numpy(tgt.roles[0]), torch.from_numpy(tgt.joints))
+    want = torch.from_numpy(src_dirs.astype(np.float32))
+    cos = [(d * want[:, k]).sum(-1) for k, d in enumerate(dirs) if d is not None]
+    if not cos:
+        return torch.zeros(()), {"pair_deg": float("nan")}
+    cos = torch.stack(cos, 1)
+    loss = (1.0 - cos).mean()
+    deg = float(torch.rad2deg(torch.arccos(cos.detach().clamp(-1, 1))).mean())
+    return loss, {"pair_loss": float(loss.detach()), "pair_deg": deg}
+
+
 def spread(names: list, count: int) -> list:
     """``count`` of ``names`` evenly spread over the list (all when there are no more): the Anny
     training list holds its human bodies first and its stylized ones after them, so its first
@@ -507,6 +622,13 @@ class RealPartsConfig:
     #: exact ground truth; the shipped run's losses) on one sample a step, times this (0: off); with
     #: ``freeze`` leaving ``dec`` out, the pose decoders follow the skinning the real terms move.
     anny_pairs: float = 0.0
+    #: the limb metric as a loss on pairs of training characters (:func:`real_pair_terms`: one source in
+    #: ``pair_poses`` random poses of its rig onto another character in one of its rests), times this.
+    pairs: float = 0.0
+    pair_poses: int = 2
+    #: the parts the rest alignment leaves alone at inference (``HMCMethod``'s ``rest_fixed_parts``),
+    #: given by the caller: the pairs run through the rest alignment as inference does.
+    rest_fixed_parts: tuple = ()
     freeze: tuple = ("enc", "dec")
     checkpoint_every: int = 50
     val_every: int = 250
@@ -653,6 +775,16 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
                                 character_kinds=tc.character_kinds, poses_per_sample=tc.poses_per_sample,
                                 target_vertices=tc.working_vertices, skip_missing=True)
         pair_weights = LossWeights(**tc.loss)
+    posables = {}
+    if cfg.pairs > 0:
+        from ..eval.limbs import load_rig
+
+        model.config.rest_align = True
+        model.config.rest_fixed_parts = tuple(int(x) for x in cfg.rest_fixed_parts)
+        for c in train_chars:
+            rig = load_rig(c.file, c.name)
+            posables[c.name] = posable(rig, character_arrays(rig), **prep)
+        progress(f"real parts: {len(posables)} characters posable for pairs")
     params = trainable_parameters(model, cfg.freeze)
     opt = torch.optim.Adam(params, lr=cfg.lr)
     step = 0
@@ -669,7 +801,7 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
     real_names = sorted(bank_real)
     log = (out_dir / "log.csv").open("a")
     if step == 0:
-        log.write("step,role_ce,limb_l2,anny_ce,anny_l2,anny_kl,anny_pair,seconds\n")
+        log.write("step,role_ce,limb_l2,anny_ce,anny_l2,anny_kl,anny_pair,pair_deg,seconds\n")
         v = limb_validation(model, val_real)
         (out_dir / "val.csv").write_text("step,joint,angle\n" + f"0,{v['mean']['joint']:.5f},{v['mean']['angle']:.3f}\n")
         progress(f"real parts: step 0 validation joint {v['mean']['joint']:.4f} angle {v['mean']['angle']:.2f}°")
@@ -693,6 +825,23 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
             al, at = _anny_terms(model, anny, a, teacher, cfg.anny_distill)
             loss = loss + cfg.anny_weight * al
             terms.update(at)
+        if posables:
+            i = int(rng.integers(len(real_names)))
+            a_name = real_names[i]
+            b_name = real_names[(i + 1 + int(rng.integers(len(real_names) - 1))) % len(real_names)]  # another one
+            src = posables[a_name]
+            poses, dirs = [], []
+            for _ in range(cfg.pair_poses):
+                d = RestDraw.draw(rng)
+                d.arm_length = d.leg_length = d.head_scale = 1.0  # a pose, not other proportions
+                mats, jpos = random_rest(src.rig, d, rng)
+                lv, dd = posed_levels(src, mats, jpos)
+                poses.append(lv)
+                dirs.append(dd)
+            tgt = bank_real[b_name][int(rng.integers(len(bank_real[b_name])))]
+            ql, qt = real_pair_terms(model, src, poses, np.stack(dirs), tgt)
+            loss = loss + cfg.pairs * ql
+            terms.update(qt)
         if pairs is not None:
             from .loop import sample_loss
 
@@ -701,11 +850,16 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
             terms["anny_pair"] = pt.get("total", 0.0)
         opt.zero_grad()
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, 1.0)
-        opt.step()
+        if all(p.grad is None or bool(torch.isfinite(p.grad).all()) for p in params):
+            torch.nn.utils.clip_grad_norm_(params, 1.0)
+            opt.step()
+        else:  # a non-finite gradient (never seen without the pairs): skip the step, keep the weights
+            terms["skipped"] = 1.0
+            progress(f"real parts: step {step + 1} skipped (a non-finite gradient)")
         step += 1
         log.write(f"{step},{terms['role_ce']:.5f},{terms['limb_l2']:.5f},{terms.get('anny_ce', 0):.5f},"
                   f"{terms.get('anny_l2', 0):.5f},{terms.get('anny_kl', 0):.5f},{terms.get('anny_pair', 0):.5f},"
+                  f"{terms.get('pair_deg', 0):.3f},"
                   f"{time.time() - t0:.3f}\n")
         log.flush()
         if step % cfg.checkpoint_every == 0 or step == cfg.steps:
