@@ -546,6 +546,18 @@ def _method_class(name):
     return name, getattr(importlib.import_module(module), cls)
 
 
+def option_value(text: str):
+    """A method option's value as typed (``hmc-usd retarget -O KEY=VALUE``, ``hmc-usd eval --methods
+    NAME:key=value``): JSON where it parses (numbers, ``true`` / ``false``, lists, quoted strings), else
+    the text itself (``box``, ``runs/x.pt``)."""
+    import json
+
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
 def method_options(method: str | None = None) -> dict:
     """The options ``method_options`` takes for ``method`` (default hmc): ``{key: default}``.
 

@@ -205,10 +205,9 @@ def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, 
 def _parse_options(method: str, items) -> dict:
     """``-O KEY=VALUE`` items → method options (values as JSON where they parse, else text); an item without
     ``=``, an option ``method`` does not take, or one with its own flag (weights, detail) is bad input."""
-    import json
-
     from ..api import method_options
     from ..errors import BadInputError
+    from ..api import option_value
 
     known = method_options(method)
     out = {}
@@ -220,11 +219,9 @@ def _parse_options(method: str, items) -> dict:
         if key in ("weights", "checkpoint", "detail"):
             raise BadInputError(f"--option {key}: use --{'weights' if key != 'detail' else 'detail / --no-detail'}")
         if key not in known:
-            raise BadInputError(f"--option {key}: {method} has no option {key!r} (it takes {', '.join(sorted(set(known) - {'weights', 'detail'}))})")
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
+            takes = ", ".join(sorted(set(known) - {"weights", "detail"}))
+            raise BadInputError(f"--option {key}: {method} has no option {key!r} (it takes {takes})")
+        out[key] = option_value(value)
     return out
 
 

@@ -113,16 +113,15 @@ def parse_method_spec(spec: str) -> tuple[str, dict]:
     ``weights="a.pt"``), else kept as strings; e.g. ``hmc:levels=0`` for the
     single-level model.  The whole spec is the row label in tables.
     """
+    from ..api import option_value
+
     name, *pairs = str(spec).split(":")
     options = {}
     for pair in pairs:
         if "=" not in pair:
             raise ValueError(f"method spec {spec!r}: expected key=value, got {pair!r}")
         key, value = pair.split("=", 1)
-        try:
-            options[key.strip()] = json.loads(value)
-        except json.JSONDecodeError:
-            options[key.strip()] = value
+        options[key.strip()] = option_value(value)
     return name.strip(), options
 
 
