@@ -39,6 +39,7 @@ def main(argv=None) -> int:
     from hmc_usd.eval import limbs as L
     from hmc_usd.eval import real_lib as R
     from hmc_usd.eval import real_variants as V
+    from hmc_usd.eval.suite import parse_method_spec
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", default=str(REPO.parent / "shared" / "data"))
@@ -58,15 +59,18 @@ def main(argv=None) -> int:
         for src, clip, tgt in cases:
             for m in methods:
                 t0 = time.perf_counter()
-                r = L.score_pair(m, rigs[src], files[src][0], rigs[tgt], files[tgt][1], clip=clip,
-                                 frame_count=a.frames)
+                name, opts = parse_method_spec(m)
+                r = L.score_pair(name, rigs[src], files[src][0], rigs[tgt], files[tgt][1], clip=clip,
+                                 frame_count=a.frames, method_options=opts or None)
                 rows.append({"character": n, "case": f"{src} → {tgt}", "kind": "limbs", "method": m,
                              "value": r["mean"], "fallback": r["info"].get("fallback", ""),
                              "seconds": time.perf_counter() - t0})
                 print(f"{src} → {tgt} [{m}]: {r['mean']:.1f}° (fallback: {rows[-1]['fallback']})", flush=True)
         for kind in V.KINDS:
             for m in methods:
-                r = V.score_variant(m, rigs[n], files[n][0], kind, work, clip=CLIPS.get(n), frame_count=a.frames)
+                name, opts = parse_method_spec(m)
+                r = V.score_variant(name, rigs[n], files[n][0], kind, work, clip=CLIPS.get(n), frame_count=a.frames,
+                                    method_options=opts or None)
                 rows.append({"character": n, "case": kind, "kind": "variant", "method": m, "value": r["pmd"]})
                 print(f"{n} {kind} [{m}]: PMD {r['pmd']:.2f}", flush=True)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=REPO).stdout.strip()
@@ -80,14 +84,15 @@ def main(argv=None) -> int:
         unit = "°" if key[2] == "limbs" else ""
         print(f"| {key[0]} | {key[1]}{' (PMD)' if key[2] == 'variant' else ''} | "
               + " | ".join(f"{vals[m]:.1f}{unit}" if key[2] == "limbs" else f"{vals[m]:.2f}" for m in methods) + " |")
-    for kind in ("limbs", "variant"):
-        for m in methods[1:]:
-            ratio = [r["value"] / s["value"] for r in rows for s in rows
-                     if r["kind"] == s["kind"] == kind and r["case"] == s["case"] and r["character"] == s["character"]
-                     and r["method"] == methods[0] and s["method"] == m and s["value"] > 0]
-            if ratio:
-                print(f"{kind}: {methods[0]} : {m} geometric mean {np.exp(np.mean(np.log(np.maximum(ratio, 1e-6)))):.2f}× "
-                      f"over {len(ratio)} cases")
+    for m in methods[1:]:  # the limbs as one geometric mean; each variant on its own (a copy's 0 says nothing more)
+        by = {(r["character"], r["case"], r["method"]): r["value"] for r in rows}
+        ratio = [by[(c, k, methods[0])] / by[(c, k, m)] for (c, k, mm) in by
+                 if mm == m and (c, k, methods[0]) in by and by[(c, k, m)] > 0 and "→" in k]
+        if ratio:
+            print(f"limbs: {methods[0]} : {m} geometric mean {np.exp(np.mean(np.log(ratio))):.2f}× over {len(ratio)} cases")
+        for c, k, mm in by:
+            if mm == m and "→" not in k and (c, k, methods[0]) in by and by[(c, k, m)] > 0:
+                print(f"{c} {k}: {methods[0]} : {m} {by[(c, k, methods[0])] / by[(c, k, m)]:.2f}×")
     return 0
 
 

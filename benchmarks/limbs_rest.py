@@ -8,7 +8,8 @@ Sources: the A-posed validation humanoids (CesiumMan, RiggedFigure); targets: th
 families (the KayKit four, Kenney_human). The lowered target is :func:`hmc_usd.eval.real_variants.variant_rig`
 (``rest``: the rig re-posed before binding, upper arms 40° down, thighs 8° apart, the mesh carried by its
 own skin), scored through that rig (:func:`hmc_usd.eval.limbs.score_pair`). The issue's goal: the target as
-delivered (T) no worse than 1.2× the same target in the source's rest (here: lowered).
+delivered (T) no worse than 1.2× the same target in the source's rest; the lowered target stands in for it
+(its arms hang 50° from straight down, the sources' 63°: nearer, not the same).
 """
 
 from __future__ import annotations

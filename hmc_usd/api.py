@@ -546,6 +546,17 @@ def _method_class(name):
     return name, getattr(importlib.import_module(module), cls)
 
 
+def build_method(method: str | None = None, method_options: dict | None = None, weights=None):
+    """The method ``retarget`` would build for these arguments, built now: every option's name and value
+    checked (BadInputError naming it) before any stage is read or any output path is looked at.
+    Pass the result as ``retarget(..., method=built, method_options=...)``; the options are then only
+    recorded."""
+    from .methods import DEFAULT_METHOD, get_method
+
+    method = method or DEFAULT_METHOD
+    return get_method(method, **(_constructor_options(method, method_options, weights) or {}))
+
+
 def option_value(text: str):
     """A method option's value as typed (``hmc-usd retarget -O KEY=VALUE``, ``hmc-usd eval --methods
     NAME:key=value``): JSON where it parses (numbers, ``true`` / ``false``, lists, quoted strings), else

@@ -317,7 +317,7 @@ def _windows(rows, view: str, margin: float = 0.04, shared: bool = False):
 
     Each row (one character) gets its own scale and vertical range, shared by its frames, so a
     1.8 m character and a 4.5 m one both fill their panels' height (the row titles give each
-    row's size); ``shared``: one scale and one vertical range for every panel (sizes compare
+    panel's height, :func:`contact_sheet`); ``shared``: one scale and one vertical range for every panel (sizes compare
     across rows).  Each panel is centred horizontally on its own mesh."""
     bounds = np.stack([screen_bounds(fr, view) for _, fr, _ in rows])  # (R, T, 4)
     if shared:
@@ -468,8 +468,9 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
         ``"row"`` (default): every row (one character) has its own scale and vertical range,
         shared by its frames and views, so characters of very different sizes all fill their
         panels; each row's title gives its panel's height in metres ("panel 2.7 m": the row's
-        vertical extent over all its frames, which moves with the pose, not the character's
-        height).  ``"shared"``: one scale and one vertical
+        vertical extent on screen over all its frames in that view, Y in front and side, depth from
+        the top; it moves with the pose and is not the character's height; a GIF's column titles
+        give the first view's).  ``"shared"``: one scale and one vertical
         range for every panel of a view (sizes compare across rows).  Either way each panel
         is centred horizontally on its own mesh, so travelling characters stay in frame.
 
@@ -519,12 +520,16 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
     # longest line (words wrapped, a single word over MAX_LABEL_WIDTH cut with an ellipsis).
     max_label = max(MAX_LABEL_WIDTH, 2.5 * panel_height)
     if scale == "row":  # each row has its own scale: say how tall its panel is (no line break inside "· panel 1.8 m")
-        sizes = ["panel\u00a0" + _metres(np.ptp(fr[..., 1])).replace(" ", "\u00a0") for _, fr, _ in rows]
-        png_names = [f"{rt}\u00a0·\u00a0{size}" for (rt, _, _), size in zip(rows, sizes)]
-        names = [f"{rt}\n{size}" for (rt, _, _), size in zip(rows, sizes)]  # GIF column titles
+        def size(fr, view):  # the frames' vertical extent on screen in this view (Y in front / side, Z from the top)
+            b = screen_bounds(fr, view)
+            return "panel\u00a0" + _metres(b[:, 3].max() - b[:, 2].min()).replace(" ", "\u00a0")
+
+        png_names = {view: [f"{rt}\u00a0·\u00a0{size(fr, view)}" for rt, fr, _ in rows] for view in views}
+        names = [f"{rt}\n{size(fr, views[0])}" for rt, fr, _ in rows]  # GIF column titles: the first view's
     else:
-        png_names = names = [rt for rt, _, _ in rows]
-    png_lines = [fit_text(f"{name}\n{view}", fs, max_label) for view in views for name in png_names]
+        png_names = {view: [rt for rt, _, _ in rows] for view in views}
+        names = [rt for rt, _, _ in rows]
+    png_lines = [fit_text(f"{name}\n{view}", fs, max_label) for view in views for name in png_names[view]]
     label_w = int(max(0.6 * panel_height, 90.0,
                       max(text_width(t, fs) for t in (png_lines if kind == ".png" else views)) + 2 * pad))
     line_px = fs * dpi / 72 * 1.5  # pixels per line of text

@@ -439,7 +439,16 @@ def test_method_options_on_the_command_line(good_shot, tmp_path, capsys):
     assert data["centring"] == "box"
     for args, said in ((["-O", "bogus=1"], "hmc has no option 'bogus'"), (["-O", "builds"], "expected KEY=VALUE"),
                        (["-O", "weights=a.pt"], "use --weights"),
-                       (["-m", "nn-transfer", "-O", "centring=box"], "nn-transfer has no option 'centring'")):
+                       (["-m", "nn-transfer", "-O", "centring=box"], "nn-transfer has no option 'centring'"),
+                       (["-m", "rest-pose", "-O", "parts=3"], "(it takes none)"),
+                       (["-m", "nn-transfer", "-O", "parts=abc"], "parts must be an integer >= 1, got 'abc'"),
+                       (["-m", "nn-transfer", "-O", "parts=3.5"], "parts must be an integer >= 1, got 3.5"),
+                       (["-m", "nn-transfer", "-O", "normal_check=maybe"], "normal_check must be true or false"),
+                       (["-O", "translation=abc"], "translation='abc'"),
+                       (["-O", "centring=sideways"], "centring")):
         o = tmp_path / "x.usdc"
         rc, _, err = run(["retarget", shot, "-t", "/World/Target", "-o", o, *args], capsys)
         assert rc == 2 and said in err and len(err.strip().splitlines()) == 1 and not o.exists(), err
+    # a value is checked before the outputs: an existing output does not hide it
+    rc, _, err = run(["retarget", shot, "-t", "/World/Target", "-o", out, "-O", "centring=sideways"], capsys)
+    assert rc == 2 and "centring" in err and "exists" not in err, err

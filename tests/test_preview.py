@@ -391,3 +391,23 @@ def test_data_preview_draws_through_the_renderer():
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig).draw()  # it draws
+
+
+def test_row_titles_give_each_views_panel_height(tmp_path, monkeypatch):
+    """A 1 m box travelling 3 m in depth: its front panel is titled 1 m tall, its top panel (depth up the
+    screen) about 4 m; the titles say "panel", not the character's height."""
+    import trimesh
+
+    box = trimesh.creation.box((1.0, 1.0, 1.0))
+    v = np.asarray(box.vertices, dtype=np.float64)
+    frames = np.stack([v + [0.0, 0.5, z] for z in (0.0, 1.5, 3.0)])
+    seen = []
+    real = render.fit_text
+    monkeypatch.setattr(render, "fit_text", lambda text, *a, **k: seen.append(text) or real(text, *a, **k))
+    render.contact_sheet([("box", frames, np.asarray(box.faces))], tmp_path / "box.png", views=("front", "top"),
+                         panel_height=80)
+    titles = [t for t in seen if t.startswith("box")]
+    front = next(t for t in titles if t.endswith("front"))
+    top = next(t for t in titles if t.endswith("top"))
+    assert "panel\u00a01\u00a0m" in front, front
+    assert "panel\u00a04\u00a0m" in top, top

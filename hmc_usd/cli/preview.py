@@ -11,7 +11,8 @@ pose (:func:`~hmc_usd.usd.read_target.read_target`).  Pictures are drawn by
 A result layer alone (``hmc-usd retarget -o``: ``over``s of its input's prims, nothing else) is
 composed over the input its ``customLayerData["hmcUsd"]`` records, in memory
 (:func:`open_preview_stage`).  Each row (one character) is drawn at its own scale, its
-height in its title; the picture's size is checked before anything is drawn
+panel's height in its title ("panel 2.7 m": how tall the posed frames stand on screen, not the
+character's height); the picture's size is checked before anything is drawn
 (:data:`hmc_usd.render.MAX_PIXELS`).
 
 Which prims (``--source`` / ``--target`` override): the source and target
@@ -258,7 +259,7 @@ def _short(path: str) -> str:
 @click.option("--views", default="front,side", show_default=True, help="Comma-separated: front, side, top.")
 @click.option("--size", default=200, show_default=True, type=click.IntRange(64, 1024), help="Panel height (pixels).")
 @click.option("--scale", "scale", type=click.Choice(["row", "shared"]), default="row", show_default=True,
-              help="row: each row (character) at its own scale, its height in its title; shared: one scale "
+              help="row: each row (character) at its own scale, its panel's height in its title ('panel 2.7 m'); shared: one scale "
                    "for every panel (sizes compare across rows).")
 @click.option("--title", default=None, help="Caption above the pictures (default: the stage's file name).")
 @click.option("--fps", default=8.0, show_default=True, type=click.FloatRange(0.5, 60), help="GIF playback rate.")
@@ -275,8 +276,8 @@ def preview_cmd(stage_path, output, sources, targets, frames, count, ground_trut
     $ hmc-usd preview shot_char.usda -o err.png --ground-truth gt.usda:/World/Char
     $ hmc-usd preview char.hmc.usdc -o char.png   # a result layer: composed over its input
 
-    Each row (a character) has its own scale, given in its title: a 1.8 m source and a 4.5 m
-    target both fill their panels (--scale shared: one scale).  The picture is checked before drawing: at most
+    Each row (a character) has its own scale, its panel's height in its title ("panel 2.7 m": the posed
+    frames' extent, not the character's height): a 1.8 m source and a 4.5 m target both fill their panels (--scale shared: one scale).  The picture is checked before drawing: at most
     40 million pixels (every GIF picture counted).
     """
     from ..errors import bad_input

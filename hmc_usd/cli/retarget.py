@@ -86,9 +86,10 @@ def _check_paths(stage_path, output, shot, rig, overwrite):
               help="hmc only: a checkpoint from `hmc-usd train` (e.g. fine-tuned with --data) instead of the "
                    "shipped weights (the variable is ignored by the other methods).")
 @click.option("--option", "-O", "method_opts", multiple=True, metavar="KEY=VALUE",
-              help="A method option (repeatable), as `hmc-usd eval`'s NAME:key=value: e.g. -O builds=false, "
-                   "-O centring=box; values read as JSON where they can be. `python -c \"import hmc_usd; "
-                   "print(hmc_usd.method_options('hmc'))\"` lists them.")
+              help="A method option (repeatable; the last of a key wins), as `hmc-usd eval`'s NAME:key=value: e.g. "
+                   "-O builds=false, -O centring=box; values read as JSON where they can be. `python -c \"import "
+                   "hmc_usd; print(hmc_usd.method_options('hmc'))\"` lists them (weights and detail have their "
+                   "own flags here).")
 @click.option("--detail/--no-detail", default=None,
               help="hmc only (default on): add the source motion its part rig misses to the points "
                    "(detail transfer); --no-detail writes the LBS rig alone, so points and --rig agree exactly.")
@@ -124,7 +125,7 @@ def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, 
     The request (prims, method, options) is checked before the output paths, and both
     before any work.  -v / -vv (here or before the command) log the steps and timings.
     """
-    from ..api import check_request, method_options, retarget, retarget_many
+    from ..api import build_method, check_request, method_options, retarget, retarget_many
     from ..methods import DEFAULT_METHOD
 
     t_start = time.perf_counter()
@@ -157,6 +158,9 @@ def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, 
     # The request first: a typo'd prim or method is named as such, also when the outputs exist.
     stage = check_request(str(stage_path), targets, source=source, method=method, method_options=options or None,
                           weights=weights, rig=rig, allow_missing_layers=allow_missing_layers)
+    t_load = time.perf_counter()
+    built = build_method(method, options or None, weights)  # every option's value too, before the outputs
+    load_seconds = time.perf_counter() - t_load
     plan = _outputs(stage_path, targets, output, shot)
     seen = {}
     for output, shot in plan:
@@ -170,11 +174,13 @@ def retarget_cmd(stage_path, targets, source, frames, source_rest_time, method, 
 
     label = targets[0] if len(targets) == 1 else f"{len(targets)} targets"
     with progress_bar(None, f"retarget {label}", quiet or as_json) as update:
-        kwargs = dict(source=source, frames=frames, method=method, method_options=options or None,
+        kwargs = dict(source=source, frames=frames, method=built, method_options=options or None,
                       progress=update, rig=rig, source_rest_time=source_rest_time,
-                      allow_missing_layers=allow_missing_layers, weights=weights)
+                      allow_missing_layers=allow_missing_layers)
         results = ([retarget(str(stage_path), targets[0], **kwargs)] if len(targets) == 1
                    else retarget_many(str(stage_path), targets, **kwargs))
+    for result in results:  # the method was built here, before the outputs were checked
+        result.timings["load"] = load_seconds
     del stage  # held until the retarget opened the stage again: its layers stayed loaded
     summaries, lines = [], []
     for result, (output, shot) in zip(results, plan):
@@ -216,11 +222,12 @@ def _parse_options(method: str, items) -> dict:
         key = key.strip()
         if not sep or not key:
             raise BadInputError(f"--option {item!r}: expected KEY=VALUE")
-        if key in ("weights", "checkpoint", "detail"):
+        if method == "hmc" and key in ("weights", "checkpoint", "detail"):
             raise BadInputError(f"--option {key}: use --{'weights' if key != 'detail' else 'detail / --no-detail'}")
-        if key not in known:
-            takes = ", ".join(sorted(set(known) - {"weights", "detail"}))
-            raise BadInputError(f"--option {key}: {method} has no option {key!r} (it takes {takes})")
+        takes = sorted(set(known) - {"weights", "checkpoint", "detail"})
+        if key not in takes:
+            raise BadInputError(f"--option {key}: {method} has no option {key!r} "
+                                f"(it takes {', '.join(takes) if takes else 'none'})")
         out[key] = option_value(value)
     return out
 

@@ -9,6 +9,35 @@ import numpy as np
 
 from ..structures import MethodOutput
 
+def option_flag(value, name: str, method: str) -> bool:
+    """A boolean method option that may come typed (``-O NAME=no``, ``--methods hmc:NAME=false``):
+    a bool, 0 / 1, or one of true/false/yes/no/1/0 (any case); anything else is bad input."""
+    from ..errors import BadInputError
+
+    if isinstance(value, str):
+        if value.lower() not in ("1", "true", "yes", "0", "false", "no"):
+            raise BadInputError(f"{method}: {name} must be true or false, got {value!r}")
+        return value.lower() in ("1", "true", "yes")
+    if isinstance(value, (bool, int, np.bool_, np.integer)) and int(value) in (0, 1):
+        return bool(value)
+    raise BadInputError(f"{method}: {name} must be true or false, got {value!r}")
+
+
+def option_number(value, name: str, method: str, low: float, integer: bool = False):
+    """A numeric method option at least ``low`` (an ``int`` with ``integer``: 3.5 is refused, not cut); bad
+    input names the option and what it got."""
+    from ..errors import BadInputError
+
+    kind = "an integer" if integer else "a number"
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise BadInputError(f"{method}: {name} must be {kind} >= {low:g}, got {value!r}")
+    if integer and float(value) != int(value):
+        raise BadInputError(f"{method}: {name} must be {kind} >= {low:g}, got {value!r}")
+    if not value >= low:
+        raise BadInputError(f"{method}: {name} must be {kind} >= {low:g}, got {value!r}")
+    return int(value) if integer else float(value)
+
+
 #: ``progress(done, total)`` — called by methods as frames complete.
 Progress = Callable[[int, int], None]
 

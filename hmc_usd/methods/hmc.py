@@ -35,17 +35,13 @@ from ..errors import BadInputError
 from ..geometry.normalize import Normalization
 from ..geometry.skinning import top_k_rows
 from ..structures import MethodOutput
-from .base import Method
+from .base import Method, option_flag
 from .route import PATHS, THRESHOLDS, Route
 
 
 def _flag(value, name: str) -> bool:
-    """A boolean option that may come as text from ``--method hmc:NAME=VALUE``."""
-    if isinstance(value, str):
-        if value.lower() not in ("1", "true", "yes", "0", "false", "no"):
-            raise BadInputError(f"hmc: {name} must be true or false, got {value!r}")
-        return value.lower() in ("1", "true", "yes")
-    return bool(value)
+    """A boolean option that may come as text from ``--method hmc:NAME=VALUE`` (:func:`~.base.option_flag`)."""
+    return option_flag(value, name, "hmc")
 
 
 # Every threshold of the route (re-posing, builds, mirror limbs, humanoid, copy) is in

@@ -42,7 +42,7 @@ from ..geometry.normalize import Normalization
 from ..geometry.proximity import closest_points, point_triangle
 from ..geometry.skinning import top_k_rows
 from ..structures import MethodOutput
-from .base import Method, Progress
+from .base import Method, Progress, option_flag, option_number
 
 #: Positions closer than this (normalised units) are the same point (UV / normal seams).
 _WELD = 1e-6
@@ -82,20 +82,13 @@ class NNTransfer(Method):
         lloyd_steps: int = 2,
         smooth: float = 0.03,
     ):
-        if int(parts) < 1:
-            raise BadInputError(f"parts must be >= 1, got {parts}")
-        if not blend >= 0:
-            raise BadInputError(f"blend must be >= 0, got {blend}")
-        if int(influences) < 1:
-            raise BadInputError(f"influences must be >= 1, got {influences}")
-        self.parts = int(parts)
-        self.blend = float(blend)
-        self.influences = int(influences)
-        self.normal_check = bool(normal_check)
-        self.lloyd_steps = int(lloyd_steps)
-        if not smooth >= 0:
-            raise BadInputError(f"smooth must be >= 0, got {smooth}")
-        self.smooth = float(smooth)
+        m = self.name
+        self.parts = option_number(parts, "parts", m, 1, integer=True)
+        self.blend = option_number(blend, "blend", m, 0)
+        self.influences = option_number(influences, "influences", m, 1, integer=True)
+        self.normal_check = option_flag(normal_check, "normal_check", m)
+        self.lloyd_steps = option_number(lloyd_steps, "lloyd_steps", m, 0, integer=True)
+        self.smooth = option_number(smooth, "smooth", m, 0)
 
     def describe(self) -> dict:
         return {

@@ -161,7 +161,8 @@ def load_model(path, expected_sha256: str | None = None, overrides: dict | None 
         A malformed checkpoint (:func:`read_checkpoint`), a config that is not an
         HMC config, weights that do not fit it (missing, unexpected or wrongly shaped).
     ValueError
-        An override of a field the weights depend on.
+        An override of a field the weights depend on, or an override whose value cannot build the
+        model (the message names the setting, not the file).
     """
     payload = read_checkpoint(path, expected_sha256)
     stored = payload["config"]
@@ -177,6 +178,14 @@ def load_model(path, expected_sha256: str | None = None, overrides: dict | None 
     try:
         model = HMC(config)
     except Exception as exc:  # a config whose values cannot build the network
+        if overrides:
+            try:  # the stored config alone builds: the override's value is what is wrong, not the file
+                HMC(HMCConfig.from_dict(stored))
+            except Exception:
+                pass
+            else:
+                given = ", ".join(f"{k}={v!r}" for k, v in overrides.items() if mine[k] != base.get(k))
+                raise ValueError(f"{given or 'the settings given'}: {exc}") from None
         raise BadInputError(f"{path}: bad model config in the checkpoint ({type(exc).__name__}: {exc})") from None
     try:
         model.load_state_dict(payload["state_dict"])
