@@ -43,6 +43,8 @@ def main(argv=None) -> int:
     p.add_argument("--pairs", type=float, default=RealPartsConfig.pairs,
                    help="weight of the limb metric as a loss on pairs of training characters (0: off)")
     p.add_argument("--pair-poses", type=int, default=RealPartsConfig.pair_poses)
+    p.add_argument("--seed", type=int, default=RealPartsConfig.seed,
+                   help="seeds the random rests (a bank per seed, cached) and the sampling")
     p.add_argument("--max-minutes", type=float, default=RealPartsConfig.max_minutes)
     p.add_argument("--val-every", type=int, default=RealPartsConfig.val_every)
     p.add_argument("--freeze", default=",".join(RealPartsConfig.freeze),
@@ -55,7 +57,7 @@ def main(argv=None) -> int:
     cfg = RealPartsConfig(steps=a.steps, rests=a.rests, lr=a.lr, chibi=a.chibi, anny_weight=a.anny_weight,
                           anny_characters=a.anny_characters, anny_distill=a.anny_distill, geodesic=a.geodesic, anny_pairs=a.anny_pairs,
                           pairs=a.pairs, pair_poses=a.pair_poses, rest_fixed_parts=_fixed_parts() if a.pairs > 0 else (),
-                          max_minutes=a.max_minutes, val_every=a.val_every,
+                          max_minutes=a.max_minutes, val_every=a.val_every, seed=a.seed,
                           freeze=tuple(x for x in a.freeze.split(",") if x))
     rec = train(cfg, a.out, a.data, resume=not a.fresh, progress=lambda m: print(m, flush=True))
     print(f"done: step {rec['step']}, validation {rec['validation']['mean']}")
