@@ -46,12 +46,12 @@ def main(argv=None) -> int:
     files = R.import_library(a.data, R.default_cache(), names=names)
     rigs = {n: L.load_rig(lib[n].file, n) for n in names}
     work = Path(tempfile.mkdtemp(prefix="hmc_limbs_rest_"))
-    lowered = {}
+    lowered = {}  # target: (its rig re-bound with the arms lowered, that target's file)
     for t in TARGETS:
-        lowered[t] = V.variant_rig(rigs[t], "rest")
+        rig = V.variant_rig(rigs[t], "rest")
         path = work / f"{t}_lowered.usda"
-        V.write_target(lowered[t], np.concatenate(lowered[t].piece_points), path, rigs[t].plan.fps)
-        lowered[t] = (lowered[t], path)
+        V.write_target(rig, np.concatenate(rig.piece_points), path, rigs[t].plan.fps)
+        lowered[t] = (rig, path)
     rows = []
     for s in SOURCES:
         for t in TARGETS:

@@ -524,8 +524,9 @@ def contact_sheet(rows, output, frame_labels=None, views=("front", "side"), erro
             b = screen_bounds(fr, view)
             return "panel\u00a0" + _metres(b[:, 3].max() - b[:, 2].min()).replace(" ", "\u00a0")
 
-        png_names = {view: [f"{rt}\u00a0·\u00a0{size(fr, view)}" for rt, fr, _ in rows] for view in views}
-        names = [f"{rt}\n{size(fr, views[0])}" for rt, fr, _ in rows]  # GIF column titles: the first view's
+        sizes = {view: [size(fr, view) for _, fr, _ in rows] for view in views}
+        png_names = {view: [f"{rt}\u00a0·\u00a0{z}" for (rt, _, _), z in zip(rows, sizes[view])] for view in views}
+        names = [f"{rt}\n{z}" for (rt, _, _), z in zip(rows, sizes[views[0]])]  # GIF column titles: the first view's
     else:
         png_names = {view: [rt for rt, _, _ in rows] for view in views}
         names = [rt for rt, _, _ in rows]

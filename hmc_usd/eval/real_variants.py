@@ -110,6 +110,16 @@ def _reposed_bind(rig: Rig) -> np.ndarray:
     return b
 
 
+def _variant_bind(rig: Rig, kind: str) -> tuple:
+    """``(bind matrices (J, 4, 4) of the variant, per-joint offset scales or None)`` of ``kind``."""
+    if kind == "proportion":
+        s = _joint_scales(rig)
+        return _rescale(rig.bind_world, rig.parents, s), s
+    if kind == "rest":
+        return _reposed_bind(rig), None
+    raise ValueError(f"variant kind must be proportion or rest, got {kind!r}")
+
+
 def variant(rig: Rig, kind: str, clip=None, times=None):
     """``(rest (V, 3), gt (T, V, 3) or None)`` of ``kind`` (``proportion`` / ``rest``) for ``rig``.
 
@@ -117,14 +127,7 @@ def variant(rig: Rig, kind: str, clip=None, times=None):
     """
     x, js, ws = _per_vertex(rig)
     b = rig.bind_world
-    if kind == "proportion":
-        s = _joint_scales(rig)
-        b2 = _rescale(b, rig.parents, s)
-    elif kind == "rest":
-        s = None
-        b2 = _reposed_bind(rig)
-    else:
-        raise ValueError(f"variant kind must be proportion or rest, got {kind!r}")
+    b2, s = _variant_bind(rig, kind)
     rest = _lbs(x, js, ws, b2 @ np.linalg.inv(b))
     if clip is None:
         return rest, None
@@ -142,12 +145,7 @@ def variant_rig(rig: Rig, kind: str) -> Rig:
 
     from .limbs import body_frame
 
-    if kind == "proportion":
-        b2 = _rescale(rig.bind_world, rig.parents, _joint_scales(rig))
-    elif kind == "rest":
-        b2 = _reposed_bind(rig)
-    else:
-        raise ValueError(f"variant kind must be proportion or rest, got {kind!r}")
+    b2, _ = _variant_bind(rig, kind)
     rest, _ = variant(rig, kind)
     cuts = np.cumsum([len(p) for p in rig.piece_points])[:-1]
     pos = b2[:, :3, 3].copy()

@@ -369,6 +369,16 @@ def prepare_levels(points: np.ndarray, faces: np.ndarray, levels: int = 1, worki
     return norm, data, [m.vertices for m in hier.meshes]
 
 
+def _prepared(points: np.ndarray, faces: np.ndarray, **prep) -> tuple:
+    """``(Normalization, list[LevelData], per-level (N_k,) nearest mesh vertex)`` of a mesh already faced
+    +Z (:func:`prepare_levels`; each level vertex's nearest vertex of ``points``, for roles and poses)."""
+    from scipy.spatial import cKDTree
+
+    norm, data, verts = prepare_levels(points, faces, **prep)
+    tree = cKDTree(norm.apply(points))
+    return norm, data, [tree.query(v)[1] for v in verts]
+
+
 def real_pose(rig, arrays, draw: RestDraw | None, rng: np.random.Generator, props: bool = False,
               jitter: float = 0.01, **prep) -> RealPose:
     """``rig`` in rest ``draw`` (None: its bind pose) prepared for the model, with its roles and limb joints.
@@ -377,8 +387,6 @@ def real_pose(rig, arrays, draw: RestDraw | None, rng: np.random.Generator, prop
     then normalised as inference normalises it (:func:`prepare_levels`), plus a random offset of
     ``jitter`` (normalised units, normal, x and z).  ``props``: random boxes in the hands
     (:func:`add_props`)."""
-    from scipy.spatial import cKDTree
-
     from ..model.graph_tensors import LevelData
 
     if props:
@@ -390,9 +398,8 @@ def real_pose(rig, arrays, draw: RestDraw | None, rng: np.random.Generator, prop
         mats, jpos = random_rest(rig, draw, rng)
         posed = skin_points(pts, idx, wts, mats)
     posed, jpos = posed @ rig.frame, jpos @ rig.frame
-    norm, data, verts = prepare_levels(posed, faces, **prep)
-    tree = cKDTree(norm.apply(posed))
-    level_roles = [roles[tree.query(v)[1]] for v in verts]
+    norm, data, nearest = _prepared(posed, faces, **prep)
+    level_roles = [roles[n] for n in nearest]
     limb = norm.apply(np.stack([jpos[rig.bones[b][e]] for b, e in LIMB_JOINT_PARTS.values()]))
     shift = rng.normal(0.0, jitter, 3) * np.array([1.0, 0.0, 1.0]) if jitter else np.zeros(3)
     data = [LevelData(x.vertices - shift, x.faces, x.graph, x.a_inv, x.a) for x in data]
@@ -490,13 +497,8 @@ class PosableCharacter:
 
 def posable(rig, arrays, **prep) -> PosableCharacter:
     """``rig`` (facing +Z) prepared at bind as :func:`real_pose` prepares it, with each level vertex's nearest mesh vertex."""
-    from scipy.spatial import cKDTree
-
-    pts, faces = arrays[0], arrays[1]
-    posed = pts @ rig.frame
-    norm, data, verts = prepare_levels(posed, faces, **prep)
-    tree = cKDTree(norm.apply(posed))
-    return PosableCharacter(rig.name, rig, arrays, norm, data, [tree.query(v)[1] for v in verts])
+    norm, data, nearest = _prepared(arrays[0] @ rig.frame, arrays[1], **prep)
+    return PosableCharacter(rig.name, rig, arrays, norm, data, nearest)
 
 
 def posed_levels(pc: PosableCharacter, mats: np.ndarray, joints: np.ndarray) -> tuple:
@@ -700,7 +702,6 @@ def limb_validation(model, poses: dict) -> dict:
     import torch
 
     parts = list(LIMB_JOINT_PARTS)
-    bones = [(parts[i], parts[i + 1]) for i in (0, 1, 3, 4, 6, 7, 9, 10)]
     out = {}
     with torch.no_grad():
         for name, ps in poses.items():
@@ -709,8 +710,8 @@ def limb_validation(model, poses: dict) -> dict:
             q = next(j for j in enc.joints if j is not None)[0].double().numpy()
             err = float(np.linalg.norm(q[parts] - p.joints, axis=1).mean())
             ang = []
-            for a, b in bones:
-                u, v = q[b] - q[a], p.joints[parts.index(b)] - p.joints[parts.index(a)]
+            for a, b in _BONE_ENDS.values():
+                u, v = q[parts[b]] - q[parts[a]], p.joints[b] - p.joints[a]
                 ang.append(np.degrees(np.arccos(np.clip(u @ v / np.linalg.norm(u) / np.linalg.norm(v), -1, 1))))
             out[name] = {"joint": err, "angle": float(np.mean(ang))}
     out["mean"] = {k: float(np.mean([v[k] for n, v in out.items()])) for k in ("joint", "angle")}
@@ -768,7 +769,7 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
     if cfg.anny_pairs > 0:
         from ..model.losses import LossWeights
         from .dataset import RetargetSamples
-        from .loop import TrainConfig
+        from .loop import TrainConfig, sample_loss
 
         tc = TrainConfig.from_dict(meta["train_config"])
         pairs = RetargetSamples("train", seed=cfg.seed, kinds=("paired",), kind_weights=(1.0,),
@@ -843,8 +844,6 @@ def train(cfg: RealPartsConfig, out_dir, data_root, resume: bool = True, progres
             loss = loss + cfg.pairs * ql
             terms.update(qt)
         if pairs is not None:
-            from .loop import sample_loss
-
             pl, pt = sample_loss(model, pairs.bank, pairs.sample(rng), 1.0, tc, pair_weights)
             loss = loss + cfg.anny_pairs * pl
             terms["anny_pair"] = pt.get("total", 0.0)
